@@ -1,0 +1,26 @@
+# Two entry points: `make demo` and `make test`. Both build .venv themselves.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench clean
+
+$(STAMP): pyproject.toml constraints.txt Makefile
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	# torch first and pinned: the CPU build on this machine's disk, never a multi-GB CUDA build.
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	MUJOCO_GL=egl $(VENV)/bin/dualarm demo --out demo_out
+
+test: $(STAMP)
+	MUJOCO_GL=egl $(PY) -m pytest
+
+bench: $(STAMP)
+	$(VENV)/bin/dualarm bench
+
+clean:
+	rm -rf $(VENV) demo_out .pytest_cache

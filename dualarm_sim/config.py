@@ -1,0 +1,256 @@
+"""The cell configuration: `assets/cell.toml` read into frozen dataclasses.
+
+Validation happens once, here, at the edge: a missing, mistyped, unknown or
+out-of-range field raises `ConfigError` naming the field and the file. Inside
+the package every number is trusted and taken from these objects only.
+Angles are degrees in the file (keys ending in `_deg`) and radians here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dualarm_sim.errors import ConfigError
+
+ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
+DEFAULT_CELL_PATH = ASSETS_DIR / "cell.toml"
+
+ARMS = ("left", "right")
+JOINTS = ("base", "shoulder", "elbow", "wrist_pitch", "wrist_roll")
+
+
+def _num(lo: float | None = None, hi: float | None = None, *, strict_lo: bool = False, deg: bool = False):
+    """A numeric field and its allowed range in SI units (radians); `deg`: degrees in the file."""
+    return field(metadata={"lo": lo, "hi": hi, "strict_lo": strict_lo, "deg": deg})
+
+
+def _positive():
+    return _num(0.0, strict_lo=True)
+
+
+def _angle(lo: float, hi: float, *, strict_lo: bool = False):
+    return _num(lo, hi, strict_lo=strict_lo, deg=True)
+
+
+def _table(key: str | None = None):
+    """A sub-table, filled by the loader; `key` when the file names it differently."""
+    return field(default=None, metadata={"key": key})
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """(low, high) per joint in radians; the zero of each joint is described in cell.toml."""
+
+    base: tuple[float, float] = _angle(-math.pi, math.pi)
+    shoulder: tuple[float, float] = _angle(-math.pi, math.pi)
+    elbow: tuple[float, float] = _angle(-math.pi, math.pi)
+    wrist_pitch: tuple[float, float] = _angle(-math.pi, math.pi)
+    wrist_roll: tuple[float, float] = _angle(-math.pi, math.pi)
+
+
+@dataclass(frozen=True)
+class ArmGeometry:
+    shoulder_height: float = _positive()
+    shoulder_offset: float = _num(-0.1, 0.1)
+    humerus: float = _positive()
+    forearm: float = _positive()
+    wrist_to_grasp: float = _positive()
+    gripper_opening: float = _positive()
+    base_radius: float = _positive()
+    link_radius: float = _positive()
+    joint_limits: JointLimits = _table("joint_limits_deg")
+
+
+@dataclass(frozen=True)
+class BasePose:
+    x: float = _num(-2.0, 2.0)
+    y: float = _num(-2.0, 2.0)
+    yaw: float = _angle(-2 * math.pi, 2 * math.pi)  # the direction the arm faces at base angle 0
+
+
+@dataclass(frozen=True)
+class Bases:
+    left: BasePose = _table()
+    right: BasePose = _table()
+
+    def __getitem__(self, arm: int) -> BasePose:
+        return (self.left, self.right)[arm]
+
+
+@dataclass(frozen=True)
+class ServoChannels:
+    left: tuple[int, ...] = _num(0, 31)
+    right: tuple[int, ...] = _num(0, 31)
+
+
+@dataclass(frozen=True)
+class Servos:
+    pulse_min_us: int = _num(0, 3000)
+    pulse_max_us: int = _num(0, 3000)
+    travel: float = _angle(0.0, 2 * math.pi, strict_lo=True)
+    channels: ServoChannels = _table()
+
+
+@dataclass(frozen=True)
+class Task:
+    grasp_height: float = _positive()
+    approach_height: float = _num(0.0, 0.5)
+    grid_spacing: float = _num(0.001, 0.1)
+    orientation_tolerance: float = _angle(0.0, math.pi, strict_lo=True)
+    block_symmetry: float = _angle(0.0, 2 * math.pi, strict_lo=True)
+    max_steps: int = _num(1, 10_000)
+
+
+@dataclass(frozen=True)
+class Block:
+    size: tuple[float, float, float] = _positive()
+    mass: float = _positive()
+    toothpick_diameter: float = _positive()
+    toothpick_length: float = _positive()
+
+
+@dataclass(frozen=True)
+class Camera:
+    width: int = _num(1, 10_000)
+    height: int = _num(1, 10_000)
+    fovx: float = _angle(0.0, math.pi, strict_lo=True)
+    fovy: float = _angle(0.0, math.pi, strict_lo=True)
+    position: tuple[float, float, float] = _num(-5.0, 5.0)
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    """Everything the kinematic model, the physics cell and the hardware share."""
+
+    arm: ArmGeometry = _table()
+    bases: Bases = _table()
+    servos: Servos = _table()
+    task: Task = _table()
+    block: Block = _table()
+    camera: Camera = _table()
+    source: str = field(default="<built-in>", compare=False)
+
+    @property
+    def hash(self) -> str:
+        """Short content hash of every number in the cell (not the file's path or comments)."""
+        payload = dataclasses.asdict(self)
+        payload.pop("source")
+        text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# -- loading ------------------------------------------------------------------
+
+
+def load_config(path: str | Path | None = None) -> CellConfig:
+    """Read and validate a cell file (default: the shipped nominal cell)."""
+    path = Path(path) if path is not None else DEFAULT_CELL_PATH
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: cell config file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read cell config: {exc.strerror}") from None
+    config = dataclasses.replace(_parse_table(raw, CellConfig, path, ""), source=str(path))
+    _check_consistency(config, path)
+    return config
+
+
+def _file_key(f: dataclasses.Field) -> str:
+    if f.metadata.get("key"):
+        return f.metadata["key"]
+    return f.name + "_deg" if f.metadata.get("deg") and not _in_degree_table(f) else f.name
+
+
+def _in_degree_table(f: dataclasses.Field) -> bool:
+    # JointLimits lives in a table already named *_deg, so its keys are the bare joint names.
+    return f.name in JOINTS
+
+
+def _parse_table(raw: dict, cls: type, path: Path, prefix: str):
+    hints = typing.get_type_hints(cls)
+    fields = {_file_key(f): f for f in dataclasses.fields(cls) if f.name != "source"}
+    where = f"[{prefix}] " if prefix else ""
+    for key in raw:
+        if key not in fields:
+            raise ConfigError(f"{path}: {where}unknown key '{key}' (expected one of: {', '.join(fields)})")
+    values = {}
+    for key, f in fields.items():
+        name = f"{prefix}.{key}" if prefix else key
+        if key not in raw:
+            raise ConfigError(f"{path}: missing field '{name}'")
+        ftype = hints[f.name]
+        if dataclasses.is_dataclass(ftype):
+            if not isinstance(raw[key], dict):
+                raise ConfigError(f"{path}: '{name}' must be a table, got {type(raw[key]).__name__}")
+            values[f.name] = _parse_table(raw[key], ftype, path, name)
+        else:
+            values[f.name] = _parse_value(raw[key], ftype, f, name, path)
+    return cls(**values)
+
+
+def _parse_value(value, ftype, f: dataclasses.Field, name: str, path: Path):
+    if typing.get_origin(ftype) is tuple:
+        args = typing.get_args(ftype)
+        if not isinstance(value, list):
+            raise ConfigError(f"{path}: '{name}' must be a list, got {type(value).__name__} {value!r}")
+        if args[-1] is not Ellipsis and len(value) != len(args):
+            raise ConfigError(f"{path}: '{name}' must have {len(args)} entries, got {len(value)}")
+        return tuple(_parse_scalar(v, args[0], f, f"{name}[{i}]", path) for i, v in enumerate(value))
+    return _parse_scalar(value, ftype, f, name, path)
+
+
+def _parse_scalar(value, ftype, f: dataclasses.Field, name: str, path: Path):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{path}: '{name}' must be a number, got {type(value).__name__} {value!r}")
+    if ftype is int and not isinstance(value, int):
+        raise ConfigError(f"{path}: '{name}' must be an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{path}: '{name}' must be finite, got {value!r}")
+    deg = f.metadata.get("deg", False)
+    unit = " deg" if deg else ""
+    si = math.radians(value) if deg else value
+    lo, hi, strict = f.metadata.get("lo"), f.metadata.get("hi"), f.metadata.get("strict_lo")
+
+    def shown(bound: float) -> str:
+        return f"{math.degrees(bound) if deg else bound:g}{unit}"
+
+    if lo is not None and (si <= lo if strict else si < lo - 1e-12):
+        raise ConfigError(f"{path}: '{name}' must be {'>' if strict else '>='} {shown(lo)}, got {value}{unit}")
+    if hi is not None and si > hi + 1e-12:
+        raise ConfigError(f"{path}: '{name}' must be <= {shown(hi)}, got {value}{unit}")
+    return int(si) if ftype is int else float(si)
+
+
+def _check_consistency(c: CellConfig, path: Path) -> None:
+    """Relations between fields that no single range can express."""
+    for joint in JOINTS:
+        lo, hi = getattr(c.arm.joint_limits, joint)
+        if lo >= hi:
+            raise ConfigError(f"{path}: 'arm.joint_limits_deg.{joint}' must be [low, high] with low < high")
+    if c.servos.pulse_min_us >= c.servos.pulse_max_us:
+        raise ConfigError(f"{path}: 'servos.pulse_min_us' must be below 'servos.pulse_max_us'")
+    for arm in ARMS:
+        if len(getattr(c.servos.channels, arm)) != len(JOINTS) + 1:
+            raise ConfigError(f"{path}: 'servos.channels.{arm}' must list {len(JOINTS) + 1} channels "
+                              f"({', '.join(JOINTS)}, gripper)")
+    if len(set(c.servos.channels.left + c.servos.channels.right)) != 2 * (len(JOINTS) + 1):
+        raise ConfigError(f"{path}: 'servos.channels' gives one SSC-32 channel to two servos")
+    if c.bases.left.x >= c.bases.right.x:
+        raise ConfigError(f"{path}: 'bases.left.x' must be less than 'bases.right.x' (x runs left to right)")
+    block_top = c.block.size[2]
+    if not block_top < c.task.grasp_height < block_top + c.block.toothpick_length:
+        raise ConfigError(f"{path}: 'task.grasp_height' must lie on the toothpick, between the block top "
+                          f"({block_top:g} m) and the toothpick tip ({block_top + c.block.toothpick_length:g} m)")
+    copies = 2 * math.pi / c.task.block_symmetry
+    if abs(copies - round(copies)) > 1e-9:
+        raise ConfigError(f"{path}: 'task.block_symmetry_deg' must divide 360")

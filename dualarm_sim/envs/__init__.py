@@ -1,0 +1,14 @@
+"""Gymnasium envs of the hand-over task, registered under the `dualarm/` namespace."""
+
+import gymnasium as gym
+
+from dualarm_sim.envs.batched import BatchedHandoverEnv
+from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
+from dualarm_sim.envs.tasks import Tasks, sample_tasks
+
+for _id, _entry in (("dualarm/HandoverA-v0", "dualarm_sim.envs.handover:HandoverAEnv"),
+                    ("dualarm/HandoverB-v0", "dualarm_sim.envs.handover:HandoverBEnv")):
+    if _id not in gym.registry:
+        gym.register(id=_id, entry_point=_entry)
+
+__all__ = ["BatchedHandoverEnv", "HandoverAEnv", "HandoverBEnv", "Tasks", "sample_tasks"]

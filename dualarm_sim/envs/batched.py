@@ -1,0 +1,112 @@
+"""N hand-over tasks stepped at once with numpy, for training throughput.
+
+The same `HandoverCore` as the single env, on arrays. Finished tasks are
+reset in the same step (Gymnasium's SAME_STEP autoreset): the returned
+observation is the new task's first one, and `infos["final_obs"]` holds the
+observation each task ended with (equal to the returned one for tasks that
+go on). `infos` holds arrays: `outcome` (codes into `dynamics.OUTCOMES`),
+`orientation_error`, `moves` (of the episode that just ended, for finished
+tasks), `moved` and `action_mask` (N, n_actions) for the returned states.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from dualarm_sim import dynamics
+from dualarm_sim.envs.core import HandoverCore
+from dualarm_sim.envs.tasks import Tasks, sample_tasks
+
+
+class BatchedHandoverEnv(VectorEnv):
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, arch: str, num_envs: int, config=None, encoding: str = "raw",
+                 final_robot: str | int | None = None, max_steps: int | None = None,
+                 orientation_cost: float | None = None):
+        self.core = HandoverCore.build(config, arch, encoding, final_robot=final_robot, max_steps=max_steps,
+                                       orientation_cost=orientation_cost)
+        self.arch = arch
+        self.num_envs = int(num_envs)
+        self.single_observation_space = self.core.encoder.space()
+        self.single_action_space = spaces.Discrete(self.core.n_actions)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._rng = np.random.default_rng()
+
+    @property
+    def workspace(self):
+        return self.core.ws
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Draw N tasks from `seed`, or take `options["tasks"]` (a `Tasks` of length N)."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        tasks = (options or {}).get("tasks")
+        if tasks is None:
+            tasks = self._draw(self.num_envs)
+        if len(tasks) != self.num_envs:
+            raise ValueError(f"options['tasks'] must hold {self.num_envs} tasks, got {len(tasks)}")
+        self.tasks = Tasks(*(np.array(getattr(tasks, f)) for f in ("start", "theta", "goal", "goal_theta")))
+        self._begin(np.ones(self.num_envs, dtype=bool))
+        return self._observe(), self._infos(np.zeros(self.num_envs, np.int8), self._moves.copy(),
+                                            np.zeros(self.num_envs, bool), self._observe())
+
+    def _draw(self, n: int) -> Tasks:
+        return sample_tasks(self.core.ws, self.arch, self._rng, n, self.core.final_arm)
+
+    def _begin(self, which: np.ndarray) -> None:
+        """(Re)start the tasks in `which` from `self.tasks`."""
+        t = self.tasks
+        if which.all():
+            self._pos, self._theta = t.start.copy(), t.theta.copy()
+            self._arm = np.full(self.num_envs, dynamics.NO_ARM)
+            self._steps = np.zeros(self.num_envs, np.int64)
+            self._moves = np.zeros(self.num_envs, np.int64)
+        else:
+            self._pos[which], self._theta[which] = t.start[which], t.theta[which]
+            self._arm[which] = dynamics.NO_ARM
+            self._steps[which] = 0
+            self._moves[which] = 0
+        self._goal_rel = self.core.goal_rel(t.goal, t.goal_theta)
+
+    def step(self, actions):
+        c, t = self.core, self.tasks
+        actions = np.asarray(actions, dtype=np.int64)
+        tr = c.step(self._pos, self._theta, self._arm, t.goal, t.goal_theta, self._goal_rel, actions)
+        self._pos, self._theta, self._arm = tr.pos, tr.theta, tr.arm
+        self._steps += 1
+        self._moves += tr.moved
+        terminated = tr.terminated
+        truncated = ~terminated & (self._steps >= c.rules.max_steps)
+        outcome = np.where(truncated, dynamics.NF, tr.outcome).astype(np.int8)
+        final_obs = self._observe()
+        error = c.orientation_error(self._pos, self._theta, t.goal_theta, self._goal_rel)
+        moves = self._moves.copy()
+        done = terminated | truncated
+        if done.any():
+            fresh = self._draw(int(done.sum()))
+            for f in ("start", "theta", "goal", "goal_theta"):
+                getattr(t, f)[done] = getattr(fresh, f)
+            self._begin(done)
+        infos = self._infos(outcome, moves, tr.moved, final_obs)
+        infos["orientation_error"] = error
+        return self._observe(), tr.reward.astype(np.float32), terminated, truncated, infos
+
+    def _observe(self) -> np.ndarray:
+        t = self.tasks
+        return self.core.observe(self._pos, self._theta, self._arm, t.goal, t.goal_theta, self._goal_rel)
+
+    def _infos(self, outcome, moves, moved, final_obs) -> dict:
+        t = self.tasks
+        return {
+            "outcome": outcome,
+            "orientation_error": self.core.orientation_error(self._pos, self._theta, t.goal_theta, self._goal_rel),
+            "moves": moves,
+            "moved": moved,
+            "final_obs": final_obs,
+            "action_mask": self.core.action_mask(self._pos, t.goal),
+        }

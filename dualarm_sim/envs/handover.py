@@ -1,0 +1,101 @@
+"""The paper's two environments as Gymnasium envs (one task at a time).
+
+- `HandoverAEnv` (architecture a, `dualarm/HandoverA-v0`): the final arm is
+  fixed (`final_robot`), goals lie in M'_final - M'_m, actions are {L, R} x M'_m,
+  and a rule makes the final move as soon as it would succeed. Reward 0 for
+  the step that makes it, -1 otherwise.
+- `HandoverBEnv` (architecture b, `dualarm/HandoverB-v0`): goals anywhere in
+  M', actions {L, R} x M'_m plus the two final moves (last), reward
+  10 / -C*|dtheta| / -1 / -25.
+
+Every step is one move (or a refused request that moves nothing). `info`:
+`outcome` ("" while running, then cr / crwa / wr / nf), `orientation_error`
+(radians), `moves` (pick-and-places so far, the final one included),
+`moved` and `action_mask`.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from dualarm_sim import dynamics
+from dualarm_sim.envs.core import HandoverCore
+from dualarm_sim.envs.tasks import Tasks, sample_tasks
+
+
+class HandoverEnv(gym.Env):
+    metadata = {"render_modes": []}
+    arch: str = ""
+
+    def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None, **core_options):
+        self.core = HandoverCore.build(config, self.arch, encoding, max_steps=max_steps, **core_options)
+        self.observation_space = self.core.encoder.space()
+        self.action_space = spaces.Discrete(self.core.n_actions)
+        self._state = None
+
+    @property
+    def workspace(self):
+        return self.core.ws
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Draw a task, or take `options["task"]` (a one-element `Tasks`)."""
+        super().reset(seed=seed)
+        task = (options or {}).get("task")
+        if task is None:
+            task = sample_tasks(self.core.ws, self.arch, self.np_random, 1, self.core.final_arm)
+        if len(task) != 1:
+            raise ValueError(f"options['task'] must hold exactly one task, got {len(task)}")
+        self.task = t = task
+        self._pos, self._theta = t.start[0], t.theta[0]
+        self._goal, self._goal_theta = t.goal[0], t.goal_theta[0]
+        self._goal_rel = self.core.goal_rel(self._goal, self._goal_theta)
+        self._arm, self._steps, self._moves, self._done = dynamics.NO_ARM, 0, 0, False
+        return self._observe(), self._info(dynamics.RUNNING, True)
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        c = self.core
+        tr = c.step(self._pos, self._theta, self._arm, self._goal, self._goal_theta, self._goal_rel, int(action))
+        self._pos, self._theta, self._arm = tr.pos, tr.theta, int(tr.arm)
+        self._steps += 1
+        self._moves += bool(tr.moved)
+        terminated = bool(tr.terminated)
+        truncated = not terminated and self._steps >= c.rules.max_steps
+        outcome = dynamics.NF if truncated else int(tr.outcome)
+        self._done = terminated or truncated
+        return self._observe(), float(tr.reward), terminated, truncated, self._info(outcome, bool(tr.moved))
+
+    def _observe(self) -> np.ndarray:
+        return self.core.observe(self._pos, self._theta, self._arm, self._goal, self._goal_theta, self._goal_rel)
+
+    def _info(self, outcome: int, moved: bool) -> dict:
+        return {
+            "outcome": dynamics.OUTCOMES[outcome],
+            "orientation_error": float(self.core.orientation_error(self._pos, self._theta, self._goal_theta,
+                                                                   self._goal_rel)),
+            "moves": self._moves,
+            "moved": moved,
+            "action_mask": self.core.action_mask(self._pos, self._goal).copy(),
+        }
+
+
+class HandoverAEnv(HandoverEnv):
+    """Architecture a: final robot fixed; the final move is made by the rule on theta^rel."""
+
+    arch = "a"
+
+    def __init__(self, final_robot: str = "left", config=None, encoding: str = "raw", max_steps: int | None = None):
+        super().__init__(config, encoding, max_steps, final_robot=final_robot)
+
+
+class HandoverBEnv(HandoverEnv):
+    """Architecture b: the policy learns the final move as well."""
+
+    arch = "b"
+
+    def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
+                 orientation_cost: float | None = None):
+        super().__init__(config, encoding, max_steps, orientation_cost=orientation_cost)

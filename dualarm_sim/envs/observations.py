@@ -1,0 +1,83 @@
+"""Observation encodings of the augmented states (paper III-B-2).
+
+- `raw`: the paper's vectors. Architecture a: (x, y, theta, theta_g^rel, b);
+  architecture b: (x, y, theta, x_g, y_g, theta_g, b).
+- `features`: the same quantities made easy for a network: positions scaled
+  to [-1, 1] over M', every angle as (sin, cos) of its symmetry-reduced value.
+
+b, the arm that last moved the block, is -1 for left, +1 for right and 0
+before any move. Positions in metres, angles in radians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+from dualarm_sim.workspace import Workspace
+
+ENCODINGS = ("raw", "features")
+_ARM_CODE = np.array([-1.0, 1.0, 0.0], dtype=np.float32)  # indexed by arm, NO_ARM (-1) -> 0
+
+
+@dataclass(frozen=True, eq=False)
+class Encoder:
+    """Turns task state into observation vectors, batched over leading axes."""
+
+    ws: Workspace
+    arch: str
+    encoding: str
+    period: float
+
+    def __post_init__(self):
+        if self.encoding not in ENCODINGS:
+            raise ValueError(f"unknown observation encoding {self.encoding!r}; choose one of {ENCODINGS}")
+        pts = self.ws.points
+        lo, hi = pts.min(0), pts.max(0)
+        object.__setattr__(self, "_centre", (lo + hi) / 2)
+        object.__setattr__(self, "_half", np.maximum((hi - lo) / 2, self.ws.spacing))
+
+    @property
+    def size(self) -> int:
+        return {("a", "raw"): 5, ("b", "raw"): 7, ("a", "features"): 7, ("b", "features"): 9}[
+            (self.arch, self.encoding)]
+
+    def space(self) -> spaces.Box:
+        if self.encoding == "features":
+            return spaces.Box(-1.5, 1.5, shape=(self.size,), dtype=np.float32)
+        pts, pad = self.ws.points, self.ws.spacing
+        x, y = (pts[:, 0].min() - pad, pts[:, 0].max() + pad), (pts[:, 1].min() - pad, pts[:, 1].max() + pad)
+        if self.arch == "a":
+            bounds = [x, y, (-np.pi, np.pi), (-np.pi, np.pi), (-1, 1)]
+        else:
+            bounds = [x, y, (-np.pi, np.pi), x, y, (-np.pi, np.pi), (-1, 1)]
+        lo, hi = np.array(bounds, dtype=np.float32).T
+        return spaces.Box(lo, hi, dtype=np.float32)
+
+    def _angle(self, a) -> list:
+        if self.encoding == "raw":
+            return [a]
+        k = 2 * np.pi / self.period
+        return [np.sin(k * a), np.cos(k * a)]
+
+    def _xy(self, index) -> list:
+        p = self.ws.points[index]
+        if self.encoding == "features":
+            p = (p - self._centre) / self._half
+        return [p[..., 0], p[..., 1]]
+
+    def encode_a(self, pos, theta, goal_rel, arm) -> np.ndarray:
+        return _stack([*self._xy(pos), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]])
+
+    def encode_b(self, pos, theta, goal, goal_theta, arm) -> np.ndarray:
+        return _stack([*self._xy(pos), *self._angle(theta), *self._xy(goal), *self._angle(goal_theta),
+                       _ARM_CODE[arm]])
+
+
+def _stack(columns: list) -> np.ndarray:
+    """Columns -> float32 observations (..., d); one task's scalars take the cheap path."""
+    if np.ndim(columns[0]) == 0:
+        return np.array(columns, dtype=np.float32)
+    return np.stack(columns, -1).astype(np.float32)

@@ -1,0 +1,13 @@
+"""The project's exception types: user mistakes the CLI reports in one line (exit code 2)."""
+
+
+class DualarmError(Exception):
+    """Base class: a problem with the user's input, reported without a traceback."""
+
+
+class ConfigError(DualarmError):
+    """A cell or hyperparameter file that is missing, malformed or out of range."""
+
+
+class UnreachableError(DualarmError):
+    """A requested position the arms cannot reach."""

@@ -1,0 +1,156 @@
+"""The paper's discretised manipulation spaces (section III-B-1).
+
+A 3-D grid D at the cell's spacing is checked for each arm by IK; the slice
+at the grasp plane gives M'_L and M'_R (a point also needs its approach point
+above it, where the gripper descends from, to be feasible), and
+M'_m = M'_L ∩ M'_R, M' = M'_L ∪ M'_R. The result depends only on the cell, so
+it is computed once per config hash and cached on disk.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dualarm_sim.config import CellConfig
+from dualarm_sim.kinematics import base_yaw, grasp_feasible
+
+CACHE_VERSION = 1
+
+
+def cache_dir() -> Path:
+    """Where computed workspaces are kept (`DUALARM_CACHE`, else ~/.cache/dualarm)."""
+    return Path(os.environ.get("DUALARM_CACHE", Path.home() / ".cache" / "dualarm"))
+
+
+@dataclass(frozen=True, eq=False)
+class Workspace:
+    """M' as indexed grid points; every task position in the kinematic world is an index here."""
+
+    config_hash: str
+    spacing: float
+    grasp_height: float
+    base_xy: np.ndarray  # (2, 2) left, right
+    cells: np.ndarray  # (N, 2) int grid coordinates (i, j): point = (i, j) * spacing
+    reach: np.ndarray  # (2, N) bool: reach[arm, k] is point k in M'_arm
+    mutual: np.ndarray  # (M,) indices of M'_m, ascending
+    grid_counts: np.ndarray  # (2,) feasible points of the whole 3-D grid D per arm
+
+    @functools.cached_property
+    def points(self) -> np.ndarray:
+        """(N, 2) xy of every point of M', metres."""
+        return self.cells * self.spacing
+
+    @functools.cached_property
+    def phi(self) -> np.ndarray:
+        """(2, N) phi_b at every point: the yaw each arm's level gripper has there."""
+        return np.stack([base_yaw(self.base_xy[arm], self.points) for arm in (0, 1)])
+
+    @functools.cached_property
+    def handover_turn(self) -> np.ndarray:
+        """(M,) phi_L(p) - phi_R(p) over M'_m: what a hand-over there adds to the relative yaw."""
+        return self.phi[0, self.mutual] - self.phi[1, self.mutual]
+
+    @functools.cached_property
+    def _lookup(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = self.cells.min(axis=0)
+        table = np.full(self.cells.max(axis=0) - lo + 1, -1, dtype=np.int64)
+        table[tuple((self.cells - lo).T)] = np.arange(len(self.cells))
+        return lo, table
+
+    @property
+    def size(self) -> int:
+        return len(self.cells)
+
+    def sizes(self) -> dict[str, int]:
+        return {"left": int(self.reach[0].sum()), "right": int(self.reach[1].sum()),
+                "mutual": len(self.mutual), "union": self.size}
+
+    def index_of(self, xy) -> np.ndarray:
+        """Index of the grid point nearest each xy (..., 2), or -1 where it is not in M'."""
+        lo, table = self._lookup
+        ij = np.rint(np.asarray(xy, dtype=float) / self.spacing).astype(np.int64) - lo
+        inside = np.all((ij >= 0) & (ij < table.shape), axis=-1)
+        clipped = np.clip(ij, 0, np.array(table.shape) - 1)
+        return np.where(inside, table[clipped[..., 0], clipped[..., 1]], -1)
+
+
+def compute_workspace(config: CellConfig) -> Workspace:
+    """Check every point of D for both arms and slice the grasp plane."""
+    h = config.task.grid_spacing
+    a = config.arm
+    reach = a.shoulder_offset + a.humerus + a.forearm + a.wrist_to_grasp
+    xs = [config.bases[arm].x for arm in (0, 1)]
+    ys = [config.bases[arm].y for arm in (0, 1)]
+    i = np.arange(np.floor((min(xs) - reach) / h), np.ceil((max(xs) + reach) / h) + 1)
+    j = np.arange(np.floor((min(ys) - reach) / h), np.ceil((max(ys) + reach) / h) + 1)
+    # z levels of D are placed so that the grasp plane is one of them.
+    g = config.task.grasp_height
+    k = np.arange(-np.floor(g / h), np.ceil((a.shoulder_height + a.humerus + a.forearm - g) / h) + 1)
+    I, J, K = np.meshgrid(i, j, k, indexing="ij")
+    grid = np.stack([I * h, J * h, g + K * h], -1)
+    plane = int(np.flatnonzero(k == 0)[0])
+    grasp = grid[:, :, plane]
+    approach = grasp + np.array([0.0, 0.0, config.task.approach_height])
+    per_arm, counts = [], []
+    for arm in (0, 1):
+        feasible_3d = grasp_feasible(config, arm, grid)
+        counts.append(int(feasible_3d.sum()))
+        per_arm.append(feasible_3d[:, :, plane] & grasp_feasible(config, arm, approach))
+    union = per_arm[0] | per_arm[1]
+    cells = np.stack([I[:, :, 0][union], J[:, :, 0][union]], -1).astype(np.int64)
+    reach_mask = np.stack([per_arm[arm][union] for arm in (0, 1)])
+    return Workspace(
+        config_hash=config.hash,
+        spacing=h,
+        grasp_height=g,
+        base_xy=np.array([[config.bases[arm].x, config.bases[arm].y] for arm in (0, 1)]),
+        cells=cells,
+        reach=reach_mask,
+        mutual=np.flatnonzero(reach_mask[0] & reach_mask[1]),
+        grid_counts=np.array(counts),
+    )
+
+
+_ARRAYS = ("base_xy", "cells", "reach", "mutual", "grid_counts")
+
+
+def _save(ws: Workspace, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # Written to a temporary file and renamed, so a crash never leaves half a cache file.
+    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as tmp:
+        np.savez(tmp, version=CACHE_VERSION, spacing=ws.spacing, grasp_height=ws.grasp_height,
+                 **{name: getattr(ws, name) for name in _ARRAYS})
+    os.replace(tmp.name, path)
+
+
+def _load(path: Path, config_hash: str) -> Workspace | None:
+    try:
+        with np.load(path) as data:
+            if int(data["version"]) != CACHE_VERSION:
+                return None
+            return Workspace(config_hash=config_hash, spacing=float(data["spacing"]),
+                             grasp_height=float(data["grasp_height"]),
+                             **{name: data[name] for name in _ARRAYS})
+    except (OSError, KeyError, ValueError):
+        return None  # missing or damaged: recompute
+
+
+@functools.lru_cache(maxsize=8)
+def workspace_for(config: CellConfig) -> Workspace:
+    """The workspace of a cell, computed once per config hash (memory and disk)."""
+    path = cache_dir() / f"workspace-{config.hash}.npz"
+    ws = _load(path, config.hash)
+    if ws is None:
+        ws = compute_workspace(config)
+        try:
+            _save(ws, path)
+        except OSError:
+            pass  # a read-only home still gets a correct (uncached) workspace
+    return ws
+
