@@ -141,9 +141,8 @@ def _load(path: Path, config_hash: str) -> Workspace | None:
         return None  # missing or damaged: recompute
 
 
-@functools.lru_cache(maxsize=8)
-def workspace_for(config: CellConfig) -> Workspace:
-    """The workspace of a cell, computed once per config hash (memory and disk)."""
+def load_or_compute(config: CellConfig) -> Workspace:
+    """The workspace from the disk cache of this config hash, computed and stored if absent or damaged."""
     path = cache_dir() / f"workspace-{config.hash}.npz"
     ws = _load(path, config.hash)
     if ws is None:
@@ -154,3 +153,9 @@ def workspace_for(config: CellConfig) -> Workspace:
             pass  # a read-only home still gets a correct (uncached) workspace
     return ws
 
+
+
+@functools.lru_cache(maxsize=8)
+def workspace_for(config: CellConfig) -> Workspace:
+    """The workspace of a cell, computed once per config hash (kept in memory and on disk)."""
+    return load_or_compute(config)

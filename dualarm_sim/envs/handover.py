@@ -16,6 +16,8 @@ Every step is one move (or a refused request that moves nothing). `info`:
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -23,6 +25,15 @@ from gymnasium import spaces
 from dualarm_sim import dynamics
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.tasks import Tasks, sample_tasks
+
+
+class TaskState(NamedTuple):
+    pos: int  # index into M'
+    theta: float
+    arm: int  # last arm to move the block, dynamics.NO_ARM before the first move
+    goal: int
+    goal_theta: float
+    goal_rel: float  # architecture a: theta_g^rel for the final arm (0 in b)
 
 
 class HandoverEnv(gym.Env):
@@ -38,6 +49,12 @@ class HandoverEnv(gym.Env):
     @property
     def workspace(self):
         return self.core.ws
+
+    @property
+    def state(self) -> TaskState:
+        """The true task state (what a planner or a recorder needs, whatever the encoding)."""
+        return TaskState(int(self._pos), float(self._theta), int(self._arm), int(self._goal),
+                         float(self._goal_theta), float(self._goal_rel))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Draw a task, or take `options["task"]` (a one-element `Tasks`)."""

@@ -25,12 +25,16 @@ class Tasks:
         return Tasks(*(np.atleast_1d(getattr(self, f)[i]) for f in ("start", "theta", "goal", "goal_theta")))
 
 
+def only_region(ws: Workspace, arm: int) -> np.ndarray:
+    """Indices of M'_arm - M'_m: goals only that arm can reach."""
+    return np.flatnonzero(ws.reach[arm] & ~ws.reach[1 - arm])
+
+
 def goal_region(ws: Workspace, arch: str, final_arm: int | None) -> np.ndarray:
     """Indices goals are drawn from: all of M' (b), or M'_final - M'_m (a)."""
     if arch == "b":
         return np.arange(ws.size)
-    only_final = ws.reach[final_arm] & ~ws.reach[1 - final_arm]
-    return np.flatnonzero(only_final)
+    return only_region(ws, final_arm)
 
 
 def sample_tasks(ws: Workspace, arch: str, rng: np.random.Generator, n: int,
@@ -43,3 +47,21 @@ def sample_tasks(ws: Workspace, arch: str, rng: np.random.Generator, n: int,
         goal=goals[rng.integers(0, len(goals), n)],
         goal_theta=rng.uniform(-np.pi, np.pi, n),
     )
+
+
+def evaluation_tasks(ws: Workspace, arch: str, seed: int, n: int) -> tuple[Tasks, np.ndarray | None]:
+    """A fixed task set drawn from the seed alone (the same for every policy).
+
+    Architecture a draws goals over M' - M'_m and the goal's region names the
+    final arm (returned alongside); b draws them over all of M'.
+    """
+    rng = np.random.default_rng(seed)
+    if arch == "b":
+        return sample_tasks(ws, arch, rng, n), None
+    regions = [only_region(ws, arm) for arm in (0, 1)]
+    goals = np.concatenate(regions)
+    goal = goals[rng.integers(0, len(goals), n)]
+    final_arm = (~ws.reach[0, goal]).astype(np.int64)  # in M'_R - M'_m: the right arm
+    tasks = Tasks(start=rng.integers(0, ws.size, n), theta=rng.uniform(-np.pi, np.pi, n),
+                  goal=goal, goal_theta=rng.uniform(-np.pi, np.pi, n))
+    return tasks, final_arm

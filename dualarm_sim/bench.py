@@ -1,0 +1,68 @@
+"""Performance figures of `dualarm bench`: medians and percentiles, never asserted by tests."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from dualarm_sim.envs.batched import BatchedHandoverEnv
+from dualarm_sim.envs.handover import HandoverBEnv
+from dualarm_sim.envs.tasks import evaluation_tasks
+from dualarm_sim.planner import planner_for
+
+
+def env_step_us(config=None, steps: int = 20_000, seed: int = 0) -> float:
+    """Median wall time of one unwrapped single-env step (architecture b, random actions), µs."""
+    env = HandoverBEnv(config=config)
+    rng = np.random.default_rng(seed)
+    actions = rng.integers(0, env.action_space.n, steps)
+    env.reset(seed=seed)
+    times = np.empty(steps)
+    for i, action in enumerate(actions):
+        t0 = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(int(action))
+        times[i] = time.perf_counter() - t0
+        if terminated or truncated:
+            env.reset()
+    return float(np.median(times) * 1e6)
+
+
+def batched_steps_per_s(config=None, num_envs: int = 4096, batches: int = 100, seed: int = 0,
+                        repeats: int = 5) -> float:
+    """Env-steps per second of the batched architecture-b env (random actions), median of repeats."""
+    env = BatchedHandoverEnv("b", num_envs, config=config)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    actions = rng.integers(0, env.single_action_space.n, (batches, num_envs))
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for a in actions:
+            env.step(a)
+        rates.append(batches * num_envs / (time.perf_counter() - t0))
+    return float(np.median(rates))
+
+
+def planner_latency_ms(config=None, queries: int = 1000, seed: int = 0) -> tuple[float, float]:
+    """p50 and p99 of one planner query from a random task's start (architecture b), ms."""
+    env = HandoverBEnv(config=config)
+    planner = planner_for(env.core.ws, env.core.rules)
+    tasks, _ = evaluation_tasks(env.core.ws, "b", seed, queries)
+    times = np.empty(queries)
+    for i in range(queries):
+        t0 = time.perf_counter()
+        planner.solve_b(int(tasks.start[i]), float(tasks.theta[i]), int(tasks.goal[i]), float(tasks.goal_theta[i]))
+        times[i] = time.perf_counter() - t0
+    return float(np.percentile(times, 50) * 1e3), float(np.percentile(times, 99) * 1e3)
+
+
+def run_all(config=None, quick: bool = False) -> dict:
+    scale = 10 if quick else 1
+    p50, p99 = planner_latency_ms(config, queries=1000 // scale)
+    return {
+        "env_step_us": env_step_us(config, steps=20_000 // scale),
+        "batched_steps_per_s": batched_steps_per_s(config, batches=100 // scale, repeats=5 if not quick else 1),
+        "planner_p50_ms": p50,
+        "planner_p99_ms": p99,
+    }

@@ -1,0 +1,310 @@
+"""`dualarm`: the one command-line entry point.
+
+Every subcommand takes `--config PATH` (another cell); those that report
+figures take `--json` and then print exactly one JSON object on stdout.
+A user mistake is one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from dualarm_sim.config import ARMS, load_config
+from dualarm_sim.errors import DualarmError, UnreachableError
+
+PAPER_MUTUAL = 177  # |M'_m| implied by Table I (354 outputs = 2 x 177)
+PAPER_TABLE_II = {"a": (98.8, 2.78), "b": (71.4, 4.54)}  # success %, average steps (simulation)
+
+
+# -- shared plumbing ---------------------------------------------------------------------------
+
+
+def _common(parser: argparse.ArgumentParser, json_flag: bool = True) -> None:
+    parser.add_argument("--config", type=Path, default=None, metavar="PATH",
+                        help="cell file (default: assets/cell.toml)")
+    if json_flag:
+        parser.add_argument("--json", action="store_true", help="print one JSON object on stdout, nothing else")
+
+
+@contextmanager
+def _progress(args, total: int, label: str):
+    """A rich progress bar on a terminal; silent in --json mode or when stderr is not a tty."""
+    err = Console(stderr=True)
+    if getattr(args, "json", False) or not err.is_terminal:
+        yield lambda: None
+        return
+    columns = (TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=err, transient=True) as bar:
+        task = bar.add_task(label, total=total)
+        yield lambda: bar.advance(task)
+
+
+def _console() -> Console:
+    """stdout for tables; wide enough when piped to a file or a log."""
+    return Console() if sys.stdout.isatty() else Console(width=150)
+
+
+def _emit_json(payload: dict) -> None:
+    print(json.dumps(payload, indent=2, sort_keys=False))
+
+
+def _parse_pose(text: str, what: str) -> tuple[np.ndarray, float]:
+    """'X,Y,DEG' in millimetres and degrees -> (xy metres, yaw radians)."""
+    try:
+        x, y, deg = (float(v) for v in text.split(","))
+    except ValueError:
+        raise DualarmError(f"--{what} must be X,Y,DEG (millimetres, degrees), got {text!r}") from None
+    return np.array([x, y]) / 1e3, math.radians(deg)
+
+
+# -- workspace ------------------------------------------------------------------------------------
+
+
+def cmd_workspace(args) -> int:
+    from dualarm_sim.plots import workspace_figure
+    from dualarm_sim.workspace import workspace_for
+
+    config = load_config(args.config)
+    ws = workspace_for(config)
+    picture = workspace_figure(ws, config, args.out)
+    sizes = ws.sizes()
+    if args.json:
+        _emit_json({**sizes, "paper_mutual": PAPER_MUTUAL, "grid_feasible_3d": {
+            "left": int(ws.grid_counts[0]), "right": int(ws.grid_counts[1])},
+            "config_hash": config.hash, "picture": str(picture)})
+        return 0
+    table = Table(title=f"Manipulation spaces (cell {config.hash}, grid {ws.spacing * 1e3:g} mm)")
+    for col in ("space", "points", "note"):
+        table.add_column(col)
+    table.add_row("M'_L", str(sizes["left"]), "left arm, at the grasp plane")
+    table.add_row("M'_R", str(sizes["right"]), "right arm, at the grasp plane")
+    table.add_row("M'_m", str(sizes["mutual"]),
+                  f"mutual: the hand-over points; paper: {PAPER_MUTUAL} ({sizes['mutual'] - PAPER_MUTUAL:+d})")
+    table.add_row("M'", str(sizes["union"]), "union: where tasks start and end")
+    _console().print(table)
+    print(f"wrote {picture}")
+    return 0
+
+
+# -- plan -----------------------------------------------------------------------------------------
+
+
+def cmd_plan(args) -> int:
+    if args.start or args.goal:
+        if not (args.start and args.goal):
+            raise DualarmError("a single query needs both --start and --goal")
+        return _plan_query(args)
+    if args.episodes < 1:
+        raise DualarmError(f"--episodes must be at least 1, got {args.episodes}")
+    summary = plan_episodes(args, args.arch, args.episodes, args.seed, args.max_moves)
+    if args.json:
+        _emit_json(summary)
+    else:
+        _console().print(_plan_table([summary]))
+    return 0
+
+
+def plan_episodes(args, arch: str, episodes: int, seed: int, max_moves: int) -> dict:
+    """The planner as a closed-loop policy on a fixed task set: the `plan --episodes` figures."""
+    from dualarm_sim.envs.tasks import evaluation_tasks
+    from dualarm_sim.evaluation import evaluate
+    from dualarm_sim.planner import PlannerPolicy
+    from dualarm_sim.workspace import workspace_for
+
+    config = load_config(args.config)
+    tasks, final_arms = evaluation_tasks(workspace_for(config), arch, seed, episodes)
+    with _progress(args, episodes, f"planner, architecture {arch}") as tick:
+        result = evaluate(lambda env: PlannerPolicy(env, max_moves), arch, tasks, final_arms, config,
+                          on_episode=tick)
+    return {"arch": arch, "seed": seed, "max_moves": max_moves, **result.summary()}
+
+
+def _plan_table(summaries: list[dict]) -> Table:
+    table = Table(title="Exact minimal-move planner (closed loop, kinematic env)")
+    for col in ("arch", "episodes", "success", "mean moves", "moves: count", "yaw error (deg)",
+                "latency p50 / p99 (ms)", "paper Table II"):
+        table.add_column(col, justify="right")
+    for s in summaries:
+        paper = PAPER_TABLE_II[s["arch"]]
+        table.add_row(
+            s["arch"], str(s["episodes"]), f"{100 * s['success_rate']:.1f} %", f"{s['mean_moves']:.2f}",
+            " ".join(f"{k}:{v}" for k, v in s["moves_histogram"].items()),
+            f"{s['orientation_error_deg']['mean']:.2f} ± {s['orientation_error_deg']['std']:.2f}",
+            f"{s['latency_ms']['p50']:.3f} / {s['latency_ms']['p99']:.3f}",
+            f"{paper[0]} % / {paper[1]} steps (DQN)")
+    return table
+
+
+def _plan_query(args) -> int:
+    from dualarm_sim.dynamics import Rules
+    from dualarm_sim.planner import planner_for
+    from dualarm_sim.workspace import workspace_for
+
+    config = load_config(args.config)
+    ws = workspace_for(config)
+    planner = planner_for(ws, Rules.from_config(config), args.max_moves)
+    (start_xy, theta), (goal_xy, goal_theta) = _parse_pose(args.start, "start"), _parse_pose(args.goal, "goal")
+    start, goal = (_grid_index(ws, xy, what) for xy, what in ((start_xy, "start"), (goal_xy, "goal")))
+    if args.arch == "a":
+        if ws.reach[0, goal] == ws.reach[1, goal]:
+            raise UnreachableError("architecture a needs a goal that only one arm reaches (in M' - M'_m); "
+                                   f"goal {args.goal} is in the mutual space")
+        final_arm = 0 if ws.reach[0, goal] else 1
+        plan = planner.solve_a(start, theta, final_arm, float(goal_theta - ws.phi[final_arm, goal]), goal)
+    else:
+        plan = planner.solve_b(start, theta, goal, goal_theta)
+    if plan is None:
+        payload = {"found": False, "max_moves": args.max_moves}
+        if args.json:
+            _emit_json(payload)
+        else:
+            print(f"no plan within {args.max_moves} moves")
+        return 0
+    rows, yaw, pos = [], theta, start
+    for arm, dest in plan.moves:
+        yaw = float(yaw + ws.phi[arm, dest] - ws.phi[arm, pos])
+        pos = dest
+        rows.append({"arm": ARMS[arm], "to_mm": [round(float(v) * 1e3, 1) for v in ws.points[dest]],
+                     "yaw_deg": round(math.degrees(math.remainder(yaw, 2 * math.pi)), 2)})
+    payload = {"found": True, "moves": rows, "n_moves": plan.n_moves,
+               "orientation_error_deg": math.degrees(plan.error)}
+    if args.json:
+        _emit_json(payload)
+        return 0
+    table = Table(title=f"Plan: {plan.n_moves} move(s), final yaw error {math.degrees(plan.error):.2f} deg")
+    for col in ("move", "arm", "place at (mm)", "block yaw after (deg)"):
+        table.add_column(col, justify="right")
+    for i, row in enumerate(rows, 1):
+        table.add_row(str(i), row["arm"], f"({row['to_mm'][0]:.0f}, {row['to_mm'][1]:.0f})", f"{row['yaw_deg']:.2f}")
+    _console().print(table)
+    return 0
+
+
+def _grid_index(ws, xy: np.ndarray, what: str) -> int:
+    index = int(ws.index_of(xy))
+    if index < 0:
+        nearest = ws.points[int(np.argmin(np.linalg.norm(ws.points - xy, axis=1)))] * 1e3
+        raise UnreachableError(f"--{what} ({xy[0] * 1e3:g}, {xy[1] * 1e3:g}) mm is not a point of M' (grid "
+                               f"{ws.spacing * 1e3:g} mm); the nearest is ({nearest[0]:.0f}, {nearest[1]:.0f}) mm")
+    return index
+
+
+# -- bench ----------------------------------------------------------------------------------------
+
+
+def cmd_bench(args) -> int:
+    from dualarm_sim.bench import run_all
+
+    figures = run_all(args.config, quick=args.quick)
+    if args.json:
+        _emit_json(figures)
+        return 0
+    table = Table(title="dualarm bench (this machine)")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    table.add_column("target", justify="right")
+    table.add_row("single env step, median", f"{figures['env_step_us']:.1f} µs", "≤ 30 µs")
+    table.add_row("batched env at 4096", f"{figures['batched_steps_per_s'] / 1e6:.2f} M steps/s", "≥ 1 M steps/s")
+    table.add_row("planner query p50", f"{figures['planner_p50_ms']:.3f} ms", "")
+    table.add_row("planner query p99", f"{figures['planner_p99_ms']:.3f} ms", "≤ 2 ms")
+    _console().print(table)
+    return 0
+
+
+# -- demo -----------------------------------------------------------------------------------------
+
+
+def cmd_demo(args) -> int:
+    """The main job on the embedded defaults: workspace, its picture, the planner on 1000 tasks."""
+    from dualarm_sim.plots import workspace_figure
+    from dualarm_sim.workspace import workspace_for
+
+    out = Path(args.out)
+    config = load_config(args.config)
+    console = _console()
+    ws = workspace_for(config)
+    sizes = ws.sizes()
+    picture = workspace_figure(ws, config, out / "workspace.png")
+    console.print(f"[bold]Manipulation spaces[/]: M'_L {sizes['left']}, M'_R {sizes['right']}, "
+                  f"M'_m {sizes['mutual']} (paper {PAPER_MUTUAL}), M' {sizes['union']}")
+    summaries = [plan_episodes(args, arch, args.episodes, args.seed, args.max_moves) for arch in ("a", "b")]
+    console.print(_plan_table(summaries))
+    results = out / "plan.json"
+    results.write_text(json.dumps({"workspace": sizes, "planner": summaries}, indent=2))
+    table = Table(title="dualarm demo: what was measured and written")
+    table.add_column("item")
+    table.add_column("value", justify="right")
+    table.add_row("|M'_m| (paper 177)", str(sizes["mutual"]))
+    for s in summaries:
+        table.add_row(f"planner success, arch {s['arch']} ({s['episodes']} tasks)", f"{100 * s['success_rate']:.1f} %")
+        table.add_row(f"planner mean moves, arch {s['arch']}", f"{s['mean_moves']:.2f}")
+        table.add_row(f"planner p99 latency, arch {s['arch']}", f"{s['latency_ms']['p99']:.3f} ms")
+    table.add_row("file", str(picture))
+    table.add_row("file", str(results))
+    console.print(table)
+    return 0
+
+
+# -- entry point ------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from dualarm_sim.planner import DEFAULT_MAX_MOVES
+
+    parser = argparse.ArgumentParser(prog="dualarm", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("workspace", help="compute M'_L, M'_R, M'_m; print their sizes; write the picture")
+    _common(p)
+    p.add_argument("--out", type=Path, default=Path("workspace.png"), help="picture path (default: workspace.png)")
+    p.set_defaults(func=cmd_workspace)
+
+    p = sub.add_parser("plan", help="the exact minimal-move planner: one query, or --episodes N statistics")
+    _common(p)
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--arch", choices=("a", "b"), default="b")
+    p.add_argument("--max-moves", type=int, default=DEFAULT_MAX_MOVES, help="move cap of the search")
+    p.add_argument("--start", metavar="X,Y,DEG", help="one query: start position (mm) and yaw (deg)")
+    p.add_argument("--goal", metavar="X,Y,DEG", help="one query: goal position (mm) and yaw (deg)")
+    p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser("bench", help="performance figures of this machine")
+    _common(p)
+    p.add_argument("--quick", action="store_true", help="a tenth of the samples (a smoke run)")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("demo", help="the main job on the embedded defaults (what `make demo` runs)")
+    _common(p, json_flag=False)
+    p.add_argument("--out", type=Path, default=Path("demo_out"))
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-moves", type=int, default=DEFAULT_MAX_MOVES)
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except DualarmError as exc:
+        print(f"dualarm: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dualarm: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,76 @@
+"""Run a policy over a fixed task set in the kinematic envs and summarise what happened."""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from dualarm_sim.dynamics import OUTCOMES
+from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
+from dualarm_sim.envs.tasks import Tasks
+
+Policy = Callable[[np.ndarray], int]
+PolicyFactory = Callable[[HandoverEnv], Policy]
+
+
+@dataclass(frozen=True)
+class Episode:
+    outcome: str
+    moves: int
+    steps: int
+    orientation_error: float  # radians, at the end
+
+
+@dataclass
+class Evaluation:
+    episodes: list[Episode] = field(default_factory=list)
+    decision_seconds: list[float] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        """The figures every report uses; angles in degrees, latencies in ms."""
+        n = len(self.episodes)
+        outcomes = Counter(e.outcome for e in self.episodes)
+        placed = [np.degrees(e.orientation_error) for e in self.episodes if e.outcome in ("cr", "crwa")]
+        moves = Counter(e.moves for e in self.episodes)
+        lat = np.array(self.decision_seconds) * 1e3 if self.decision_seconds else np.zeros(1)
+        return {
+            "episodes": n,
+            "success_rate": outcomes["cr"] / n if n else 0.0,
+            "mean_moves": float(np.mean([e.moves for e in self.episodes])) if n else 0.0,
+            "moves_histogram": {str(k): moves[k] for k in sorted(moves)},
+            "outcomes": {name: outcomes[name] for name in OUTCOMES[1:]},
+            "orientation_error_deg": {"mean": float(np.mean(placed)) if placed else 0.0,
+                                      "std": float(np.std(placed)) if placed else 0.0},
+            "latency_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
+        }
+
+
+def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np.ndarray | None,
+             config=None, encoding: str = "raw", on_episode: Callable[[], None] | None = None) -> Evaluation:
+    """Play every task once; architecture a runs each task in the env of its final arm."""
+    if arch == "a":
+        envs = [HandoverAEnv(final_robot=arm, config=config, encoding=encoding) for arm in ("left", "right")]
+    else:
+        envs = [HandoverBEnv(config=config, encoding=encoding)]
+    policies = [make_policy(env) for env in envs]
+    result = Evaluation()
+    for i in range(len(tasks)):
+        which = int(final_arms[i]) if final_arms is not None else 0
+        env, policy = envs[which], policies[which]
+        obs, info = env.reset(options={"task": tasks[i]})
+        steps, done = 0, False
+        while not done:
+            t0 = time.perf_counter()
+            action = policy(obs)
+            result.decision_seconds.append(time.perf_counter() - t0)
+            obs, _, terminated, truncated, info = env.step(action)
+            steps += 1
+            done = terminated or truncated
+        result.episodes.append(Episode(info["outcome"], info["moves"], steps, info["orientation_error"]))
+        if on_episode:
+            on_episode()
+    return result

@@ -1,0 +1,199 @@
+"""An exact minimal-move planner over the paper's discrete action set.
+
+Why it is small. A move by arm b keeps the block's yaw relative to b,
+theta - phi_b(p). Two moves in a row by the same arm can always be merged into
+one, so a shortest plan alternates arms: b1 picks at the start s, places at
+p_1 in M'_m, the other arm takes it to p_2, ..., and the k-th move (by b_k)
+places it at the goal g. Each hand-over at p_i adds
+    sigma_i * (phi_L(p_i) - phi_R(p_i)),   sigma_i = +1 if b_i is left else -1,
+to the yaw relative to the carrying arm, with signs alternating along the
+plan, so the final yaw relative to b_k is
+
+    theta_0 - phi_b1(s) + sum_i sigma_i * Delta(p_i).
+
+A k-move plan succeeds when that lands within epsilon of the goal yaw
+relative to b_k (theta_g - phi_bk(g)). The search is over sums of k-1 values of
+Delta with alternating signs: meet in the middle, with the sums of each half
+precomputed once per workspace and sorted, and one vectorised nearest-value
+search on the circle per query. Iterating k = 1, 2, ... gives the fewest moves;
+at that k the nearest match gives the smallest final error (the tie-break).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from dualarm_sim.dynamics import Rules
+from dualarm_sim.kinematics import wrap
+from dualarm_sim.workspace import Workspace
+
+DEFAULT_MAX_MOVES = 6
+SIGN = (1.0, -1.0)  # hand-over sign of each arm as the carrier before it: left +, right -
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A shortest plan: (arm, index into M') per move; the last move places at the goal."""
+
+    moves: tuple[tuple[int, int], ...]
+    error: float  # final yaw error, radians
+
+    @property
+    def n_moves(self) -> int:
+        return len(self.moves)
+
+
+@dataclass(frozen=True)
+class _HalfSums:
+    """Sorted sums (mod period) of m hand-over terms with alternating signs, first sign +."""
+
+    values: np.ndarray  # (n,) in [0, period)
+    members: np.ndarray  # (n, m) indices into M'_m of one plan giving each value
+
+
+class Planner:
+    def __init__(self, ws: Workspace, rules: Rules, max_moves: int = DEFAULT_MAX_MOVES):
+        if max_moves < 1:
+            raise ValueError("max_moves must be at least 1")
+        self.ws, self.rules, self.max_moves = ws, rules, max_moves
+        self.period = rules.period
+        # Built now, not at the first long query, so query latency is what a user sees.
+        for m in range(max_moves // 2 + 1):  # up to the longer half of max_moves - 1 hand-overs
+            for sign in SIGN:
+                self._sums(m, sign)
+
+    @functools.cached_property
+    def _turns(self) -> _HalfSums:
+        """Distinct hand-over turns Delta (mod period), each with one point of M'_m giving it."""
+        return _sorted_unique(np.mod(self.ws.handover_turn, self.period), np.arange(len(self.ws.mutual))[:, None])
+
+    @functools.lru_cache(maxsize=None)
+    def _sums(self, m: int, sign: float) -> _HalfSums:
+        if m == 0:
+            return _HalfSums(np.zeros(1), np.zeros((1, 0), dtype=np.int64))
+        turns = self._turns
+        rest = self._sums(m - 1, -sign)  # the remaining terms start with the other sign
+        values = np.mod(sign * turns.values[:, None] + rest.values[None, :], self.period).ravel()
+        members = np.concatenate([np.repeat(turns.members, len(rest.values), 0),
+                                  np.tile(rest.members, (len(turns.values), 1))], 1)
+        return _sorted_unique(values, members)
+
+    def _nearest(self, target: float, n_terms: int, first_sign: float) -> tuple[float, np.ndarray]:
+        """Best sum of n_terms alternating-sign turns to `target`: (circular error, M'_m members)."""
+        h1 = n_terms // 2
+        a = self._sums(h1, first_sign)
+        b = self._sums(n_terms - h1, first_sign * (-1.0) ** h1)
+        want = np.mod(target - a.values, self.period)
+        idx = np.searchsorted(b.values, want)
+        hi, lo = idx % len(b.values), idx - 1
+        err_hi = np.abs(wrap(b.values[hi] - want, self.period))
+        err_lo = np.abs(wrap(b.values[lo] - want, self.period))
+        pick_hi = err_hi <= err_lo
+        err = np.where(pick_hi, err_hi, err_lo)
+        i = int(np.argmin(err))
+        j = int(hi[i] if pick_hi[i] else lo[i])
+        return float(err[i]), np.concatenate([a.members[i], b.members[j]])
+
+    def solve(self, start: int, theta: float, final_rel: np.ndarray, final_ok: np.ndarray) -> Plan | None:
+        """Shortest plan from (start, theta) so that a final arm b with final_ok[b] ends with
+        yaw relative to b within epsilon of final_rel[b]; None if none within max_moves."""
+        ws, tol = self.ws, self.rules.tolerance
+        starters = [arm for arm in (0, 1) if ws.reach[arm, start]]
+        for k in range(1, self.max_moves + 1):
+            best: tuple[float, int, np.ndarray] | None = None
+            for b1 in starters:
+                bk = b1 if k % 2 else 1 - b1
+                if not final_ok[bk]:
+                    continue
+                target = final_rel[bk] - (theta - ws.phi[b1, start])
+                if k == 1:
+                    err, points = abs(float(wrap(target, self.period))), np.zeros(0, dtype=np.int64)
+                else:
+                    err, points = self._nearest(target, k - 1, SIGN[b1])
+                if err <= tol and (best is None or err < best[0]):
+                    best = (err, b1, points)
+            if best is not None:
+                err, b1, points = best
+                return self._plan(b1, points, err)
+        return None
+
+    def _plan(self, b1: int, points: np.ndarray, err: float) -> Plan:
+        moves = [((b1 + i) % 2, int(self.ws.mutual[p])) for i, p in enumerate(points)]
+        moves.append(((b1 + len(points)) % 2, -1))  # -1: the goal, whatever index it has
+        return Plan(tuple(moves), err)
+
+    # -- the two architectures' goals ---------------------------------------------------------
+
+    def solve_b(self, start: int, theta: float, goal: int, goal_theta: float) -> Plan | None:
+        """Architecture b: either arm that reaches the goal may make the final move."""
+        final_rel = goal_theta - self.ws.phi[:, goal]
+        plan = self.solve(start, theta, final_rel, self.ws.reach[:, goal])
+        return plan and _with_goal(plan, goal)
+
+    def solve_a(self, start: int, theta: float, final_arm: int, goal_rel: float, goal: int = -1) -> Plan | None:
+        """Architecture a: the final arm is fixed; goal_rel is theta_g^rel for it."""
+        final_rel = np.array([goal_rel, goal_rel])
+        final_ok = np.array([final_arm == 0, final_arm == 1])
+        plan = self.solve(start, theta, final_rel, final_ok)
+        return plan and _with_goal(plan, goal)
+
+
+def _sorted_unique(values: np.ndarray, members: np.ndarray) -> _HalfSums:
+    """Sort by value and keep one plan per distinct value (mirror-image points give equal sums)."""
+    order = np.argsort(values, kind="stable")
+    values, members = values[order], members[order]
+    keep = np.concatenate([[True], np.diff(values) > 1e-12])
+    return _HalfSums(values[keep], members[keep])
+
+
+def _with_goal(plan: Plan, goal: int) -> Plan:
+    arm, _ = plan.moves[-1]
+    return Plan(plan.moves[:-1] + ((arm, int(goal)),), plan.error)
+
+
+class PlannerPolicy:
+    """The planner as a closed-loop policy for either env: replans from every observed state.
+
+    It reads the env's true task state (`env.unwrapped` of a hand-over env), so
+    it works with every observation encoding.
+    """
+
+    def __init__(self, env, max_moves: int = DEFAULT_MAX_MOVES):
+        self.env = env.unwrapped
+        core = self.env.core
+        self.core = core
+        self.planner = planner_for(core.ws, core.rules, max_moves)
+        self._slot = {int(p): i for i, p in enumerate(core.ws.mutual)}
+
+    def plan(self) -> Plan | None:
+        s, c = self.env.state, self.core
+        if c.arch == "a":
+            return self.planner.solve_a(s.pos, s.theta, c.final_arm, s.goal_rel, s.goal)
+        return self.planner.solve_b(s.pos, s.theta, s.goal, s.goal_theta)
+
+    def __call__(self, obs=None) -> int:
+        plan = self.plan()
+        if plan is None:
+            # No plan within the cap: any feasible move keeps the episode legal until it is truncated.
+            s = self.env.state
+            mask = self.core.action_mask(s.pos, s.goal)
+            return int(np.flatnonzero(mask)[0]) if mask.any() else 0
+        return self.action_of(plan)
+
+    def action_of(self, plan: Plan) -> int:
+        m = len(self.core.ws.mutual)
+        arm, dest = plan.moves[0]
+        if plan.n_moves == 1:
+            # Architecture b's final moves come last; in a, the rule makes the final move anyway.
+            return 2 * m + arm if self.core.arch == "b" else 0
+        return arm * m + self._slot[dest]
+
+
+@functools.lru_cache(maxsize=8)
+def planner_for(ws: Workspace, rules: Rules, max_moves: int = DEFAULT_MAX_MOVES) -> Planner:
+    """One planner (and its precomputed sums) per workspace and rule set."""
+    return Planner(ws, rules, max_moves)
+

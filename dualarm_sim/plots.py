@@ -1,0 +1,51 @@
+"""PNG figures (matplotlib, Agg): the workspace picture in the style of the paper's Fig. 3."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from dualarm_sim.config import CellConfig  # noqa: E402
+from dualarm_sim.workspace import Workspace  # noqa: E402
+
+LEFT_COLOUR, RIGHT_COLOUR, MUTUAL_COLOUR = "#3b6fb6", "#c8463d", "#f2c318"
+
+
+def workspace_figure(ws: Workspace, config: CellConfig, path: Path) -> Path:
+    """M'_L and M'_R at the grasp plane, M'_m in yellow, both bases drawn."""
+    pts = ws.points * 1e3
+    only_l = ws.reach[0] & ~ws.reach[1]
+    only_r = ws.reach[1] & ~ws.reach[0]
+    mutual = ws.reach[0] & ws.reach[1]
+    sizes = ws.sizes()
+    fig, ax = plt.subplots(figsize=(8, 5.6), dpi=120)
+    marker = dict(marker="s", s=13, linewidths=0)
+    ax.scatter(*pts[only_l].T, c=LEFT_COLOUR, label=f"M'_L only ({int(only_l.sum())})", **marker)
+    ax.scatter(*pts[only_r].T, c=RIGHT_COLOUR, label=f"M'_R only ({int(only_r.sum())})", **marker)
+    ax.scatter(*pts[mutual].T, c=MUTUAL_COLOUR, label=f"M'_m mutual ({sizes['mutual']}; paper: 177)",
+               edgecolors="k", **{**marker, "linewidths": 0.2})
+    for arm, name in ((0, "L"), (1, "R")):
+        pose = config.bases[arm]
+        centre = np.array([pose.x, pose.y]) * 1e3
+        ax.add_patch(plt.Circle(centre, config.arm.base_radius * 1e3, color="0.35", zorder=3))
+        facing = 40 * np.array([np.cos(pose.yaw), np.sin(pose.yaw)])
+        ax.annotate("", centre + facing, centre, arrowprops=dict(arrowstyle="->", color="k", lw=1.5), zorder=4)
+        ax.text(*(centre - 0.6 * facing + [0, -60]), f"base {name}", ha="center", fontsize=9)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_title(f"Discretised manipulation spaces at the grasp plane (z = {ws.grasp_height * 1e3:.0f} mm, "
+                 f"grid {ws.spacing * 1e3:.0f} mm)", fontsize=10)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=8, frameon=False)
+    ax.grid(alpha=0.25)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

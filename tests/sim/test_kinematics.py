@@ -1,0 +1,97 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dualarm_sim.dynamics import carry
+from dualarm_sim.kinematics import (Arm, base_yaw, forward, grasp_feasible, inverse, relative_yaw,
+                                    within_limits, wrap)
+from dualarm_sim.workspace import workspace_for
+
+
+@pytest.fixture(scope="module")
+def left(cell):
+    return Arm.from_config(cell, 0)
+
+
+coords = st.tuples(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(0.0, 0.3))
+
+
+@settings(max_examples=300, deadline=None)
+@given(coords)
+def test_ik_then_fk_returns_the_point_with_a_level_gripper(cell, p):
+    for arm in (0, 1):
+        model = Arm.from_config(cell, arm)
+        sol = inverse(model, np.array(p))
+        if not sol.reachable:
+            continue
+        chain = forward(model, sol.q)
+        assert np.allclose(chain["grasp"], p, atol=1e-9, rtol=0)
+        assert abs(sol.q[1] + sol.q[2] + sol.q[3]) < 1e-12  # level gripper
+        # The wrist sits wrist_to_grasp behind the grasp point at the same height.
+        assert chain["wrist"][2] == pytest.approx(p[2], abs=1e-9)
+
+
+def test_ik_round_trip_holds_on_a_batch(left):
+    rng = np.random.default_rng(1)
+    p = np.column_stack([rng.uniform(-0.1, 0.1, 5000), rng.uniform(-0.2, 0.2, 5000), rng.uniform(0, 0.2, 5000)])
+    sol = inverse(left, p)
+    assert sol.reachable.mean() > 0.5
+    grasp = forward(left, sol.q[sol.reachable])["grasp"]
+    assert np.max(np.abs(grasp - p[sol.reachable])) < 1e-9
+
+
+def test_unreachable_points_are_rejected(cell, left):
+    far = np.array([0.2, 0.0, 0.04])  # 0.41 m from the left base: beyond humerus + forearm + gripper
+    assert not inverse(left, far).reachable
+    assert not grasp_feasible(cell, 0, far)
+    behind = np.array([-0.35, 0.0, 0.04])  # behind the base: needs a 180 degree base turn
+    assert inverse(left, behind).reachable and not within_limits(left, inverse(left, behind).q)
+    assert not grasp_feasible(cell, 0, behind)
+    inside_base = np.array([-0.20, 0.0, 0.04])
+    assert not grasp_feasible(cell, 0, inside_base)
+    under_table = np.array([-0.05, 0.0, -0.02])
+    assert not grasp_feasible(cell, 0, under_table)
+
+
+def test_folded_arm_hitting_its_base_is_infeasible(cell, left):
+    # Close to the base the forearm must come down past the base column.
+    p = np.array([-0.21 + 0.09, 0.0, 0.07])
+    sol = inverse(left, p)
+    assert sol.reachable and within_limits(left, sol.q)
+    assert not grasp_feasible(cell, 0, p)
+
+
+def test_yaw_of_a_level_gripper_is_the_azimuth_from_the_base(left):
+    q = np.array([0.3, 1.0, -1.6, 0.6, 0.0])
+    grasp = forward(left, q)["grasp"]
+    assert base_yaw(left.base_xy, grasp) == pytest.approx(left.facing + 0.3)
+
+
+def test_pick_and_place_preserves_the_relative_orientation_to_that_arm(cell):
+    ws = workspace_for(cell)
+    rng = np.random.default_rng(0)
+    for arm in (0, 1):
+        reach = np.flatnonzero(ws.reach[arm])
+        src, dst = rng.choice(reach, 200), rng.choice(reach, 200)
+        theta = rng.uniform(-np.pi, np.pi, 200)
+        after = carry(ws, arm, src, dst, theta)
+        before_rel = relative_yaw(theta, ws.base_xy[arm], ws.points[src])
+        after_rel = relative_yaw(after, ws.base_xy[arm], ws.points[dst])
+        assert np.allclose(wrap(after_rel - before_rel), 0, atol=1e-12)
+
+
+def test_a_handover_changes_the_relative_orientation_by_the_yaw_difference(cell):
+    ws = workspace_for(cell)
+    rng = np.random.default_rng(1)
+    start = rng.choice(np.flatnonzero(ws.reach[0]), 100)
+    p = rng.choice(ws.mutual, 100)
+    theta = rng.uniform(-np.pi, np.pi, 100)
+    at_p = carry(ws, 0, start, p, theta)  # left carries the block to the hand-over point
+    rel_left = relative_yaw(theta, ws.base_xy[0], ws.points[start])
+    rel_right = relative_yaw(at_p, ws.base_xy[1], ws.points[p])  # what the right arm now holds
+    turn = ws.phi[0, p] - ws.phi[1, p]
+    assert np.allclose(wrap(rel_right - rel_left - turn), 0, atol=1e-12)
+    # Handing it back at p undoes the turn: the sign follows the direction of the hand-over.
+    rel_left_again = relative_yaw(at_p, ws.base_xy[0], ws.points[p])
+    assert np.allclose(wrap(rel_left_again - rel_right + turn), 0, atol=1e-12)
