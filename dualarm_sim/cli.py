@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -294,8 +295,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_POSE_OPTIONS = ("--start", "--goal")
+
+
+def _attach_negative_poses(argv: list[str]) -> list[str]:
+    """Let `--goal -150,-150,90` through: argparse would take the value for an option."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in _POSE_OPTIONS and i + 1 < len(argv) and re.match(r"-[\d.]", argv[i + 1]):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser().parse_args(_attach_negative_poses(list(argv)))
     try:
         return args.func(args)
     except DualarmError as exc:

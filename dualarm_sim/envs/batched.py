@@ -5,8 +5,8 @@ reset in the same step (Gymnasium's SAME_STEP autoreset): the returned
 observation is the new task's first one, and `infos["final_obs"]` holds the
 observation each task ended with (equal to the returned one for tasks that
 go on). `infos` holds arrays: `outcome` (codes into `dynamics.OUTCOMES`),
-`orientation_error`, `moves` (of the episode that just ended, for finished
-tasks), `moved` and `action_mask` (N, n_actions) for the returned states.
+`orientation_error` and `moves` (for finished tasks: of the episode that just
+ended), `moved`, and `action_mask` (N, n_actions) of the returned states.
 """
 
 from __future__ import annotations
@@ -52,8 +52,9 @@ class BatchedHandoverEnv(VectorEnv):
             raise ValueError(f"options['tasks'] must hold {self.num_envs} tasks, got {len(tasks)}")
         self.tasks = Tasks(*(np.array(getattr(tasks, f)) for f in ("start", "theta", "goal", "goal_theta")))
         self._begin(np.ones(self.num_envs, dtype=bool))
-        return self._observe(), self._infos(np.zeros(self.num_envs, np.int8), self._moves.copy(),
-                                            np.zeros(self.num_envs, bool), self._observe())
+        obs = self._observe()
+        return obs, self._infos(np.zeros(self.num_envs, np.int8), self._error(), self._moves.copy(),
+                                np.zeros(self.num_envs, bool), obs.copy())
 
     def _draw(self, n: int) -> Tasks:
         return sample_tasks(self.core.ws, self.arch, self._rng, n, self.core.final_arm)
@@ -84,7 +85,7 @@ class BatchedHandoverEnv(VectorEnv):
         truncated = ~terminated & (self._steps >= c.rules.max_steps)
         outcome = np.where(truncated, dynamics.NF, tr.outcome).astype(np.int8)
         final_obs = self._observe()
-        error = c.orientation_error(self._pos, self._theta, t.goal_theta, self._goal_rel)
+        error = self._error()
         moves = self._moves.copy()
         done = terminated | truncated
         if done.any():
@@ -92,19 +93,21 @@ class BatchedHandoverEnv(VectorEnv):
             for f in ("start", "theta", "goal", "goal_theta"):
                 getattr(t, f)[done] = getattr(fresh, f)
             self._begin(done)
-        infos = self._infos(outcome, moves, tr.moved, final_obs)
-        infos["orientation_error"] = error
+        infos = self._infos(outcome, error, moves, tr.moved, final_obs)
         return self._observe(), tr.reward.astype(np.float32), terminated, truncated, infos
 
     def _observe(self) -> np.ndarray:
         t = self.tasks
         return self.core.observe(self._pos, self._theta, self._arm, t.goal, t.goal_theta, self._goal_rel)
 
-    def _infos(self, outcome, moves, moved, final_obs) -> dict:
+    def _error(self) -> np.ndarray:
+        return self.core.orientation_error(self._pos, self._theta, self.tasks.goal_theta, self._goal_rel)
+
+    def _infos(self, outcome, error, moves, moved, final_obs) -> dict:
         t = self.tasks
         return {
             "outcome": outcome,
-            "orientation_error": self.core.orientation_error(self._pos, self._theta, t.goal_theta, self._goal_rel),
+            "orientation_error": error,
             "moves": moves,
             "moved": moved,
             "final_obs": final_obs,

@@ -1,0 +1,64 @@
+"""The CLI as a user drives it: subprocesses, JSON on stdout, one-line errors."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from dualarm_sim.config import DEFAULT_CELL_PATH
+
+
+def dualarm(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "dualarm_sim.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_workspace_json_gives_the_four_sizes_and_writes_the_picture(tmp_path):
+    proc = dualarm("workspace", "--json", "--out", "ws.png", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)  # stdout holds exactly one JSON object
+    assert out["union"] == out["left"] + out["right"] - out["mutual"] > 0
+    png = tmp_path / "ws.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_workspace_follows_another_cell(tmp_path):
+    nominal = json.loads(dualarm("workspace", "--json", cwd=tmp_path).stdout)
+    path = tmp_path / "closer.toml"
+    path.write_text(DEFAULT_CELL_PATH.read_text().replace("x = -0.21", "x = -0.18").replace("x = 0.21", "x = 0.18"))
+    moved = json.loads(dualarm("workspace", "--json", "--config", str(path), cwd=tmp_path).stdout)
+    assert moved["mutual"] > nominal["mutual"]  # bases closer together share more of the table
+
+
+@pytest.mark.parametrize("arch", ["a", "b"])
+def test_plan_episodes_json_reports_success_moves_and_latency(tmp_path, arch):
+    proc = dualarm("plan", "--episodes", "40", "--seed", "3", "--arch", arch, "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["episodes"] == 40 and out["success_rate"] == 1.0
+    assert sum(out["moves_histogram"].values()) == 40
+    assert 1 <= out["mean_moves"] <= 6
+    assert 0 < out["latency_ms"]["p50"] <= out["latency_ms"]["p99"]
+
+
+def test_plan_single_query_prints_the_moves(tmp_path):
+    proc = dualarm("plan", "--start", "0,100,0", "--goal", "-150,-150,90", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["found"] and out["n_moves"] == len(out["moves"])
+    assert out["moves"][-1]["to_mm"] == [-150.0, -150.0]
+    assert abs(((out["moves"][-1]["yaw_deg"] - 90 + 180) % 360) - 180) <= 5.0
+
+
+def test_plan_to_an_unreachable_goal_is_a_one_line_error(tmp_path):
+    proc = dualarm("plan", "--start", "0,100,0", "--goal", "0,900,0", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "--goal (0, 900) mm is not a point of M'" in proc.stderr
+
+
+def test_bench_json_has_the_documented_keys(tmp_path):
+    proc = dualarm("bench", "--quick", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert set(out) >= {"env_step_us", "batched_steps_per_s", "planner_p50_ms", "planner_p99_ms"}
+    assert all(v > 0 for v in out.values())
