@@ -170,13 +170,13 @@ def test_single_and_batched_envs_agree_transition_by_transition(arch, encoding):
             assert (r, te, tr) == (rew[i], term[i], trunc[i])
             assert info["outcome"] == ("", "cr", "crwa", "wr", "nf")[infos["outcome"][i]]
             assert info["moves"] == infos["moves"][i] and info["moved"] == infos["moved"][i]
+            assert info["orientation_error"] == infos["orientation_error"][i]
             if te or tr:
                 finished += 1
                 o, info = env.reset(options={"task": batched.tasks[i]})
                 assert np.array_equal(o, obs[i])
             else:
                 assert np.array_equal(o, obs[i])
-                assert info["orientation_error"] == infos["orientation_error"][i]
                 assert np.array_equal(info["action_mask"], infos["action_mask"][i])
     assert finished > 20  # the comparison went through many autoresets
 
