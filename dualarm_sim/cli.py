@@ -30,8 +30,8 @@ PAPER_TABLE_II = {"a": (98.8, 2.78), "b": (71.4, 4.54)}  # success %, average st
 # -- shared plumbing ---------------------------------------------------------------------------
 
 
-def _common(parser: argparse.ArgumentParser, json_flag: bool = True) -> None:
-    parser.add_argument("--config", type=Path, default=None, metavar="PATH",
+def _common(parser: argparse.ArgumentParser, json_flag: bool = True, cell_flags=("--config", "--cell")) -> None:
+    parser.add_argument(*cell_flags, dest="cell", type=Path, default=None, metavar="PATH",
                         help="cell file (default: assets/cell.toml)")
     if json_flag:
         parser.add_argument("--json", action="store_true", help="print one JSON object on stdout, nothing else")
@@ -75,7 +75,7 @@ def cmd_workspace(args) -> int:
     from dualarm_sim.plots import workspace_figure
     from dualarm_sim.workspace import workspace_for
 
-    config = load_config(args.config)
+    config = load_config(args.cell)
     ws = workspace_for(config)
     picture = workspace_figure(ws, config, args.out)
     sizes = ws.sizes()
@@ -122,7 +122,7 @@ def plan_episodes(args, arch: str, episodes: int, seed: int, max_moves: int) -> 
     from dualarm_sim.planner import PlannerPolicy
     from dualarm_sim.workspace import workspace_for
 
-    config = load_config(args.config)
+    config = load_config(args.cell)
     tasks, final_arms = evaluation_tasks(workspace_for(config), arch, seed, episodes)
     with _progress(args, episodes, f"planner, architecture {arch}") as tick:
         result = evaluate(lambda env: PlannerPolicy(env, max_moves), arch, tasks, final_arms, config,
@@ -151,7 +151,7 @@ def _plan_query(args) -> int:
     from dualarm_sim.planner import planner_for
     from dualarm_sim.workspace import workspace_for
 
-    config = load_config(args.config)
+    config = load_config(args.cell)
     ws = workspace_for(config)
     planner = planner_for(ws, Rules.from_config(config), args.max_moves)
     (start_xy, theta), (goal_xy, goal_theta) = _parse_pose(args.start, "start"), _parse_pose(args.goal, "goal")
@@ -200,13 +200,180 @@ def _grid_index(ws, xy: np.ndarray, what: str) -> int:
     return index
 
 
+# -- train / eval -------------------------------------------------------------------------------
+
+EVAL_SEED = 12_345  # the evaluation tasks written into policy.json; no training run draws from it
+
+
+def cmd_train(args) -> int:
+    import dataclasses
+
+    import torch
+
+    from dualarm_sim.envs.tasks import evaluation_tasks
+    from dualarm_sim.evaluation import evaluate
+    from dualarm_sim.workspace import workspace_for
+    from training.curves import training_curves
+    from training.hyperparams import load_hyperparams
+    from training.policy import DQNPolicy, save_checkpoint
+    from training.train import metadata, pick_device, run_training, total_env_steps
+
+    if args.randomize:
+        raise DualarmError("--randomize: the kinematic env's stochastic mode is not built yet; "
+                           "train without it for now")
+    hp = load_hyperparams(args.config or f"improved_{args.arch}")
+    if hp.arch != args.arch:
+        raise DualarmError(f"--config {args.config} is for architecture {hp.arch}, not --arch {args.arch}")
+    if args.steps is not None:
+        if args.steps < 1:
+            raise DualarmError(f"--steps must be positive, got {args.steps}")
+        hp = dataclasses.replace(hp, steps=args.steps)
+    cell = load_config(args.cell)
+    device = pick_device(args.device)
+    out = Path(args.out or f"runs/{hp.name}-seed{args.seed}")
+    total = total_env_steps(hp)
+    with _train_progress(args, total) as progress:
+        networks, history, wall = run_training(hp, cell, args.seed, device, out, progress)
+    probe = _probe_env(hp, cell)
+    n_obs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
+    save_checkpoint(out, networks, metadata(hp, cell, args.seed, networks, wall, n_obs, n_actions, {}))
+    policy = DQNPolicy(out, cell)
+    tasks, finals = evaluation_tasks(workspace_for(cell), hp.arch, EVAL_SEED, args.eval_episodes)
+    summary = evaluate(policy.for_env, hp.arch, tasks, finals, cell, encoding=hp.encoding).summary()
+    summary["seed"] = EVAL_SEED
+    save_checkpoint(out, networks, metadata(hp, cell, args.seed, networks, wall, n_obs, n_actions, summary))
+    curves = training_curves(history, out / "curves.png", f"{hp.name}, seed {args.seed}")
+    result = {"out": str(out), "wall_time_s": round(wall, 1), "steps": total, "evaluation": summary,
+              "files": [str(out / f) for f in ("policy.pt", "policy.json", "log.csv")] + [str(curves)]}
+    if args.json:
+        _emit_json(result)
+        return 0
+    table = Table(title=f"Trained {hp.name} (seed {args.seed}) in {wall / 60:.1f} min, {total:,} env steps")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    table.add_row(f"success on {summary['episodes']} evaluation tasks", f"{100 * summary['success_rate']:.1f} %")
+    table.add_row("mean moves", f"{summary['mean_moves']:.2f}")
+    table.add_row("outcomes", " ".join(f"{k}:{v}" for k, v in summary["outcomes"].items()))
+    for f in result["files"]:
+        table.add_row("file", f)
+    _console().print(table)
+    return 0
+
+
+def _probe_env(hp, cell):
+    from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
+
+    if hp.arch == "a":
+        return HandoverAEnv(config=cell, encoding=hp.encoding)
+    return HandoverBEnv(config=cell, encoding=hp.encoding)
+
+
+@contextmanager
+def _train_progress(args, total: int):
+    err = Console(stderr=True)
+    if args.json or not err.is_terminal:
+        yield None
+        return
+    columns = (TextColumn("training"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[live]}"),
+               TimeRemainingColumn())
+    with Progress(*columns, console=err, transient=True) as bar:
+        task = bar.add_task("train", total=total, live="")
+
+        def update(steps, eps, mean_return, mean_moves):
+            bar.update(task, completed=steps,
+                       live=f"eps {eps:.3f}  return {mean_return:6.2f}  length {mean_moves:5.2f}")
+
+        yield update
+
+
+def cmd_eval(args) -> int:
+    from dualarm_sim.envs.tasks import evaluation_tasks
+    from dualarm_sim.evaluation import evaluate
+    from dualarm_sim.planner import PlannerPolicy
+    from dualarm_sim.plots import moves_boxplot, outcome_bars
+    from dualarm_sim.workspace import workspace_for
+
+    if args.episodes < 1:
+        raise DualarmError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.env != "kinematic":
+        raise DualarmError("--env physics: the MuJoCo physics cell is not built yet; use --env kinematic")
+    cell = load_config(args.cell)
+    encoding, arch, name = "raw", args.arch, args.policy
+    if args.policy == "planner":
+        factory = PlannerPolicy
+    elif args.policy == "random":
+        factory = _random_policy(args.seed)
+    else:
+        from training.policy import DQNPolicy, decision_latency_us
+
+        policy = DQNPolicy(Path(args.policy), cell)
+        if args.arch_given and args.arch != policy.arch:
+            raise DualarmError(f"--arch {args.arch}: the policy {args.policy} is architecture {policy.arch}")
+        factory, encoding, arch = policy.for_env, policy.encoding, policy.arch
+        name = Path(args.policy).name if Path(args.policy).suffix != ".pt" else Path(args.policy).parent.name
+    tasks, finals = evaluation_tasks(workspace_for(cell), arch, args.seed, args.episodes)
+    with _progress(args, args.episodes, f"evaluating {name}") as tick:
+        result = evaluate(factory, arch, tasks, finals, cell, encoding=encoding, on_episode=tick)
+    summary = result.summary()
+    if args.policy not in ("planner", "random"):
+        summary["decision_latency_us"] = decision_latency_us(policy, _probe_env(policy.hp, cell))
+    else:
+        summary["decision_latency_us"] = float(np.median(result.decision_seconds) * 1e6)
+    optimum = evaluate(PlannerPolicy, arch, tasks, finals, cell).summary() if args.policy != "planner" else summary
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    moves = {name: [e.moves for e in result.episodes]}
+    outcomes = {name: summary["outcomes"]}
+    if optimum is not summary:
+        moves["planner (optimum)"] = [int(k) for k, v in optimum["moves_histogram"].items() for _ in range(v)]
+        outcomes["planner (optimum)"] = optimum["outcomes"]
+    files = [moves_boxplot(moves, out / "eval_moves.png", f"Moves per episode, architecture {arch}"),
+             outcome_bars(outcomes, out / "eval_outcomes.png", f"Outcomes, architecture {arch}")]
+    summary.update({"arch": arch, "policy": args.policy, "seed": args.seed,
+                    "planner_mean_moves": optimum["mean_moves"], "files": [str(f) for f in files]})
+    if args.json:
+        _emit_json(summary)
+        return 0
+    _console().print(_eval_table(name, summary, optimum, arch))
+    for f in files:
+        print(f"wrote {f}")
+    return 0
+
+
+def _random_policy(seed: int):
+    def factory(env):
+        rng = np.random.default_rng(seed)
+        return lambda obs, info: int(rng.integers(env.action_space.n))
+
+    return factory
+
+
+def _eval_table(name: str, summary: dict, optimum: dict, arch: str) -> Table:
+    table = Table(title=f"Evaluation on {summary['episodes']} tasks (seed {summary['seed']}), architecture {arch}")
+    for col in ("policy", "success", "mean moves", "yaw error (deg)", "cr / crwa / wr / nf"):
+        table.add_column(col, justify="right")
+
+    def row(label, s):
+        o = s["outcomes"]
+        table.add_row(label, f"{100 * s['success_rate']:.1f} %", f"{s['mean_moves']:.2f}",
+                      f"{s['orientation_error_deg']['mean']:.2f} ± {s['orientation_error_deg']['std']:.2f}",
+                      f"{o['cr']} / {o['crwa']} / {o['wr']} / {o['nf']}")
+
+    row(name, summary)
+    if optimum is not summary:
+        row("planner (optimum, same tasks)", optimum)
+    for a, (success, steps) in PAPER_TABLE_II.items():
+        table.add_row(f"paper Table II, arch {a} (simulation)", f"{success} %", f"{steps}", "", "")
+    return table
+
+
 # -- bench ----------------------------------------------------------------------------------------
 
 
 def cmd_bench(args) -> int:
     from dualarm_sim.bench import run_all
 
-    figures = run_all(args.config, quick=args.quick)
+    figures = run_all(args.cell, quick=args.quick)
     if args.json:
         _emit_json(figures)
         return 0
@@ -231,7 +398,7 @@ def cmd_demo(args) -> int:
     from dualarm_sim.workspace import workspace_for
 
     out = Path(args.out)
-    config = load_config(args.config)
+    config = load_config(args.cell)
     console = _console()
     ws = workspace_for(config)
     sizes = ws.sizes()
@@ -280,6 +447,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--goal", metavar="X,Y,DEG", help="one query: goal position (mm) and yaw (deg)")
     p.set_defaults(func=cmd_plan)
 
+    p = sub.add_parser("train", help="DQN training; writes policy.pt, policy.json, log.csv and curves.png")
+    _common(p, cell_flags=("--cell",))
+    p.add_argument("--arch", choices=("a", "b"), required=True)
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help="hyperparameter file or name in training/configs/ (default: improved_<arch>)")
+    p.add_argument("--steps", type=int, default=None, help="env steps of the task stage (overrides the config)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<config>-seed<S>)")
+    p.add_argument("--eval-episodes", type=int, default=1000)
+    p.add_argument("--randomize", action="store_true", help="the kinematic env's stochastic mode")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="success rate, moves, yaw error and outcomes of a policy on a fixed task set")
+    _common(p)
+    p.add_argument("--policy", required=True, help="checkpoint folder or its policy.pt, 'planner' or 'random'")
+    p.add_argument("--arch", choices=("a", "b"), default=None)
+    p.add_argument("--env", choices=("kinematic", "physics"), default="kinematic")
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=Path("eval_out"), help="folder for the plots")
+    p.set_defaults(func=cmd_eval)
+
     p = sub.add_parser("bench", help="performance figures of this machine")
     _common(p)
     p.add_argument("--quick", action="store_true", help="a tenth of the samples (a smoke run)")
@@ -314,6 +504,9 @@ def _attach_negative_poses(argv: list[str]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(_attach_negative_poses(list(argv)))
+    if args.command == "eval":
+        args.arch_given = args.arch is not None
+        args.arch = args.arch or "b"
     try:
         return args.func(args)
     except DualarmError as exc:

@@ -41,7 +41,17 @@ def _angle(lo: float, hi: float, *, strict_lo: bool = False):
 
 def _table(key: str | None = None):
     """A sub-table, filled by the loader; `key` when the file names it differently."""
-    return field(default=None, metadata={"key": key})
+    return field(default=None, metadata={"key": key, "table": True})
+
+
+def choice(default: str, options: tuple[str, ...]):
+    """A string field that must be one of `options`."""
+    return field(default=default, metadata={"choices": options})
+
+
+def bounded(default: float, lo: float | None = None, hi: float | None = None, *, strict_lo: bool = False):
+    """A numeric field with a default and an allowed range."""
+    return field(default=default, metadata={"lo": lo, "hi": hi, "strict_lo": strict_lo})
 
 
 @dataclass(frozen=True)
@@ -152,17 +162,22 @@ class CellConfig:
 def load_config(path: str | Path | None = None) -> CellConfig:
     """Read and validate a cell file (default: the shipped nominal cell)."""
     path = Path(path) if path is not None else DEFAULT_CELL_PATH
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: cell config file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read cell config: {exc.strerror}") from None
-    config = dataclasses.replace(_parse_table(raw, CellConfig, path, ""), source=str(path))
+    raw = read_toml(path, "cell config")
+    config = dataclasses.replace(parse_table(raw, CellConfig, path), source=str(path))
     _check_consistency(config, path)
     return config
+
+
+def read_toml(path: Path, what: str) -> dict:
+    """A TOML file as a dict; a missing or malformed file is a ConfigError naming it."""
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: {what} file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read {what}: {exc}") from None
 
 
 def _file_key(f: dataclasses.Field) -> str:
@@ -176,7 +191,8 @@ def _in_degree_table(f: dataclasses.Field) -> bool:
     return f.name in JOINTS
 
 
-def _parse_table(raw: dict, cls: type, path: Path, prefix: str):
+def parse_table(raw: dict, cls: type, path: Path, prefix: str = ""):
+    """Build dataclass `cls` from a TOML table, checking every key, type and range."""
     hints = typing.get_type_hints(cls)
     fields = {_file_key(f): f for f in dataclasses.fields(cls) if f.name != "source"}
     where = f"[{prefix}] " if prefix else ""
@@ -186,13 +202,15 @@ def _parse_table(raw: dict, cls: type, path: Path, prefix: str):
     values = {}
     for key, f in fields.items():
         name = f"{prefix}.{key}" if prefix else key
-        if key not in raw:
-            raise ConfigError(f"{path}: missing field '{name}'")
         ftype = hints[f.name]
+        if key not in raw:
+            if f.default is dataclasses.MISSING or f.metadata.get("table"):
+                raise ConfigError(f"{path}: missing field '{name}'")
+            continue  # the dataclass default
         if dataclasses.is_dataclass(ftype):
             if not isinstance(raw[key], dict):
                 raise ConfigError(f"{path}: '{name}' must be a table, got {type(raw[key]).__name__}")
-            values[f.name] = _parse_table(raw[key], ftype, path, name)
+            values[f.name] = parse_table(raw[key], ftype, path, name)
         else:
             values[f.name] = _parse_value(raw[key], ftype, f, name, path)
     return cls(**values)
@@ -210,6 +228,16 @@ def _parse_value(value, ftype, f: dataclasses.Field, name: str, path: Path):
 
 
 def _parse_scalar(value, ftype, f: dataclasses.Field, name: str, path: Path):
+    if ftype is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: '{name}' must be true or false, got {value!r}")
+        return value
+    if ftype is str:
+        options = f.metadata.get("choices")
+        if not isinstance(value, str) or (options and value not in options):
+            allowed = f"one of {', '.join(options)}" if options else "a string"
+            raise ConfigError(f"{path}: '{name}' must be {allowed}, got {value!r}")
+        return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{path}: '{name}' must be a number, got {type(value).__name__} {value!r}")
     if ftype is int and not isinstance(value, int):

@@ -42,8 +42,8 @@ class Rules:
     @classmethod
     def from_config(cls, config, **overrides) -> "Rules":
         t = config.task
-        return cls(tolerance=t.orientation_tolerance, period=t.block_symmetry,
-                   max_steps=t.max_steps, **overrides)
+        base = {"tolerance": t.orientation_tolerance, "period": t.block_symmetry, "max_steps": t.max_steps}
+        return cls(**{**base, **overrides})
 
 
 class Transition(NamedTuple):

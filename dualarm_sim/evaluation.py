@@ -13,7 +13,7 @@ from dualarm_sim.dynamics import OUTCOMES
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
 from dualarm_sim.envs.tasks import Tasks
 
-Policy = Callable[[np.ndarray], int]
+Policy = Callable[[np.ndarray, dict], int]  # (observation, info) -> action
 PolicyFactory = Callable[[HandoverEnv], Policy]
 
 
@@ -65,7 +65,7 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
         steps, done = 0, False
         while not done:
             t0 = time.perf_counter()
-            action = policy(obs)
+            action = policy(obs, info)
             result.decision_seconds.append(time.perf_counter() - t0)
             obs, _, terminated, truncated, info = env.step(action)
             steps += 1

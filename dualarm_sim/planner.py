@@ -174,7 +174,7 @@ class PlannerPolicy:
             return self.planner.solve_a(s.pos, s.theta, c.final_arm, s.goal_rel, s.goal)
         return self.planner.solve_b(s.pos, s.theta, s.goal, s.goal_theta)
 
-    def __call__(self, obs=None) -> int:
+    def __call__(self, obs=None, info=None) -> int:
         plan = self.plan()
         if plan is None:
             # No plan within the cap: any feasible move keeps the episode legal until it is truncated.

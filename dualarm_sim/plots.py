@@ -49,3 +49,37 @@ def workspace_figure(ws: Workspace, config: CellConfig, path: Path) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def moves_boxplot(named_moves: dict[str, list[int]], path: Path, title: str) -> Path:
+    """Moves per episode, one box per policy (the paper's Fig. 7c)."""
+    fig, ax = plt.subplots(figsize=(5.5, 4), dpi=110)
+    ax.boxplot(list(named_moves.values()), tick_labels=list(named_moves), showmeans=True)
+    ax.set_ylabel("moves per episode")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def outcome_bars(named_outcomes: dict[str, dict[str, int]], path: Path, title: str) -> Path:
+    """How episodes ended: cr, crwa, wr, nf (the paper's Fig. 8a), one bar group per policy."""
+    classes = ("cr", "crwa", "wr", "nf")
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
+    width = 0.8 / max(len(named_outcomes), 1)
+    for k, (name, counts) in enumerate(named_outcomes.items()):
+        total = max(sum(counts.values()), 1)
+        x = np.arange(len(classes)) + (k - (len(named_outcomes) - 1) / 2) * width
+        ax.bar(x, [100 * counts.get(c, 0) / total for c in classes], width, label=name)
+    ax.set_xticks(np.arange(len(classes)), ["cr\ncorrect", "crwa\nwrong angle", "wr\nwrong robot",
+                                            "nf\nno final"])
+    ax.set_ylabel("% of episodes")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)

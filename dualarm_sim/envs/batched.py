@@ -6,7 +6,8 @@ observation is the new task's first one, and `infos["final_obs"]` holds the
 observation each task ended with (equal to the returned one for tasks that
 go on). `infos` holds arrays: `outcome` (codes into `dynamics.OUTCOMES`),
 `orientation_error` and `moves` (for finished tasks: of the episode that just
-ended), `moved`, and `action_mask` (N, n_actions) of the returned states.
+ended), `moved`, `action_mask` (N, n_actions) of the returned states, and
+`final_action_mask` of the states each task ended the step in.
 """
 
 from __future__ import annotations
@@ -26,7 +27,9 @@ class BatchedHandoverEnv(VectorEnv):
 
     def __init__(self, arch: str, num_envs: int, config=None, encoding: str = "raw",
                  final_robot: str | int | None = None, max_steps: int | None = None,
-                 orientation_cost: float | None = None):
+                 orientation_cost: float | None = None, goal_at_start: bool = False):
+        """`goal_at_start`: the paper's one-step pretraining env, where the goal is the start itself."""
+        self.goal_at_start = goal_at_start
         self.core = HandoverCore.build(config, arch, encoding, final_robot=final_robot, max_steps=max_steps,
                                        orientation_cost=orientation_cost)
         self.arch = arch
@@ -54,10 +57,14 @@ class BatchedHandoverEnv(VectorEnv):
         self._begin(np.ones(self.num_envs, dtype=bool))
         obs = self._observe()
         return obs, self._infos(np.zeros(self.num_envs, np.int8), self._error(), self._moves.copy(),
-                                np.zeros(self.num_envs, bool), obs.copy())
+                                np.zeros(self.num_envs, bool), obs.copy(),
+                                self.core.action_mask(self._pos, self.tasks.goal))
 
     def _draw(self, n: int) -> Tasks:
-        return sample_tasks(self.core.ws, self.arch, self._rng, n, self.core.final_arm)
+        tasks = sample_tasks(self.core.ws, self.arch, self._rng, n, self.core.final_arm)
+        if self.goal_at_start:
+            return Tasks(tasks.start, tasks.theta, tasks.start.copy(), tasks.theta.copy())
+        return tasks
 
     def _begin(self, which: np.ndarray) -> None:
         """(Re)start the tasks in `which` from `self.tasks`."""
@@ -87,13 +94,17 @@ class BatchedHandoverEnv(VectorEnv):
         final_obs = self._observe()
         error = self._error()
         moves = self._moves.copy()
+        final_mask = self.core.action_mask(self._pos, t.goal)
+        mask = final_mask.copy()
         done = terminated | truncated
         if done.any():
             fresh = self._draw(int(done.sum()))
             for f in ("start", "theta", "goal", "goal_theta"):
                 getattr(t, f)[done] = getattr(fresh, f)
             self._begin(done)
-        infos = self._infos(outcome, error, moves, tr.moved, final_obs)
+            mask[done] = self.core.action_mask(self._pos[done], t.goal[done])
+        infos = self._infos(outcome, error, moves, tr.moved, final_obs, mask)
+        infos["final_action_mask"] = final_mask
         return self._observe(), tr.reward.astype(np.float32), terminated, truncated, infos
 
     def _observe(self) -> np.ndarray:
@@ -103,13 +114,20 @@ class BatchedHandoverEnv(VectorEnv):
     def _error(self) -> np.ndarray:
         return self.core.orientation_error(self._pos, self._theta, self.tasks.goal_theta, self._goal_rel)
 
-    def _infos(self, outcome, error, moves, moved, final_obs) -> dict:
-        t = self.tasks
+    def _infos(self, outcome, error, moves, moved, final_obs, mask) -> dict:
         return {
             "outcome": outcome,
             "orientation_error": error,
             "moves": moves,
             "moved": moved,
             "final_obs": final_obs,
-            "action_mask": self.core.action_mask(self._pos, t.goal),
+            "action_mask": mask,
         }
+
+    def state_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of the true (position index, yaw, last arm) of every task, whatever the encoding."""
+        return self._pos.copy(), self._theta.copy(), self._arm.copy()
+
+    def goal_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of every task's goal (index, yaw) and architecture a's theta_g^rel."""
+        return self.tasks.goal.copy(), self.tasks.goal_theta.copy(), np.array(self._goal_rel, copy=True)

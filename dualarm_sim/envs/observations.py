@@ -4,6 +4,10 @@
   architecture b: (x, y, theta, x_g, y_g, theta_g, b).
 - `features`: the same quantities made easy for a network: positions scaled
   to [-1, 1] over M', every angle as (sin, cos) of its symmetry-reduced value.
+- `relative`: `features` plus what the kinematics already knows: the turn
+  still needed, target relative yaw minus the block's yaw relative to arm b1,
+  for each first arm b1 (and, in b, each final arm), and which arms reach the
+  block (and the goal). These are the paper's relative orientations (III-B-2a).
 
 b, the arm that last moved the block, is -1 for left, +1 for right and 0
 before any move. Positions in metres, angles in radians.
@@ -18,7 +22,7 @@ from gymnasium import spaces
 
 from dualarm_sim.workspace import Workspace
 
-ENCODINGS = ("raw", "features")
+ENCODINGS = ("raw", "features", "relative")
 _ARM_CODE = np.array([-1.0, 1.0, 0.0], dtype=np.float32)  # indexed by arm, NO_ARM (-1) -> 0
 
 
@@ -41,11 +45,11 @@ class Encoder:
 
     @property
     def size(self) -> int:
-        return {("a", "raw"): 5, ("b", "raw"): 7, ("a", "features"): 7, ("b", "features"): 9}[
-            (self.arch, self.encoding)]
+        return {("a", "raw"): 5, ("b", "raw"): 7, ("a", "features"): 7, ("b", "features"): 9,
+                ("a", "relative"): 13, ("b", "relative"): 21}[(self.arch, self.encoding)]
 
     def space(self) -> spaces.Box:
-        if self.encoding == "features":
+        if self.encoding != "raw":
             return spaces.Box(-1.5, 1.5, shape=(self.size,), dtype=np.float32)
         pts, pad = self.ws.points, self.ws.spacing
         x, y = (pts[:, 0].min() - pad, pts[:, 0].max() + pad), (pts[:, 1].min() - pad, pts[:, 1].max() + pad)
@@ -64,20 +68,38 @@ class Encoder:
 
     def _xy(self, index) -> list:
         p = self.ws.points[index]
-        if self.encoding == "features":
+        if self.encoding != "raw":
             p = (p - self._centre) / self._half
         return [p[..., 0], p[..., 1]]
 
+    def _relative(self, pos, theta, final_rels, goals_reach) -> list:
+        """Turns still needed for every (first arm, final arm), and the reach flags."""
+        phi = self.ws.phi[:, pos]
+        cols = []
+        for b1 in (0, 1):
+            for target in final_rels:
+                cols += self._angle(target - (theta - phi[b1]))
+        reach = self.ws.reach[:, pos].astype(np.float32)
+        return cols + [reach[0], reach[1], *goals_reach]
+
     def encode_a(self, pos, theta, goal_rel, arm) -> np.ndarray:
-        return _stack([*self._xy(pos), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]])
+        cols = [*self._xy(pos), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]]
+        if self.encoding == "relative":
+            cols += self._relative(pos, theta, [goal_rel], [])
+        return _stack(cols)
 
     def encode_b(self, pos, theta, goal, goal_theta, arm) -> np.ndarray:
-        return _stack([*self._xy(pos), *self._angle(theta), *self._xy(goal), *self._angle(goal_theta),
-                       _ARM_CODE[arm]])
+        cols = [*self._xy(pos), *self._angle(theta), *self._xy(goal), *self._angle(goal_theta), _ARM_CODE[arm]]
+        if self.encoding == "relative":
+            phi_goal = self.ws.phi[:, goal]
+            reach_goal = self.ws.reach[:, goal].astype(np.float32)
+            cols += self._relative(pos, theta, [goal_theta - phi_goal[0], goal_theta - phi_goal[1]],
+                                   [reach_goal[0], reach_goal[1]])
+        return _stack(cols)
 
 
 def _stack(columns: list) -> np.ndarray:
     """Columns -> float32 observations (..., d); one task's scalars take the cheap path."""
-    if np.ndim(columns[0]) == 0:
+    if np.ndim(columns[0]) == 0 and np.ndim(columns[-1]) == 0:
         return np.array(columns, dtype=np.float32)
     return np.stack(columns, -1).astype(np.float32)

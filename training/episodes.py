@@ -1,0 +1,138 @@
+"""From batched env steps to replay entries: whole episodes, n-step returns, hindsight goals.
+
+Transitions are kept per task until its episode ends, then written to the
+replay as n-step transitions. With hindsight experience replay (Andrychowicz
+et al. 2017, the paper's suggested future work) an episode is also stored
+with a goal it did reach: the kinematic rules are known, so the relabelled
+episode is replayed through the same `HandoverCore` to get its rewards,
+terminations and masks exactly.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from dualarm_sim.envs.core import HandoverCore
+from dualarm_sim.kinematics import wrap
+from training.replay import ReplayBuffer
+
+
+class Step(NamedTuple):
+    obs: np.ndarray
+    action: int
+    reward: float
+    next_obs: np.ndarray
+    next_mask: np.ndarray
+    pos: int  # the true state before the step (for hindsight relabelling)
+    theta: float
+    arm: int
+    moved: bool
+
+
+def n_step_transitions(rewards: np.ndarray, terminated_last: bool, n: int, gamma: float):
+    """For one episode of length L: (returns, index of the bootstrap state, discounts), each (L,).
+
+    The bootstrap state of step t is the state after step min(t+n, L) - 1; its
+    discount is gamma^steps, or 0 when the episode terminated within them.
+    """
+    length = len(rewards)
+    t = np.arange(length)
+    end = np.minimum(t + n, length)  # exclusive
+    powers = gamma ** np.arange(n)
+    returns = np.array([np.dot(rewards[i:end[i]], powers[:end[i] - i]) for i in range(length)], np.float32)
+    discount = (gamma ** (end - t)).astype(np.float32)
+    if terminated_last:
+        discount[end == length] = 0.0
+    return returns, end - 1, discount
+
+
+class EpisodeCollector:
+    """Per-task episode memory for a batched env, flushed to the replay when an episode ends."""
+
+    def __init__(self, core: HandoverCore, num_envs: int, replay: ReplayBuffer, gamma: float, n_step: int,
+                 her: float, masking: bool, seed: int):
+        self.core, self.replay = core, replay
+        self.gamma, self.n_step, self.her, self.masking = gamma, n_step, her, masking
+        self._rng = np.random.default_rng(seed)
+        self._episodes: list[list[Step]] = [[] for _ in range(num_envs)]
+        self._goals: list[tuple] = [()] * num_envs
+
+    def begin(self, which: np.ndarray, goal, goal_theta, goal_rel) -> None:
+        """Note the goal of each task whose episode starts now."""
+        for i in np.flatnonzero(which):
+            self._goals[i] = (int(goal[i]), float(goal_theta[i]), float(goal_rel[i]))
+            self._episodes[i] = []
+
+    def record(self, obs, actions, rewards, next_obs, next_mask, terminated, truncated, moved, states) -> None:
+        """One batched step; `states` are the (pos, theta, arm) arrays before it."""
+        pos, theta, arm = states
+        for i in range(len(actions)):
+            self._episodes[i].append(Step(obs[i], int(actions[i]), float(rewards[i]), next_obs[i], next_mask[i],
+                                          int(pos[i]), float(theta[i]), int(arm[i]), bool(moved[i])))
+        for i in np.flatnonzero(terminated | truncated):
+            self._flush(self._episodes[i], bool(terminated[i]))
+            if self.her > 0 and self._rng.random() < self.her:
+                relabelled = self._hindsight(self._episodes[i], self._goals[i])
+                if relabelled is not None:
+                    self._flush(*relabelled)
+            self._episodes[i] = []
+
+    def _flush(self, episode: list[Step], terminated: bool) -> None:
+        obs, actions, rewards, next_obs, next_mask = (np.array([getattr(s, f) for s in episode])
+                                                      for f in ("obs", "action", "reward", "next_obs", "next_mask"))
+        returns, boot, discount = n_step_transitions(rewards, terminated, self.n_step, self.gamma)
+        self.replay.add(obs, actions, returns, next_obs[boot], discount,
+                        next_mask[boot] if self.masking else None)
+
+    # -- hindsight ------------------------------------------------------------------------------
+
+    def _hindsight(self, episode: list[Step], goal: tuple):
+        """The episode replayed towards a configuration it reached, or None if it reached none."""
+        c, ws = self.core, self.core.ws
+        states = [(s.pos, s.theta, s.arm) for s in episode]
+        actions = [s.action for s in episode]
+        # The state after the last step: replay the episode as it was.
+        goal_idx, goal_theta, goal_rel = goal
+        last = c.step(*states[-1], goal_idx, goal_theta, goal_rel, actions[-1])
+        states.append((int(last.pos), float(last.theta), int(last.arm)))
+        moved = [k for k, s in enumerate(episode) if s.moved]
+        if c.arch == "b":
+            if not moved:
+                return None
+            k = moved[self._rng.integers(len(moved))]
+            pos_k, theta_k, _ = states[k + 1]
+            m = len(ws.mutual)
+            mover = actions[k] // m if actions[k] < 2 * m else actions[k] - 2 * m
+            # The same pick-and-place, now called the final move to the goal it reached.
+            new_actions = actions[:k] + [2 * m + int(mover)]
+            new_goal = (int(pos_k), float(theta_k), 0.0)
+        else:
+            f = c.final_arm
+            ready_at = [j for j in range(1, len(states)) if ws.reach[f, states[j][0]]]
+            if not ready_at:
+                return None
+            j = ready_at[self._rng.integers(len(ready_at))]
+            pos_j, theta_j, _ = states[j]
+            new_goal = (goal_idx, goal_theta, float(wrap(theta_j - ws.phi[f, pos_j])))
+            new_actions = actions[:j] + [0]  # the rule makes the final move from state j
+        return self._replay(states[0], new_actions, new_goal)
+
+    def _replay(self, start: tuple, actions: list[int], goal: tuple):
+        c = self.core
+        goal_idx, goal_theta, goal_rel = goal
+        pos, theta, arm = start
+        episode, terminated = [], False
+        for action in actions:
+            obs = c.observe(pos, theta, arm, goal_idx, goal_theta, goal_rel)
+            tr = c.step(pos, theta, arm, goal_idx, goal_theta, goal_rel, action)
+            before = (pos, theta, arm)
+            pos, theta, arm = int(tr.pos), float(tr.theta), int(tr.arm)
+            next_obs = c.observe(pos, theta, arm, goal_idx, goal_theta, goal_rel)
+            episode.append(Step(obs, action, float(tr.reward), next_obs, c.action_mask(pos, goal_idx), *before,
+                                bool(tr.moved)))
+            if tr.terminated:
+                terminated = True
+                break
+        return episode, terminated

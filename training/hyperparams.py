@@ -1,0 +1,67 @@
+"""DQN hyperparameters: one frozen dataclass, read from a TOML file in training/configs/.
+
+Every switch beyond the paper can be turned off; with all of them off and the
+paper's networks and step counts, a config reproduces Table I.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dualarm_sim.config import bounded, choice, parse_table, read_toml
+from dualarm_sim.errors import ConfigError
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+
+@dataclass(frozen=True)
+class HyperParams:
+    name: str = choice("custom", ())
+    arch: str = choice("b", ("a", "b"))
+    # Networks (Table I, Figs. 4-5): "mlp" is one stack; "parallel" is Fig. 5's two stacks,
+    # one for the 2M hand-over moves and one for the two final moves (architecture b only).
+    network: str = choice("mlp", ("mlp", "parallel"))
+    hidden: tuple[int, ...] = bounded((64,), 1, 4096)
+    activation: str = choice("sigmoid", ("sigmoid", "relu", "tanh"))
+    # DQN (Mnih et al. 2015; paper III-B-3)
+    learning_rate: float = bounded(1e-3, 0.0, 1.0, strict_lo=True)
+    gamma: float = bounded(0.99, 0.0, 1.0)
+    batch_size: int = bounded(64, 1, 65536)
+    buffer_size: int = bounded(200_000, 100, 50_000_000)
+    learning_starts: int = bounded(2_000, 0)  # env steps before the first update
+    target_update: int = bounded(500, 1)  # C: updates between target-network copies
+    eps_start: float = bounded(1.0, 0.0, 1.0)
+    eps_end: float = bounded(0.02, 0.0, 1.0)
+    eps_decay: float = bounded(0.2, 0.0, 10.0, strict_lo=True)  # e-folding, as a fraction of the steps
+    # Throughput: the batched env advances num_envs tasks at once.
+    num_envs: int = bounded(16, 1, 65536)
+    env_steps_per_update: int = bounded(16, 1, 65536)
+    # Step counts (env steps). Pretraining is architecture b's, on the one-step env (paper IV-B2).
+    steps: int = bounded(150_000, 1)
+    pretrain_head_steps: int = bounded(0, 0)
+    pretrain_full_steps: int = bounded(0, 0)
+    # Switches beyond the paper
+    encoding: str = choice("raw", ("raw", "features", "relative"))
+    masking: bool = False  # mask infeasible actions instead of the -25 penalty
+    double_dqn: bool = False
+    huber: bool = False
+    n_step: int = bounded(1, 1, 25)
+    her: float = bounded(0.0, 0.0, 1.0)  # fraction of episodes also stored with a hindsight goal
+    orientation_cost: float = bounded(5.0, 0.0)  # C of -C*|dtheta|, per radian
+    max_steps: int = bounded(25, 1, 1000)
+
+    @property
+    def total_steps(self) -> int:
+        return self.pretrain_head_steps + self.pretrain_full_steps + self.steps
+
+
+def load_hyperparams(path: str | Path) -> HyperParams:
+    """A config by path, or by name from training/configs/ (e.g. "improved_b")."""
+    path = Path(path)
+    if not path.suffix and not path.exists():
+        path = CONFIG_DIR / f"{path}.toml"
+    hp = parse_table(read_toml(path, "hyperparameter"), HyperParams, path)
+    if hp.network == "parallel" and hp.arch != "b":
+        raise ConfigError(f"{path}: 'network = \"parallel\"' is architecture b's (Fig. 5); use 'mlp' for a")
+    return hp

@@ -1,0 +1,108 @@
+"""Trained policies on disk: `policy.pt` (a plain state_dict) beside `policy.json` (what made it).
+
+A checkpoint names the cell it was trained for by the cell's content hash and
+is refused for any other cell: its action indices mean hand-over points of
+that cell's M'_m.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dualarm_sim.config import ARMS, CellConfig, parse_table
+from dualarm_sim.errors import DualarmError
+from training.hyperparams import HyperParams
+from training.networks import build_network
+
+
+class CheckpointError(DualarmError):
+    """A checkpoint that is missing, damaged, or made for another cell."""
+
+
+def save_checkpoint(out: Path, networks: dict[str, torch.nn.Module], metadata: dict) -> Path:
+    """Write policy.pt (tensors keyed '<arm or policy>.<param>') and policy.json; returns the folder."""
+    out.mkdir(parents=True, exist_ok=True)
+    state = {f"{name}.{k}": v.detach().cpu() for name, net in networks.items() for k, v in net.state_dict().items()}
+    torch.save(state, out / "policy.pt")
+    (out / "policy.json").write_text(json.dumps(metadata, indent=2))
+    return out
+
+
+def _resolve(path: Path) -> tuple[Path, Path]:
+    path = Path(path)
+    folder = path.parent if path.suffix == ".pt" else path
+    weights, meta = folder / "policy.pt", folder / "policy.json"
+    for f in (weights, meta):
+        if not f.is_file():
+            raise CheckpointError(f"{f}: not found (a checkpoint is a folder with policy.pt and policy.json)")
+    return weights, meta
+
+
+class DQNPolicy:
+    """Greedy actions of a trained Q-network, as a policy for the kinematic envs."""
+
+    def __init__(self, path: Path, config: CellConfig):
+        weights, meta_path = _resolve(path)
+        try:
+            self.meta = json.loads(meta_path.read_text())
+            self.hp = parse_table(self.meta["hyperparams"], HyperParams, meta_path, "hyperparams")
+        except (json.JSONDecodeError, KeyError, TypeError) as exc:
+            raise CheckpointError(f"{meta_path}: not a dualarm policy description ({exc})") from None
+        if self.meta.get("cell_hash") != config.hash:
+            raise CheckpointError(f"{path}: trained for cell {self.meta.get('cell_hash')}, but this cell "
+                                  f"({config.source}) is {config.hash}; retrain for this cell")
+        try:
+            state = torch.load(weights, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises many types for a damaged file
+            raise CheckpointError(f"{weights}: cannot be read as a checkpoint ({type(exc).__name__}: {exc})") from None
+        self.networks = {}
+        for name in self.meta["networks"]:
+            net = build_network(self.hp, self.meta["n_obs"], self.meta["n_actions"])
+            part = {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + ".")}
+            try:
+                net.load_state_dict(part)
+            except RuntimeError as exc:
+                raise CheckpointError(f"{weights}: weights do not fit the network in policy.json ({exc})") from None
+            net.eval()
+            self.networks[name] = net
+        self.arch = self.hp.arch
+        self.encoding = self.hp.encoding
+
+    def network_for(self, env) -> torch.nn.Module:
+        core = env.unwrapped.core
+        if core.arch != self.arch:
+            raise CheckpointError(f"policy is for architecture {self.arch}, the env is architecture {core.arch}")
+        return self.networks[ARMS[core.final_arm] if self.arch == "a" else "policy"]
+
+    def for_env(self, env):
+        """A callable obs, info -> action for one env (architecture a: the final arm's network)."""
+        net = self.network_for(env)
+        masking = self.hp.masking
+
+        @torch.inference_mode()
+        def act(obs: np.ndarray, info: dict | None = None) -> int:
+            q = net(torch.as_tensor(obs, dtype=torch.float32)[None])[0]
+            if masking and info is not None:
+                mask = torch.as_tensor(info["action_mask"])
+                if mask.any():
+                    q = q.masked_fill(~mask, -torch.inf)
+            return int(q.argmax())
+
+        return act
+
+
+def decision_latency_us(policy: DQNPolicy, env, samples: int = 2000) -> float:
+    """Median wall time of one greedy decision at batch 1 on the CPU, µs."""
+    act = policy.for_env(env)
+    obs, info = env.reset(seed=0)
+    times = np.empty(samples)
+    for i in range(samples):
+        t0 = time.perf_counter()
+        act(obs, info)
+        times[i] = time.perf_counter() - t0
+    return float(np.median(times) * 1e6)

@@ -1,0 +1,216 @@
+"""The training run: stages, the batched env, the replay, logging; then evaluation and the checkpoint.
+
+Architecture b with pretraining runs the paper's three stages (IV-B2):
+  1. the final head alone on the one-step env (goal = start), choosing only
+     between the two final moves;
+  2. the complete network on the one-step env;
+  3. the complete network on the task.
+Architecture a trains one network per final arm, each for `steps`.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from dualarm_sim.config import ARMS, CellConfig
+from dualarm_sim.envs.batched import BatchedHandoverEnv
+from training.dqn import Agent, epsilon
+from training.episodes import EpisodeCollector
+from training.hyperparams import HyperParams
+from training.replay import ReplayBuffer
+
+LOG_EVERY = 10_000  # env steps between CSV rows
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    steps: int
+    one_step_env: bool
+    head_only: bool
+
+
+def stages(hp: HyperParams) -> list[Stage]:
+    plan = [Stage("pretrain_head", hp.pretrain_head_steps, True, True),
+            Stage("pretrain_full", hp.pretrain_full_steps, True, False),
+            Stage("train", hp.steps, False, False)]
+    return [s for s in plan if s.steps > 0]
+
+
+@dataclass
+class History:
+    """Per-episode figures (for the curves) and the CSV rows."""
+
+    stage: list[str] = field(default_factory=list)
+    returns: list[float] = field(default_factory=list)
+    moves: list[int] = field(default_factory=list)
+    success: list[bool] = field(default_factory=list)
+    rows: list[dict] = field(default_factory=list)
+
+
+Progress = Callable[[int, float, float, float], None]  # steps done, epsilon, mean return, mean moves
+
+
+def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.device, history: History,
+                  final_robot: str | None = None, progress: Progress | None = None, offset: int = 0,
+                  csv_writer=None) -> Agent:
+    """Train one Q-network through every stage of `hp`."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    agent = None
+    done_steps = offset
+    for stage_index, stage in enumerate(stages(hp)):
+        env = BatchedHandoverEnv(hp.arch, hp.num_envs, config=cell, encoding=hp.encoding, final_robot=final_robot,
+                                 max_steps=hp.max_steps, orientation_cost=hp.orientation_cost,
+                                 goal_at_start=stage.one_step_env)
+        n_obs, n_actions = env.single_observation_space.shape[0], env.single_action_space.n
+        if agent is None:
+            agent = Agent(hp, n_obs, n_actions, device)
+        if stage.head_only:
+            agent.restrict_training(agent.q.finals.parameters())
+            allowed = np.zeros(n_actions, bool)
+            allowed[-2:] = True
+        else:
+            agent.restrict_training(agent.q.parameters())
+            allowed = None
+        replay = ReplayBuffer(hp.buffer_size, n_obs, n_actions, hp.masking, seed + 7919 * (stage_index + 1))
+        collector = EpisodeCollector(env.core, hp.num_envs, replay, hp.gamma, hp.n_step, hp.her, hp.masking,
+                                     seed + 104729 * (stage_index + 1))
+        obs, infos = env.reset(seed=seed + 1000 * stage_index)
+        collector.begin(np.ones(hp.num_envs, bool), *env.goal_arrays())
+        running_return = np.zeros(hp.num_envs)
+        pending_updates, stage_steps, last_loss = 0.0, 0, float("nan")
+        recent = _Recent()
+        while stage_steps < stage.steps:
+            eps = epsilon(hp, stage_steps, stage.steps)
+            actions = agent.act(obs, infos["action_mask"], eps, rng, allowed)
+            states = env.state_arrays()
+            next_obs, rewards, terminated, truncated, infos = env.step(actions)
+            collector.record(obs, actions, rewards, infos["final_obs"], infos["final_action_mask"], terminated,
+                             truncated, infos["moved"], states)
+            running_return += rewards
+            done = terminated | truncated
+            if done.any():
+                collector.begin(done, *env.goal_arrays())
+                for i in np.flatnonzero(done):
+                    history.stage.append(stage.name)
+                    history.returns.append(float(running_return[i]))
+                    history.moves.append(int(infos["moves"][i]))
+                    history.success.append(bool(infos["outcome"][i] == 1))
+                    recent.add(running_return[i], infos["moves"][i], infos["outcome"][i] == 1)
+                running_return[done] = 0.0
+            obs = next_obs
+            stage_steps += hp.num_envs
+            done_steps += hp.num_envs
+            if len(replay) >= max(hp.learning_starts, hp.batch_size):
+                pending_updates += hp.num_envs / hp.env_steps_per_update
+                while pending_updates >= 1:
+                    last_loss = agent.update(replay.sample(hp.batch_size, device))
+                    pending_updates -= 1
+            if done_steps // LOG_EVERY != (done_steps - hp.num_envs) // LOG_EVERY:
+                row = {"step": done_steps, "stage": stage.name, "policy": final_robot or "policy",
+                       "epsilon": round(eps, 5), **recent.means(), "loss": last_loss, "updates": agent.updates}
+                history.rows.append(row)
+                if csv_writer is not None:
+                    csv_writer(row)
+            if progress is not None:
+                m = recent.means()
+                progress(done_steps, eps, m["mean_return"], m["mean_moves"])
+    return agent
+
+
+class _Recent:
+    """Running means over the last 500 episodes (the paper's curve window)."""
+
+    def __init__(self, window: int = 500):
+        self.window, self.items = window, []
+
+    def add(self, ret, moves, success) -> None:
+        self.items.append((float(ret), float(moves), float(success)))
+        if len(self.items) > 2 * self.window:
+            self.items = self.items[-self.window:]
+
+    def means(self) -> dict:
+        last = np.array(self.items[-self.window:]) if self.items else np.full((1, 3), np.nan)
+        return {"mean_return": float(last[:, 0].mean()), "mean_moves": float(last[:, 1].mean()),
+                "success_rate": float(last[:, 2].mean())}
+
+
+def commit_id() -> str:
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parent, timeout=5)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        from dualarm_sim.errors import DualarmError
+
+        raise DualarmError("--device cuda: no CUDA device is available here (use auto or cpu)")
+    return torch.device(name)
+
+
+def run_training(hp: HyperParams, cell: CellConfig, seed: int, device: torch.device, out: Path,
+                 progress: Progress | None = None) -> tuple[dict, History, float]:
+    """Train every network of `hp` and write log.csv; returns (networks, history, wall seconds)."""
+    out.mkdir(parents=True, exist_ok=True)
+    history = History()
+    t0 = time.perf_counter()
+    fields = ["step", "stage", "policy", "epsilon", "mean_return", "mean_moves", "success_rate", "loss", "updates"]
+    with open(out / "log.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer.writeheader()
+
+        def write(row):
+            writer.writerow(row)
+            fh.flush()  # a run stopped early keeps its log
+
+        networks = {}
+        if hp.arch == "a":
+            for k, arm in enumerate(ARMS):
+                agent = train_network(hp, cell, seed + k, device, history, arm, progress,
+                                      offset=k * hp.total_steps, csv_writer=write)
+                networks[arm] = agent.q
+        else:
+            networks["policy"] = train_network(hp, cell, seed, device, history, None, progress,
+                                               csv_writer=write).q
+    return networks, history, time.perf_counter() - t0
+
+
+def metadata(hp: HyperParams, cell: CellConfig, seed: int, networks: dict, wall: float, n_obs: int,
+             n_actions: int, evaluation: dict) -> dict:
+    return {
+        "arch": hp.arch,
+        "hyperparams": dataclasses.asdict(hp),
+        "cell_hash": cell.hash,
+        "seed": seed,
+        "steps": hp.total_steps * len(networks),
+        "wall_time_s": round(wall, 1),
+        "commit": commit_id(),
+        "networks": list(networks),
+        "n_obs": n_obs,
+        "n_actions": n_actions,
+        "evaluation": evaluation,
+        "torch": torch.__version__,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+
+
+def total_env_steps(hp: HyperParams) -> int:
+    per_network = sum(math.ceil(s.steps / hp.num_envs) * hp.num_envs for s in stages(hp))
+    return per_network * (2 if hp.arch == "a" else 1)
