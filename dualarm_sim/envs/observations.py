@@ -8,6 +8,9 @@
   still needed, target relative yaw minus the block's yaw relative to arm b1,
   for each first arm b1 (and, in b, each final arm), and which arms reach the
   block (and the goal). These are the paper's relative orientations (III-B-2a).
+  Each turn is given as sin/cos and as a ring of TURN_BINS von Mises bumps,
+  so that a network can read off any function of it with a few degrees of
+  resolution.
 
 b, the arm that last moved the block, is -1 for left, +1 for right and 0
 before any move. Positions in metres, angles in radians.
@@ -24,6 +27,8 @@ from dualarm_sim.workspace import Workspace
 
 ENCODINGS = ("raw", "features", "relative")
 _ARM_CODE = np.array([-1.0, 1.0, 0.0], dtype=np.float32)  # indexed by arm, NO_ARM (-1) -> 0
+TURN_BINS = 72
+_BUMP_KAPPA = 400.0  # von Mises concentration: a bump about 3 degrees wide (1/sqrt(kappa) rad)
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,7 +51,8 @@ class Encoder:
     @property
     def size(self) -> int:
         return {("a", "raw"): 5, ("b", "raw"): 7, ("a", "features"): 7, ("b", "features"): 9,
-                ("a", "relative"): 13, ("b", "relative"): 21}[(self.arch, self.encoding)]
+                ("a", "relative"): 13 + 2 * TURN_BINS, ("b", "relative"): 21 + 4 * TURN_BINS}[
+            (self.arch, self.encoding)]
 
     def space(self) -> spaces.Box:
         if self.encoding != "raw":
@@ -75,12 +81,16 @@ class Encoder:
     def _relative(self, pos, theta, final_rels, goals_reach) -> list:
         """Turns still needed for every (first arm, final arm), and the reach flags."""
         phi = self.ws.phi[:, pos]
-        cols = []
+        cols, bumps = [], []
+        centres = np.linspace(0, 2 * np.pi, TURN_BINS, endpoint=False)
         for b1 in (0, 1):
             for target in final_rels:
-                cols += self._angle(target - (theta - phi[b1]))
+                turn = (2 * np.pi / self.period) * (target - (theta - phi[b1]))
+                cols += [np.sin(turn), np.cos(turn)]
+                bumps.append(np.exp(_BUMP_KAPPA * (np.cos(np.asarray(turn)[..., None] - centres) - 1.0)))
         reach = self.ws.reach[:, pos].astype(np.float32)
-        return cols + [reach[0], reach[1], *goals_reach]
+        flat = np.concatenate(bumps, -1)
+        return cols + [reach[0], reach[1], *goals_reach] + list(np.moveaxis(flat, -1, 0))
 
     def encode_a(self, pos, theta, goal_rel, arm) -> np.ndarray:
         cols = [*self._xy(pos), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]]
