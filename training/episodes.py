@@ -74,9 +74,9 @@ class EpisodeCollector:
         for i in np.flatnonzero(terminated | truncated):
             self._flush(self._episodes[i], bool(terminated[i]))
             if self.her > 0 and self._rng.random() < self.her:
-                relabelled = self._hindsight(self._episodes[i], self._goals[i])
+                relabelled = self.hindsight(self._episodes[i], self._goals[i])
                 if relabelled is not None:
-                    self._flush(*relabelled)
+                    self._flush(*relabelled[:2])
             self._episodes[i] = []
 
     def _flush(self, episode: list[Step], terminated: bool) -> None:
@@ -88,8 +88,10 @@ class EpisodeCollector:
 
     # -- hindsight ------------------------------------------------------------------------------
 
-    def _hindsight(self, episode: list[Step], goal: tuple):
-        """The episode replayed towards a configuration it reached, or None if it reached none."""
+    def hindsight(self, episode: list[Step], goal: tuple):
+        """(steps, terminated, goal): the episode replayed towards a configuration it reached, or None.
+
+        A goal is (index, yaw, theta_g^rel)."""
         c, ws = self.core, self.core.ws
         states = [(s.pos, s.theta, s.arm) for s in episode]
         actions = [s.action for s in episode]
@@ -117,7 +119,7 @@ class EpisodeCollector:
             pos_j, theta_j, _ = states[j]
             new_goal = (goal_idx, goal_theta, float(wrap(theta_j - ws.phi[f, pos_j])))
             new_actions = actions[:j] + [0]  # the rule makes the final move from state j
-        return self._replay(states[0], new_actions, new_goal)
+        return (*self._replay(states[0], new_actions, new_goal), new_goal)
 
     def _replay(self, start: tuple, actions: list[int], goal: tuple):
         c = self.core

@@ -1,0 +1,119 @@
+"""Training runs end to end: hindsight episodes obey the rules, checkpoints round-trip, seeds repeat."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from dualarm_sim.config import load_config
+from dualarm_sim.envs.core import HandoverCore
+from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
+from dualarm_sim.envs.tasks import Tasks
+from training.episodes import EpisodeCollector, Step
+from training.hyperparams import load_hyperparams
+from training.policy import CheckpointError, DQNPolicy, save_checkpoint
+from training.replay import ReplayBuffer
+from training.train import History, metadata, train_network
+
+
+@pytest.mark.parametrize("arch", ["a", "b"])
+def test_hindsight_episodes_end_in_success_and_replay_identically_in_the_env(arch):
+    core = HandoverCore.build(None, arch, "raw", final_robot="right")
+    env = HandoverAEnv("right") if arch == "a" else HandoverBEnv()
+    ws, m = core.ws, len(core.ws.mutual)
+    collector = EpisodeCollector(core, 1, ReplayBuffer(100, core.encoder.size, core.n_actions, True, 0),
+                                 gamma=1.0, n_step=1, her=1.0, masking=True, seed=0)
+    rng = np.random.default_rng(3)
+    checked = 0
+    for seed in range(30):
+        obs, info = env.reset(seed=seed)
+        start, goal = env.state, (env.state.goal, env.state.goal_theta, env.state.goal_rel)
+        episode, done = [], False
+        while not done:
+            action = int(rng.choice(np.flatnonzero(info["action_mask"][: 2 * m])))
+            before = env.state
+            nxt, r, te, tr, info = env.step(action)
+            episode.append(Step(obs, action, r, nxt, info["action_mask"], before.pos, before.theta, before.arm,
+                                info["moved"]))
+            obs, done = nxt, te or tr
+        relabelled = collector.hindsight(episode, goal)
+        if relabelled is None:
+            continue
+        steps, terminated, (g, g_theta, g_rel) = relabelled
+        assert terminated and steps[-1].reward == (10.0 if arch == "b" else 0.0)
+        if arch == "a":
+            g_theta = g_rel + ws.phi[1, g]  # the goal yaw whose theta_g^rel is the relabelled one
+        task = Tasks(np.array([start.pos]), np.array([start.theta]), np.array([g]), np.array([g_theta]))
+        obs, info = env.reset(options={"task": task})
+        for step in steps:
+            assert np.allclose(obs, step.obs, atol=1e-5)
+            obs, r, te, tr, info = env.step(step.action)
+            assert r == pytest.approx(step.reward) and np.allclose(obs, step.next_obs, atol=1e-5)
+        assert te and info["outcome"] == "cr"
+        checked += 1
+    assert checked >= 20
+
+
+def _short_run(cell, seed):
+    hp = dataclasses.replace(load_hyperparams("improved_a"), steps=1_200, learning_starts=200, num_envs=8)
+    history = History()
+    agent = train_network(hp, cell, seed, torch.device("cpu"), history, "left")
+    return hp, agent, history
+
+
+def test_the_same_seed_gives_the_same_training_curve(cell):
+    _, a1, h1 = _short_run(cell, 5)
+    _, a2, h2 = _short_run(cell, 5)
+    _, _, h3 = _short_run(cell, 6)
+    assert h1.returns == h2.returns and [r["loss"] for r in h1.rows] == [r["loss"] for r in h2.rows]
+    assert h1.returns != h3.returns
+    for p1, p2 in zip(a1.q.parameters(), a2.q.parameters()):
+        assert torch.equal(p1, p2)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory, cell):
+    hp, agent, _ = _short_run(cell, 1)
+    out = tmp_path_factory.mktemp("ckpt")
+    nets = {"left": agent.q, "right": agent.q}
+    env = HandoverAEnv(encoding=hp.encoding)
+    save_checkpoint(out, nets, metadata(hp, cell, 1, nets, 1.0, env.observation_space.shape[0],
+                                        int(env.action_space.n), {}))
+    return out, agent
+
+
+def test_checkpoint_round_trip_reproduces_the_actions(checkpoint, cell):
+    out, agent = checkpoint
+    policy = DQNPolicy(out / "policy.pt", cell)
+    env = HandoverAEnv("left", encoding=policy.encoding)
+    act = policy.for_env(env)
+    for seed in range(30):
+        obs, info = env.reset(seed=seed)
+        q = agent.q(torch.as_tensor(obs)[None])[0].masked_fill(~torch.as_tensor(info["action_mask"]), -torch.inf)
+        assert act(obs, info) == int(q.argmax())
+    state = torch.load(out / "policy.pt", weights_only=True)  # a plain state_dict
+    assert all(isinstance(v, torch.Tensor) for v in state.values())
+    assert json.loads((out / "policy.json").read_text())["cell_hash"] == cell.hash
+
+
+def test_checkpoint_for_another_cell_is_refused_naming_both_hashes(checkpoint, cell, cell_file):
+    out, _ = checkpoint
+    other = load_config(cell_file(humerus="humerus = 0.100"))
+    with pytest.raises(CheckpointError) as err:
+        DQNPolicy(out, other)
+    assert cell.hash in str(err.value) and other.hash in str(err.value)
+
+
+def test_truncated_checkpoint_is_a_clear_error(checkpoint, tmp_path, cell):
+    out, _ = checkpoint
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "policy.json").write_text((out / "policy.json").read_text())
+    data = (out / "policy.pt").read_bytes()
+    (broken / "policy.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="cannot be read as a checkpoint"):
+        DQNPolicy(broken, cell)
+    with pytest.raises(CheckpointError, match="not found"):
+        DQNPolicy(tmp_path / "nowhere", cell)
