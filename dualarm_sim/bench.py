@@ -57,6 +57,37 @@ def planner_latency_ms(config=None, queries: int = 1000, seed: int = 0) -> tuple
     return float(np.percentile(times, 50) * 1e3), float(np.percentile(times, 99) * 1e3)
 
 
+def train_steps_per_s(config=None, steps: int = 20_000) -> float:
+    """Env steps per second of an `improved_b` training run on the CPU, updates included."""
+    import dataclasses
+
+    import torch
+
+    from dualarm_sim.config import load_config
+    from training.hyperparams import load_hyperparams
+    from training.train import History, train_network
+
+    hp = load_hyperparams("improved_b")
+    # Past learning_starts at once, so the figure is of steady-state training, updates included.
+    hp = dataclasses.replace(hp, steps=steps + hp.learning_starts)
+    cell = load_config(config)
+    t0 = time.perf_counter()
+    train_network(hp, cell, 0, torch.device("cpu"), History())
+    return hp.steps / (time.perf_counter() - t0)
+
+
+def policy_decision_us(config=None) -> float:
+    """Median greedy decision at batch 1 on the CPU of an `improved_b` network (the shipped arch_b's shape), µs."""
+    from training.hyperparams import load_hyperparams
+    from training.networks import build_network
+    from training.policy import decision_latency_us, greedy_actor
+
+    hp = load_hyperparams("improved_b")
+    env = HandoverBEnv(config=config, encoding=hp.encoding)
+    net = build_network(hp, env.observation_space.shape[0], int(env.action_space.n)).eval()
+    return decision_latency_us(greedy_actor(net, hp.masking), env)
+
+
 def run_all(config=None, quick: bool = False) -> dict:
     scale = 10 if quick else 1
     p50, p99 = planner_latency_ms(config, queries=1000 // scale)
@@ -65,4 +96,6 @@ def run_all(config=None, quick: bool = False) -> dict:
         "batched_steps_per_s": batched_steps_per_s(config, batches=100 // scale, repeats=5 if not quick else 1),
         "planner_p50_ms": p50,
         "planner_p99_ms": p99,
+        "train_steps_per_s": train_steps_per_s(config, steps=20_000 // scale),
+        "decision_latency_us": policy_decision_us(config),
     }

@@ -316,7 +316,8 @@ def cmd_eval(args) -> int:
         result = evaluate(factory, arch, tasks, finals, cell, encoding=encoding, on_episode=tick)
     summary = result.summary()
     if args.policy not in ("planner", "random"):
-        summary["decision_latency_us"] = decision_latency_us(policy, _probe_env(policy.hp, cell))
+        probe = _probe_env(policy.hp, cell)
+        summary["decision_latency_us"] = decision_latency_us(policy.for_env(probe), probe)
     else:
         summary["decision_latency_us"] = float(np.median(result.decision_seconds) * 1e6)
     optimum = evaluate(PlannerPolicy, arch, tasks, finals, cell).summary() if args.policy != "planner" else summary
@@ -385,6 +386,8 @@ def cmd_bench(args) -> int:
     table.add_row("batched env at 4096", f"{figures['batched_steps_per_s'] / 1e6:.2f} M steps/s", "≥ 1 M steps/s")
     table.add_row("planner query p50", f"{figures['planner_p50_ms']:.3f} ms", "")
     table.add_row("planner query p99", f"{figures['planner_p99_ms']:.3f} ms", "≤ 2 ms")
+    table.add_row("training, improved_b on CPU", f"{figures['train_steps_per_s']:,.0f} env steps/s", "")
+    table.add_row("policy decision, batch 1, CPU", f"{figures['decision_latency_us']:.0f} µs", "≤ 200 µs")
     _console().print(table)
     return 0
 
@@ -407,8 +410,10 @@ def cmd_demo(args) -> int:
                   f"M'_m {sizes['mutual']} (paper {PAPER_MUTUAL}), M' {sizes['union']}")
     summaries = [plan_episodes(args, arch, args.episodes, args.seed, args.max_moves) for arch in ("a", "b")]
     console.print(_plan_table(summaries))
-    results = out / "plan.json"
-    results.write_text(json.dumps({"workspace": sizes, "planner": summaries}, indent=2))
+    policy_summary = _demo_policy(args, config, console, summaries[1])
+    results = out / "demo.json"
+    results.write_text(json.dumps({"workspace": sizes, "planner": summaries, "arch_b_policy": policy_summary},
+                                  indent=2))
     table = Table(title="dualarm demo: what was measured and written")
     table.add_column("item")
     table.add_column("value", justify="right")
@@ -417,10 +422,37 @@ def cmd_demo(args) -> int:
         table.add_row(f"planner success, arch {s['arch']} ({s['episodes']} tasks)", f"{100 * s['success_rate']:.1f} %")
         table.add_row(f"planner mean moves, arch {s['arch']}", f"{s['mean_moves']:.2f}")
         table.add_row(f"planner p99 latency, arch {s['arch']}", f"{s['latency_ms']['p99']:.3f} ms")
+    if policy_summary:
+        table.add_row(f"shipped arch_b DQN success ({policy_summary['episodes']} tasks)",
+                      f"{100 * policy_summary['success_rate']:.1f} %")
+        table.add_row("shipped arch_b DQN mean moves (planner)",
+                      f"{policy_summary['mean_moves']:.2f} ({summaries[1]['mean_moves']:.2f})")
     table.add_row("file", str(picture))
     table.add_row("file", str(results))
     console.print(table)
     return 0
+
+
+def _demo_policy(args, config, console, planner_b: dict) -> dict | None:
+    """The shipped arch_b policy on the planner's tasks (architecture b, same seed)."""
+    from dualarm_sim.config import ASSETS_DIR
+    from dualarm_sim.envs.tasks import evaluation_tasks
+    from dualarm_sim.evaluation import evaluate
+    from dualarm_sim.workspace import workspace_for
+    from training.policy import DQNPolicy
+
+    folder = ASSETS_DIR.parent / "checkpoints" / "arch_b"
+    if not (folder / "policy.pt").exists():
+        console.print(f"[yellow]no shipped policy at {folder}; skipping its evaluation[/]")
+        return None
+    policy = DQNPolicy(folder, config)
+    tasks, finals = evaluation_tasks(workspace_for(config), "b", args.seed, args.episodes)
+    with _progress(args, args.episodes, "shipped arch_b policy") as tick:
+        summary = evaluate(policy.for_env, "b", tasks, finals, config, encoding=policy.encoding,
+                           on_episode=tick).summary()
+    summary.update(seed=args.seed, policy=str(folder))
+    console.print(_eval_table("shipped arch_b (DQN)", summary, planner_b, "b"))
+    return summary
 
 
 # -- entry point ------------------------------------------------------------------------------------

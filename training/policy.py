@@ -81,24 +81,26 @@ class DQNPolicy:
 
     def for_env(self, env):
         """A callable obs, info -> action for one env (architecture a: the final arm's network)."""
-        net = self.network_for(env)
-        masking = self.hp.masking
-
-        @torch.inference_mode()
-        def act(obs: np.ndarray, info: dict | None = None) -> int:
-            q = net(torch.as_tensor(obs, dtype=torch.float32)[None])[0]
-            if masking and info is not None:
-                mask = torch.as_tensor(info["action_mask"])
-                if mask.any():
-                    q = q.masked_fill(~mask, -torch.inf)
-            return int(q.argmax())
-
-        return act
+        return greedy_actor(self.network_for(env), self.hp.masking)
 
 
-def decision_latency_us(policy: DQNPolicy, env, samples: int = 2000) -> float:
-    """Median wall time of one greedy decision at batch 1 on the CPU, µs."""
-    act = policy.for_env(env)
+def greedy_actor(net: torch.nn.Module, masking: bool):
+    """obs, info -> the action of highest Q (among the feasible ones when trained with masking)."""
+
+    @torch.inference_mode()
+    def act(obs: np.ndarray, info: dict | None = None) -> int:
+        q = net(torch.as_tensor(obs, dtype=torch.float32)[None])[0]
+        if masking and info is not None:
+            mask = torch.as_tensor(info["action_mask"])
+            if mask.any():
+                q = q.masked_fill(~mask, -torch.inf)
+        return int(q.argmax())
+
+    return act
+
+
+def decision_latency_us(act, env, samples: int = 2000) -> float:
+    """Median wall time of one decision `act(obs, info)` at batch 1 on the CPU, µs."""
     obs, info = env.reset(seed=0)
     times = np.empty(samples)
     for i in range(samples):

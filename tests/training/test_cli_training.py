@@ -1,0 +1,71 @@
+"""`dualarm train` and `dualarm eval` as a user runs them."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from dualarm_sim.config import ASSETS_DIR
+
+CHECKPOINTS = ASSETS_DIR.parent / "checkpoints"
+
+
+def dualarm(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "dualarm_sim.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "tiny"
+    proc = dualarm("train", "--arch", "a", "--steps", "600", "--eval-episodes", "20", "--out", str(out), "--json",
+                   cwd=out.parent)
+    assert proc.returncode == 0, proc.stderr
+    return out, json.loads(proc.stdout)
+
+
+def test_train_writes_checkpoint_metadata_log_and_curves(trained):
+    out, result = trained
+    for name in ("policy.pt", "policy.json", "log.csv", "curves.png"):
+        assert (out / name).is_file(), name
+    meta = json.loads((out / "policy.json").read_text())
+    assert {"arch", "hyperparams", "cell_hash", "seed", "steps", "wall_time_s", "commit", "evaluation"} <= set(meta)
+    assert meta["networks"] == ["left", "right"]  # architecture a: one network per final arm
+    assert meta["evaluation"]["episodes"] == 20 == result["evaluation"]["episodes"]
+
+
+def test_eval_of_a_checkpoint_reports_the_documented_keys(trained, tmp_path):
+    out, _ = trained
+    proc = dualarm("eval", "--policy", str(out / "policy.pt"), "--episodes", "15", "--seed", "4", "--json",
+                   "--out", str(tmp_path), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout)
+    assert res["episodes"] == 15 and set(res["outcomes"]) == {"cr", "crwa", "wr", "nf"}
+    assert sum(res["outcomes"].values()) == 15
+    assert set(res["orientation_error_deg"]) == {"mean", "std"} and res["decision_latency_us"] > 0
+    assert (tmp_path / "eval_moves.png").is_file() and (tmp_path / "eval_outcomes.png").is_file()
+
+
+def test_eval_uses_the_same_tasks_for_every_policy(tmp_path):
+    planner = json.loads(dualarm("eval", "--policy", "planner", "--episodes", "30", "--seed", "9", "--json",
+                                 "--out", str(tmp_path), cwd=tmp_path).stdout)
+    random = json.loads(dualarm("eval", "--policy", "random", "--episodes", "30", "--seed", "9", "--json",
+                                "--out", str(tmp_path), cwd=tmp_path).stdout)
+    assert planner["success_rate"] == 1.0
+    assert random["planner_mean_moves"] == planner["mean_moves"]  # the optimum on the same tasks
+    assert random["success_rate"] < 0.5
+
+
+def test_eval_of_a_missing_checkpoint_is_a_one_line_error(tmp_path):
+    proc = dualarm("eval", "--policy", str(tmp_path / "nothing"), "--episodes", "5", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "not found" in proc.stderr
+
+
+def test_shipped_arch_b_policy_keeps_its_recorded_success_on_unseen_tasks(tmp_path):
+    recorded = json.loads((CHECKPOINTS / "arch_b" / "policy.json").read_text())["evaluation"]["success_rate"]
+    proc = dualarm("eval", "--policy", str(CHECKPOINTS / "arch_b"), "--episodes", "300", "--seed", "31337",
+                   "--json", "--out", str(tmp_path), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert abs(json.loads(proc.stdout)["success_rate"] - recorded) <= 0.02
