@@ -20,6 +20,7 @@ def one_task(start, theta, goal, goal_theta) -> Tasks:
     ("dualarm/HandoverA-v0", {"final_robot": "right", "encoding": "features"}),
     ("dualarm/HandoverB-v0", {}),
     ("dualarm/HandoverB-v0", {"encoding": "features"}),
+    ("dualarm/HandoverB-v0", {"encoding": "relative"}),
 ])
 def test_registered_envs_pass_the_gymnasium_checker(env_id, kwargs):
     env = gym.make(env_id, **kwargs)
@@ -146,7 +147,8 @@ def test_a_goals_lie_only_in_the_final_arms_exclusive_space():
             assert ws.reach[arm, g] and not ws.reach[1 - arm, g]
 
 
-@pytest.mark.parametrize("arch, encoding", [("a", "raw"), ("b", "raw"), ("b", "features")])
+@pytest.mark.parametrize("arch, encoding", [("a", "raw"), ("b", "raw"), ("b", "features"), ("a", "relative"),
+                                            ("b", "relative")])
 def test_single_and_batched_envs_agree_transition_by_transition(arch, encoding):
     n = 48
     batched = BatchedHandoverEnv(arch, n, encoding=encoding, final_robot="right")
@@ -185,3 +187,18 @@ def test_same_seed_gives_the_same_tasks():
     a, b = HandoverBEnv(), HandoverBEnv()
     assert np.array_equal(a.reset(seed=42)[0], b.reset(seed=42)[0])
     assert not np.array_equal(a.reset(seed=42)[0], a.reset(seed=43)[0])
+
+
+def test_relative_encoding_carries_the_turn_still_needed():
+    from dualarm_sim.envs.observations import TURN_BINS
+
+    env = HandoverAEnv(final_robot="left", encoding="relative")
+    ws = env.workspace
+    s, g = ws.mutual[10], only_region(ws, 0)[3]
+    goal_rel = wrap(0.7 - ws.phi[0, g])
+    needed = 0.5  # radians still to turn, seen from the left arm
+    obs, _ = env.reset(options={"task": one_task(s, wrap(goal_rel - needed + ws.phi[0, s]), g, 0.7)})
+    sin_l, cos_l = obs[7], obs[8]  # after x, y, theta (2), theta_g^rel (2), b
+    assert (sin_l, cos_l) == pytest.approx((math.sin(needed), math.cos(needed)), abs=1e-5)
+    bumps_left = obs[13:13 + TURN_BINS]
+    assert np.argmax(bumps_left) == round(needed / (2 * math.pi) * TURN_BINS) % TURN_BINS
