@@ -58,6 +58,8 @@ def bounded(default: float, lo: float | None = None, hi: float | None = None, *,
 class JointLimits:
     """(low, high) per joint in radians; the zero of each joint is described in cell.toml."""
 
+    BARE_KEYS = True  # the file's table is named joint_limits_deg already: keys are the joint names
+
     base: tuple[float, float] = _angle(-math.pi, math.pi)
     shoulder: tuple[float, float] = _angle(-math.pi, math.pi)
     elbow: tuple[float, float] = _angle(-math.pi, math.pi)
@@ -180,21 +182,17 @@ def read_toml(path: Path, what: str) -> dict:
         raise ConfigError(f"{path}: cannot read {what}: {exc}") from None
 
 
-def _file_key(f: dataclasses.Field) -> str:
+def _file_key(cls: type, f: dataclasses.Field) -> str:
     if f.metadata.get("key"):
         return f.metadata["key"]
-    return f.name + "_deg" if f.metadata.get("deg") and not _in_degree_table(f) else f.name
-
-
-def _in_degree_table(f: dataclasses.Field) -> bool:
-    # JointLimits lives in a table already named *_deg, so its keys are the bare joint names.
-    return f.name in JOINTS
+    bare = getattr(cls, "BARE_KEYS", False)
+    return f.name + "_deg" if f.metadata.get("deg") and not bare else f.name
 
 
 def parse_table(raw: dict, cls: type, path: Path, prefix: str = ""):
     """Build dataclass `cls` from a TOML table, checking every key, type and range."""
     hints = typing.get_type_hints(cls)
-    fields = {_file_key(f): f for f in dataclasses.fields(cls) if f.name != "source"}
+    fields = {_file_key(cls, f): f for f in dataclasses.fields(cls) if f.name != "source"}
     where = f"[{prefix}] " if prefix else ""
     for key in raw:
         if key not in fields:
