@@ -7,6 +7,7 @@ import time
 import numpy as np
 
 from dualarm_sim.envs.batched import BatchedHandoverEnv
+from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.handover import HandoverBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.planner import planner_for
@@ -46,9 +47,9 @@ def batched_steps_per_s(config=None, num_envs: int = 4096, batches: int = 100, s
 
 def planner_latency_ms(config=None, queries: int = 1000, seed: int = 0) -> tuple[float, float]:
     """p50 and p99 of one planner query from a random task's start (architecture b), ms."""
-    env = HandoverBEnv(config=config)
-    planner = planner_for(env.core.ws, env.core.rules)
-    tasks, _ = evaluation_tasks(env.core.ws, "b", seed, queries)
+    core = HandoverCore.build(config, "b")
+    planner = planner_for(core.ws, core.rules)
+    tasks, _ = evaluation_tasks(core.ws, "b", seed, queries)
     times = np.empty(queries)
     for i in range(queries):
         t0 = time.perf_counter()

@@ -39,15 +39,38 @@ def _common(parser: argparse.ArgumentParser, json_flag: bool = True, cell_flags=
 
 @contextmanager
 def _progress(args, total: int, label: str):
-    """A rich progress bar on a terminal; silent in --json mode or when stderr is not a tty."""
+    """A rich progress bar on a terminal; silent in --json mode or when stderr is not a tty.
+
+    Yields `tick(completed=None, live="")`: one more unit, or `completed` units, with a live text.
+    """
     err = Console(stderr=True)
     if getattr(args, "json", False) or not err.is_terminal:
-        yield lambda: None
+        yield lambda completed=None, live="": None
         return
-    columns = (TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    columns = (TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[live]}"),
+               TimeRemainingColumn())
     with Progress(*columns, console=err, transient=True) as bar:
-        task = bar.add_task(label, total=total)
-        yield lambda: bar.advance(task)
+        task = bar.add_task(label, total=total, live="")
+
+        def tick(completed: int | None = None, live: str = "") -> None:
+            if completed is None:
+                bar.update(task, advance=1, live=live)
+            else:
+                bar.update(task, completed=completed, live=live)
+
+        yield tick
+
+
+def _evaluate(args, config, make_policy, arch: str, seed: int, episodes: int, label: str,
+              encoding: str = "raw"):
+    """A policy on the fixed task set of (arch, seed, episodes), with a progress bar."""
+    from dualarm_sim.envs.tasks import evaluation_tasks
+    from dualarm_sim.evaluation import evaluate
+    from dualarm_sim.workspace import workspace_for
+
+    tasks, final_arms = evaluation_tasks(workspace_for(config), arch, seed, episodes)
+    with _progress(args, episodes, label) as tick:
+        return evaluate(make_policy, arch, tasks, final_arms, config, encoding=encoding, on_episode=tick)
 
 
 def _console() -> Console:
@@ -117,16 +140,10 @@ def cmd_plan(args) -> int:
 
 def plan_episodes(args, arch: str, episodes: int, seed: int, max_moves: int) -> dict:
     """The planner as a closed-loop policy on a fixed task set: the `plan --episodes` figures."""
-    from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.evaluation import evaluate
     from dualarm_sim.planner import PlannerPolicy
-    from dualarm_sim.workspace import workspace_for
 
-    config = load_config(args.cell)
-    tasks, final_arms = evaluation_tasks(workspace_for(config), arch, seed, episodes)
-    with _progress(args, episodes, f"planner, architecture {arch}") as tick:
-        result = evaluate(lambda env: PlannerPolicy(env, max_moves), arch, tasks, final_arms, config,
-                          on_episode=tick)
+    result = _evaluate(args, load_config(args.cell), lambda env: PlannerPolicy(env, max_moves), arch, seed,
+                       episodes, f"planner, architecture {arch}")
     return {"arch": arch, "seed": seed, "max_moves": max_moves, **result.summary()}
 
 
@@ -147,7 +164,7 @@ def _plan_table(summaries: list[dict]) -> Table:
 
 
 def _plan_query(args) -> int:
-    from dualarm_sim.dynamics import Rules
+    from dualarm_sim.dynamics import Rules, carry
     from dualarm_sim.planner import planner_for
     from dualarm_sim.workspace import workspace_for
 
@@ -173,10 +190,9 @@ def _plan_query(args) -> int:
         return 0
     rows, yaw, pos = [], theta, start
     for arm, dest in plan.moves:
-        yaw = float(yaw + ws.phi[arm, dest] - ws.phi[arm, pos])
-        pos = dest
+        yaw, pos = float(carry(ws, arm, pos, dest, yaw)), dest
         rows.append({"arm": ARMS[arm], "to_mm": [round(float(v) * 1e3, 1) for v in ws.points[dest]],
-                     "yaw_deg": round(math.degrees(math.remainder(yaw, 2 * math.pi)), 2)})
+                     "yaw_deg": round(math.degrees(yaw), 2)})
     payload = {"found": True, "moves": rows, "n_moves": plan.n_moves,
                "orientation_error_deg": math.degrees(plan.error)}
     if args.json:
@@ -208,11 +224,6 @@ EVAL_SEED = 12_345  # the evaluation tasks written into policy.json; no training
 def cmd_train(args) -> int:
     import dataclasses
 
-    import torch
-
-    from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.evaluation import evaluate
-    from dualarm_sim.workspace import workspace_for
     from training.curves import training_curves
     from training.hyperparams import load_hyperparams
     from training.policy import DQNPolicy, save_checkpoint
@@ -232,14 +243,16 @@ def cmd_train(args) -> int:
     device = pick_device(args.device)
     out = Path(args.out or f"runs/{hp.name}-seed{args.seed}")
     total = total_env_steps(hp)
-    with _train_progress(args, total) as progress:
+    with _progress(args, total, "training") as tick:
+        def progress(steps, eps, mean_return, mean_moves):
+            tick(steps, f"eps {eps:.3f}  return {mean_return:6.2f}  length {mean_moves:5.2f}")
+
         networks, history, wall = run_training(hp, cell, args.seed, device, out, progress)
     probe = _probe_env(hp, cell)
     n_obs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
-    save_checkpoint(out, networks, metadata(hp, cell, args.seed, networks, wall, n_obs, n_actions, {}))
-    policy = DQNPolicy(out, cell)
-    tasks, finals = evaluation_tasks(workspace_for(cell), hp.arch, EVAL_SEED, args.eval_episodes)
-    summary = evaluate(policy.for_env, hp.arch, tasks, finals, cell, encoding=hp.encoding).summary()
+    policy = DQNPolicy.in_memory(hp, networks)
+    summary = _evaluate(args, cell, policy.for_env, hp.arch, EVAL_SEED, args.eval_episodes,
+                        f"evaluating {hp.name}", hp.encoding).summary()
     summary["seed"] = EVAL_SEED
     save_checkpoint(out, networks, metadata(hp, cell, args.seed, networks, wall, n_obs, n_actions, summary))
     curves = training_curves(history, out / "curves.png", f"{hp.name}, seed {args.seed}")
@@ -268,70 +281,43 @@ def _probe_env(hp, cell):
     return HandoverBEnv(config=cell, encoding=hp.encoding)
 
 
-@contextmanager
-def _train_progress(args, total: int):
-    err = Console(stderr=True)
-    if args.json or not err.is_terminal:
-        yield None
-        return
-    columns = (TextColumn("training"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[live]}"),
-               TimeRemainingColumn())
-    with Progress(*columns, console=err, transient=True) as bar:
-        task = bar.add_task("train", total=total, live="")
-
-        def update(steps, eps, mean_return, mean_moves):
-            bar.update(task, completed=steps,
-                       live=f"eps {eps:.3f}  return {mean_return:6.2f}  length {mean_moves:5.2f}")
-
-        yield update
-
-
 def cmd_eval(args) -> int:
-    from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.evaluation import evaluate
     from dualarm_sim.planner import PlannerPolicy
     from dualarm_sim.plots import moves_boxplot, outcome_bars
-    from dualarm_sim.workspace import workspace_for
 
     if args.episodes < 1:
         raise DualarmError(f"--episodes must be at least 1, got {args.episodes}")
     if args.env != "kinematic":
         raise DualarmError("--env physics: the MuJoCo physics cell is not built yet; use --env kinematic")
     cell = load_config(args.cell)
-    encoding, arch, name = "raw", args.arch, args.policy
+    encoding, arch, name = "raw", args.arch or "b", args.policy
     if args.policy == "planner":
         factory = PlannerPolicy
     elif args.policy == "random":
         factory = _random_policy(args.seed)
     else:
-        from training.policy import DQNPolicy, decision_latency_us
+        from training.policy import DQNPolicy
 
         policy = DQNPolicy(Path(args.policy), cell)
-        if args.arch_given and args.arch != policy.arch:
+        if args.arch is not None and args.arch != policy.arch:
             raise DualarmError(f"--arch {args.arch}: the policy {args.policy} is architecture {policy.arch}")
         factory, encoding, arch = policy.for_env, policy.encoding, policy.arch
         name = Path(args.policy).name if Path(args.policy).suffix != ".pt" else Path(args.policy).parent.name
-    tasks, finals = evaluation_tasks(workspace_for(cell), arch, args.seed, args.episodes)
-    with _progress(args, args.episodes, f"evaluating {name}") as tick:
-        result = evaluate(factory, arch, tasks, finals, cell, encoding=encoding, on_episode=tick)
-    summary = result.summary()
-    if args.policy not in ("planner", "random"):
-        probe = _probe_env(policy.hp, cell)
-        summary["decision_latency_us"] = decision_latency_us(policy.for_env(probe), probe)
-    else:
-        summary["decision_latency_us"] = float(np.median(result.decision_seconds) * 1e6)
-    optimum = evaluate(PlannerPolicy, arch, tasks, finals, cell).summary() if args.policy != "planner" else summary
+    runs = {name: _evaluate(args, cell, factory, arch, args.seed, args.episodes, f"evaluating {name}", encoding)}
+    if args.policy != "planner":
+        runs["planner (optimum)"] = _evaluate(args, cell, PlannerPolicy, arch, args.seed, args.episodes,
+                                              "planner on the same tasks")
+    summaries = {k: r.summary() for k, r in runs.items()}
+    summary, optimum = summaries[name], summaries.get("planner (optimum)")
+    summary["decision_latency_us"] = float(np.median(runs[name].decision_seconds) * 1e6)  # batch 1, CPU
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    moves = {name: [e.moves for e in result.episodes]}
-    outcomes = {name: summary["outcomes"]}
-    if optimum is not summary:
-        moves["planner (optimum)"] = [int(k) for k, v in optimum["moves_histogram"].items() for _ in range(v)]
-        outcomes["planner (optimum)"] = optimum["outcomes"]
-    files = [moves_boxplot(moves, out / "eval_moves.png", f"Moves per episode, architecture {arch}"),
-             outcome_bars(outcomes, out / "eval_outcomes.png", f"Outcomes, architecture {arch}")]
+    files = [moves_boxplot({k: [e.moves for e in r.episodes] for k, r in runs.items()}, out / "eval_moves.png",
+                           f"Moves per episode, architecture {arch}"),
+             outcome_bars({k: v["outcomes"] for k, v in summaries.items()}, out / "eval_outcomes.png",
+                          f"Outcomes, architecture {arch}")]
     summary.update({"arch": arch, "policy": args.policy, "seed": args.seed,
-                    "planner_mean_moves": optimum["mean_moves"], "files": [str(f) for f in files]})
+                    "planner_mean_moves": (optimum or summary)["mean_moves"], "files": [str(f) for f in files]})
     if args.json:
         _emit_json(summary)
         return 0
@@ -349,7 +335,7 @@ def _random_policy(seed: int):
     return factory
 
 
-def _eval_table(name: str, summary: dict, optimum: dict, arch: str) -> Table:
+def _eval_table(name: str, summary: dict, optimum: dict | None, arch: str) -> Table:
     table = Table(title=f"Evaluation on {summary['episodes']} tasks (seed {summary['seed']}), architecture {arch}")
     for col in ("policy", "success", "mean moves", "yaw error (deg)", "cr / crwa / wr / nf"):
         table.add_column(col, justify="right")
@@ -361,7 +347,7 @@ def _eval_table(name: str, summary: dict, optimum: dict, arch: str) -> Table:
                       f"{o['cr']} / {o['crwa']} / {o['wr']} / {o['nf']}")
 
     row(name, summary)
-    if optimum is not summary:
+    if optimum is not None:
         row("planner (optimum, same tasks)", optimum)
     for a, (success, steps) in PAPER_TABLE_II.items():
         table.add_row(f"paper Table II, arch {a} (simulation)", f"{success} %", f"{steps}", "", "")
@@ -436,9 +422,6 @@ def cmd_demo(args) -> int:
 def _demo_policy(args, config, console, planner_b: dict) -> dict | None:
     """The shipped arch_b policy on the planner's tasks (architecture b, same seed)."""
     from dualarm_sim.config import ASSETS_DIR
-    from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.evaluation import evaluate
-    from dualarm_sim.workspace import workspace_for
     from training.policy import DQNPolicy
 
     folder = ASSETS_DIR.parent / "checkpoints" / "arch_b"
@@ -446,10 +429,8 @@ def _demo_policy(args, config, console, planner_b: dict) -> dict | None:
         console.print(f"[yellow]no shipped policy at {folder}; skipping its evaluation[/]")
         return None
     policy = DQNPolicy(folder, config)
-    tasks, finals = evaluation_tasks(workspace_for(config), "b", args.seed, args.episodes)
-    with _progress(args, args.episodes, "shipped arch_b policy") as tick:
-        summary = evaluate(policy.for_env, "b", tasks, finals, config, encoding=policy.encoding,
-                           on_episode=tick).summary()
+    summary = _evaluate(args, config, policy.for_env, "b", args.seed, args.episodes, "shipped arch_b policy",
+                        policy.encoding).summary()
     summary.update(seed=args.seed, policy=str(folder))
     console.print(_eval_table("shipped arch_b (DQN)", summary, planner_b, "b"))
     return summary
@@ -536,9 +517,6 @@ def _attach_negative_poses(argv: list[str]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(_attach_negative_poses(list(argv)))
-    if args.command == "eval":
-        args.arch_given = args.arch is not None
-        args.arch = args.arch or "b"
     try:
         return args.func(args)
     except DualarmError as exc:

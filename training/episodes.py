@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from dualarm_sim.dynamics import decode_action
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.kinematics import wrap
 from training.replay import ReplayBuffer
@@ -105,10 +106,9 @@ class EpisodeCollector:
                 return None
             k = moved[self._rng.integers(len(moved))]
             pos_k, theta_k, _ = states[k + 1]
-            m = len(ws.mutual)
-            mover = actions[k] // m if actions[k] < 2 * m else actions[k] - 2 * m
+            mover, _, _ = decode_action(ws, actions[k])
             # The same pick-and-place, now called the final move to the goal it reached.
-            new_actions = actions[:k] + [2 * m + int(mover)]
+            new_actions = actions[:k] + [2 * len(ws.mutual) + int(mover)]
             new_goal = (int(pos_k), float(theta_k), 0.0)
         else:
             f = c.final_arm

@@ -6,7 +6,7 @@ paper's networks and step counts, a config reproduces Table I.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from dualarm_sim.config import bounded, choice, parse_table, read_toml

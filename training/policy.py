@@ -60,7 +60,7 @@ class DQNPolicy:
             state = torch.load(weights, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch raises many types for a damaged file
             raise CheckpointError(f"{weights}: cannot be read as a checkpoint ({type(exc).__name__}: {exc})") from None
-        self.networks = {}
+        networks = {}
         for name in self.meta["networks"]:
             net = build_network(self.hp, self.meta["n_obs"], self.meta["n_actions"])
             part = {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + ".")}
@@ -68,10 +68,19 @@ class DQNPolicy:
                 net.load_state_dict(part)
             except RuntimeError as exc:
                 raise CheckpointError(f"{weights}: weights do not fit the network in policy.json ({exc})") from None
-            net.eval()
-            self.networks[name] = net
-        self.arch = self.hp.arch
-        self.encoding = self.hp.encoding
+            networks[name] = net
+        self._use(self.hp, networks)
+
+    @classmethod
+    def in_memory(cls, hp: HyperParams, networks: dict[str, torch.nn.Module]) -> "DQNPolicy":
+        """The policy of networks just trained, without a round trip through the files."""
+        policy = cls.__new__(cls)
+        policy._use(hp, networks)
+        return policy
+
+    def _use(self, hp: HyperParams, networks: dict[str, torch.nn.Module]) -> None:
+        self.hp, self.arch, self.encoding = hp, hp.arch, hp.encoding
+        self.networks = {name: net.cpu().eval() for name, net in networks.items()}
 
     def network_for(self, env) -> torch.nn.Module:
         core = env.unwrapped.core

@@ -15,6 +15,7 @@ import dataclasses
 import math
 import subprocess
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -24,6 +25,7 @@ import torch
 
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.envs.batched import BatchedHandoverEnv
+from dualarm_sim.errors import DualarmError
 from training.dqn import Agent, epsilon
 from training.episodes import EpisodeCollector
 from training.hyperparams import HyperParams
@@ -54,7 +56,6 @@ class History:
     stage: list[str] = field(default_factory=list)
     returns: list[float] = field(default_factory=list)
     moves: list[int] = field(default_factory=list)
-    success: list[bool] = field(default_factory=list)
     rows: list[dict] = field(default_factory=list)
 
 
@@ -91,6 +92,7 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
         running_return = np.zeros(hp.num_envs)
         pending_updates, stage_steps, last_loss = 0.0, 0, float("nan")
         recent = _Recent()
+        stats = recent.means()
         while stage_steps < stage.steps:
             eps = epsilon(hp, stage_steps, stage.steps)
             actions = agent.act(obs, infos["action_mask"], eps, rng, allowed)
@@ -106,9 +108,9 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
                     history.stage.append(stage.name)
                     history.returns.append(float(running_return[i]))
                     history.moves.append(int(infos["moves"][i]))
-                    history.success.append(bool(infos["outcome"][i] == 1))
                     recent.add(running_return[i], infos["moves"][i], infos["outcome"][i] == 1)
                 running_return[done] = 0.0
+                stats = recent.means()  # they change only when episodes end
             obs = next_obs
             stage_steps += hp.num_envs
             done_steps += hp.num_envs
@@ -119,13 +121,12 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
                     pending_updates -= 1
             if done_steps // LOG_EVERY != (done_steps - hp.num_envs) // LOG_EVERY:
                 row = {"step": done_steps, "stage": stage.name, "policy": final_robot or "policy",
-                       "epsilon": round(eps, 5), **recent.means(), "loss": last_loss, "updates": agent.updates}
+                       "epsilon": round(eps, 5), **stats, "loss": last_loss, "updates": agent.updates}
                 history.rows.append(row)
                 if csv_writer is not None:
                     csv_writer(row)
             if progress is not None:
-                m = recent.means()
-                progress(done_steps, eps, m["mean_return"], m["mean_moves"])
+                progress(done_steps, eps, stats["mean_return"], stats["mean_moves"])
     return agent
 
 
@@ -133,15 +134,13 @@ class _Recent:
     """Running means over the last 500 episodes (the paper's curve window)."""
 
     def __init__(self, window: int = 500):
-        self.window, self.items = window, []
+        self.items: deque[tuple[float, float, float]] = deque(maxlen=window)
 
     def add(self, ret, moves, success) -> None:
         self.items.append((float(ret), float(moves), float(success)))
-        if len(self.items) > 2 * self.window:
-            self.items = self.items[-self.window:]
 
     def means(self) -> dict:
-        last = np.array(self.items[-self.window:]) if self.items else np.full((1, 3), np.nan)
+        last = np.array(self.items) if self.items else np.full((1, 3), np.nan)
         return {"mean_return": float(last[:, 0].mean()), "mean_moves": float(last[:, 1].mean()),
                 "success_rate": float(last[:, 2].mean())}
 
@@ -159,8 +158,6 @@ def pick_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name == "cuda" and not torch.cuda.is_available():
-        from dualarm_sim.errors import DualarmError
-
         raise DualarmError("--device cuda: no CUDA device is available here (use auto or cpu)")
     return torch.device(name)
 

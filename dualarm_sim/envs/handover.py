@@ -24,7 +24,7 @@ from gymnasium import spaces
 
 from dualarm_sim import dynamics
 from dualarm_sim.envs.core import HandoverCore
-from dualarm_sim.envs.tasks import Tasks, sample_tasks
+from dualarm_sim.envs.tasks import sample_tasks
 
 
 class TaskState(NamedTuple):

@@ -29,6 +29,7 @@ ENCODINGS = ("raw", "features", "relative")
 _ARM_CODE = np.array([-1.0, 1.0, 0.0], dtype=np.float32)  # indexed by arm, NO_ARM (-1) -> 0
 TURN_BINS = 72
 _BUMP_KAPPA = 400.0  # von Mises concentration: a bump about 3 degrees wide (1/sqrt(kappa) rad)
+_BUMP_CENTRES = np.linspace(0, 2 * np.pi, TURN_BINS, endpoint=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,12 +83,11 @@ class Encoder:
         """Turns still needed for every (first arm, final arm), and the reach flags."""
         phi = self.ws.phi[:, pos]
         cols, bumps = [], []
-        centres = np.linspace(0, 2 * np.pi, TURN_BINS, endpoint=False)
         for b1 in (0, 1):
             for target in final_rels:
                 turn = (2 * np.pi / self.period) * (target - (theta - phi[b1]))
                 cols += [np.sin(turn), np.cos(turn)]
-                bumps.append(np.exp(_BUMP_KAPPA * (np.cos(np.asarray(turn)[..., None] - centres) - 1.0)))
+                bumps.append(np.exp(_BUMP_KAPPA * (np.cos(np.asarray(turn)[..., None] - _BUMP_CENTRES) - 1.0)))
         reach = self.ws.reach[:, pos].astype(np.float32)
         flat = np.concatenate(bumps, -1)
         return cols + [reach[0], reach[1], *goals_reach] + list(np.moveaxis(flat, -1, 0))

@@ -75,7 +75,7 @@ def test_b_final_move_by_an_arm_that_cannot_reach_the_goal_costs_25(env_b):
 
 
 def test_b_handover_costs_1_and_turns_the_block_as_the_kinematics_say(env_b):
-    ws, m = env_b.workspace, len(env_b.workspace.mutual)
+    ws = env_b.workspace
     s = only_region(ws, 0)[5]
     env_b.reset(options={"task": one_task(s, 1.0, ws.mutual[0], 0.0)})
     obs, reward, terminated, truncated, info = env_b.step(7)  # left to the 8th hand-over point

@@ -1,5 +1,4 @@
 import numpy as np
-import pytest
 
 from dualarm_sim.kinematics import grasp_feasible
 from dualarm_sim.workspace import load_or_compute, compute_workspace, workspace_for

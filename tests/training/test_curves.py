@@ -14,6 +14,6 @@ def test_curves_bin_500_episodes_and_report_their_spread():
 def test_training_curves_are_written_as_png(tmp_path):
     rng = np.random.default_rng(0)
     h = History(stage=["pretrain_head"] * 600 + ["train"] * 1400, returns=list(rng.normal(size=2000)),
-                moves=list(rng.integers(1, 26, 2000)), success=[True] * 2000)
+                moves=list(rng.integers(1, 26, 2000)))
     path = training_curves(h, tmp_path / "curves.png", "test")
     assert path.read_bytes()[:4] == b"\x89PNG" and path.stat().st_size > 20_000
