@@ -590,7 +590,7 @@ def cmd_fit_noise(args) -> int:
     out.write_text(noise_fit.profile_toml(profile, header))
     load_noise_profile(out)  # what was written reads back
     samples = noise_fit.held_out_samples(profile, held, args.seed + 1)
-    check = noise_fit.held_out_check(samples)
+    check = {**noise_fit.held_out_check(samples), "miss_rate": noise_fit.held_out_misses(profile, held)}
     plot = noise_fit_figure(samples, out.with_name(f"{out.stem}_fit.png"),
                             f"Noise profile '{profile.name}' against randomized physics '{preset.name}'")
     result = {"preset": preset.name, "moves": args.moves, "fit_moves": n_fit,
@@ -609,8 +609,13 @@ def cmd_fit_noise(args) -> int:
     table.add_row("position sigma (mm)", f"{left.position_std_mm:.2f}", f"{right.position_std_mm:.2f}")
     table.add_row("yaw sigma (deg) + per turn", f"{left.yaw_std_deg:.2f} + {left.yaw_std_per_turn:.3f}",
                   f"{right.yaw_std_deg:.2f} + {right.yaw_std_per_turn:.3f}")
-    for key, ks in check.items():
+    table.add_row("miss probability", f"{100 * left.miss_probability:.1f} %", f"{100 * right.miss_probability:.1f} %")
+    for key in ("position_error_mm", "yaw_error_deg"):
+        ks = check[key]
         table.add_row(f"held-out KS, {key}", f"D = {ks['ks_statistic']:.3f}", f"p = {ks['p_value']:.2f}")
+    misses = check["miss_rate"]
+    table.add_row("held-out misses, physics / model", f"{100 * misses['physics']:.1f} %",
+                  f"{100 * misses['model']:.1f} %")
     table.add_row("moves placed", f"{100 * result['placed_rate']:.1f} %", "")
     _console().print(table)
     for f in result["files"]:

@@ -2,7 +2,8 @@
 
 A noise profile (`assets/noise/*.toml`) says, per arm, how far a placed block
 lands from the commanded point and how far its yaw is off, and how noisy the
-camera's pose measurement is. The yaw error of a placement may grow with the
+camera's pose measurement is, and how often a move fails to carry the block
+at all (a missed or dropped grasp: the block stays where it was). The yaw error of a placement may grow with the
 base rotation the move made (a servo's error grows with its travel). The
 `dualarm fit-noise` fits these numbers to randomized physics (`wide_fitted`,
 the default, to the `wide` preset); `nominal` is a hand-set profile of a
@@ -36,6 +37,7 @@ class Placement:
     position_std_mm: float = bounded(0.0, 0.0, 50.0)  # per horizontal axis
     yaw_std_deg: float = bounded(0.0, 0.0, 45.0)
     yaw_std_per_turn: float = bounded(0.0, 0.0, 1.0)  # extra yaw sigma per unit of base rotation (deg per deg)
+    miss_probability: float = bounded(0.0, 0.0, 1.0)  # the move leaves the block where it was
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,10 @@ class NoiseProfile:
         per_turn = np.where(arm == 1, right.yaw_std_per_turn, left.yaw_std_per_turn)
         return pos, np.radians(yaw_deg) + per_turn * np.abs(turn)
 
+    def miss_probability(self, arm) -> np.ndarray:
+        """The chance that a move by `arm` does not carry the block (it stays where it lay)."""
+        return np.where(arm == 1, self.placement.right.miss_probability, self.placement.left.miss_probability)
+
 
 def load_noise_profile(path: str | Path | None = None) -> NoiseProfile:
     """A profile by path, or by name from assets/noise/ (default: wide_fitted); an omitted value is zero."""
@@ -84,16 +90,17 @@ def load_noise_profile(path: str | Path | None = None) -> NoiseProfile:
 
 
 class Draw(NamedTuple):
-    """Standard-normal variates for one step of N tasks (or scalars for one task)."""
+    """Standard-normal variates for one step of N tasks (or scalars for one task), and a uniform one."""
 
     place_xy: np.ndarray  # (..., 2)
     place_yaw: np.ndarray  # (...)
     sense_xy: np.ndarray  # (..., 2)
     sense_yaw: np.ndarray  # (...)
+    miss: np.ndarray  # (...) uniform in [0, 1): below the miss probability, the move fails
 
 
 def draw(rng: np.random.Generator, n: int | None = None) -> Draw:
     """One step's randomness for n tasks (n None: one task, scalars)."""
     shape = () if n is None else (n,)
     z = rng.standard_normal(shape + (6,))
-    return Draw(z[..., 0:2], z[..., 2], z[..., 3:5], z[..., 5])
+    return Draw(z[..., 0:2], z[..., 2], z[..., 3:5], z[..., 5], rng.random(shape))

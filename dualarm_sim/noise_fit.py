@@ -5,7 +5,10 @@ variation (drawn from the seed), and compared with the kinematic model's
 prediction. Per arm, the placement position error is fitted as an isotropic
 normal (sigma per axis) and the yaw error as a normal whose sigma grows
 linearly with the base rotation of the move, sigma = a + b |turn| (a
-maximum-likelihood fit on a grid of b, a closed form for a given b). The
+robust fit, see `_fit_yaw`); a move that did not put the block down standing
+within two grid spacings of its target is a miss, and the share of misses is
+the arm's miss probability (the stochastic mode then leaves the block where it
+lay: most misses in the physics are grasps that never lifted it). The
 camera noise is the preset's own sensing parameters (their mean): the physics
 measures poses exactly, so it cannot be fitted here. Held-out moves check the
 fit: the two-sample Kolmogorov-Smirnov statistic between the physics errors
@@ -93,14 +96,15 @@ def fit_profile(errors: MoveErrors, preset: Preset, name: str) -> NoiseProfile:
     """The stochastic mode's profile that matches the errors of the placed moves, per arm."""
     per_arm = []
     for arm in (0, 1):
-        e = errors.subset((errors.arm == arm) & errors.placed)
+        tried = errors.arm == arm
+        e = errors.subset(tried & errors.placed)
         if len(e.arm) < 5:
             raise ValueError(f"only {len(e.arm)} placed moves of arm {arm}: run more moves to fit it")
         # Robust, as the yaw: the median distance of a 2-D normal is sigma sqrt(2 ln 2).
         position_std = float(np.median(np.linalg.norm(e.position, axis=1)) / math.sqrt(2 * math.log(2)))
         a, b = _fit_yaw(e.yaw, e.turn)
         per_arm.append(Placement(position_std_mm=1e3 * position_std, yaw_std_deg=math.degrees(a),
-                                 yaw_std_per_turn=b))
+                                 yaw_std_per_turn=b, miss_probability=1.0 - len(e.arm) / int(tried.sum())))
     sensing = {k: preset.distributions.get(f"sensing.{k}") for k in ("position_noise_mm", "yaw_noise_deg")}
 
     def mean(key):
@@ -140,13 +144,20 @@ def held_out_check(samples: dict) -> dict:
     return out
 
 
+def held_out_misses(profile: NoiseProfile, errors: MoveErrors) -> dict:
+    """The share of moves that missed, in the physics and as the fitted profile expects for the same arms."""
+    return {"physics": float(1.0 - np.mean(errors.placed)),
+            "model": float(np.mean(profile.miss_probability(errors.arm)))}
+
+
 def profile_toml(profile: NoiseProfile, header: str) -> str:
     """The profile as a file `load_noise_profile` reads."""
     lines = [f"# {line}" if line else "#" for line in header.splitlines()] + [""]
     for side in ("left", "right"):
         p = getattr(profile.placement, side)
         lines += [f"[placement.{side}]", f"position_std_mm = {p.position_std_mm:.4f}",
-                  f"yaw_std_deg = {p.yaw_std_deg:.4f}", f"yaw_std_per_turn = {p.yaw_std_per_turn:.4f}", ""]
+                  f"yaw_std_deg = {p.yaw_std_deg:.4f}", f"yaw_std_per_turn = {p.yaw_std_per_turn:.4f}",
+                  f"miss_probability = {p.miss_probability:.4f}", ""]
     lines += ["[sensor]", f"position_std_mm = {profile.sensor.position_std_mm:.4f}",
               f"yaw_std_deg = {profile.sensor.yaw_std_deg:.4f}", ""]
     return "\n".join(lines)

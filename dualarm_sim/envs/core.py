@@ -96,7 +96,7 @@ class HandoverCore:
     def step(self, pos, theta, arm, goal, goal_theta, goal_rel, action, offset=None,
              draw: Draw | None = None) -> tuple[dynamics.Transition, np.ndarray | None]:
         """One move; with a noise profile, `draw` sets where the block lands. Returns the new offset too."""
-        site, yaw_error = None, None
+        site, yaw_error, offset_before = None, None, offset
         if self.stochastic:
             site = self.site(pos, offset)
             yaw_error = lambda mover, turn: self.noise.placement_std(mover, turn)[1] * draw.place_yaw  # noqa: E731
@@ -104,7 +104,23 @@ class HandoverCore:
         if not self.stochastic:
             return tr, None
         landed = self.noise.placement_std(tr.arm, 0.0)[0][..., None] * draw.place_xy
-        return tr, np.where(np.asarray(tr.moved)[..., None], landed, offset)
+        offset = np.where(np.asarray(tr.moved)[..., None], landed, offset)
+        missed = np.asarray(tr.moved) & (draw.miss < self.noise.miss_probability(tr.arm))
+        if not missed.any():
+            return tr, offset
+        return self._missed(tr, missed, pos, theta, offset, offset_before)
+
+    def _missed(self, tr: dynamics.Transition, missed, pos, theta, offset, offset_before):
+        """`tr` where the `missed` moves left the block where it lay: a missed final move is crwa,
+        and architecture b's reward for it the worst orientation error's."""
+        r = self.rules
+        select = dynamics.select
+        final_miss = missed & tr.terminated
+        reward = tr.reward if self.arch == "a" else select(final_miss, -r.orientation_cost * r.period / 2,
+                                                           tr.reward)
+        tr = tr._replace(pos=select(missed, pos, tr.pos), theta=select(missed, theta, tr.theta),
+                         reward=reward, outcome=select(final_miss, dynamics.CRWA, tr.outcome))
+        return tr, np.where(np.asarray(missed)[..., None], offset_before, offset)
 
     def move(self, pos, theta, goal, goal_rel, action, site: dynamics.Site | None = None) -> dynamics.Move:
         """The pick-and-place an action asks for (after architecture a's rule)."""

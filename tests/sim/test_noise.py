@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from dualarm_sim.config import load_config
+from dualarm_sim.dynamics import CRWA
 from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
@@ -16,8 +17,8 @@ from dualarm_sim.planner import PlannerPolicy
 from dualarm_sim.workspace import pickable, reach_map, workspace_for
 
 
-def profile(position_mm=0.0, yaw_deg=0.0, per_turn=0.0, sensor_mm=0.0, sensor_deg=0.0) -> NoiseProfile:
-    arm = Placement(position_mm, yaw_deg, per_turn)
+def profile(position_mm=0.0, yaw_deg=0.0, per_turn=0.0, sensor_mm=0.0, sensor_deg=0.0, miss=0.0) -> NoiseProfile:
+    arm = Placement(position_mm, yaw_deg, per_turn, miss)
     return NoiseProfile(PlacementPerArm(arm, arm), Sensor(sensor_mm, sensor_deg), name="test")
 
 
@@ -93,6 +94,31 @@ def test_yaw_error_grows_with_the_base_rotation_as_the_profile_says():
     error = wrap(tr.theta - theta - turn)
     expected_std = np.radians(1.0) + 0.5 * np.abs(turn)
     assert np.std(error / expected_std) == pytest.approx(1.0, rel=0.05)
+
+
+def test_a_missed_move_leaves_the_block_where_it_lay_as_often_as_the_profile_says():
+    core = HandoverCore.build(None, "b", noise=profile(position_mm=3.0, yaw_deg=1.0, miss=0.3))
+    ws, m = core.ws, len(core.ws.mutual)
+    rng = np.random.default_rng(0)
+    n = 4000
+    pos = ws.mutual[rng.integers(0, m, n)]
+    slot = (np.searchsorted(ws.mutual, pos) + 1 + rng.integers(0, m - 1, n)) % m  # another point
+    theta, offset = rng.uniform(-np.pi, np.pi, n), rng.normal(0, 2e-3, (n, 2))
+    tr, new_offset = core.step(pos, theta, np.full(n, -1), pos, theta, np.zeros(n), slot, offset, draw(rng, n))
+    moved = tr.moved
+    assert moved.mean() > 0.9  # a few blocks lie just out of the left arm's reach
+    stayed = (tr.pos == pos) & (tr.theta == theta) & (new_offset == offset).all(axis=1)
+    assert stayed[moved].mean() == pytest.approx(0.3, abs=0.03)
+    carried = moved & ~stayed
+    assert (tr.pos[carried] != pos[carried]).all() and (new_offset[carried] != offset[carried]).all()
+    # A missed final move (b: the final action) leaves the block off the goal: crwa, the worst reward.
+    final = np.full(n, 2 * m)
+    goal = ws.mutual[(np.searchsorted(ws.mutual, pos) + 1) % m]
+    tr, _ = core.step(pos, theta, np.full(n, -1), goal, theta, np.zeros(n), final, offset, draw(rng, n))
+    feasible = tr.moved
+    missed = feasible & (tr.pos == pos)
+    assert missed.sum() > 100 and (tr.outcome[missed] == CRWA).all()
+    assert (tr.reward[missed] < tr.reward[feasible & ~missed].min()).all()
 
 
 def test_the_observation_is_a_noisy_measurement_of_the_true_pose():

@@ -12,7 +12,8 @@ from dualarm_sim.errors import ConfigError
 from dualarm_sim.evaluation import evaluate, evaluate_parallel
 from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
-from dualarm_sim.noise_fit import MoveErrors, fit_profile, held_out_check, held_out_samples, sample_errors
+from dualarm_sim.noise_fit import (MoveErrors, fit_profile, held_out_check, held_out_misses, held_out_samples,
+                                   sample_errors)
 from dualarm_sim.physics.check import check_move
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.planner import PlannerPolicy
@@ -124,11 +125,12 @@ def _synthetic(profile: NoiseProfile, n: int, seed: int) -> MoveErrors:
     arm = rng.integers(0, 2, n)
     turn = rng.uniform(-1.2, 1.2, n)
     pos, yaw = sample_errors(profile, arm, turn, rng)
-    return MoveErrors(arm, turn, pos, yaw, np.ones(n, bool))
+    placed = rng.random(n) >= profile.miss_probability(arm)
+    return MoveErrors(arm, turn, pos, yaw, placed)
 
 
 def test_the_fitted_profile_reproduces_a_known_synthetic_noise():
-    truth = NoiseProfile(PlacementPerArm(Placement(2.0, 1.0, 0.03), Placement(4.0, 0.5, 0.08)),
+    truth = NoiseProfile(PlacementPerArm(Placement(2.0, 1.0, 0.03, 0.05), Placement(4.0, 0.5, 0.08, 0.2)),
                          Sensor(0.0, 0.0), "truth")
     fitted = fit_profile(_synthetic(truth, 3000, 0), load_preset("none"), "fitted")
     for side in ("left", "right"):
@@ -136,7 +138,10 @@ def test_the_fitted_profile_reproduces_a_known_synthetic_noise():
         assert f.position_std_mm == pytest.approx(t.position_std_mm, rel=0.05)
         assert f.yaw_std_deg == pytest.approx(t.yaw_std_deg, rel=0.15, abs=0.1)
         assert f.yaw_std_per_turn == pytest.approx(t.yaw_std_per_turn, abs=0.01)
+        assert f.miss_probability == pytest.approx(t.miss_probability, abs=0.025)
     held = _synthetic(truth, 400, 1)
+    misses = held_out_misses(fitted, held)
+    assert misses["physics"] == pytest.approx(misses["model"], abs=0.04)
     good = held_out_check(held_out_samples(fitted, held, 2))
     wrong = NoiseProfile(PlacementPerArm(Placement(8.0, 4.0, 0.0), Placement(8.0, 4.0, 0.0)), Sensor(0, 0), "x")
     bad = held_out_check(held_out_samples(wrong, held, 2))
