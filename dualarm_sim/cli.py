@@ -85,6 +85,21 @@ def _noise(args):
     return load_noise_profile(args.noise) if args.randomize or args.noise else None
 
 
+def _scale_flags(p) -> None:
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--workers", type=int, default=None, help="processes for the physics runs (default: all cores)")
+    group.add_argument("--ray", default=None, metavar="ADDRESS",
+                       help="run the physics episodes as Ray tasks: 'auto' (this machine's cluster), 'local' "
+                            "(start one here) or a cluster address; needs pip install '.[cluster]'")
+
+
+def _workers(args) -> int:
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    if workers < 1:
+        raise DualarmError(f"--workers must be at least 1, got {workers}")
+    return workers
+
+
 def _figures_table(title: str, target: str | None = None) -> Table:
     """The figure / value (/ target) table the reporting commands print."""
     table = Table(title=title)
@@ -258,6 +273,13 @@ def cmd_train(args) -> int:
             raise DualarmError(f"--steps must be positive, got {args.steps}")
         hp = dataclasses.replace(hp, steps=args.steps)
     cell = load_config(args.cell)
+    init = None
+    if args.init is not None:
+        init = DQNPolicy(args.init, cell)
+        if (init.arch, init.encoding) != (hp.arch, hp.encoding):
+            raise DualarmError(f"--init {args.init}: a policy for architecture {init.arch} with the "
+                               f"'{init.encoding}' encoding; {hp.name} trains {hp.arch} with '{hp.encoding}'")
+        hp = dataclasses.replace(hp, pretrain_head_steps=0, pretrain_full_steps=0)  # it is trained already
     device = pick_device(args.device)
     out = Path(args.out or f"runs/{hp.name}-seed{args.seed}")
     total = total_env_steps(hp)
@@ -265,7 +287,8 @@ def cmd_train(args) -> int:
         def progress(steps, eps, mean_return, mean_moves):
             tick(steps, f"eps {eps:.3f}  return {mean_return:6.2f}  length {mean_moves:5.2f}")
 
-        networks, history, wall = run_training(hp, cell, args.seed, device, out, progress, noise)
+        networks, history, wall = run_training(hp, cell, args.seed, device, out, progress, noise,
+                                               None if init is None else init.networks)
     probe = _probe_env(hp, cell)
     n_obs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
     policy = DQNPolicy.in_memory(hp, networks)
@@ -273,7 +296,11 @@ def cmd_train(args) -> int:
                         f"evaluating {hp.name}", hp.encoding, noise).summary()
     summary["seed"] = EVAL_SEED
     summary["noise"] = None if noise is None else noise.name  # evaluated in the env it trained in
-    save_checkpoint(out, networks, metadata(hp, cell, args.seed, networks, wall, n_obs, n_actions, summary, noise))
+    meta = metadata(hp, cell, args.seed, networks, wall, n_obs, n_actions, summary, noise)
+    if init is not None:
+        meta["init"] = {"checkpoint": str(args.init), "commit": init.meta.get("commit"),
+                        "steps": init.meta.get("steps")}
+    save_checkpoint(out, networks, meta)
     curves = training_curves(history, out / "curves.png", f"{hp.name}, seed {args.seed}")
     result = {"out": str(out), "wall_time_s": round(wall, 1), "steps": total, "evaluation": summary,
               "files": [str(out / f) for f in ("policy.pt", "policy.json", "log.csv")] + [str(curves)]}
@@ -496,30 +523,33 @@ def cmd_compare(args) -> int:
 
     if args.episodes < 1:
         raise DualarmError(f"--episodes must be at least 1, got {args.episodes}")
-    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
-    if workers < 1:
-        raise DualarmError(f"--workers must be at least 1, got {workers}")
+    workers = _workers(args)
+    if not 0.0 <= args.perturb <= 1.0:
+        raise DualarmError(f"--perturb is a probability per step, got {args.perturb}")
     cell = load_config(args.cell)
     factory, encoding, arch, name = _resolve_policy(args, cell)
     noise, wide = load_noise_profile(args.noise), load_preset(args.preset)
-    results, files = _compare_runs(args, cell, (factory, encoding, arch, name), noise, wide, workers, args.record)
+    results, files = _compare_runs(args, cell, (factory, encoding, arch, name), noise, wide, workers, args.record,
+                                   args.ray, args.perturb)
     out = Path(args.out)
     plot = compare_figure(results, out / "compare.png", f"{name}: kinematic vs physics, {args.episodes} tasks")
     summary = {**{k: {key: v[key] for key in ("episodes", "success_rate", "mean_moves", "orientation_error_deg",
                                               "outcomes")} for k, v in results.items()},
                "policy": args.policy, "arch": arch, "seed": args.seed, "noise": noise.name, "preset": wide.name,
-               "workers": workers, "files": [str(plot), *files]}
+               "workers": workers, "ray": args.ray, "perturb": args.perturb, "files": [str(plot), *files]}
     if args.json:
         _emit_json(summary)
         return 0
     _console().print(_compare_table(f"{name} on {args.episodes} tasks (seed {args.seed}): kinematic vs physics",
-                                    {name: results}, arch, noise.name, wide.name))
+                                    {name: results}, arch, noise.name, wide.name, args.perturb))
     print(f"wrote {plot}")
     return 0
 
 
-def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record: Path | None = None):
-    """One policy's (results per env, recording files) on the task set of (arch, args.seed, args.episodes)."""
+def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record: Path | None = None,
+                  ray: str | None = None, perturb: float = 0.0):
+    """One policy's (results per env, recording files) on the task set of (arch, args.seed, args.episodes);
+    with `perturb`, a fifth run: the nominal physics cell perturbed by hand."""
     from dualarm_sim.envs.tasks import evaluation_tasks
     from dualarm_sim.evaluation import evaluate_parallel
     from dualarm_sim.workspace import workspace_for
@@ -529,9 +559,12 @@ def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record
     runs = {"kinematic": {}, "kinematic_randomized": {"noise": noise},
             "physics_nominal": {"env_name": "physics"},
             "physics_wide": {"env_name": "physics", "randomize": preset}}
+    if perturb:
+        runs["physics_perturbed"] = {"env_name": "physics", "perturb": perturb}
     results, files = {}, []
     for env_name, options in runs.items():
-        parallel = workers if options.get("env_name") == "physics" else 1
+        physics = options.get("env_name") == "physics"
+        parallel, cluster = (workers, ray) if physics else (1, None)
         recording, make = None, factory
         if record is not None and env_name == "physics_wide":  # the hooks run here: one process
             recording = _open_recording(record, cell, "physics", f"{name}, seed {args.seed}, physics wide")
@@ -539,7 +572,7 @@ def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record
         try:
             with _progress(args, args.episodes, f"{name} in {env_name}") as tick:
                 results[env_name] = evaluate_parallel(make, arch, tasks, final_arms, parallel, on_episode=tick,
-                                                      config=cell, encoding=encoding, seed=args.seed,
+                                                      ray=cluster, config=cell, encoding=encoding, seed=args.seed,
                                                       **options).summary()
         finally:
             if recording is not None:
@@ -547,12 +580,14 @@ def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record
     return results, files
 
 
-def _compare_table(title: str, per_policy: dict, arch: str, noise_name: str, preset_name: str) -> Table:
+def _compare_table(title: str, per_policy: dict, arch: str, noise_name: str, preset_name: str,
+                   perturb: float = 0.0) -> Table:
     table = Table(title=title)
     for col in ("policy", "env", "success", "mean moves", "yaw error (deg)", "cr / crwa / wr / nf"):
         table.add_column(col, justify="right")
     labels = {"kinematic": "kinematic", "kinematic_randomized": f"kinematic, noise '{noise_name}'",
-              "physics_nominal": "physics, nominal cell", "physics_wide": f"physics, preset '{preset_name}'"}
+              "physics_nominal": "physics, nominal cell", "physics_wide": f"physics, preset '{preset_name}'",
+              "physics_perturbed": f"physics, nominal, perturbed p = {perturb:g}"}
     for name, results in per_policy.items():
         for key, r in results.items():
             e = r["orientation_error_deg"]
@@ -563,6 +598,53 @@ def _compare_table(title: str, per_policy: dict, arch: str, noise_name: str, pre
     success, steps, err, std = PAPER_TABLE_III[arch]
     table.add_row("paper", f"Table III, arch {arch} (real cell)", f"{success} %", f"{steps}", f"{err} ± {std}", "")
     return table
+
+
+# -- sweep ----------------------------------------------------------------------------------------
+
+
+def cmd_sweep(args) -> int:
+    from dualarm_sim.envs.tasks import evaluation_tasks
+    from dualarm_sim.evaluation import evaluate_parallel
+    from dualarm_sim.plots import sweep_figure
+    from dualarm_sim.randomization import PARAMETERS, load_preset
+    from dualarm_sim.workspace import workspace_for
+
+    if args.episodes < 1:
+        raise DualarmError(f"--episodes must be at least 1, got {args.episodes}")
+    workers = _workers(args)
+    cell = load_config(args.cell)
+    factory, encoding, arch, name = _resolve_policy(args, cell)
+    base = load_preset(args.preset)
+    presets = [base.with_fixed(args.param, v) for v in args.values]  # every value checked before any run
+    tasks, final_arms = evaluation_tasks(workspace_for(cell), arch, args.seed, args.episodes)
+    param = PARAMETERS[args.param]
+    points = []
+    for value, preset in zip(args.values, presets):
+        with _progress(args, args.episodes, f"{name}, {args.param} = {value:g} {param.unit}") as tick:
+            r = evaluate_parallel(factory, arch, tasks, final_arms, workers, on_episode=tick, ray=args.ray,
+                                  config=cell, encoding=encoding, seed=args.seed, env_name="physics",
+                                  randomize=preset).summary()
+        points.append({"value": value, **{k: r[k] for k in ("success_rate", "mean_moves", "orientation_error_deg",
+                                                            "outcomes")}})
+    plot = sweep_figure(points, args.param, param.unit, Path(args.out) / "sweep.png",
+                        f"{name} in physics, {args.episodes} tasks per value (preset '{base.name}' otherwise)")
+    result = {"policy": args.policy, "arch": arch, "param": args.param, "unit": param.unit, "preset": base.name,
+              "episodes": args.episodes, "seed": args.seed, "points": points, "files": [str(plot)]}
+    if args.json:
+        _emit_json(result)
+        return 0
+    table = Table(title=f"{name} across {args.param} ({args.episodes} tasks each, seed {args.seed}, "
+                        f"preset '{base.name}' otherwise)")
+    for col in (f"value ({param.unit})", "success", "mean moves", "yaw error (deg)", "cr / crwa / wr / nf"):
+        table.add_column(col, justify="right")
+    for pt in points:
+        e = pt["orientation_error_deg"]
+        table.add_row(f"{pt['value']:g}", f"{100 * pt['success_rate']:.1f} %", f"{pt['mean_moves']:.2f}",
+                      f"{e['mean']:.2f} ± {e['std']:.2f}", " / ".join(str(v) for v in pt["outcomes"].values()))
+    _console().print(table)
+    print(f"wrote {plot}")
+    return 0
 
 
 # -- fit-noise ------------------------------------------------------------------------------------
@@ -872,6 +954,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<config>-seed<S>)")
     p.add_argument("--eval-episodes", type=int, default=1000)
+    p.add_argument("--init", type=Path, default=None, metavar="CKPT",
+                   help="start from this checkpoint's weights (fine-tuning; pretraining stages are skipped)")
     _noise_flags(p)
     p.set_defaults(func=cmd_train)
 
@@ -905,11 +989,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", default=None, metavar="PROFILE",
                    help="the kinematic env's noise profile (default: the shipped default profile)")
     p.add_argument("--preset", default="wide", help="randomization preset of the randomized physics")
-    p.add_argument("--workers", type=int, default=None, help="processes for the physics runs (default: all cores)")
+    _scale_flags(p)
+    p.add_argument("--perturb", type=float, default=0.0, metavar="P",
+                   help="also run the nominal physics cell with the block moved or the goal changed by hand, "
+                        "with probability P after each step")
     p.add_argument("--out", type=Path, default=Path("compare_out"), help="folder for the plot")
     p.add_argument("--record", type=Path, default=None, metavar="PATH",
                    help="also write a Rerun recording (.rrd) of the randomized physics episodes")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("sweep", help="a policy in physics across the values of one randomization parameter")
+    _common(p)
+    _policy_flags(p, episodes=50)
+    p.add_argument("--param", required=True, metavar="NAME", help="parameter, e.g. servo.calibration_offset_deg "
+                   "(every servo, arm or axis it covers held at the value)")
+    p.add_argument("--values", type=float, nargs="+", required=True, metavar="V", help="the values to evaluate at")
+    p.add_argument("--preset", default="none",
+                   help="the other parameters' randomization (default none: all nominal, the swept one alone)")
+    _scale_flags(p)
+    p.add_argument("--out", type=Path, default=Path("sweep_out"), help="folder for the plot")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("fit-noise", help="fit the kinematic env's stochastic mode to randomized physics")
     _common(p)

@@ -115,25 +115,38 @@ def _evaluate_chunk(job: tuple) -> Evaluation:
 
 
 def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np.ndarray | None,
-                      workers: int, on_episode: Callable[[], None] | None = None, **kwargs) -> Evaluation:
-    """`evaluate` split over a process pool (one env, one MuJoCo model per worker); the same episodes.
+                      workers: int, on_episode: Callable[[], None] | None = None, ray: str | None = None,
+                      **kwargs) -> Evaluation:
+    """`evaluate` split over a process pool (one env, one MuJoCo model per worker), or over a Ray
+    cluster (`ray`: its address, see `cluster`); the same episodes either way.
 
     The policy factory must pickle (a class, or a bound method of a picklable policy)."""
-    if workers <= 1 or len(tasks) < 2 or kwargs.get("on_step"):  # a recording's hook runs in this process
-        return evaluate(make_policy, arch, tasks, final_arms, on_episode=on_episode, **kwargs)
-    import concurrent.futures
-    import multiprocessing
+    if kwargs.get("on_step") or (ray is None and (workers <= 1 or len(tasks) < 2)):
+        return evaluate(make_policy, arch, tasks, final_arms, on_episode=on_episode, **kwargs)  # hooks run here
+    if ray is not None:
+        from dualarm_sim import cluster
 
+        workers = cluster.connect(ray)
     bounds = np.linspace(0, len(tasks), min(workers, len(tasks)) * 4 + 1).astype(int)  # small chunks: progress
     jobs = [(make_policy, arch, tasks[lo:hi], None if final_arms is None else final_arms[lo:hi], int(lo), kwargs)
             for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
     merged = Evaluation()
-    context = multiprocessing.get_context("fork")
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
-        for part in pool.map(_evaluate_chunk, jobs):
+
+    def merge(parts):
+        for part in parts:
             merged.episodes.extend(part.episodes)
             merged.decision_seconds.extend(part.decision_seconds)
             if on_episode:
                 for _ in part.episodes:
                     on_episode()
+
+    if ray is not None:
+        merge(cluster.ray_map(_evaluate_chunk, jobs))
+        return merged
+    import concurrent.futures
+    import multiprocessing
+
+    context = multiprocessing.get_context("fork")
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+        merge(pool.map(_evaluate_chunk, jobs))
     return merged

@@ -113,3 +113,27 @@ def compare_figure(results: dict[str, dict], path: Path, title: str) -> Path:
         ax.set_xticks(x, [n.replace("_", "\n") for n in names], fontsize=8)
     fig.suptitle(title)
     return _save(fig, path)
+
+
+def sweep_figure(points: list[dict], param: str, unit: str, path: Path, title: str) -> Path:
+    """Success (with a 95 % Wilson interval) and orientation error against one parameter (`dualarm sweep`)."""
+    values = np.array([p["value"] for p in points])
+    n = np.array([sum(p["outcomes"].values()) for p in points])
+    rate = np.array([p["success_rate"] for p in points])
+    z = 1.96  # the interval stays inside [0, 1] and is honest at 0 % and 100 %
+    centre = (rate + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(rate * (1 - rate) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 3.8))
+    left.errorbar(values, 100 * rate, yerr=[100 * (rate - centre + half), 100 * (centre + half - rate)],
+                  marker="o", capsize=4, color="#4C72B0")
+    left.set_ylabel("success (%), 95 % interval")
+    left.set_ylim(0, 105)
+    err = [p["orientation_error_deg"] for p in points]
+    right.errorbar(values, [e["mean"] for e in err], yerr=[e["std"] for e in err], marker="o", capsize=4,
+                   color="#DD8452")
+    right.set_ylabel("orientation error (deg), mean ± std")
+    for ax in (left, right):
+        ax.set_xlabel(f"{param} ({unit})")
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, path)

@@ -129,6 +129,20 @@ class Preset:
             values[name] = tuple(dist.sample(rng, param.count)) if dist else (param.nominal,) * param.count
         return Variation(self.name, values)
 
+    def with_fixed(self, name: str, value: float) -> "Preset":
+        """This preset with parameter `name` held at `value` (every servo, arm or axis alike): a sweep's point."""
+        param = PARAMETERS.get(name)
+        if param is None:
+            raise ConfigError(f"unknown parameter '{name}' (known: {', '.join(PARAMETERS)})")
+        if not param.lo <= value <= param.hi:
+            raise ConfigError(f"{name} = {value:g} {param.unit} is outside what is physical "
+                              f"([{param.lo:g}, {param.hi:g}])")
+        return Preset(f"{self.name}, {name} = {value:g}", {**self.distributions, name: Distribution("fixed", value)})
+
+
+# Set when the MJCF is composed (with geometry.*): the block's size, the actuators' gain and force range.
+_COMPOSED = ("contact.block_size_scale", "servo.gain_scale", "servo.torque_scale")
+
 
 @dataclass(frozen=True)
 class Variation:
@@ -152,8 +166,8 @@ class Variation:
 
     @property
     def recompose(self) -> bool:
-        """Does the true cell's geometry differ (a new MJCF), or only its fields?"""
-        return any(k.startswith("geometry.") or k == "contact.block_size_scale" for k in self.changed())
+        """Does the true cell differ in what the MJCF holds (a new one), or only in model fields?"""
+        return any(k.startswith("geometry.") or k in _COMPOSED for k in self.changed())
 
 
 def load_preset(name_or_path: str | Path) -> Preset:

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from dualarm_sim.errors import DualarmError
 from training.hyperparams import HyperParams
 from training.networks import build_network
 
@@ -41,6 +42,14 @@ class Agent:
         self.target = copy.deepcopy(self.q).requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=hp.learning_rate, foreach=True)
         self.updates = 0
+
+    def start_from(self, net: torch.nn.Module) -> None:
+        """Take a trained network's weights (online and target); a network of another shape is an error."""
+        try:
+            self.q.load_state_dict(net.state_dict())
+        except RuntimeError as exc:
+            raise DualarmError(f"the initial weights do not fit this config's network ({exc})") from None
+        self.target.load_state_dict(self.q.state_dict())
 
     def restrict_training(self, params) -> None:
         """Optimise only `params` (the paper's first pretraining stage trains the final head alone)."""

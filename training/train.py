@@ -65,8 +65,11 @@ Progress = Callable[[int, float, float, float], None]  # steps done, epsilon, me
 
 def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.device, history: History,
                   final_robot: str | None = None, progress: Progress | None = None, offset: int = 0,
-                  csv_writer=None, noise: NoiseProfile | None = None) -> Agent:
-    """Train one Q-network through every stage of `hp`; with `noise`, in the kinematic env's stochastic mode."""
+                  csv_writer=None, noise: NoiseProfile | None = None,
+                  init: torch.nn.Module | None = None) -> Agent:
+    """Train one Q-network through every stage of `hp`; with `noise`, in the kinematic env's stochastic mode.
+
+    `init`: a trained network of the same shape to start from (fine-tuning)."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     agent = None
@@ -78,6 +81,8 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
         n_obs, n_actions = env.single_observation_space.shape[0], env.single_action_space.n
         if agent is None:
             agent = Agent(hp, n_obs, n_actions, device)
+            if init is not None:
+                agent.start_from(init)
         if stage.head_only:
             agent.restrict_training(agent.q.finals.parameters())
             allowed = np.zeros(n_actions, bool)
@@ -164,8 +169,12 @@ def pick_device(name: str) -> torch.device:
 
 
 def run_training(hp: HyperParams, cell: CellConfig, seed: int, device: torch.device, out: Path,
-                 progress: Progress | None = None, noise: NoiseProfile | None = None) -> tuple[dict, History, float]:
-    """Train every network of `hp` and write log.csv; returns (networks, history, wall seconds)."""
+                 progress: Progress | None = None, noise: NoiseProfile | None = None,
+                 init: dict[str, torch.nn.Module] | None = None) -> tuple[dict, History, float]:
+    """Train every network of `hp` and write log.csv; returns (networks, history, wall seconds).
+
+    `init`: trained networks by name ('left'/'right' or 'policy') to start from."""
+    init = init or {}
     out.mkdir(parents=True, exist_ok=True)
     history = History()
     t0 = time.perf_counter()
@@ -182,11 +191,11 @@ def run_training(hp: HyperParams, cell: CellConfig, seed: int, device: torch.dev
         if hp.arch == "a":
             for k, arm in enumerate(ARMS):
                 agent = train_network(hp, cell, seed + k, device, history, arm, progress,
-                                      offset=k * hp.total_steps, csv_writer=write, noise=noise)
+                                      offset=k * hp.total_steps, csv_writer=write, noise=noise, init=init.get(arm))
                 networks[arm] = agent.q
         else:
             networks["policy"] = train_network(hp, cell, seed, device, history, None, progress,
-                                               csv_writer=write, noise=noise).q
+                                               csv_writer=write, noise=noise, init=init.get("policy")).q
     return networks, history, time.perf_counter() - t0
 
 

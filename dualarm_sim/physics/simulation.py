@@ -231,12 +231,15 @@ class PhysicsCell:
 def randomized_cell(config: CellConfig, v: Variation, pristine: CellModel | None = None) -> PhysicsCell:
     """The true cell of variation `v`, the controller still believing `config`.
 
-    Geometry recomposes the MJCF; without geometry changes a fresh copy of `pristine`'s model
-    (the nominal cell, compiled once) takes the field changes instead."""
+    What the MJCF holds (geometry, the servos' stiffness and torque) recomposes it; without such
+    changes a fresh copy of `pristine`'s model (the nominal cell, compiled once) takes the field
+    changes instead. The servo model (calibration, deadband, speed, ...) is the truth's either way."""
+    truth = true_config(config, v)
     if v.recompose or pristine is None:
-        cell = PhysicsCell(config, truth=true_config(config, v))
+        cell = PhysicsCell(config, truth=truth)
     else:
-        cell = PhysicsCell(config, cell=dataclasses.replace(pristine, model=copy.deepcopy(pristine.model)))
+        cell = PhysicsCell(config, cell=dataclasses.replace(pristine, model=copy.deepcopy(pristine.model)),
+                           truth=truth)
     apply_to_model(cell.model, cell.cell, v)
     cell.release_delay = v.first("contact.release_delay_s")
     return cell

@@ -15,7 +15,7 @@ from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from dualarm_sim.noise_fit import (MoveErrors, fit_profile, held_out_check, held_out_misses, held_out_samples,
                                    sample_errors)
 from dualarm_sim.physics.check import check_move
-from dualarm_sim.physics.simulation import PhysicsCell
+from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
 from dualarm_sim.planner import PlannerPolicy
 from dualarm_sim.randomization import PARAMETERS, Preset, apply_to_model, load_preset, true_config
 from dualarm_sim.workspace import workspace_for
@@ -79,19 +79,22 @@ def test_a_base_calibration_offset_shifts_the_placed_pose_by_the_expected_amount
 
 @pytest.mark.physics
 def test_each_group_changes_the_physics(cell):
-    """Servos, geometry, contact: each moves the placed block or breaks the grasp; appearance changes colours."""
-    exact = check_move(PhysicsCell(cell), 0, PICK, PLACE, 0.0).result
+    """Servos, geometry, contact: each moves the placed block or breaks the grasp; appearance changes colours.
+
+    Through the env's path: the nominal model compiled once, recomposed only where the MJCF must change."""
+    nominal = PhysicsCell(cell)
+    exact = check_move(nominal, 0, PICK, PLACE, 0.0).result
     rng = np.random.default_rng(0)
     cases = {
         "servos": variation(servo__deadband_us=40.0),
+        "servo calibration": variation(servo__calibration_offset_deg=2.0),
+        "servo strength": variation(servo__torque_scale=0.3),
         "geometry": variation(geometry__base_offset_mm=4.0),
         "contact": variation(contact__finger_friction=0.002, contact__toothpick_friction=0.002),
     }
     for group, preset in cases.items():
         v = preset.draw(rng)
-        sim = PhysicsCell(cell, truth=true_config(cell, v))
-        apply_to_model(sim.model, sim.cell, v)
-        r = check_move(sim, 0, PICK, PLACE, 0.0).result
+        r = check_move(randomized_cell(cell, v, nominal.cell), 0, PICK, PLACE, 0.0).result
         moved = np.linalg.norm(r.after.xy - exact.after.xy)
         assert moved > 1e-3 or not r.lifted, group
     v = variation(appearance__block_rgb=0.3).draw(rng)
