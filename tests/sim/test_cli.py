@@ -67,17 +67,39 @@ def test_bench_json_has_the_documented_keys(tmp_path):
 @pytest.mark.physics
 def test_compare_reports_the_four_envs_and_records_the_randomized_physics(tmp_path):
     proc = dualarm("compare", "--policy", "planner", "--episodes", "3", "--seed", "2", "--workers", "2", "--json",
-                   "--out", "cmp", "--record", "wide.rrd", cwd=tmp_path)
+                   "--perturb", "0.5", "--out", "cmp", "--record", "wide.rrd", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
-    for env in ("kinematic", "kinematic_randomized", "physics_nominal", "physics_wide"):
+    for env in ("kinematic", "kinematic_randomized", "physics_nominal", "physics_wide", "physics_perturbed"):
         assert {"success_rate", "mean_moves", "orientation_error_deg", "outcomes"} <= set(out[env])
         assert sum(out[env]["outcomes"].values()) == 3
     assert out["kinematic"]["success_rate"] == 1.0  # the planner is exact in its own model
+    # Closed loop: moved blocks and changed goals cost moves, not the task.
+    assert out["physics_perturbed"]["success_rate"] == 1.0
+    assert out["physics_perturbed"]["mean_moves"] > out["physics_nominal"]["mean_moves"]
     assert (tmp_path / "cmp" / "compare.png").stat().st_size > 10_000
     verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "wide.rrd")],
                             capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr
+
+
+def test_sweep_shows_success_falling_with_the_servo_calibration_error(tmp_path):
+    proc = dualarm("sweep", "--policy", "planner", "--param", "servo.calibration_offset_deg", "--values", "0", "3",
+                   "--episodes", "2", "--seed", "0", "--workers", "2", "--json", "--out", "sw", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert [p["value"] for p in out["points"]] == [0.0, 3.0] and out["unit"] == "deg"
+    zero, three = out["points"]
+    assert zero["success_rate"] == 1.0 and three["success_rate"] < 1.0  # every servo 3 deg off misses grasps
+    assert (tmp_path / "sw" / "sweep.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("param, value, message", [("servo.nonesuch", "1", "unknown parameter 'servo.nonesuch'"),
+                                                   ("contact.finger_friction", "-1", "outside what is physical")])
+def test_sweep_of_a_bad_parameter_or_value_is_a_one_line_error(tmp_path, param, value, message):
+    proc = dualarm("sweep", "--policy", "planner", "--param", param, "--values", value, "--episodes", "1",
+                   cwd=tmp_path)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_compare_with_a_bad_preset_is_a_one_line_error(tmp_path):

@@ -160,3 +160,19 @@ def test_a_process_pool_gives_the_same_episodes_as_one_process(cell):
     two = evaluate_parallel(PlannerPolicy, "b", tasks, None, workers=2, **kwargs)
     assert [e.outcome for e in one.episodes] == [e.outcome for e in two.episodes]
     assert [e.orientation_error for e in one.episodes] == [e.orientation_error for e in two.episodes]
+
+
+@pytest.mark.physics
+def test_ray_gives_the_same_episodes_as_the_local_pool(cell):
+    """`--ray`: the same chunks, seeded the same, on a local Ray instance (two CPUs)."""
+    ray = pytest.importorskip("ray")
+    tasks, _ = evaluation_tasks(workspace_for(cell), "b", 3, 4)
+    kwargs = dict(config=cell, seed=3, env_name="physics", randomize=load_preset("nominal"))
+    local = evaluate_parallel(PlannerPolicy, "b", tasks, None, workers=2, **kwargs)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        on_ray = evaluate_parallel(PlannerPolicy, "b", tasks, None, workers=1, ray="auto", **kwargs)
+    finally:
+        ray.shutdown()
+    assert [(e.outcome, e.moves, e.orientation_error) for e in on_ray.episodes] == \
+        [(e.outcome, e.moves, e.orientation_error) for e in local.episodes]
