@@ -65,17 +65,18 @@ def _progress(args, total: int, label: str):
 
 def _evaluate(args, config, make_policy, arch: str, seed: int, episodes: int, label: str,
               encoding: str = "raw", noise=None, env_name: str = "kinematic", on_step=None, randomize=None,
-              perturb: float = 0.0):
-    """A policy on the fixed task set of (arch, seed, episodes), with a progress bar."""
+              perturb: float = 0.0, workers: int = 1, ray: str | None = None):
+    """A policy on the fixed task set of (arch, seed, episodes), with a progress bar (over `workers`
+    processes or a Ray cluster when asked)."""
     from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.evaluation import evaluate
+    from dualarm_sim.evaluation import evaluate_parallel
     from dualarm_sim.workspace import workspace_for
 
     tasks, final_arms = evaluation_tasks(workspace_for(config), arch, seed, episodes)
     with _progress(args, episodes, label) as tick:
-        return evaluate(make_policy, arch, tasks, final_arms, config, encoding=encoding, on_episode=tick,
-                        noise=noise, seed=seed, env_name=env_name, on_step=on_step, randomize=randomize,
-                        perturb=perturb)
+        return evaluate_parallel(make_policy, arch, tasks, final_arms, workers, on_episode=tick, ray=ray,
+                                 config=config, encoding=encoding, noise=noise, seed=seed, env_name=env_name,
+                                 on_step=on_step, randomize=randomize, perturb=perturb)
 
 
 def _noise(args):
@@ -344,18 +345,20 @@ def cmd_eval(args) -> int:
     if args.perturb and args.env != "physics":
         raise DualarmError("--perturb moves the block or the goal by hand in the physics cell: add --env physics")
     world = f" in {args.env}" + (f", perturbed with probability {args.perturb:g} per step" if args.perturb else "")
+    scale = {"workers": _workers(args), "ray": args.ray} if args.env == "physics" else {}
     recording = _open_recording(args.record, cell, args.env, f"eval {name}, seed {args.seed}") if args.record \
         else None
     try:
         runs = {name: _evaluate(args, cell, recording.watch(factory) if recording else factory, arch, args.seed,
                                 args.episodes, f"evaluating {name}{world}", encoding, noise, args.env,
-                                on_step=recording.log_step if recording else None, perturb=args.perturb)}
+                                on_step=recording.log_step if recording else None, perturb=args.perturb,
+                                **scale)}
     finally:
         recorded = recording.close() if recording else None
     if args.policy != "planner":
         runs["planner (optimum)"] = _evaluate(args, cell, PlannerPolicy, arch, args.seed, args.episodes,
                                               f"planner on the same tasks{world}", noise=noise, env_name=args.env,
-                                              perturb=args.perturb)
+                                              perturb=args.perturb, **scale)
     summaries = {k: r.summary() for k, r in runs.items()}
     summary, optimum = summaries[name], summaries.get("planner (optimum)")
     summary["decision_latency_us"] = float(np.median(runs[name].decision_seconds) * 1e6)  # batch 1, CPU
@@ -968,6 +971,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write a Rerun recording (.rrd) of the policy's episodes")
     p.add_argument("--perturb", type=float, default=0.0, metavar="P",
                    help="physics: after each step, with probability P, move the block or change the goal by hand")
+    _scale_flags(p)
     _noise_flags(p)
     p.set_defaults(func=cmd_eval)
 
