@@ -537,7 +537,7 @@ def cmd_compare(args) -> int:
     out = Path(args.out)
     plot = compare_figure(results, out / "compare.png", f"{name}: kinematic vs physics, {args.episodes} tasks")
     summary = {**{k: {key: v[key] for key in ("episodes", "success_rate", "mean_moves", "orientation_error_deg",
-                                              "outcomes")} for k, v in results.items()},
+                                              "outcomes", "unstable_episodes")} for k, v in results.items()},
                "policy": args.policy, "arch": arch, "seed": args.seed, "noise": noise.name, "preset": wide.name,
                "workers": workers, "ray": args.ray, "perturb": args.perturb, "files": [str(plot), *files]}
     if args.json:
@@ -545,6 +545,7 @@ def cmd_compare(args) -> int:
         return 0
     _console().print(_compare_table(f"{name} on {args.episodes} tasks (seed {args.seed}): kinematic vs physics",
                                     {name: results}, arch, noise.name, wide.name, args.perturb))
+    _print_unstable(results)
     print(f"wrote {plot}")
     return 0
 
@@ -581,6 +582,13 @@ def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record
             if recording is not None:
                 files.append(str(recording.close().path))
     return results, files
+
+
+def _print_unstable(results: dict) -> None:
+    for env_name, r in results.items():
+        if r.get("unstable_episodes"):
+            print(f"{env_name}: {r['unstable_episodes']} episode(s) of a randomized cell diverged in MuJoCo "
+                  f"(counted as nf)")
 
 
 def _compare_table(title: str, per_policy: dict, arch: str, noise_name: str, preset_name: str,
@@ -629,7 +637,7 @@ def cmd_sweep(args) -> int:
                                   config=cell, encoding=encoding, seed=args.seed, env_name="physics",
                                   randomize=preset).summary()
         points.append({"value": value, **{k: r[k] for k in ("success_rate", "mean_moves", "orientation_error_deg",
-                                                            "outcomes")}})
+                                                            "outcomes", "unstable_episodes")}})
     plot = sweep_figure(points, args.param, param.unit, Path(args.out) / "sweep.png",
                         f"{name} in physics, {args.episodes} tasks per value (preset '{base.name}' otherwise)")
     result = {"policy": args.policy, "arch": arch, "param": args.param, "unit": param.unit, "preset": base.name,
@@ -646,6 +654,7 @@ def cmd_sweep(args) -> int:
         table.add_row(f"{pt['value']:g}", f"{100 * pt['success_rate']:.1f} %", f"{pt['mean_moves']:.2f}",
                       f"{e['mean']:.2f} ± {e['std']:.2f}", " / ".join(str(v) for v in pt["outcomes"].values()))
     _console().print(table)
+    _print_unstable({f"{args.param} = {p['value']:g}": p for p in points})
     print(f"wrote {plot}")
     return 0
 

@@ -11,3 +11,7 @@ class ConfigError(DualarmError):
 
 class UnreachableError(DualarmError):
     """A requested position the arms cannot reach."""
+
+
+class PhysicsError(DualarmError):
+    """The physics simulation went unstable."""

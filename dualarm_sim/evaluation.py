@@ -12,6 +12,7 @@ import numpy as np
 from dualarm_sim.dynamics import OUTCOMES
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
 from dualarm_sim.envs.tasks import Tasks
+from dualarm_sim.errors import PhysicsError
 
 Policy = Callable[[np.ndarray, dict], int]  # (observation, info) -> action
 PolicyFactory = Callable[[HandoverEnv], Policy]
@@ -23,6 +24,7 @@ class Episode:
     moves: int
     steps: int
     orientation_error: float  # radians, at the end
+    unstable: bool = False  # a randomized cell's physics diverged: the episode counts as nf
 
 
 @dataclass
@@ -46,6 +48,7 @@ class Evaluation:
             "orientation_error_deg": {"mean": float(np.mean(placed)) if placed else 0.0,
                                       "std": float(np.std(placed)) if placed else 0.0},
             "latency_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
+            "unstable_episodes": sum(e.unstable for e in self.episodes),
         }
 
 
@@ -91,16 +94,23 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
         if on_step:
             on_step(env, None, 0.0, info)
         steps, done = 0, False
-        while not done:
-            t0 = time.perf_counter()
-            action = policy(obs, info)
-            result.decision_seconds.append(time.perf_counter() - t0)
-            obs, reward, terminated, truncated, info = env.step(action)
-            if on_step:
-                on_step(env, action, reward, info)
-            steps += 1
-            done = terminated or truncated
-        result.episodes.append(Episode(info["outcome"], info["moves"], steps, info["orientation_error"]))
+        try:
+            while not done:
+                t0 = time.perf_counter()
+                action = policy(obs, info)
+                result.decision_seconds.append(time.perf_counter() - t0)
+                obs, reward, terminated, truncated, info = env.step(action)
+                if on_step:
+                    on_step(env, action, reward, info)
+                steps += 1
+                done = terminated or truncated
+        except PhysicsError:
+            if randomize is None:
+                raise  # the nominal cell must be stable: that is a bug to see, not a statistic
+            # A variation at the edge of its ranges can make MuJoCo diverge; it is reported, not hidden.
+            result.episodes.append(Episode("nf", info["moves"], steps, np.pi, unstable=True))
+        else:
+            result.episodes.append(Episode(info["outcome"], info["moves"], steps, info["orientation_error"]))
         if on_episode:
             on_episode()
     return result

@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 
 from dualarm_sim.config import ARMS, CellConfig
-from dualarm_sim.errors import DualarmError
+from dualarm_sim.errors import PhysicsError
 from dualarm_sim.kinematics import base_yaw, wrap
 from dualarm_sim.physics import moves
 from dualarm_sim.physics.cell_model import CellModel, compile_cell
@@ -39,10 +39,6 @@ SETTLED_FOR = 0.02  # s
 MAX_SETTLE = 0.6  # s
 CHECK_EVERY = 50  # steps between stability checks inside a segment
 FALLEN_TILT = math.radians(30.0)  # a block tilted this far lies on its side: no gripper can take it again
-
-
-class PhysicsError(DualarmError):
-    """The physics simulation went unstable."""
 
 
 @dataclass(frozen=True)

@@ -176,3 +176,13 @@ def test_ray_gives_the_same_episodes_as_the_local_pool(cell):
         ray.shutdown()
     assert [(e.outcome, e.moves, e.orientation_error) for e in on_ray.episodes] == \
         [(e.outcome, e.moves, e.orientation_error) for e in local.episodes]
+
+
+@pytest.mark.physics
+def test_a_randomized_cell_that_diverges_counts_as_an_unstable_nf_episode_not_a_crash(cell):
+    """A tenth of the block's mass and inertia (the parameter's physical limit) makes MuJoCo diverge."""
+    tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 2)
+    feather = load_preset("none").with_fixed("contact.block_mass_scale", 0.1)
+    result = evaluate(PlannerPolicy, "b", tasks, None, config=cell, seed=0, env_name="physics", randomize=feather)
+    assert [e.outcome for e in result.episodes] == ["nf", "nf"] and all(e.unstable for e in result.episodes)
+    assert result.summary()["unstable_episodes"] == 2 and result.summary()["success_rate"] == 0.0
