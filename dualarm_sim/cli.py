@@ -120,12 +120,20 @@ def _emit_json(payload: dict) -> None:
     print(json.dumps(payload, indent=2, sort_keys=False))
 
 
+def _parse_numbers(text: str, n: int, flag: str, form: str = "X,Y,Z") -> list[float]:
+    """n comma-separated numbers, or a one-line error naming the flag."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise DualarmError(f"{flag} must be {form} ({n} numbers), got {text!r}")
+    return values
+
+
 def _parse_pose(text: str, what: str) -> tuple[np.ndarray, float]:
     """'X,Y,DEG' in millimetres and degrees -> (xy metres, yaw radians)."""
-    try:
-        x, y, deg = (float(v) for v in text.split(","))
-    except ValueError:
-        raise DualarmError(f"--{what} must be X,Y,DEG (millimetres, degrees), got {text!r}") from None
+    x, y, deg = _parse_numbers(text, 3, f"--{what}", "X,Y,DEG (millimetres, degrees)")
     return np.array([x, y]) / 1e3, math.radians(deg)
 
 
@@ -292,16 +300,21 @@ def cmd_train(args) -> int:
                                                None if init is None else init.networks)
     probe = _probe_env(hp, cell)
     n_obs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
+
+    def save(evaluation):
+        meta = metadata(hp, cell, args.seed, networks, wall, n_obs, n_actions, evaluation, noise)
+        if init is not None:
+            meta["init"] = {"checkpoint": str(args.init), "commit": init.meta.get("commit"),
+                            "steps": init.meta.get("steps")}
+        save_checkpoint(out, networks, meta)
+
+    save(None)  # the trained weights are on disk before anything else can fail
     policy = DQNPolicy.in_memory(hp, networks)
     summary = _evaluate(args, cell, policy.for_env, hp.arch, EVAL_SEED, args.eval_episodes,
                         f"evaluating {hp.name}", hp.encoding, noise).summary()
     summary["seed"] = EVAL_SEED
     summary["noise"] = None if noise is None else noise.name  # evaluated in the env it trained in
-    meta = metadata(hp, cell, args.seed, networks, wall, n_obs, n_actions, summary, noise)
-    if init is not None:
-        meta["init"] = {"checkpoint": str(args.init), "commit": init.meta.get("commit"),
-                        "steps": init.meta.get("steps")}
-    save_checkpoint(out, networks, meta)
+    save(summary)
     curves = training_curves(history, out / "curves.png", f"{hp.name}, seed {args.seed}")
     result = {"out": str(out), "wall_time_s": round(wall, 1), "steps": total, "evaluation": summary,
               "files": [str(out / f) for f in ("policy.pt", "policy.json", "log.csv")] + [str(curves)]}
@@ -871,6 +884,7 @@ def cmd_deploy(args) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")  # the virtual camera renders headless
     from dualarm_sim.workspace import workspace_for
     from hardware.calibration import load_calibration
+    from hardware.camera_calibration import load_camera_calibration
     from hardware.deploy import DeployInterrupted, deploy
 
     if args.episodes < 1:
@@ -884,6 +898,7 @@ def cmd_deploy(args) -> int:
         xy, theta = _parse_pose(args.goal, "goal")
         goal = (_grid_index(workspace_for(cell), xy, "goal"), theta)
     calibration = load_calibration(cell, args.calibration) if args.calibration else None
+    camera_model = load_camera_calibration(args.camera_calibration, cell) if args.camera_calibration else None
     echo = (lambda line: print(line, file=sys.stderr)) if args.json else print
     options = {"baudrate": args.baud} if args.baud else {}
     # Deploy records what the loop saw and decided, step by step (the cell's frames run in the controller).
@@ -895,7 +910,8 @@ def cmd_deploy(args) -> int:
                              episodes=args.episodes, seed=args.seed, dry=args.dry_run, log_path=args.log,
                              camera_spec=args.camera, calibration=calibration, time_scale=args.time_scale,
                              echo=echo, on_episode=tick, settings={"policy": args.policy},
-                             on_step=recording.log_step if recording else None, **options)
+                             on_step=recording.log_step if recording else None, camera_model=camera_model,
+                             **options)
     except DeployInterrupted as exc:
         print(f"dualarm: {exc}", file=sys.stderr)
         return 130
@@ -929,6 +945,64 @@ def cmd_calibrate(args) -> int:
     options = {"baudrate": args.baud} if args.baud else {}
     calibration = calibrate_on_port(args.port, load_config(args.cell), args.out, **options)
     print(f"calibration written to {calibration.source}; use it with: dualarm deploy --calibration {args.out}")
+    return 0
+
+
+def cmd_calibrate_camera(args) -> int:
+    """Put the block at marks over the table, detect it, and fit where the camera really is."""
+    import dataclasses as dc
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from hardware.camera import CameraModel, VirtualCamera, block_in_view, open_camera
+    from hardware.camera_calibration import MARK_MARGIN_PX, calibrate, calibration_toml, load_camera_calibration, marks
+    from hardware.vision import BlockDetector
+
+    if args.marks < 4:
+        raise DualarmError(f"--marks must be at least 4, got {args.marks}")
+    cell = load_config(args.cell)
+    if args.virtual:
+        from dualarm_sim.physics.simulation import PhysicsCell
+        from hardware.deploy import sees_block
+
+        offset = np.array(_parse_numbers(args.camera_offset, 3, "--camera-offset")) * 1e-3
+        truth = dc.replace(cell, camera=dc.replace(cell.camera, position=tuple(np.add(cell.camera.position, offset))))
+        physics = PhysicsCell(cell, truth=truth)
+        camera = VirtualCamera(physics, cell)  # renders the true camera; vision believes cell.toml's
+        points = marks(cell, args.marks, lambda xy: sees_block(physics, cell, xy, margin=MARK_MARGIN_PX))
+
+        def place(k, xy):
+            physics.reset(xy, 0.7 * k)
+    else:
+        camera = open_camera(args.camera, cell)
+        nominal = CameraModel.from_config(cell)
+        points = marks(cell, args.marks, lambda xy: block_in_view(nominal, cell.block.size, xy, MARK_MARGIN_PX))
+
+        def place(k, xy):
+            input(f"mark {k + 1} of {len(points)}: put the block's centre at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) "
+                  f"mm, arms out of view, then press Enter ")
+    marks_seen = []
+    with camera:
+        fitted, rms = calibrate(camera, BlockDetector(camera.model, cell), place, points,
+                                on_mark=lambda k, m: marks_seen.append(m))
+    header = (f"Camera calibration by `dualarm calibrate-camera` from {len(points)} marks "
+              f"({'virtual cell' if args.virtual else args.camera}).\nUse it with: dualarm deploy "
+              f"--camera-calibration {args.out}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(calibration_toml(fitted, rms, len(points), header))
+    load_camera_calibration(args.out, cell)  # what was written reads back
+    shift = 1e3 * (fitted.position - np.asarray(cell.camera.position))
+    result = {"position_mm": [round(1e3 * float(v), 2) for v in fitted.position],
+              "shift_from_cell_mm": [round(float(v), 2) for v in shift], "rms_px": round(rms, 3),
+              "marks": marks_seen, "files": [str(args.out)]}
+    if args.json:
+        _emit_json(result)
+        return 0
+    table = _figures_table(f"Camera calibrated from {len(points)} marks")
+    table.add_row("camera position (mm)", ", ".join(f"{v:.1f}" for v in result["position_mm"]))
+    table.add_row("off cell.toml's by (mm)", ", ".join(f"{v:+.1f}" for v in result["shift_from_cell_mm"]))
+    table.add_row("residual (px RMS)", f"{rms:.3f}")
+    table.add_row("file", str(args.out))
+    _console().print(table)
     return 0
 
 
@@ -1067,6 +1141,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="JSON-lines log of every command and pose (default: deploy_logs/deploy-<time>.jsonl)")
     p.add_argument("--camera", default="realsense", metavar="SPEC",
                    help="realsense[:SERIAL] or opencv:N|PATH (real cell only; default realsense)")
+    p.add_argument("--camera-calibration", type=Path, default=None, metavar="FILE",
+                   help="the camera as `dualarm calibrate-camera` measured it (default: cell.toml [camera])")
     p.add_argument("--calibration", type=Path, default=None, metavar="FILE",
                    help="servo calibration (default: hardware/calibration/nominal.toml)")
     p.add_argument("--baud", type=int, default=None, help="the SSC-32's baud rate (default 9600)")
@@ -1075,6 +1151,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", type=Path, default=None, metavar="PATH",
                    help="also write a Rerun recording (.rrd) of the decisions and the observed poses")
     p.set_defaults(func=cmd_deploy)
+
+    p = sub.add_parser("calibrate-camera", help="fit the camera's pose to the block put at marks on the table")
+    _common(p)
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--camera", default=None, metavar="SPEC",
+                       help="the real camera: 'realsense' or an OpenCV device (index or path); you place the block")
+    where.add_argument("--virtual", action="store_true", help="the MuJoCo cell's camera; the block placed for you")
+    p.add_argument("--camera-offset", default="0,0,0", metavar="X,Y,Z",
+                   help="--virtual: mount the simulated camera this far (mm) off cell.toml's position")
+    p.add_argument("--marks", type=int, default=9, help="how many table marks to put the block at (default 9)")
+    p.add_argument("--out", type=Path, default=Path("camera.toml"), metavar="FILE",
+                   help="the camera calibration file to write (default: camera.toml)")
+    p.set_defaults(func=cmd_calibrate_camera)
 
     p = sub.add_parser("calibrate", help="jog each servo to reference poses and write a servo calibration file")
     _common(p, json_flag=False)

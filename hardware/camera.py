@@ -79,6 +79,18 @@ class CameraModel:
         return np.all((uv >= margin) & (uv <= np.array([self.width, self.height]) - margin), axis=-1)
 
 
+def block_hull(xy, size) -> np.ndarray:
+    """(32, 3) points a block at xy may reach at any yaw: 16 on the circle through its corners, bottom and top."""
+    sx, sy, sz = size
+    radius, turns = 0.5 * math.hypot(sx, sy), np.linspace(0.0, 2 * math.pi, 16, endpoint=False)
+    return np.array([[xy[0] + radius * math.cos(a), xy[1] + radius * math.sin(a), z] for a in turns for z in (0.0, sz)])
+
+
+def block_in_view(camera: CameraModel, size, xy, margin: float = 0.0) -> bool:
+    """Whether a block at xy, at any yaw, is inside the image, `margin` pixels clear of its border."""
+    return bool(camera.in_view(camera.project(block_hull(xy, size)), margin).all())
+
+
 class Camera:
     """A source of RGB frames; `model` is what vision measures with."""
 

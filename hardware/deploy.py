@@ -45,9 +45,10 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from collections.abc import Callable
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -60,7 +61,7 @@ from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
 from dualarm_sim.errors import DualarmError, UnreachableError
 from dualarm_sim.kinematics import angle_error, wrap
 from dualarm_sim.physics import moves
-from hardware.camera import Camera, CameraModel, VirtualCamera
+from hardware.camera import Camera, CameraModel, VirtualCamera, block_hull, block_in_view
 from hardware.cell import HardwareCell
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
 from hardware.ssc32 import SSC32
@@ -459,27 +460,30 @@ class VirtualRig:
 
     def visible(self, xy) -> bool:
         """Whether the camera sees a block at xy whole: inside the image and not under a parked arm."""
-        import mujoco
+        return sees_block(self.physics, self.config, xy, self.ssc32._lock)
 
-        sx, sy, sz = self.config.block.size
-        camera = CameraModel.from_config(self.config)
-        # Where the corners may be at any yaw: on the circle through them.
-        radius, turns = 0.5 * math.hypot(sx, sy), np.linspace(0.0, 2 * math.pi, 16, endpoint=False)
-        corners = np.array([[xy[0] + radius * math.cos(a), xy[1] + radius * math.sin(a), z]
-                            for a in turns for z in (0.0, sz)])
-        if not camera.in_view(camera.project(corners), VIEW_MARGIN_PX).all():
-            return False
-        m, d = self.physics.model, self.physics.data
-        groups = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)  # what the renderer draws by default
-        geom = np.zeros(1, dtype=np.int32)
-        with self.ssc32._lock:
-            for target in corners[corners[:, 2] > 0]:
-                ray = target - camera.position
-                hit = mujoco.mj_ray(m, d, camera.position, ray / np.linalg.norm(ray), groups, 1,
-                                    self.physics.cell.block_body, geom)
-                if 0 <= hit < np.linalg.norm(ray) and geom[0] >= 0 and m.geom_bodyid[geom[0]] != 0:
-                    return False  # something other than the table (an arm) is in the way
-        return True
+
+def sees_block(physics, config: CellConfig, xy, lock: threading.Lock | None = None,
+               margin: float = VIEW_MARGIN_PX) -> bool:
+    """Whether cell.toml's camera sees a block at xy whole, `margin` px inside the image, no arm of
+    `physics` (in its present pose) in the way."""
+    import mujoco
+
+    camera = CameraModel.from_config(config)
+    if not block_in_view(camera, config.block.size, xy, margin):
+        return False
+    corners = block_hull(xy, config.block.size)
+    m, d = physics.model, physics.data
+    groups = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)  # what the renderer draws by default
+    geom = np.zeros(1, dtype=np.int32)
+    with lock if lock is not None else nullcontext():
+        for target in corners[corners[:, 2] > 0]:
+            ray = target - camera.position
+            hit = mujoco.mj_ray(m, d, camera.position, ray / np.linalg.norm(ray), groups, 1,
+                                physics.cell.block_body, geom)
+            if 0 <= hit < np.linalg.norm(ray) and geom[0] >= 0 and m.geom_bodyid[geom[0]] != 0:
+                return False  # something other than the table (an arm) is in the way
+    return True
 
 
 def visible_tasks(rig: VirtualRig, arch: str, seed: int, episodes: int, goal: tuple[int, float, int | None] | None
@@ -668,17 +672,23 @@ def _episode(env: DeployEnv, policy, task: Tasks, log: DeployLog, rig: VirtualRi
 @contextmanager
 def session(config: CellConfig, *, port: str | None, virtual: bool, camera_spec: str = "realsense",
             calibration=None, dry: bool = False, echo: Callable[[str], None] = print, time_scale: float = 4.0,
-            seed: int = 0, **driver_options):
-    """(hardware, camera, rig) for a run: the real port and camera, or the virtual rig; dry: nothing sent."""
+            seed: int = 0, camera_model: CameraModel | None = None, **driver_options):
+    """(hardware, camera, rig) for a run: the real port and camera, or the virtual rig; dry: nothing sent.
+
+    `camera_model`: the camera vision measures through (`dualarm calibrate-camera`); default cell.toml's."""
     from hardware.calibration import load_calibration
     from hardware.camera import open_camera
 
     calibration = calibration if calibration is not None else load_calibration(config)
     if virtual:
         with VirtualRig(config, calibration, time_scale=time_scale, seed=seed) as rig:
+            if camera_model is not None:
+                rig.camera.model = camera_model
             yield _cell(config, rig.port, calibration, dry, echo, driver_options), rig.camera, rig
         return
     with open_camera(camera_spec, config) as camera:
+        if camera_model is not None:
+            camera.model = camera_model
         yield _cell(config, port, calibration, dry, echo, driver_options), camera, None
 
 
@@ -692,7 +702,8 @@ def deploy(config: CellConfig, make_policy, arch: str, encoding: str, *, port: s
            dry: bool = False, log_path: str | Path | None = None, camera_spec: str = "realsense",
            calibration=None, time_scale: float = 4.0, echo: Callable[[str], None] = print,
            on_episode: Callable[[], None] | None = None, on_record: Callable[[dict], None] | None = None,
-           settings: dict | None = None, on_step=None, **driver_options) -> dict:
+           settings: dict | None = None, on_step=None, camera_model: CameraModel | None = None,
+           **driver_options) -> dict:
     """`dualarm deploy`: the whole run; its summary (the JSON keys), or DeployError after a fault.
 
     `goal`: (index into M', yaw) for every episode; None: the goals of `evaluation_tasks(seed)`. In
@@ -711,7 +722,8 @@ def deploy(config: CellConfig, make_policy, arch: str, encoding: str, *, port: s
     log = DeployLog(path, on_record)
     try:
         with session(config, port=port, virtual=virtual, camera_spec=camera_spec, calibration=calibration,
-                     dry=dry, echo=echo, time_scale=time_scale, seed=seed, **driver_options) as (hardware, camera, rig):
+                     dry=dry, echo=echo, time_scale=time_scale, seed=seed, camera_model=camera_model,
+                     **driver_options) as (hardware, camera, rig):
             skipped = 0
             if rig is not None:
                 tasks, final_arms, skipped = visible_tasks(rig, arch, seed, episodes, goal_spec)
