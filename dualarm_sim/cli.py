@@ -950,28 +950,20 @@ def cmd_calibrate(args) -> int:
 
 def cmd_calibrate_camera(args) -> int:
     """Put the block at marks over the table, detect it, and fit where the camera really is."""
-    import dataclasses as dc
-
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from hardware.camera import CameraModel, VirtualCamera, block_in_view, open_camera
-    from hardware.camera_calibration import MARK_MARGIN_PX, calibrate, calibration_toml, load_camera_calibration, marks
+    from hardware.camera import CameraModel, block_in_view, open_camera
+    from hardware.camera_calibration import (MARK_MARGIN_PX, calibrate, calibrate_virtual, calibration_toml,
+                                             load_camera_calibration, marks)
     from hardware.vision import BlockDetector
 
     if args.marks < 4:
         raise DualarmError(f"--marks must be at least 4, got {args.marks}")
     cell = load_config(args.cell)
+    marks_seen = []
+    seen = lambda k, mark: marks_seen.append(mark)  # noqa: E731
     if args.virtual:
-        from dualarm_sim.physics.simulation import PhysicsCell
-        from hardware.deploy import sees_block
-
         offset = np.array(_parse_numbers(args.camera_offset, 3, "--camera-offset")) * 1e-3
-        truth = dc.replace(cell, camera=dc.replace(cell.camera, position=tuple(np.add(cell.camera.position, offset))))
-        physics = PhysicsCell(cell, truth=truth)
-        camera = VirtualCamera(physics, cell)  # renders the true camera; vision believes cell.toml's
-        points = marks(cell, args.marks, lambda xy: sees_block(physics, cell, xy, margin=MARK_MARGIN_PX))
-
-        def place(k, xy):
-            physics.reset(xy, 0.7 * k)
+        fitted, rms, points = calibrate_virtual(cell, offset, args.marks, seen)
     else:
         camera = open_camera(args.camera, cell)
         nominal = CameraModel.from_config(cell)
@@ -980,10 +972,8 @@ def cmd_calibrate_camera(args) -> int:
         def place(k, xy):
             input(f"mark {k + 1} of {len(points)}: put the block's centre at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) "
                   f"mm, arms out of view, then press Enter ")
-    marks_seen = []
-    with camera:
-        fitted, rms = calibrate(camera, BlockDetector(camera.model, cell), place, points,
-                                on_mark=lambda k, m: marks_seen.append(m))
+        with camera:
+            fitted, rms = calibrate(camera, BlockDetector(camera.model, cell), place, points, seen)
     header = (f"Camera calibration by `dualarm calibrate-camera` from {len(points)} marks "
               f"({'virtual cell' if args.virtual else args.camera}).\nUse it with: dualarm deploy "
               f"--camera-calibration {args.out}")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import os
 import threading
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -230,6 +231,29 @@ class VirtualCamera(Camera):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def sees_block(physics, config: CellConfig, xy, lock: threading.Lock | None = None,
+               margin: float = 0.0) -> bool:
+    """Whether cell.toml's camera sees a block at xy whole, `margin` px inside the image, no arm of
+    `physics` (in its present pose) in the way."""
+    import mujoco
+
+    camera = CameraModel.from_config(config)
+    if not block_in_view(camera, config.block.size, xy, margin):
+        return False
+    corners = block_hull(xy, config.block.size)
+    m, d = physics.model, physics.data
+    groups = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)  # what the renderer draws by default
+    geom = np.zeros(1, dtype=np.int32)
+    with lock if lock is not None else nullcontext():
+        for target in corners[corners[:, 2] > 0]:
+            ray = target - camera.position
+            hit = mujoco.mj_ray(m, d, camera.position, ray / np.linalg.norm(ray), groups, 1,
+                                physics.cell.block_body, geom)
+            if 0 <= hit < np.linalg.norm(ray) and geom[0] >= 0 and m.geom_bodyid[geom[0]] != 0:
+                return False  # something other than the table (an arm) is in the way
+    return True
 
 
 def open_camera(spec: str, config: CellConfig) -> Camera:

@@ -132,3 +132,28 @@ def calibrate(camera, detector, place: Callable[[int, np.ndarray], None], points
             on_mark(k, {"mark_mm": [round(1e3 * float(v), 1) for v in xy], "pixel": [round(float(v), 2)
                                                                                    for v in detection.centre_px]})
     return fit_camera(camera.model, points, np.array(pixels), float(detector.size[2]))
+
+
+def mounted_off(config: CellConfig, offset) -> tuple[object, object]:
+    """(physics, camera) of a virtual cell whose camera sits `offset` (m, xyz) off cell.toml's: the camera
+    renders the true mount and believes cell.toml's, as a real one does before calibration."""
+    from dualarm_sim.physics.simulation import PhysicsCell
+    from hardware.camera import VirtualCamera
+
+    camera = dataclasses.replace(config.camera, position=tuple(np.add(config.camera.position, offset)))
+    physics = PhysicsCell(config, truth=dataclasses.replace(config, camera=camera))
+    return physics, VirtualCamera(physics, config)
+
+
+def calibrate_virtual(config: CellConfig, offset, n_marks: int, on_mark=None) -> tuple[CameraModel, float, np.ndarray]:
+    """`calibrate` on the virtual cell with its camera `offset` off, the block put at each mark by hand:
+    (fitted camera, RMS px, the marks)."""
+    from hardware.camera import sees_block
+    from hardware.vision import BlockDetector
+
+    physics, camera = mounted_off(config, offset)
+    with camera:
+        points = marks(config, n_marks, lambda xy: sees_block(physics, config, xy, margin=MARK_MARGIN_PX))
+        fitted, rms = calibrate(camera, BlockDetector(camera.model, config),
+                                lambda k, xy: physics.reset(xy, 0.7 * k), points, on_mark)
+    return fitted, rms, points

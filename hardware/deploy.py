@@ -45,10 +45,9 @@ from __future__ import annotations
 
 import json
 import math
-import threading
 import time
 from collections.abc import Callable
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,7 +60,7 @@ from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
 from dualarm_sim.errors import DualarmError, UnreachableError
 from dualarm_sim.kinematics import angle_error, wrap
 from dualarm_sim.physics import moves
-from hardware.camera import Camera, CameraModel, VirtualCamera, block_hull, block_in_view
+from hardware.camera import Camera, CameraModel, VirtualCamera, sees_block
 from hardware.cell import HardwareCell
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
 from hardware.ssc32 import SSC32
@@ -460,30 +459,7 @@ class VirtualRig:
 
     def visible(self, xy) -> bool:
         """Whether the camera sees a block at xy whole: inside the image and not under a parked arm."""
-        return sees_block(self.physics, self.config, xy, self.ssc32._lock)
-
-
-def sees_block(physics, config: CellConfig, xy, lock: threading.Lock | None = None,
-               margin: float = VIEW_MARGIN_PX) -> bool:
-    """Whether cell.toml's camera sees a block at xy whole, `margin` px inside the image, no arm of
-    `physics` (in its present pose) in the way."""
-    import mujoco
-
-    camera = CameraModel.from_config(config)
-    if not block_in_view(camera, config.block.size, xy, margin):
-        return False
-    corners = block_hull(xy, config.block.size)
-    m, d = physics.model, physics.data
-    groups = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)  # what the renderer draws by default
-    geom = np.zeros(1, dtype=np.int32)
-    with lock if lock is not None else nullcontext():
-        for target in corners[corners[:, 2] > 0]:
-            ray = target - camera.position
-            hit = mujoco.mj_ray(m, d, camera.position, ray / np.linalg.norm(ray), groups, 1,
-                                physics.cell.block_body, geom)
-            if 0 <= hit < np.linalg.norm(ray) and geom[0] >= 0 and m.geom_bodyid[geom[0]] != 0:
-                return False  # something other than the table (an arm) is in the way
-    return True
+        return sees_block(self.physics, self.config, xy, self.ssc32._lock, VIEW_MARGIN_PX)
 
 
 def visible_tasks(rig: VirtualRig, arch: str, seed: int, episodes: int, goal: tuple[int, float, int | None] | None

@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
 from dualarm_sim.errors import ConfigError
-from dualarm_sim.physics.simulation import PhysicsCell
-from hardware.camera import VirtualCamera
+from hardware.camera import sees_block
 from hardware.camera_calibration import (MARK_MARGIN_PX, CameraCalibrationError, calibrate, calibration_toml,
-                                         fit_camera, load_camera_calibration, marks)
-from hardware.deploy import sees_block
+                                         fit_camera, load_camera_calibration, marks, mounted_off)
 from hardware.vision import BlockDetector
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
@@ -22,12 +18,9 @@ HELD_OUT = [((0.03, -0.02), 0.4), ((-0.12, 0.1), -1.2), ((0.15, 0.12), 2.5), ((-
 
 
 @pytest.fixture(scope="module")
-def mounted_off(cell):
-    truth = dataclasses.replace(cell, camera=dataclasses.replace(
-        cell.camera, position=tuple(np.add(cell.camera.position, OFFSET))))
-    physics = PhysicsCell(cell, truth=truth)
-    camera = VirtualCamera(physics, cell)  # renders the true camera; believes cell.toml's
-    yield physics, camera, truth
+def mounted(cell):
+    physics, camera = mounted_off(cell, OFFSET)  # renders the true mount; believes cell.toml's
+    yield physics, camera, physics.truth
     camera.close()
 
 
@@ -39,8 +32,8 @@ def _median_error_mm(detector, camera, physics) -> float:
     return float(np.median(errors))
 
 
-def test_calibration_finds_the_camera_and_vision_measures_right_again(cell, mounted_off, tmp_path):
-    physics, camera, truth = mounted_off
+def test_calibration_finds_the_camera_and_vision_measures_right_again(cell, mounted, tmp_path):
+    physics, camera, truth = mounted
     nominal = BlockDetector(camera.model, cell)
     before = _median_error_mm(nominal, camera, physics)
     assert before > 8.0  # a camera 12 mm off moves every measurement by about that much
