@@ -51,6 +51,10 @@ class Agent:
             raise DualarmError(f"the initial weights do not fit this config's network ({exc})") from None
         self.target.load_state_dict(self.q.state_dict())
 
+    def set_learning_rate(self, lr: float) -> None:
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
     def restrict_training(self, params) -> None:
         """Optimise only `params` (the paper's first pretraining stage trains the final head alone)."""
         self.optimizer = torch.optim.Adam(params, lr=self.hp.learning_rate, foreach=True)

@@ -26,6 +26,9 @@ class HyperParams:
     activation: str = choice("sigmoid", ("sigmoid", "relu", "tanh"))
     # DQN (Mnih et al. 2015; paper III-B-3)
     learning_rate: float = bounded(1e-3, 0.0, 1.0, strict_lo=True)
+    # A step-down of Adam's step size late in the task stage, to settle on the optimum (1.0: none).
+    lr_drop: float = bounded(1.0, 0.0, 1.0, strict_lo=True)  # factor
+    lr_drop_at: float = bounded(1.0, 0.0, 1.0)  # fraction of the task stage's steps
     gamma: float = bounded(0.99, 0.0, 1.0)
     batch_size: int = bounded(64, 1, 65536)
     buffer_size: int = bounded(200_000, 100, 50_000_000)

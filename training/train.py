@@ -99,7 +99,11 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
         pending_updates, stage_steps, last_loss = 0.0, 0, float("nan")
         recent = _Recent()
         stats = recent.means()
+        drop_at = hp.lr_drop_at * stage.steps if stage.name == "train" and hp.lr_drop < 1.0 else math.inf
         while stage_steps < stage.steps:
+            if stage_steps >= drop_at:
+                agent.set_learning_rate(hp.learning_rate * hp.lr_drop)
+                drop_at = math.inf
             eps = epsilon(hp, stage_steps, stage.steps)
             actions = agent.act(obs, infos["action_mask"], eps, rng, allowed)
             states, seen = env.state_arrays(), env.last_draw
