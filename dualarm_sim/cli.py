@@ -65,7 +65,7 @@ def _progress(args, total: int, label: str):
 
 def _evaluate(args, config, make_policy, arch: str, seed: int, episodes: int, label: str,
               encoding: str = "raw", noise=None, env_name: str = "kinematic", on_step=None, randomize=None,
-              perturb: float = 0.0, workers: int = 1, ray: str | None = None):
+              perturb: float = 0.0, workers: int = 1, ray: str | None = None, self_calibrate: int = 0):
     """A policy on the fixed task set of (arch, seed, episodes), with a progress bar (over `workers`
     processes or a Ray cluster when asked)."""
     from dualarm_sim.envs.tasks import evaluation_tasks
@@ -76,7 +76,8 @@ def _evaluate(args, config, make_policy, arch: str, seed: int, episodes: int, la
     with _progress(args, episodes, label) as tick:
         return evaluate_parallel(make_policy, arch, tasks, final_arms, workers, on_episode=tick, ray=ray,
                                  config=config, encoding=encoding, noise=noise, seed=seed, env_name=env_name,
-                                 on_step=on_step, randomize=randomize, perturb=perturb)
+                                 on_step=on_step, randomize=randomize, perturb=perturb,
+                                 self_calibrate=self_calibrate)
 
 
 def _noise(args):
@@ -84,6 +85,17 @@ def _noise(args):
     from dualarm_sim.noise import load_noise_profile
 
     return load_noise_profile(args.noise) if args.randomize or args.noise else None
+
+
+def _count(text: str) -> int:
+    """argparse type: a whole number, zero or more."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number, 0 or more, got {text!r}")
+    return value
 
 
 def _scale_flags(p) -> None:
@@ -358,7 +370,10 @@ def cmd_eval(args) -> int:
     if args.perturb and args.env != "physics":
         raise DualarmError("--perturb moves the block or the goal by hand in the physics cell: add --env physics")
     world = f" in {args.env}" + (f", perturbed with probability {args.perturb:g} per step" if args.perturb else "")
-    scale = {"workers": _workers(args), "ray": args.ray} if args.env == "physics" else {}
+    if args.self_calibrate and args.env != "physics":
+        raise DualarmError("--self-calibrate calibrates the physics cell: add --env physics")
+    scale = {"workers": _workers(args), "ray": args.ray, "self_calibrate": args.self_calibrate} \
+        if args.env == "physics" else {}
     recording = _open_recording(args.record, cell, args.env, f"eval {name}, seed {args.seed}") if args.record \
         else None
     try:
@@ -546,7 +561,7 @@ def cmd_compare(args) -> int:
     factory, encoding, arch, name = _resolve_policy(args, cell)
     noise, wide = load_noise_profile(args.noise), load_preset(args.preset)
     results, files = _compare_runs(args, cell, (factory, encoding, arch, name), noise, wide, workers, args.record,
-                                   args.ray, args.perturb)
+                                   args.ray, args.perturb, args.self_calibrate)
     out = Path(args.out)
     plot = compare_figure(results, out / "compare.png", f"{name}: kinematic vs physics, {args.episodes} tasks")
     summary = {**{k: {key: v[key] for key in ("episodes", "success_rate", "mean_moves", "orientation_error_deg",
@@ -564,9 +579,10 @@ def cmd_compare(args) -> int:
 
 
 def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record: Path | None = None,
-                  ray: str | None = None, perturb: float = 0.0):
+                  ray: str | None = None, perturb: float = 0.0, self_calibrate: int = 0):
     """One policy's (results per env, recording files) on the task set of (arch, args.seed, args.episodes);
-    with `perturb`, a fifth run: the nominal physics cell perturbed by hand."""
+    with `perturb`, a run of the nominal physics cell perturbed by hand; with `self_calibrate`, one of the
+    randomized cell calibrating itself before each episode."""
     from dualarm_sim.envs.tasks import evaluation_tasks
     from dualarm_sim.evaluation import evaluate_parallel
     from dualarm_sim.workspace import workspace_for
@@ -578,6 +594,8 @@ def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record
             "physics_wide": {"env_name": "physics", "randomize": preset}}
     if perturb:
         runs["physics_perturbed"] = {"env_name": "physics", "perturb": perturb}
+    if self_calibrate:
+        runs["physics_wide_calibrated"] = {"env_name": "physics", "randomize": preset, "self_calibrate": self_calibrate}
     results, files = {}, []
     for env_name, options in runs.items():
         physics = options.get("env_name") == "physics"
@@ -611,7 +629,8 @@ def _compare_table(title: str, per_policy: dict, arch: str, noise_name: str, pre
         table.add_column(col, justify="right")
     labels = {"kinematic": "kinematic", "kinematic_randomized": f"kinematic, noise '{noise_name}'",
               "physics_nominal": "physics, nominal cell", "physics_wide": f"physics, preset '{preset_name}'",
-              "physics_perturbed": f"physics, nominal, perturbed p = {perturb:g}"}
+              "physics_perturbed": f"physics, nominal, perturbed p = {perturb:g}",
+              "physics_wide_calibrated": f"physics, preset '{preset_name}', self-calibrated"}
     for name, results in per_policy.items():
         for key, r in results.items():
             e = r["orientation_error_deg"]
@@ -778,9 +797,10 @@ def cmd_demo(args) -> int:
     policy_summary = _demo_policy(args, config, console, summaries[1])
     physics = _demo_physics(args, config, console)
     compared = _demo_compare(args, config, console)
+    camera = _demo_camera(args, config, console, out)
     results = out / "demo.json"
     results.write_text(json.dumps({"workspace": sizes, "planner": summaries, "arch_b_policy": policy_summary,
-                                   "physics": physics, "compare": compared}, indent=2))
+                                   "physics": physics, "compare": compared, "camera": camera}, indent=2))
     table = Table(title="dualarm demo: what was measured and written")
     table.add_column("item")
     table.add_column("value", justify="right")
@@ -803,10 +823,14 @@ def cmd_demo(args) -> int:
     for name, run in physics["episodes"].items():
         table.add_row(f"physics: {name} success ({run['episodes']} tasks)", f"{100 * run['success_rate']:.1f} %")
     for name, envs in compared.items():
-        table.add_row(f"compare: {name} success, kinematic / physics wide ({args.compare_episodes} tasks)",
-                      f"{100 * envs['kinematic']['success_rate']:.0f} % / "
-                      f"{100 * envs['physics_wide']['success_rate']:.0f} %")
+        table.add_row(f"compare: {name} success, kinematic / physics wide / perturbed ({args.compare_episodes} tasks)",
+                      " / ".join(f"{100 * envs[k]['success_rate']:.0f} %"
+                                 for k in ("kinematic", "physics_wide", "physics_perturbed")))
+    table.add_row("camera calibration: mount offset found (set)",
+                  f"{', '.join(f'{v:+.1f}' for v in camera['found_mm'])} mm "
+                  f"({', '.join(f'{v:+.0f}' for v in camera['offset_mm'])})")
     table.add_row("file", str(picture))
+    table.add_row("file", camera["file"])
     table.add_row("file", str(results))
     console.print(table)
     return 0
@@ -836,10 +860,29 @@ def _demo_compare(args, config, console) -> dict:
         if policy is None:
             continue
         compared[name], _ = _compare_runs(few, config, (policy.for_env, policy.encoding, "b", name), noise, wide,
-                                          os.cpu_count() or 1)
+                                          os.cpu_count() or 1, perturb=DEMO_PERTURB)
     console.print(_compare_table(f"dualarm compare on {args.compare_episodes} tasks (seed {args.seed})", compared,
-                                 "b", noise.name, wide.name))
+                                 "b", noise.name, wide.name, DEMO_PERTURB))
     return compared
+
+
+DEMO_PERTURB = 0.3  # the demo's closed-loop check: a hand moves the block or the goal after 30 % of the steps
+DEMO_CAMERA_OFFSET_MM = (12.0, -8.0, 15.0)
+
+
+def _demo_camera(args, config, console, out: Path) -> dict:
+    """Camera calibration on the virtual cell, its camera mounted off by DEMO_CAMERA_OFFSET_MM."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from hardware.camera_calibration import calibrate_virtual, calibration_toml
+
+    fitted, rms, points = calibrate_virtual(config, np.array(DEMO_CAMERA_OFFSET_MM) * 1e-3, 9)
+    path = out / "camera.toml"
+    path.write_text(calibration_toml(fitted, rms, len(points), "dualarm demo: the virtual cell's camera, mounted "
+                                                               f"{DEMO_CAMERA_OFFSET_MM} mm off"))
+    found = [round(float(v), 2) for v in 1e3 * (fitted.position - np.asarray(config.camera.position))]
+    console.print(f"[bold]Camera calibration[/] (virtual cell, camera {DEMO_CAMERA_OFFSET_MM} mm off): found "
+                  f"{found} mm from {len(points)} marks, {rms:.3f} px RMS")
+    return {"offset_mm": list(DEMO_CAMERA_OFFSET_MM), "found_mm": found, "rms_px": rms, "file": str(path)}
 
 
 def _demo_physics(args, config, console) -> dict:
@@ -1044,6 +1087,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write a Rerun recording (.rrd) of the policy's episodes")
     p.add_argument("--perturb", type=float, default=0.0, metavar="P",
                    help="physics: after each step, with probability P, move the block or change the goal by hand")
+    p.add_argument("--self-calibrate", type=_count, default=0, metavar="N",
+                   help="physics: before each episode each arm shows its gripper to the camera at N points, and "
+                        "the moves are aimed through the fitted correction")
     _scale_flags(p)
     _noise_flags(p)
     p.set_defaults(func=cmd_eval)
@@ -1070,6 +1116,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--perturb", type=float, default=0.0, metavar="P",
                    help="also run the nominal physics cell with the block moved or the goal changed by hand, "
                         "with probability P after each step")
+    p.add_argument("--self-calibrate", type=_count, default=0, metavar="N",
+                   help="also run the randomized physics with each cell calibrating itself first: each arm shows "
+                        "its gripper to the camera at N points")
     p.add_argument("--out", type=Path, default=Path("compare_out"), help="folder for the plot")
     p.add_argument("--record", type=Path, default=None, metavar="PATH",
                    help="also write a Rerun recording (.rrd) of the randomized physics episodes")

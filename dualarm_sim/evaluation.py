@@ -56,11 +56,12 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
              config=None, encoding: str = "raw", on_episode: Callable[[], None] | None = None,
              noise=None, seed: int = 0, env_name: str = "kinematic",
              on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None,
-             randomize=None, first_episode: int = 0, perturb: float = 0.0) -> Evaluation:
+             randomize=None, first_episode: int = 0, perturb: float = 0.0, self_calibrate: int = 0) -> Evaluation:
     """Play every task once; architecture a runs each task in the env of its final arm.
 
     `env_name`: "kinematic" or "physics" (the MuJoCo cell; `randomize` a preset for it,
-    `perturb` the chance per step that the block is moved or the goal changed by hand).
+    `perturb` the chance per step that the block is moved or the goal changed by hand,
+    `self_calibrate` the points per arm of the hand-eye calibration before each episode).
     Episode i (counted from `first_episode`) is reset with a seed drawn from (seed, i):
     with `noise` (the kinematic env's stochastic mode) or `randomize` every policy
     evaluated with the same seed meets the same draws, however the tasks are split
@@ -72,11 +73,11 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
 
         if noise is not None:
             raise ValueError("a noise profile is the kinematic env's; the physics env is randomized by presets")
-        a_env, b_env, options = HandoverPhysicsAEnv, HandoverPhysicsBEnv, {"randomize": randomize,
-                                                                           "perturb": perturb}
+        a_env, b_env = HandoverPhysicsAEnv, HandoverPhysicsBEnv
+        options = {"randomize": randomize, "perturb": perturb, "self_calibrate": self_calibrate}
     elif env_name == "kinematic":
-        if perturb:
-            raise ValueError("perturbations are made by hand in the physics cell: use the physics env")
+        if perturb or self_calibrate:
+            raise ValueError("perturbations and self-calibration happen in the physics cell: use the physics env")
         a_env, b_env, options = HandoverAEnv, HandoverBEnv, {"noise": noise}
     else:
         raise ValueError(f"unknown env {env_name!r}; choose 'kinematic' or 'physics'")

@@ -19,6 +19,10 @@ Beyond the rules, physics can drop the block: a block lying on its side, or
 where no arm reaches it, ends the episode (`nf`), and a final move that leaves the block more than one grid
 spacing from the goal does not count as reaching it (`crwa`).
 
+`self_calibrate=N`: before each episode, each arm shows its gripper to the
+camera at N points and every move is aimed through the fitted correction
+(`physics.hand_eye`): the cell calibrates itself as it is set up.
+
 `perturb=P`: after each step, with probability P, a person moves the block
 to another point of M' or changes the goal (`info["perturbed"]`), and the
 policy carries on from what it then observes.
@@ -42,6 +46,7 @@ from dualarm_sim.envs.tasks import goal_region
 from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import wrap
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
+from dualarm_sim.physics.hand_eye import self_calibrate
 from dualarm_sim.physics.simulation import MoveResult, PhysicsCell, randomized_cell
 from dualarm_sim.randomization import Preset, Variation, load_preset
 
@@ -50,11 +55,14 @@ class HandoverPhysicsEnv(HandoverEnv):
     metadata = {"render_modes": []}
 
     def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
-                 randomize: str | Preset | None = None, perturb: float = 0.0, **core_options):
+                 randomize: str | Preset | None = None, perturb: float = 0.0, self_calibrate: int = 0,
+                 **core_options):
         super().__init__(config, encoding, max_steps, **core_options)
         if not 0.0 <= perturb <= 1.0:
             raise ValueError(f"perturb is a probability per step, got {perturb}")
-        self.perturb = perturb
+        if self_calibrate < 0:
+            raise ValueError(f"self_calibrate is a number of points per arm, got {self_calibrate}")
+        self.perturb, self.self_calibrate = perturb, int(self_calibrate)
         self.preset = randomize if randomize is None or isinstance(randomize, Preset) else load_preset(randomize)
         self._nominal_core = self.core
         self.cell = PhysicsCell(self.core.cell)
@@ -95,6 +103,10 @@ class HandoverPhysicsEnv(HandoverEnv):
             self._randomize(np.random.default_rng(seed))
         start = self.core.ws.points[self._pos]
         pose = self.cell.reset(start, self._theta, seed=seed)
+        if self.self_calibrate:  # before the task: the cell learns where its grippers really go
+            noise = 1e-3 * self.variation.first("sensing.position_noise_mm") if self.variation else 0.0
+            self_calibrate(self.cell, self.self_calibrate, np.random.default_rng([seed, 1]), noise)
+            pose = self.cell.block_pose()
         self._offset, self._theta = pose.xy - start, pose.yaw
         self._last, self._sim_time, self._seen = None, 0.0, None
 
@@ -171,8 +183,8 @@ class HandoverPhysicsAEnv(HandoverPhysicsEnv):
     arch = "a"
 
     def __init__(self, final_robot: str = "left", config=None, encoding: str = "raw", max_steps: int | None = None,
-                 randomize=None, perturb: float = 0.0):
-        super().__init__(config, encoding, max_steps, randomize, perturb, final_robot=final_robot)
+                 randomize=None, perturb: float = 0.0, self_calibrate: int = 0):
+        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, final_robot=final_robot)
 
 
 class HandoverPhysicsBEnv(HandoverPhysicsEnv):
@@ -181,5 +193,7 @@ class HandoverPhysicsBEnv(HandoverPhysicsEnv):
     arch = "b"
 
     def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
-                 orientation_cost: float | None = None, randomize=None, perturb: float = 0.0):
-        super().__init__(config, encoding, max_steps, randomize, perturb, orientation_cost=orientation_cost)
+                 orientation_cost: float | None = None, randomize=None, perturb: float = 0.0,
+                 self_calibrate: int = 0):
+        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate,
+                         orientation_cost=orientation_cost)

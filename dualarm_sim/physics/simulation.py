@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 
 from dualarm_sim.config import ARMS, CellConfig
-from dualarm_sim.errors import PhysicsError
+from dualarm_sim.errors import PhysicsError, UnreachableError
 from dualarm_sim.kinematics import base_yaw, wrap
 from dualarm_sim.physics import moves
 from dualarm_sim.physics.cell_model import CellModel, compile_cell
@@ -90,6 +90,7 @@ class PhysicsCell:
         self.servos: list[ArmServos] = []
         self.release_delay = 0.0  # s the gripper waits, closed, before it opens at the place point
         self.on_step = None  # f(data) after every mj_step, for a recorder's frames (recording.py); None: no cost
+        self.aim = None  # f(arm, xy) -> the xy to command for the gripper to reach xy (self_calibration.py)
 
     def copy_model(self) -> mujoco.MjModel:
         """A private copy of the model, for changing its fields (friction, masses) in place."""
@@ -141,7 +142,7 @@ class PhysicsCell:
         """Run one move of `arm` (the other stays parked) and measure the block once it settled."""
         label = f"{ARMS[arm]} arm, ({1e3 * pick_xy[0]:.0f}, {1e3 * pick_xy[1]:.0f}) -> " \
                 f"({1e3 * place_xy[0]:.0f}, {1e3 * place_xy[1]:.0f}) mm"
-        segments = moves.pick_and_place(self.config, arm, pick_xy, place_xy)
+        segments = self._segments(arm, pick_xy, place_xy)
         before, t0 = self.block_pose(), self.time
         grip_offset, release_offset, lifted = None, None, False
         for segment in segments:
@@ -161,6 +162,23 @@ class PhysicsCell:
                           before=before, after=after, slip=slip, lifted=lifted, fallen=bool(fallen),
                           sim_time=self.time - t0,
                           turn=float(wrap(base_yaw(base, place_xy) - base_yaw(base, pick_xy))))
+
+    def hold(self, arm: int, q, label: str) -> None:
+        """Move `arm` to joint targets q, gripper open, and wait until it is still."""
+        self._segment(arm, moves.Segment("hold", np.asarray(q, float), self.config.arm.gripper_opening), label)
+
+    def gripper_xy(self, arm: int) -> np.ndarray:
+        """Where the arm's grasp point is over the table, as a camera looking down sees it."""
+        return self.data.site_xpos[self.cell.site(arm, "grasp")][:2].copy()
+
+    def _segments(self, arm: int, pick_xy, place_xy) -> list[moves.Segment]:
+        """The move's segments, aimed through `self.aim` (self-calibration) when set and reachable."""
+        if self.aim is not None:
+            try:
+                return moves.pick_and_place(self.config, arm, self.aim(arm, pick_xy), self.aim(arm, place_xy))
+            except UnreachableError:
+                pass  # a corrected point past the edge of the reach: aim where the model says
+        return moves.pick_and_place(self.config, arm, pick_xy, place_xy)
 
     def _segment(self, arm: int, segment: moves.Segment, label: str) -> None:
         c, d = self.cell, self.data
