@@ -26,9 +26,6 @@ class HyperParams:
     activation: str = choice("sigmoid", ("sigmoid", "relu", "tanh"))
     # DQN (Mnih et al. 2015; paper III-B-3)
     learning_rate: float = bounded(1e-3, 0.0, 1.0, strict_lo=True)
-    # A step-down of Adam's step size late in the task stage, to settle on the optimum (1.0: none).
-    lr_drop: float = bounded(1.0, 0.0, 1.0, strict_lo=True)  # factor
-    lr_drop_at: float = bounded(1.0, 0.0, 1.0)  # fraction of the task stage's steps
     gamma: float = bounded(0.99, 0.0, 1.0)
     batch_size: int = bounded(64, 1, 65536)
     buffer_size: int = bounded(200_000, 100, 50_000_000)
@@ -44,6 +41,12 @@ class HyperParams:
     steps: int = bounded(150_000, 1)
     pretrain_head_steps: int = bounded(0, 0)
     pretrain_full_steps: int = bounded(0, 0)
+    # A refining stage after the task stage (beyond the paper; 0 steps: none): a fresh replay of the
+    # trained policy's own episodes, a little exploration and a smaller step size, to settle on the optimum.
+    refine_steps: int = bounded(0, 0)
+    refine_learning_rate: float = bounded(3e-4, 0.0, 1.0, strict_lo=True)
+    refine_eps_start: float = bounded(0.1, 0.0, 1.0)
+    refine_learning_starts: int = bounded(10_000, 0)
     # Switches beyond the paper
     encoding: str = choice("raw", ("raw", "features", "relative"))
     masking: bool = False  # mask infeasible actions instead of the -25 penalty
@@ -56,7 +59,7 @@ class HyperParams:
 
     @property
     def total_steps(self) -> int:
-        return self.pretrain_head_steps + self.pretrain_full_steps + self.steps
+        return self.pretrain_head_steps + self.pretrain_full_steps + self.steps + self.refine_steps
 
 
 def load_hyperparams(path: str | Path) -> HyperParams:

@@ -5,7 +5,8 @@ Architecture b with pretraining runs the paper's three stages (IV-B2):
      between the two final moves;
   2. the complete network on the one-step env;
   3. the complete network on the task.
-Architecture a trains one network per final arm, each for `steps`.
+Beyond the paper, a refining stage may follow (`refine_steps`). Architecture a
+trains one network per final arm, each through the same stages.
 """
 
 from __future__ import annotations
@@ -41,12 +42,16 @@ class Stage:
     steps: int
     one_step_env: bool
     head_only: bool
+    hp: HyperParams  # the stage's own (the refining stage: its step size, exploration, replay warm-up)
 
 
 def stages(hp: HyperParams) -> list[Stage]:
-    plan = [Stage("pretrain_head", hp.pretrain_head_steps, True, True),
-            Stage("pretrain_full", hp.pretrain_full_steps, True, False),
-            Stage("train", hp.steps, False, False)]
+    refine = dataclasses.replace(hp, learning_rate=hp.refine_learning_rate, eps_start=hp.refine_eps_start,
+                                 learning_starts=hp.refine_learning_starts)
+    plan = [Stage("pretrain_head", hp.pretrain_head_steps, True, True, hp),
+            Stage("pretrain_full", hp.pretrain_full_steps, True, False, hp),
+            Stage("train", hp.steps, False, False, hp),
+            Stage("refine", hp.refine_steps, False, False, refine)]
     return [s for s in plan if s.steps > 0]
 
 
@@ -90,6 +95,7 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
         else:
             agent.restrict_training(agent.q.parameters())
             allowed = None
+        agent.set_learning_rate(stage.hp.learning_rate)
         replay = ReplayBuffer(hp.buffer_size, n_obs, n_actions, hp.masking, seed + 7919 * (stage_index + 1))
         collector = EpisodeCollector(env.core, hp.num_envs, replay, hp.gamma, hp.n_step, hp.her, hp.masking,
                                      seed + 104729 * (stage_index + 1))
@@ -99,12 +105,8 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
         pending_updates, stage_steps, last_loss = 0.0, 0, float("nan")
         recent = _Recent()
         stats = recent.means()
-        drop_at = hp.lr_drop_at * stage.steps if stage.name == "train" and hp.lr_drop < 1.0 else math.inf
         while stage_steps < stage.steps:
-            if stage_steps >= drop_at:
-                agent.set_learning_rate(hp.learning_rate * hp.lr_drop)
-                drop_at = math.inf
-            eps = epsilon(hp, stage_steps, stage.steps)
+            eps = epsilon(stage.hp, stage_steps, stage.steps)
             actions = agent.act(obs, infos["action_mask"], eps, rng, allowed)
             states, seen = env.state_arrays(), env.last_draw
             next_obs, rewards, terminated, truncated, infos = env.step(actions)
@@ -124,7 +126,7 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
             obs = next_obs
             stage_steps += hp.num_envs
             done_steps += hp.num_envs
-            if len(replay) >= max(hp.learning_starts, hp.batch_size):
+            if len(replay) >= max(stage.hp.learning_starts, hp.batch_size):
                 pending_updates += hp.num_envs / hp.env_steps_per_update
                 while pending_updates >= 1:
                     last_loss = agent.update(replay.sample(hp.batch_size, device))

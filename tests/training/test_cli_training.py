@@ -93,3 +93,19 @@ def test_shipped_arch_b_policy_keeps_its_recorded_success_on_unseen_tasks(tmp_pa
                    "--json", "--out", str(tmp_path), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert abs(json.loads(proc.stdout)["success_rate"] - recorded) <= 0.02
+
+
+def test_train_init_starts_from_the_checkpoints_weights_and_refuses_another_architecture(trained, tmp_path):
+    import torch
+
+    out, _ = trained
+    # 16 steps, fewer than learning_starts: no update happens, so the weights are the checkpoint's.
+    proc = dualarm("train", "--arch", "a", "--init", str(out), "--steps", "16", "--eval-episodes", "2",
+                   "--out", "tuned", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    before = torch.load(out / "policy.pt", weights_only=True)
+    after = torch.load(tmp_path / "tuned" / "policy.pt", weights_only=True)
+    assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)
+    assert json.loads((tmp_path / "tuned" / "policy.json").read_text())["init"]["checkpoint"] == str(out)
+    bad = dualarm("train", "--arch", "b", "--init", str(out), "--steps", "16", cwd=tmp_path)
+    assert bad.returncode == 2 and "architecture a" in bad.stderr and "Traceback" not in bad.stderr

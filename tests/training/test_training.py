@@ -145,3 +145,15 @@ def test_truncated_checkpoint_is_a_clear_error(checkpoint, tmp_path, cell):
         DQNPolicy(broken, cell)
     with pytest.raises(CheckpointError, match="not found"):
         DQNPolicy(tmp_path / "nowhere", cell)
+
+
+def test_a_refining_stage_follows_the_task_stage_with_its_own_step_size_and_exploration(cell):
+    hp = dataclasses.replace(load_hyperparams("improved_a"), steps=800, learning_starts=200, num_envs=8,
+                             refine_steps=800, refine_learning_rate=2e-4, refine_eps_start=0.05,
+                             refine_learning_starts=300)
+    history = History()
+    agent = train_network(hp, cell, 0, torch.device("cpu"), history, "left")
+    stages = [row["stage"] for row in history.rows]
+    assert "train" in stages and "refine" in stages and stages.index("refine") > stages.index("train")
+    assert all(row["epsilon"] <= 0.05 for row in history.rows if row["stage"] == "refine")
+    assert [g["lr"] for g in agent.optimizer.param_groups] == [2e-4]
