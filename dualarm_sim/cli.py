@@ -293,6 +293,8 @@ def cmd_train(args) -> int:
         if args.steps < 1:
             raise DualarmError(f"--steps must be positive, got {args.steps}")
         hp = dataclasses.replace(hp, steps=args.steps)
+    if args.refine_steps is not None:
+        hp = dataclasses.replace(hp, refine_steps=args.refine_steps)
     cell = load_config(args.cell)
     init = None
     if args.init is not None:
@@ -1069,6 +1071,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=None, metavar="FILE",
                    help="hyperparameter file or name in training/configs/ (default: improved_<arch>)")
     p.add_argument("--steps", type=int, default=None, help="env steps of the task stage (overrides the config)")
+    p.add_argument("--refine-steps", type=_count, default=None, metavar="N",
+                   help="env steps of the refining stage after it (overrides the config; 0: none)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<config>-seed<S>)")

@@ -20,8 +20,8 @@ def dualarm(*args, cwd):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "tiny"
-    proc = dualarm("train", "--arch", "a", "--steps", "600", "--eval-episodes", "20", "--out", str(out), "--json",
-                   cwd=out.parent)
+    proc = dualarm("train", "--arch", "a", "--steps", "600", "--refine-steps", "0", "--eval-episodes", "20",
+                   "--out", str(out), "--json", cwd=out.parent)
     assert proc.returncode == 0, proc.stderr
     return out, json.loads(proc.stdout)
 
@@ -60,8 +60,8 @@ def test_eval_uses_the_same_tasks_for_every_policy(tmp_path):
 
 def test_train_and_eval_randomize_run_the_stochastic_mode_and_say_so(tmp_path):
     out = tmp_path / "noisy"
-    proc = dualarm("train", "--arch", "b", "--randomize", "--steps", "400", "--eval-episodes", "10", "--out",
-                   str(out), "--json", cwd=tmp_path)
+    proc = dualarm("train", "--arch", "b", "--randomize", "--steps", "400", "--refine-steps", "0",
+                   "--eval-episodes", "10", "--out", str(out), "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     meta = json.loads((out / "policy.json").read_text())
     assert meta["noise"]["name"] == "wide_fitted" and meta["noise"]["placement"]["left"]["position_std_mm"] > 0
@@ -99,9 +99,10 @@ def test_train_init_starts_from_the_checkpoints_weights_and_refuses_another_arch
     import torch
 
     out, _ = trained
-    # 16 steps, fewer than learning_starts: no update happens, so the weights are the checkpoint's.
-    proc = dualarm("train", "--arch", "a", "--init", str(out), "--steps", "16", "--eval-episodes", "2",
-                   "--out", "tuned", "--json", cwd=tmp_path)
+    # 16 steps, fewer than learning_starts, and no refining stage: no update happens, so the weights
+    # are the checkpoint's.
+    proc = dualarm("train", "--arch", "a", "--init", str(out), "--steps", "16", "--refine-steps", "0",
+                   "--eval-episodes", "2", "--out", "tuned", "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     before = torch.load(out / "policy.pt", weights_only=True)
     after = torch.load(tmp_path / "tuned" / "policy.pt", weights_only=True)

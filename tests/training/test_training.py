@@ -17,6 +17,7 @@ from training.hyperparams import load_hyperparams
 from training.policy import CheckpointError, DQNPolicy, save_checkpoint
 from training.replay import ReplayBuffer
 from training.train import History, metadata, train_network
+from training.train import stages as training_stages
 
 
 @pytest.mark.parametrize("arch", ["a", "b"])
@@ -85,7 +86,8 @@ def test_hindsight_in_the_stochastic_mode_meets_the_recorded_noise_and_succeeds(
 
 
 def _short_run(cell, seed):
-    hp = dataclasses.replace(load_hyperparams("improved_a"), steps=1_200, learning_starts=200, num_envs=8)
+    hp = dataclasses.replace(load_hyperparams("improved_a"), steps=1_200, refine_steps=0, learning_starts=200,
+                             num_envs=8)
     history = History()
     agent = train_network(hp, cell, seed, torch.device("cpu"), history, "left")
     return hp, agent, history
@@ -153,7 +155,9 @@ def test_a_refining_stage_follows_the_task_stage_with_its_own_step_size_and_expl
                              refine_learning_starts=300)
     history = History()
     agent = train_network(hp, cell, 0, torch.device("cpu"), history, "left")
-    stages = [row["stage"] for row in history.rows]
-    assert "train" in stages and "refine" in stages and stages.index("refine") > stages.index("train")
-    assert all(row["epsilon"] <= 0.05 for row in history.rows if row["stage"] == "refine")
+    stages = history.stage  # of every episode, in order
+    assert "train" in stages and "refine" in stages and stages.index("refine") > len(stages) - 1 - \
+        stages[::-1].index("train")
     assert [g["lr"] for g in agent.optimizer.param_groups] == [2e-4]
+    plan = {s.name: s for s in training_stages(hp)}
+    assert plan["refine"].hp.eps_start == 0.05 and plan["train"].hp.eps_start == hp.eps_start
