@@ -52,22 +52,9 @@ class Evaluation:
         }
 
 
-def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np.ndarray | None,
-             config=None, encoding: str = "raw", on_episode: Callable[[], None] | None = None,
-             noise=None, seed: int = 0, env_name: str = "kinematic",
-             on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None,
-             randomize=None, first_episode: int = 0, perturb: float = 0.0, self_calibrate: int = 0) -> Evaluation:
-    """Play every task once; architecture a runs each task in the env of its final arm.
-
-    `env_name`: "kinematic" or "physics" (the MuJoCo cell; `randomize` a preset for it,
-    `perturb` the chance per step that the block is moved or the goal changed by hand,
-    `self_calibrate` the points per arm of the hand-eye calibration before each episode).
-    Episode i (counted from `first_episode`) is reset with a seed drawn from (seed, i):
-    with `noise` (the kinematic env's stochastic mode) or `randomize` every policy
-    evaluated with the same seed meets the same draws, however the tasks are split
-    between workers. `on_step(env, action, reward, info)` is called after every reset
-    (action None, reward 0) and step (a recording's hook).
-    """
+def make_envs(arch: str, config=None, encoding: str = "raw", env_name: str = "kinematic", noise=None,
+              randomize=None, perturb: float = 0.0, self_calibrate: int = 0) -> list[HandoverEnv]:
+    """The envs an evaluation plays in: architecture a's two (one per final arm), or b's one."""
     if env_name == "physics":
         from dualarm_sim.envs.physics import HandoverPhysicsAEnv, HandoverPhysicsBEnv
 
@@ -82,9 +69,30 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
     else:
         raise ValueError(f"unknown env {env_name!r}; choose 'kinematic' or 'physics'")
     if arch == "a":
-        envs = [a_env(final_robot=arm, config=config, encoding=encoding, **options) for arm in ("left", "right")]
-    else:
-        envs = [b_env(config=config, encoding=encoding, **options)]
+        return [a_env(final_robot=arm, config=config, encoding=encoding, **options) for arm in ("left", "right")]
+    return [b_env(config=config, encoding=encoding, **options)]
+
+
+def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np.ndarray | None,
+             config=None, encoding: str = "raw", on_episode: Callable[[], None] | None = None,
+             noise=None, seed: int = 0, env_name: str = "kinematic",
+             on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None,
+             randomize=None, first_episode: int = 0, perturb: float = 0.0, self_calibrate: int = 0,
+             envs: list[HandoverEnv] | None = None) -> Evaluation:
+    """Play every task once; architecture a runs each task in the env of its final arm.
+
+    `env_name`: "kinematic" or "physics" (the MuJoCo cell; `randomize` a preset for it,
+    `perturb` the chance per step that the block is moved or the goal changed by hand,
+    `self_calibrate` the points per arm of the hand-eye calibration before each episode).
+    Episode i (counted from `first_episode`) is reset with a seed drawn from (seed, i):
+    with `noise` (the kinematic env's stochastic mode) or `randomize` every policy
+    evaluated with the same seed meets the same draws, however the tasks are split
+    between workers. `on_step(env, action, reward, info)` is called after every reset
+    (action None, reward 0) and step (a recording's hook). `envs`: the `make_envs` of these
+    settings, built before (a worker keeps its own between chunks).
+    """
+    if envs is None:
+        envs = make_envs(arch, config, encoding, env_name, noise, randomize, perturb, self_calibrate)
     policies = [make_policy(env) for env in envs]
     result = Evaluation()
     for i in range(len(tasks)):
@@ -117,12 +125,28 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
     return result
 
 
+_WORKER_ENVS: dict[bytes, list[HandoverEnv]] = {}  # a worker's envs, built once (a MuJoCo compile each)
+_ENV_SETTINGS = ("config", "encoding", "env_name", "noise", "randomize", "perturb", "self_calibrate")
+
+
+def _worker_envs(arch: str, kwargs: dict) -> list[HandoverEnv]:
+    """This process's envs for these settings, built on first use."""
+    import pickle
+
+    settings = {k: kwargs[k] for k in _ENV_SETTINGS if k in kwargs}
+    key = pickle.dumps((arch, settings))
+    if key not in _WORKER_ENVS:
+        _WORKER_ENVS[key] = make_envs(arch, **settings)
+    return _WORKER_ENVS[key]
+
+
 def _evaluate_chunk(job: tuple) -> Evaluation:
     make_policy, arch, tasks, final_arms, start, kwargs = job
     import torch  # a worker process: one thread, the others are busy with their own share
 
     torch.set_num_threads(1)
-    return evaluate(make_policy, arch, tasks, final_arms, first_episode=start, **kwargs)
+    return evaluate(make_policy, arch, tasks, final_arms, first_episode=start, envs=_worker_envs(arch, kwargs),
+                    **kwargs)
 
 
 def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np.ndarray | None,
@@ -157,6 +181,7 @@ def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final
     import concurrent.futures
     import multiprocessing
 
+    _worker_envs(arch, kwargs)  # built here, once: the forked workers start with them (and the reach maps)
     context = multiprocessing.get_context("fork")
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
         merge(pool.map(_evaluate_chunk, jobs))
