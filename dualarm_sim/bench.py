@@ -70,7 +70,7 @@ def train_steps_per_s(config=None, steps: int = 20_000) -> float:
 
     hp = load_hyperparams("improved_b")
     # Past learning_starts at once, so the figure is of steady-state training, updates included.
-    hp = dataclasses.replace(hp, steps=steps + hp.learning_starts)
+    hp = dataclasses.replace(hp, steps=steps + hp.learning_starts, refine_steps=0)  # the task stage alone
     cell = load_config(config)
     t0 = time.perf_counter()
     train_network(hp, cell, 0, torch.device("cpu"), History())
