@@ -617,6 +617,13 @@ def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record
     return results, files
 
 
+def _result_cells(r: dict) -> tuple[str, str, str, str]:
+    """An evaluation summary as table cells: success, mean moves, yaw error mean ± std, outcome counts."""
+    e = r["orientation_error_deg"]
+    return (f"{100 * r['success_rate']:.1f} %", f"{r['mean_moves']:.2f}", f"{e['mean']:.2f} ± {e['std']:.2f}",
+            " / ".join(str(v) for v in r["outcomes"].values()))
+
+
 def _print_unstable(results: dict) -> None:
     for env_name, r in results.items():
         if r.get("unstable_episodes"):
@@ -635,9 +642,7 @@ def _compare_table(title: str, per_policy: dict, arch: str, noise_name: str, pre
               "physics_wide_calibrated": f"physics, preset '{preset_name}', self-calibrated"}
     for name, results in per_policy.items():
         for key, r in results.items():
-            e = r["orientation_error_deg"]
-            table.add_row(name, labels[key], f"{100 * r['success_rate']:.1f} %", f"{r['mean_moves']:.2f}",
-                          f"{e['mean']:.2f} ± {e['std']:.2f}", " / ".join(str(v) for v in r["outcomes"].values()))
+            table.add_row(name, labels[key], *_result_cells(r))
     success, steps = PAPER_TABLE_II[arch]
     table.add_row("paper", f"Table II, arch {arch} (simulation)", f"{success} %", f"{steps}", "", "")
     success, steps, err, std = PAPER_TABLE_III[arch]
@@ -684,9 +689,7 @@ def cmd_sweep(args) -> int:
     for col in (f"value ({param.unit})", "success", "mean moves", "yaw error (deg)", "cr / crwa / wr / nf"):
         table.add_column(col, justify="right")
     for pt in points:
-        e = pt["orientation_error_deg"]
-        table.add_row(f"{pt['value']:g}", f"{100 * pt['success_rate']:.1f} %", f"{pt['mean_moves']:.2f}",
-                      f"{e['mean']:.2f} ± {e['std']:.2f}", " / ".join(str(v) for v in pt["outcomes"].values()))
+        table.add_row(f"{pt['value']:g}", *_result_cells(pt))
     _console().print(table)
     _print_unstable({f"{args.param} = {p['value']:g}": p for p in points})
     print(f"wrote {plot}")

@@ -18,30 +18,28 @@ import numpy as np
 from dualarm_sim.config import ARMS
 from dualarm_sim.physics import moves
 from dualarm_sim.physics.simulation import PhysicsCell
-from dualarm_sim.self_calibration import SelfCalibration
+from dualarm_sim.self_calibration import ArmModel, fit
 from dualarm_sim.workspace import workspace_for
 
 
-def calibration_points(cell: PhysicsCell, arm: int, n: int, rng: np.random.Generator) -> np.ndarray:
-    """n grid points of the arm's reach, drawn from rng."""
-    ws = workspace_for(cell.config)
-    points = ws.points[np.flatnonzero(ws.reach[arm])]
-    return points[rng.choice(len(points), size=min(n, len(points)), replace=False)]
-
-
-def self_calibrate(cell: PhysicsCell, n: int, rng: np.random.Generator, noise_std: float = 0.0) -> SelfCalibration:
-    """Show each arm's gripper at n points, fit both arms' corrections and aim the cell's moves through them.
+def self_calibrate(cell: PhysicsCell, n: int, rng: np.random.Generator, noise_std: float = 0.0) -> list[ArmModel]:
+    """Show each arm's gripper at n points of its reach (drawn from rng), fit both arms' corrections and
+    aim the cell's moves through them; returns the two fitted models.
 
     `noise_std` (m, per axis): the camera's position noise on each sighting."""
     c = cell.config
-    calibration = SelfCalibration([(b.x, b.y) for b in (c.bases.left, c.bases.right)])
+    ws = workspace_for(c)
     height = c.task.grasp_height + 2 * c.task.approach_height  # the clearance height of every sweep
+    models = []
     for arm in (0, 1):
-        for xy in calibration_points(cell, arm, n, rng):
+        points = ws.points[np.flatnonzero(ws.reach[arm])]
+        aimed = points[rng.choice(len(points), size=min(n, len(points)), replace=False)]
+        seen = []
+        for xy in aimed:
             pose = moves.grasp_pose(c, arm, xy, height)
             cell.hold(arm, pose, f"{ARMS[arm]} arm, self-calibration at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm")
-            seen = cell.gripper_xy(arm) + noise_std * rng.standard_normal(2)
-            calibration.add(arm, xy, seen)
+            seen.append(cell.gripper_xy(arm) + noise_std * rng.standard_normal(2))
         cell.hold(arm, moves.park_pose(c, arm), "self-calibration, back to park")
-    cell.aim = calibration.aim
-    return calibration
+        models.append(fit(ws.base_xy[arm], aimed, np.array(seen)))
+    cell.aim = lambda arm, w: models[arm].aim(w)
+    return models
