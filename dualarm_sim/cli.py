@@ -65,7 +65,8 @@ def _progress(args, total: int, label: str):
 
 def _evaluate(args, config, make_policy, arch: str, seed: int, episodes: int, label: str,
               encoding: str = "raw", noise=None, env_name: str = "kinematic", on_step=None, randomize=None,
-              perturb: float = 0.0, workers: int = 1, ray: str | None = None, self_calibrate: int = 0):
+              perturb: float = 0.0, workers: int = 1, ray: str | None = None, self_calibrate: int = 0,
+              closed_loop: bool = False):
     """A policy on the fixed task set of (arch, seed, episodes), with a progress bar (over `workers`
     processes or a Ray cluster when asked)."""
     from dualarm_sim.envs.tasks import evaluation_tasks
@@ -77,7 +78,7 @@ def _evaluate(args, config, make_policy, arch: str, seed: int, episodes: int, la
         return evaluate_parallel(make_policy, arch, tasks, final_arms, workers, on_episode=tick, ray=ray,
                                  config=config, encoding=encoding, noise=noise, seed=seed, env_name=env_name,
                                  on_step=on_step, randomize=randomize, perturb=perturb,
-                                 self_calibrate=self_calibrate)
+                                 self_calibrate=self_calibrate, closed_loop=closed_loop)
 
 
 def _noise(args):
@@ -372,10 +373,13 @@ def cmd_eval(args) -> int:
     if args.perturb and args.env != "physics":
         raise DualarmError("--perturb moves the block or the goal by hand in the physics cell: add --env physics")
     world = f" in {args.env}" + (f", perturbed with probability {args.perturb:g} per step" if args.perturb else "")
-    if args.self_calibrate and args.env != "physics":
-        raise DualarmError("--self-calibrate calibrates the physics cell: add --env physics")
-    scale = {"workers": _workers(args), "ray": args.ray, "self_calibrate": args.self_calibrate} \
-        if args.env == "physics" else {}
+    for flag, value in (("--self-calibrate", args.self_calibrate), ("--closed-loop", args.closed_loop)):
+        if value and args.env != "physics":
+            raise DualarmError(f"{flag} changes how the physics cell moves: add --env physics")
+    if args.closed_loop:
+        world += ", closed loop"
+    scale = {"workers": _workers(args), "ray": args.ray, "self_calibrate": args.self_calibrate,
+             "closed_loop": args.closed_loop} if args.env == "physics" else {}
     recording = _open_recording(args.record, cell, args.env, f"eval {name}, seed {args.seed}") if args.record \
         else None
     try:
@@ -399,6 +403,7 @@ def cmd_eval(args) -> int:
              outcome_bars({k: v["outcomes"] for k, v in summaries.items()}, out / "eval_outcomes.png",
                           f"Outcomes, architecture {arch}")]
     summary.update({"arch": arch, "policy": args.policy, "seed": args.seed, "env": args.env, "perturb": args.perturb,
+                    "closed_loop": args.closed_loop,
                     "noise": None if noise is None else noise.name,
                     "planner_mean_moves": (optimum or summary)["mean_moves"], "files": [str(f) for f in files]})
     if recorded:
@@ -550,7 +555,7 @@ PAPER_TABLE_III = {"a": (90.0, 3.67, 4.56, 4.78), "b": (72.0, 4.83, 5.15, 5.12)}
 
 
 def cmd_compare(args) -> int:
-    from dualarm_sim.noise import load_noise_profile
+    from dualarm_sim.noise import CLOSED_LOOP_PROFILE, load_noise_profile
     from dualarm_sim.plots import compare_figure
     from dualarm_sim.randomization import load_preset
 
@@ -561,19 +566,22 @@ def cmd_compare(args) -> int:
         raise DualarmError(f"--perturb is a probability per step, got {args.perturb}")
     cell = load_config(args.cell)
     factory, encoding, arch, name = _resolve_policy(args, cell)
-    noise, wide = load_noise_profile(args.noise), load_preset(args.preset)
+    noise = load_noise_profile(args.noise if args.noise or not args.closed_loop else CLOSED_LOOP_PROFILE)
+    wide = load_preset(args.preset)
     results, files = _compare_runs(args, cell, (factory, encoding, arch, name), noise, wide, workers, args.record,
-                                   args.ray, args.perturb, args.self_calibrate)
+                                   args.ray, args.perturb, args.self_calibrate, args.closed_loop)
     out = Path(args.out)
-    plot = compare_figure(results, out / "compare.png", f"{name}: kinematic vs physics, {args.episodes} tasks")
+    loop = ", closed loop" if args.closed_loop else ""
+    plot = compare_figure(results, out / "compare.png", f"{name}: kinematic vs physics{loop}, {args.episodes} tasks")
     summary = {**{k: {key: v[key] for key in ("episodes", "success_rate", "mean_moves", "orientation_error_deg",
                                               "outcomes", "unstable_episodes")} for k, v in results.items()},
                "policy": args.policy, "arch": arch, "seed": args.seed, "noise": noise.name, "preset": wide.name,
-               "workers": workers, "ray": args.ray, "perturb": args.perturb, "files": [str(plot), *files]}
+               "workers": workers, "ray": args.ray, "perturb": args.perturb, "closed_loop": args.closed_loop,
+               "files": [str(plot), *files]}
     if args.json:
         _emit_json(summary)
         return 0
-    _console().print(_compare_table(f"{name} on {args.episodes} tasks (seed {args.seed}): kinematic vs physics",
+    _console().print(_compare_table(f"{name} on {args.episodes} tasks (seed {args.seed}): kinematic vs physics{loop}",
                                     {name: results}, arch, noise.name, wide.name, args.perturb))
     _print_unstable(results)
     print(f"wrote {plot}")
@@ -581,10 +589,10 @@ def cmd_compare(args) -> int:
 
 
 def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record: Path | None = None,
-                  ray: str | None = None, perturb: float = 0.0, self_calibrate: int = 0):
+                  ray: str | None = None, perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False):
     """One policy's (results per env, recording files) on the task set of (arch, args.seed, args.episodes);
     with `perturb`, a run of the nominal physics cell perturbed by hand; with `self_calibrate`, one of the
-    randomized cell calibrating itself before each episode."""
+    randomized cell calibrating itself before each episode; `closed_loop`: every physics run camera-guided."""
     from dualarm_sim.envs.tasks import evaluation_tasks
     from dualarm_sim.evaluation import evaluate_parallel
     from dualarm_sim.workspace import workspace_for
@@ -602,6 +610,8 @@ def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record
     for env_name, options in runs.items():
         physics = options.get("env_name") == "physics"
         parallel, cluster = (workers, ray) if physics else (1, None)
+        if physics and closed_loop:
+            options = {**options, "closed_loop": True}
         recording, make = None, factory
         if record is not None and env_name == "physics_wide":  # the hooks run here: one process
             recording = _open_recording(record, cell, "physics", f"{name}, seed {args.seed}, physics wide")
@@ -674,12 +684,13 @@ def cmd_sweep(args) -> int:
         with _progress(args, args.episodes, f"{name}, {args.param} = {value:g} {param.unit}") as tick:
             r = evaluate_parallel(factory, arch, tasks, final_arms, workers, on_episode=tick, ray=args.ray,
                                   config=cell, encoding=encoding, seed=args.seed, env_name="physics",
-                                  randomize=preset).summary()
+                                  randomize=preset, closed_loop=args.closed_loop).summary()
         points.append({"value": value, **{k: r[k] for k in ("success_rate", "mean_moves", "orientation_error_deg",
                                                             "outcomes", "unstable_episodes")}})
     plot = sweep_figure(points, args.param, param.unit, Path(args.out) / "sweep.png",
                         f"{name} in physics, {args.episodes} tasks per value (preset '{base.name}' otherwise)")
     result = {"policy": args.policy, "arch": arch, "param": args.param, "unit": param.unit, "preset": base.name,
+              "closed_loop": args.closed_loop,
               "episodes": args.episodes, "seed": args.seed, "points": points, "files": [str(plot)]}
     if args.json:
         _emit_json(result)
@@ -709,13 +720,14 @@ def cmd_fit_noise(args) -> int:
         raise DualarmError(f"--moves must be at least 20 (70 % fit, 30 % held out), got {args.moves}")
     config, preset = load_config(args.cell), load_preset(args.preset)
     with _progress(args, args.moves, f"moves in physics '{preset.name}'") as tick:
-        errors = noise_fit.collect(config, preset, args.moves, args.seed, on_move=tick)
+        errors = noise_fit.collect(config, preset, args.moves, args.seed, on_move=tick, closed_loop=args.closed_loop)
     n_fit = int(0.7 * args.moves)
     fit, held = errors.subset(slice(0, n_fit)), errors.subset(slice(n_fit, None))
     out = Path(args.out)
     profile = noise_fit.fit_profile(fit, preset, out.stem)
+    loop = " --closed-loop" if args.closed_loop else ""
     header = (f"Noise profile fitted by `dualarm fit-noise --preset {preset.name} --moves {args.moves} "
-              f"--seed {args.seed}`\nto randomized physics ({n_fit} moves; {args.moves - n_fit} held out).\n"
+              f"--seed {args.seed}{loop}`\nto randomized physics ({n_fit} moves; {args.moves - n_fit} held out).\n"
               "Sensor noise: the preset's sensing parameters (their mean), not fitted.")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(noise_fit.profile_toml(profile, header))
@@ -724,7 +736,7 @@ def cmd_fit_noise(args) -> int:
     check = {**noise_fit.held_out_check(samples), "miss_rate": noise_fit.held_out_misses(profile, held)}
     plot = noise_fit_figure(samples, out.with_name(f"{out.stem}_fit.png"),
                             f"Noise profile '{profile.name}' against randomized physics '{preset.name}'")
-    result = {"preset": preset.name, "moves": args.moves, "fit_moves": n_fit,
+    result = {"preset": preset.name, "moves": args.moves, "fit_moves": n_fit, "closed_loop": args.closed_loop,
               "placed_rate": float(np.mean(errors.placed)),
               "profile": {"left": dataclasses.asdict(profile.placement.left),
                           "right": dataclasses.asdict(profile.placement.right),
@@ -1097,6 +1109,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--self-calibrate", type=_count, default=0, metavar="N",
                    help="physics: before each episode each arm shows its gripper to the camera at N points, and "
                         "the moves are aimed through the fitted correction")
+    _closed_loop_flag(p)
     _scale_flags(p)
     _noise_flags(p)
     p.set_defaults(func=cmd_eval)
@@ -1117,7 +1130,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     _policy_flags(p, episodes=100)
     p.add_argument("--noise", default=None, metavar="PROFILE",
-                   help="the kinematic env's noise profile (default: the shipped default profile)")
+                   help="the kinematic env's noise profile (default: the shipped default profile, or its "
+                        "closed-loop twin with --closed-loop)")
     p.add_argument("--preset", default="wide", help="randomization preset of the randomized physics")
     _scale_flags(p)
     p.add_argument("--perturb", type=float, default=0.0, metavar="P",
@@ -1126,6 +1140,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--self-calibrate", type=_count, default=0, metavar="N",
                    help="also run the randomized physics with each cell calibrating itself first: each arm shows "
                         "its gripper to the camera at N points")
+    _closed_loop_flag(p)
     p.add_argument("--out", type=Path, default=Path("compare_out"), help="folder for the plot")
     p.add_argument("--record", type=Path, default=None, metavar="PATH",
                    help="also write a Rerun recording (.rrd) of the randomized physics episodes")
@@ -1139,6 +1154,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--values", type=float, nargs="+", required=True, metavar="V", help="the values to evaluate at")
     p.add_argument("--preset", default="none",
                    help="the other parameters' randomization (default none: all nominal, the swept one alone)")
+    _closed_loop_flag(p)
     _scale_flags(p)
     p.add_argument("--out", type=Path, default=Path("sweep_out"), help="folder for the plot")
     p.set_defaults(func=cmd_sweep)
@@ -1149,6 +1165,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--moves", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, metavar="PROFILE", help="the noise profile file to write")
+    _closed_loop_flag(p)
     p.set_defaults(func=cmd_fit_noise)
 
     p = sub.add_parser("physics-check", help="random feasible moves in the kinematic model and in physics")
@@ -1227,6 +1244,12 @@ def _policy_flags(p, episodes: int) -> None:
     p.add_argument("--arch", choices=("a", "b"), default=None)
     p.add_argument("--episodes", type=int, default=episodes)
     p.add_argument("--seed", type=int, default=0)
+
+
+def _closed_loop_flag(p) -> None:
+    p.add_argument("--closed-loop", action="store_true",
+                   help="physics: the camera guides every move (hover over the pick and the place point, see the "
+                        "error, correct, descend); default open loop, as the real cell runs today")
 
 
 def _noise_flags(p) -> None:

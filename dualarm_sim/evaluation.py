@@ -53,7 +53,8 @@ class Evaluation:
 
 
 def make_envs(arch: str, config=None, encoding: str = "raw", env_name: str = "kinematic", noise=None,
-              randomize=None, perturb: float = 0.0, self_calibrate: int = 0) -> list[HandoverEnv]:
+              randomize=None, perturb: float = 0.0, self_calibrate: int = 0,
+              closed_loop: bool = False) -> list[HandoverEnv]:
     """The envs an evaluation plays in: architecture a's two (one per final arm), or b's one."""
     if env_name == "physics":
         from dualarm_sim.envs.physics import HandoverPhysicsAEnv, HandoverPhysicsBEnv
@@ -61,10 +62,12 @@ def make_envs(arch: str, config=None, encoding: str = "raw", env_name: str = "ki
         if noise is not None:
             raise ValueError("a noise profile is the kinematic env's; the physics env is randomized by presets")
         a_env, b_env = HandoverPhysicsAEnv, HandoverPhysicsBEnv
-        options = {"randomize": randomize, "perturb": perturb, "self_calibrate": self_calibrate}
+        options = {"randomize": randomize, "perturb": perturb, "self_calibrate": self_calibrate,
+                   "closed_loop": closed_loop}
     elif env_name == "kinematic":
-        if perturb or self_calibrate:
-            raise ValueError("perturbations and self-calibration happen in the physics cell: use the physics env")
+        if perturb or self_calibrate or closed_loop:
+            raise ValueError("perturbations, self-calibration and closed-loop moves happen in the physics cell: "
+                             "use the physics env")
         a_env, b_env, options = HandoverAEnv, HandoverBEnv, {"noise": noise}
     else:
         raise ValueError(f"unknown env {env_name!r}; choose 'kinematic' or 'physics'")
@@ -78,12 +81,13 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
              noise=None, seed: int = 0, env_name: str = "kinematic",
              on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None,
              randomize=None, first_episode: int = 0, perturb: float = 0.0, self_calibrate: int = 0,
-             envs: list[HandoverEnv] | None = None) -> Evaluation:
+             closed_loop: bool = False, envs: list[HandoverEnv] | None = None) -> Evaluation:
     """Play every task once; architecture a runs each task in the env of its final arm.
 
     `env_name`: "kinematic" or "physics" (the MuJoCo cell; `randomize` a preset for it,
     `perturb` the chance per step that the block is moved or the goal changed by hand,
-    `self_calibrate` the points per arm of the hand-eye calibration before each episode).
+    `self_calibrate` the points per arm of the hand-eye calibration before each episode,
+    `closed_loop` the camera guiding every move).
     Episode i (counted from `first_episode`) is reset with a seed drawn from (seed, i):
     with `noise` (the kinematic env's stochastic mode) or `randomize` every policy
     evaluated with the same seed meets the same draws, however the tasks are split
@@ -92,7 +96,7 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
     settings, built before (a worker keeps its own between chunks).
     """
     if envs is None:
-        envs = make_envs(arch, config, encoding, env_name, noise, randomize, perturb, self_calibrate)
+        envs = make_envs(arch, config, encoding, env_name, noise, randomize, perturb, self_calibrate, closed_loop)
     policies = [make_policy(env) for env in envs]
     result = Evaluation()
     for i in range(len(tasks)):
@@ -126,7 +130,7 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
 
 
 _WORKER_ENVS: dict[bytes, list[HandoverEnv]] = {}  # a worker's envs, built once (a MuJoCo compile each)
-_ENV_SETTINGS = ("config", "encoding", "env_name", "noise", "randomize", "perturb", "self_calibrate")
+_ENV_SETTINGS = ("config", "encoding", "env_name", "noise", "randomize", "perturb", "self_calibrate", "closed_loop")
 
 
 def _worker_envs(arch: str, kwargs: dict) -> list[HandoverEnv]:

@@ -28,6 +28,7 @@ from dualarm_sim.config import ASSETS_DIR, bounded, parse_table, read_toml
 
 NOISE_DIR = ASSETS_DIR / "noise"
 DEFAULT_PROFILE = "wide_fitted"  # `dualarm fit-noise --preset wide`: the randomized physics' errors
+CLOSED_LOOP_PROFILE = "wide_closed_loop"  # `dualarm fit-noise --preset wide --closed-loop`: the same, camera-guided
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ from scipy import stats
 from dualarm_sim.config import CellConfig
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from dualarm_sim.physics.check import grasp_succeeded, random_moves
-from dualarm_sim.physics.simulation import randomized_cell
+from dualarm_sim.physics.simulation import Guide, randomized_cell
 from dualarm_sim.randomization import PARAMETERS, Preset
 
 
@@ -47,12 +47,16 @@ class MoveErrors:
 
 
 def collect(config: CellConfig, preset: Preset, n: int, seed: int,
-            on_move: Callable[[], None] | None = None) -> MoveErrors:
-    """n random feasible moves, each in a variation of `preset` drawn from (seed, move)."""
+            on_move: Callable[[], None] | None = None, closed_loop: bool = False) -> MoveErrors:
+    """n random feasible moves, each in a variation of `preset` drawn from (seed, move); with
+    `closed_loop`, camera-guided (`physics.simulation.Guide`, the variation's camera noise)."""
     arms, turns, pos, yaw, placed = [], [], [], [], []
     for k, (arm, pick, place, start_yaw) in enumerate(random_moves(config, n, seed)):
-        cell = randomized_cell(config, preset.draw(np.random.default_rng([seed, k])))
+        v = preset.draw(np.random.default_rng([seed, k]))
+        cell = randomized_cell(config, v)
         cell.reset(pick, start_yaw, seed=k)
+        if closed_loop:
+            cell.guide = Guide(1e-3 * v.first("sensing.position_noise_mm"))
         r = cell.pick_and_place(arm, pick, place)
         arms.append(arm)
         turns.append(r.turn)

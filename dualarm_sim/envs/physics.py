@@ -23,14 +23,20 @@ spacing from the goal does not count as reaching it (`crwa`).
 camera at N points and every move is aimed through the fitted correction
 (`physics.hand_eye`): the cell calibrates itself as it is set up.
 
+`closed_loop=True`: every move is guided by the camera (`physics.simulation.Guide`):
+the gripper hovers over the pick and the place point, the camera sees how far
+off it is, and the arm corrects before it descends (with the variation's
+camera noise). Off, the cell runs open loop, as the paper's cell and
+`dualarm deploy` do.
+
 `perturb=P`: after each step, with probability P, a person moves the block
 to another point of M' or changes the goal (`info["perturbed"]`), and the
 policy carries on from what it then observes.
 
 `info` adds `placement_error_mm` (settled position against the commanded
 point), `placement_yaw_error_deg` (measured turn against the kinematic
-model's), `grasp_slip_mm`, `fell`, `sim_time_s` (simulated time of the
-episode so far) and `block_xy`.
+model's), `grasp_slip_mm`, `corrections` (the closed loop's, in the move),
+`fell`, `sim_time_s` (simulated time of the episode so far) and `block_xy`.
 """
 
 from __future__ import annotations
@@ -47,7 +53,7 @@ from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import wrap
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from dualarm_sim.physics.hand_eye import self_calibrate
-from dualarm_sim.physics.simulation import MoveResult, PhysicsCell, randomized_cell
+from dualarm_sim.physics.simulation import Guide, MoveResult, PhysicsCell, randomized_cell
 from dualarm_sim.randomization import Preset, Variation, load_preset
 
 
@@ -56,13 +62,13 @@ class HandoverPhysicsEnv(HandoverEnv):
 
     def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
                  randomize: str | Preset | None = None, perturb: float = 0.0, self_calibrate: int = 0,
-                 **core_options):
+                 closed_loop: bool = False, **core_options):
         super().__init__(config, encoding, max_steps, **core_options)
         if not 0.0 <= perturb <= 1.0:
             raise ValueError(f"perturb is a probability per step, got {perturb}")
         if self_calibrate < 0:
             raise ValueError(f"self_calibrate is a number of points per arm, got {self_calibrate}")
-        self.perturb, self.self_calibrate = perturb, int(self_calibrate)
+        self.perturb, self.self_calibrate, self.closed_loop = perturb, int(self_calibrate), bool(closed_loop)
         self.preset = randomize if randomize is None or isinstance(randomize, Preset) else load_preset(randomize)
         self._nominal_core = self.core
         self.cell = PhysicsCell(self.core.cell)
@@ -103,8 +109,9 @@ class HandoverPhysicsEnv(HandoverEnv):
             self._randomize(np.random.default_rng(seed))
         start = self.core.ws.points[self._pos]
         pose = self.cell.reset(start, self._theta, seed=seed)
+        noise = 1e-3 * self.variation.first("sensing.position_noise_mm") if self.variation else 0.0
+        self.cell.guide = Guide(noise) if self.closed_loop else None
         if self.self_calibrate:  # before the task: the cell learns where its grippers really go
-            noise = 1e-3 * self.variation.first("sensing.position_noise_mm") if self.variation else 0.0
             self_calibrate(self.cell, self.self_calibrate, np.random.default_rng([seed, 1]), noise)
             pose = self.cell.block_pose()
         self._offset, self._theta = pose.xy - start, pose.yaw
@@ -169,6 +176,7 @@ class HandoverPhysicsEnv(HandoverEnv):
             "placement_error_mm": 1e3 * r.placement_error if r else 0.0,
             "placement_yaw_error_deg": math.degrees(r.yaw_error) if r else 0.0,
             "grasp_slip_mm": 1e3 * r.slip if r else 0.0,
+            "corrections": r.looks if r else 0,
             "fell": bool(r.fallen or not r.lifted) if r else False,
             "sim_time_s": self._sim_time,
         })
@@ -183,8 +191,9 @@ class HandoverPhysicsAEnv(HandoverPhysicsEnv):
     arch = "a"
 
     def __init__(self, final_robot: str = "left", config=None, encoding: str = "raw", max_steps: int | None = None,
-                 randomize=None, perturb: float = 0.0, self_calibrate: int = 0):
-        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, final_robot=final_robot)
+                 randomize=None, perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False):
+        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop,
+                         final_robot=final_robot)
 
 
 class HandoverPhysicsBEnv(HandoverPhysicsEnv):
@@ -194,6 +203,6 @@ class HandoverPhysicsBEnv(HandoverPhysicsEnv):
 
     def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
                  orientation_cost: float | None = None, randomize=None, perturb: float = 0.0,
-                 self_calibrate: int = 0):
-        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate,
+                 self_calibrate: int = 0, closed_loop: bool = False):
+        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop,
                          orientation_cost=orientation_cost)

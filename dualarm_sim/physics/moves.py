@@ -57,13 +57,19 @@ def grasp_pose(config: CellConfig, arm: int, xy, height: float) -> np.ndarray:
     return sol.q
 
 
-def pick_and_place(config: CellConfig, arm: int, pick_xy, place_xy) -> list[Segment]:
-    """The segments of one move by `arm`, from its park pose back to it."""
+def heights(config: CellConfig) -> tuple[float, float, float]:
+    """The grasp point's heights over a point: grasping, the approach height, the clearance height."""
     t = config.task
-    heights = (t.grasp_height, t.grasp_height + t.approach_height, t.grasp_height + 2 * t.approach_height)
+    return t.grasp_height, t.grasp_height + t.approach_height, t.grasp_height + 2 * t.approach_height
+
+
+def pick_and_place(config: CellConfig, arm: int, pick_xy, place_xy, offsets=None) -> list[Segment]:
+    """The segments of one move by `arm`, from its park pose back to it. `offsets`: joint-angle
+    corrections (rad, (5,) each) added at the pick end and at the place end (a closed loop's)."""
     opened, closed = config.arm.gripper_opening, 0.0
-    pick, above_pick, clear_pick = (grasp_pose(config, arm, pick_xy, z) for z in heights)
-    place, above_place, clear_place = (grasp_pose(config, arm, place_xy, z) for z in heights)
+    dq_pick, dq_place = offsets if offsets is not None else (0.0, 0.0)
+    pick, above_pick, clear_pick = (grasp_pose(config, arm, pick_xy, z) + dq_pick for z in heights(config))
+    place, above_place, clear_place = (grasp_pose(config, arm, place_xy, z) + dq_place for z in heights(config))
     return [
         Segment("approach", clear_pick, opened),
         Segment("lower", above_pick, opened),

@@ -23,7 +23,7 @@ import numpy as np
 
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import PhysicsError, UnreachableError
-from dualarm_sim.kinematics import base_yaw, wrap
+from dualarm_sim.kinematics import Arm, base_yaw, forward, wrap
 from dualarm_sim.physics import moves
 from dualarm_sim.physics.cell_model import CellModel, compile_cell
 from dualarm_sim.physics.servo import ArmServos
@@ -37,8 +37,23 @@ MAX_SPEED = 1000.0  # m/s or rad/s: a diverging integration passes it within ste
 SETTLED_SPEED = math.radians(2.0)  # rad/s
 SETTLED_FOR = 0.02  # s
 MAX_SETTLE = 0.6  # s
+MIN_TIMESTEP = 0.25e-3  # s: a move that diverges even at this step is reported, not retried
 CHECK_EVERY = 50  # steps between stability checks inside a segment
+JACOBIAN_STEP = 1e-4  # rad, the finite difference of the guide's Jacobian
+DAMPING = 0.02  # m: damped least squares, so a correction near full reach stays small
+FRAME_RATE = 30.0  # Hz, the camera's frames that a closed-loop move averages
 FALLEN_TILT = math.radians(30.0)  # a block tilted this far lies on its side: no gripper can take it again
+
+
+@dataclass(frozen=True)
+class Guide:
+    """Closed-loop moves: the camera corrects the hovering gripper before it descends (`PhysicsCell.guide`)."""
+
+    noise_std: float = 0.0  # m per axis, the camera's noise on one frame
+    looks: int = 2  # sightings (and corrections) at most, over each end of a move
+    frames: int = 6  # camera frames averaged into one sighting (at FRAME_RATE, the arm held still)
+    depth: bool = True  # the camera measures heights too (a depth camera), and the guide corrects them
+    tolerance: float = 0.002  # m: an error seen smaller than this is left alone
 
 
 @dataclass(frozen=True)
@@ -61,6 +76,9 @@ class MoveResult:
     fallen: bool  # it lies on its side, or rests on something other than the table
     sim_time: float  # s simulated
     turn: float  # rad the kinematic model says the move turns the block: phi_b(place) - phi_b(pick)
+    grasp_height: float = 0.0  # m of the grasp point over the table as the fingers closed
+    looks: int = 0  # corrections the guide made (0 when open loop)
+    timestep: float = 0.0  # s MuJoCo integrated the move with (halved from the cell's after a divergence)
 
     @property
     def placement_error(self) -> float:
@@ -91,6 +109,8 @@ class PhysicsCell:
         self.release_delay = 0.0  # s the gripper waits, closed, before it opens at the place point
         self.on_step = None  # f(data) after every mj_step, for a recorder's frames (recording.py); None: no cost
         self.aim = None  # f(arm, xy) -> the xy to command for the gripper to reach xy (self_calibration.py)
+        self.guide: Guide | None = None  # look and correct over the pick and the place point; None: open loop
+        self._eye = np.random.default_rng()  # the camera's noise on the guide's sightings
 
     def copy_model(self) -> mujoco.MjModel:
         """A private copy of the model, for changing its fields (friction, masses) in place."""
@@ -102,7 +122,7 @@ class PhysicsCell:
     def reset(self, block_xy, block_yaw: float, seed: int | None = None) -> BlockPose:
         """Both arms parked with the gripper open, the block standing at (xy, yaw); settled."""
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            self._rng, self._eye = np.random.default_rng(seed), np.random.default_rng([seed, 2])
         mujoco.mj_resetData(self.model, self.data)
         c, d = self.cell, self.data
         self.servos = []
@@ -139,19 +159,65 @@ class PhysicsCell:
     # -- moves --------------------------------------------------------------------------------
 
     def pick_and_place(self, arm: int, pick_xy, place_xy) -> MoveResult:
-        """Run one move of `arm` (the other stays parked) and measure the block once it settled."""
+        """Run one move of `arm` (the other stays parked) and measure the block once it settled.
+
+        A move whose integration diverges (a stiff pinch in an unlucky variation) is run again from the
+        state it started in at half the timestep, down to MIN_TIMESTEP; only then is it a PhysicsError.
+        Everything random restarts from where it was, so the result is still the seed's alone."""
+        saved = self._snapshot()
+        timestep = self.model.opt.timestep
+        try:
+            while True:
+                try:
+                    return self._pick_and_place(arm, pick_xy, place_xy)
+                except PhysicsError:
+                    if self.model.opt.timestep / 2 < MIN_TIMESTEP:
+                        raise
+                    self._restore(saved)
+                    self.model.opt.timestep /= 2
+        finally:
+            self.model.opt.timestep = timestep
+
+    def _snapshot(self):
+        state = np.empty(mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION))
+        mujoco.mj_getState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        return state, copy.deepcopy(self.servos), self._rng.bit_generator.state, self._eye.bit_generator.state
+
+    def _restore(self, saved) -> None:
+        state, servos, rng, eye = saved
+        mujoco.mj_resetData(self.model, self.data)  # clears the divergence warning too
+        mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(self.model, self.data)
+        self.servos = copy.deepcopy(servos)
+        self._rng.bit_generator.state, self._eye.bit_generator.state = rng, eye
+
+    def _pick_and_place(self, arm: int, pick_xy, place_xy) -> MoveResult:
         label = f"{ARMS[arm]} arm, ({1e3 * pick_xy[0]:.0f}, {1e3 * pick_xy[1]:.0f}) -> " \
                 f"({1e3 * place_xy[0]:.0f}, {1e3 * place_xy[1]:.0f}) mm"
-        segments = self._segments(arm, pick_xy, place_xy)
+        pick_aim, place_aim = self._aimed(arm, pick_xy), self._aimed(arm, place_xy)
+        offsets = [np.zeros(5), np.zeros(5)]  # the closed loop's joint corrections at each end
+        segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)
         before, t0 = self.block_pose(), self.time
-        grip_offset, release_offset, lifted = None, None, False
-        for segment in segments:
+        grip_offset, release_offset, lifted, looks, grasp_height = None, None, False, 0, 0.0
+        for k in range(len(segments)):
+            segment = segments[k]
             self._segment(arm, segment, f"{label}, {segment.name}")
+            placing = grip_offset is not None
             if segment.name == "close":
                 grip_offset = self._toothpick_in_hand(arm)
-            elif segment.name == "rise" and grip_offset is not None and release_offset is None:
+                grasp_height = float(self.data.site_xpos[self.cell.site(arm, "grasp")][2]
+                                     - self.model.geom_pos[self._table, 2])
+            elif segment.name == "rise" and placing and release_offset is None:
                 lifted = self.block_pose().height > self.config.task.approach_height
-            elif segment.name == "lower" and grip_offset is not None:
+            elif self.guide is not None and (segment.name == "lower" or (segment.name == "descend" and not placing)):
+                # The camera looks before each descent, and once more before the fingers close: the
+                # descent itself drifts when the shoulder and elbow are off. Placing, the block sits on
+                # the table once down, so there is no second look.
+                end = int(placing)
+                looks += self._guide_end(arm, offsets, end, place_xy if placing else None, segment,
+                                         f"{label}, looking over the {'place' if placing else 'pick'} point")
+                segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)  # re-aimed
+            if segment.name == "lower" and grip_offset is not None:
                 release_offset = self._toothpick_in_hand(arm)  # before the block meets the table
         self._run(self.config.physics.settle_time, f"{label}, settling")
         after = self.block_pose()
@@ -160,7 +226,7 @@ class PhysicsCell:
         base = np.array([self.config.bases[arm].x, self.config.bases[arm].y])  # where the controller thinks
         return MoveResult(arm=arm, pick_xy=np.asarray(pick_xy, float), place_xy=np.asarray(place_xy, float),
                           before=before, after=after, slip=slip, lifted=lifted, fallen=bool(fallen),
-                          sim_time=self.time - t0,
+                          sim_time=self.time - t0, grasp_height=grasp_height, looks=looks, timestep=self.model.opt.timestep,
                           turn=float(wrap(base_yaw(base, place_xy) - base_yaw(base, pick_xy))))
 
     def hold(self, arm: int, q, label: str) -> None:
@@ -171,14 +237,81 @@ class PhysicsCell:
         """Where the arm's grasp point is over the table, as a camera looking down sees it."""
         return self.data.site_xpos[self.cell.site(arm, "grasp")][:2].copy()
 
-    def _segments(self, arm: int, pick_xy, place_xy) -> list[moves.Segment]:
-        """The move's segments, aimed through `self.aim` (self-calibration) when set and reachable."""
+    def _aimed(self, arm: int, xy) -> np.ndarray:
+        """Where to command the gripper so it reaches xy: through `self.aim` (self-calibration) when set
+        and the corrected point is in reach, else xy itself."""
+        xy = np.asarray(xy, float)
         if self.aim is not None:
+            aimed = self.aim(arm, xy)
             try:
-                return moves.pick_and_place(self.config, arm, self.aim(arm, pick_xy), self.aim(arm, place_xy))
+                for z in moves.heights(self.config):
+                    moves.grasp_pose(self.config, arm, aimed, z)
+                return aimed
             except UnreachableError:
-                pass  # a corrected point past the edge of the reach: aim where the model says
-        return moves.pick_and_place(self.config, arm, pick_xy, place_xy)
+                pass  # past the edge of the reach: aim where the model says
+        return xy
+
+    def _guide_end(self, arm: int, offsets: list, end: int, place_xy, segment: moves.Segment, label: str) -> int:
+        """Visual servoing of one end of the move, the gripper where `segment` left it: up to `guide.looks`
+        sightings, each adding to that end's joint correction `offsets[end]` what moves the gripper by the
+        error seen, while the error exceeds `guide.tolerance`. Returns the corrections made.
+
+        The camera (a depth camera, like the cell's RealSense) sights points in 3-D, `guide.noise_std` on
+        each axis of each frame. Picking, the error is the toothpick's position less the gripper's; placing,
+        the place point less the carried block's; in height, where the gripper should be less where it is
+        seen. Joint space, not a new target for the IK: what is wrong are the servos' zeros, and a joint
+        correction holds over the heights of that end and past the nominal arm's reach."""
+        g, made = self.guide, 0
+        grasp_site = self.cell.site(arm, "grasp")
+        table_z = self.model.geom_pos[self._table, 2]
+        meant = moves.heights(self.config)[0 if segment.name == "descend" else 1]
+        q = segment.q
+        for _ in range(g.looks):
+            self._run(g.frames / FRAME_RATE, label)  # still, while the camera takes its frames
+            gripper = self._sight(self.data.site_xpos[grasp_site] - [0.0, 0.0, table_z])
+            block = self._sight(np.array([*self.block_pose().xy, 0.0]))[:2]
+            error = np.zeros(3)
+            error[:2] = (np.asarray(place_xy) - block) if place_xy is not None else (block - gripper[:2])
+            error[2] = meant - gripper[2] if g.depth else 0.0
+            if np.linalg.norm(error) <= g.tolerance:
+                break
+            dq = self._level_step(arm, q, error)
+            offsets[end] = offsets[end] + dq
+            q = q + dq
+            self._segment(arm, moves.Segment("correct", q, segment.gap), label)
+            made += 1
+        return made
+
+    def _level_step(self, arm: int, q, error) -> np.ndarray:
+        """The joint change (5,) that moves the nominal arm's grasp point by `error` (3,) from q, the gripper
+        kept level (the wrist pitch takes back what shoulder and elbow turn): damped least squares over
+        base, shoulder and elbow; a joint the step would drive past its travel stops at its end (the servo
+        would), and the others take what is left."""
+        model = Arm.from_config(self.config, arm)
+        basis = np.zeros((3, 5))
+        basis[0, 0] = 1.0
+        basis[1, [1, 3]] = 1.0, -1.0
+        basis[2, [2, 3]] = 1.0, -1.0
+        at = forward(model, q)["grasp"]
+        jac = np.stack([(forward(model, q + JACOBIAN_STEP * b)["grasp"] - at) / JACOBIAN_STEP for b in basis], -1)
+        lo, hi = model.limits[:, 0], model.limits[:, 1]
+        free, step = [0, 1, 2], np.zeros(3)  # base, shoulder, elbow: column k drives joint k
+        while free:
+            j = jac[:, free]
+            rest = error - jac @ step  # what the joints stopped at their travel leave to the others
+            step[free] = np.linalg.solve(j.T @ j + DAMPING ** 2 * np.eye(len(free)), j.T @ rest)
+            past = [k for k in free if not lo[k] <= q[k] + step[k] <= hi[k]]
+            if not past:
+                break
+            for k in past:
+                step[k] = np.clip(q[k] + step[k], lo[k], hi[k]) - q[k]
+                free.remove(k)
+        return step @ basis
+
+    def _sight(self, point) -> np.ndarray:
+        """The camera's measurement of a point (x, y, height over the table): the mean of its frames."""
+        g = self.guide
+        return np.asarray(point, float) + g.noise_std * self._eye.standard_normal((g.frames, 3)).mean(axis=0)
 
     def _segment(self, arm: int, segment: moves.Segment, label: str) -> None:
         c, d = self.cell, self.data

@@ -135,6 +135,7 @@ def test_an_unstable_simulation_raises_the_projects_error_naming_the_move(cell):
     model.actuator_forcerange[:] = [-1e9, 1e9]
     with pytest.raises(PhysicsError, match=r"left arm.*\(-40, 40\) -> \(20, -10\) mm"):
         sim.pick_and_place(0, PICK, PLACE)
+    assert model.opt.timestep == cell.physics.timestep  # after retrying at smaller steps
 
 
 def test_an_unreachable_move_is_a_clear_error(cell):
