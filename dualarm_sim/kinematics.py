@@ -112,6 +112,39 @@ def forward(arm: Arm, q) -> dict[str, np.ndarray]:
     return out
 
 
+_JACOBIAN_STEP = 1e-4  # rad, the finite difference of level_correction's Jacobian
+_DAMPING = 0.02  # m: damped least squares, so a correction near full reach stays small
+
+
+def level_correction(arm: Arm, q, error) -> np.ndarray:
+    """The joint change (5,) that moves the grasp point by `error` (3,, m) from joint angles q, the gripper
+    kept level (the wrist pitch takes back what shoulder and elbow turn).
+
+    Damped least squares over base, shoulder and elbow; a joint the step would drive past its travel stops
+    at its end (a servo would), and the others take what is left. A closed loop's correction: what is
+    wrong on a real arm are its servos' zeros, so a joint-space step holds over the heights it is used at."""
+    q = np.asarray(q, float)
+    basis = np.zeros((3, 5))
+    basis[0, 0] = 1.0
+    basis[1, [1, 3]] = 1.0, -1.0
+    basis[2, [2, 3]] = 1.0, -1.0
+    at = forward(arm, q)["grasp"]
+    jac = np.stack([(forward(arm, q + _JACOBIAN_STEP * b)["grasp"] - at) / _JACOBIAN_STEP for b in basis], -1)
+    lo, hi = arm.limits[:, 0], arm.limits[:, 1]
+    free, step = [0, 1, 2], np.zeros(3)  # base, shoulder, elbow: column k drives joint k
+    while free:
+        j = jac[:, free]
+        rest = np.asarray(error, float) - jac @ step  # what the joints stopped at their travel leave the others
+        step[free] = np.linalg.solve(j.T @ j + _DAMPING ** 2 * np.eye(len(free)), j.T @ rest)
+        past = [k for k in free if not lo[k] <= q[k] + step[k] <= hi[k]]
+        if not past:
+            break
+        for k in past:
+            step[k] = np.clip(q[k] + step[k], lo[k], hi[k]) - q[k]
+            free.remove(k)
+    return step @ basis
+
+
 @dataclass(frozen=True)
 class IKSolution:
     q: np.ndarray  # (..., 5) joint angles (NaN where unreachable)

@@ -29,6 +29,7 @@ from dualarm_sim.kinematics import Arm, collision_free, inverse, within_limits
 _PARK_ARM = np.radians([90.0, -90.0, 0.0, 0.0])
 _PARK_AZIMUTH = -np.pi / 2
 GRIPPER_TIME = 0.25  # s to open or close the gripper (its servo's quarter turn at about 375 deg/s)
+LIMIT_SLACK = np.radians(0.5)  # a joint target this far past its end is held at the end
 GRIP_HOLD = 0.15  # s the closed gripper is given to take hold before lifting
 
 
@@ -51,10 +52,17 @@ def grasp_pose(config: CellConfig, arm: int, xy, height: float) -> np.ndarray:
     model = Arm.from_config(config, arm)
     point = np.array([xy[0], xy[1], height], dtype=float)
     sol = inverse(model, point)
-    if not (sol.reachable and within_limits(model, sol.q) and collision_free(model, sol.q)):
+    q = sol.q
+    if sol.reachable:
+        # A point a hair past a joint's end (a block settled 0.01 mm beyond M''s edge) is held with the
+        # joint at its end: the fingers' opening takes the few millimetres that costs.
+        clipped = np.clip(q, model.limits[:, 0], model.limits[:, 1])
+        if np.abs(clipped - q).max() <= LIMIT_SLACK:
+            q = clipped
+    if not (sol.reachable and within_limits(model, q) and collision_free(model, q)):
         raise UnreachableError(f"the {ARMS[arm]} arm cannot hold the toothpick at "
                                f"({1e3 * point[0]:.1f}, {1e3 * point[1]:.1f}, {1e3 * point[2]:.1f}) mm")
-    return sol.q
+    return q
 
 
 def heights(config: CellConfig) -> tuple[float, float, float]:

@@ -23,7 +23,7 @@ import numpy as np
 
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import PhysicsError, UnreachableError
-from dualarm_sim.kinematics import Arm, base_yaw, forward, wrap
+from dualarm_sim.kinematics import Arm, base_yaw, level_correction, wrap
 from dualarm_sim.physics import moves
 from dualarm_sim.physics.cell_model import CellModel, compile_cell
 from dualarm_sim.physics.servo import ArmServos
@@ -39,8 +39,6 @@ SETTLED_FOR = 0.02  # s
 MAX_SETTLE = 0.6  # s
 MIN_TIMESTEP = 0.25e-3  # s: a move that diverges even at this step is reported, not retried
 CHECK_EVERY = 50  # steps between stability checks inside a segment
-JACOBIAN_STEP = 1e-4  # rad, the finite difference of the guide's Jacobian
-DAMPING = 0.02  # m: damped least squares, so a correction near full reach stays small
 FRAME_RATE = 30.0  # Hz, the camera's frames that a closed-loop move averages
 FALLEN_TILT = math.radians(30.0)  # a block tilted this far lies on its side: no gripper can take it again
 
@@ -259,8 +257,8 @@ class PhysicsCell:
         The camera (a depth camera, like the cell's RealSense) sights points in 3-D, `guide.noise_std` on
         each axis of each frame. Picking, the error is the toothpick's position less the gripper's; placing,
         the place point less the carried block's; in height, where the gripper should be less where it is
-        seen. Joint space, not a new target for the IK: what is wrong are the servos' zeros, and a joint
-        correction holds over the heights of that end and past the nominal arm's reach."""
+        seen. The step is `kinematics.level_correction`'s, in joint space rather than a new target for the
+        IK: it holds over the heights of that end, and past the nominal arm's reach."""
         g, made = self.guide, 0
         grasp_site = self.cell.site(arm, "grasp")
         table_z = self.model.geom_pos[self._table, 2]
@@ -275,38 +273,12 @@ class PhysicsCell:
             error[2] = meant - gripper[2] if g.depth else 0.0
             if np.linalg.norm(error) <= g.tolerance:
                 break
-            dq = self._level_step(arm, q, error)
+            dq = level_correction(Arm.from_config(self.config, arm), q, error)
             offsets[end] = offsets[end] + dq
             q = q + dq
             self._segment(arm, moves.Segment("correct", q, segment.gap), label)
             made += 1
         return made
-
-    def _level_step(self, arm: int, q, error) -> np.ndarray:
-        """The joint change (5,) that moves the nominal arm's grasp point by `error` (3,) from q, the gripper
-        kept level (the wrist pitch takes back what shoulder and elbow turn): damped least squares over
-        base, shoulder and elbow; a joint the step would drive past its travel stops at its end (the servo
-        would), and the others take what is left."""
-        model = Arm.from_config(self.config, arm)
-        basis = np.zeros((3, 5))
-        basis[0, 0] = 1.0
-        basis[1, [1, 3]] = 1.0, -1.0
-        basis[2, [2, 3]] = 1.0, -1.0
-        at = forward(model, q)["grasp"]
-        jac = np.stack([(forward(model, q + JACOBIAN_STEP * b)["grasp"] - at) / JACOBIAN_STEP for b in basis], -1)
-        lo, hi = model.limits[:, 0], model.limits[:, 1]
-        free, step = [0, 1, 2], np.zeros(3)  # base, shoulder, elbow: column k drives joint k
-        while free:
-            j = jac[:, free]
-            rest = error - jac @ step  # what the joints stopped at their travel leave to the others
-            step[free] = np.linalg.solve(j.T @ j + DAMPING ** 2 * np.eye(len(free)), j.T @ rest)
-            past = [k for k in free if not lo[k] <= q[k] + step[k] <= hi[k]]
-            if not past:
-                break
-            for k in past:
-                step[k] = np.clip(q[k] + step[k], lo[k], hi[k]) - q[k]
-                free.remove(k)
-        return step @ basis
 
     def _sight(self, point) -> np.ndarray:
         """The camera's measurement of a point (x, y, height over the table): the mean of its frames."""

@@ -4,8 +4,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dualarm_sim.dynamics import carry
-from dualarm_sim.kinematics import (Arm, base_yaw, forward, grasp_feasible, inverse, relative_yaw,
-                                    within_limits, wrap)
+from dualarm_sim.kinematics import (Arm, base_yaw, forward, grasp_feasible, inverse, level_correction,
+                                    relative_yaw, within_limits, wrap)
 from dualarm_sim.workspace import workspace_for
 
 
@@ -95,3 +95,20 @@ def test_a_handover_changes_the_relative_orientation_by_the_yaw_difference(cell)
     # Handing it back at p undoes the turn: the sign follows the direction of the hand-over.
     rel_left_again = relative_yaw(at_p, ws.base_xy[0], ws.points[p])
     assert np.allclose(wrap(rel_left_again - rel_right + turn), 0, atol=1e-12)
+
+
+def test_a_level_correction_moves_the_grasp_point_by_the_error_and_keeps_the_gripper_level(left):
+    q = inverse(left, np.array([-0.05, 0.08, 0.07])).q
+    error = np.array([0.004, -0.003, -0.006])
+    dq = level_correction(left, q, error)
+    moved = forward(left, q + dq)["grasp"] - forward(left, q)["grasp"]
+    assert np.linalg.norm(moved - error) < 0.15 * np.linalg.norm(error)  # to first order, damped: a closed loop iterates
+    assert dq[1] + dq[2] + dq[3] == pytest.approx(0.0, abs=1e-12) and dq[4] == 0.0
+
+
+def test_a_level_correction_stops_a_joint_at_its_travel_and_moves_the_others(left):
+    q = inverse(left, np.array([-0.21, 0.20, 0.07])).q  # straight ahead of the base's +90 degree end
+    q[0] = left.limits[0, 1]
+    dq = level_correction(left, q, np.array([-0.005, 0.0, 0.0]))  # sideways: the base would turn past +90
+    assert q[0] + dq[0] <= left.limits[0, 1] + 1e-12
+    assert np.abs(dq[1:3]).max() > 0  # shoulder and elbow still do what they can
