@@ -865,21 +865,28 @@ def _shipped_policy(name: str, config):
 
 
 def _demo_compare(args, config, console) -> dict:
-    """The shipped arch_b against arch_b_randomized in the four envs of `dualarm compare` (a few tasks)."""
-    from dualarm_sim.noise import load_noise_profile
+    """The shipped arch_b against arch_b_randomized in the envs of `dualarm compare` (a few tasks), the
+    physics cell open loop and then camera-guided."""
+    from dualarm_sim.noise import CLOSED_LOOP_PROFILE, load_noise_profile
     from dualarm_sim.randomization import load_preset
 
-    noise, wide = load_noise_profile(), load_preset("wide")
+    wide = load_preset("wide")
     few = argparse.Namespace(**{**vars(args), "episodes": args.compare_episodes})
     compared = {}
-    for name in ("arch_b", "arch_b_randomized"):
-        policy = _shipped_policy(name, config)
-        if policy is None:
-            continue
-        compared[name], _ = _compare_runs(few, config, (policy.for_env, policy.encoding, "b", name), noise, wide,
-                                          os.cpu_count() or 1, perturb=DEMO_PERTURB)
-    console.print(_compare_table(f"dualarm compare on {args.compare_episodes} tasks (seed {args.seed})", compared,
-                                 "b", noise.name, wide.name, DEMO_PERTURB))
+    for closed_loop in (False, True):
+        noise = load_noise_profile(CLOSED_LOOP_PROFILE if closed_loop else None)
+        runs = {}
+        for name in ("arch_b", "arch_b_randomized"):
+            policy = _shipped_policy(name, config)
+            if policy is None:
+                continue
+            runs[name], _ = _compare_runs(few, config, (policy.for_env, policy.encoding, "b", name), noise, wide,
+                                          os.cpu_count() or 1, perturb=DEMO_PERTURB, closed_loop=closed_loop)
+        loop = ", closed loop" if closed_loop else ", open loop"
+        console.print(_compare_table(f"dualarm compare{' --closed-loop' if closed_loop else ''} on "
+                                     f"{args.compare_episodes} tasks (seed {args.seed})", runs, "b", noise.name,
+                                     wide.name, DEMO_PERTURB))
+        compared.update({f"{name}{loop}": r for name, r in runs.items()})
     return compared
 
 

@@ -198,7 +198,7 @@ class PhysicsCell:
         before, t0 = self.block_pose(), self.time
         grip_offset, release_offset, lifted, looks, grasp_height = None, None, False, 0, 0.0
         for k in range(len(segments)):
-            segment = segments[k]
+            segment = segments[k]  # by index: a correction re-plans the list, each segment keeping its place
             self._segment(arm, segment, f"{label}, {segment.name}")
             placing = grip_offset is not None
             if segment.name == "close":
@@ -224,7 +224,8 @@ class PhysicsCell:
         base = np.array([self.config.bases[arm].x, self.config.bases[arm].y])  # where the controller thinks
         return MoveResult(arm=arm, pick_xy=np.asarray(pick_xy, float), place_xy=np.asarray(place_xy, float),
                           before=before, after=after, slip=slip, lifted=lifted, fallen=bool(fallen),
-                          sim_time=self.time - t0, grasp_height=grasp_height, looks=looks, timestep=self.model.opt.timestep,
+                          sim_time=self.time - t0, grasp_height=grasp_height, looks=looks,
+                          timestep=self.model.opt.timestep,
                           turn=float(wrap(base_yaw(base, place_xy) - base_yaw(base, pick_xy))))
 
     def hold(self, arm: int, q, label: str) -> None:

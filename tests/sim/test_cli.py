@@ -102,6 +102,11 @@ def test_sweep_of_a_bad_parameter_or_value_is_a_one_line_error(tmp_path, param, 
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_closed_loop_in_the_kinematic_env_is_a_one_line_error(tmp_path):
+    proc = dualarm("eval", "--policy", "planner", "--episodes", "2", "--closed-loop", cwd=tmp_path)
+    assert proc.returncode == 2 and "--env physics" in proc.stderr and "Traceback" not in proc.stderr
+
+
 def test_compare_with_a_bad_preset_is_a_one_line_error(tmp_path):
     proc = dualarm("compare", "--policy", "planner", "--episodes", "2", "--preset", "nonesuch", cwd=tmp_path)
     assert proc.returncode == 2 and "nonesuch" in proc.stderr and "Traceback" not in proc.stderr
@@ -114,7 +119,8 @@ def test_demo_on_tiny_counts_measures_and_writes_what_it_says(tmp_path):
     assert proc.returncode == 0, proc.stderr
     out = json.loads((tmp_path / "d" / "demo.json").read_text())
     assert out["workspace"]["mutual"] > 0 and all(s["success_rate"] == 1.0 for s in out["planner"])
-    assert set(out["compare"]["arch_b"]) >= {"kinematic", "physics_wide", "physics_perturbed"}
+    for loop in ("open loop", "closed loop"):
+        assert set(out["compare"][f"arch_b, {loop}"]) >= {"kinematic", "physics_wide", "physics_perturbed"}
     # The virtual camera was mounted 12, -8, 15 mm off; the demo's calibration finds it.
     assert out["camera"]["found_mm"] == pytest.approx(out["camera"]["offset_mm"], abs=1.5)
     assert (tmp_path / "d" / "camera.toml").is_file() and (tmp_path / "d" / "workspace.png").is_file()

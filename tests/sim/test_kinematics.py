@@ -102,7 +102,7 @@ def test_a_level_correction_moves_the_grasp_point_by_the_error_and_keeps_the_gri
     error = np.array([0.004, -0.003, -0.006])
     dq = level_correction(left, q, error)
     moved = forward(left, q + dq)["grasp"] - forward(left, q)["grasp"]
-    assert np.linalg.norm(moved - error) < 0.15 * np.linalg.norm(error)  # to first order, damped: a closed loop iterates
+    assert np.linalg.norm(moved - error) < 0.15 * np.linalg.norm(error)  # first order, damped: a loop iterates
     assert dq[1] + dq[2] + dq[3] == pytest.approx(0.0, abs=1e-12) and dq[4] == 0.0
 
 
