@@ -14,6 +14,7 @@ from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from dualarm_sim.noise_fit import (MoveErrors, fit_profile, held_out_check, held_out_misses, held_out_samples,
                                    sample_errors)
+from dualarm_sim.physics import simulation
 from dualarm_sim.physics.check import check_move
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
 from dualarm_sim.planner import PlannerPolicy
@@ -179,10 +180,17 @@ def test_ray_gives_the_same_episodes_as_the_local_pool(cell):
 
 
 @pytest.mark.physics
-def test_a_randomized_cell_that_diverges_counts_as_an_unstable_nf_episode_not_a_crash(cell):
-    """A tenth of the block's mass and inertia (the parameter's physical limit) makes MuJoCo diverge."""
+def test_a_randomized_cell_that_diverges_is_retried_at_smaller_steps_and_else_counts_as_unstable_nf(
+        cell, monkeypatch):
+    """A tenth of the block's mass and inertia (the parameter's physical limit) makes MuJoCo diverge at 2 ms."""
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 2)
     feather = load_preset("none").with_fixed("contact.block_mass_scale", 0.1)
-    result = evaluate(PlannerPolicy, "b", tasks, None, config=cell, seed=0, env_name="physics", randomize=feather)
+
+    def run():
+        return evaluate(PlannerPolicy, "b", tasks, None, config=cell, seed=0, env_name="physics", randomize=feather)
+
+    assert [e.outcome for e in run().episodes] == ["cr", "cr"]  # the diverging moves were rerun at 1 ms or less
+    monkeypatch.setattr(simulation, "MIN_TIMESTEP", cell.physics.timestep)  # no smaller step to retry at
+    result = run()
     assert [e.outcome for e in result.episodes] == ["nf", "nf"] and all(e.unstable for e in result.episodes)
     assert result.summary()["unstable_episodes"] == 2 and result.summary()["success_rate"] == 0.0
