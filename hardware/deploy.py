@@ -403,8 +403,8 @@ class DeployEnv(HandoverEnv):
                      lambda mover, turn: wrap(seen.yaw - theta - turn))
         outcome = int(tr.outcome)
         offset = seen.xy - ws.points[int(tr.pos)]
-        if not c.action_mask(int(tr.pos), self._goal, offset).any():
-            outcome = dynamics.NF  # no arm reaches where it lies
+        if not (tr.terminated or c.action_mask(int(tr.pos), self._goal, offset).any()):
+            outcome = dynamics.NF  # no arm reaches where it lies, and the task is not done
         elif tr.terminated and outcome == dynamics.CR and np.linalg.norm(seen.xy - there) > ws.spacing:
             outcome = dynamics.CRWA
         return tr, outcome, offset

@@ -15,9 +15,12 @@ the true cell is recomposed and its fields changed (the controller keeps
 believing the nominal cell), and the observation gets that variation's
 sensing noise and dropped frames. `info["variation"]` holds it.
 
-Beyond the rules, physics can drop the block: a block lying on its side, or
-where no arm reaches it, ends the episode (`nf`), and a final move that leaves the block more than one grid
-spacing from the goal does not count as reaching it (`crwa`).
+Beyond the rules, physics can drop the block: a block lying on its side, or,
+before the final move, where no arm reaches it, ends the episode (`nf`); a
+final move that leaves the block more than one grid spacing from the goal
+does not count as reaching it (`crwa`). A goal at the edge of M' is reached
+even when the placed block lies a millimetre past where an arm could take it
+again.
 
 `self_calibrate=N`: before each episode, each arm shows its gripper to the
 camera at N points and every move is aimed through the fitted correction
@@ -163,8 +166,8 @@ class HandoverPhysicsEnv(HandoverEnv):
                      lambda mover, turn: wrap(measured - theta - turn))
         outcome = int(tr.outcome)
         offset = result.after.xy - ws.points[int(tr.pos)]
-        if result.fallen or not c.action_mask(int(tr.pos), self._goal, offset).any():
-            outcome = dynamics.NF  # no gripper can take it again, or none reaches where it lies
+        if result.fallen or not (tr.terminated or c.action_mask(int(tr.pos), self._goal, offset).any()):
+            outcome = dynamics.NF  # no gripper can take it again, or none reaches where it lies (and it must)
         elif tr.terminated and outcome == dynamics.CR and result.placement_error > ws.spacing:
             outcome = dynamics.CRWA
         return tr, outcome, offset

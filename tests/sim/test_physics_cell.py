@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 
 from dualarm_sim.envs.physics import HandoverPhysicsAEnv, HandoverPhysicsBEnv
-from dualarm_sim.envs.tasks import evaluation_tasks
+from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
 from dualarm_sim.kinematics import base_yaw, wrap
 from dualarm_sim.physics import moves
 from dualarm_sim.physics.check import check_move, grasp_succeeded
 from dualarm_sim.physics.servo import ArmServos
 from dualarm_sim.physics.simulation import PhysicsCell, PhysicsError
 from dualarm_sim.planner import PlannerPolicy
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.randomization import load_preset
+from dualarm_sim.workspace import reach_map, workspace_for
 
 pytestmark = pytest.mark.physics
 
@@ -175,3 +176,20 @@ def test_the_closed_loop_carries_on_when_the_block_or_the_goal_is_moved_by_hand(
                 assert env.observation_space.contains(obs)
         assert info["outcome"] == "cr", (seed, info)
     assert seen == {"block", "goal"}
+
+
+def test_a_goal_at_the_edge_of_the_reach_counts_as_reached_though_the_block_lands_just_past_it(cell):
+    """Bases 3 mm off: the final move puts the block at (213, 215) mm, where no arm could take it again; the
+    task is done, so that is success, not the `nf` of a block nobody can move on."""
+    ws = workspace_for(cell)
+    goal = int(np.argmin(np.linalg.norm(ws.points - [0.21, 0.21], axis=1)))
+    start = int(np.argmin(np.linalg.norm(ws.points, axis=1)))
+    env = HandoverPhysicsBEnv(config=cell, randomize=load_preset("none").with_fixed("geometry.base_offset_mm", 3.0))
+    planner = PlannerPolicy(env)
+    obs, info = env.reset(seed=0, options={"task": Tasks(*(np.array([v]) for v in (start, 0.0, goal, 0.0)))})
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(planner(obs, info))
+        done = terminated or truncated
+    assert not reach_map(cell)(info["block_xy"]).any()
+    assert info["outcome"] == "cr", info
