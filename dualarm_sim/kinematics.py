@@ -134,6 +134,7 @@ def level_correction(arm: Arm, q, error) -> np.ndarray:
     free, step = [0, 1, 2], np.zeros(3)  # base, shoulder, elbow: column k drives joint k
     while free:
         j = jac[:, free]
+        step[free] = 0.0
         rest = np.asarray(error, float) - jac @ step  # what the joints stopped at their travel leave the others
         step[free] = np.linalg.solve(j.T @ j + _DAMPING ** 2 * np.eye(len(free)), j.T @ rest)
         past = [k for k in free if not lo[k] <= q[k] + step[k] <= hi[k]]

@@ -109,6 +109,8 @@ def test_a_level_correction_moves_the_grasp_point_by_the_error_and_keeps_the_gri
 def test_a_level_correction_stops_a_joint_at_its_travel_and_moves_the_others(left):
     q = inverse(left, np.array([-0.21, 0.20, 0.07])).q  # straight ahead of the base's +90 degree end
     q[0] = left.limits[0, 1]
-    dq = level_correction(left, q, np.array([-0.005, 0.0, 0.0]))  # sideways: the base would turn past +90
+    error = np.array([-0.005, 0.0, -0.004])  # sideways (the base would turn past +90) and down
+    dq = level_correction(left, q, error)
     assert q[0] + dq[0] <= left.limits[0, 1] + 1e-12
-    assert np.abs(dq[1:3]).max() > 0  # shoulder and elbow still do what they can
+    moved = forward(left, q + dq)["grasp"] - forward(left, q)["grasp"]
+    assert moved[2] == pytest.approx(error[2], abs=3e-4)  # shoulder and elbow still do their part
