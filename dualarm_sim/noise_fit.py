@@ -56,7 +56,7 @@ def collect(config: CellConfig, preset: Preset, n: int, seed: int,
         cell = randomized_cell(config, v)
         cell.reset(pick, start_yaw, seed=k)
         if closed_loop:
-            cell.guide = Guide(1e-3 * v.first("sensing.position_noise_mm"))
+            cell.guide = Guide(v.camera_noise)
         r = cell.pick_and_place(arm, pick, place)
         arms.append(arm)
         turns.append(r.turn)

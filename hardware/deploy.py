@@ -401,13 +401,8 @@ class DeployEnv(HandoverEnv):
         theta = self._theta
         tr = c.apply(self._pos, theta, self._arm, self._goal, self._goal_theta, self._goal_rel, action, site,
                      lambda mover, turn: wrap(seen.yaw - theta - turn))
-        outcome = int(tr.outcome)
         offset = seen.xy - ws.points[int(tr.pos)]
-        if not (tr.terminated or c.action_mask(int(tr.pos), self._goal, offset).any()):
-            outcome = dynamics.NF  # no arm reaches where it lies, and the task is not done
-        elif tr.terminated and outcome == dynamics.CR and np.linalg.norm(seen.xy - there) > ws.spacing:
-            outcome = dynamics.CRWA
-        return tr, outcome, offset
+        return tr, c.settled_outcome(tr, self._goal, offset, float(np.linalg.norm(seen.xy - there))), offset
 
 
 # -- the virtual cell ------------------------------------------------------------------------------

@@ -169,6 +169,18 @@ class HandoverCore:
             return angle_error(theta - phi, goal_rel, self.rules.period)
         return angle_error(theta, goal_theta, self.rules.period)
 
+    def settled_outcome(self, tr: dynamics.Transition, goal, offset, placement_error: float,
+                        fallen: bool = False) -> int:
+        """The outcome of a move a real (or simulated) cell made, from where the block settled: `nf` for a
+        block on its side or, before the final move, where no arm reaches it; `crwa` for a final move that
+        put it down more than one grid spacing (m, `placement_error`) from the goal; else the rules' own.
+        A goal at the edge of M' is reached even when the block lies a millimetre past any arm's reach."""
+        if fallen or not (tr.terminated or self.action_mask(int(tr.pos), goal, offset).any()):
+            return dynamics.NF
+        if tr.terminated and int(tr.outcome) == dynamics.CR and placement_error > self.ws.spacing:
+            return dynamics.CRWA
+        return int(tr.outcome)
+
     def action_mask(self, pos, goal, offset=None) -> np.ndarray:
         site = None if offset is None else self.site(pos, offset)
         return dynamics.feasible_actions(self.ws, self.arch, pos, goal, site)

@@ -18,9 +18,8 @@ sensing noise and dropped frames. `info["variation"]` holds it.
 Beyond the rules, physics can drop the block: a block lying on its side, or,
 before the final move, where no arm reaches it, ends the episode (`nf`); a
 final move that leaves the block more than one grid spacing from the goal
-does not count as reaching it (`crwa`). A goal at the edge of M' is reached
-even when the placed block lies a millimetre past where an arm could take it
-again.
+does not count as reaching it (`crwa`) — `HandoverCore.settled_outcome`, as
+`dualarm deploy` judges the real cell.
 
 `self_calibrate=N`: before each episode, each arm shows its gripper to the
 camera at N points and every move is aimed through the fitted correction
@@ -112,7 +111,7 @@ class HandoverPhysicsEnv(HandoverEnv):
             self._randomize(np.random.default_rng(seed))
         start = self.core.ws.points[self._pos]
         pose = self.cell.reset(start, self._theta, seed=seed)
-        noise = 1e-3 * self.variation.first("sensing.position_noise_mm") if self.variation else 0.0
+        noise = self.variation.camera_noise if self.variation else 0.0
         self.cell.guide = Guide(noise) if self.closed_loop else None
         if self.self_calibrate:  # before the task: the cell learns where its grippers really go
             self_calibrate(self.cell, self.self_calibrate, np.random.default_rng([seed, 1]), noise)
@@ -166,11 +165,7 @@ class HandoverPhysicsEnv(HandoverEnv):
                      lambda mover, turn: wrap(measured - theta - turn))
         outcome = int(tr.outcome)
         offset = result.after.xy - ws.points[int(tr.pos)]
-        if result.fallen or not (tr.terminated or c.action_mask(int(tr.pos), self._goal, offset).any()):
-            outcome = dynamics.NF  # no gripper can take it again, or none reaches where it lies (and it must)
-        elif tr.terminated and outcome == dynamics.CR and result.placement_error > ws.spacing:
-            outcome = dynamics.CRWA
-        return tr, outcome, offset
+        return tr, c.settled_outcome(tr, self._goal, offset, result.placement_error, result.fallen), offset
 
     def _info(self, outcome: int, moved: bool) -> dict:
         info = super()._info(outcome, moved)

@@ -29,7 +29,7 @@ def self_calibrate(cell: PhysicsCell, n: int, rng: np.random.Generator, noise_st
     `noise_std` (m, per axis): the camera's position noise on each sighting."""
     c = cell.config
     ws = workspace_for(c)
-    height = c.task.grasp_height + 2 * c.task.approach_height  # the clearance height of every sweep
+    height = moves.heights(c)[2]  # the clearance height of every sweep
     models = []
     for arm in (0, 1):
         points = ws.points[np.flatnonzero(ws.reach[arm])]

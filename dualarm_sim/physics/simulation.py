@@ -50,7 +50,6 @@ class Guide:
     noise_std: float = 0.0  # m per axis, the camera's noise on one frame
     looks: int = 2  # sightings (and corrections) at most, over each end of a move
     frames: int = 6  # camera frames averaged into one sighting (at FRAME_RATE, the arm held still)
-    depth: bool = True  # the camera measures heights too (a depth camera), and the guide corrects them
     tolerance: float = 0.002  # m: an error seen smaller than this is left alone
 
 
@@ -215,7 +214,7 @@ class PhysicsCell:
                 looks += self._guide_end(arm, offsets, end, place_xy if placing else None, segment,
                                          f"{label}, looking over the {'place' if placing else 'pick'} point")
                 segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)  # re-aimed
-            if segment.name == "lower" and grip_offset is not None:
+            if segment.name == "lower" and placing:
                 release_offset = self._toothpick_in_hand(arm)  # before the block meets the table
         self._run(self.config.physics.settle_time, f"{label}, settling")
         after = self.block_pose()
@@ -271,7 +270,7 @@ class PhysicsCell:
             block = self._sight(np.array([*self.block_pose().xy, 0.0]))[:2]
             error = np.zeros(3)
             error[:2] = (np.asarray(place_xy) - block) if place_xy is not None else (block - gripper[:2])
-            error[2] = meant - gripper[2] if g.depth else 0.0
+            error[2] = meant - gripper[2]
             if np.linalg.norm(error) <= g.tolerance:
                 break
             dq = level_correction(Arm.from_config(self.config, arm), q, error)
