@@ -98,12 +98,13 @@ class Planner:
         return float(err[i]), np.concatenate([a.members[i], b.members[j]])
 
     def solve(self, start: int, theta: float, final_rel: np.ndarray, final_ok: np.ndarray,
-              site: Site | None = None) -> Plan | None:
+              site: Site | None = None, tolerance: float | None = None) -> Plan | None:
         """Shortest plan from (start, theta) so that a final arm b with final_ok[b] ends with
-        yaw relative to b within epsilon of final_rel[b]; None if none within max_moves.
+        yaw relative to b within `tolerance` (default epsilon) of final_rel[b]; None if none within max_moves.
 
         `site`: each arm's yaw and reach where the block really lies, when off the grid point `start`."""
-        ws, tol = self.ws, self.rules.tolerance
+        ws = self.ws
+        tol = self.rules.tolerance if tolerance is None else tolerance
         site = at_points(ws, start) if site is None else site
         starters = [arm for arm in (0, 1) if site.reach[arm]]
         for k in range(1, self.max_moves + 1):
@@ -132,18 +133,18 @@ class Planner:
     # -- the two architectures' goals ---------------------------------------------------------
 
     def solve_b(self, start: int, theta: float, goal: int, goal_theta: float,
-                site: Site | None = None) -> Plan | None:
+                site: Site | None = None, tolerance: float | None = None) -> Plan | None:
         """Architecture b: either arm that reaches the goal may make the final move."""
         final_rel = goal_theta - self.ws.phi[:, goal]
-        plan = self.solve(start, theta, final_rel, self.ws.reach[:, goal], site)
+        plan = self.solve(start, theta, final_rel, self.ws.reach[:, goal], site, tolerance)
         return plan and _with_goal(plan, goal)
 
     def solve_a(self, start: int, theta: float, final_arm: int, goal_rel: float, goal: int = -1,
-                site: Site | None = None) -> Plan | None:
+                site: Site | None = None, tolerance: float | None = None) -> Plan | None:
         """Architecture a: the final arm is fixed; goal_rel is theta_g^rel for it."""
         final_rel = np.array([goal_rel, goal_rel])
         final_ok = np.array([final_arm == 0, final_arm == 1])
-        plan = self.solve(start, theta, final_rel, final_ok, site)
+        plan = self.solve(start, theta, final_rel, final_ok, site, tolerance)
         return plan and _with_goal(plan, goal)
 
 
@@ -166,21 +167,35 @@ class PlannerPolicy:
     It reads the env's task state (`env.unwrapped` of a hand-over env), so it
     works with every observation encoding; in the stochastic mode it plans from
     the block's measured pose, as a deployed planner would.
+
+    `margin` (rad): in a noisy cell, plan for a final yaw within epsilon less the
+    margin, so the last placement's own error still lands it within epsilon; the
+    plan may take more moves. Where no plan within max_moves keeps that margin,
+    the shortest within epsilon.
     """
 
-    def __init__(self, env, max_moves: int = DEFAULT_MAX_MOVES):
+    def __init__(self, env, max_moves: int = DEFAULT_MAX_MOVES, margin: float = 0.0):
         self.env = env.unwrapped
         core = self.env.core
         self.core = core
+        if not 0.0 <= margin < core.rules.tolerance:
+            raise ValueError(f"the planner's margin must lie in [0, {np.degrees(core.rules.tolerance):g}) deg "
+                             f"(the orientation tolerance), got {np.degrees(margin):g}")
         self.planner = planner_for(core.ws, core.rules, max_moves)
+        self.tolerances = (core.rules.tolerance - margin, core.rules.tolerance) if margin else (None,)
         self._slot = {int(p): i for i, p in enumerate(core.ws.mutual)}
 
     def plan(self) -> Plan | None:
         s, c = self.env.state, self.core
         _, theta, site = self.env.measured()
-        if c.arch == "a":
-            return self.planner.solve_a(s.pos, theta, c.final_arm, s.goal_rel, s.goal, site)
-        return self.planner.solve_b(s.pos, theta, s.goal, s.goal_theta, site)
+        for tol in self.tolerances:
+            if c.arch == "a":
+                plan = self.planner.solve_a(s.pos, theta, c.final_arm, s.goal_rel, s.goal, site, tol)
+            else:
+                plan = self.planner.solve_b(s.pos, theta, s.goal, s.goal_theta, site, tol)
+            if plan is not None:
+                return plan
+        return None
 
     def __call__(self, obs=None, info=None) -> int:
         plan = self.plan()

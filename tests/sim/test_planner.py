@@ -133,3 +133,32 @@ def test_planner_policy_works_with_the_features_encoding():
         obs, _, terminated, truncated, info = env.step(policy(obs))
         done = terminated or truncated
     assert info["outcome"] == "cr"
+
+
+def test_a_planner_with_a_margin_keeps_its_final_yaw_inside_it_and_succeeds_more_in_a_noisy_cell(cell):
+    import functools
+    import math
+
+    from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
+
+    env = HandoverBEnv()
+    margin = math.radians(3.0)
+    plain, careful = PlannerPolicy(env), PlannerPolicy(env, margin=margin)
+    tol = env.core.rules.tolerance
+    longer = 0
+    for seed in range(40):
+        env.reset(seed=seed)
+        short, kept = plain.plan(), careful.plan()
+        assert kept.error <= tol - margin or kept.n_moves == short.n_moves and kept.error <= tol
+        assert kept.n_moves >= short.n_moves
+        longer += kept.n_moves > short.n_moves
+    assert longer >= 1  # the margin costs moves on some tasks
+    # A cell whose placements turn the block by 2 deg (1 sigma): the margin is what the noise takes.
+    arm = Placement(position_std_mm=1.0, yaw_std_deg=2.0)
+    noise = NoiseProfile(PlacementPerArm(arm, arm), Sensor(0.5, 0.5), "test")
+    tasks, finals = evaluation_tasks(workspace_for(cell), "b", seed=3, n=300)
+    rates = [evaluate(factory, "b", tasks, finals, cell, noise=noise, seed=3).summary()["success_rate"]
+             for factory in (PlannerPolicy, functools.partial(PlannerPolicy, margin=margin))]
+    assert rates[1] > rates[0] + 0.03, rates
+    with pytest.raises(ValueError, match="margin must lie in"):
+        PlannerPolicy(env, margin=tol)
