@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -389,7 +390,7 @@ def cmd_eval(args) -> int:
                                 **scale)}
     finally:
         recorded = recording.close() if recording else None
-    if args.policy != "planner":
+    if args.policy != "planner" or args.margin:
         runs["planner (optimum)"] = _evaluate(args, cell, PlannerPolicy, arch, args.seed, args.episodes,
                                               f"planner on the same tasks{world}", noise=noise, env_name=args.env,
                                               perturb=args.perturb, **scale)
@@ -423,8 +424,17 @@ def _resolve_policy(args, cell):
     (policy factory, observation encoding, architecture, display name)."""
     from dualarm_sim.planner import PlannerPolicy
 
+    if args.margin and args.policy != "planner":
+        raise DualarmError(f"--margin is the planner's (--policy planner), not {args.policy}'s")
     if args.policy == "planner":
-        return PlannerPolicy, "raw", args.arch or "b", args.policy
+        tolerance = math.degrees(cell.task.orientation_tolerance)
+        if not 0.0 <= args.margin < tolerance:
+            raise DualarmError(f"--margin {args.margin:g}: it must lie in [0, {tolerance:g}) degrees, inside the "
+                               f"cell's orientation tolerance")
+        if not args.margin:
+            return PlannerPolicy, "raw", args.arch or "b", args.policy
+        return (functools.partial(PlannerPolicy, margin=math.radians(args.margin)), "raw", args.arch or "b",
+                f"planner, margin {args.margin:g} deg")
     if args.policy == "random":
         return _random_policy(args.seed), "raw", args.arch or "b", args.policy
     from training.policy import DQNPolicy
@@ -713,6 +723,7 @@ def cmd_sweep(args) -> int:
 def cmd_fit_noise(args) -> int:
     from dualarm_sim import noise_fit
     from dualarm_sim.noise import load_noise_profile
+    from dualarm_sim.physics.simulation import OBSERVATION_FRAMES
     from dualarm_sim.plots import noise_fit_figure
     from dualarm_sim.randomization import load_preset
 
@@ -728,7 +739,8 @@ def cmd_fit_noise(args) -> int:
     loop = " --closed-loop" if args.closed_loop else ""
     header = (f"Noise profile fitted by `dualarm fit-noise --preset {preset.name} --moves {args.moves} "
               f"--seed {args.seed}{loop}`\nto randomized physics ({n_fit} moves; {args.moves - n_fit} held out).\n"
-              "Sensor noise: the preset's sensing parameters (their mean), not fitted.")
+              "Sensor noise: the preset's sensing parameters (their mean, on one frame), not fitted,\n"
+              f"over the square root of the {OBSERVATION_FRAMES} frames an observation averages.")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(noise_fit.profile_toml(profile, header))
     load_noise_profile(out)  # what was written reads back
@@ -752,6 +764,8 @@ def cmd_fit_noise(args) -> int:
     table.add_row("position sigma (mm)", f"{left.position_std_mm:.2f}", f"{right.position_std_mm:.2f}")
     table.add_row("yaw sigma (deg) + per turn", f"{left.yaw_std_deg:.2f} + {left.yaw_std_per_turn:.3f}",
                   f"{right.yaw_std_deg:.2f} + {right.yaw_std_per_turn:.3f}")
+    table.add_row("yaw tail: share, sigma (deg)", *(f"{100 * p.yaw_tail_probability:.1f} %, {p.yaw_tail_std_deg:.1f}"
+                                                     for p in (left, right)))
     table.add_row("miss probability", f"{100 * left.miss_probability:.1f} %", f"{100 * right.miss_probability:.1f} %")
     for key in ("position_error_mm", "yaw_error_deg"):
         ks = check[key]
@@ -1248,6 +1262,9 @@ def build_parser() -> argparse.ArgumentParser:
 def _policy_flags(p, episodes: int) -> None:
     """What every command that runs a policy on a task set takes."""
     p.add_argument("--policy", required=True, help="checkpoint folder or its policy.pt, 'planner' or 'random'")
+    p.add_argument("--margin", type=float, default=0.0, metavar="DEG",
+                   help="with --policy planner: plan for a final yaw this far inside the orientation tolerance, "
+                        "so that a noisy last placement still lands within it (default 0: the shortest plan)")
     p.add_argument("--arch", choices=("a", "b"), default=None)
     p.add_argument("--episodes", type=int, default=episodes)
     p.add_argument("--seed", type=int, default=0)

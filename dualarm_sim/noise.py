@@ -4,7 +4,8 @@ A noise profile (`assets/noise/*.toml`) says, per arm, how far a placed block
 lands from the commanded point and how far its yaw is off, and how noisy the
 camera's pose measurement is, and how often a move fails to carry the block
 at all (a missed or dropped grasp: the block stays where it was). The yaw error of a placement may grow with the
-base rotation the move made (a servo's error grows with its travel). The
+base rotation the move made (a servo's error grows with its travel), and has a tail: a small share of
+moves whose yaw error is drawn from a much wider normal. The
 `dualarm fit-noise` fits these numbers to randomized physics (`wide_fitted`,
 the default, to the `wide` preset); `nominal` is a hand-set profile of a
 low-cost cell's scale of errors.
@@ -39,6 +40,10 @@ class Placement:
     yaw_std_deg: float = bounded(0.0, 0.0, 45.0)
     yaw_std_per_turn: float = bounded(0.0, 0.0, 1.0)  # extra yaw sigma per unit of base rotation (deg per deg)
     miss_probability: float = bounded(0.0, 0.0, 1.0)  # the move leaves the block where it was
+    # The rare large yaw errors a normal leaves out (the block twisted as the fingers open or close):
+    # with this probability a move's yaw error is drawn with the tail's sigma instead.
+    yaw_tail_probability: float = bounded(0.0, 0.0, 1.0)
+    yaw_tail_std_deg: float = bounded(0.0, 0.0, 90.0)
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,11 @@ class Sensor:
     position_std_mm: float = bounded(0.0, 0.0, 50.0)
     yaw_std_deg: float = bounded(0.0, 0.0, 45.0)
 
+    def averaged(self, frames: int) -> "Sensor":
+        """The noise of the mean of `frames` independent frames of a block at rest."""
+        scale = 1.0 / np.sqrt(frames)
+        return Sensor(self.position_std_mm * scale, self.yaw_std_deg * scale)
+
 
 @dataclass(frozen=True)
 class NoiseProfile:
@@ -67,13 +77,20 @@ class NoiseProfile:
         payload.pop("name")
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
-    def placement_std(self, arm, turn) -> tuple[np.ndarray, np.ndarray]:
-        """(position sigma in m, yaw sigma in rad) of a placement by `arm` after a base rotation `turn` (rad)."""
+    def placement_std(self, arm, turn, tail=None) -> tuple[np.ndarray, np.ndarray]:
+        """(position sigma in m, yaw sigma in rad) of a placement by `arm` after a base rotation `turn` (rad).
+
+        `tail`: a uniform draw per move; below the arm's tail probability the yaw sigma is the tail's
+        (None: the normal part alone)."""
         left, right = self.placement.left, self.placement.right
-        pos = np.where(arm == 1, right.position_std_mm, left.position_std_mm) * 1e-3
-        yaw_deg = np.where(arm == 1, right.yaw_std_deg, left.yaw_std_deg)
-        per_turn = np.where(arm == 1, right.yaw_std_per_turn, left.yaw_std_per_turn)
-        return pos, np.radians(yaw_deg) + per_turn * np.abs(turn)
+
+        def per_arm(field: str) -> np.ndarray:
+            return np.where(arm == 1, getattr(right, field), getattr(left, field))
+
+        yaw = np.radians(per_arm("yaw_std_deg")) + per_arm("yaw_std_per_turn") * np.abs(turn)
+        if tail is not None:
+            yaw = np.where(tail < per_arm("yaw_tail_probability"), np.radians(per_arm("yaw_tail_std_deg")), yaw)
+        return per_arm("position_std_mm") * 1e-3, yaw
 
     def miss_probability(self, arm) -> np.ndarray:
         """The chance that a move by `arm` does not carry the block (it stays where it lay)."""
@@ -98,10 +115,11 @@ class Draw(NamedTuple):
     sense_xy: np.ndarray  # (..., 2)
     sense_yaw: np.ndarray  # (...)
     miss: np.ndarray  # (...) uniform in [0, 1): below the miss probability, the move fails
+    tail: np.ndarray  # (...) uniform in [0, 1): below the yaw tail's probability, the placement's yaw is a tail's
 
 
 def draw(rng: np.random.Generator, n: int | None = None) -> Draw:
     """One step's randomness for n tasks (n None: one task, scalars)."""
     shape = () if n is None else (n,)
-    z = rng.standard_normal(shape + (6,))
-    return Draw(z[..., 0:2], z[..., 2], z[..., 3:5], z[..., 5], rng.random(shape))
+    z, u = rng.standard_normal(shape + (6,)), rng.random(shape + (2,))
+    return Draw(z[..., 0:2], z[..., 2], z[..., 3:5], z[..., 5], u[..., 0], u[..., 1])

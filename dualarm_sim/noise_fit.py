@@ -5,11 +5,13 @@ variation (drawn from the seed), and compared with the kinematic model's
 prediction. Per arm, the placement position error is fitted as an isotropic
 normal (sigma per axis) and the yaw error as a normal whose sigma grows
 linearly with the base rotation of the move, sigma = a + b |turn| (a
-robust fit, see `_fit_yaw`); a move that did not put the block down standing
+robust fit, see `_fit_yaw`), with a tail: a share of moves whose yaw error
+is a much wider normal's (`_fit_tail`); a move that did not put the block down standing
 within two grid spacings of its target is a miss, and the share of misses is
 the arm's miss probability (the stochastic mode then leaves the block where it
 lay: most misses in the physics are grasps that never lifted it). The
-camera noise is the preset's own sensing parameters (their mean): the physics
+camera noise is the preset's own sensing parameters (their mean, on one frame),
+averaged over the frames of an observation (`OBSERVATION_FRAMES`): the physics
 measures poses exactly, so it cannot be fitted here. Held-out moves check the
 fit: the two-sample Kolmogorov-Smirnov statistic between the physics errors
 and errors drawn from the fitted profile at the same arms and turns.
@@ -27,7 +29,7 @@ from scipy import stats
 from dualarm_sim.config import CellConfig
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from dualarm_sim.physics.check import grasp_succeeded, random_moves
-from dualarm_sim.physics.simulation import Guide, randomized_cell
+from dualarm_sim.physics.simulation import OBSERVATION_FRAMES, Guide, randomized_cell
 from dualarm_sim.randomization import PARAMETERS, Preset
 
 
@@ -96,6 +98,22 @@ def _fit_yaw(err: np.ndarray, turn: np.ndarray) -> tuple[float, float]:
     return best[0], best[1]
 
 
+def _fit_tail(err: np.ndarray, sigma: np.ndarray) -> tuple[float, float]:
+    """(probability, sigma in rad) of the tail beside the fitted normal part (per-move `sigma`): the
+    two-component normal mixture's EM with the normal part held. (0, 0) when there is no tail to see:
+    too few errors outside 3 sigma for a normal's 0.3 % to account for them."""
+    if np.sum(np.abs(err) > 3 * sigma) < 2:
+        return 0.0, 0.0
+    p, tail = 0.05, 4.0 * float(np.median(sigma))
+    for _ in range(200):
+        core = (1 - p) * stats.norm.pdf(err, scale=sigma)
+        wide = p * stats.norm.pdf(err, scale=tail)
+        r = wide / (core + wide)
+        p, tail = float(r.mean()), float(np.sqrt(np.sum(r * err ** 2) / max(np.sum(r), 1e-12)))
+        tail = max(tail, 1e-6)
+    return (p, tail) if tail > 2 * float(np.median(sigma)) else (0.0, 0.0)
+
+
 def fit_profile(errors: MoveErrors, preset: Preset, name: str) -> NoiseProfile:
     """The stochastic mode's profile that matches the errors of the placed moves, per arm."""
     per_arm = []
@@ -107,8 +125,10 @@ def fit_profile(errors: MoveErrors, preset: Preset, name: str) -> NoiseProfile:
         # Robust, as the yaw: the median distance of a 2-D normal is sigma sqrt(2 ln 2).
         position_std = float(np.median(np.linalg.norm(e.position, axis=1)) / math.sqrt(2 * math.log(2)))
         a, b = _fit_yaw(e.yaw, e.turn)
+        tail_p, tail_std = _fit_tail(e.yaw, a + b * np.abs(e.turn))
         per_arm.append(Placement(position_std_mm=1e3 * position_std, yaw_std_deg=math.degrees(a),
-                                 yaw_std_per_turn=b, miss_probability=1.0 - len(e.arm) / int(tried.sum())))
+                                 yaw_std_per_turn=b, miss_probability=1.0 - len(e.arm) / int(tried.sum()),
+                                 yaw_tail_probability=tail_p, yaw_tail_std_deg=math.degrees(tail_std)))
     sensing = {k: preset.distributions.get(f"sensing.{k}") for k in ("position_noise_mm", "yaw_noise_deg")}
 
     def mean(key):
@@ -118,12 +138,13 @@ def fit_profile(errors: MoveErrors, preset: Preset, name: str) -> NoiseProfile:
         return dist.value if dist.kind == "fixed" else (dist.mean if dist.kind == "normal" else
                                                        0.5 * (dist.low + dist.high))
 
-    return NoiseProfile(PlacementPerArm(*per_arm), Sensor(mean("position_noise_mm"), mean("yaw_noise_deg")), name)
+    frame = Sensor(mean("position_noise_mm"), mean("yaw_noise_deg"))
+    return NoiseProfile(PlacementPerArm(*per_arm), frame.averaged(OBSERVATION_FRAMES), name)
 
 
 def sample_errors(profile: NoiseProfile, arm: np.ndarray, turn: np.ndarray, rng: np.random.Generator):
     """(position error (n, 2) m, yaw error (n,) rad) the stochastic mode draws for these moves."""
-    pos_std, yaw_std = profile.placement_std(arm, turn)
+    pos_std, yaw_std = profile.placement_std(arm, turn, rng.random(len(arm)))
     return pos_std[:, None] * rng.standard_normal((len(arm), 2)), yaw_std * rng.standard_normal(len(arm))
 
 
@@ -161,7 +182,9 @@ def profile_toml(profile: NoiseProfile, header: str) -> str:
         p = getattr(profile.placement, side)
         lines += [f"[placement.{side}]", f"position_std_mm = {p.position_std_mm:.4f}",
                   f"yaw_std_deg = {p.yaw_std_deg:.4f}", f"yaw_std_per_turn = {p.yaw_std_per_turn:.4f}",
-                  f"miss_probability = {p.miss_probability:.4f}", ""]
+                  f"miss_probability = {p.miss_probability:.4f}",
+                  f"yaw_tail_probability = {p.yaw_tail_probability:.4f}",
+                  f"yaw_tail_std_deg = {p.yaw_tail_std_deg:.4f}", ""]
     lines += ["[sensor]", f"position_std_mm = {profile.sensor.position_std_mm:.4f}",
               f"yaw_std_deg = {profile.sensor.yaw_std_deg:.4f}", ""]
     return "\n".join(lines)

@@ -60,11 +60,12 @@ from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
 from dualarm_sim.errors import DualarmError, UnreachableError
 from dualarm_sim.kinematics import angle_error, wrap
 from dualarm_sim.physics import moves
+from dualarm_sim.physics.simulation import OBSERVATION_FRAMES
 from hardware.camera import Camera, CameraModel, VirtualCamera, sees_block
 from hardware.cell import HardwareCell
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
 from hardware.ssc32 import SSC32
-from hardware.vision import BlockDetector, Detection, VisionError
+from hardware.vision import BlockDetector, Detection, VisionError, mean_detection
 
 SETTLE = 0.2  # s after each segment's move for the servos to catch up with their pulses
 VIEW_MARGIN_PX = 4.0  # a task's block must lie this far inside the image, whole
@@ -291,34 +292,44 @@ class Mover:
 
 
 class Observer:
-    """One frame -> the block's pose; each pose (or failure) logged, with the simulation's truth when known."""
+    """`average` frames of the block at rest -> its pose (their mean: the camera's noise on each frame
+    averages out); each pose (or failure) logged, with the simulation's truth when known."""
 
     def __init__(self, camera: Camera, detector: BlockDetector, log: DeployLog,
-                 truth: Callable[[], tuple[np.ndarray, float]] | None = None, period: float = 2 * math.pi):
-        self.camera, self.detector, self.log, self.truth, self.period = camera, detector, log, truth, period
+                 truth: Callable[[], tuple[np.ndarray, float]] | None = None, average: int = OBSERVATION_FRAMES):
+        if average < 1:
+            raise ValueError(f"an observation averages at least one frame, got {average}")
+        self.camera, self.detector, self.log, self.truth, self.average = camera, detector, log, truth, average
         self.errors: list[tuple[float, float]] = []  # (position m, yaw rad) against the truth
-        self.frames = 0
+        self.frames = self.observations = 0
 
     def __call__(self, what: str) -> Detection:
-        frame = self.camera.read()
-        self.frames += 1
+        self.observations += 1
+        seen, failed = [], None
+        for _ in range(self.average):
+            frame = self.camera.read()
+            self.frames += 1
+            try:
+                seen.append(self.detector.detect(frame))
+            except VisionError as exc:
+                failed = (exc, frame)  # a frame the block was not found in: the others may still see it
         truth = self.truth() if self.truth is not None else None
         extra = {} if truth is None else {"truth": {"x_mm": round(1e3 * float(truth[0][0]), 3),
                                                     "y_mm": round(1e3 * float(truth[0][1]), 3),
                                                     "yaw_deg": round(math.degrees(truth[1]), 3)}}
-        try:
-            seen = self.detector.detect(frame)
-        except VisionError as exc:
-            saved = self._save(frame)
-            self.log.write("observe", what=what, ok=False, error=str(exc), frame=saved, **extra)
-            raise
+        if not seen:
+            exc, frame = failed
+            self.log.write("observe", what=what, ok=False, error=str(exc), frame=self._save(frame), **extra)
+            raise exc
+        pose = mean_detection(seen)
         if truth is not None:
-            position, yaw = float(np.linalg.norm(seen.xy - truth[0])), float(angle_error(seen.yaw, truth[1],
-                                                                                           2 * math.pi))
+            position = float(np.linalg.norm(pose.xy - truth[0]))
+            yaw = float(angle_error(pose.yaw, truth[1], 2 * math.pi))
             self.errors.append((position, yaw))
             extra["error"] = {"position_mm": round(1e3 * position, 3), "yaw_deg": round(math.degrees(yaw), 3)}
-        self.log.write("observe", what=what, ok=True, **seen.as_dict(), **extra)
-        return seen
+        self.log.write("observe", what=what, ok=True, frames=len(seen), failed_frames=self.average - len(seen),
+                       **pose.as_dict(), **extra)
+        return pose
 
     def _save(self, frame: np.ndarray) -> str | None:
         """The frame vision failed on, beside the log, for a person to look at."""
@@ -583,7 +594,7 @@ def run_deploy(config: CellConfig, make_policy, arch: str, encoding: str, tasks:
         parked = mover.park_after_fault()
         message = f"{exc}; {parked}"
     finally:
-        result.vision_errors, result.observations = observer.errors, observer.frames
+        result.vision_errors, result.observations = observer.errors, observer.observations
         result.wall_time_s = time.monotonic() - t0
         log.write("end", status=status, message=message, summary=_short(result.summary()))
         if status != "ok":

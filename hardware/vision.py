@@ -107,6 +107,22 @@ class Detection:
                 "fit_rms_px": round(float(self.fit_rms_px), 3)}
 
 
+def mean_detection(seen: list[Detection]) -> Detection:
+    """One pose from several frames of a block at rest: the camera's noise on each frame averages out.
+
+    The yaw is the circular mean (frames either side of +-180 deg average to 180, not 0); the pixel
+    figures are the frames' means, the area their median."""
+    if not seen:
+        raise ValueError("no detections to average")
+    yaws = np.array([d.yaw for d in seen])
+    return Detection(xy=np.mean([d.xy for d in seen], axis=0),
+                     yaw=float(np.arctan2(np.sin(yaws).mean(), np.cos(yaws).mean())),
+                     centre_px=np.mean([d.centre_px for d in seen], axis=0),
+                     marker_px=np.mean([d.marker_px for d in seen], axis=0),
+                     area_px=int(np.median([d.area_px for d in seen])),
+                     fit_rms_px=float(np.mean([d.fit_rms_px for d in seen])))
+
+
 def _hue_deg(rgb) -> float:
     r, g, b = rgb
     hi, lo = max(rgb), min(rgb)

@@ -99,7 +99,9 @@ class HandoverCore:
         site, yaw_error, offset_before = None, None, offset
         if self.stochastic:
             site = self.site(pos, offset)
-            yaw_error = lambda mover, turn: self.noise.placement_std(mover, turn)[1] * draw.place_yaw  # noqa: E731
+
+            def yaw_error(mover, turn):  # the draw's, at this move's sigma
+                return self.noise.placement_std(mover, turn, draw.tail)[1] * draw.place_yaw
         tr = self.apply(pos, theta, arm, goal, goal_theta, goal_rel, action, site, yaw_error)
         if not self.stochastic:
             return tr, None

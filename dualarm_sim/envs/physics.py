@@ -13,7 +13,10 @@ fed with the measured yaw.
 draws one domain-randomization variation per episode from the env's seed:
 the true cell is recomposed and its fields changed (the controller keeps
 believing the nominal cell), and the observation gets that variation's
-sensing noise and dropped frames. `info["variation"]` holds it.
+sensing noise and dropped observations. The preset's sensing noise is the
+camera's on one frame; an observation is the mean of `OBSERVATION_FRAMES`
+frames of the settled block, as the deployed cell takes it, so its noise is
+that over the square root of their number. `info["variation"]` holds it.
 
 Beyond the rules, physics can drop the block: a block lying on its side, or,
 before the final move, where no arm reaches it, ends the episode (`nf`); a
@@ -55,7 +58,7 @@ from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import wrap
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from dualarm_sim.physics.hand_eye import self_calibrate
-from dualarm_sim.physics.simulation import Guide, MoveResult, PhysicsCell, randomized_cell
+from dualarm_sim.physics.simulation import OBSERVATION_FRAMES, Guide, MoveResult, PhysicsCell, randomized_cell
 from dualarm_sim.randomization import Preset, Variation, load_preset
 
 
@@ -124,8 +127,8 @@ class HandoverPhysicsEnv(HandoverEnv):
         v = self.variation = self.preset.draw(rng)
         self.cell = randomized_cell(self._nominal_core.cell, v, self._pristine)
         arm = Placement(0.0, 0.0, 0.0)  # the physics places the block; only the camera is noisy here
-        sensing = NoiseProfile(PlacementPerArm(arm, arm), Sensor(v.first("sensing.position_noise_mm"),
-                                                                 v.first("sensing.yaw_noise_deg")), "sensing")
+        frame = Sensor(v.first("sensing.position_noise_mm"), v.first("sensing.yaw_noise_deg"))
+        sensing = NoiseProfile(PlacementPerArm(arm, arm), frame.averaged(OBSERVATION_FRAMES), "sensing")
         self.core = dataclasses.replace(self._nominal_core, noise=sensing)
         self._drop = v.first("sensing.drop_probability")
         self._draw = self._new_draw()
@@ -135,7 +138,7 @@ class HandoverPhysicsEnv(HandoverEnv):
         return self._seen
 
     def _observe(self) -> np.ndarray:
-        # One camera frame per state; a dropped frame (randomized sensing) leaves the one before.
+        # One observation per state; a dropped one (randomized sensing: the block not found) leaves the one before.
         if self._seen is None or self.preset is None or self.np_random.random() >= self._drop:
             self._seen = self.core.measure(self._pos, self._theta, self._offset, self._draw)
         return self.core.encode(self._pos, self._seen, self._arm, self._goal, self._goal_theta, self._goal_rel)

@@ -40,6 +40,7 @@ MAX_SETTLE = 0.6  # s
 MIN_TIMESTEP = 0.25e-3  # s: a move that diverges even at this step is reported, not retried
 CHECK_EVERY = 50  # steps between stability checks inside a segment
 FRAME_RATE = 30.0  # Hz, the camera's frames that a closed-loop move averages
+OBSERVATION_FRAMES = 8  # frames of the settled block (the arms parked) averaged into the pose a policy sees
 FALLEN_TILT = math.radians(30.0)  # a block tilted this far lies on its side: no gripper can take it again
 
 

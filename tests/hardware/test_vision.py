@@ -4,6 +4,7 @@ and frames it cannot be measured from are errors, never guesses."""
 from __future__ import annotations
 
 import copy
+import json
 import math
 import sys
 
@@ -15,7 +16,8 @@ from dualarm_sim.kinematics import angle_error
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.randomization import PARAMETERS, Variation, apply_to_model, load_preset
 from hardware.camera import CameraError, CameraModel, OpenCVCamera, RealSenseCamera, VirtualCamera
-from hardware.vision import AmbiguousBlockError, BlockDetector, BlockNotFoundError, VisionError
+from hardware.deploy import DeployLog, Observer
+from hardware.vision import AmbiguousBlockError, BlockDetector, BlockNotFoundError, Detection, VisionError, mean_detection
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 
@@ -84,6 +86,68 @@ def test_vision_holds_under_the_wide_presets_light_and_colours(cell):
     camera.close()
     position, yaw = np.array(errors).T
     assert np.median(position) <= TARGET_POSITION_MM and np.median(yaw) <= TARGET_YAW_DEG, errors
+
+
+class _ShakyCamera(VirtualCamera):
+    """Frames of the block at rest seen through a noisy camera: each frame shows it off its true pose by
+    the next of `offsets` ((dx m, dy m, dyaw rad); None: a frame the block is not in)."""
+
+    def __init__(self, physics, offsets):
+        super().__init__(physics)
+        self.offsets, self.reads = offsets, 0
+
+    def read(self) -> np.ndarray:
+        offset = self.offsets[self.reads % len(self.offsets)]
+        self.reads += 1
+        truth = self.physics.block_pose()
+        if offset is None:
+            self.physics.place_block((0.6, 0.5), 0.0)  # off the table, out of the view
+        else:
+            self.physics.place_block(truth.xy + offset[:2], truth.yaw + offset[2])
+        try:
+            return super().read()
+        finally:
+            self.physics.place_block(truth.xy, truth.yaw)
+
+
+def test_an_observation_averages_its_frames_and_outlasts_a_frame_without_the_block(scene, tmp_path):
+    physics, _, detector = scene
+    physics.reset((0.05, -0.04), math.radians(178.0))  # frames either side of 180 deg
+    d, a = 0.002, math.radians(3.0)
+    camera = _ShakyCamera(physics, [(d, 0, a), (-d, 0, -a), None, (0, d, a), (0, -d, -a)])
+    log = DeployLog(tmp_path / "log.jsonl")
+    observer = Observer(camera, detector, log, truth=lambda: (physics.block_pose().xy, physics.block_pose().yaw),
+                        average=5)
+    seen = observer("start")
+    truth = physics.block_pose()
+    # Each frame is 2 mm and 3 deg off; their mean is within the vision's own error of the truth.
+    assert np.linalg.norm(seen.xy - truth.xy) < 0.3e-3
+    assert math.degrees(angle_error(seen.yaw, truth.yaw, 2 * math.pi)) < 0.3
+    log.close()
+    record = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()][-1]
+    assert (record["ok"], record["frames"], record["failed_frames"]) == (True, 4, 1)
+    assert (observer.observations, observer.frames) == (1, 5)
+
+
+def test_an_observation_no_frame_of_which_shows_the_block_is_a_clear_error(scene, tmp_path):
+    physics, _, detector = scene
+    physics.reset((0.0, 0.0), 0.0)
+    log = DeployLog(tmp_path / "log.jsonl")
+    with pytest.raises(BlockNotFoundError, match="no block in the frame"):
+        Observer(_ShakyCamera(physics, [None]), detector, log, average=3)("start")
+    log.close()
+    record = json.loads((tmp_path / "log.jsonl").read_text().splitlines()[-1])
+    assert record["ok"] is False and "no block" in record["error"]
+
+
+def test_the_mean_of_detections_is_circular_in_yaw():
+    def at(x, yaw_deg):
+        return Detection(np.array([x, 0.0]), math.radians(yaw_deg), np.zeros(2), np.zeros(2), 100, 0.1)
+
+    mean = mean_detection([at(0.01, 179.0), at(0.03, -179.0)])
+    assert np.allclose(mean.xy, [0.02, 0.0])
+    assert abs(abs(math.degrees(mean.yaw)) - 180.0) < 1e-6  # not 0: the frames lie either side of 180
+    assert math.isclose(math.degrees(mean_detection([at(0, 10.0), at(0, 20.0)]).yaw), 15.0)
 
 
 def test_a_frame_without_the_block_is_a_clear_error(scene):

@@ -107,6 +107,13 @@ def test_closed_loop_in_the_kinematic_env_is_a_one_line_error(tmp_path):
     assert proc.returncode == 2 and "--env physics" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.parametrize("policy, margin, message", [("random", "2", "--margin is the planner's"),
+                                                     ("planner", "5", "inside the cell's orientation tolerance")])
+def test_a_margin_for_another_policy_or_past_the_tolerance_is_a_one_line_error(tmp_path, policy, margin, message):
+    proc = dualarm("eval", "--policy", policy, "--margin", margin, "--episodes", "2", cwd=tmp_path)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+
+
 def test_compare_with_a_bad_preset_is_a_one_line_error(tmp_path):
     proc = dualarm("compare", "--policy", "planner", "--episodes", "2", "--preset", "nonesuch", cwd=tmp_path)
     assert proc.returncode == 2 and "nonesuch" in proc.stderr and "Traceback" not in proc.stderr

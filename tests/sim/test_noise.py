@@ -96,6 +96,24 @@ def test_yaw_error_grows_with_the_base_rotation_as_the_profile_says():
     assert np.std(error / expected_std) == pytest.approx(1.0, rel=0.05)
 
 
+def test_a_share_of_placements_has_the_yaw_tails_wider_spread():
+    tail = Placement(0.0, 1.0, 0.0, 0.0, yaw_tail_probability=0.1, yaw_tail_std_deg=20.0)
+    core = HandoverCore.build(None, "b", noise=NoiseProfile(PlacementPerArm(tail, tail), Sensor(), "tail"))
+    ws, m = core.ws, len(core.ws.mutual)
+    rng = np.random.default_rng(1)
+    n = 6000
+    pos, slot = ws.mutual[rng.integers(0, m, n)], rng.integers(0, m, n)
+    theta = rng.uniform(-np.pi, np.pi, n)
+    d = draw(rng, n)
+    tr, _ = core.step(pos, theta, np.full(n, -1), pos, theta, np.zeros(n), slot, np.zeros((n, 2)), d)
+    error = np.degrees(wrap(tr.theta - theta - wrap(ws.phi[0, ws.mutual[slot]] - ws.phi[0, pos])))
+    in_tail = d.tail < 0.1
+    assert in_tail.mean() == pytest.approx(0.1, abs=0.015)
+    assert np.std(error[in_tail]) == pytest.approx(20.0, rel=0.1)
+    assert np.std(error[~in_tail]) == pytest.approx(1.0, rel=0.05)
+    assert np.mean(np.abs(error) > 5.0) == pytest.approx(0.1 * 0.8, abs=0.015)  # a normal alone: 1e-6
+
+
 def test_a_missed_move_leaves_the_block_where_it_lay_as_often_as_the_profile_says():
     core = HandoverCore.build(None, "b", noise=profile(position_mm=3.0, yaw_deg=1.0, miss=0.3))
     ws, m = core.ws, len(core.ws.mutual)

@@ -105,6 +105,25 @@ def test_each_group_changes_the_physics(cell):
     assert np.all(sim.model.geom_rgba[sim.cell.block_geom, :3] >= np.minimum(before[:3] + 0.3, 1.0) - 1e-6)
 
 
+@pytest.mark.physics
+def test_an_observation_averages_the_cameras_frames_of_the_settled_block(cell):
+    """The preset's sensing noise is one frame's; the policy sees the mean of OBSERVATION_FRAMES of them."""
+    per_frame = 4.0  # mm and deg
+    env = HandoverPhysicsBEnv(config=cell, randomize=variation(sensing__position_noise_mm=per_frame,
+                                                               sensing__yaw_noise_deg=per_frame))
+    xy_err, yaw_err = [], []
+    for seed in range(60):
+        env.reset(seed=seed)
+        xy, yaw, _ = env.measured()
+        truth = env.cell.block_pose()
+        xy_err.append(1e3 * (xy - truth.xy))
+        yaw_err.append(math.degrees(float(np.angle(np.exp(1j * (yaw - truth.yaw))))))
+    expected = per_frame / math.sqrt(simulation.OBSERVATION_FRAMES)
+    # 120 (and 60) draws: their standard deviation lies within 25 % of sigma, far from one frame's.
+    assert np.std(xy_err) == pytest.approx(expected, rel=0.25)
+    assert np.std(yaw_err) == pytest.approx(expected, rel=0.3)
+
+
 def test_bad_presets_are_clear_errors(tmp_path):
     bad = tmp_path / "bad.toml"
     cases = {
@@ -134,15 +153,17 @@ def _synthetic(profile: NoiseProfile, n: int, seed: int) -> MoveErrors:
 
 
 def test_the_fitted_profile_reproduces_a_known_synthetic_noise():
-    truth = NoiseProfile(PlacementPerArm(Placement(2.0, 1.0, 0.03, 0.05), Placement(4.0, 0.5, 0.08, 0.2)),
-                         Sensor(0.0, 0.0), "truth")
-    fitted = fit_profile(_synthetic(truth, 3000, 0), load_preset("none"), "fitted")
+    truth = NoiseProfile(PlacementPerArm(Placement(2.0, 1.0, 0.03, 0.05, 0.05, 10.0),
+                                         Placement(4.0, 0.5, 0.08, 0.2, 0.03, 14.0)), Sensor(0.0, 0.0), "truth")
+    fitted = fit_profile(_synthetic(truth, 6000, 0), load_preset("none"), "fitted")
     for side in ("left", "right"):
         t, f = getattr(truth.placement, side), getattr(fitted.placement, side)
         assert f.position_std_mm == pytest.approx(t.position_std_mm, rel=0.05)
         assert f.yaw_std_deg == pytest.approx(t.yaw_std_deg, rel=0.15, abs=0.1)
         assert f.yaw_std_per_turn == pytest.approx(t.yaw_std_per_turn, abs=0.01)
         assert f.miss_probability == pytest.approx(t.miss_probability, abs=0.025)
+        assert f.yaw_tail_probability == pytest.approx(t.yaw_tail_probability, abs=0.015)
+        assert f.yaw_tail_std_deg == pytest.approx(t.yaw_tail_std_deg, rel=0.2)
     held = _synthetic(truth, 400, 1)
     misses = held_out_misses(fitted, held)
     assert misses["physics"] == pytest.approx(misses["model"], abs=0.04)
