@@ -422,15 +422,15 @@ def cmd_eval(args) -> int:
 def _resolve_policy(args, cell):
     """--policy (a checkpoint folder or its policy.pt, 'planner', 'random') and --arch as
     (policy factory, observation encoding, architecture, display name)."""
-    from dualarm_sim.planner import PlannerPolicy
+    from dualarm_sim.planner import PlannerPolicy, check_margin
 
     if args.margin and args.policy != "planner":
         raise DualarmError(f"--margin is the planner's (--policy planner), not {args.policy}'s")
     if args.policy == "planner":
-        tolerance = math.degrees(cell.task.orientation_tolerance)
-        if not 0.0 <= args.margin < tolerance:
-            raise DualarmError(f"--margin {args.margin:g}: it must lie in [0, {tolerance:g}) degrees, inside the "
-                               f"cell's orientation tolerance")
+        try:  # here, not in the worker processes that build the policy
+            check_margin(math.radians(args.margin), cell.task.orientation_tolerance)
+        except ValueError as exc:
+            raise DualarmError(f"--margin: {exc}") from None
         if not args.margin:
             return PlannerPolicy, "raw", args.arch or "b", args.policy
         return (functools.partial(PlannerPolicy, margin=math.radians(args.margin)), "raw", args.arch or "b",

@@ -109,8 +109,7 @@ def _fit_tail(err: np.ndarray, sigma: np.ndarray) -> tuple[float, float]:
         core = (1 - p) * stats.norm.pdf(err, scale=sigma)
         wide = p * stats.norm.pdf(err, scale=tail)
         r = wide / (core + wide)
-        p, tail = float(r.mean()), float(np.sqrt(np.sum(r * err ** 2) / max(np.sum(r), 1e-12)))
-        tail = max(tail, 1e-6)
+        p, tail = float(r.mean()), max(float(np.sqrt(np.sum(r * err ** 2) / max(np.sum(r), 1e-12))), 1e-6)
     return (p, tail) if tail > 2 * float(np.median(sigma)) else (0.0, 0.0)
 
 

@@ -161,6 +161,13 @@ def _with_goal(plan: Plan, goal: int) -> Plan:
     return Plan(plan.moves[:-1] + ((arm, int(goal)),), plan.error)
 
 
+def check_margin(margin: float, tolerance: float) -> None:
+    """ValueError unless a planner's margin (rad) leaves some of the orientation tolerance (rad) to plan for."""
+    if not 0.0 <= margin < tolerance:
+        raise ValueError(f"the planner's margin must lie in [0, {np.degrees(tolerance):g}) deg, inside the cell's "
+                         f"orientation tolerance; got {np.degrees(margin):g}")
+
+
 class PlannerPolicy:
     """The planner as a closed-loop policy for either env: replans from every observed state.
 
@@ -178,9 +185,7 @@ class PlannerPolicy:
         self.env = env.unwrapped
         core = self.env.core
         self.core = core
-        if not 0.0 <= margin < core.rules.tolerance:
-            raise ValueError(f"the planner's margin must lie in [0, {np.degrees(core.rules.tolerance):g}) deg "
-                             f"(the orientation tolerance), got {np.degrees(margin):g}")
+        check_margin(margin, core.rules.tolerance)
         self.planner = planner_for(core.ws, core.rules, max_moves)
         self.tolerances = (core.rules.tolerance - margin, core.rules.tolerance) if margin else (None,)
         self._slot = {int(p): i for i, p in enumerate(core.ws.mutual)}
