@@ -6,7 +6,8 @@ et al. 2017, the paper's suggested future work) an episode is also stored
 with a goal it did reach: the kinematic rules are known, so the relabelled
 episode is replayed through the same `HandoverCore` to get its rewards,
 terminations and masks exactly. In the stochastic mode each step keeps the
-noise draws it saw, so the relabelled episode meets the same noise.
+noise draws it saw, so the relabelled episode meets the same noise, and its
+goal is where a move was sent, not where the noise put the block.
 """
 
 from __future__ import annotations
@@ -116,9 +117,10 @@ class EpisodeCollector:
             if not moved:
                 return None
             k = moved[self._rng.integers(len(moved))]
-            pos_k, theta_k = states[k + 1][:2]
+            pos_k, theta_k = self._sent_to(states[k], goal, actions[k], episode[k].draw) if c.stochastic \
+                else states[k + 1][:2]
             mover, _, _ = decode_action(ws, actions[k])
-            # The same pick-and-place, now called the final move to the goal it reached.
+            # The same pick-and-place, now called the final move to the goal it was sent to.
             new_actions = actions[:k] + [2 * len(ws.mutual) + int(mover)]
             new_goal = (int(pos_k), float(theta_k), 0.0)
         else:
@@ -134,6 +136,18 @@ class EpisodeCollector:
         if c.stochastic:  # a's final move from the last state was never made: it meets fresh noise
             draws.append((episode[-1].draw, draw(self._rng)))
         return (*self._replay(states[0], new_actions, new_goal, draws), new_goal)
+
+    def _sent_to(self, state: tuple, goal: tuple, action: int, step_draw: Draw) -> tuple[int, float]:
+        """(grid point, yaw) a noisy move was sent to: where it would have put the block without a
+        placement error or a missed grasp.
+
+        Architecture b's hindsight goal in the stochastic mode. The block's true landing pose would be
+        a goal the replayed final move always hits, whatever its error, so the policy would learn that
+        a final move several degrees off still succeeds; towards the commanded pose it succeeds only
+        when its own draw keeps the yaw within the tolerance, as in the env."""
+        calm = step_draw._replace(place_yaw=np.zeros_like(step_draw.place_yaw), miss=np.ones_like(step_draw.miss))
+        tr, _ = self.core.step(*state[:3], *goal, action, state[3], calm)
+        return int(tr.pos), float(tr.theta)
 
     def _replay(self, start: tuple, actions: list[int], goal: tuple, draws: list):
         """The actions from `start` towards `goal`; draws[t]: (seen, draw) of step t, as the episode met them."""

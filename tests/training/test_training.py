@@ -12,6 +12,7 @@ from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
 from dualarm_sim.envs.tasks import Tasks
+from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from training.episodes import EpisodeCollector, Step
 from training.hyperparams import load_hyperparams
 from training.policy import CheckpointError, DQNPolicy, save_checkpoint
@@ -58,14 +59,19 @@ def test_hindsight_episodes_end_in_success_and_replay_identically_in_the_env(arc
     assert checked >= 20
 
 
-def test_hindsight_in_the_stochastic_mode_meets_the_recorded_noise_and_succeeds():
-    """The relabelled goal is where a move really left the block; replayed with the same draws it is hit exactly."""
-    env = BatchedHandoverEnv("b", 8, encoding="relative", noise="nominal")
-    m = len(env.workspace.mutual)
-    collector = EpisodeCollector(env.core, 8, ReplayBuffer(1000, env.core.encoder.size, env.core.n_actions, True, 0),
+def test_hindsight_in_the_stochastic_mode_aims_where_the_move_was_sent_and_meets_its_noise():
+    """A relabelled final move succeeds only when its own recorded yaw error is within the tolerance.
+
+    Relabelling to where the noise put the block would make every such move a success, and teach the
+    policy that a final move several degrees off the goal still earns the success reward."""
+    wobbly = NoiseProfile(PlacementPerArm(Placement(yaw_std_deg=5.0), Placement(yaw_std_deg=5.0)), Sensor())
+    n = 64
+    env = BatchedHandoverEnv("b", n, encoding="relative", noise=wobbly)
+    rules, m = env.core.rules, len(env.workspace.mutual)
+    collector = EpisodeCollector(env.core, n, ReplayBuffer(1000, env.core.encoder.size, env.core.n_actions, True, 0),
                                  gamma=1.0, n_step=1, her=0.0, masking=True, seed=0)
     obs, infos = env.reset(seed=0)
-    collector.begin(np.ones(8, bool), *env.goal_arrays())
+    collector.begin(np.ones(n, bool), *env.goal_arrays())
     rng = np.random.default_rng(0)
     for _ in range(6):
         actions = np.array([rng.choice(np.flatnonzero(row[: 2 * m])) for row in infos["action_mask"]])
@@ -73,16 +79,22 @@ def test_hindsight_in_the_stochastic_mode_meets_the_recorded_noise_and_succeeds(
         obs, rewards, terminated, truncated, infos = env.step(actions)
         collector.record(obs, actions, rewards, infos["final_obs"], infos["final_action_mask"], terminated,
                          truncated, infos["moved"], states, (seen, env.last_draw))
-    relabelled = 0
+    hits = misses = 0
     for i, episode in enumerate(collector._episodes):
         result = collector.hindsight(episode, collector._goals[i])
         if result is None:
             continue
         steps, terminated, goal = result
-        assert terminated and steps[-1].reward == 10.0
-        assert all(s.offset is not None and s.draw is not None for s in steps)
-        relabelled += 1
-    assert relabelled >= 6
+        assert terminated and all(s.offset is not None and s.draw is not None for s in steps)
+        error = np.radians(5.0) * abs(float(steps[-1].draw.place_yaw))  # the final move's own yaw error
+        if error <= rules.tolerance:
+            assert steps[-1].reward == 10.0
+            hits += 1
+        else:
+            assert steps[-1].reward == pytest.approx(-rules.orientation_cost * error, rel=1e-4)
+            misses += 1
+    # sigma = the tolerance: about 32 % of placements land outside it
+    assert hits + misses >= 48 and 0.15 <= misses / (hits + misses) <= 0.5
 
 
 def _short_run(cell, seed):
