@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+from scipy.special import ndtr
 
 from dualarm_sim.config import ASSETS_DIR, bounded, parse_table, read_toml
 
@@ -92,9 +93,35 @@ class NoiseProfile:
             yaw = np.where(tail < per_arm("yaw_tail_probability"), np.radians(per_arm("yaw_tail_std_deg")), yaw)
         return per_arm("position_std_mm") * 1e-3, yaw
 
+    def yaw_outcome(self, arm: int, turn: float, residual: float, tolerance: float) -> tuple[float, float]:
+        """Of a placement by `arm` after base rotation `turn` commanded `residual` (rad) off its goal yaw:
+        (the chance its yaw lands within `tolerance`, E[|error|; error outside it]).
+
+        Exact for the mixture of the normal part and the tail, where the errors stay well inside half the
+        block's symmetry period (no wrap-around)."""
+        placement = self.placement.right if arm == 1 else self.placement.left
+        core_sigma = float(self.placement_std(np.asarray(arm), turn)[1])
+        p_tail = placement.yaw_tail_probability
+        hit = outside = 0.0
+        for weight, sigma in ((1.0 - p_tail, core_sigma), (p_tail, np.radians(placement.yaw_tail_std_deg))):
+            if weight > 0.0:
+                h, o = _normal_outcome(residual, max(sigma, 1e-9), tolerance)
+                hit, outside = hit + weight * h, outside + weight * o
+        return hit, outside
+
     def miss_probability(self, arm) -> np.ndarray:
         """The chance that a move by `arm` does not carry the block (it stays where it lay)."""
         return np.where(arm == 1, self.placement.right.miss_probability, self.placement.left.miss_probability)
+
+
+def _normal_outcome(mean: float, sigma: float, tolerance: float) -> tuple[float, float]:
+    """For x ~ N(mean, sigma^2): (P(|x| <= tolerance), E[|x|; |x| > tolerance])."""
+    above, below = (tolerance - mean) / sigma, (-tolerance - mean) / sigma
+    hit = float(ndtr(above) - ndtr(below))
+    # E[x; x > t] = mean (1 - Phi(a)) + sigma phi(a), E[x; x < -t] = mean Phi(b) - sigma phi(b)
+    density = np.exp(-0.5 * np.array([above, below]) ** 2) / np.sqrt(2 * np.pi)
+    outside = mean * (1.0 - ndtr(above)) + sigma * density[0] - (mean * ndtr(below) - sigma * density[1])
+    return hit, float(outside)
 
 
 def load_noise_profile(path: str | Path | None = None) -> NoiseProfile:

@@ -59,8 +59,11 @@ class EpisodeCollector:
     """Per-task episode memory for a batched env, flushed to the replay when an episode ends."""
 
     def __init__(self, core: HandoverCore, num_envs: int, replay: ReplayBuffer, gamma: float, n_step: int,
-                 her: float, masking: bool, seed: int):
+                 her: float, masking: bool, seed: int, expected_final: bool = False):
+        """`expected_final`: store architecture b's final moves in the stochastic mode with the reward
+        averaged over the placement noise (`HandoverCore.expected_final_reward`), not the one drawn."""
         self.core, self.replay = core, replay
+        self.expected_final = expected_final and core.stochastic and core.arch == "b"
         self.gamma, self.n_step, self.her, self.masking = gamma, n_step, her, masking
         self._rng = np.random.default_rng(seed)
         self._episodes: list[list[Step]] = [[] for _ in range(num_envs)]
@@ -84,19 +87,32 @@ class EpisodeCollector:
             self._episodes[i].append(Step(obs[i], int(actions[i]), float(rewards[i]), next_obs[i], next_mask[i],
                                           int(pos[i]), float(theta[i]), int(arm[i]), bool(moved[i]), **noisy))
         for i in np.flatnonzero(terminated | truncated):
-            self._flush(self._episodes[i], bool(terminated[i]))
+            self._flush(self._episodes[i], bool(terminated[i]), self._goals[i])
             if self.her > 0 and self._rng.random() < self.her:
                 relabelled = self.hindsight(self._episodes[i], self._goals[i])
                 if relabelled is not None:
-                    self._flush(*relabelled[:2])
+                    self._flush(*relabelled)
             self._episodes[i] = []
 
-    def _flush(self, episode: list[Step], terminated: bool) -> None:
+    def _flush(self, episode: list[Step], terminated: bool, goal: tuple) -> None:
+        if self.expected_final and terminated:
+            episode = episode[:-1] + [self._averaged(episode[-1], goal)]
         obs, actions, rewards, next_obs, next_mask = (np.array([getattr(s, f) for s in episode])
                                                       for f in ("obs", "action", "reward", "next_obs", "next_mask"))
         returns, boot, discount = n_step_transitions(rewards, terminated, self.n_step, self.gamma)
         self.replay.add(obs, actions, returns, next_obs[boot], discount,
                         next_mask[boot] if self.masking else None)
+
+    def _averaged(self, final: Step, goal: tuple) -> Step:
+        """The episode's final move with its reward averaged over the placement noise.
+
+        A final move's drawn outcome swings its reward between +10 and a miss's cost; a Q-network
+        has to average many such draws to tell a move 3 deg off the goal from one 1 deg off.
+        The average is what Q-learning converges to anyway, so the optimum is the same."""
+        goal_idx, goal_theta, _ = goal
+        reward = self.core.expected_final_reward(final.pos, final.theta, goal_idx, goal_theta, final.action,
+                                                 final.offset)
+        return final._replace(reward=float(reward))
 
     # -- hindsight ------------------------------------------------------------------------------
 

@@ -55,6 +55,9 @@ class HyperParams:
     n_step: int = bounded(1, 1, 25)
     her: float = bounded(0.0, 0.0, 1.0)  # fraction of episodes also stored with a hindsight goal
     orientation_cost: float = bounded(5.0, 0.0)  # C of -C*|dtheta|, per radian
+    # Architecture b with --randomize: learn from a final move's reward averaged over the placement
+    # noise, not the drawn one (same optimum, far less variance in the target).
+    expected_final_reward: bool = False
     max_steps: int = bounded(25, 1, 1000)
 
     @property
@@ -68,6 +71,9 @@ def load_hyperparams(path: str | Path) -> HyperParams:
     if not path.suffix and not path.exists():
         path = CONFIG_DIR / f"{path}.toml"
     hp = parse_table(read_toml(path, "hyperparameter"), HyperParams, path)
+    if hp.expected_final_reward and hp.arch != "b":
+        raise ConfigError(f"{path}: 'expected_final_reward' averages architecture b's final-move reward; "
+                          f"architecture a's final move earns 0 whatever it lands")
     if hp.network == "parallel" and hp.arch != "b":
         raise ConfigError(f"{path}: 'network = \"parallel\"' is architecture b's (Fig. 5); use 'mlp' for a")
     return hp

@@ -98,7 +98,7 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
         agent.set_learning_rate(stage.hp.learning_rate)
         replay = ReplayBuffer(hp.buffer_size, n_obs, n_actions, hp.masking, seed + 7919 * (stage_index + 1))
         collector = EpisodeCollector(env.core, hp.num_envs, replay, hp.gamma, hp.n_step, hp.her, hp.masking,
-                                     seed + 104729 * (stage_index + 1))
+                                     seed + 104729 * (stage_index + 1), hp.expected_final_reward)
         obs, infos = env.reset(seed=seed + 1000 * stage_index)
         collector.begin(np.ones(hp.num_envs, bool), *env.goal_arrays())
         running_return = np.zeros(hp.num_envs)

@@ -124,6 +124,21 @@ class HandoverCore:
                          reward=reward, outcome=select(final_miss, dynamics.CRWA, tr.outcome))
         return tr, np.where(np.asarray(missed)[..., None], offset_before, offset)
 
+    def expected_final_reward(self, pos: int, theta: float, goal: int, goal_theta: float, action: int,
+                              offset: np.ndarray) -> float:
+        """Architecture b's reward for the final move `action` from this true state (one task, the
+        stochastic mode), averaged over the profile's placement noise instead of drawn from it."""
+        r, site = self.rules, self.site(pos, offset)
+        arm, _, _, feasible = dynamics.move_b(self.ws, pos, action, goal, site)
+        if not feasible:
+            return r.infeasible_reward
+        turn = float(wrap(self.ws.phi[arm, goal] - site.phi[arm]))
+        residual = float(wrap(theta + turn - goal_theta, r.period))
+        hit, outside = self.noise.yaw_outcome(int(arm), turn, residual, r.tolerance)
+        placed = r.success_reward * hit - r.orientation_cost * outside
+        missed = float(self.noise.miss_probability(arm))  # the block stays: the worst error's cost
+        return (1.0 - missed) * placed - missed * r.orientation_cost * r.period / 2
+
     def move(self, pos, theta, goal, goal_rel, action, site: dynamics.Site | None = None) -> dynamics.Move:
         """The pick-and-place an action asks for (after architecture a's rule)."""
         if self.arch == "a":

@@ -12,6 +12,7 @@ from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
 from dualarm_sim.envs.tasks import Tasks
+from dualarm_sim.errors import ConfigError
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from training.episodes import EpisodeCollector, Step
 from training.hyperparams import load_hyperparams
@@ -173,3 +174,39 @@ def test_a_refining_stage_follows_the_task_stage_with_its_own_step_size_and_expl
     assert [g["lr"] for g in agent.optimizer.param_groups] == [2e-4]
     plan = {s.name: s for s in training_stages(hp)}
     assert plan["refine"].hp.eps_start == 0.05 and plan["train"].hp.eps_start == hp.eps_start
+
+
+@pytest.mark.parametrize("expected_final", [False, True])
+def test_the_replay_holds_final_moves_with_drawn_or_averaged_rewards_as_configured(expected_final):
+    """A drawn final reward is +10 or a miss's cost (<= 0); an averaged one lies between for a risky move."""
+    wobbly = NoiseProfile(PlacementPerArm(Placement(yaw_std_deg=3.0), Placement(yaw_std_deg=3.0)), Sensor())
+    n = 64
+    env = BatchedHandoverEnv("b", n, encoding="relative", noise=wobbly, orientation_cost=60.0)
+    replay = ReplayBuffer(10_000, env.core.encoder.size, env.core.n_actions, True, 0)
+    collector = EpisodeCollector(env.core, n, replay, gamma=1.0, n_step=1, her=1.0, masking=True, seed=0,
+                                 expected_final=expected_final)
+    obs, infos = env.reset(seed=0)
+    collector.begin(np.ones(n, bool), *env.goal_arrays())
+    rng = np.random.default_rng(0)
+    m = len(env.workspace.mutual)
+    for _ in range(12):
+        # a hand-over, or (half the time where one is feasible) a final move
+        actions = np.array([rng.choice(np.flatnonzero(row[2 * m:]) + 2 * m) if row[2 * m:].any() and
+                            rng.random() < 0.5 else rng.choice(np.flatnonzero(row[: 2 * m]))
+                            for row in infos["action_mask"]])
+        states, seen = env.state_arrays(), env.last_draw
+        obs, rewards, terminated, truncated, infos = env.step(actions)
+        collector.record(obs, actions, rewards, infos["final_obs"], infos["final_action_mask"], terminated,
+                         truncated, infos["moved"], states, (seen, env.last_draw))
+        collector.begin(terminated | truncated, *env.goal_arrays())
+    finals = replay.ret[: replay.size][(replay.discount[: replay.size] == 0)]
+    between = (finals > 0.0) & (finals < 10.0)
+    assert len(finals) > 100
+    assert between.mean() > 0.1 if expected_final else not between.any()
+
+
+def test_an_averaged_final_reward_for_architecture_a_is_a_config_error_saying_why(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('arch = "a"\nexpected_final_reward = true\n')
+    with pytest.raises(ConfigError, match="expected_final_reward.*architecture b"):
+        load_hyperparams(bad)
