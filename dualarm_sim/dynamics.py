@@ -39,6 +39,11 @@ class Rules:
     infeasible_reward: float = -25.0
     orientation_cost: float = 5.0  # C in -C*|dtheta|, per radian; the paper gives no value
 
+    @property
+    def missed_final_reward(self) -> float:
+        """Architecture b's reward for a final move that left the block where it was: the worst error's."""
+        return -self.orientation_cost * self.period / 2
+
     @classmethod
     def from_config(cls, config, **overrides) -> "Rules":
         t = config.task

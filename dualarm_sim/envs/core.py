@@ -118,8 +118,7 @@ class HandoverCore:
         r = self.rules
         select = dynamics.select
         final_miss = missed & tr.terminated
-        reward = tr.reward if self.arch == "a" else select(final_miss, -r.orientation_cost * r.period / 2,
-                                                           tr.reward)
+        reward = tr.reward if self.arch == "a" else select(final_miss, r.missed_final_reward, tr.reward)
         tr = tr._replace(pos=select(missed, pos, tr.pos), theta=select(missed, theta, tr.theta),
                          reward=reward, outcome=select(final_miss, dynamics.CRWA, tr.outcome))
         return tr, np.where(np.asarray(missed)[..., None], offset_before, offset)
@@ -136,8 +135,8 @@ class HandoverCore:
         residual = float(wrap(theta + turn - goal_theta, r.period))
         hit, outside = self.noise.yaw_outcome(int(arm), turn, residual, r.tolerance)
         placed = r.success_reward * hit - r.orientation_cost * outside
-        missed = float(self.noise.miss_probability(arm))  # the block stays: the worst error's cost
-        return (1.0 - missed) * placed - missed * r.orientation_cost * r.period / 2
+        missed = float(self.noise.miss_probability(arm))
+        return (1.0 - missed) * placed + missed * r.missed_final_reward
 
     def move(self, pos, theta, goal, goal_rel, action, site: dynamics.Site | None = None) -> dynamics.Move:
         """The pick-and-place an action asks for (after architecture a's rule)."""
