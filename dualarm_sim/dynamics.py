@@ -96,13 +96,16 @@ def select(condition, if_true, if_false):
 YawError = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (arm, base rotation) -> placement yaw error
 
 
+def base_turn(ws: Workspace, arm, src, dst, site: Site | None = None):
+    """How far `arm`'s base turns carrying the block from index src (or where `site` says it lies) to dst."""
+    src_phi = ws.phi[arm, src] if site is None else for_arm(site.phi, arm)
+    return wrap(ws.phi[arm, dst] - src_phi)
+
+
 def carry(ws: Workspace, arm, src, dst, theta, site: Site | None = None, yaw_error: YawError | None = None):
     """Yaw after `arm` picks the block at index src (or where `site` says it lies) and places it at dst."""
-    src_phi = ws.phi[arm, src] if site is None else for_arm(site.phi, arm)
-    if yaw_error is None:
-        return wrap(theta + ws.phi[arm, dst] - src_phi)
-    turn = wrap(ws.phi[arm, dst] - src_phi)
-    return wrap(theta + turn + yaw_error(arm, turn))
+    turn = base_turn(ws, arm, src, dst, site)
+    return wrap(theta + turn if yaw_error is None else theta + turn + yaw_error(arm, turn))
 
 
 def n_actions(ws: Workspace, arch: str) -> int:

@@ -131,8 +131,8 @@ class HandoverCore:
         arm, _, _, feasible = dynamics.move_b(self.ws, pos, action, goal, site)
         if not feasible:
             return r.infeasible_reward
-        turn = float(wrap(self.ws.phi[arm, goal] - site.phi[arm]))
-        residual = float(wrap(theta + turn - goal_theta, r.period))
+        turn = float(dynamics.base_turn(self.ws, arm, pos, goal, site))
+        residual = float(wrap(dynamics.carry(self.ws, arm, pos, goal, theta, site) - goal_theta, r.period))
         hit, outside = self.noise.yaw_outcome(int(arm), turn, residual, r.tolerance)
         placed = r.success_reward * hit - r.orientation_cost * outside
         missed = float(self.noise.miss_probability(arm))

@@ -156,8 +156,7 @@ def test_a_final_moves_averaged_reward_is_the_mean_of_the_rewards_the_env_draws_
     tr, _ = core.step(np.full(n, pos), np.full(n, theta), np.full(n, -1), np.full(n, goal), np.full(n, goal_theta),
                       np.zeros(n), np.full(n, 2 * m + arm), np.tile(offset, (n, 1)), draw(np.random.default_rng(0), n))
     assert tr.moved.all() and expected == pytest.approx(tr.reward.mean(), abs=4 * tr.reward.std() / np.sqrt(n))
-    assert core.expected_final_reward(pos, theta, goal, goal_theta, 2 * m + arm, offset) != \
-        core.expected_final_reward(pos, theta + np.radians(2.0), goal, goal_theta, 2 * m + arm, offset)
+    assert expected != core.expected_final_reward(pos, theta + np.radians(2.0), goal, goal_theta, 2 * m + arm, offset)
 
 
 def test_the_observation_is_a_noisy_measurement_of_the_true_pose():

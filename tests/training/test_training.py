@@ -71,15 +71,7 @@ def test_hindsight_in_the_stochastic_mode_aims_where_the_move_was_sent_and_meets
     rules, m = env.core.rules, len(env.workspace.mutual)
     collector = EpisodeCollector(env.core, n, ReplayBuffer(1000, env.core.encoder.size, env.core.n_actions, True, 0),
                                  gamma=1.0, n_step=1, her=0.0, masking=True, seed=0)
-    obs, infos = env.reset(seed=0)
-    collector.begin(np.ones(n, bool), *env.goal_arrays())
-    rng = np.random.default_rng(0)
-    for _ in range(6):
-        actions = np.array([rng.choice(np.flatnonzero(row[: 2 * m])) for row in infos["action_mask"]])
-        states, seen = env.state_arrays(), env.last_draw
-        obs, rewards, terminated, truncated, infos = env.step(actions)
-        collector.record(obs, actions, rewards, infos["final_obs"], infos["final_action_mask"], terminated,
-                         truncated, infos["moved"], states, (seen, env.last_draw))
+    _collect(env, collector, 6, lambda row, rng: rng.choice(np.flatnonzero(row[: 2 * m])))
     hits = misses = 0
     for i, episode in enumerate(collector._episodes):
         result = collector.hindsight(episode, collector._goals[i])
@@ -96,6 +88,21 @@ def test_hindsight_in_the_stochastic_mode_aims_where_the_move_was_sent_and_meets
             misses += 1
     # sigma = the tolerance: about 32 % of placements land outside it
     assert hits + misses >= 48 and 0.15 <= misses / (hits + misses) <= 0.5
+
+
+def _collect(env: BatchedHandoverEnv, collector: EpisodeCollector, steps: int, choose) -> None:
+    """Step `env` `steps` times from seed 0 with the actions `choose(action mask row, rng)` picks, recording
+    every step in `collector` as training does."""
+    obs, infos = env.reset(seed=0)
+    collector.begin(np.ones(env.num_envs, bool), *env.goal_arrays())
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        actions = np.array([choose(row, rng) for row in infos["action_mask"]])
+        states, seen = env.state_arrays(), env.last_draw
+        obs, rewards, terminated, truncated, infos = env.step(actions)
+        collector.record(obs, actions, rewards, infos["final_obs"], infos["final_action_mask"], terminated,
+                         truncated, infos["moved"], states, (seen, env.last_draw))
+        collector.begin(terminated | truncated, *env.goal_arrays())
 
 
 def _short_run(cell, seed):
@@ -185,20 +192,14 @@ def test_the_replay_holds_final_moves_with_drawn_or_averaged_rewards_as_configur
     replay = ReplayBuffer(10_000, env.core.encoder.size, env.core.n_actions, True, 0)
     collector = EpisodeCollector(env.core, n, replay, gamma=1.0, n_step=1, her=1.0, masking=True, seed=0,
                                  expected_final=expected_final)
-    obs, infos = env.reset(seed=0)
-    collector.begin(np.ones(n, bool), *env.goal_arrays())
-    rng = np.random.default_rng(0)
     m = len(env.workspace.mutual)
-    for _ in range(12):
-        # a hand-over, or (half the time where one is feasible) a final move
-        actions = np.array([rng.choice(np.flatnonzero(row[2 * m:]) + 2 * m) if row[2 * m:].any() and
-                            rng.random() < 0.5 else rng.choice(np.flatnonzero(row[: 2 * m]))
-                            for row in infos["action_mask"]])
-        states, seen = env.state_arrays(), env.last_draw
-        obs, rewards, terminated, truncated, infos = env.step(actions)
-        collector.record(obs, actions, rewards, infos["final_obs"], infos["final_action_mask"], terminated,
-                         truncated, infos["moved"], states, (seen, env.last_draw))
-        collector.begin(terminated | truncated, *env.goal_arrays())
+
+    def hand_over_or_final(row, rng):  # a hand-over, or (half the time where one is feasible) a final move
+        if row[2 * m:].any() and rng.random() < 0.5:
+            return rng.choice(np.flatnonzero(row[2 * m:]) + 2 * m)
+        return rng.choice(np.flatnonzero(row[: 2 * m]))
+
+    _collect(env, collector, 12, hand_over_or_final)
     finals = replay.ret[: replay.size][(replay.discount[: replay.size] == 0)]
     between = (finals > 0.0) & (finals < 10.0)
     assert len(finals) > 100
