@@ -23,18 +23,34 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from dualarm_sim import arguments
 from dualarm_sim.config import ARMS, ASSETS_DIR, load_config
 from dualarm_sim.errors import DualarmError, UnreachableError
 
 PAPER_MUTUAL = 177  # |M'_m| implied by Table I (354 outputs = 2 x 177)
 PAPER_TABLE_II = {"a": (98.8, 2.78), "b": (71.4, 4.54)}  # success %, average steps (simulation)
 
+# What each kind of option may be (dualarm_sim.arguments): checked at parse time, before any work.
+MAX_EPISODES = 1_000_000  # a million tasks is hours of physics; more is a typo, not a plan
+MAX_WORKERS = 256
+EPISODES = arguments.Count(1, MAX_EPISODES)
+# The planner's meet-in-the-middle tables grow as |M'_m|^(cap // 2): 7 moves is ~5 M entries, 8 ~1 G.
+MAX_MOVES = arguments.Count(1, 7)
+SIGHTINGS = arguments.Count(0, 100)  # hand-eye self-calibration: gripper sightings per arm
+POSE = arguments.Numbers(3, "X,Y,DEG (millimetres, degrees)")
+RECORDING = arguments.OutputFile((".rrd",))
+TOML_FILE = arguments.OutputFile((".toml",))
+CELL_FILE = arguments.InputFile("cell")
+PRESET = arguments.InputFile("randomization preset", arguments.stems(ASSETS_DIR / "randomization"))
+NOISE = arguments.InputFile("noise profile", arguments.stems(ASSETS_DIR / "noise"))
+TRAINING_CONFIGS = ASSETS_DIR.parent / "training" / "configs"
+
 
 # -- shared plumbing ---------------------------------------------------------------------------
 
 
 def _common(parser: argparse.ArgumentParser, json_flag: bool = True, cell_flags=("--config", "--cell")) -> None:
-    parser.add_argument(*cell_flags, dest="cell", type=Path, default=None, metavar="PATH",
+    parser.add_argument(*cell_flags, dest="cell", type=CELL_FILE, default=None, metavar="PATH",
                         help="cell file (default: assets/cell.toml)")
     if json_flag:
         parser.add_argument("--json", action="store_true", help="print one JSON object on stdout, nothing else")
@@ -89,30 +105,17 @@ def _noise(args):
     return load_noise_profile(args.noise) if args.randomize or args.noise else None
 
 
-def _count(text: str) -> int:
-    """argparse type: a whole number, zero or more."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a whole number, 0 or more, got {text!r}")
-    return value
-
-
 def _scale_flags(p) -> None:
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--workers", type=int, default=None, help="processes for the physics runs (default: all cores)")
+    group.add_argument("--workers", type=arguments.Count(1, MAX_WORKERS), default=None,
+                       help="processes for the physics runs (default: all cores)")
     group.add_argument("--ray", default=None, metavar="ADDRESS",
                        help="run the physics episodes as Ray tasks: 'auto' (this machine's cluster), 'local' "
                             "(start one here) or a cluster address; needs pip install '.[cluster]'")
 
 
 def _workers(args) -> int:
-    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
-    if workers < 1:
-        raise DualarmError(f"--workers must be at least 1, got {workers}")
-    return workers
+    return args.workers if args.workers is not None else (os.cpu_count() or 1)
 
 
 def _figures_table(title: str, target: str | None = None) -> Table:
@@ -134,20 +137,9 @@ def _emit_json(payload: dict) -> None:
     print(json.dumps(payload, indent=2, sort_keys=False))
 
 
-def _parse_numbers(text: str, n: int, flag: str, form: str = "X,Y,Z") -> list[float]:
-    """n comma-separated numbers, or a one-line error naming the flag."""
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
-    if len(values) != n or not all(math.isfinite(v) for v in values):
-        raise DualarmError(f"{flag} must be {form} ({n} numbers), got {text!r}")
-    return values
-
-
-def _parse_pose(text: str, what: str) -> tuple[np.ndarray, float]:
-    """'X,Y,DEG' in millimetres and degrees -> (xy metres, yaw radians)."""
-    x, y, deg = _parse_numbers(text, 3, f"--{what}", "X,Y,DEG (millimetres, degrees)")
+def _parse_pose(pose: tuple[float, float, float]) -> tuple[np.ndarray, float]:
+    """An 'X,Y,DEG' option's numbers (millimetres, degrees) -> (xy metres, yaw radians)."""
+    x, y, deg = pose
     return np.array([x, y]) / 1e3, math.radians(deg)
 
 
@@ -156,16 +148,20 @@ def _parse_pose(text: str, what: str) -> tuple[np.ndarray, float]:
 
 def cmd_workspace(args) -> int:
     from dualarm_sim.plots import workspace_figure
-    from dualarm_sim.workspace import workspace_for
+    from dualarm_sim.workspace import load_or_compute, unusable
 
     config = load_config(args.cell)
-    ws = workspace_for(config)
+    ws = load_or_compute(config)  # shown even when too small for a task: this command is how one sees why
+    problem = unusable(ws)
+    if problem:
+        print(f"dualarm: warning: {config.source}: {problem}; plan, eval, train and deploy refuse this cell",
+              file=sys.stderr)
     picture = workspace_figure(ws, config, args.out)
     sizes = ws.sizes()
     if args.json:
         _emit_json({**sizes, "paper_mutual": PAPER_MUTUAL, "grid_feasible_3d": {
             "left": int(ws.grid_counts[0]), "right": int(ws.grid_counts[1])},
-            "config_hash": config.hash, "picture": str(picture)})
+            "config_hash": config.hash, "usable": problem is None, "picture": str(picture)})
         return 0
     table = Table(title=f"Manipulation spaces (cell {config.hash}, grid {ws.spacing * 1e3:g} mm)")
     for col in ("space", "points", "note"):
@@ -188,8 +184,6 @@ def cmd_plan(args) -> int:
         if not (args.start and args.goal):
             raise DualarmError("a single query needs both --start and --goal")
         return _plan_query(args)
-    if args.episodes < 1:
-        raise DualarmError(f"--episodes must be at least 1, got {args.episodes}")
     summary = plan_episodes(args, args.arch, args.episodes, args.seed, args.max_moves)
     if args.json:
         _emit_json(summary)
@@ -231,12 +225,12 @@ def _plan_query(args) -> int:
     config = load_config(args.cell)
     ws = workspace_for(config)
     planner = planner_for(ws, Rules.from_config(config), args.max_moves)
-    (start_xy, theta), (goal_xy, goal_theta) = _parse_pose(args.start, "start"), _parse_pose(args.goal, "goal")
+    (start_xy, theta), (goal_xy, goal_theta) = _parse_pose(args.start), _parse_pose(args.goal)
     start, goal = (_grid_index(ws, xy, what) for xy, what in ((start_xy, "start"), (goal_xy, "goal")))
     if args.arch == "a":
         if ws.reach[0, goal] == ws.reach[1, goal]:
             raise UnreachableError("architecture a needs a goal that only one arm reaches (in M' - M'_m); "
-                                   f"goal {args.goal} is in the mutual space")
+                                   f"goal ({goal_xy[0] * 1e3:g}, {goal_xy[1] * 1e3:g}) mm is in the mutual space")
         final_arm = 0 if ws.reach[0, goal] else 1
         plan = planner.solve_a(start, theta, final_arm, float(goal_theta - ws.phi[final_arm, goal]), goal)
     else:
@@ -285,18 +279,14 @@ def cmd_train(args) -> int:
     from training.curves import training_curves
     from training.hyperparams import load_hyperparams
     from training.policy import DQNPolicy, save_checkpoint
-    from training.train import metadata, pick_device, run_training, total_env_steps
+    from training.run_folder import run_folder
+    from training.train import metadata, pick_device, run_training, stages, total_env_steps
 
     noise = _noise(args)
     hp = load_hyperparams(args.config or f"improved_{args.arch}")
     if hp.arch != args.arch:
         raise DualarmError(f"--config {args.config} is for architecture {hp.arch}, not --arch {args.arch}")
-    if args.steps is not None:
-        if args.steps < 1:
-            raise DualarmError(f"--steps must be positive, got {args.steps}")
-        hp = dataclasses.replace(hp, steps=args.steps)
-    if args.refine_steps is not None:
-        hp = dataclasses.replace(hp, refine_steps=args.refine_steps)
+    hp = hp.with_steps(args.steps, args.refine_steps)
     cell = load_config(args.cell)
     init = None
     if args.init is not None:
@@ -307,33 +297,34 @@ def cmd_train(args) -> int:
         hp = dataclasses.replace(hp, pretrain_head_steps=0, pretrain_full_steps=0)  # it is trained already
     device = pick_device(args.device)
     out = Path(args.out or f"runs/{hp.name}-seed{args.seed}")
-    total = total_env_steps(hp)
-    with _progress(args, total, "training") as tick:
-        def progress(steps, eps, mean_return, mean_moves):
-            tick(steps, f"eps {eps:.3f}  return {mean_return:6.2f}  length {mean_moves:5.2f}")
+    total, plan = total_env_steps(hp), {s.name: s.steps for s in stages(hp)}  # plan: each network's
+    with run_folder(out, replace=args.force) as work:
+        with _progress(args, total, "training") as tick:
+            def progress(steps, eps, mean_return, mean_moves):
+                tick(steps, f"eps {eps:.3f}  return {mean_return:6.2f}  length {mean_moves:5.2f}")
 
-        networks, history, wall = run_training(hp, cell, args.seed, device, out, progress, noise,
-                                               None if init is None else init.networks)
-    probe = _probe_env(hp, cell)
-    n_obs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
+            networks, history, wall = run_training(hp, cell, args.seed, device, work, progress, noise,
+                                                   None if init is None else init.networks)
+        probe = _probe_env(hp, cell)
+        n_obs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
 
-    def save(evaluation):
-        meta = metadata(hp, cell, args.seed, networks, wall, n_obs, n_actions, evaluation, noise)
-        if init is not None:
-            meta["init"] = {"checkpoint": str(args.init), "commit": init.meta.get("commit"),
-                            "steps": init.meta.get("steps")}
-        save_checkpoint(out, networks, meta)
+        def save(evaluation):
+            meta = metadata(hp, cell, args.seed, networks, wall, n_obs, n_actions, evaluation, noise)
+            if init is not None:
+                meta["init"] = {"checkpoint": str(args.init), "commit": init.meta.get("commit"),
+                                "steps": init.meta.get("steps")}
+            save_checkpoint(work, networks, meta)
 
-    save(None)  # the trained weights are on disk before anything else can fail
-    policy = DQNPolicy.in_memory(hp, networks)
-    summary = _evaluate(args, cell, policy.for_env, hp.arch, EVAL_SEED, args.eval_episodes,
-                        f"evaluating {hp.name}", hp.encoding, noise).summary()
-    summary["seed"] = EVAL_SEED
-    summary["noise"] = None if noise is None else noise.name  # evaluated in the env it trained in
-    save(summary)
-    curves = training_curves(history, out / "curves.png", f"{hp.name}, seed {args.seed}")
-    result = {"out": str(out), "wall_time_s": round(wall, 1), "steps": total, "evaluation": summary,
-              "files": [str(out / f) for f in ("policy.pt", "policy.json", "log.csv")] + [str(curves)]}
+        save(None)  # the weights are on disk, in the partial folder if what follows fails
+        policy = DQNPolicy.in_memory(hp, networks)
+        summary = _evaluate(args, cell, policy.for_env, hp.arch, EVAL_SEED, args.eval_episodes,
+                            f"evaluating {hp.name}", hp.encoding, noise).summary()
+        summary["seed"] = EVAL_SEED
+        summary["noise"] = None if noise is None else noise.name  # evaluated in the env it trained in
+        save(summary)
+        training_curves(history, work / "curves.png", f"{hp.name}, seed {args.seed}")
+    result = {"out": str(out), "wall_time_s": round(wall, 1), "steps": total, "stages": plan, "evaluation": summary,
+              "files": [str(out / f) for f in ("policy.pt", "policy.json", "log.csv", "curves.png")]}
     if args.json:
         _emit_json(result)
         return 0
@@ -342,6 +333,8 @@ def cmd_train(args) -> int:
                            f"{total:,} env steps")
     table.add_row(f"success on {summary['episodes']} evaluation tasks", f"{100 * summary['success_rate']:.1f} %")
     table.add_row("mean moves", f"{summary['mean_moves']:.2f}")
+    table.add_row("env steps per stage" + (", each network" if hp.arch == "a" else ""),
+                  "  ".join(f"{name} {steps:,}" for name, steps in plan.items()))
     table.add_row("outcomes", " ".join(f"{k}:{v}" for k, v in summary["outcomes"].items()))
     for f in result["files"]:
         table.add_row("file", f)
@@ -361,16 +354,12 @@ def cmd_eval(args) -> int:
     from dualarm_sim.planner import PlannerPolicy
     from dualarm_sim.plots import moves_boxplot, outcome_bars
 
-    if args.episodes < 1:
-        raise DualarmError(f"--episodes must be at least 1, got {args.episodes}")
     cell = load_config(args.cell)
     factory, encoding, arch, name = _resolve_policy(args, cell)
     noise = _noise(args)
     if noise is not None and args.env == "physics":
         raise DualarmError("--randomize / --noise: a noise profile drives the kinematic env's stochastic mode; "
                            "the physics env is randomized by the domain-randomization presets")
-    if not 0.0 <= args.perturb <= 1.0:
-        raise DualarmError(f"--perturb is a probability per step, got {args.perturb}")
     if args.perturb and args.env != "physics":
         raise DualarmError("--perturb moves the block or the goal by hand in the physics cell: add --env physics")
     world = f" in {args.env}" + (f", perturbed with probability {args.perturb:g} per step" if args.perturb else "")
@@ -493,8 +482,6 @@ def _open_recording(path, cell, env_name: str, name: str, fps: float | None = No
 
 def cmd_record(args) -> int:
     """Episodes of a policy, headless, into a Rerun .rrd file a person can watch."""
-    if args.episodes < 1:
-        raise DualarmError(f"--episodes must be at least 1, got {args.episodes}")
     cell = load_config(args.cell)
     factory, encoding, arch, name = _resolve_policy(args, cell)
     preset = None
@@ -552,6 +539,8 @@ def cmd_bench(args) -> int:
     table.add_row("planner query p99", f"{figures['planner_p99_ms']:.3f} ms", "≤ 2 ms")
     table.add_row("training, improved_b on CPU", f"{figures['train_steps_per_s']:,.0f} env steps/s", "")
     table.add_row("policy decision, batch 1, CPU", f"{figures['decision_latency_us']:.0f} µs", "≤ 200 µs")
+    table.add_row("policy decision, a busy loop on every core", f"{figures['decision_latency_loaded_us']:.0f} µs "
+                  f"({figures['decision_latency_load_ratio']:.1f} x idle)", "≤ 2 x idle")
     table.add_row("physics pick-and-place, one core", f"{figures['physics_realtime_factor']:.1f} x real time",
                   "≥ 25 x")
     table.add_row("physics steps", f"{figures['physics_steps_per_s']:,.0f} steps/s", "")
@@ -569,11 +558,7 @@ def cmd_compare(args) -> int:
     from dualarm_sim.plots import compare_figure
     from dualarm_sim.randomization import load_preset
 
-    if args.episodes < 1:
-        raise DualarmError(f"--episodes must be at least 1, got {args.episodes}")
     workers = _workers(args)
-    if not 0.0 <= args.perturb <= 1.0:
-        raise DualarmError(f"--perturb is a probability per step, got {args.perturb}")
     cell = load_config(args.cell)
     factory, encoding, arch, name = _resolve_policy(args, cell)
     noise = load_noise_profile(args.noise if args.noise or not args.closed_loop else CLOSED_LOOP_PROFILE)
@@ -680,8 +665,6 @@ def cmd_sweep(args) -> int:
     from dualarm_sim.randomization import PARAMETERS, load_preset
     from dualarm_sim.workspace import workspace_for
 
-    if args.episodes < 1:
-        raise DualarmError(f"--episodes must be at least 1, got {args.episodes}")
     workers = _workers(args)
     cell = load_config(args.cell)
     factory, encoding, arch, name = _resolve_policy(args, cell)
@@ -727,8 +710,6 @@ def cmd_fit_noise(args) -> int:
     from dualarm_sim.plots import noise_fit_figure
     from dualarm_sim.randomization import load_preset
 
-    if args.moves < 20:
-        raise DualarmError(f"--moves must be at least 20 (70 % fit, 30 % held out), got {args.moves}")
     config, preset = load_config(args.cell), load_preset(args.preset)
     with _progress(args, args.moves, f"moves in physics '{preset.name}'") as tick:
         errors = noise_fit.collect(config, preset, args.moves, args.seed, on_move=tick, closed_loop=args.closed_loop)
@@ -786,8 +767,6 @@ def cmd_fit_noise(args) -> int:
 def cmd_physics_check(args) -> int:
     from dualarm_sim.physics.check import physics_check
 
-    if args.moves < 1:
-        raise DualarmError(f"--moves must be at least 1, got {args.moves}")
     config = load_config(args.cell)
     with _progress(args, args.moves, "moves in physics") as tick:
         figures = physics_check(config, args.moves, args.seed, on_move=lambda _: tick())
@@ -968,15 +947,11 @@ def cmd_deploy(args) -> int:
     from hardware.camera_calibration import load_camera_calibration
     from hardware.deploy import DeployInterrupted, deploy
 
-    if args.episodes < 1:
-        raise DualarmError(f"--episodes must be at least 1, got {args.episodes}")
-    if args.time_scale <= 0:
-        raise DualarmError(f"--time-scale must be positive, got {args.time_scale}")
     cell = load_config(args.cell)
     factory, encoding, arch, name = _resolve_policy(args, cell)
     goal = None
     if args.goal:
-        xy, theta = _parse_pose(args.goal, "goal")
+        xy, theta = _parse_pose(args.goal)
         goal = (_grid_index(workspace_for(cell), xy, "goal"), theta)
     calibration = load_calibration(cell, args.calibration) if args.calibration else None
     camera_model = load_camera_calibration(args.camera_calibration, cell) if args.camera_calibration else None
@@ -1037,13 +1012,11 @@ def cmd_calibrate_camera(args) -> int:
                                              load_camera_calibration, marks)
     from hardware.vision import BlockDetector
 
-    if args.marks < 4:
-        raise DualarmError(f"--marks must be at least 4, got {args.marks}")
     cell = load_config(args.cell)
     marks_seen = []
     seen = lambda k, mark: marks_seen.append(mark)  # noqa: E731
     if args.virtual:
-        offset = np.array(_parse_numbers(args.camera_offset, 3, "--camera-offset")) * 1e-3
+        offset = np.array(args.camera_offset)
         fitted, rms, points = calibrate_virtual(cell, offset, args.marks, seen)
     else:
         camera = open_camera(args.camera, cell)
@@ -1080,40 +1053,59 @@ def cmd_calibrate_camera(args) -> int:
 # -- entry point ------------------------------------------------------------------------------------
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the house's error form: one line on stderr naming the option, exit code 2 (no usage dump)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from dualarm_sim.planner import DEFAULT_MAX_MOVES
 
-    parser = argparse.ArgumentParser(prog="dualarm", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="dualarm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("workspace", help="compute M'_L, M'_R, M'_m; print their sizes; write the picture")
     _common(p)
-    p.add_argument("--out", type=Path, default=Path("workspace.png"), help="picture path (default: workspace.png)")
+    p.add_argument("--out", type=arguments.OutputFile(arguments.PICTURE_SUFFIXES), default=Path("workspace.png"),
+                   help="picture path, .png, .pdf or .svg (default: workspace.png)")
     p.set_defaults(func=cmd_workspace)
 
     p = sub.add_parser("plan", help="the exact minimal-move planner: one query, or --episodes N statistics")
     _common(p)
-    p.add_argument("--episodes", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=EPISODES, default=1000)
+    p.add_argument("--seed", type=arguments.seed, default=0)
     p.add_argument("--arch", choices=("a", "b"), default="b")
-    p.add_argument("--max-moves", type=int, default=DEFAULT_MAX_MOVES, help="move cap of the search")
-    p.add_argument("--start", metavar="X,Y,DEG", help="one query: start position (mm) and yaw (deg)")
-    p.add_argument("--goal", metavar="X,Y,DEG", help="one query: goal position (mm) and yaw (deg)")
+    p.add_argument("--max-moves", type=MAX_MOVES, default=DEFAULT_MAX_MOVES, help="move cap of the search")
+    p.add_argument("--start", type=POSE, metavar="X,Y,DEG", help="one query: start position (mm) and yaw (deg)")
+    p.add_argument("--goal", type=POSE, metavar="X,Y,DEG", help="one query: goal position (mm) and yaw (deg)")
     p.set_defaults(func=cmd_plan)
 
     p = sub.add_parser("train", help="DQN training; writes policy.pt, policy.json, log.csv and curves.png")
     _common(p, cell_flags=("--cell",))
     p.add_argument("--arch", choices=("a", "b"), required=True)
-    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+    p.add_argument("--config", type=arguments.InputFile("hyperparameter", arguments.stems(TRAINING_CONFIGS)),
+                   default=None, metavar="FILE",
                    help="hyperparameter file or name in training/configs/ (default: improved_<arch>)")
-    p.add_argument("--steps", type=int, default=None, help="env steps of the task stage (overrides the config)")
-    p.add_argument("--refine-steps", type=_count, default=None, metavar="N",
-                   help="env steps of the refining stage after it (overrides the config; 0: none)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=arguments.Count(1), default=None, metavar="N",
+                   help="the run's budget of env steps after pretraining: the task stage and the refining stage "
+                        "together, split in the config's proportion, rounded (a config without a refining stage "
+                        "keeps none; default: the config's two summed)")
+    p.add_argument("--refine-steps", type=arguments.Count(), default=None, metavar="M",
+                   help="the refining stage's share of that budget (0: none); the task stage gets the rest, so "
+                        "M must be less than it")
+    p.add_argument("--seed", type=arguments.seed, default=0)
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<config>-seed<S>)")
-    p.add_argument("--eval-episodes", type=int, default=1000)
-    p.add_argument("--init", type=Path, default=None, metavar="CKPT",
+    p.add_argument("--out", type=arguments.output_folder, default=None, metavar="DIR",
+                   help="output folder (default: runs/<config>-seed<S>), refused if it holds files unless --force; "
+                        "the run is written to a hidden .<name>.*.partial folder beside it and moved into place "
+                        "when complete, so a run that fails or is stopped leaves DIR untouched and keeps its "
+                        "partial folder (log.csv included)")
+    p.add_argument("--force", action="store_true",
+                   help="replace a non-empty --out folder, once the new run is complete")
+    p.add_argument("--eval-episodes", type=EPISODES, default=1000)
+    p.add_argument("--init", type=arguments.InputFile("checkpoint"), default=None, metavar="CKPT",
                    help="start from this checkpoint's weights (fine-tuning; pretraining stages are skipped)")
     _noise_flags(p)
     p.set_defaults(func=cmd_train)
@@ -1122,12 +1114,12 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     _policy_flags(p, episodes=1000)
     p.add_argument("--env", choices=("kinematic", "physics"), default="kinematic")
-    p.add_argument("--out", type=Path, default=Path("eval_out"), help="folder for the plots")
-    p.add_argument("--record", type=Path, default=None, metavar="PATH",
+    p.add_argument("--out", type=arguments.output_folder, default=Path("eval_out"), help="folder for the plots")
+    p.add_argument("--record", type=RECORDING, default=None, metavar="PATH",
                    help="also write a Rerun recording (.rrd) of the policy's episodes")
-    p.add_argument("--perturb", type=float, default=0.0, metavar="P",
+    p.add_argument("--perturb", type=arguments.fraction, default=0.0, metavar="P",
                    help="physics: after each step, with probability P, move the block or change the goal by hand")
-    p.add_argument("--self-calibrate", type=_count, default=0, metavar="N",
+    p.add_argument("--self-calibrate", type=SIGHTINGS, default=0, metavar="N",
                    help="physics: before each episode each arm shows its gripper to the camera at N points, and "
                         "the moves are aimed through the fitted correction")
     _closed_loop_flag(p)
@@ -1139,31 +1131,32 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     _policy_flags(p, episodes=1)
     p.add_argument("--env", choices=("physics", "kinematic"), default="physics")
-    p.add_argument("--out", type=Path, default=Path("run.rrd"), help="the .rrd file (default: run.rrd)")
-    p.add_argument("--fps", type=float, default=30.0, help="physics frames per simulated second (default 30)")
-    p.add_argument("--camera-fps", type=float, default=15.0,
+    p.add_argument("--out", type=RECORDING, default=Path("run.rrd"), help="the .rrd file (default: run.rrd)")
+    p.add_argument("--fps", type=arguments.positive(1000.0, "Hz"), default=30.0,
+                   help="physics frames per simulated second (default 30)")
+    p.add_argument("--camera-fps", type=arguments.Number(0.0, 100.0, unit="Hz"), default=15.0,
                    help="top-camera images per simulated second, 0 for none (default 15)")
-    p.add_argument("--randomize", default=None, metavar="PRESET",
+    p.add_argument("--randomize", type=PRESET, default=None, metavar="PRESET",
                    help="domain-randomization preset of the physics env (none, nominal, wide or a file)")
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("compare", help="the same tasks in the kinematic and the physics envs, nominal and randomized")
     _common(p)
     _policy_flags(p, episodes=100)
-    p.add_argument("--noise", default=None, metavar="PROFILE",
+    p.add_argument("--noise", type=NOISE, default=None, metavar="PROFILE",
                    help="the kinematic env's noise profile (default: the shipped default profile, or its "
                         "closed-loop twin with --closed-loop)")
-    p.add_argument("--preset", default="wide", help="randomization preset of the randomized physics")
+    p.add_argument("--preset", type=PRESET, default="wide", help="randomization preset of the randomized physics")
     _scale_flags(p)
-    p.add_argument("--perturb", type=float, default=0.0, metavar="P",
+    p.add_argument("--perturb", type=arguments.fraction, default=0.0, metavar="P",
                    help="also run the nominal physics cell with the block moved or the goal changed by hand, "
                         "with probability P after each step")
-    p.add_argument("--self-calibrate", type=_count, default=0, metavar="N",
+    p.add_argument("--self-calibrate", type=SIGHTINGS, default=0, metavar="N",
                    help="also run the randomized physics with each cell calibrating itself first: each arm shows "
                         "its gripper to the camera at N points")
     _closed_loop_flag(p)
-    p.add_argument("--out", type=Path, default=Path("compare_out"), help="folder for the plot")
-    p.add_argument("--record", type=Path, default=None, metavar="PATH",
+    p.add_argument("--out", type=arguments.output_folder, default=Path("compare_out"), help="folder for the plot")
+    p.add_argument("--record", type=RECORDING, default=None, metavar="PATH",
                    help="also write a Rerun recording (.rrd) of the randomized physics episodes")
     p.set_defaults(func=cmd_compare)
 
@@ -1172,27 +1165,30 @@ def build_parser() -> argparse.ArgumentParser:
     _policy_flags(p, episodes=50)
     p.add_argument("--param", required=True, metavar="NAME", help="parameter, e.g. servo.calibration_offset_deg "
                    "(every servo, arm or axis it covers held at the value)")
-    p.add_argument("--values", type=float, nargs="+", required=True, metavar="V", help="the values to evaluate at")
-    p.add_argument("--preset", default="none",
+    p.add_argument("--values", type=arguments.Number(), nargs="+", required=True, metavar="V",
+                   help="the values to evaluate at")
+    p.add_argument("--preset", type=PRESET, default="none",
                    help="the other parameters' randomization (default none: all nominal, the swept one alone)")
     _closed_loop_flag(p)
     _scale_flags(p)
-    p.add_argument("--out", type=Path, default=Path("sweep_out"), help="folder for the plot")
+    p.add_argument("--out", type=arguments.output_folder, default=Path("sweep_out"), help="folder for the plot")
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("fit-noise", help="fit the kinematic env's stochastic mode to randomized physics")
     _common(p)
-    p.add_argument("--preset", default="wide", help="randomization preset (name or file)")
-    p.add_argument("--moves", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, required=True, metavar="PROFILE", help="the noise profile file to write")
+    p.add_argument("--preset", type=PRESET, default="wide", help="randomization preset (name or file)")
+    p.add_argument("--moves", type=arguments.Count(20, MAX_EPISODES), default=200,
+                   help="physics moves to collect, 70 %% fitted and 30 %% held out (at least 20; default 200)")
+    p.add_argument("--seed", type=arguments.seed, default=0)
+    p.add_argument("--out", type=TOML_FILE, required=True, metavar="PROFILE",
+                   help="the noise profile (.toml) to write")
     _closed_loop_flag(p)
     p.set_defaults(func=cmd_fit_noise)
 
     p = sub.add_parser("physics-check", help="random feasible moves in the kinematic model and in physics")
     _common(p)
-    p.add_argument("--moves", type=int, default=500)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--moves", type=EPISODES, default=500)
+    p.add_argument("--seed", type=arguments.seed, default=0)
     p.set_defaults(func=cmd_physics_check)
 
     p = sub.add_parser("bench", help="performance figures of this machine")
@@ -1202,13 +1198,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="the main job on the embedded defaults (what `make demo` runs)")
     _common(p, json_flag=False)
-    p.add_argument("--out", type=Path, default=Path("demo_out"))
-    p.add_argument("--episodes", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-moves", type=int, default=DEFAULT_MAX_MOVES)
-    p.add_argument("--physics-moves", type=int, default=20, help="random moves of the physics check")
-    p.add_argument("--physics-episodes", type=int, default=10, help="tasks run in the MuJoCo cell")
-    p.add_argument("--compare-episodes", type=int, default=3, help="tasks of the closing `compare`")
+    p.add_argument("--out", type=arguments.output_folder, default=Path("demo_out"))
+    p.add_argument("--episodes", type=EPISODES, default=1000)
+    p.add_argument("--seed", type=arguments.seed, default=0)
+    p.add_argument("--max-moves", type=MAX_MOVES, default=DEFAULT_MAX_MOVES)
+    p.add_argument("--physics-moves", type=EPISODES, default=20, help="random moves of the physics check")
+    p.add_argument("--physics-episodes", type=EPISODES, default=10, help="tasks run in the MuJoCo cell")
+    p.add_argument("--compare-episodes", type=EPISODES, default=3, help="tasks of the closing `compare`")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("deploy", help="run a policy closed loop on the real cell (--port) or the virtual one")
@@ -1218,21 +1214,22 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--port", default=None, metavar="DEV", help="the SSC-32's serial port, e.g. /dev/ttyUSB0")
     where.add_argument("--virtual", action="store_true",
                        help="the virtual cell: a virtual SSC-32 on a pty and a rendered camera on the MuJoCo cell")
-    p.add_argument("--goal", metavar="X,Y,DEG", default=None,
+    p.add_argument("--goal", type=POSE, metavar="X,Y,DEG", default=None,
                    help="goal position (mm) and yaw (deg) of every episode (default: random goals from --seed)")
     p.add_argument("--dry-run", action="store_true", help="print the SSC-32 commands instead of sending them")
-    p.add_argument("--log", type=Path, default=None, metavar="FILE",
+    p.add_argument("--log", type=arguments.OutputFile((".jsonl",)), default=None, metavar="FILE",
                    help="JSON-lines log of every command and pose (default: deploy_logs/deploy-<time>.jsonl)")
     p.add_argument("--camera", default="realsense", metavar="SPEC",
                    help="realsense[:SERIAL] or opencv:N|PATH (real cell only; default realsense)")
-    p.add_argument("--camera-calibration", type=Path, default=None, metavar="FILE",
+    p.add_argument("--camera-calibration", type=arguments.InputFile("camera calibration"), default=None,
+                   metavar="FILE",
                    help="the camera as `dualarm calibrate-camera` measured it (default: cell.toml [camera])")
-    p.add_argument("--calibration", type=Path, default=None, metavar="FILE",
+    p.add_argument("--calibration", type=arguments.InputFile("servo calibration"), default=None, metavar="FILE",
                    help="servo calibration (default: hardware/calibration/nominal.toml)")
-    p.add_argument("--baud", type=int, default=None, help="the SSC-32's baud rate (default 9600)")
-    p.add_argument("--time-scale", type=float, default=4.0,
-                   help="virtual cell: simulated seconds per wall-clock second (default 4)")
-    p.add_argument("--record", type=Path, default=None, metavar="PATH",
+    p.add_argument("--baud", type=arguments.baud, default=None, help="the SSC-32's baud rate (default 9600)")
+    p.add_argument("--time-scale", type=arguments.positive(100.0), default=4.0,
+                   help="virtual cell: simulated seconds per wall-clock second (default 4, at most 100)")
+    p.add_argument("--record", type=RECORDING, default=None, metavar="PATH",
                    help="also write a Rerun recording (.rrd) of the decisions and the observed poses")
     p.set_defaults(func=cmd_deploy)
 
@@ -1242,32 +1239,34 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--camera", default=None, metavar="SPEC",
                        help="the real camera: 'realsense' or an OpenCV device (index or path); you place the block")
     where.add_argument("--virtual", action="store_true", help="the MuJoCo cell's camera; the block placed for you")
-    p.add_argument("--camera-offset", default="0,0,0", metavar="X,Y,Z",
-                   help="--virtual: mount the simulated camera this far (mm) off cell.toml's position")
-    p.add_argument("--marks", type=int, default=9, help="how many table marks to put the block at (default 9)")
-    p.add_argument("--out", type=Path, default=Path("camera.toml"), metavar="FILE",
+    p.add_argument("--camera-offset", type=arguments.Numbers(3, "X,Y,Z (millimetres)", 1e-3), default=(0.0, 0.0, 0.0),
+                   metavar="X,Y,Z", help="--virtual: mount the simulated camera this far (mm) off cell.toml's position")
+    p.add_argument("--marks", type=arguments.Count(4, 100), default=9,
+                   help="how many table marks to put the block at (4 to 100; default 9)")
+    p.add_argument("--out", type=TOML_FILE, default=Path("camera.toml"), metavar="FILE",
                    help="the camera calibration file to write (default: camera.toml)")
     p.set_defaults(func=cmd_calibrate_camera)
 
     p = sub.add_parser("calibrate", help="jog each servo to reference poses and write a servo calibration file")
     _common(p, json_flag=False)
     p.add_argument("--port", required=True, metavar="DEV", help="the SSC-32's serial port")
-    p.add_argument("--out", type=Path, default=Path("calibration.toml"), metavar="FILE",
+    p.add_argument("--out", type=TOML_FILE, default=Path("calibration.toml"), metavar="FILE",
                    help="the calibration file to write (default: calibration.toml)")
-    p.add_argument("--baud", type=int, default=None, help="the SSC-32's baud rate (default 9600)")
+    p.add_argument("--baud", type=arguments.baud, default=None, help="the SSC-32's baud rate (default 9600)")
     p.set_defaults(func=cmd_calibrate)
     return parser
 
 
 def _policy_flags(p, episodes: int) -> None:
     """What every command that runs a policy on a task set takes."""
-    p.add_argument("--policy", required=True, help="checkpoint folder or its policy.pt, 'planner' or 'random'")
-    p.add_argument("--margin", type=float, default=0.0, metavar="DEG",
+    p.add_argument("--policy", type=arguments.InputFile("checkpoint", ("planner", "random")), required=True,
+                   help="checkpoint folder or its policy.pt, 'planner' or 'random'")
+    p.add_argument("--margin", type=arguments.Number(0.0, 180.0, unit="deg"), default=0.0, metavar="DEG",
                    help="with --policy planner: plan for a final yaw this far inside the orientation tolerance, "
                         "so that a noisy last placement still lands within it (default 0: the shortest plan)")
     p.add_argument("--arch", choices=("a", "b"), default=None)
-    p.add_argument("--episodes", type=int, default=episodes)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=EPISODES, default=episodes)
+    p.add_argument("--seed", type=arguments.seed, default=0)
 
 
 def _closed_loop_flag(p) -> None:
@@ -1279,7 +1278,7 @@ def _closed_loop_flag(p) -> None:
 def _noise_flags(p) -> None:
     p.add_argument("--randomize", action="store_true",
                    help="the kinematic env's stochastic mode: noisy placements and measurements")
-    p.add_argument("--noise", metavar="PROFILE", default=None,
+    p.add_argument("--noise", type=NOISE, metavar="PROFILE", default=None,
                    help="noise profile file or name in assets/noise/ (default: wide_fitted; implies --randomize)")
 
 
@@ -1301,11 +1300,18 @@ def _attach_negative_poses(argv: list[str]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    args = build_parser().parse_args(_attach_negative_poses(list(argv)))
+    try:
+        args = build_parser().parse_args(_attach_negative_poses(list(argv)))
+    except SystemExit as exc:  # --help (0), or a value the parser refused (2, its one line already said)
+        return int(exc.code or 0)
     try:
         return args.func(args)
     except DualarmError as exc:
         print(f"dualarm: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file the work reads or writes (a full disk, a folder removed meanwhile)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"dualarm: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("dualarm: interrupted", file=sys.stderr)

@@ -71,16 +71,24 @@ class JointLimits:
         return tuple(getattr(self, joint) for joint in JOINTS)
 
 
+def _length(hi: float):
+    """A length above zero and at most `hi` metres."""
+    return _num(0.0, hi, strict_lo=True)
+
+
 @dataclass(frozen=True)
 class ArmGeometry:
-    shoulder_height: float = _positive()
+    """A small desktop arm's dimensions (m). The upper bounds, about three times an AL5A's, are
+    what the model, the grid and the servo figures are made for; a longer link is a typo (mm for m)."""
+
+    shoulder_height: float = _length(0.3)
     shoulder_offset: float = _num(-0.1, 0.1)
-    humerus: float = _positive()
-    forearm: float = _positive()
-    wrist_to_grasp: float = _positive()
-    gripper_opening: float = _positive()
-    base_radius: float = _positive()
-    link_radius: float = _positive()
+    humerus: float = _length(0.3)
+    forearm: float = _length(0.3)
+    wrist_to_grasp: float = _length(0.2)
+    gripper_opening: float = _length(0.1)
+    base_radius: float = _length(0.2)
+    link_radius: float = _length(0.05)
     joint_limits: JointLimits = _table("joint_limits_deg")
 
 

@@ -18,9 +18,16 @@ from pathlib import Path
 import numpy as np
 
 from dualarm_sim.config import CellConfig
+from dualarm_sim.errors import ConfigError
 from dualarm_sim.kinematics import base_yaw, grasp_feasible
 
 CACHE_VERSION = 1
+# Fewer hand-over points than this give fewer distinct hand-over turns than a task needs: most goal
+# orientations are then out of reach, and a policy has almost nothing to choose between.
+MIN_MUTUAL = 3
+# The 3-D grid D is checked in one vectorised pass: 4 M points is about 15 s and 1 GB here (the
+# nominal cell at 10 mm has 0.15 M); a finer grid or far longer links would need many GB.
+MAX_GRID_POINTS = 4_000_000
 
 
 def cache_dir() -> Path:
@@ -103,6 +110,10 @@ def compute_workspace(config: CellConfig) -> Workspace:
     # z levels of D are placed so that the grasp plane is one of them.
     g = config.task.grasp_height
     k = np.arange(-np.floor(g / h), np.ceil((a.shoulder_height + a.humerus + a.forearm - g) / h) + 1)
+    if len(i) * len(j) * len(k) > MAX_GRID_POINTS:
+        raise ConfigError(f"{config.source}: the grid D of 'task.grid_spacing' {1e3 * h:g} mm over arms reaching "
+                          f"{1e3 * reach:.0f} mm holds {len(i) * len(j) * len(k):,} points, more than the "
+                          f"{MAX_GRID_POINTS:,} this machine checks in one pass; use a coarser grid")
     I, J, K = np.meshgrid(i, j, k, indexing="ij")
     grid = np.stack([I * h, J * h, g + K * h], -1)
     plane_xy = grid[:, :, int(np.flatnonzero(k == 0)[0]), :2]
@@ -165,8 +176,24 @@ def load_or_compute(config: CellConfig) -> Workspace:
 
 @functools.lru_cache(maxsize=8)
 def workspace_for(config: CellConfig) -> Workspace:
-    """The workspace of a cell, computed once per config hash (kept in memory and on disk)."""
-    return load_or_compute(config)
+    """The workspace of a cell, computed once per config hash (kept in memory and on disk).
+
+    ConfigError when the arms share too few hand-over points for a task (see `unusable`)."""
+    ws = load_or_compute(config)
+    problem = unusable(ws)
+    if problem:
+        raise ConfigError(f"{config.source}: {problem}")
+    return ws
+
+
+def unusable(ws: Workspace) -> str | None:
+    """Why no task can be run in this workspace (too small a mutual space), or None."""
+    n = len(ws.mutual)
+    if n >= MIN_MUTUAL:
+        return None
+    gap = 1e3 * float(np.linalg.norm(ws.base_xy[1] - ws.base_xy[0]))
+    return (f"the arms share {n} hand-over point(s) (M'_m), at least {MIN_MUTUAL} are needed: bases {gap:.0f} mm "
+            f"apart are too far for their reach, or the grid is too coarse")
 
 
 @dataclass(frozen=True, eq=False)

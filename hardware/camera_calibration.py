@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from dualarm_sim.config import CellConfig, read_toml
+from dualarm_sim.config import CellConfig, bounded, parse_table, read_toml
 from dualarm_sim.errors import ConfigError
 from hardware.camera import CameraModel
 from hardware.errors import HardwareError
@@ -94,22 +94,31 @@ def calibration_toml(camera: CameraModel, rms: float, n: int, header: str) -> st
                       f"fovy_deg = {math.degrees(camera.fovy):.4f}", f"rms_px = {rms:.4f}", f"marks = {n}", ""])
 
 
+@dataclasses.dataclass(frozen=True)
+class CameraFit:
+    """[camera] of a calibration file, in the file's units."""
+
+    position_mm: tuple[float, float, float] = dataclasses.field(metadata={"lo": -5000.0, "hi": 5000.0})
+    fovy_deg: float = dataclasses.field(metadata={"lo": 10.0, "hi": 120.0})  # a lens a table camera could have
+    rms_px: float = bounded(0.0, 0.0)
+    marks: int = bounded(0, 0)
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraCalibrationFile:
+    camera: CameraFit = dataclasses.field(metadata={"table": True})
+
+
 def load_camera_calibration(path: str | Path, config: CellConfig) -> CameraModel:
     """The camera of a `calibrate-camera` file (image size from cell.toml); ConfigError naming what is wrong."""
     path = Path(path)
-    raw = read_toml(path, "camera calibration")
-    table = raw.get("camera")
-    if not isinstance(table, dict):
-        raise ConfigError(f"{path}: no [camera] table (write one with `dualarm calibrate-camera`)")
-    position, fovy = table.get("position_mm"), table.get("fovy_deg")
-    if not (isinstance(position, list) and len(position) == 3 and all(isinstance(v, (int, float)) for v in position)):
-        raise ConfigError(f"{path}: [camera] position_mm must be three numbers (mm), got {position!r}")
-    if not isinstance(fovy, (int, float)) or not 10.0 <= fovy <= 120.0:
-        raise ConfigError(f"{path}: [camera] fovy_deg must be a field of view in [10, 120] deg, got {fovy!r}")
-    if position[2] <= 1e3 * config.block.size[2]:
-        raise ConfigError(f"{path}: [camera] position_mm puts the camera {position[2]} mm up, below a block's top")
+    fit = parse_table(read_toml(path, "camera calibration"), CameraCalibrationFile, path).camera
+    if fit.position_mm[2] <= 1e3 * config.block.size[2]:
+        raise ConfigError(f"{path}: 'camera.position_mm' puts the camera {fit.position_mm[2]} mm up, "
+                          "below a block's top")
     nominal = CameraModel.from_config(config)
-    return dataclasses.replace(nominal, position=np.asarray(position, float) * 1e-3, fovy=math.radians(fovy))
+    return dataclasses.replace(nominal, position=np.asarray(fit.position_mm, float) * 1e-3,
+                               fovy=math.radians(fit.fovy_deg))
 
 
 def calibrate(camera, detector, place: Callable[[int, np.ndarray], None], points: np.ndarray,

@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from dualarm_sim.config import ARMS, CellConfig, parse_table
-from dualarm_sim.errors import DualarmError
+from dualarm_sim.errors import ConfigError, DualarmError
+from dualarm_sim.threads import use_inference_threads
 from training.hyperparams import HyperParams
 from training.networks import build_network
 
@@ -43,26 +45,60 @@ def _resolve(path: Path) -> tuple[Path, Path]:
     return weights, meta
 
 
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """The fields of policy.json that loading a policy relies on (the rest is a record for people)."""
+
+    arch: str = field(metadata={"choices": ("a", "b")})
+    cell_hash: str
+    networks: tuple[str, ...]
+    n_obs: int = field(metadata={"lo": 1})
+    n_actions: int = field(metadata={"lo": 2})
+    hyperparams: HyperParams = field(metadata={"table": True})
+
+
+NETWORKS = {"a": ARMS, "b": ("policy",)}  # one network per final arm, or the one policy
+
+
+def read_metadata(path: Path) -> tuple[dict, CheckpointInfo]:
+    """policy.json as (the whole record, its checked fields); CheckpointError naming the file and the field."""
+    try:
+        meta = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path}: not a dualarm policy description (not JSON: {exc})") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}: not a dualarm policy description (a JSON {type(meta).__name__}, "
+                              "not an object)")
+    names = {f.name for f in fields(CheckpointInfo)}
+    try:
+        info = parse_table({k: v for k, v in meta.items() if k in names}, CheckpointInfo, path)
+    except ConfigError as exc:
+        raise CheckpointError(str(exc)) from None
+    if info.hyperparams.arch != info.arch:
+        raise CheckpointError(f"{path}: 'arch' is {info.arch} but 'hyperparams.arch' is {info.hyperparams.arch}")
+    if info.networks != NETWORKS[info.arch]:
+        raise CheckpointError(f"{path}: 'networks' must be {list(NETWORKS[info.arch])} for architecture "
+                              f"{info.arch}, got {list(info.networks)}")
+    return meta, info
+
+
 class DQNPolicy:
     """Greedy actions of a trained Q-network, as a policy for the kinematic envs."""
 
     def __init__(self, path: Path, config: CellConfig):
         weights, meta_path = _resolve(path)
-        try:
-            self.meta = json.loads(meta_path.read_text())
-            self.hp = parse_table(self.meta["hyperparams"], HyperParams, meta_path, "hyperparams")
-        except (json.JSONDecodeError, KeyError, TypeError) as exc:
-            raise CheckpointError(f"{meta_path}: not a dualarm policy description ({exc})") from None
-        if self.meta.get("cell_hash") != config.hash:
-            raise CheckpointError(f"{path}: trained for cell {self.meta.get('cell_hash')}, but this cell "
+        self.meta, info = read_metadata(meta_path)
+        self.hp = info.hyperparams
+        if info.cell_hash != config.hash:
+            raise CheckpointError(f"{path}: trained for cell {info.cell_hash}, but this cell "
                                   f"({config.source}) is {config.hash}; retrain for this cell")
         try:
             state = torch.load(weights, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch raises many types for a damaged file
             raise CheckpointError(f"{weights}: cannot be read as a checkpoint ({type(exc).__name__}: {exc})") from None
         networks = {}
-        for name in self.meta["networks"]:
-            net = build_network(self.hp, self.meta["n_obs"], self.meta["n_actions"])
+        for name in info.networks:
+            net = build_network(self.hp, info.n_obs, info.n_actions)
             part = {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + ".")}
             try:
                 net.load_state_dict(part)
@@ -94,7 +130,11 @@ class DQNPolicy:
 
 
 def greedy_actor(net: torch.nn.Module, masking: bool):
-    """obs, info -> the action of highest Q (among the feasible ones when trained with masking)."""
+    """obs, info -> the action of highest Q (among the feasible ones when trained with masking).
+
+    Every batch-1 decision is made here, so this sets torch's threads for it; loading a policy does
+    not, since `train --init` loads one to train on."""
+    use_inference_threads()
 
     @torch.inference_mode()
     def act(obs: np.ndarray, info: dict | None = None) -> int:
@@ -108,12 +148,19 @@ def greedy_actor(net: torch.nn.Module, masking: bool):
     return act
 
 
-def decision_latency_us(act, env, samples: int = 2000) -> float:
-    """Median wall time of one decision `act(obs, info)` at batch 1 on the CPU, µs."""
+def decision_latency_us(act, env, samples: int = 500, pause_s: float = 1e-3) -> float:
+    """Median wall time of one decision `act(obs, info)` at batch 1 on the CPU, µs.
+
+    As in use, each decision follows an env step and a pause, never the last decision at once: a
+    helper thread that has gone to sleep in between is what makes a decision slow on a busy host."""
     obs, info = env.reset(seed=0)
     times = np.empty(samples)
     for i in range(samples):
+        time.sleep(pause_s)
         t0 = time.perf_counter()
-        act(obs, info)
+        action = act(obs, info)
         times[i] = time.perf_counter() - t0
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            obs, info = env.reset()
     return float(np.median(times) * 1e6)

@@ -350,10 +350,10 @@ def test_eval_records_only_when_asked(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--out", "run.mp4"], "a Rerun recording is an .rrd file"),
-    (["--camera-fps", "-1"], "camera frame rate must be 0 (no images) or positive"),
-    (["--fps", "0"], "physics frame rate must be positive"),
-    (["--episodes", "0"], "--episodes must be at least 1"),
+    (["--out", "run.mp4"], "argument --out: must be a .rrd file"),
+    (["--camera-fps", "-1"], "argument --camera-fps: must lie in [0, 100] Hz"),
+    (["--fps", "0"], "argument --fps: must lie in (0, 1000] Hz"),
+    (["--episodes", "0"], "argument --episodes: must be a whole number in [1,"),
 ])
 def test_record_mistakes_are_one_line_errors(tmp_path, capsys, argv, message):
     base = ["record", "--policy", "planner", "--env", "kinematic", "--out", str(tmp_path / "run.rrd")]
