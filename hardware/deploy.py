@@ -17,14 +17,18 @@ reply, a move that does not end), a pulse outside the limits and a vision
 failure stop the run: an arm caught in a move first goes up to the
 clearance height above the pick or place point it was working at (keeping
 its grip), then both arms park, if the port still works; a park the controller cannot confirm
-(no reply to Q) is waited out for its move time. The `DeployError` raised
-says what happened and whether the arms were parked.
+(no reply to Q) is waited out for its move time. While the arms park (after
+a fault, or at the end of the run) a further Ctrl-C is deferred until they
+are parked, for up to PARK_TIMEOUT_S; past it one stops the park, and the
+error says so. The `DeployError` raised says what happened and whether the
+arms were parked.
 
 The log (JSON lines, flushed per record, written as things happen) holds the
 run's settings, every group move sent (its exact bytes), every pose observed
 (with the simulation's truth in virtual mode), every decision, every episode's
-result, the error if any, and a last `end` record. Queries (Q, QP, VER) are
-not logged one by one; a failed one is the error.
+result, the error if any, the park's outcome, and a last `end` record that
+says why the run stopped (`reason`) and how the park went (`park`). Queries
+(Q, QP, VER) are not logged one by one; a failed one is the error.
 
 `--dry-run`: the driver talks to no controller (`DryRunPort` prints each line
 it would send); the first pose of each episode is observed, the rest are the
@@ -64,11 +68,16 @@ from dualarm_sim.physics.simulation import OBSERVATION_FRAMES
 from hardware.camera import Camera, CameraModel, VirtualCamera, sees_block
 from hardware.cell import HardwareCell
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
+from hardware.interrupts import deferred_interrupts
 from hardware.ssc32 import SSC32
 from hardware.vision import BlockDetector, Detection, VisionError, mean_detection
 
 SETTLE = 0.2  # s after each segment's move for the servos to catch up with their pulses
 VIEW_MARGIN_PX = 4.0  # a task's block must lie this far inside the image, whole
+# s: a park (a rise, both arms home, each unconfirmed move waited out) takes seconds; one still going after a
+# minute is stuck, and then a Ctrl-C must stop it again.
+PARK_TIMEOUT_S = 60.0
+PARK_DEFERRED = f"parking the arms: Ctrl-C deferred until they are parked (or {PARK_TIMEOUT_S:g} s have passed)"
 
 
 class DeployError(DualarmError):
@@ -175,15 +184,17 @@ def dry_run(hardware: HardwareCell, echo: Callable[[str], None]) -> HardwareCell
 
 class Mover:
     """The arms' side of the loop on a `HardwareCell`: park, one pick-and-place segment by segment, and the
-    park after a fault. `pause(seconds)` waits (the wall clock; the simulated one in virtual mode)."""
+    park after a fault. `pause(seconds)` waits (the wall clock; the simulated one in virtual mode); `echo`
+    tells the person a line."""
 
     def __init__(self, hardware: HardwareCell, log: DeployLog, pause: Callable[[float], None] = time.sleep,
-                 settle: float = SETTLE):
+                 settle: float = SETTLE, echo: Callable[[str], None] = print):
         self.hardware, self.config, self.log = hardware, hardware.config, log
-        self.pause, self.settle = pause, settle
+        self.pause, self.settle, self.echo = pause, settle, echo
         self._gap = [None, None]  # the finger gap each arm was last sent
         self._in_move: tuple[int, list[moves.Segment], int] | None = None  # arm, segments, segment reached
         self._sent = False  # whether any move reached the controller
+        self._stopped: str | None = None  # how a park that a Ctrl-C past PARK_TIMEOUT_S stopped was told
 
     @property
     def connected(self) -> bool:
@@ -238,7 +249,11 @@ class Mover:
         return move
 
     def park_after_fault(self) -> str:
-        """Bring the arms to the park pose after a fault, if the port still works; a sentence on how it went."""
+        """Bring the arms to the park pose after a fault, if the port still works; a sentence on how it went.
+
+        A park a Ctrl-C stopped is not started again: the person wants the arms left where they are."""
+        if self._stopped is not None:
+            return self._stopped
         if not self._sent:
             self.log.write("park", parked=False, reason="no move was sent")
             return "no move was sent"
@@ -246,46 +261,69 @@ class Mover:
             self.log.write("park", parked=False, reason="the serial port is gone")
             return "the arms were NOT parked: the serial port is gone (check them before powering the servos again)"
         confirmed = True
-        try:
-            steps = []
-            if self._in_move is not None:
-                arm, segments, reached = self._in_move
-                names = [s.name for s in segments]
-                if reached < len(segments) - 1:  # not already on its way back to the park pose
-                    # The segments that end at the clearance height above the pick and the place point.
-                    side = "pick" if reached < names.index("transfer") else "place"
-                    clear = segments[names.index("approach" if side == "pick" else "transfer")]
-                    steps.append((arm, clear.q, f"rise above the {side} point"))
-            moving = [self._in_move[0]] if self._in_move is not None else []
-            for arm in moving + [a for a in range(len(ARMS)) if a not in moving]:
-                steps.append((arm, self.park_pose(arm), "park"))
-            for arm, q, what in steps:
-                gap = self._gap[arm] if self._gap[arm] is not None else self.config.arm.gripper_opening
-                move = self._send(arm, q, gap, what)
-                try:
-                    self.hardware.wait()
-                except (ReplyError, MoveTimeoutError) as exc:  # the move was sent: give it its time
-                    confirmed = False
-                    self.log.write("park", confirmed=False, reason=str(exc))
-                    self.pause((move.time_ms or 0) / 1000.0 + 1.0)
-                self.pause(self.settle)
-        except HardwareError as exc:
-            self.log.write("park", parked=False, reason=str(exc))
-            return f"parking the arms failed too ({exc})"
-        self._in_move = None
-        holding = [ARMS[a] for a in range(len(ARMS)) if self._gap[a] is not None and self._gap[a] < 0.5 *
-                   self.config.arm.gripper_opening]
-        self.log.write("park", parked=True, confirmed=confirmed, holding=holding)
+        with deferred_interrupts(PARK_TIMEOUT_S, self._defer):
+            try:
+                steps = []
+                if self._in_move is not None:
+                    arm, segments, reached = self._in_move
+                    names = [s.name for s in segments]
+                    if reached < len(segments) - 1:  # not already on its way back to the park pose
+                        # The segments that end at the clearance height above the pick and the place point.
+                        side = "pick" if reached < names.index("transfer") else "place"
+                        clear = segments[names.index("approach" if side == "pick" else "transfer")]
+                        steps.append((arm, clear.q, f"rise above the {side} point"))
+                moving = [self._in_move[0]] if self._in_move is not None else []
+                for arm in moving + [a for a in range(len(ARMS)) if a not in moving]:
+                    steps.append((arm, self.park_pose(arm), "park"))
+                for arm, q, what in steps:
+                    gap = self._gap[arm] if self._gap[arm] is not None else self.config.arm.gripper_opening
+                    move = self._send(arm, q, gap, what)
+                    try:
+                        self.hardware.wait()
+                    except (ReplyError, MoveTimeoutError) as exc:  # the move was sent: give it its time
+                        confirmed = False
+                        self.log.write("park", confirmed=False, reason=str(exc))
+                        self.pause((move.time_ms or 0) / 1000.0 + 1.0)
+                    self.pause(self.settle)
+            except HardwareError as exc:
+                self.log.write("park", parked=False, reason=str(exc))
+                return f"parking the arms failed too ({exc})"
+            except KeyboardInterrupt:  # past PARK_TIMEOUT_S: deferred_interrupts lets a Ctrl-C through
+                return self._stop()
+            self._in_move = None
+            holding = [ARMS[a] for a in range(len(ARMS)) if self._gap[a] is not None and self._gap[a] < 0.5 *
+                       self.config.arm.gripper_opening]
+            self.log.write("park", parked=True, confirmed=confirmed, holding=holding)
         return ("the arms were parked" + ("" if confirmed else " (the controller did not confirm the end of the moves)")
                 + "".join(f"; the {arm} arm still holds the block, its gripper closed" for arm in holding))
 
-    def finish(self) -> None:
-        """Park both arms (they normally are already) and close the port."""
-        for arm in range(len(ARMS)):
-            self._send(arm, self.park_pose(arm), self.config.arm.gripper_opening, "park")
-        self.hardware.wait()
-        self.pause(self.settle)
+    def finish(self) -> str:
+        """Park both arms (they normally are already), grippers open, and close the port; the park's sentence.
+
+        A Ctrl-C past PARK_TIMEOUT_S stops the park: it is logged and the KeyboardInterrupt goes on."""
+        with deferred_interrupts(PARK_TIMEOUT_S, self._defer):
+            try:
+                for arm in range(len(ARMS)):
+                    self._send(arm, self.park_pose(arm), self.config.arm.gripper_opening, "park")
+                self.hardware.wait()
+                self.pause(self.settle)
+            except KeyboardInterrupt:
+                self._stop()
+                raise
+            self.log.write("park", parked=True, confirmed=True, holding=[])
         self.hardware.disconnect()
+        return "the arms were parked"
+
+    def _defer(self) -> None:
+        self.log.write("interrupt", deferred=True, message=PARK_DEFERRED)
+        self.echo(PARK_DEFERRED)
+
+    def _stop(self) -> str:
+        """A Ctrl-C past PARK_TIMEOUT_S stopped the park: logged; the sentence that tells it."""
+        reason = f"a Ctrl-C after {PARK_TIMEOUT_S:g} s of parking stopped the park"
+        self.log.write("park", parked=False, reason=reason)
+        self._stopped = f"the arms were NOT parked: {reason} (check them before powering the servos again)"
+        return self._stopped
 
 
 # -- seeing the block ------------------------------------------------------------------------------
@@ -553,11 +591,11 @@ def run_deploy(config: CellConfig, make_policy, arch: str, encoding: str, tasks:
                final_arms: np.ndarray | None, *, hardware: HardwareCell, camera: Camera, log: DeployLog,
                rig: VirtualRig | None = None, predict: bool = False, settle: float = SETTLE,
                on_episode: Callable[[], None] | None = None, settings: dict | None = None,
-               on_step=None) -> DeployResult:
+               on_step=None, echo: Callable[[str], None] = print) -> DeployResult:
     """Run every task once on the cell; a fault parks the arms and raises DeployError (the log complete)."""
     t0 = time.monotonic()
     pause = rig.pause if rig is not None else time.sleep
-    mover = Mover(hardware, log, pause, settle)
+    mover = Mover(hardware, log, pause, settle, echo)
     observer = Observer(camera, BlockDetector(camera.model, config), log,
                         truth=rig.truth if rig is not None else None)
     envs = {}
@@ -568,7 +606,7 @@ def run_deploy(config: CellConfig, make_policy, arch: str, encoding: str, tasks:
     ws = envs[next(iter(envs))][0].core.ws
     result = DeployResult(log=str(log.path), skipped_tasks=int((settings or {}).get("skipped_tasks", 0)))
     log.write("start", **(settings or {}), episodes=len(tasks), arch=arch, cell_hash=config.hash)
-    status, message = "ok", None
+    status, reason, park = "ok", None, None
     try:
         mover.start()
         for i in range(len(tasks)):
@@ -584,19 +622,24 @@ def run_deploy(config: CellConfig, make_policy, arch: str, encoding: str, tasks:
                                             on_step))
             if on_episode is not None:
                 on_episode()
-        mover.finish()
+        park = mover.finish()
+        reason = "finished"
     except KeyboardInterrupt:
-        status = "interrupted"
-        message = f"interrupted (Ctrl-C); {mover.park_after_fault()}"
+        status, reason = "interrupted", "interrupted (Ctrl-C)"
+        park = mover.park_after_fault()
     except (HardwareError, VisionError, DeployError) as exc:
-        status = "error"
+        status, reason = "error", str(exc)
         log.write("error", kind=type(exc).__name__, message=str(exc))
-        parked = mover.park_after_fault()
-        message = f"{exc}; {parked}"
+        park = mover.park_after_fault()
+    except BaseException as exc:  # a bug, not a fault of the cell: no park is tried, the traceback goes on
+        status, reason = "error", f"{type(exc).__name__}: {exc}"
+        park = "the arms were NOT parked: an unexpected error (check them before powering the servos again)"
+        raise
     finally:
         result.vision_errors, result.observations = observer.errors, observer.observations
         result.wall_time_s = time.monotonic() - t0
-        log.write("end", status=status, message=message, summary=_short(result.summary()))
+        message = None if status == "ok" else f"{reason}; {park}"
+        log.write("end", status=status, reason=reason, park=park, message=message, summary=_short(result.summary()))
         if status != "ok":
             try:
                 hardware.disconnect()
@@ -717,11 +760,12 @@ def deploy(config: CellConfig, make_policy, arch: str, encoding: str, *, port: s
                     final_arms = None if goal_spec[2] is None else np.full(episodes, goal_spec[2])
             result = run_deploy(config, make_policy, arch, encoding, tasks, final_arms, hardware=hardware,
                                 camera=camera, log=log, rig=rig, predict=dry, on_episode=on_episode,
-                                on_step=on_step, settings={**(settings or {}), "mode": _mode(virtual, dry),
-                                                           "seed": seed, "skipped_tasks": skipped})
+                                on_step=on_step, echo=echo,
+                                settings={**(settings or {}), "mode": _mode(virtual, dry), "seed": seed,
+                                          "skipped_tasks": skipped})
     except (HardwareError, VisionError) as exc:  # before the loop began: opening the camera or the rig
         if not log.closed:
-            log.write("end", status="error", message=str(exc))
+            log.write("end", status="error", reason=str(exc), park="no move was sent", message=str(exc))
             log.close()
         raise DeployError(f"deploy could not start: {exc}; nothing was sent; log: {path}") from None
     return {**result.summary(), "mode": _mode(virtual, dry), "arch": arch, "seed": seed}

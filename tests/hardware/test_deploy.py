@@ -7,6 +7,8 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
+import signal
 import subprocess
 import sys
 
@@ -107,8 +109,11 @@ def _fault_run(cell, tmp_path, trigger):
         tasks, final_arms, _ = visible_tasks(rig, "b", 0, 1, None)
         log = DeployLog(log_path, on_record=lambda record: trigger(record, rig))
         with pytest.raises(DeployError) as caught:
-            run_deploy(cell, PlannerPolicy, "b", "raw", tasks, final_arms, hardware=hardware, camera=camera,
-                       log=log, rig=rig)
+            try:
+                run_deploy(cell, PlannerPolicy, "b", "raw", tasks, final_arms, hardware=hardware, camera=camera,
+                           log=log, rig=rig)
+            except KeyboardInterrupt:  # one that got out would stop the whole test session: fail this test
+                pytest.fail("a Ctrl-C got out of the deploy loop")
         rig.pause(1.0)  # the park's last move has time to end
         state = {"running": rig.ssc32.running, "received": _sent_moves(rig.ssc32),
                  "pulses": {ch: rig.ssc32.pulse(ch) for ch in range(32)},
@@ -199,6 +204,70 @@ def test_ctrl_c_mid_move_parks_the_arms(cell, tmp_path):
     _assert_log_complete(records, state["received"])
     assert records[-1]["status"] == "interrupted"
     _assert_parked(cell, state, holding=ARMS.index(moving))
+
+
+def _ctrl_c_twice(pressed: list):
+    """A trigger that sends this process a real SIGINT at the first decision, and again as the park that
+    follows sends its first move."""
+
+    def trigger(record, rig):
+        if (record["event"] == "decision" and not pressed) or (record["event"] == "command" and len(pressed) == 1):
+            pressed.append(record)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    return trigger
+
+
+def test_a_second_ctrl_c_waits_until_the_arms_are_parked(cell, tmp_path):
+    handler = signal.getsignal(signal.SIGINT)
+    ctrl_c = []
+    error, records, state = _fault_run(cell, tmp_path, _ctrl_c_twice(ctrl_c))
+    assert len(ctrl_c) == 2 and ctrl_c[1]["segment"] == "park"
+    assert isinstance(error, DeployInterrupted) and "interrupted (Ctrl-C); the arms were parked" in str(error)
+    _assert_log_complete(records, state["received"])
+    deferred = [r for r in records if r["event"] == "interrupt"]
+    assert len(deferred) == 1 and deferred[0]["deferred"] and "deferred until they are parked" in deferred[0]["message"]
+    park, end = records[-2:]
+    assert park["event"] == "park" and park["parked"] is True
+    assert end["status"] == "interrupted" and end["reason"] == "interrupted (Ctrl-C)"
+    assert end["park"] == "the arms were parked"
+    assert signal.getsignal(signal.SIGINT) is handler  # Ctrl-C works again
+    _assert_parked(cell, state)
+
+
+def test_a_ctrl_c_during_the_parking_at_the_end_of_a_run_waits_for_the_park(cell, tmp_path):
+    pressed = []
+
+    def ctrl_c_in_the_last_park(record, rig):
+        # The episode's result, then the first move of the park that ends the run: a real SIGINT there.
+        if record["event"] == "result":
+            pressed.append("result")
+        elif record["event"] == "command" and pressed == ["result"]:
+            pressed.append("SIGINT")
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with session(cell, port=None, virtual=True, time_scale=TIME_SCALE, seed=0) as (hardware, camera, rig):
+        tasks, final_arms, _ = visible_tasks(rig, "b", 0, 1, None)
+        log = DeployLog(tmp_path / "end.jsonl", on_record=lambda record: ctrl_c_in_the_last_park(record, rig))
+        result = run_deploy(cell, PlannerPolicy, "b", "raw", tasks, final_arms, hardware=hardware, camera=camera,
+                            log=log, rig=rig)
+    records = _records(tmp_path / "end.jsonl")
+    assert pressed[-1] == "SIGINT" and len(result.episodes) == 1
+    assert [r["event"] for r in records[-5:]] == ["command", "interrupt", "command", "park", "end"]
+    assert records[-2]["parked"] is True
+    assert records[-1]["status"] == "ok" and records[-1]["reason"] == "finished"
+    assert records[-1]["park"] == "the arms were parked"
+
+
+def test_a_ctrl_c_past_the_park_timeout_stops_the_park_and_says_so(cell, tmp_path, monkeypatch):
+    monkeypatch.setattr(deploy_module, "PARK_TIMEOUT_S", 0.0)  # the park has used up its time at once
+    error, records, state = _fault_run(cell, tmp_path, _ctrl_c_twice([]))
+    assert isinstance(error, DeployInterrupted)
+    assert "the arms were NOT parked: a Ctrl-C after 0 s of parking stopped the park" in str(error)
+    _assert_log_complete(records, state["received"])
+    park, end = records[-2:]
+    assert park["event"] == "park" and park["parked"] is False and "stopped the park" in park["reason"]
+    assert end["reason"] == "interrupted (Ctrl-C)" and end["park"].startswith("the arms were NOT parked")
 
 
 def test_a_missing_serial_port_stops_the_run_before_anything_is_sent(cell, tmp_path):
