@@ -141,6 +141,11 @@ class VirtualSSC32:
     def running(self) -> bool:
         return self._thread.is_alive()
 
+    def wait_stopped(self, timeout: float) -> bool:
+        """Whether the firmware thread has ended within `timeout` s (a fault closing the port ends it)."""
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
     def inject(self, fault: str, count: int | None = None) -> None:
         """Arm a fault for the next `count` replies (None: until cleared); close_mid_move: the next timed move."""
         if fault not in FAULTS:

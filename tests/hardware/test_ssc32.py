@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import math
 import re
-import threading
-import time
 
 import numpy as np
 import pytest
@@ -96,13 +94,10 @@ def test_queries_read_their_replies(scripted):
 def test_wait_polls_until_the_move_is_over(scripted):
     scripted.pulses = {0: 1500}
     driver = connected(scripted, poll_interval=0.005)
-    scripted.moving = True
-    driver.move({0: 1520})
-    start = time.monotonic()
-    threading.Timer(0.1, lambda: setattr(scripted, "moving", False)).start()
+    scripted.replies = [b"+"] * 4  # the controller says the move is in progress to four Qs, then that it is over
+    move = driver.move({0: 1520})
     driver.wait()
-    assert 0.09 < time.monotonic() - start < 1.0
-    assert scripted.lines()[-1] == b"Q" and scripted.lines().count(b"Q") > 3
+    assert scripted.replies == [] and scripted.lines()[-6:] == [move.command.rstrip(b"\r")] + [b"Q"] * 5
 
 
 # -- the safety limits ---------------------------------------------------------------------------

@@ -193,5 +193,6 @@ def test_the_port_closing_mid_move_is_a_port_lost_error(cell):
         driver.move(targets, time_ms=400)
         with pytest.raises(PortLostError, match=rf"{virtual.port}: lost the SSC-32"):
             driver.wait()
-        assert not driver.is_connected and not virtual.running
+        # The driver sees the port gone before the firmware thread has returned: wait for it to end.
+        assert not driver.is_connected and virtual.wait_stopped(5.0)
         assert parked[channel] + 50 < virtual.pulse(channel) < targets[channel] - 50  # halfway through the move
