@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test test-stress bench clean
 
 $(STAMP): pyproject.toml constraints.txt Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,6 +18,16 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	MUJOCO_GL=egl $(PY) -m pytest
+
+# The hardware and deploy tests N times over (make test-stress N=20): their threads, ptys and signals show
+# a race only now and then; the first failing round stops it.
+N ?= 5
+test-stress: $(STAMP)
+	@for i in $$(seq 1 $(N)); do \
+		echo "test-stress: round $$i of $(N)"; \
+		MUJOCO_GL=egl $(PY) -m pytest tests/hardware || { echo "test-stress: round $$i of $(N) failed"; exit 1; }; \
+	done; \
+	echo "test-stress: all $(N) rounds passed"
 
 bench: $(STAMP)
 	$(VENV)/bin/dualarm bench
