@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -60,8 +64,6 @@ def planner_latency_ms(config=None, queries: int = 1000, seed: int = 0) -> tuple
 
 def train_steps_per_s(config=None, steps: int = 20_000) -> float:
     """Env steps per second of an `improved_b` training run on the CPU, updates included."""
-    import dataclasses
-
     import torch
 
     from dualarm_sim.config import load_config
@@ -70,15 +72,37 @@ def train_steps_per_s(config=None, steps: int = 20_000) -> float:
 
     hp = load_hyperparams("improved_b")
     # Past learning_starts at once, so the figure is of steady-state training, updates included.
-    hp = dataclasses.replace(hp, steps=steps + hp.learning_starts, refine_steps=0)  # the task stage alone
+    hp = hp.with_steps(steps + hp.learning_starts, refine_steps=0)  # the task stage alone
     cell = load_config(config)
     t0 = time.perf_counter()
     train_network(hp, cell, 0, torch.device("cpu"), History())
     return hp.steps / (time.perf_counter() - t0)
 
 
-def policy_decision_us(config=None) -> float:
-    """Median greedy decision at batch 1 on the CPU of an `improved_b` network (the shipped arch_b's shape), µs."""
+_SPIN = "import sys\nsys.stdout.write('.')\nsys.stdout.flush()\nwhile True:\n    pass\n"
+
+
+@contextmanager
+def busy_cores(count: int | None = None):
+    """`count` busy-loop processes (default: one per core) for the block's duration; always stopped."""
+    procs = []
+    try:
+        for _ in range(count or os.cpu_count() or 1):
+            procs.append(subprocess.Popen([sys.executable, "-c", _SPIN], stdout=subprocess.PIPE))
+        for proc in procs:
+            proc.stdout.read(1)  # spinning, past its start-up
+        yield
+    finally:
+        for proc in procs:
+            proc.kill()
+        for proc in procs:
+            proc.wait()
+            proc.stdout.close()
+
+
+def policy_decision_us(config=None) -> tuple[float, float]:
+    """Median greedy decision at batch 1 on the CPU of an `improved_b` network (the shipped arch_b's shape), µs:
+    on an idle machine, and with every core busy (a busy loop per core), as on a host shared with other work."""
     from training.hyperparams import load_hyperparams
     from training.networks import build_network
     from training.policy import decision_latency_us, greedy_actor
@@ -86,7 +110,11 @@ def policy_decision_us(config=None) -> float:
     hp = load_hyperparams("improved_b")
     env = HandoverBEnv(config=config, encoding=hp.encoding)
     net = build_network(hp, env.observation_space.shape[0], int(env.action_space.n)).eval()
-    return decision_latency_us(greedy_actor(net, hp.masking), env)
+    act = greedy_actor(net, hp.masking)
+    idle = decision_latency_us(act, env)
+    with busy_cores():
+        loaded = decision_latency_us(act, env)
+    return idle, loaded
 
 
 def physics_speed(config=None, moves: int = 5, seed: int = 0) -> tuple[float, float]:
@@ -112,13 +140,17 @@ def run_all(config=None, quick: bool = False) -> dict:
     scale = 10 if quick else 1
     p50, p99 = planner_latency_ms(config, queries=1000 // scale)
     rtf, physics_rate = physics_speed(config, moves=2 if quick else 10)
+    train = train_steps_per_s(config, steps=20_000 // scale)
+    decision, decision_loaded = policy_decision_us(config)  # after training: it leaves torch on one thread
     return {
         "env_step_us": env_step_us(config, steps=20_000 // scale),
         "batched_steps_per_s": batched_steps_per_s(config, batches=100 // scale, repeats=5 if not quick else 1),
         "planner_p50_ms": p50,
         "planner_p99_ms": p99,
-        "train_steps_per_s": train_steps_per_s(config, steps=20_000 // scale),
-        "decision_latency_us": policy_decision_us(config),
+        "train_steps_per_s": train,
+        "decision_latency_us": decision,
+        "decision_latency_loaded_us": decision_loaded,
+        "decision_latency_load_ratio": decision_loaded / decision,
         "physics_realtime_factor": rtf,
         "physics_steps_per_s": physics_rate,
     }

@@ -13,6 +13,7 @@ from dualarm_sim.dynamics import OUTCOMES
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
 from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import PhysicsError
+from dualarm_sim.threads import use_inference_threads
 
 Policy = Callable[[np.ndarray, dict], int]  # (observation, info) -> action
 PolicyFactory = Callable[[HandoverEnv], Policy]
@@ -146,9 +147,7 @@ def _worker_envs(arch: str, kwargs: dict) -> list[HandoverEnv]:
 
 def _evaluate_chunk(job: tuple) -> Evaluation:
     make_policy, arch, tasks, final_arms, start, kwargs = job
-    import torch  # a worker process: one thread, the others are busy with their own share
-
-    torch.set_num_threads(1)
+    use_inference_threads()  # a worker process decides at batch 1; the other cores run other workers
     return evaluate(make_policy, arch, tasks, final_arms, first_episode=start, envs=_worker_envs(arch, kwargs),
                     **kwargs)
 

@@ -6,11 +6,11 @@ paper's networks and step counts, a config reproduces Table I.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from dualarm_sim.config import bounded, choice, parse_table, read_toml
-from dualarm_sim.errors import ConfigError
+from dualarm_sim.errors import ConfigError, DualarmError
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
@@ -63,6 +63,27 @@ class HyperParams:
     @property
     def total_steps(self) -> int:
         return self.pretrain_head_steps + self.pretrain_full_steps + self.steps + self.refine_steps
+
+    def with_steps(self, steps: int | None = None, refine_steps: int | None = None) -> HyperParams:
+        """These hyperparameters with `train --steps N --refine-steps M` applied; the only place they are.
+
+        N is the run's budget of env steps after pretraining: the task stage and the refining stage
+        together (default: the config's two summed). M is the refining stage's share of it; without M
+        the budget is split in the config's proportion, rounded, so a config without a refining stage
+        keeps none. The task stage gets the rest, at least one step: M must be less than N.
+        """
+        if steps is not None and steps < 1:
+            raise DualarmError(f"--steps must be a positive whole number of env steps, got {steps}")
+        if refine_steps is not None and refine_steps < 0:
+            raise DualarmError(f"--refine-steps must be 0 or more, got {refine_steps}")
+        budget = self.steps + self.refine_steps if steps is None else steps
+        if refine_steps is None:
+            refine_steps = min(round(budget * self.refine_steps / (self.steps + self.refine_steps)), budget - 1)
+        elif refine_steps >= budget:
+            given = "--steps" if steps is not None else f"{self.name}'s steps + refine_steps"
+            raise DualarmError(f"--refine-steps {refine_steps} leaves no task stage in the budget of {budget} env "
+                               f"steps ({given}); it must be less than that")
+        return replace(self, steps=budget - refine_steps, refine_steps=refine_steps)
 
 
 def load_hyperparams(path: str | Path) -> HyperParams:

@@ -2,8 +2,10 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+from contextlib import contextmanager
 
 import pytest
 
@@ -34,6 +36,55 @@ def test_train_writes_checkpoint_metadata_log_and_curves(trained):
     assert {"arch", "hyperparams", "cell_hash", "seed", "steps", "wall_time_s", "commit", "evaluation"} <= set(meta)
     assert meta["networks"] == ["left", "right"]  # architecture a: one network per final arm
     assert meta["evaluation"]["episodes"] == 20 == result["evaluation"]["episodes"]
+    assert result["stages"] == {"train": 600}  # each network's; --refine-steps 0: no refining stage
+
+
+def contents(folder):
+    return {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_training_into_a_folder_that_holds_a_run_is_refused_and_leaves_it_as_it_was(trained, tmp_path):
+    out, _ = trained
+    before = contents(out)
+    proc = dualarm("train", "--arch", "a", "--steps", "600", "--refine-steps", "0", "--eval-episodes", "20",
+                   "--out", str(out), "--json", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "--force" in proc.stderr
+    assert contents(out) == before
+
+
+def test_train_force_replaces_the_old_run_with_the_new_one_and_splits_steps_as_the_config(trained, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(trained[0], out)
+    (out / "notes.txt").write_text("of the old run")
+    proc = dualarm("train", "--arch", "a", "--steps", "800", "--seed", "3", "--eval-episodes", "5", "--out",
+                   str(out), "--force", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["stages"] == {"train": 514, "refine": 286}  # improved_a's 45,000 : 25,000
+    assert json.loads((out / "policy.json").read_text())["seed"] == 3 and not (out / "notes.txt").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no partial or old folder left beside it
+
+
+def test_a_run_stopped_midway_leaves_the_old_run_untouched_and_keeps_its_partial_folder(trained, tmp_path,
+                                                                                         monkeypatch, capsys):
+    from dualarm_sim import cli
+
+    out = tmp_path / "run"
+    shutil.copytree(trained[0], out)
+    before = contents(out)
+
+    @contextmanager
+    def interrupted(args, total, label):
+        def tick(completed=None, live=""):
+            if completed is not None and completed >= 320:
+                raise KeyboardInterrupt  # Ctrl-C halfway through the first network
+        yield tick
+
+    monkeypatch.setattr(cli, "_progress", interrupted)
+    assert cli.main(["train", "--arch", "a", "--steps", "600", "--refine-steps", "0", "--eval-episodes", "2",
+                     "--out", str(out), "--force", "--json"]) == 130
+    assert contents(out) == before
+    (partial,) = tmp_path.glob(".run.*.partial")
+    assert (partial / "log.csv").is_file() and str(partial) in capsys.readouterr().err
 
 
 def test_eval_of_a_checkpoint_reports_the_documented_keys(trained, tmp_path):

@@ -148,6 +148,22 @@ def test_checkpoint_round_trip_reproduces_the_actions(checkpoint, cell):
     assert json.loads((out / "policy.json").read_text())["cell_hash"] == cell.hash
 
 
+def test_a_policy_decides_on_one_torch_thread_and_loading_one_to_train_from_leaves_them(checkpoint, cell):
+    out, _ = checkpoint
+    default = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        policy = DQNPolicy(out, cell)
+        assert torch.get_num_threads() == 2  # train --init loads one to train on
+        policy.for_env(HandoverAEnv("left", encoding=policy.encoding))
+        assert torch.get_num_threads() == 1
+        torch.set_num_threads(2)
+        DQNPolicy.in_memory(policy.hp, policy.networks).for_env(HandoverAEnv("right", encoding=policy.encoding))
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(default)
+
+
 def test_checkpoint_for_another_cell_is_refused_naming_both_hashes(checkpoint, cell, cell_file):
     out, _ = checkpoint
     other = load_config(cell_file(humerus="humerus = 0.100"))
