@@ -70,6 +70,8 @@ def test_a_run_stopped_midway_leaves_the_old_run_untouched_and_keeps_its_partial
 
     out = tmp_path / "run"
     shutil.copytree(trained[0], out)
+    with open(out / "log.csv", "a") as log:  # a longer run's log, more than the header a new run starts with
+        log.write("10000,train,left,0.5,-3.0,6.0,0.4,0.1,2500\n")
     before = contents(out)
 
     @contextmanager
