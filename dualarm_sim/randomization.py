@@ -200,7 +200,7 @@ def _distribution(spec, param: Parameter, path: Path) -> Distribution:
         raise ConfigError(f"{where} must be a table with 'dist' = \"fixed\", \"uniform\" or \"normal\"")
     kind = spec["dist"]
     allowed = {"fixed": {"value"}, "uniform": {"low", "high"}, "normal": {"mean", "std", "low", "high"}}
-    if kind not in allowed:
+    if not isinstance(kind, str) or kind not in allowed:
         raise ConfigError(f"{where} dist must be fixed, uniform or normal, got {kind!r}")
     extra = set(spec) - allowed[kind] - {"dist"}
     if extra:

@@ -103,7 +103,8 @@ class DQNPolicy:
             try:
                 net.load_state_dict(part)
             except RuntimeError as exc:
-                raise CheckpointError(f"{weights}: weights do not fit the network in policy.json ({exc})") from None
+                raise CheckpointError(f"{weights}: weights do not fit the network in policy.json "
+                                      f"({' '.join(str(exc).split())})") from None
             networks[name] = net
         self._use(self.hp, networks)
 

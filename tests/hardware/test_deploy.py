@@ -287,9 +287,9 @@ def test_a_missing_serial_port_stops_the_run_before_anything_is_sent(cell, tmp_p
 
 
 def test_deploy_needs_a_port_or_the_virtual_cell(capsys):
-    with pytest.raises(SystemExit):
-        cli.main(["deploy", "--policy", "planner"])
-    assert "one of the arguments --port --virtual is required" in capsys.readouterr().err
+    assert cli.main(["deploy", "--policy", "planner"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "one of the arguments --port --virtual is required" in err
 
 
 def test_a_missing_camera_is_one_line_and_exit_code_2(tmp_path, capsys):
