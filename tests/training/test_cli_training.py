@@ -137,7 +137,10 @@ def test_a_bad_noise_profile_is_a_one_line_error(tmp_path):
 
 def test_eval_of_a_missing_checkpoint_is_a_one_line_error(tmp_path):
     proc = dualarm("eval", "--policy", str(tmp_path / "nothing"), "--episodes", "5", cwd=tmp_path)
-    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "not found" in proc.stderr
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "no such checkpoint file" in proc.stderr
+    (tmp_path / "empty").mkdir()
+    proc = dualarm("eval", "--policy", str(tmp_path / "empty"), "--episodes", "5", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "policy.pt: not found" in proc.stderr
 
 
 def test_shipped_arch_b_policy_keeps_its_recorded_success_on_unseen_tasks(tmp_path):
