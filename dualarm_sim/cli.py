@@ -1007,10 +1007,11 @@ def cmd_calibrate(args) -> int:
 def cmd_calibrate_camera(args) -> int:
     """Put the block at marks over the table, detect it, and fit where the camera really is."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from hardware.camera import CameraModel, block_in_view, open_camera
+    from dualarm_sim.perception.camera_model import CameraModel, block_in_view
+    from hardware.camera import open_camera
     from hardware.camera_calibration import (MARK_MARGIN_PX, calibrate, calibrate_virtual, calibration_toml,
                                              load_camera_calibration, marks)
-    from hardware.vision import BlockDetector
+    from dualarm_sim.perception.block import BlockDetector
 
     cell = load_config(args.cell)
     marks_seen = []

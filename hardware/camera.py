@@ -16,15 +16,14 @@ without a camera on the USB bus, `RealSenseCamera` is a clear `CameraError`.
 
 from __future__ import annotations
 
-import math
 import os
 import threading
 from contextlib import nullcontext
-from dataclasses import dataclass
 
 import numpy as np
 
 from dualarm_sim.config import CellConfig
+from dualarm_sim.perception.camera_model import CameraModel, block_hull, block_in_view
 from hardware.errors import HardwareError
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: the headless backend that works here
@@ -35,61 +34,6 @@ STALE_FRAMES = 2  # frames a capture device may hold from before the arms moved
 
 class CameraError(HardwareError):
     """No camera, no driver for it, or no frame from it."""
-
-
-@dataclass(frozen=True)
-class CameraModel:
-    """The pinhole camera of cell.toml [camera], looking straight down."""
-
-    width: int
-    height: int
-    fovy: float  # rad, vertical
-    position: np.ndarray  # (3,) m, world frame
-
-    @classmethod
-    def from_config(cls, config: CellConfig) -> CameraModel:
-        c = config.camera
-        return cls(width=int(c.width), height=int(c.height), fovy=float(c.fovy),
-                   position=np.asarray(c.position, dtype=float))
-
-    @property
-    def focal(self) -> float:
-        """Focal length in pixels (square pixels: the same across and down)."""
-        return 0.5 * self.height / math.tan(0.5 * self.fovy)
-
-    @property
-    def centre(self) -> np.ndarray:
-        return np.array([0.5 * self.width, 0.5 * self.height])
-
-    def project(self, points) -> np.ndarray:
-        """World points (..., 3) -> pixel coordinates (..., 2); the points must lie below the camera."""
-        p = np.asarray(points, dtype=float) - self.position
-        depth = -p[..., 2]  # the camera looks down -z
-        # image right = +x, image down = -y
-        return self.centre + self.focal * np.stack([p[..., 0], -p[..., 1]], axis=-1) / depth[..., None]
-
-    def to_plane(self, pixels, z: float) -> np.ndarray:
-        """The world xy (..., 2) where each pixel's ray meets the horizontal plane at height z."""
-        uv = (np.asarray(pixels, dtype=float) - self.centre) / self.focal
-        depth = self.position[2] - z
-        return self.position[:2] + depth * np.stack([uv[..., 0], -uv[..., 1]], axis=-1)
-
-    def in_view(self, pixels, margin: float = 0.0) -> np.ndarray:
-        """Whether pixels (..., 2) lie inside the image, `margin` pixels clear of its border."""
-        uv = np.asarray(pixels, dtype=float)
-        return np.all((uv >= margin) & (uv <= np.array([self.width, self.height]) - margin), axis=-1)
-
-
-def block_hull(xy, size) -> np.ndarray:
-    """(32, 3) points a block at xy may reach at any yaw: 16 on the circle through its corners, bottom and top."""
-    sx, sy, sz = size
-    radius, turns = 0.5 * math.hypot(sx, sy), np.linspace(0.0, 2 * math.pi, 16, endpoint=False)
-    return np.array([[xy[0] + radius * math.cos(a), xy[1] + radius * math.sin(a), z] for a in turns for z in (0.0, sz)])
-
-
-def block_in_view(camera: CameraModel, size, xy, margin: float = 0.0) -> bool:
-    """Whether a block at xy, at any yaw, is inside the image, `margin` pixels clear of its border."""
-    return bool(camera.in_view(camera.project(block_hull(xy, size)), margin).all())
 
 
 class Camera:

@@ -35,7 +35,7 @@ import numpy as np
 
 from dualarm_sim.config import CellConfig, bounded, parse_table, read_toml
 from dualarm_sim.errors import ConfigError
-from hardware.camera import CameraModel
+from dualarm_sim.perception.camera_model import CameraModel
 from hardware.errors import HardwareError
 
 MAX_RMS_PX = 2.0  # the detector's centre is good to a fraction of a pixel
@@ -127,7 +127,7 @@ def calibrate(camera, detector, place: Callable[[int, np.ndarray], None], points
 
     The detector's top-face centre is its pixel; a mark where the block is not found is an error
     naming the mark, as a guess would bend the fit."""
-    from hardware.vision import VisionError
+    from dualarm_sim.perception.block import VisionError
 
     pixels = []
     for k, xy in enumerate(points):
@@ -158,7 +158,7 @@ def calibrate_virtual(config: CellConfig, offset, n_marks: int, on_mark=None) ->
     """`calibrate` on the virtual cell with its camera `offset` off, the block put at each mark by hand:
     (fitted camera, RMS px, the marks)."""
     from hardware.camera import sees_block
-    from hardware.vision import BlockDetector
+    from dualarm_sim.perception.block import BlockDetector
 
     physics, camera = mounted_off(config, offset)
     with camera:

@@ -1,6 +1,6 @@
 """The deploy loop: a policy drives the cell closed loop, one observed move at a time.
 
-Every step: the camera's frame -> the block's pose (`hardware.vision`) -> the
+Every step: the camera's frame -> the block's pose (`dualarm_sim.perception`) -> the
 observation, built from that measured pose exactly as the kinematic env builds
 it (`DeployEnv` is a `HandoverEnv`: the core's `site` and `encode`, the block
 off its grid point by the measured offset) -> the policy's action -> the
@@ -65,12 +65,13 @@ from dualarm_sim.errors import DualarmError, UnreachableError
 from dualarm_sim.kinematics import angle_error, wrap
 from dualarm_sim.physics import moves
 from dualarm_sim.physics.simulation import OBSERVATION_FRAMES
-from hardware.camera import Camera, CameraModel, VirtualCamera, sees_block
+from dualarm_sim.perception.camera_model import CameraModel
+from hardware.camera import Camera, VirtualCamera, sees_block
 from hardware.cell import HardwareCell
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
 from hardware.interrupts import deferred_interrupts
 from hardware.ssc32 import SSC32
-from hardware.vision import BlockDetector, Detection, VisionError, mean_detection
+from dualarm_sim.perception.block import BlockDetector, Detection, VisionError, mean_detection
 
 SETTLE = 0.2  # s after each segment's move for the servos to catch up with their pulses
 VIEW_MARGIN_PX = 4.0  # a task's block must lie this far inside the image, whole

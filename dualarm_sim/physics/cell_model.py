@@ -25,16 +25,13 @@ import trimesh
 from dm_control import mjcf
 
 from dualarm_sim.config import ARMS, ASSETS_DIR, JOINTS, ArmGeometry, CellConfig, ServoModel
+from dualarm_sim.duplo import STUD_DIAMETER, STUD_HEIGHT, WALL
 
 ARM_XML = ASSETS_DIR / "al5a" / "al5a.xml"
 BLOCK_XML = ASSETS_DIR / "duplo" / "duplo.xml"
 
 SITES = ("base", "shoulder", "elbow", "wrist", "grasp")
 
-# DUPLO dimensions that cell.toml does not give (the brick's outer size does).
-STUD_DIAMETER = 0.0094
-STUD_HEIGHT = 0.0045
-WALL = 0.0016  # side walls and top of the hollow brick
 WOOD_DENSITY = 600.0  # kg/m^3, the toothpick
 
 # Contact bits: the arms touch the table, the block and each other, never themselves.

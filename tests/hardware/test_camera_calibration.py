@@ -9,7 +9,7 @@ from dualarm_sim.errors import ConfigError
 from hardware.camera import sees_block
 from hardware.camera_calibration import (MARK_MARGIN_PX, CameraCalibrationError, calibrate, calibration_toml,
                                          fit_camera, load_camera_calibration, marks, mounted_off)
-from hardware.vision import BlockDetector
+from dualarm_sim.perception.block import BlockDetector
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 
@@ -50,7 +50,7 @@ def test_calibration_finds_the_camera_and_vision_measures_right_again(cell, moun
 
 
 def test_marks_that_no_level_camera_explains_are_refused(cell):
-    from hardware.camera import CameraModel
+    from dualarm_sim.perception.camera_model import CameraModel
 
     nominal = CameraModel.from_config(cell)
     points = marks(cell, 6, lambda xy: True)

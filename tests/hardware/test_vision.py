@@ -15,9 +15,10 @@ import pytest
 from dualarm_sim.kinematics import angle_error
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.randomization import PARAMETERS, Variation, apply_to_model, load_preset
-from hardware.camera import CameraError, CameraModel, OpenCVCamera, RealSenseCamera, VirtualCamera
+from dualarm_sim.perception.camera_model import CameraModel
+from hardware.camera import CameraError, OpenCVCamera, RealSenseCamera, VirtualCamera
 from hardware.deploy import DeployLog, Observer
-from hardware.vision import AmbiguousBlockError, BlockDetector, BlockNotFoundError, Detection, VisionError, mean_detection
+from dualarm_sim.perception.block import AmbiguousBlockError, BlockDetector, BlockNotFoundError, Detection, VisionError, mean_detection
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 
