@@ -206,6 +206,15 @@ def test_ctrl_c_mid_move_parks_the_arms(cell, tmp_path):
     _assert_parked(cell, state, holding=ARMS.index(moving))
 
 
+@pytest.fixture
+def ctrl_c_raises():
+    """SIGINT raises KeyboardInterrupt, as at a terminal: a shell that starts a job in the background (CI,
+    `make test &`) has it ignored, and Python then installs no handler of its own."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 def _ctrl_c_twice(pressed: list):
     """A trigger that sends this process a real SIGINT at the first decision, and again as the park that
     follows sends its first move."""
@@ -218,7 +227,7 @@ def _ctrl_c_twice(pressed: list):
     return trigger
 
 
-def test_a_second_ctrl_c_waits_until_the_arms_are_parked(cell, tmp_path):
+def test_a_second_ctrl_c_waits_until_the_arms_are_parked(cell, tmp_path, ctrl_c_raises):
     handler = signal.getsignal(signal.SIGINT)
     ctrl_c = []
     error, records, state = _fault_run(cell, tmp_path, _ctrl_c_twice(ctrl_c))
@@ -259,7 +268,7 @@ def test_a_ctrl_c_during_the_parking_at_the_end_of_a_run_waits_for_the_park(cell
     assert records[-1]["park"] == "the arms were parked"
 
 
-def test_a_ctrl_c_past_the_park_timeout_stops_the_park_and_says_so(cell, tmp_path, monkeypatch):
+def test_a_ctrl_c_past_the_park_timeout_stops_the_park_and_says_so(cell, tmp_path, monkeypatch, ctrl_c_raises):
     monkeypatch.setattr(deploy_module, "PARK_TIMEOUT_S", 0.0)  # the park has used up its time at once
     error, records, state = _fault_run(cell, tmp_path, _ctrl_c_twice([]))
     assert isinstance(error, DeployInterrupted)
