@@ -47,6 +47,7 @@ from dualarm_sim.config import ARMS, CellConfig  # noqa: E402
 from dualarm_sim.errors import DualarmError  # noqa: E402
 from dualarm_sim.physics import moves  # noqa: E402
 from dualarm_sim.physics.cell_model import compile_cell  # noqa: E402
+from dualarm_sim.physics.rendering import TopCamera  # noqa: E402
 from dualarm_sim.plots import LEFT_COLOUR, MUTUAL_COLOUR, RIGHT_COLOUR  # noqa: E402
 from dualarm_sim.workspace import workspace_for  # noqa: E402
 
@@ -197,7 +198,7 @@ class Recording:
         self._t0 = time.perf_counter()
         self._log_cell()
 
-        self._renderers: dict[int, tuple[mujoco.MjModel, mujoco.Renderer]] = {}  # per env: its model's
+        self._renderers: dict[int, TopCamera] = {}  # per env
         self._buffer: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
         self._images: list[tuple[float, bytes]] = []
         self._next_frame = self._next_image = 0.0
@@ -326,26 +327,12 @@ class Recording:
         self._captured = (id(data), data.time)
 
     def _render(self, key: int, cell, data: mujoco.MjData) -> None:
-        model, renderer = self._renderers.get(key, (None, None))
-        if model is not cell.model:  # first image of this env, or its cell was recomposed (randomization)
-            if renderer is not None:
-                renderer.close()
-            # Without multisampling a software (Mesa) render takes 2.5x less time; the context reads the
-            # setting once, so the env's model is left as it was.
-            vis, samples = cell.model.vis.quality, cell.model.vis.quality.offsamples
-            vis.offsamples = 0
-            try:
-                renderer = mujoco.Renderer(cell.model, self.config.camera.height, self.config.camera.width)
-            finally:
-                vis.offsamples = samples
-            self._renderers[key] = (cell.model, renderer)
-        renderer.update_scene(data, camera=cell.cell.camera)
-        # Shadows and reflections cost a third of a software render and are not what a camera sees.
-        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
-                     mujoco.mjtRndFlag.mjRND_SKYBOX):
-            renderer.scene.flags[flag] = False
+        camera = self._renderers.get(key)
+        if camera is None:
+            camera = self._renderers[key] = TopCamera(self.config.camera.width, self.config.camera.height)
+        frame, _ = camera.frames(cell.model, data, cell.cell.camera)
         jpeg = io.BytesIO()
-        Image.fromarray(renderer.render()).save(jpeg, format="JPEG", quality=JPEG_QUALITY)
+        Image.fromarray(frame).save(jpeg, format="JPEG", quality=JPEG_QUALITY)
         self._images.append((float(data.time), jpeg.getvalue()))
         self._rendered = (id(data), data.time)
 
@@ -482,8 +469,8 @@ class Recording:
             self._flush()
             self.rec.flush()
             self.rec.disconnect()
-            for _, renderer in self._renderers.values():
-                renderer.close()
+            for camera in self._renderers.values():
+                camera.close()
             self._summary = RecordingSummary(
                 path=self.path, episodes=self._episode, steps=self.steps, frames=self.frames, images=self.images,
                 sim_time_s=self.sim_time, wall_time_s=time.perf_counter() - self._t0,

@@ -139,42 +139,23 @@ class VirtualCamera(Camera):
     """
 
     def __init__(self, physics, config: CellConfig | None = None, lock: threading.Lock | None = None):
+        from dualarm_sim.physics.rendering import TopCamera
+
         self.physics = physics
         self.model = CameraModel.from_config(config if config is not None else physics.config)
         self._lock = lock
-        self._renderer = None
-        self._model = None
+        self._top = TopCamera(self.model.width, self.model.height)
 
     def read(self) -> np.ndarray:
-        import mujoco
+        return self.read_with_depth(depth=False)[0]
 
-        model = self.physics.model
-        if self._renderer is None or self._model is not model:
-            self.close()
-            # Without multisampling a software (Mesa) render is about 3x faster, and its hard edges are
-            # a camera's pixels; the context reads the setting once, so the model is left as it was.
-            quality = model.vis.quality
-            samples, quality.offsamples = quality.offsamples, 0
-            try:
-                self._renderer = mujoco.Renderer(model, self.model.height, self.model.width)
-            finally:
-                quality.offsamples = samples
-            self._model = model
-        renderer = self._renderer
-        if self._lock is not None:
-            with self._lock:
-                renderer.update_scene(self.physics.data, camera=self.physics.cell.camera)
-        else:
-            renderer.update_scene(self.physics.data, camera=self.physics.cell.camera)
-        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
-                     mujoco.mjtRndFlag.mjRND_SKYBOX):
-            renderer.scene.flags[flag] = False
-        return renderer.render().copy()
+    def read_with_depth(self, depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """The colour frame and the aligned depth frame (m along the optical axis), as a D435 gives both."""
+        p = self.physics
+        return self._top.frames(p.model, p.data, p.cell.camera, depth=depth, lock=self._lock)
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._top.close()
 
 
 def sees_block(physics, config: CellConfig, xy, lock: threading.Lock | None = None,

@@ -1,0 +1,68 @@
+"""Frames of the cell's top camera, rendered headless: what a camera above the simulated table sees.
+
+One renderer setup for every user of the images (the virtual camera of deploy, recordings, rendered
+sensing): no multisampling, shadows, reflections or skybox. A software (Mesa) render is about 2.5x
+faster without multisampling, and a third faster again without the rest, none of which a camera shows.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from contextlib import nullcontext
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: the headless backend that works here
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+_OFF = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX)
+
+
+class TopCamera:
+    """RGB and depth frames of a cell's `top` camera at width x height pixels.
+
+    The renderer belongs to the thread that made it (a GL context does) and to one compiled model; a
+    recomposed cell (a randomized one) gets a new renderer at its first frame."""
+
+    def __init__(self, width: int, height: int):
+        self.width, self.height = width, height
+        self._renderer: mujoco.Renderer | None = None
+        self._model: mujoco.MjModel | None = None
+
+    def frames(self, model: mujoco.MjModel, data: mujoco.MjData, camera: int, depth: bool = False,
+               lock: threading.Lock | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """The colour frame, (height, width, 3) uint8, and with `depth` the aligned depth frame, (height, width)
+        metres along the optical axis (else None). `lock` is held while the scene is read from `data`, when
+        another thread steps it (the virtual SSC-32)."""
+        with lock if lock is not None else nullcontext():
+            renderer = self._scene(model, data, camera)
+        colour = renderer.render().copy()
+        if not depth:
+            return colour, None
+        renderer.enable_depth_rendering()
+        try:
+            return colour, renderer.render().copy()
+        finally:
+            renderer.disable_depth_rendering()
+
+    def _scene(self, model: mujoco.MjModel, data: mujoco.MjData, camera: int) -> mujoco.Renderer:
+        if self._renderer is None or self._model is not model:
+            self.close()
+            quality = model.vis.quality
+            samples, quality.offsamples = quality.offsamples, 0  # the context reads it once, at creation
+            try:
+                self._renderer = mujoco.Renderer(model, self.height, self.width)
+            finally:
+                quality.offsamples = samples
+            self._model = model
+        self._renderer.update_scene(data, camera=camera)
+        for flag in _OFF:
+            self._renderer.scene.flags[flag] = False
+        return self._renderer
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+            self._model = None
