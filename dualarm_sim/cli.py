@@ -1009,8 +1009,9 @@ def cmd_calibrate_camera(args) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from dualarm_sim.perception.camera_model import CameraModel, block_in_view
     from hardware.camera import open_camera
-    from hardware.camera_calibration import (MARK_MARGIN_PX, calibrate, calibrate_virtual, calibration_toml,
-                                             load_camera_calibration, marks)
+    from dualarm_sim.perception.camera_fit import calibrate, marks
+    from hardware.camera_calibration import (MARK_MARGIN_PX, calibrate_virtual, calibration_toml,
+                                             load_camera_calibration)
     from dualarm_sim.perception.block import BlockDetector
 
     cell = load_config(args.cell)

@@ -1,27 +1,10 @@
-"""Camera calibration: where the camera really is, from the block put down at known marks on the table.
+"""Camera calibration files and the virtual cell's calibration run.
 
-Vision maps pixels to the table through the pinhole of cell.toml [camera]. A
-camera mounted a centimetre off moves every measurement by about that much,
-and the policy then picks where the block is not. `dualarm calibrate-camera`
-has the block put at marks spread over the table (by hand on the real cell,
-by the virtual cell's hand in simulation), detects it at each, and fits the
-pinhole to the detections.
-
-What a flat table can tell: seen from straight above, a point on a plane at
-height h lands at pixel
-
-    u = c_u + s (x - x_c),    v = c_v - s (y - y_c),    s = f / (z_c - h)
-
-so the marks fix the camera's x_c, y_c and the scale s: a linear least-squares
-fit. The focal length f and the height z_c are not separable from one plane;
-the fit keeps the lens's field of view (cell.toml) and puts the camera at the
-height that gives the measured scale, which maps the table (and a block on it)
-right. A residual above `MAX_RMS_PX` means a mark was missed or the camera is
-tilted, and is an error rather than a file.
-
-The result is a small TOML file (`[camera] position_mm, fovy_deg`) that
-`dualarm deploy --camera-calibration FILE` measures with; the arms, the IK and
-cell.toml are untouched.
+The fit itself, and the procedure of putting the block at marks and detecting it, are the
+perception library's (`dualarm_sim.perception.camera_fit`), shared with the simulator. Here: the
+small TOML file it writes (`[camera] position_mm, fovy_deg`) that `dualarm deploy
+--camera-calibration FILE` measures with (the arms, the IK and cell.toml untouched), and the
+virtual cell with its camera mounted off, calibrating itself as a real one is calibrated.
 """
 
 from __future__ import annotations
@@ -29,62 +12,15 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from dualarm_sim.config import CellConfig, bounded, parse_table, read_toml
 from dualarm_sim.errors import ConfigError
+from dualarm_sim.perception.camera_fit import calibrate, marks
 from dualarm_sim.perception.camera_model import CameraModel
-from hardware.errors import HardwareError
 
-MAX_RMS_PX = 2.0  # the detector's centre is good to a fraction of a pixel
-MIN_MARKS = 4
 MARK_MARGIN_PX = 60  # marks this far inside cell.toml's view stay in a camera mounted a few cm off
-
-
-class CameraCalibrationError(HardwareError):
-    """Too few marks, or detections that no level pinhole explains."""
-
-
-def marks(config: CellConfig, n: int, visible: Callable[[np.ndarray], bool] | None = None) -> np.ndarray:
-    """n table points (m) spread over the workspace the camera sees: farthest-point sampling of M'."""
-    from dualarm_sim.workspace import workspace_for
-
-    ws = workspace_for(config)
-    points = ws.points[ws.reach.any(axis=0)]
-    if visible is not None:
-        points = points[[visible(p) for p in points]]
-    if len(points) < n:
-        raise CameraCalibrationError(f"only {len(points)} workspace points are in view; asked for {n} marks")
-    chosen = [int(np.argmin(np.linalg.norm(points - points.mean(axis=0), axis=1)))]
-    distance = np.linalg.norm(points - points[chosen[0]], axis=1)
-    while len(chosen) < n:
-        chosen.append(int(np.argmax(distance)))
-        distance = np.minimum(distance, np.linalg.norm(points - points[chosen[-1]], axis=1))
-    return points[chosen]
-
-
-def fit_camera(nominal: CameraModel, world_xy, pixels, height: float) -> tuple[CameraModel, float]:
-    """(the camera that maps the marks at `height` to their `pixels`, RMS residual in px)."""
-    world_xy, pixels = np.asarray(world_xy, float), np.asarray(pixels, float)
-    if len(world_xy) < MIN_MARKS:
-        raise CameraCalibrationError(f"{len(world_xy)} marks detected; the fit needs at least {MIN_MARKS}")
-    n = len(world_xy)
-    a = np.zeros((2 * n, 3))
-    a[:n, 0], a[:n, 1] = world_xy[:, 0], -1.0  # u - c_u = s x - s x_c
-    a[n:, 0], a[n:, 2] = world_xy[:, 1], -1.0  # c_v - v = s y - s y_c
-    b = np.concatenate([pixels[:, 0] - nominal.centre[0], nominal.centre[1] - pixels[:, 1]])
-    (s, sx, sy), *_ = np.linalg.lstsq(a, b, rcond=None)
-    if s <= 0:
-        raise CameraCalibrationError("the detections are mirrored or collapsed: are the marks where they should be?")
-    fitted = dataclasses.replace(nominal, position=np.array([sx / s, sy / s, height + nominal.focal / s]))
-    rms = float(np.sqrt(np.mean(np.sum((fitted.project(np.column_stack([world_xy, np.full(n, height)]))
-                                        - pixels) ** 2, axis=1))))
-    if rms > MAX_RMS_PX:
-        raise CameraCalibrationError(f"the marks do not fit a level camera: {rms:.2f} px RMS (at most {MAX_RMS_PX}); "
-                                     "was the block off a mark, or is the camera tilted?")
-    return fitted, rms
 
 
 def calibration_toml(camera: CameraModel, rms: float, n: int, header: str) -> str:
@@ -119,28 +55,6 @@ def load_camera_calibration(path: str | Path, config: CellConfig) -> CameraModel
     nominal = CameraModel.from_config(config)
     return dataclasses.replace(nominal, position=np.asarray(fit.position_mm, float) * 1e-3,
                                fovy=math.radians(fit.fovy_deg))
-
-
-def calibrate(camera, detector, place: Callable[[int, np.ndarray], None], points: np.ndarray,
-              on_mark: Callable[[int, dict], None] | None = None) -> tuple[CameraModel, float]:
-    """Put the block at each point (`place`), detect it with `detector` (the nominal camera), fit the camera.
-
-    The detector's top-face centre is its pixel; a mark where the block is not found is an error
-    naming the mark, as a guess would bend the fit."""
-    from dualarm_sim.perception.block import VisionError
-
-    pixels = []
-    for k, xy in enumerate(points):
-        place(k, xy)
-        try:
-            detection = detector.detect(camera.read())
-        except VisionError as exc:
-            raise CameraCalibrationError(f"mark {k + 1} at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm: {exc}") from None
-        pixels.append(detection.centre_px)
-        if on_mark:
-            on_mark(k, {"mark_mm": [round(1e3 * float(v), 1) for v in xy], "pixel": [round(float(v), 2)
-                                                                                   for v in detection.centre_px]})
-    return fit_camera(camera.model, points, np.array(pixels), float(detector.size[2]))
 
 
 def mounted_off(config: CellConfig, offset) -> tuple[object, object]:

@@ -7,8 +7,8 @@ import pytest
 
 from dualarm_sim.errors import ConfigError
 from hardware.camera import sees_block
-from hardware.camera_calibration import (MARK_MARGIN_PX, CameraCalibrationError, calibrate, calibration_toml,
-                                         fit_camera, load_camera_calibration, marks, mounted_off)
+from dualarm_sim.perception.camera_fit import CameraCalibrationError, calibrate, fit_camera, marks
+from hardware.camera_calibration import MARK_MARGIN_PX, calibration_toml, load_camera_calibration, mounted_off
 from dualarm_sim.perception.block import BlockDetector
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]

@@ -1,0 +1,91 @@
+"""Camera calibration's fit: where the camera really is, from a block put down at known marks on the table.
+
+A pinhole looking straight down maps a point of the table's plane at height h to
+
+    u = c_u + s (x - x_c),    v = c_v - s (y - y_c),    s = f / (z_c - h)
+
+so marks at known places fix x_c, y_c and the scale s: a linear least-squares fit. The focal length f
+and the height z_c are not separable from one plane; the fit keeps the lens's field of view and puts
+the camera at the height that gives the measured scale, which maps the table (and a block on it)
+right. A residual above MAX_RMS_PX means a mark was missed or the camera is tilted: an error, not a
+camera. The real cell (`dualarm calibrate-camera`) and the simulator's randomized cells run the same
+procedure (`calibrate`), each with its own frames and its own hand that puts the block down.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import numpy as np
+
+from dualarm_sim.config import CellConfig
+from dualarm_sim.perception.block import VisionError
+from dualarm_sim.perception.camera_model import CameraModel
+
+MAX_RMS_PX = 2.0  # the detector's centre is good to a fraction of a pixel
+MIN_MARKS = 4
+
+
+class CameraCalibrationError(VisionError):
+    """Too few marks, or detections that no level pinhole explains."""
+
+
+def marks(config: CellConfig, n: int, visible: Callable[[np.ndarray], bool] | None = None) -> np.ndarray:
+    """n table points (m) spread over the workspace the camera sees: farthest-point sampling of M'."""
+    from dualarm_sim.workspace import workspace_for
+
+    ws = workspace_for(config)
+    points = ws.points[ws.reach.any(axis=0)]
+    if visible is not None:
+        points = points[[visible(p) for p in points]]
+    if len(points) < n:
+        raise CameraCalibrationError(f"only {len(points)} workspace points are in view; asked for {n} marks")
+    chosen = [int(np.argmin(np.linalg.norm(points - points.mean(axis=0), axis=1)))]
+    distance = np.linalg.norm(points - points[chosen[0]], axis=1)
+    while len(chosen) < n:
+        chosen.append(int(np.argmax(distance)))
+        distance = np.minimum(distance, np.linalg.norm(points - points[chosen[-1]], axis=1))
+    return points[chosen]
+
+
+def fit_camera(nominal: CameraModel, world_xy, pixels, height: float) -> tuple[CameraModel, float]:
+    """(the camera that maps the marks at `height` to their `pixels`, RMS residual in px)."""
+    world_xy, pixels = np.asarray(world_xy, float), np.asarray(pixels, float)
+    if len(world_xy) < MIN_MARKS:
+        raise CameraCalibrationError(f"{len(world_xy)} marks detected; the fit needs at least {MIN_MARKS}")
+    n = len(world_xy)
+    a = np.zeros((2 * n, 3))
+    a[:n, 0], a[:n, 1] = world_xy[:, 0], -1.0  # u - c_u = s x - s x_c
+    a[n:, 0], a[n:, 2] = world_xy[:, 1], -1.0  # c_v - v = s y - s y_c
+    b = np.concatenate([pixels[:, 0] - nominal.centre[0], nominal.centre[1] - pixels[:, 1]])
+    (s, sx, sy), *_ = np.linalg.lstsq(a, b, rcond=None)
+    if s <= 0:
+        raise CameraCalibrationError("the detections are mirrored or collapsed: are the marks where they should be?")
+    fitted = dataclasses.replace(nominal, position=np.array([sx / s, sy / s, height + nominal.focal / s]))
+    rms = float(np.sqrt(np.mean(np.sum((fitted.project(np.column_stack([world_xy, np.full(n, height)]))
+                                        - pixels) ** 2, axis=1))))
+    if rms > MAX_RMS_PX:
+        raise CameraCalibrationError(f"the marks do not fit a level camera: {rms:.2f} px RMS (at most {MAX_RMS_PX}); "
+                                     "was the block off a mark, or is the camera tilted?")
+    return fitted, rms
+
+
+def calibrate(camera, detector, place: Callable[[int, np.ndarray], None], points: np.ndarray,
+              on_mark: Callable[[int, dict], None] | None = None) -> tuple[CameraModel, float]:
+    """Put the block at each point (`place`), detect it with `detector` (the nominal camera), fit the camera.
+
+    The detector's top-face centre is its pixel; a mark where the block is not found is an error
+    naming the mark, as a guess would bend the fit."""
+    pixels = []
+    for k, xy in enumerate(points):
+        place(k, xy)
+        try:
+            detection = detector.detect(camera.read())
+        except VisionError as exc:
+            raise CameraCalibrationError(f"mark {k + 1} at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm: {exc}") from None
+        pixels.append(detection.centre_px)
+        if on_mark:
+            on_mark(k, {"mark_mm": [round(1e3 * float(v), 1) for v in xy], "pixel": [round(float(v), 2)
+                                                                                   for v in detection.centre_px]})
+    return fit_camera(camera.model, points, np.array(pixels), float(detector.size[2]))
