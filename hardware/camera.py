@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import os
 import threading
-from contextlib import nullcontext
 
 import numpy as np
 
 from dualarm_sim.config import CellConfig
-from dualarm_sim.perception.camera_model import CameraModel, block_hull, block_in_view
+from dualarm_sim.perception.camera_model import CameraModel
 from hardware.errors import HardwareError
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: the headless backend that works here
@@ -156,29 +155,6 @@ class VirtualCamera(Camera):
 
     def close(self) -> None:
         self._top.close()
-
-
-def sees_block(physics, config: CellConfig, xy, lock: threading.Lock | None = None,
-               margin: float = 0.0) -> bool:
-    """Whether cell.toml's camera sees a block at xy whole, `margin` px inside the image, no arm of
-    `physics` (in its present pose) in the way."""
-    import mujoco
-
-    camera = CameraModel.from_config(config)
-    if not block_in_view(camera, config.block.size, xy, margin):
-        return False
-    corners = block_hull(xy, config.block.size)
-    m, d = physics.model, physics.data
-    groups = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)  # what the renderer draws by default
-    geom = np.zeros(1, dtype=np.int32)
-    with lock if lock is not None else nullcontext():
-        for target in corners[corners[:, 2] > 0]:
-            ray = target - camera.position
-            hit = mujoco.mj_ray(m, d, camera.position, ray / np.linalg.norm(ray), groups, 1,
-                                physics.cell.block_body, geom)
-            if 0 <= hit < np.linalg.norm(ray) and geom[0] >= 0 and m.geom_bodyid[geom[0]] != 0:
-                return False  # something other than the table (an arm) is in the way
-    return True
 
 
 def open_camera(spec: str, config: CellConfig) -> Camera:

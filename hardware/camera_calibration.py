@@ -71,7 +71,7 @@ def mounted_off(config: CellConfig, offset) -> tuple[object, object]:
 def calibrate_virtual(config: CellConfig, offset, n_marks: int, on_mark=None) -> tuple[CameraModel, float, np.ndarray]:
     """`calibrate` on the virtual cell with its camera `offset` off, the block put at each mark by hand:
     (fitted camera, RMS px, the marks)."""
-    from hardware.camera import sees_block
+    from dualarm_sim.physics.rendering import sees_block
     from dualarm_sim.perception.block import BlockDetector
 
     physics, camera = mounted_off(config, offset)

@@ -66,7 +66,8 @@ from dualarm_sim.kinematics import angle_error, wrap
 from dualarm_sim.physics import moves
 from dualarm_sim.physics.simulation import OBSERVATION_FRAMES
 from dualarm_sim.perception.camera_model import CameraModel
-from hardware.camera import Camera, VirtualCamera, sees_block
+from dualarm_sim.physics.rendering import sees_block
+from hardware.camera import Camera, VirtualCamera
 from hardware.cell import HardwareCell
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
 from hardware.interrupts import deferred_interrupts

@@ -16,6 +16,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: the head
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dualarm_sim.config import CellConfig  # noqa: E402
+from dualarm_sim.perception.camera_model import CameraModel, block_hull, block_in_view  # noqa: E402
+
 _OFF = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX)
 
 
@@ -66,3 +69,24 @@ class TopCamera:
             self._renderer.close()
             self._renderer = None
             self._model = None
+
+
+def sees_block(physics, config: CellConfig, xy, lock: threading.Lock | None = None,
+               margin: float = 0.0) -> bool:
+    """Whether cell.toml's camera sees a block at xy whole, `margin` px inside the image, no arm of
+    `physics` (in its present pose) in the way."""
+    camera = CameraModel.from_config(config)
+    if not block_in_view(camera, config.block.size, xy, margin):
+        return False
+    corners = block_hull(xy, config.block.size)
+    m, d = physics.model, physics.data
+    groups = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)  # what the renderer draws by default
+    geom = np.zeros(1, dtype=np.int32)
+    with lock if lock is not None else nullcontext():
+        for target in corners[corners[:, 2] > 0]:
+            ray = target - camera.position
+            hit = mujoco.mj_ray(m, d, camera.position, ray / np.linalg.norm(ray), groups, 1,
+                                physics.cell.block_body, geom)
+            if 0 <= hit < np.linalg.norm(ray) and geom[0] >= 0 and m.geom_bodyid[geom[0]] != 0:
+                return False  # something other than the table (an arm) is in the way
+    return True

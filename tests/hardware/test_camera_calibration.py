@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dualarm_sim.errors import ConfigError
-from hardware.camera import sees_block
+from dualarm_sim.physics.rendering import sees_block
 from dualarm_sim.perception.camera_fit import CameraCalibrationError, calibrate, fit_camera, marks
 from hardware.camera_calibration import MARK_MARGIN_PX, calibration_toml, load_camera_calibration, mounted_off
 from dualarm_sim.perception.block import BlockDetector
