@@ -187,6 +187,18 @@ class Physics:
 
 
 @dataclass(frozen=True)
+class Markers:
+    """The printed ArUco cards (dualarm_sim.perception.markers), each given by its black square's side (m).
+
+    Printed at true size: the camera measures the goal's pose and the grippers' from these sides, so a
+    card printed scaled must be measured and its side written here. The bounds are what the camera can
+    read: a square under 5 mm is a few pixels from 0.6 m, one over 0.15 m covers much of the table."""
+
+    goal_size: float = _num(0.005, 0.15)  # the goal card laid on the table
+    gripper_size: float = _num(0.005, 0.03)  # each gripper's fiducial: at 0.03 its card is the servo top's 40 mm length
+
+
+@dataclass(frozen=True)
 class CellConfig:
     """Everything the kinematic model, the physics cell and the hardware share."""
 
@@ -197,6 +209,7 @@ class CellConfig:
     block: Block = _table()
     camera: Camera = _table()
     physics: Physics = _table()
+    markers: Markers = _table()
     source: str = field(default="<built-in>", compare=False)
 
     @property
@@ -204,11 +217,13 @@ class CellConfig:
         """Short content hash of every number the kinematic world depends on (not the file's path or comments).
 
         [physics] is left out: a policy learnt in the kinematic env, or a cached
-        workspace, is as valid for a cell whose servos or timestep differ.
+        workspace, is as valid for a cell whose servos or timestep differ. So is
+        [markers]: the cards are printed paper, they do not change the kinematic world.
         """
         payload = dataclasses.asdict(self)
         payload.pop("source")
         payload.pop("physics")
+        payload.pop("markers")
         text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 

@@ -89,6 +89,9 @@ PARAMETERS: dict[str, Parameter] = {p.name: p for p in (
     _p("appearance.light_brightness", "appearance", "x", 1.0, 0, 3, 1, "top light intensity scale"),
     _p("appearance.block_rgb", "appearance", "rgb", 0.0, -1, 1, 3, "block colour shift"),
     _p("appearance.table_rgb", "appearance", "rgb", 0.0, -1, 1, 3, "table colour shift"),
+    # Last, so that adding it left every earlier parameter's draws from a seed as they were.
+    _p("appearance.card_rgb", "appearance", "rgb", 0.0, -1, 0, 3,
+       "printed ArUco cards' colour shift: white paper greyed or yellowed (never whiter than white)"),
 )}
 
 
@@ -262,7 +265,8 @@ def true_config(nominal: CellConfig, v: Variation) -> CellConfig:
 
 
 def apply_to_model(model: mujoco.MjModel, cell, v: Variation) -> None:
-    """Change the compiled model's fields in place: friction, block mass, table height, appearance.
+    """Change the compiled model's fields in place: friction, block mass, table height, appearance
+    (the cards' tint multiplies their print: the black stays black, the white greys or yellows).
 
     `cell` is the CellModel the model was compiled with (its ids)."""
     for geom in cell.finger_geoms.ravel():
@@ -277,5 +281,6 @@ def apply_to_model(model: mujoco.MjModel, cell, v: Variation) -> None:
     light = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_LIGHT, "top_light")
     model.light_pos[light] += np.array(v["appearance.light_offset_m"])
     model.light_diffuse[light] *= v.first("appearance.light_brightness")
-    for geom, name in ((cell.block_geom, "appearance.block_rgb"), (table, "appearance.table_rgb")):
+    cards = [(geom, "appearance.card_rgb") for geom in (cell.goal_geom, *cell.fiducial_geoms)]
+    for geom, name in ((cell.block_geom, "appearance.block_rgb"), (table, "appearance.table_rgb"), *cards):
         model.geom_rgba[geom, :3] = np.clip(model.geom_rgba[geom, :3] + np.array(v[name]), 0.0, 1.0)

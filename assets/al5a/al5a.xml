@@ -41,6 +41,10 @@
         <default class="housing">
           <geom type="cylinder" mass="0.075" rgba="0.12 0.12 0.12 1"/>
         </default>
+        <!-- A printed paper card, massless: white, so its material's texture shows as printed. -->
+        <default class="card">
+          <geom rgba="1 1 1 1"/>
+        </default>
       </default>
 
       <!-- Massless collision hulls; contype/conaffinity are set per arm at composition
@@ -122,6 +126,12 @@
                 <site name="grasp"/>
                 <geom name="palm" class="bracket" size="0.003 0.018 0.010" pos="-0.015 0 0" mass="0.012"/>
                 <geom name="gripper_servo" class="servo" pos="-0.024 0 0.0283"/>
+                <!-- The ArUco fiducial stuck flat on the gripper servo's top, its image's rows along x
+                     (outwards), up the image along y; its side, place on the servo's top face and
+                     texture (cell.toml [markers], the arm's marker id) are set at composition. The site
+                     is the card's centre on its printed face: its frame is the card's. -->
+                <geom name="fiducial" class="card" size="0.001 0.001 0.001"/>
+                <site name="fiducial"/>
                 <geom name="palm_hull" class="collision" type="box" size="0.003 0.018 0.010" pos="-0.015 0 0"/>
 
                 <!-- Fingers: each slide coordinate is its pad's inner face from the grasp point

@@ -6,11 +6,15 @@ names. Every number that lives in `assets/cell.toml` is set here, at
 composition, so the physics cell and the kinematic model cannot disagree:
 link lengths and the base column from [arm], joint and gripper ranges, base
 poses from [bases], the brick's mesh, mass and toothpick from [block], the
-grasp site from [task], the top camera from [camera].
+grasp site from [task], the top camera from [camera], the printed ArUco cards'
+sides from [markers].
 
 Frames and names: the world frame of DESIGN.md (table top at z = 0); each arm
 is attached with the prefix `left/` or `right/` at its base pose; the block's
-frame is the centre of its bottom face, prefix `block/`.
+frame is the centre of its bottom face, prefix `block/`. The goal card (geom and
+site `goal_card`) lies on the mocap body `goal`, whose frame is the card's centre
+on the table, x the card's +x (`PhysicsCell.place_goal`); each gripper carries its
+fiducial card, geom and site `<arm>/fiducial`.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import io
 import math
 from dataclasses import dataclass
 
+import cv2
 import mujoco
 import numpy as np
 import trimesh
@@ -26,23 +31,49 @@ from dm_control import mjcf
 
 from dualarm_sim.config import ARMS, ASSETS_DIR, JOINTS, ArmGeometry, CellConfig, ServoModel
 from dualarm_sim.duplo import STUD_DIAMETER, STUD_HEIGHT, WALL
+from dualarm_sim.perception.markers import GOAL_ID, GRIPPER_IDS, card_image, card_side
 
 ARM_XML = ASSETS_DIR / "al5a" / "al5a.xml"
 BLOCK_XML = ASSETS_DIR / "duplo" / "duplo.xml"
 
-SITES = ("base", "shoulder", "elbow", "wrist", "grasp")
+SITES = ("base", "shoulder", "elbow", "wrist", "grasp", "fiducial")
 
 WOOD_DENSITY = 600.0  # kg/m^3, the toothpick
+CARD_THICKNESS = 0.5e-3  # m: a printed card on card stock
+CARD_TEXEL_PX = 16  # texture pixels per marker cell: finer than the camera sees one (the nominal goal's: 7 px)
+# Where the goal card waits while no task shows it: under the table's centre, hidden from a camera
+# above it, and inside the cell's bounding box, so the compiled statistics (the renderer's clip
+# planes) and every image without a goal stay as they were before the card existed.
+GOAL_STOWED = (0.0, 0.0, -0.05)
 
 # Contact bits: the arms touch the table, the block and each other, never themselves.
 _WORLD_BIT = 1
 _ARM_BITS = (2, 4)
 
 
-def arm_model(arm: ArmGeometry, servo: ServoModel) -> mjcf.RootElement:
-    """One AL5A from al5a.xml, its cell.toml dimensions, ranges and servo strengths filled in."""
+def card_material(model: mjcf.RootElement, name: str, marker_id: int) -> mjcf.Element:
+    """A material (and its texture, in memory) that shows card `marker_id` once on a box's +z face,
+    the card's x along the box's +x, y along its +y (MuJoCo's 2d mapping, texrepeat 1 1)."""
+    bgr = cv2.cvtColor(card_image(marker_id, CARD_TEXEL_PX), cv2.COLOR_RGB2BGR)  # cv2 writes BGR
+    png = cv2.imencode(".png", bgr)[1].tobytes()
+    texture = model.asset.add("texture", name=name, type="2d", file=mjcf.Asset(png, ".png"))
+    # Matte paper: a little specular, like the table's.
+    return model.asset.add("material", name=name, texture=texture, texrepeat=[1, 1], texuniform=False,
+                           specular=0.05)
+
+
+def arm_model(arm: ArmGeometry, servo: ServoModel, fiducial_size: float, fiducial_id: int) -> mjcf.RootElement:
+    """One AL5A from al5a.xml, its cell.toml dimensions, ranges and servo strengths filled in, and its
+    gripper's fiducial card (marker `fiducial_id`, black square `fiducial_size` m) on the servo's top."""
     model = mjcf.from_path(str(ARM_XML))
     find = model.find
+    gripper_servo = find("geom", "gripper_servo")
+    top = gripper_servo.pos[2] + model.find("default", "servo").geom.size[2]
+    half = card_side(fiducial_size) / 2
+    find("geom", "fiducial").set_attributes(size=[half, half, CARD_THICKNESS / 2],
+                                            pos=[*gripper_servo.pos[:2], top + CARD_THICKNESS / 2],
+                                            material=card_material(model, "fiducial", fiducial_id))
+    find("site", "fiducial").pos = [*gripper_servo.pos[:2], top + CARD_THICKNESS]
     for joint, kp, torque in zip(JOINTS, servo.stiffness, servo.torque_limit):
         find("actuator", joint).set_attributes(kp=kp, forcerange=[-torque, torque])
     find("default", "finger").position.forcerange = [-servo.gripper_force, servo.gripper_force]
@@ -196,8 +227,17 @@ def build_cell(config: CellConfig, timestep: float | None = None) -> mjcf.RootEl
     root.worldbody.add("geom", name="table", type="plane", size=[0.45, 0.3, 0.01], material=table,
                        contype=_WORLD_BIT, conaffinity=_WORLD_BIT | _ARM_BITS[0] | _ARM_BITS[1])
 
+    side = card_side(config.markers.goal_size)
+    # A mocap body: the task lays the card where it wants it (PhysicsCell.place_goal); its geom's white
+    # rgba multiplies the texture, as the arms' class `card` does, so a randomized tint shows on it.
+    goal = root.worldbody.add("body", name="goal", mocap=True, pos=GOAL_STOWED)
+    goal.add("geom", name="goal_card", type="box", size=[side / 2, side / 2, CARD_THICKNESS / 2],
+             pos=[0, 0, CARD_THICKNESS / 2], material=card_material(root, "goal_card", GOAL_ID),
+             rgba=[1, 1, 1, 1], group=2, contype=0, conaffinity=0, density=0)
+    goal.add("site", name="goal_card", pos=[0, 0, CARD_THICKNESS], group=4, size=[0.003])
+
     for index, name in enumerate(ARMS):
-        arm = arm_model(config.arm, config.physics.servo)
+        arm = arm_model(config.arm, config.physics.servo, config.markers.gripper_size, GRIPPER_IDS[index])
         arm.model = name
         own, other = _ARM_BITS[index], _ARM_BITS[1 - index]
         for dclass in ("collision", "finger"):
@@ -236,13 +276,17 @@ class CellModel:
     gripper_actuator: np.ndarray  # (2,) actuator id; ctrl is the finger gap in metres
     finger_qpos: np.ndarray  # (2, 2) qpos address of finger1, finger2 (each half the gap)
     finger_geoms: np.ndarray  # (2, 2) geom id of the two pads
-    sites: dict[str, int]  # "left/grasp", ..., "block/block", "block/toothpick_grasp", "block/marker"
+    sites: dict[str, int]  # "left/grasp", ..., "block/block", "block/toothpick_grasp", "block/marker", "goal_card"
     camera: int  # the top camera
     block_body: int
     block_qpos: int  # first of the free joint's 7: x y z, then the quaternion w x y z
     block_dof: int  # first of its 6 velocities
     block_geom: int  # the brick's mesh
     toothpick_geom: int
+    goal_body: int  # the goal card's mocap body; its model pos is where the card is stowed (GOAL_STOWED)
+    goal_mocap: int  # its row in data.mocap_pos / mocap_quat
+    goal_geom: int  # the goal card
+    fiducial_geoms: np.ndarray  # (2,) each gripper's fiducial card
 
     def site(self, arm: int, name: str) -> int:
         return self.sites[f"{ARMS[arm]}/{name}"]
@@ -260,7 +304,9 @@ def compile_cell(config: CellConfig, timestep: float | None = None) -> CellModel
     fingers = ids(mujoco.mjtObj.mjOBJ_JOINT, ("finger1", "finger2"))
     site_names = [f"{arm}/{s}" for arm in ARMS for s in SITES] + [f"block/{s}" for s in
                                                                   ("block", "toothpick_grasp", "marker")]
+    site_names.append("goal_card")
     free = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "block/block")
+    goal = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "goal")
     cell = CellModel(
         model=model,
         joint_qpos=model.jnt_qposadr[joints],
@@ -276,6 +322,10 @@ def compile_cell(config: CellConfig, timestep: float | None = None) -> CellModel
         block_dof=int(model.jnt_dofadr[free]),
         block_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "block/brick"),
         toothpick_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "block/toothpick"),
+        goal_body=goal,
+        goal_mocap=int(model.body_mocapid[goal]),
+        goal_geom=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "goal_card"),
+        fiducial_geoms=ids(mujoco.mjtObj.mjOBJ_GEOM, ("fiducial",))[:, 0],
     )
     missing = [k for k, v in cell.sites.items() if v < 0]
     assert not missing and (joints >= 0).all(), f"names missing from the MJCF parts: {missing}"

@@ -142,6 +142,18 @@ class PhysicsCell:
         d.qvel[self.cell.block_dof:self.cell.block_dof + 6] = 0.0
         mujoco.mj_forward(self.model, d)
 
+    def place_goal(self, xy, yaw: float = 0.0) -> None:
+        """Lay the goal card on the table, its centre at xy, its +x at `yaw`; `xy` None takes it away
+        (stowed under the table, out of every camera's sight, as after `reset`)."""
+        c, d = self.cell, self.data
+        if xy is None:
+            d.mocap_pos[c.goal_mocap] = self.model.body_pos[c.goal_body]
+            d.mocap_quat[c.goal_mocap] = self.model.body_quat[c.goal_body]
+        else:
+            d.mocap_pos[c.goal_mocap] = [xy[0], xy[1], self.model.geom_pos[self._table, 2]]
+            d.mocap_quat[c.goal_mocap] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        mujoco.mj_forward(self.model, d)
+
     def block_pose(self) -> BlockPose:
         q = self.data.qpos[self._block]
         w, x, y, z = q[3:]

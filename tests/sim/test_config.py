@@ -22,6 +22,13 @@ def test_hash_changes_with_any_number_but_not_with_comments(cell_file, cell):
     assert longer.hash != cell.hash
 
 
+def test_the_printed_cards_leave_the_hash_of_shipped_checkpoints_and_caches(cell_file, cell):
+    """[markers] is paper, not the kinematic world: the nominal hash is what it was before the cards existed."""
+    assert cell.hash == "b533b43fe599fd89"
+    bigger = load_config(cell_file(goal_size="goal_size = 0.060", gripper_size="gripper_size = 0.015"))
+    assert bigger.markers.goal_size == 0.060 and bigger.hash == cell.hash
+
+
 @pytest.mark.parametrize("key, line, expect", [
     ("humerus", "", "missing field 'arm.humerus'"),
     ("humerus", "humerus = -0.095", "'arm.humerus' must be > 0"),
@@ -32,6 +39,7 @@ def test_hash_changes_with_any_number_but_not_with_comments(cell_file, cell):
     ("orientation_tolerance_deg", "orientation_tolerance_deg = 0", "'task.orientation_tolerance_deg' must be > 0"),
     ("block_symmetry_deg", "block_symmetry_deg = 100", "'task.block_symmetry_deg' must divide 360"),
     ("size", "size = [0.0318, 0.0318]", "'block.size' must have 3 entries"),
+    ("gripper_size", "gripper_size = 0.18", "'markers.gripper_size' must be <= 0.03"),  # 18 mm as 0.18 m
 ])
 def test_broken_cell_names_the_field_and_the_file(cell_file, key, line, expect):
     path = cell_file(**{key: line})
