@@ -1,4 +1,5 @@
-"""Frames of the table from above: a RealSense D435, any OpenCV capture device, or the MuJoCo cell's top camera.
+"""Frames of the table from above: a RealSense D435 or any OpenCV capture device (the virtual cell's
+rendered camera is `hardware.virtual_cell.VirtualCamera`).
 
 Every camera gives `read() -> (height, width, 3) uint8 RGB` and `close()`, and
 carries the `CameraModel` vision measures through: the pinhole of cell.toml
@@ -16,16 +17,12 @@ without a camera on the USB bus, `RealSenseCamera` is a clear `CameraError`.
 
 from __future__ import annotations
 
-import os
-import threading
 
 import numpy as np
 
 from dualarm_sim.config import CellConfig
 from dualarm_sim.perception.camera_model import CameraModel
 from hardware.errors import HardwareError
-
-os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: the headless backend that works here
 
 WARMUP_FRAMES = 5  # a RealSense's auto exposure settles over its first frames
 STALE_FRAMES = 2  # frames a capture device may hold from before the arms moved
@@ -127,34 +124,6 @@ class OpenCVCamera(Camera):
 
     def close(self) -> None:
         self._capture.release()
-
-
-class VirtualCamera(Camera):
-    """The physics cell's `top` camera, rendered headless (what a camera above the simulated table sees).
-
-    `lock`: held while the scene is read from the simulation, when another thread steps it
-    (`hardware.virtual_cell.VirtualSSC32`). The renderer is made on the first `read`, in the
-    thread that reads (a GL context belongs to one thread).
-    """
-
-    def __init__(self, physics, config: CellConfig | None = None, lock: threading.Lock | None = None):
-        from dualarm_sim.physics.rendering import TopCamera
-
-        self.physics = physics
-        self.model = CameraModel.from_config(config if config is not None else physics.config)
-        self._lock = lock
-        self._top = TopCamera(self.model.width, self.model.height)
-
-    def read(self) -> np.ndarray:
-        return self.read_with_depth(depth=False)[0]
-
-    def read_with_depth(self, depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        """The colour frame and the aligned depth frame (m along the optical axis), as a D435 gives both."""
-        p = self.physics
-        return self._top.frames(p.model, p.data, p.cell.camera, depth=depth, lock=self._lock)
-
-    def close(self) -> None:
-        self._top.close()
 
 
 def open_camera(spec: str, config: CellConfig) -> Camera:

@@ -61,7 +61,7 @@ def mounted_off(config: CellConfig, offset) -> tuple[object, object]:
     """(physics, camera) of a virtual cell whose camera sits `offset` (m, xyz) off cell.toml's: the camera
     renders the true mount and believes cell.toml's, as a real one does before calibration."""
     from dualarm_sim.physics.simulation import PhysicsCell
-    from hardware.camera import VirtualCamera
+    from hardware.virtual_cell import VirtualCamera
 
     camera = dataclasses.replace(config.camera, position=tuple(np.add(config.camera.position, offset)))
     physics = PhysicsCell(config, truth=dataclasses.replace(config, camera=camera))

@@ -67,7 +67,7 @@ from dualarm_sim.physics import moves
 from dualarm_sim.physics.simulation import OBSERVATION_FRAMES
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.physics.rendering import sees_block
-from hardware.camera import Camera, VirtualCamera
+from hardware.camera import Camera
 from hardware.cell import HardwareCell
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
 from hardware.interrupts import deferred_interrupts
@@ -463,7 +463,7 @@ class VirtualRig:
     """A VirtualSSC32 on a pty and a VirtualCamera on the same PhysicsCell; `port` is the driver's port."""
 
     def __init__(self, config: CellConfig, calibration=None, time_scale: float = 4.0, seed: int = 0):
-        from hardware.virtual_cell import VirtualSSC32
+        from hardware.virtual_cell import VirtualCamera, VirtualSSC32
 
         self.config = config
         self.ssc32 = VirtualSSC32(config, calibration, time_scale=time_scale, seed=seed)

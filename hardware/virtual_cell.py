@@ -40,8 +40,10 @@ import numpy as np
 
 from dualarm_sim.config import JOINTS, CellConfig
 from dualarm_sim.physics.servo import ServoMove
+from dualarm_sim.physics.rendering import CellCamera
 from dualarm_sim.physics.simulation import PhysicsCell
 from hardware.calibration import GRIPPER_STROKE_TIME, Calibration, load_calibration
+from hardware.camera import Camera
 
 FRAME = 0.020  # s: the SSC-32 sends each servo a pulse every 20 ms
 VERSION = b"SSC32-V2.50USB"  # what an SSC-32U answers to VER
@@ -321,3 +323,6 @@ class VirtualSSC32:
         servos = self.physics.servos[arm]
         return ramp.joints.at(t - ramp.t0) + 0.5 * servos.backlash * servos.direction
 
+
+class VirtualCamera(CellCamera, Camera):
+    """The physics cell's `top` camera as deploy's camera: rendered frames of the (virtual) table."""

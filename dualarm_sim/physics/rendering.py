@@ -71,6 +71,39 @@ class TopCamera:
             self._model = None
 
 
+class CellCamera:
+    """A physics cell's `top` camera with the pinhole the controller believes (`model`, cell.toml's by default):
+    it renders the true (randomized) cell, and vision measures through `model`, as on a real cell.
+
+    `lock`: held while the scene is read from the simulation, when another thread steps it
+    (`hardware.virtual_cell.VirtualSSC32`). The renderer is made on the first `read`, in the
+    thread that reads (a GL context belongs to one thread).
+    """
+
+    def __init__(self, physics, config: CellConfig | None = None, lock: threading.Lock | None = None):
+        self.physics = physics
+        self.model = CameraModel.from_config(config if config is not None else physics.config)
+        self._lock = lock
+        self._top = TopCamera(self.model.width, self.model.height)
+
+    def read(self) -> np.ndarray:
+        return self.read_with_depth(depth=False)[0]
+
+    def read_with_depth(self, depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """The colour frame and the aligned depth frame (m along the optical axis), as a D435 gives both."""
+        p = self.physics
+        return self._top.frames(p.model, p.data, p.cell.camera, depth=depth, lock=self._lock)
+
+    def close(self) -> None:
+        self._top.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 def sees_block(physics, config: CellConfig, xy, lock: threading.Lock | None = None,
                margin: float = 0.0) -> bool:
     """Whether cell.toml's camera sees a block at xy whole, `margin` px inside the image, no arm of

@@ -283,7 +283,7 @@ def test_a_missing_serial_port_stops_the_run_before_anything_is_sent(cell, tmp_p
     from dualarm_sim.envs.tasks import evaluation_tasks
     from dualarm_sim.physics.simulation import PhysicsCell
     from dualarm_sim.workspace import workspace_for
-    from hardware.camera import VirtualCamera
+    from hardware.virtual_cell import VirtualCamera
     from hardware.cell import HardwareCell
 
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 1)

@@ -16,7 +16,8 @@ from dualarm_sim.kinematics import angle_error
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.randomization import PARAMETERS, Variation, apply_to_model, load_preset
 from dualarm_sim.perception.camera_model import CameraModel
-from hardware.camera import CameraError, OpenCVCamera, RealSenseCamera, VirtualCamera
+from hardware.camera import CameraError, OpenCVCamera, RealSenseCamera
+from hardware.virtual_cell import VirtualCamera
 from hardware.deploy import DeployLog, Observer
 from dualarm_sim.perception.block import AmbiguousBlockError, BlockDetector, BlockNotFoundError, Detection, VisionError, mean_detection
 
