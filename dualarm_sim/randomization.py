@@ -282,5 +282,8 @@ def apply_to_model(model: mujoco.MjModel, cell, v: Variation) -> None:
     model.light_pos[light] += np.array(v["appearance.light_offset_m"])
     model.light_diffuse[light] *= v.first("appearance.light_brightness")
     cards = [(geom, "appearance.card_rgb") for geom in (cell.goal_geom, *cell.fiducial_geoms)]
+    # The table's colour is its material's: a geom colour other than MuJoCo's default replaces it, so the
+    # shift starts from the material's (from the geom's default grey, any shift turned the table grey).
+    model.geom_rgba[table] = model.mat_rgba[model.geom_matid[table]]
     for geom, name in ((cell.block_geom, "appearance.block_rgb"), (table, "appearance.table_rgb"), *cards):
         model.geom_rgba[geom, :3] = np.clip(model.geom_rgba[geom, :3] + np.array(v[name]), 0.0, 1.0)

@@ -17,10 +17,8 @@ import numpy as np
 
 from dualarm_sim.config import CellConfig, bounded, parse_table, read_toml
 from dualarm_sim.errors import ConfigError
-from dualarm_sim.perception.camera_fit import calibrate, marks
+from dualarm_sim.perception.camera_fit import MARK_MARGIN_PX, calibrate, marks
 from dualarm_sim.perception.camera_model import CameraModel
-
-MARK_MARGIN_PX = 60  # marks this far inside cell.toml's view stay in a camera mounted a few cm off
 
 
 def calibration_toml(camera: CameraModel, rms: float, n: int, header: str) -> str:

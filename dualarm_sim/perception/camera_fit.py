@@ -15,6 +15,7 @@ procedure (`calibrate`), each with its own frames and its own hand that puts the
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable
 
 import numpy as np
@@ -25,6 +26,7 @@ from dualarm_sim.perception.camera_model import CameraModel
 
 MAX_RMS_PX = 2.0  # the detector's centre is good to a fraction of a pixel
 MIN_MARKS = 4
+MARK_MARGIN_PX = 60  # marks this far inside cell.toml's view stay in a camera mounted a few cm off
 
 
 class CameraCalibrationError(VisionError):
@@ -49,8 +51,14 @@ def marks(config: CellConfig, n: int, visible: Callable[[np.ndarray], bool] | No
     return points[chosen]
 
 
-def fit_camera(nominal: CameraModel, world_xy, pixels, height: float) -> tuple[CameraModel, float]:
-    """(the camera that maps the marks at `height` to their `pixels`, RMS residual in px)."""
+def fit_camera(nominal: CameraModel, world_xy, pixels, height: float,
+               table_distance: float | None = None) -> tuple[CameraModel, float]:
+    """(the camera that maps the marks at `height` to their `pixels`, RMS residual in px).
+
+    `table_distance`: the depth camera's distance to the table (m). With it the camera's height is
+    measured and the focal length (the field of view) fitted from the scale; without it the lens's
+    field of view is kept and the height fitted, which maps the marks' plane right but not a plane
+    far above it (a gripper)."""
     world_xy, pixels = np.asarray(world_xy, float), np.asarray(pixels, float)
     if len(world_xy) < MIN_MARKS:
         raise CameraCalibrationError(f"{len(world_xy)} marks detected; the fit needs at least {MIN_MARKS}")
@@ -62,7 +70,12 @@ def fit_camera(nominal: CameraModel, world_xy, pixels, height: float) -> tuple[C
     (s, sx, sy), *_ = np.linalg.lstsq(a, b, rcond=None)
     if s <= 0:
         raise CameraCalibrationError("the detections are mirrored or collapsed: are the marks where they should be?")
-    fitted = dataclasses.replace(nominal, position=np.array([sx / s, sy / s, height + nominal.focal / s]))
+    if table_distance is None:
+        fitted = dataclasses.replace(nominal, position=np.array([sx / s, sy / s, height + nominal.focal / s]))
+    else:
+        focal = s * (table_distance - height)
+        fitted = dataclasses.replace(nominal, position=np.array([sx / s, sy / s, table_distance]),
+                                     fovy=2.0 * math.atan(0.5 * nominal.height / focal))
     rms = float(np.sqrt(np.mean(np.sum((fitted.project(np.column_stack([world_xy, np.full(n, height)]))
                                         - pixels) ** 2, axis=1))))
     if rms > MAX_RMS_PX:
@@ -72,20 +85,26 @@ def fit_camera(nominal: CameraModel, world_xy, pixels, height: float) -> tuple[C
 
 
 def calibrate(camera, detector, place: Callable[[int, np.ndarray], None], points: np.ndarray,
-              on_mark: Callable[[int, dict], None] | None = None) -> tuple[CameraModel, float]:
+              on_mark: Callable[[int, dict], None] | None = None, depth: bool = False) -> tuple[CameraModel, float]:
     """Put the block at each point (`place`), detect it with `detector` (the nominal camera), fit the camera.
 
     The detector's top-face centre is its pixel; a mark where the block is not found is an error
-    naming the mark, as a guess would bend the fit."""
-    pixels = []
+    naming the mark, as a guess would bend the fit. `depth`: the camera's depth frames measure its
+    distance to the table too (the frame's median: the table fills most of it), and the fit takes
+    the field of view from it (`fit_camera`'s table_distance)."""
+    pixels, distances = [], []
     for k, xy in enumerate(points):
         place(k, xy)
+        frame, depth_frame = camera.read_with_depth() if depth else (camera.read(), None)
         try:
-            detection = detector.detect(camera.read())
+            detection = detector.detect(frame)
         except VisionError as exc:
             raise CameraCalibrationError(f"mark {k + 1} at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm: {exc}") from None
         pixels.append(detection.centre_px)
+        if depth_frame is not None:
+            distances.append(float(np.median(depth_frame)))
         if on_mark:
             on_mark(k, {"mark_mm": [round(1e3 * float(v), 1) for v in xy], "pixel": [round(float(v), 2)
                                                                                    for v in detection.centre_px]})
-    return fit_camera(camera.model, points, np.array(pixels), float(detector.size[2]))
+    return fit_camera(camera.model, points, np.array(pixels), float(detector.size[2]),
+                      float(np.median(distances)) if distances else None)

@@ -106,20 +106,33 @@ class CellCamera:
 
 def sees_block(physics, config: CellConfig, xy, lock: threading.Lock | None = None,
                margin: float = 0.0) -> bool:
-    """Whether cell.toml's camera sees a block at xy whole, `margin` px inside the image, no arm of
+    """Whether `config`'s camera sees a block at xy whole, `margin` px inside the image, no arm of
     `physics` (in its present pose) in the way."""
     camera = CameraModel.from_config(config)
     if not block_in_view(camera, config.block.size, xy, margin):
         return False
     corners = block_hull(xy, config.block.size)
+    with lock if lock is not None else nullcontext():
+        return unobstructed(physics, camera.position, corners[corners[:, 2] > 0], physics.cell.block_body)
+
+
+def visible(physics, points, body: int) -> bool:
+    """Whether the true camera (the cell as it really is) sees `points` (n, 3) of `body`: all inside its
+    image and nothing else in the way. The simulation's truth, for scoring what perception refused."""
+    camera = CameraModel.from_config(physics.truth)
+    if not camera.in_view(camera.project(points)).all():
+        return False
+    return unobstructed(physics, camera.position, points, body)
+
+
+def unobstructed(physics, eye, points, body: int) -> bool:
+    """No geom but the table's and `body`'s on the rays from `eye` to `points` (what the renderer draws)."""
     m, d = physics.model, physics.data
     groups = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)  # what the renderer draws by default
     geom = np.zeros(1, dtype=np.int32)
-    with lock if lock is not None else nullcontext():
-        for target in corners[corners[:, 2] > 0]:
-            ray = target - camera.position
-            hit = mujoco.mj_ray(m, d, camera.position, ray / np.linalg.norm(ray), groups, 1,
-                                physics.cell.block_body, geom)
-            if 0 <= hit < np.linalg.norm(ray) and geom[0] >= 0 and m.geom_bodyid[geom[0]] != 0:
-                return False  # something other than the table (an arm) is in the way
+    for target in np.asarray(points, float):
+        ray = target - eye
+        hit = mujoco.mj_ray(m, d, eye, ray / np.linalg.norm(ray), groups, 1, body, geom)
+        if 0 <= hit < np.linalg.norm(ray) - 1e-4 and geom[0] >= 0 and m.geom_bodyid[geom[0]] != 0:
+            return False  # something other than the table (an arm) is in the way
     return True

@@ -154,6 +154,27 @@ class PhysicsCell:
             d.mocap_quat[c.goal_mocap] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
         mujoco.mj_forward(self.model, d)
 
+    def goal_pose(self) -> tuple[np.ndarray, float]:
+        """Where the goal card lies: (its centre's xy, the yaw of its +x)."""
+        c, d = self.cell, self.data
+        w, _, _, z = d.mocap_quat[c.goal_mocap]
+        return d.mocap_pos[c.goal_mocap][:2].copy(), 2.0 * math.atan2(z, w)
+
+    def goal_height(self) -> float:
+        """The height of the goal card's printed face (the table's, as it really is, and the card's)."""
+        return float(self.data.site_xpos[self.cell.sites["goal_card"]][2])
+
+    def fiducial_pose(self, arm: int) -> tuple[np.ndarray, float]:
+        """The arm's fiducial card as it really is: (its printed face's centre, xyz; the yaw of its +x)."""
+        site = self.cell.site(arm, "fiducial")
+        x_axis = self.data.site_xmat[site].reshape(3, 3)[:, 0]
+        return self.data.site_xpos[site].copy(), math.atan2(x_axis[1], x_axis[0])
+
+    def set_arm(self, arm: int, q) -> None:
+        """Put `arm`'s joints at q at once (a pose, not a move: for pictures of the cell, not for tasks)."""
+        self.data.qpos[self.cell.joint_qpos[arm]] = q
+        mujoco.mj_forward(self.model, self.data)
+
     def block_pose(self) -> BlockPose:
         q = self.data.qpos[self._block]
         w, x, y, z = q[3:]
@@ -373,5 +394,9 @@ def randomized_cell(config: CellConfig, v: Variation, pristine: CellModel | None
         cell = PhysicsCell(config, cell=dataclasses.replace(pristine, model=copy.deepcopy(pristine.model)),
                            truth=truth)
     apply_to_model(cell.model, cell.cell, v)
+    # The constants that follow from the changed fields: the world's geoms' poses among them, which no
+    # step recomputes (without this the table stayed where it was, and the block stood on, the goal
+    # card lay in, a table that was not there), and the masses' inverse weights.
+    mujoco.mj_setConst(cell.model, cell.data)
     cell.release_delay = v.first("contact.release_delay_s")
     return cell

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -98,11 +99,25 @@ def test_each_group_changes_the_physics(cell):
         r = check_move(randomized_cell(cell, v, nominal.cell), 0, PICK, PLACE, 0.0).result
         moved = np.linalg.norm(r.after.xy - exact.after.xy)
         assert moved > 1e-3 or not r.lifted, group
-    v = variation(appearance__block_rgb=0.3).draw(rng)
+    v = variation(appearance__block_rgb=0.3, appearance__table_rgb=0.05).draw(rng)
     sim = PhysicsCell(cell)
     before = sim.model.geom_rgba[sim.cell.block_geom].copy()
     apply_to_model(sim.model, sim.cell, v)
     assert np.all(sim.model.geom_rgba[sim.cell.block_geom, :3] >= np.minimum(before[:3] + 0.3, 1.0) - 1e-6)
+    table = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_GEOM, "table")
+    material = sim.model.mat_rgba[sim.model.geom_matid[table], :3]  # the table's own colour, shifted
+    assert np.allclose(sim.model.geom_rgba[table, :3], np.minimum(material + 0.05, 1.0))
+
+
+@pytest.mark.physics
+@pytest.mark.parametrize("height_mm", [-3.0, 2.5])
+def test_a_table_raised_or_lowered_is_where_the_block_stands_and_the_camera_sees_it(cell, height_mm):
+    true_cell = randomized_cell(cell, variation(geometry__table_height_mm=height_mm).draw(np.random.default_rng(0)))
+    true_cell.reset(PICK, 0.3)
+    block_z = true_cell.data.qpos[true_cell.cell.block_qpos + 2]
+    assert abs(block_z - 1e-3 * height_mm) < 0.2e-3  # it rests on the table as it really is
+    table = mujoco.mj_name2id(true_cell.model, mujoco.mjtObj.mjOBJ_GEOM, "table")
+    assert abs(true_cell.data.geom_xpos[table][2] - 1e-3 * height_mm) < 1e-9  # what contacts and the camera use
 
 
 @pytest.mark.physics
@@ -201,14 +216,30 @@ def test_ray_gives_the_same_episodes_as_the_local_pool(cell):
 
 
 @pytest.mark.physics
-def test_a_randomized_cell_that_diverges_is_retried_at_smaller_steps_and_else_counts_as_unstable_nf(
-        cell, monkeypatch):
-    """A tenth of the block's mass and inertia (the parameter's physical limit) makes MuJoCo diverge at 2 ms."""
+def test_a_move_that_diverges_is_retried_at_smaller_steps_and_else_counts_as_unstable_nf(cell, monkeypatch):
+    """MuJoCo's state blown up halfway through each move at the cell's own timestep, as a diverging step
+    leaves it (no cell in the parameters' physical ranges diverges since the model's constants follow
+    its randomized fields; a feather block at 2 ms did before)."""
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 2)
-    feather = load_preset("none").with_fixed("contact.block_mass_scale", 0.1)
+    move = PhysicsCell._pick_and_place
+
+    def diverging_at_the_cells_timestep(self, *args):
+        start = self.data.time
+
+        def blow_up(data):
+            if self.model.opt.timestep == cell.physics.timestep and data.time - start > 1.0:
+                data.qvel[:] = 1e6
+        self.on_step = blow_up
+        try:
+            return move(self, *args)
+        finally:
+            self.on_step = None
+
+    monkeypatch.setattr(PhysicsCell, "_pick_and_place", diverging_at_the_cells_timestep)
 
     def run():
-        return evaluate(PlannerPolicy, "b", tasks, None, config=cell, seed=0, env_name="physics", randomize=feather)
+        return evaluate(PlannerPolicy, "b", tasks, None, config=cell, seed=0, env_name="physics",
+                        randomize=load_preset("none"))  # a randomized run: the nominal cell's divergence is a bug
 
     assert [e.outcome for e in run().episodes] == ["cr", "cr"]  # the diverging moves were rerun at 1 ms or less
     monkeypatch.setattr(simulation, "MIN_TIMESTEP", cell.physics.timestep)  # no smaller step to retry at

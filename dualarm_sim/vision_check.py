@@ -1,0 +1,159 @@
+"""`dualarm vision-check`: the perception library against the simulation's truth, on rendered frames.
+
+Each drawn cell of a randomization preset (its camera off its nominal mount, its lens, light and
+colours varied) is first calibrated as a user calibrates a real one (`perception.camera_fit.calibrate`,
+the block put at marks, the depth camera's distance to the table), then shown random scenes: the
+block somewhere on the table, the goal card somewhere else, each arm's gripper level over a random
+point at a random height. Perception measures each through the calibrated camera; the truth only
+scores it. An object that perception refuses is counted as refused where the truth says the camera
+saw it whole (no arm in the way, inside the image), and otherwise is not counted at all.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from dualarm_sim.config import ARMS, CellConfig
+from dualarm_sim.errors import UnreachableError
+from dualarm_sim.kinematics import angle_error
+from dualarm_sim.perception.block import BlockDetector, VisionError
+from dualarm_sim.perception.camera_fit import MARK_MARGIN_PX, calibrate, marks
+from dualarm_sim.perception.markers import (GOAL_ID, GRIPPER_IDS, MarkerDetector, card_in_space, card_on_table,
+                                            card_side)
+from dualarm_sim.physics import moves
+from dualarm_sim.physics.cell_model import CARD_THICKNESS
+from dualarm_sim.physics.rendering import CellCamera, sees_block, visible
+from dualarm_sim.physics.simulation import randomized_cell
+from dualarm_sim.randomization import Preset
+from dualarm_sim.workspace import workspace_for
+
+POSES_PER_CELL = 10  # scenes shown to each drawn cell: its composition and its calibration are the cost
+CALIBRATION_MARKS = 9
+GOAL_CLEARANCE = 0.07  # m between the goal card's centre and the block's: a card under the block is hidden
+
+
+@dataclass
+class Errors:
+    """One object's errors over the scenes where the truth says it was seen whole."""
+
+    position_mm: list[float] = field(default_factory=list)
+    yaw_deg: list[float] = field(default_factory=list)
+    refused: int = 0
+    seen: int = 0  # scenes where the camera saw it whole
+    where: list[tuple[float, float]] = field(default_factory=list)  # xy (m) of each measured pose, for the plot
+
+    def summary(self, yaw: bool = True) -> dict:
+        def stats(values):
+            return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95))} if values else None
+
+        return {"position_mm": stats(self.position_mm), "yaw_deg": stats(self.yaw_deg) if yaw else None,
+                "refused_rate": self.refused / self.seen if self.seen else None, "seen": self.seen}
+
+
+def vision_check(config: CellConfig, preset: Preset, poses: int, seed: int,
+                 on_pose: Callable[[], None] | None = None) -> dict[str, Errors]:
+    """Errors of the block, gripper and goal sightings over `poses` scenes of cells drawn from `preset`."""
+    errors = {"block": Errors(), "gripper": Errors(), "goal": Errors()}
+    rng = np.random.default_rng(seed)
+    ws = workspace_for(config)
+    for first in range(0, poses, POSES_PER_CELL):
+        cell = randomized_cell(config, preset.draw(np.random.default_rng([seed, first])))
+        with CellCamera(cell, config) as camera:
+            believed = _calibrated(cell, camera, config)
+            blocks, cards = BlockDetector(believed, config), MarkerDetector(believed)
+            for _ in range(min(POSES_PER_CELL, poses - first)):
+                _scene(cell, config, ws, rng)
+                frame, depth = camera.read_with_depth()
+                _score_block(cell, blocks, frame, errors["block"])
+                _score_goal(cell, cards, believed, frame, errors["goal"])
+                for arm in range(len(ARMS)):
+                    _score_gripper(cell, cards, believed, frame, depth, arm, errors["gripper"])
+                if on_pose is not None:
+                    on_pose()
+    return errors
+
+
+def _calibrated(cell, camera: CellCamera, config: CellConfig):
+    """The camera the cell's calibration finds: the block at marks in view of the nominal camera."""
+    cell.reset((0.0, 0.0), 0.0)
+    points = marks(config, CALIBRATION_MARKS, lambda xy: sees_block(cell, config, xy, margin=MARK_MARGIN_PX))
+    fitted, _ = calibrate(camera, BlockDetector(camera.model, config), lambda k, xy: cell.place_block(xy, 0.7 * k),
+                          points, depth=True)
+    return fitted
+
+
+def _scene(cell, config: CellConfig, ws, rng: np.random.Generator) -> None:
+    """The block, the goal card and both grippers at random poses (placed, not moved there: poses only)."""
+    on_table = ws.points
+    block = on_table[rng.integers(len(on_table))]
+    cell.place_block(block, rng.uniform(-math.pi, math.pi))
+    far = on_table[np.linalg.norm(on_table - block, axis=1) > GOAL_CLEARANCE]
+    cell.place_goal(far[rng.integers(len(far))] + rng.uniform(-0.005, 0.005, 2), rng.uniform(-math.pi, math.pi))
+    low, high = moves.heights(config)[1], moves.heights(config)[2] + 0.05
+    for arm in range(len(ARMS)):
+        reach = ws.points[ws.reach[arm]]
+        while True:  # a reachable level pose: a few draws at most
+            try:
+                q = moves.grasp_pose(config, arm, reach[rng.integers(len(reach))], rng.uniform(low, high))
+                break
+            except UnreachableError:
+                continue
+        cell.set_arm(arm, q)
+
+
+def _score_block(cell, detector: BlockDetector, frame, errors: Errors) -> None:
+    truth = cell.block_pose()
+    if not sees_block(cell, cell.truth, truth.xy):
+        return
+    errors.seen += 1
+    try:
+        seen = detector.detect(frame)
+    except VisionError:
+        errors.refused += 1
+        return
+    errors.position_mm.append(1e3 * float(np.linalg.norm(seen.xy - truth.xy)))
+    errors.yaw_deg.append(math.degrees(float(angle_error(seen.yaw, truth.yaw, cell.config.task.block_symmetry))))
+    errors.where.append(tuple(truth.xy))
+
+
+def _score_goal(cell, detector: MarkerDetector, believed, frame, errors: Errors) -> None:
+    xy, yaw = cell.goal_pose()
+    side = card_side(cell.config.markers.goal_size)
+    if not visible(cell, _square(xy, yaw, side, cell.goal_height()), cell.cell.goal_body):
+        return
+    errors.seen += 1
+    try:
+        found_xy, found_yaw = card_on_table(believed, detector.find(frame, GOAL_ID), CARD_THICKNESS)
+    except VisionError:
+        errors.refused += 1
+        return
+    errors.position_mm.append(1e3 * float(np.linalg.norm(found_xy - xy)))
+    errors.yaw_deg.append(math.degrees(float(angle_error(found_yaw, yaw))))
+    errors.where.append(tuple(xy))
+
+
+def _score_gripper(cell, detector: MarkerDetector, believed, frame, depth, arm: int, errors: Errors) -> None:
+    position, yaw = cell.fiducial_pose(arm)
+    side = card_side(cell.config.markers.gripper_size)
+    if not visible(cell, _square(position[:2], yaw, side, position[2]), int(cell.model.geom_bodyid[cell.cell.fiducial_geoms[arm]])):
+        return
+    errors.seen += 1
+    try:
+        found, found_yaw = card_in_space(believed, detector.find(frame, GRIPPER_IDS[arm]), depth)
+    except VisionError:
+        errors.refused += 1
+        return
+    errors.position_mm.append(1e3 * float(np.linalg.norm(found - position)))
+    errors.yaw_deg.append(math.degrees(float(angle_error(found_yaw, yaw))))
+    errors.where.append(tuple(position[:2]))
+
+
+def _square(xy, yaw: float, side: float, z: float) -> np.ndarray:
+    """(4, 3) corners of a level square card."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = 0.5 * side * np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]])
+    return np.column_stack([xy[0] + local @ np.array([c, -s]), xy[1] + local @ np.array([s, c]), np.full(4, z)])
