@@ -761,6 +761,41 @@ def cmd_fit_noise(args) -> int:
     return 0
 
 
+# -- vision-check ---------------------------------------------------------------------------------
+
+
+def cmd_vision_check(args) -> int:
+    from dualarm_sim.plots import vision_check_figure
+    from dualarm_sim.randomization import load_preset
+    from dualarm_sim.vision_check import vision_check
+
+    config, preset = load_config(args.cell), load_preset(args.preset)
+    with _progress(args, args.poses, f"scenes of cells drawn from '{preset.name}'") as tick:
+        errors = vision_check(config, preset, args.poses, args.seed, on_pose=tick)
+    plot = vision_check_figure(errors, args.out, f"Perception against the truth: {args.poses} scenes, preset "
+                                                 f"'{preset.name}', seed {args.seed}, after camera calibration")
+    result = {name: e.summary() for name, e in errors.items()}
+    result.update(poses=args.poses, preset=preset.name, seed=args.seed, files=[str(plot)])
+    if args.json:
+        _emit_json(result)
+        return 0
+    table = Table(title=f"Perception on rendered frames of '{preset.name}' cells ({args.poses} scenes, seed "
+                        f"{args.seed}), after camera calibration")
+    for col in ("object", "position median / p95 (mm)", "yaw median / p95 (deg)", "refused", "seen whole"):
+        table.add_column(col, justify="right")
+
+    def pair(stats):
+        return "-" if stats is None else f"{stats['median']:.2f} / {stats['p95']:.2f}"
+
+    for name in ("block", "gripper", "goal"):
+        r = result[name]
+        refused = "-" if r["refused_rate"] is None else f"{100 * r['refused_rate']:.1f} %"
+        table.add_row(name, pair(r["position_mm"]), pair(r["yaw_deg"]), refused, str(r["seen"]))
+    _console().print(table)
+    print(f"wrote {plot}")
+    return 0
+
+
 # -- physics-check --------------------------------------------------------------------------------
 
 
@@ -1012,7 +1047,6 @@ def cmd_calibrate_camera(args) -> int:
     from dualarm_sim.perception.camera_fit import calibrate, marks
     from hardware.camera_calibration import (MARK_MARGIN_PX, calibrate_virtual, calibration_toml,
                                              load_camera_calibration)
-    from dualarm_sim.perception.block import BlockDetector
 
     cell = load_config(args.cell)
     marks_seen = []
@@ -1029,7 +1063,7 @@ def cmd_calibrate_camera(args) -> int:
             input(f"mark {k + 1} of {len(points)}: put the block's centre at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) "
                   f"mm, arms out of view, then press Enter ")
         with camera:
-            fitted, rms = calibrate(camera, BlockDetector(camera.model, cell), place, points, seen)
+            fitted, rms = calibrate(camera, cell, place, points, seen)
     header = (f"Camera calibration by `dualarm calibrate-camera` from {len(points)} marks "
               f"({'virtual cell' if args.virtual else args.camera}).\nUse it with: dualarm deploy "
               f"--camera-calibration {args.out}")
@@ -1186,6 +1220,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the noise profile (.toml) to write")
     _closed_loop_flag(p)
     p.set_defaults(func=cmd_fit_noise)
+
+    p = sub.add_parser("vision-check", help="perception against the simulation's truth on rendered frames of "
+                                            "randomized cells, after camera calibration")
+    _common(p)
+    p.add_argument("--preset", type=PRESET, default="wide", help="randomization preset (name or file)")
+    p.add_argument("--poses", type=EPISODES, default=200, help="scenes: block, goal card and grippers (default 200)")
+    p.add_argument("--seed", type=arguments.seed, default=0)
+    p.add_argument("--out", type=arguments.OutputFile(arguments.PICTURE_SUFFIXES), default=Path("vision_check.png"),
+                   help="the plot of the errors over the table (default: vision_check.png)")
+    p.set_defaults(func=cmd_vision_check)
 
     p = sub.add_parser("physics-check", help="random feasible moves in the kinematic model and in physics")
     _common(p)

@@ -137,3 +137,20 @@ def sweep_figure(points: list[dict], param: str, unit: str, path: Path, title: s
         ax.grid(alpha=0.3)
     fig.suptitle(title)
     return _save(fig, path)
+
+
+def vision_check_figure(errors: dict, path: Path, title: str) -> Path:
+    """Each object's position error where it was on the table: a map per object, errors as colours."""
+    fig, axes = plt.subplots(1, len(errors), figsize=(5 * len(errors), 4.2), dpi=110, squeeze=False)
+    for ax, (name, e) in zip(axes[0], errors.items()):
+        if e.where:
+            xy = np.array(e.where) * 1e3
+            dots = ax.scatter(*xy.T, c=e.position_mm, cmap="viridis", s=22, vmin=0)
+            fig.colorbar(dots, ax=ax, label="position error [mm]")
+        rate = f"{100 * e.refused / e.seen:.1f} %" if e.seen else "-"
+        ax.set_title(f"{name}: {len(e.position_mm)} measured, refused {rate}", fontsize=10)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [mm]")
+        ax.set_ylabel("y [mm]")
+    fig.suptitle(title, fontsize=11)
+    return _save(fig, path)

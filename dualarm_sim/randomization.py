@@ -92,6 +92,11 @@ PARAMETERS: dict[str, Parameter] = {p.name: p for p in (
     # Last, so that adding it left every earlier parameter's draws from a seed as they were.
     _p("appearance.card_rgb", "appearance", "rgb", 0.0, -1, 0, 3,
        "printed ArUco cards' colour shift: white paper greyed or yellowed (never whiter than white)"),
+    # The camera's own noise on a rendered frame (physics/rendering.py camera_noise), after the cards.
+    _p("camera.pixel_noise", "camera", "DN", 0.0, 0, 40, 1, "sensor noise on each colour value, 1 sigma (0..255)"),
+    _p("camera.blur_px", "camera", "px", 0.0, 0, 5, 1, "defocus: a Gaussian blur's sigma"),
+    _p("camera.exposure_scale", "camera", "x", 1.0, 0.3, 3, 1, "exposure: every colour value times this"),
+    _p("camera.depth_noise_mm", "camera", "mm", 0.0, 0, 20, 1, "depth frame noise per pixel, 1 sigma"),
 )}
 
 

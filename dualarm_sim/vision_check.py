@@ -61,8 +61,9 @@ def vision_check(config: CellConfig, preset: Preset, poses: int, seed: int,
     rng = np.random.default_rng(seed)
     ws = workspace_for(config)
     for first in range(0, poses, POSES_PER_CELL):
-        cell = randomized_cell(config, preset.draw(np.random.default_rng([seed, first])))
-        with CellCamera(cell, config) as camera:
+        variation = preset.draw(np.random.default_rng([seed, first]))
+        cell = randomized_cell(config, variation)
+        with CellCamera(cell, config, noise=variation, rng=np.random.default_rng([seed, first, 1])) as camera:
             believed = _calibrated(cell, camera, config)
             blocks, cards = BlockDetector(believed, config), MarkerDetector(believed)
             for _ in range(min(POSES_PER_CELL, poses - first)):
@@ -81,8 +82,7 @@ def _calibrated(cell, camera: CellCamera, config: CellConfig):
     """The camera the cell's calibration finds: the block at marks in view of the nominal camera."""
     cell.reset((0.0, 0.0), 0.0)
     points = marks(config, CALIBRATION_MARKS, lambda xy: sees_block(cell, config, xy, margin=MARK_MARGIN_PX))
-    fitted, _ = calibrate(camera, BlockDetector(camera.model, config), lambda k, xy: cell.place_block(xy, 0.7 * k),
-                          points, depth=True)
+    fitted, _ = calibrate(camera, config, lambda k, xy: cell.place_block(xy, 0.7 * k), points, depth=True)
     return fitted
 
 

@@ -70,11 +70,9 @@ def calibrate_virtual(config: CellConfig, offset, n_marks: int, on_mark=None) ->
     """`calibrate` on the virtual cell with its camera `offset` off, the block put at each mark by hand:
     (fitted camera, RMS px, the marks)."""
     from dualarm_sim.physics.rendering import sees_block
-    from dualarm_sim.perception.block import BlockDetector
 
     physics, camera = mounted_off(config, offset)
     with camera:
         points = marks(config, n_marks, lambda xy: sees_block(physics, config, xy, margin=MARK_MARGIN_PX))
-        fitted, rms = calibrate(camera, BlockDetector(camera.model, config),
-                                lambda k, xy: physics.reset(xy, 0.7 * k), points, on_mark)
+        fitted, rms = calibrate(camera, config, lambda k, xy: physics.reset(xy, 0.7 * k), points, on_mark)
     return fitted, rms, points

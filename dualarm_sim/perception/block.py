@@ -140,7 +140,9 @@ def _hue_deg(rgb) -> float:
 class BlockDetector:
     """detect(frame) -> Detection, for the cell's camera and block."""
 
-    def __init__(self, camera: CameraModel, config: CellConfig, colours: BlockColours | None = None):
+    def __init__(self, camera: CameraModel, config: CellConfig, colours: BlockColours | None = None,
+                 max_fit_rms_px: float = MAX_FIT_RMS_PX):
+        self.max_fit_rms_px = max_fit_rms_px
         self.camera = camera
         self.colours = colours if colours is not None else BlockColours.from_block_model()
         self.size = np.asarray(config.block.size, dtype=float)
@@ -222,8 +224,9 @@ class BlockDetector:
         area = int(filled.sum())
 
         xy, yaw90, rms = self._fit_outline(contour, filled)
-        if rms > MAX_FIT_RMS_PX:
-            raise VisionError(f"the outline does not fit a 2x2 brick (RMS {rms:.2f} px, at most {MAX_FIT_RMS_PX}): "
+        if rms > self.max_fit_rms_px:
+            raise VisionError(f"the outline does not fit a 2x2 brick (RMS {rms:.2f} px, at most "
+                              f"{self.max_fit_rms_px:g}): "
                               f"partly hidden, tilted, or another object touching it?")
         marker_px = self._marker(marker, filled)
         yaw = self._quarter(xy, yaw90, marker_px)

@@ -21,11 +21,16 @@ from typing import Callable
 import numpy as np
 
 from dualarm_sim.config import CellConfig
-from dualarm_sim.perception.block import VisionError
+from dualarm_sim.perception.block import BlockDetector, VisionError
 from dualarm_sim.perception.camera_model import CameraModel
 
 MAX_RMS_PX = 2.0  # the detector's centre is good to a fraction of a pixel
 MIN_MARKS = 4
+FRAMES_PER_MARK = 8  # averaged: a still block, the camera's noise down by the square root
+# Before calibration the camera's scale may be off by a few per cent (a lens's field of view, a mount's
+# height), and the brick's outline then fits its model to about 1 px, not 0.3: the marks are in clear
+# view, so the looser fit still tells a block from a hidden one.
+CALIBRATION_FIT_RMS_PX = 2.0
 MARK_MARGIN_PX = 60  # marks this far inside cell.toml's view stay in a camera mounted a few cm off
 
 
@@ -84,27 +89,46 @@ def fit_camera(nominal: CameraModel, world_xy, pixels, height: float,
     return fitted, rms
 
 
-def calibrate(camera, detector, place: Callable[[int, np.ndarray], None], points: np.ndarray,
+def calibrate(camera, config: CellConfig, place: Callable[[int, np.ndarray], None], points: np.ndarray,
               on_mark: Callable[[int, dict], None] | None = None, depth: bool = False) -> tuple[CameraModel, float]:
-    """Put the block at each point (`place`), detect it with `detector` (the nominal camera), fit the camera.
+    """Put the block at each point (`place`), detect it through the camera's present model, fit the camera.
 
-    The detector's top-face centre is its pixel; a mark where the block is not found is an error
-    naming the mark, as a guess would bend the fit. `depth`: the camera's depth frames measure its
+    The detector's top-face centre is its pixel, in the mean of FRAMES_PER_MARK frames of the block at rest;
+    a mark where the block is not seen clearly is left out (a guess would bend the fit), and fewer than
+    MIN_MARKS seen is an error naming each mark and why. `depth`: the camera's depth frames measure its
     distance to the table too (the frame's median: the table fills most of it), and the fit takes
     the field of view from it (`fit_camera`'s table_distance)."""
-    pixels, distances = [], []
+    detector = BlockDetector(camera.model, config, max_fit_rms_px=CALIBRATION_FIT_RMS_PX)
+    pixels, distances, used, refused = [], [], [], []
     for k, xy in enumerate(points):
         place(k, xy)
-        frame, depth_frame = camera.read_with_depth() if depth else (camera.read(), None)
+        frame, depth_frame = still_frame(camera, depth)
         try:
             detection = detector.detect(frame)
-        except VisionError as exc:
-            raise CameraCalibrationError(f"mark {k + 1} at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm: {exc}") from None
+        except VisionError as exc:  # left out, never guessed: a wrong pixel would bend the fit
+            refused.append(f"mark {k + 1} at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm: {exc}")
+            continue
         pixels.append(detection.centre_px)
+        used.append(xy)
         if depth_frame is not None:
             distances.append(float(np.median(depth_frame)))
         if on_mark:
             on_mark(k, {"mark_mm": [round(1e3 * float(v), 1) for v in xy], "pixel": [round(float(v), 2)
                                                                                    for v in detection.centre_px]})
-    return fit_camera(camera.model, points, np.array(pixels), float(detector.size[2]),
+    if len(used) < MIN_MARKS:
+        raise CameraCalibrationError(f"the block was seen at {len(used)} of {len(points)} marks, at least {MIN_MARKS} "
+                                     f"are needed; {'; '.join(refused)}")
+    return fit_camera(camera.model, np.array(used), np.array(pixels), float(detector.size[2]),
                       float(np.median(distances)) if distances else None)
+
+
+def still_frame(camera, depth: bool = False, frames: int = FRAMES_PER_MARK) -> tuple[np.ndarray, np.ndarray | None]:
+    """The mean of `frames` frames (and depth frames) of a scene at rest: the sensor's noise averages out."""
+    colour, distance = [], []
+    for _ in range(frames):
+        frame, depth_frame = camera.read_with_depth() if depth else (camera.read(), None)
+        colour.append(frame.astype(np.float32))
+        if depth_frame is not None:
+            distance.append(depth_frame)
+    mean = np.clip(np.rint(np.mean(colour, axis=0)), 0, 255).astype(np.uint8)
+    return mean, np.mean(distance, axis=0) if distance else None

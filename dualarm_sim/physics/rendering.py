@@ -77,14 +77,17 @@ class CellCamera:
 
     `lock`: held while the scene is read from the simulation, when another thread steps it
     (`hardware.virtual_cell.VirtualSSC32`). The renderer is made on the first `read`, in the
-    thread that reads (a GL context belongs to one thread).
+    thread that reads (a GL context belongs to one thread). `noise`: a randomization Variation whose
+    camera.* parameters every frame gets (`camera_noise`), drawn from `rng`.
     """
 
-    def __init__(self, physics, config: CellConfig | None = None, lock: threading.Lock | None = None):
+    def __init__(self, physics, config: CellConfig | None = None, lock: threading.Lock | None = None,
+                 noise=None, rng: np.random.Generator | None = None):
         self.physics = physics
         self.model = CameraModel.from_config(config if config is not None else physics.config)
         self._lock = lock
         self._top = TopCamera(self.model.width, self.model.height)
+        self.noise, self._rng = noise, rng if rng is not None else np.random.default_rng()  # a Variation's camera
 
     def read(self) -> np.ndarray:
         return self.read_with_depth(depth=False)[0]
@@ -92,7 +95,8 @@ class CellCamera:
     def read_with_depth(self, depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """The colour frame and the aligned depth frame (m along the optical axis), as a D435 gives both."""
         p = self.physics
-        return self._top.frames(p.model, p.data, p.cell.camera, depth=depth, lock=self._lock)
+        frame, depth_frame = self._top.frames(p.model, p.data, p.cell.camera, depth=depth, lock=self._lock)
+        return (frame, depth_frame) if self.noise is None else camera_noise(frame, depth_frame, self.noise, self._rng)
 
     def close(self) -> None:
         self._top.close()
@@ -136,3 +140,21 @@ def unobstructed(physics, eye, points, body: int) -> bool:
         if 0 <= hit < np.linalg.norm(ray) - 1e-4 and geom[0] >= 0 and m.geom_bodyid[geom[0]] != 0:
             return False  # something other than the table (an arm) is in the way
     return True
+
+
+def camera_noise(frame: np.ndarray, depth: np.ndarray | None, v, rng: np.random.Generator
+                 ) -> tuple[np.ndarray, np.ndarray | None]:
+    """A rendered frame (and depth frame) as the variation `v`'s camera takes it: exposure, defocus, sensor
+    noise on the colours, noise on the depth. A render is exact; a camera is not, and perception must
+    hold on what a camera gives."""
+    import cv2
+
+    image = frame.astype(np.float32) * v.first("camera.exposure_scale")
+    blur = v.first("camera.blur_px")
+    if blur > 0:
+        image = cv2.GaussianBlur(image, (0, 0), blur)
+    image += rng.normal(0.0, v.first("camera.pixel_noise"), image.shape)
+    noisy = np.clip(np.rint(image), 0, 255).astype(np.uint8)
+    if depth is None:
+        return noisy, None
+    return noisy, depth + rng.normal(0.0, 1e-3 * v.first("camera.depth_noise_mm"), depth.shape)

@@ -38,7 +38,7 @@ def test_calibration_finds_the_camera_and_vision_measures_right_again(cell, moun
     before = _median_error_mm(nominal, camera, physics)
     assert before > 8.0  # a camera 12 mm off moves every measurement by about that much
     points = marks(cell, 9, lambda xy: sees_block(physics, cell, xy, margin=MARK_MARGIN_PX))
-    fitted, rms = calibrate(camera, nominal, lambda k, xy: physics.reset(xy, 0.7 * k), points)
+    fitted, rms = calibrate(camera, cell, lambda k, xy: physics.reset(xy, 0.7 * k), points)
     assert rms < 0.5
     assert np.allclose(fitted.position, truth.camera.position, atol=[1e-3, 1e-3, 3e-3])
     path = tmp_path / "camera.toml"

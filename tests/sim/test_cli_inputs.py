@@ -33,7 +33,7 @@ SPEC = {
     "--compare-episodes": ("count", 1, MAX_EPISODES), "--moves": ("count", 1, MAX_EPISODES),
     "--seed": ("count", 0, SEED_MAX), "--max-moves": ("count", 1, 7), "--marks": ("count", 4, 100),
     "--self-calibrate": ("count", 0, 100), "--workers": ("count", 1, 256), "--steps": ("count", 1, 10**9),
-    "--refine-steps": ("count", 0, 10**9),
+    "--refine-steps": ("count", 0, 10**9), "--poses": ("count", 1, MAX_EPISODES),
     "--perturb": ("number", 0.0, 1.0), "--margin": ("number", 0.0, 180.0), "--fps": ("positive", 1000.0),
     "--camera-fps": ("number", 0.0, 100.0), "--time-scale": ("positive", 100.0), "--values": ("number", -math.inf,
                                                                                                  math.inf),
@@ -46,7 +46,7 @@ SPEC = {
 SPEC_BY_COMMAND = {
     ("workspace", "--out"): ("file", ".png", ".pdf", ".svg"), ("record", "--out"): ("file", ".rrd"),
     ("fit-noise", "--out"): ("file", ".toml"), ("calibrate-camera", "--out"): ("file", ".toml"),
-    ("calibrate", "--out"): ("file", ".toml"), ("fit-noise", "--moves"): ("count", 20, MAX_EPISODES),
+    ("calibrate", "--out"): ("file", ".toml"), ("vision-check", "--out"): ("file", ".png", ".pdf", ".svg"), ("fit-noise", "--moves"): ("count", 20, MAX_EPISODES),
 }
 # Checked when the command opens them (each has its own one-line test): a device, a cluster, a name.
 AT_RUN_TIME = {"--port": "a serial device (tests/hardware/test_deploy.py)",
