@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml constraints.txt Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	# torch first and pinned: the CPU build on this machine's disk, never a multi-GB CUDA build.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -c constraints.txt -e '.[test,cluster]'
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[test,cluster,rl]'
 	touch $(STAMP)
 
 demo: $(STAMP)

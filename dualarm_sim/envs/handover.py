@@ -17,10 +17,20 @@ Every step is one move (or a refused request that moves nothing). `info`:
 on the stochastic mode: placements land off the grid point with a yaw error,
 the next pick is where the block really lies, and the observation is a noisy
 measurement; `info` then adds `block_xy` (m), the block's true position.
+
+The Gymnasium conventions other libraries look for: `info["is_success"]`
+(the episode ended with the block at the goal pose: outcome cr), the
+`action_masks()` method (the mask of `info["action_mask"]`, for the current
+state: sb3-contrib's MaskablePPO calls it through any wrapper), and
+`render_mode`: "rgb_array" makes `render()` return a top view of the cell,
+(480, 640, 3) uint8; "human" shows it in a window at every reset and step
+and needs a display; None (the default) draws nothing.
 """
 
 from __future__ import annotations
 
+import os
+import sys
 from typing import NamedTuple
 
 import gymnasium as gym
@@ -30,6 +40,9 @@ from gymnasium import spaces
 from dualarm_sim import dynamics, noise
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.tasks import sample_tasks
+from dualarm_sim.errors import DualarmError
+
+RENDER_MODES = ("rgb_array", "human")
 
 
 class TaskState(NamedTuple):
@@ -42,17 +55,44 @@ class TaskState(NamedTuple):
     offset: tuple[float, float] | None = None  # stochastic mode: the block's offset (m) from pos
 
 
+def check_render_mode(mode: str | None) -> str | None:
+    """`mode`, once it is one the envs render and, for "human", one this machine can show."""
+    if mode is not None and mode not in RENDER_MODES:
+        raise ValueError(f"unknown render_mode {mode!r}; choose one of {RENDER_MODES} or None")
+    if mode == "human":
+        why = _no_window()
+        if why:
+            raise DualarmError(f"render_mode='human' shows the cell in a window, and {why}; use "
+                               f"render_mode='rgb_array' and show or save the frames render() returns")
+    return mode
+
+
+def _no_window() -> str | None:
+    """Why no window can open here, or None."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return "this machine has no display (neither DISPLAY nor WAYLAND_DISPLAY is set)"
+    import matplotlib
+    from matplotlib.backends import BackendFilter, backend_registry
+
+    backend = matplotlib.get_backend()  # resolves the automatic choice: Agg where no GUI toolkit is installed
+    if backend.lower() not in backend_registry.list_builtin(BackendFilter.INTERACTIVE):
+        return f"matplotlib's backend {backend!r} opens no windows"
+    return None
+
+
 class HandoverEnv(gym.Env):
-    metadata = {"render_modes": []}
+    # A step is one pick-and-place: two a second is slow enough to follow each in a window.
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 2}
     arch: str = ""
 
     def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None, noise=None,
-                 **core_options):
+                 render_mode: str | None = None, **core_options):
+        self.render_mode = check_render_mode(render_mode)
         self.core = HandoverCore.build(config, self.arch, encoding, max_steps=max_steps, noise=noise,
                                        **core_options)
         self.observation_space = self.core.encoder.space()
         self.action_space = spaces.Discrete(self.core.n_actions)
-        self._state = None
+        self._view = self._window = None  # made at the first frame
 
     @property
     def workspace(self):
@@ -81,7 +121,10 @@ class HandoverEnv(gym.Env):
         self._offset = np.zeros(2) if self.core.stochastic else None
         self._draw = self._new_draw()
         self._begin()
-        return self._observe(), self._info(dynamics.RUNNING, True)
+        obs, info = self._observe(), self._info(dynamics.RUNNING, True)
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
 
     def _begin(self) -> None:
         """Set the episode's first state up beyond the task's numbers (the physics env places its block)."""
@@ -101,7 +144,43 @@ class HandoverEnv(gym.Env):
         truncated = not terminated and (self._steps >= c.rules.max_steps or outcome == dynamics.NF)
         outcome = dynamics.NF if truncated else outcome
         self._done = terminated or truncated
-        return self._observe(), float(tr.reward), terminated, truncated, self._info(outcome, bool(tr.moved))
+        obs, info = self._observe(), self._info(outcome, bool(tr.moved))
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(tr.reward), terminated, truncated, info
+
+    def action_masks(self) -> np.ndarray:
+        """Which actions are feasible now (`info["action_mask"]`): the method sb3-contrib's masking calls."""
+        return self.core.action_mask(self._pos, self._goal, self._offset).copy()
+
+    def render(self) -> np.ndarray | None:
+        """The cell seen from above, (H, W, 3) uint8, in "rgb_array" mode; "human" shows it instead."""
+        if self.render_mode is None:
+            return None
+        frame = self._frame()
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._window is None:
+            from dualarm_sim.envs.top_view import Window
+
+            self._window = Window(self.spec.id if self.spec else type(self).__name__, self.metadata["render_fps"])
+        self._window.show(frame)
+        return None
+
+    def _frame(self) -> np.ndarray:
+        """The top view: the cell drawn, the block where it truly lies."""
+        if self._view is None:
+            from dualarm_sim.envs.top_view import TopView  # matplotlib loads only once an env renders
+
+            self._view = TopView(self.core.ws, self.core.cell)
+        ws = self.core.ws
+        xy = ws.points[self._pos] if self._offset is None else ws.points[self._pos] + self._offset
+        return self._view.draw(xy, self._theta, ws.points[self._goal], self._goal_theta)
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
 
     def _transition(self, action: int) -> tuple[dynamics.Transition, int, np.ndarray | None]:
         """(transition, outcome code, the block's new offset) of one step; NF ends the episode early."""
@@ -126,7 +205,8 @@ class HandoverEnv(gym.Env):
                                                            self._goal_rel, self._offset)),
             "moves": self._moves,
             "moved": moved,
-            "action_mask": c.action_mask(self._pos, self._goal, self._offset).copy(),
+            "action_mask": self.action_masks(),
+            "is_success": outcome == dynamics.CR,
         }
         if self._offset is not None:
             info["block_xy"] = c.ws.points[self._pos] + self._offset
@@ -139,8 +219,8 @@ class HandoverAEnv(HandoverEnv):
     arch = "a"
 
     def __init__(self, final_robot: str = "left", config=None, encoding: str = "raw", max_steps: int | None = None,
-                 noise=None):
-        super().__init__(config, encoding, max_steps, noise, final_robot=final_robot)
+                 noise=None, render_mode: str | None = None):
+        super().__init__(config, encoding, max_steps, noise, render_mode, final_robot=final_robot)
 
 
 class HandoverBEnv(HandoverEnv):
@@ -149,5 +229,5 @@ class HandoverBEnv(HandoverEnv):
     arch = "b"
 
     def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
-                 orientation_cost: float | None = None, noise=None):
-        super().__init__(config, encoding, max_steps, noise, orientation_cost=orientation_cost)
+                 orientation_cost: float | None = None, noise=None, render_mode: str | None = None):
+        super().__init__(config, encoding, max_steps, noise, render_mode, orientation_cost=orientation_cost)

@@ -42,6 +42,10 @@ policy carries on from what it then observes.
 point), `placement_yaw_error_deg` (measured turn against the kinematic
 model's), `grasp_slip_mm`, `corrections` (the closed loop's, in the move),
 `fell`, `sim_time_s` (simulated time of the episode so far) and `block_xy`.
+
+`render_mode="rgb_array"`: `render()` returns the frame of the cell's top
+camera (the true cell, the goal card laid at the goal pose), without the
+camera's noise; "human" shows it in a window.
 """
 
 from __future__ import annotations
@@ -58,17 +62,16 @@ from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import wrap
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from dualarm_sim.physics.hand_eye import self_calibrate
+from dualarm_sim.physics.rendering import TopCamera
 from dualarm_sim.physics.simulation import OBSERVATION_FRAMES, Guide, MoveResult, PhysicsCell, randomized_cell
 from dualarm_sim.randomization import Preset, Variation, load_preset
 
 
 class HandoverPhysicsEnv(HandoverEnv):
-    metadata = {"render_modes": []}
-
     def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
                  randomize: str | Preset | None = None, perturb: float = 0.0, self_calibrate: int = 0,
-                 closed_loop: bool = False, **core_options):
-        super().__init__(config, encoding, max_steps, **core_options)
+                 closed_loop: bool = False, render_mode: str | None = None, **core_options):
+        super().__init__(config, encoding, max_steps, render_mode=render_mode, **core_options)
         if not 0.0 <= perturb <= 1.0:
             raise ValueError(f"perturb is a probability per step, got {perturb}")
         if self_calibrate < 0:
@@ -80,6 +83,7 @@ class HandoverPhysicsEnv(HandoverEnv):
         self._pristine = self.cell.cell  # the nominal cell compiled once; variations copy its model
         self._last: MoveResult | None = None
         self.variation: Variation | None = None
+        self._camera: TopCamera | None = None  # made at the first frame: a GL context costs
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         self.core = self._nominal_core  # no state of the last episode's variation reaches this one
@@ -90,7 +94,23 @@ class HandoverPhysicsEnv(HandoverEnv):
         if self.perturb and not (terminated or truncated) and self.np_random.random() < self.perturb:
             what = self._perturb()
             obs, info = self._observe(), {**self._info(dynamics.RUNNING, info["moved"]), "perturbed": what}
+            if self.render_mode == "human":
+                self.render()  # the window shows the step's move, then what the person changed
         return obs, reward, terminated, truncated, info
+
+    def _frame(self) -> np.ndarray:
+        """The top camera's frame of the true cell, the goal card at the goal pose (it touches nothing)."""
+        camera = self.cell.config.camera
+        if self._camera is None:
+            self._camera = TopCamera(camera.width, camera.height)
+        self.cell.place_goal(self.core.ws.points[self._goal], self._goal_theta)
+        return self._camera.frames(self.cell.model, self.cell.data, self.cell.cell.camera)[0]
+
+    def close(self) -> None:
+        if self._camera is not None:
+            self._camera.close()
+            self._camera = None
+        super().close()
 
     def _perturb(self) -> str:
         """A person moves the block to another point of M' (any yaw), or changes the goal: the closed
@@ -192,8 +212,9 @@ class HandoverPhysicsAEnv(HandoverPhysicsEnv):
     arch = "a"
 
     def __init__(self, final_robot: str = "left", config=None, encoding: str = "raw", max_steps: int | None = None,
-                 randomize=None, perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False):
-        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop,
+                 randomize=None, perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False,
+                 render_mode: str | None = None):
+        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop, render_mode,
                          final_robot=final_robot)
 
 
@@ -204,6 +225,6 @@ class HandoverPhysicsBEnv(HandoverPhysicsEnv):
 
     def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
                  orientation_cost: float | None = None, randomize=None, perturb: float = 0.0,
-                 self_calibrate: int = 0, closed_loop: bool = False):
-        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop,
+                 self_calibrate: int = 0, closed_loop: bool = False, render_mode: str | None = None):
+        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop, render_mode,
                          orientation_cost=orientation_cost)

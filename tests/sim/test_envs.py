@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import dualarm_sim.envs  # noqa: F401  (registers the envs)
+import dualarm_sim  # noqa: F401  (registers the envs)
 from dualarm_sim.envs import BatchedHandoverEnv, HandoverAEnv, HandoverBEnv, Tasks
 from dualarm_sim.envs.tasks import only_region
 from dualarm_sim.kinematics import wrap
@@ -24,6 +24,8 @@ def one_task(start, theta, goal, goal_theta) -> Tasks:
 ])
 def test_registered_envs_pass_the_gymnasium_checker(env_id, kwargs):
     env = gym.make(env_id, **kwargs)
+    # Its render check would make every declared mode, "human" too, which needs a display
+    # (test_env_conventions checks "rgb_array").
     check_env(env.unwrapped, skip_render_check=True)
     obs, info = env.reset(seed=3)
     assert env.observation_space.contains(obs)
@@ -51,6 +53,7 @@ def test_b_final_move_at_the_right_yaw_earns_10(env_b):
     env_b.reset(options={"task": one_task(s, theta, g, goal_theta)})
     obs, reward, terminated, truncated, info = env_b.step(2 * m)  # final move, left arm
     assert (reward, terminated, truncated, info["outcome"], info["moves"]) == (10.0, True, False, "cr", 1)
+    assert info["is_success"] is True
     assert info["orientation_error"] == pytest.approx(0, abs=1e-12)
     assert obs[0:2] == pytest.approx(ws.points[g], abs=1e-6)
 
@@ -61,7 +64,7 @@ def test_b_final_move_at_the_wrong_yaw_costs_c_times_the_error(env_b):
     goal_theta = wrap(0.4 + ws.phi[1, g] - ws.phi[1, s] + math.radians(30))
     env_b.reset(options={"task": one_task(s, 0.4, g, goal_theta)})
     _, reward, terminated, _, info = env_b.step(2 * m + 1)  # final move, right arm
-    assert info["outcome"] == "crwa" and terminated
+    assert info["outcome"] == "crwa" and terminated and info["is_success"] is False
     assert reward == pytest.approx(-5.0 * math.radians(30))
     assert info["orientation_error"] == pytest.approx(math.radians(30))
 
@@ -72,6 +75,7 @@ def test_b_final_move_by_an_arm_that_cannot_reach_the_goal_costs_25(env_b):
     env_b.reset(options={"task": one_task(ws.mutual[0], 0.0, g, 0.0)})
     _, reward, terminated, _, info = env_b.step(2 * m)  # the left arm tries
     assert (reward, terminated, info["outcome"], info["moves"], info["moved"]) == (-25.0, True, "wr", 0, False)
+    assert info["is_success"] is False
 
 
 def test_b_handover_costs_1_and_turns_the_block_as_the_kinematics_say(env_b):
@@ -111,7 +115,7 @@ def test_episodes_are_capped_at_25_steps(arch):
         _, _, terminated, truncated, info = env.step(step % 2)
         assert not terminated
         assert truncated == (step == 25)
-    assert info["outcome"] == "nf" and info["moves"] == 25
+    assert (info["outcome"], info["moves"], info["is_success"]) == ("nf", 25, False)
     with pytest.raises(RuntimeError):
         env.step(0)
 
@@ -125,16 +129,17 @@ def test_a_rule_makes_the_final_move_when_the_relative_yaw_matches():
     # A start whose yaw relative to the left arm already matches: the first step is the final move.
     env.reset(options={"task": one_task(s, wrap(goal_rel + ws.phi[0, s]), g, goal_theta)})
     obs, reward, terminated, _, info = env.step(0)
-    assert (reward, terminated, info["outcome"], info["moves"]) == (0.0, True, "cr", 1)
+    assert (reward, terminated, info["outcome"], info["moves"], info["is_success"]) == (0.0, True, "cr", 1, True)
     assert obs[:2] == pytest.approx(ws.points[g], abs=1e-6)
     assert obs[2] == pytest.approx(goal_theta, abs=1e-6)
     # Needing one hand-over first: the right arm carries it to p, after which the left matches.
     theta = wrap(goal_rel + ws.phi[0, p] - ws.phi[1, p] + ws.phi[1, s])
     env.reset(options={"task": one_task(s, theta, g, goal_theta)})
     m = len(ws.mutual)
-    _, r1, t1, _, _ = env.step(m + 50)  # right arm to p
+    _, r1, t1, _, info1 = env.step(m + 50)  # right arm to p
     _, r2, t2, _, info = env.step(0)  # whatever the policy says, the rule makes the final move
     assert (r1, t1, r2, t2, info["outcome"], info["moves"]) == (-1.0, False, 0.0, True, "cr", 2)
+    assert (info1["is_success"], info["is_success"]) == (False, True)
 
 
 def test_a_goals_lie_only_in_the_final_arms_exclusive_space():
