@@ -843,9 +843,11 @@ def cmd_demo(args) -> int:
     physics = _demo_physics(args, config, console)
     compared = _demo_compare(args, config, console)
     camera = _demo_camera(args, config, console, out)
+    vision = _demo_vision(args, config, console, out)
     results = out / "demo.json"
     results.write_text(json.dumps({"workspace": sizes, "planner": summaries, "arch_b_policy": policy_summary,
-                                   "physics": physics, "compare": compared, "camera": camera}, indent=2))
+                                   "physics": physics, "compare": compared, "camera": camera, "vision": vision},
+                                  indent=2))
     table = Table(title="dualarm demo: what was measured and written")
     table.add_column("item")
     table.add_column("value", justify="right")
@@ -874,8 +876,13 @@ def cmd_demo(args) -> int:
     table.add_row("camera calibration: mount offset found (set)",
                   f"{', '.join(f'{v:+.1f}' for v in camera['found_mm'])} mm "
                   f"({', '.join(f'{v:+.0f}' for v in camera['offset_mm'])})")
+    for name in ("block", "gripper", "goal"):
+        pos = vision[name]["position_mm"]
+        table.add_row(f"vision-check: {name} position error, median ({args.vision_poses} wide scenes)",
+                      "-" if pos is None else f"{pos['median']:.2f} mm")
     table.add_row("file", str(picture))
     table.add_row("file", camera["file"])
+    table.add_row("file", vision["file"])
     table.add_row("file", str(results))
     console.print(table)
     return 0
@@ -935,6 +942,22 @@ def _demo_camera(args, config, console, out: Path) -> dict:
     console.print(f"[bold]Camera calibration[/] (virtual cell, camera {DEMO_CAMERA_OFFSET_MM} mm off): found "
                   f"{found} mm from {len(points)} marks, {rms:.3f} px RMS")
     return {"offset_mm": list(DEMO_CAMERA_OFFSET_MM), "found_mm": found, "rms_px": rms, "file": str(path)}
+
+
+def _demo_vision(args, config, console, out: Path) -> dict:
+    """`dualarm vision-check` on a few scenes of a wide cell: perception on rendered frames after calibration."""
+    from dualarm_sim.plots import vision_check_figure
+    from dualarm_sim.randomization import load_preset
+    from dualarm_sim.vision_check import vision_check
+
+    with _progress(args, args.vision_poses, "vision-check scenes") as tick:
+        errors = vision_check(config, load_preset("wide"), args.vision_poses, args.seed, on_pose=tick)
+    plot = vision_check_figure(errors, out / "vision_check.png", f"vision-check: {args.vision_poses} scenes of "
+                                                                  f"wide cells, seed {args.seed}")
+    summary = {name: e.summary() for name, e in errors.items()}
+    console.print("[bold]Perception[/] on rendered frames of a wide cell, after calibration: " + ", ".join(
+        f"{name} {s['position_mm']['median']:.2f} mm" for name, s in summary.items() if s["position_mm"]))
+    return {**summary, "poses": args.vision_poses, "file": str(plot)}
 
 
 def _demo_physics(args, config, console) -> dict:
@@ -1251,6 +1274,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--physics-moves", type=EPISODES, default=20, help="random moves of the physics check")
     p.add_argument("--physics-episodes", type=EPISODES, default=10, help="tasks run in the MuJoCo cell")
     p.add_argument("--compare-episodes", type=EPISODES, default=3, help="tasks of the closing `compare`")
+    p.add_argument("--vision-poses", type=EPISODES, default=10, help="scenes of the closing `vision-check`")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("deploy", help="run a policy closed loop on the real cell (--port) or the virtual one")

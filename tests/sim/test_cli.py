@@ -122,7 +122,7 @@ def test_compare_with_a_bad_preset_is_a_one_line_error(tmp_path):
 @pytest.mark.physics
 def test_demo_on_tiny_counts_measures_and_writes_what_it_says(tmp_path):
     proc = dualarm("demo", "--episodes", "20", "--physics-moves", "2", "--physics-episodes", "1",
-                   "--compare-episodes", "1", "--out", "d", cwd=tmp_path)
+                   "--compare-episodes", "1", "--vision-poses", "2", "--out", "d", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     out = json.loads((tmp_path / "d" / "demo.json").read_text())
     assert out["workspace"]["mutual"] > 0 and all(s["success_rate"] == 1.0 for s in out["planner"])
@@ -131,4 +131,5 @@ def test_demo_on_tiny_counts_measures_and_writes_what_it_says(tmp_path):
     # The virtual camera was mounted 12, -8, 15 mm off; the demo's calibration finds it.
     assert out["camera"]["found_mm"] == pytest.approx(out["camera"]["offset_mm"], abs=1.5)
     assert (tmp_path / "d" / "camera.toml").is_file() and (tmp_path / "d" / "workspace.png").is_file()
+    assert out["vision"]["poses"] == 2 and (tmp_path / "d" / "vision_check.png").is_file()
     assert "dualarm demo: what was measured and written" in proc.stdout

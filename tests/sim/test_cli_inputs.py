@@ -30,7 +30,7 @@ SEED_MAX = 2**32 - 1
 SPEC = {
     "--episodes": ("count", 1, MAX_EPISODES), "--eval-episodes": ("count", 1, MAX_EPISODES),
     "--physics-moves": ("count", 1, MAX_EPISODES), "--physics-episodes": ("count", 1, MAX_EPISODES),
-    "--compare-episodes": ("count", 1, MAX_EPISODES), "--moves": ("count", 1, MAX_EPISODES),
+    "--compare-episodes": ("count", 1, MAX_EPISODES), "--vision-poses": ("count", 1, MAX_EPISODES), "--moves": ("count", 1, MAX_EPISODES),
     "--seed": ("count", 0, SEED_MAX), "--max-moves": ("count", 1, 7), "--marks": ("count", 4, 100),
     "--self-calibrate": ("count", 0, 100), "--workers": ("count", 1, 256), "--steps": ("count", 1, 10**9),
     "--refine-steps": ("count", 0, 10**9), "--poses": ("count", 1, MAX_EPISODES),
