@@ -269,9 +269,10 @@ def true_config(nominal: CellConfig, v: Variation) -> CellConfig:
                                camera=camera, physics=dataclasses.replace(nominal.physics, servo=servo))
 
 
-def apply_to_model(model: mujoco.MjModel, cell, v: Variation) -> None:
+def apply_to_model(model: mujoco.MjModel, data: mujoco.MjData, cell, v: Variation) -> None:
     """Change the compiled model's fields in place: friction, block mass, table height, appearance
-    (the cards' tint multiplies their print: the black stays black, the white greys or yellows).
+    (the cards' tint multiplies their print: the black stays black, the white greys or yellows), and the
+    constants that follow from them in `data`'s model.
 
     `cell` is the CellModel the model was compiled with (its ids)."""
     for geom in cell.finger_geoms.ravel():
@@ -292,3 +293,7 @@ def apply_to_model(model: mujoco.MjModel, cell, v: Variation) -> None:
     model.geom_rgba[table] = model.mat_rgba[model.geom_matid[table]]
     for geom, name in ((cell.block_geom, "appearance.block_rgb"), (table, "appearance.table_rgb"), *cards):
         model.geom_rgba[geom, :3] = np.clip(model.geom_rgba[geom, :3] + np.array(v[name]), 0.0, 1.0)
+    # The world's geoms' poses (the table's), which no step recomputes, and the masses' inverse weights:
+    # without this the block stood on, the goal card lay in, a table that was not there, and a light
+    # block was solved with the nominal block's weights (it diverged at 2 ms).
+    mujoco.mj_setConst(model, data)

@@ -22,8 +22,8 @@ from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import BlockDetector, VisionError
 from dualarm_sim.perception.camera_fit import MARK_MARGIN_PX, calibrate, marks
-from dualarm_sim.perception.markers import (GOAL_ID, GRIPPER_IDS, MarkerDetector, card_in_space, card_on_table,
-                                            card_side)
+from dualarm_sim.perception.markers import (GOAL_ID, GRIPPER_IDS, MarkerDetector, card_corners, card_in_space,
+                                            card_on_table, card_side)
 from dualarm_sim.physics import moves
 from dualarm_sim.physics.cell_model import CARD_THICKNESS
 from dualarm_sim.physics.rendering import CellCamera, sees_block, visible
@@ -88,12 +88,12 @@ def _calibrated(cell, camera: CellCamera, config: CellConfig):
 
 def _scene(cell, config: CellConfig, ws, rng: np.random.Generator) -> None:
     """The block, the goal card and both grippers at random poses (placed, not moved there: poses only)."""
-    on_table = ws.points
-    block = on_table[rng.integers(len(on_table))]
+    block = ws.points[rng.integers(ws.size)]
     cell.place_block(block, rng.uniform(-math.pi, math.pi))
-    far = on_table[np.linalg.norm(on_table - block, axis=1) > GOAL_CLEARANCE]
+    far = ws.points[np.linalg.norm(ws.points - block, axis=1) > GOAL_CLEARANCE]
     cell.place_goal(far[rng.integers(len(far))] + rng.uniform(-0.005, 0.005, 2), rng.uniform(-math.pi, math.pi))
-    low, high = moves.heights(config)[1], moves.heights(config)[2] + 0.05
+    _, approach, clearance = moves.heights(config)
+    low, high = approach, clearance + 0.05
     for arm in range(len(ARMS)):
         reach = ws.points[ws.reach[arm]]
         while True:  # a reachable level pose: a few draws at most
@@ -123,7 +123,7 @@ def _score_block(cell, detector: BlockDetector, frame, errors: Errors) -> None:
 def _score_goal(cell, detector: MarkerDetector, believed, frame, errors: Errors) -> None:
     xy, yaw = cell.goal_pose()
     side = card_side(cell.config.markers.goal_size)
-    if not visible(cell, _square(xy, yaw, side, cell.goal_height()), cell.cell.goal_body):
+    if not visible(cell, card_corners(xy, yaw, side, cell.goal_height()), cell.cell.goal_body):
         return
     errors.seen += 1
     try:
@@ -139,7 +139,8 @@ def _score_goal(cell, detector: MarkerDetector, believed, frame, errors: Errors)
 def _score_gripper(cell, detector: MarkerDetector, believed, frame, depth, arm: int, errors: Errors) -> None:
     position, yaw = cell.fiducial_pose(arm)
     side = card_side(cell.config.markers.gripper_size)
-    if not visible(cell, _square(position[:2], yaw, side, position[2]), int(cell.model.geom_bodyid[cell.cell.fiducial_geoms[arm]])):
+    gripper = int(cell.model.geom_bodyid[cell.cell.fiducial_geoms[arm]])
+    if not visible(cell, card_corners(position[:2], yaw, side, position[2]), gripper):
         return
     errors.seen += 1
     try:
@@ -151,9 +152,3 @@ def _score_gripper(cell, detector: MarkerDetector, believed, frame, depth, arm: 
     errors.yaw_deg.append(math.degrees(float(angle_error(found_yaw, yaw))))
     errors.where.append(tuple(position[:2]))
 
-
-def _square(xy, yaw: float, side: float, z: float) -> np.ndarray:
-    """(4, 3) corners of a level square card."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    local = 0.5 * side * np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]])
-    return np.column_stack([xy[0] + local @ np.array([c, -s]), xy[1] + local @ np.array([s, c]), np.full(4, z)])

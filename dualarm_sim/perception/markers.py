@@ -10,6 +10,7 @@ the print. A card laid flat has its yaw where its x points: the goal's yaw, or t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -37,6 +38,14 @@ def card_image(marker_id: int, cell_px: int = 16) -> np.ndarray:
 def card_side(size: float) -> float:
     """The side of the card (m) whose black square is `size` (m)."""
     return size * CARD_CELLS / MARKER_CELLS
+
+
+def card_corners(xy, yaw: float, side: float, z: float) -> np.ndarray:
+    """(4, 3) world corners of a level square of `side` centred at xy, height z, its +x at `yaw`, in the
+    order of the printed image's: top-left, top-right, bottom-right, bottom-left (its +y is the image's up)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = 0.5 * side * np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]])
+    return np.column_stack([xy[0] + local @ np.array([c, -s]), xy[1] + local @ np.array([s, c]), np.full(4, z)])
 
 
 class MarkerError(VisionError):

@@ -393,10 +393,6 @@ def randomized_cell(config: CellConfig, v: Variation, pristine: CellModel | None
     else:
         cell = PhysicsCell(config, cell=dataclasses.replace(pristine, model=copy.deepcopy(pristine.model)),
                            truth=truth)
-    apply_to_model(cell.model, cell.cell, v)
-    # The constants that follow from the changed fields: the world's geoms' poses among them, which no
-    # step recomputes (without this the table stayed where it was, and the block stood on, the goal
-    # card lay in, a table that was not there), and the masses' inverse weights.
-    mujoco.mj_setConst(cell.model, cell.data)
+    apply_to_model(cell.model, cell.data, cell.cell, v)
     cell.release_delay = v.first("contact.release_delay_s")
     return cell

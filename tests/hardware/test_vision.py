@@ -81,7 +81,7 @@ def test_vision_holds_under_the_wide_presets_light_and_colours(cell):
         v = Variation("wide appearance", {k: x if k.startswith("appearance.") else (PARAMETERS[k].nominal,) *
                                           PARAMETERS[k].count for k, x in drawn.values.items()})
         physics.model = copy.deepcopy(pristine)
-        apply_to_model(physics.model, physics.cell, v)
+        apply_to_model(physics.model, physics.data, physics.cell, v)
         physics.data = mujoco.MjData(physics.model)
         physics.reset(xy, yaw)
         errors.append(_errors(detector, camera, physics))

@@ -148,7 +148,7 @@ def test_a_tinted_print_still_reads_and_shows_its_tint(scene, cell):
         for v in (None, yellowed):
             physics.model = copy.deepcopy(pristine)
             if v is not None:
-                apply_to_model(physics.model, physics.cell, v)
+                apply_to_model(physics.model, physics.data, physics.cell, v)
             physics.data = mujoco.MjData(physics.model)
             physics.reset((0.0, 0.18), 0.0)
             physics.place_goal((0.0, 0.0), 0.0)

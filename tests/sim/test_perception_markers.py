@@ -12,18 +12,10 @@ import pytest
 
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.markers import (CARD_CELLS, GOAL_ID, GRIPPER_IDS, MarkerDetector, MarkerError,
-                                            card_image, card_in_space, card_on_table, card_side)
+                                            card_corners, card_image, card_in_space, card_on_table, card_side)
 
 CAMERA = CameraModel(width=640, height=480, fovy=math.radians(42.0), position=np.array([0.0, 0.0, 0.6]))
 GOAL_SIZE = 0.040
-
-
-def _card_corners(xy, yaw: float, z: float, side: float) -> np.ndarray:
-    """The card's corners in the world, in the order of the image's corners: top-left, top-right,
-    bottom-right, bottom-left (the card's +y is the image's up)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    local = 0.5 * side * np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]])
-    return np.column_stack([xy[0] + local @ np.array([c, -s]), xy[1] + local @ np.array([s, c]), np.full(4, z)])
 
 
 SUPERSAMPLE = 4  # cards are drawn at 4x and averaged down: each pixel the light of its whole area
@@ -36,7 +28,7 @@ def _frame(cards, background: int = 140) -> np.ndarray:
     for marker_id, xy, yaw, z, size in cards:
         image = card_image(marker_id)
         n = image.shape[0]
-        pixels = k * CAMERA.project(_card_corners(xy, yaw, z, card_side(size))) - 0.5  # OpenCV's pixel centres
+        pixels = k * CAMERA.project(card_corners(xy, yaw, card_side(size), z)) - 0.5  # OpenCV's pixel centres
         warp = cv2.getPerspectiveTransform(np.float32([[0, 0], [n, 0], [n, n], [0, n]]), np.float32(pixels))
         layer = cv2.warpPerspective(image, warp, size_px, flags=cv2.INTER_LINEAR)
         mask = cv2.warpPerspective(np.full((n, n), 255, np.uint8), warp, size_px) > 127

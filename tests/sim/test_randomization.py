@@ -102,7 +102,7 @@ def test_each_group_changes_the_physics(cell):
     v = variation(appearance__block_rgb=0.3, appearance__table_rgb=0.05).draw(rng)
     sim = PhysicsCell(cell)
     before = sim.model.geom_rgba[sim.cell.block_geom].copy()
-    apply_to_model(sim.model, sim.cell, v)
+    apply_to_model(sim.model, sim.data, sim.cell, v)
     assert np.all(sim.model.geom_rgba[sim.cell.block_geom, :3] >= np.minimum(before[:3] + 0.3, 1.0) - 1e-6)
     table = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_GEOM, "table")
     material = sim.model.mat_rgba[sim.model.geom_matid[table], :3]  # the table's own colour, shifted
