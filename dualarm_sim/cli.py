@@ -1065,11 +1065,9 @@ def cmd_calibrate(args) -> int:
 def cmd_calibrate_camera(args) -> int:
     """Put the block at marks over the table, detect it, and fit where the camera really is."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from dualarm_sim.perception.camera_model import CameraModel, block_in_view
-    from hardware.camera import open_camera
     from dualarm_sim.perception.camera_fit import calibrate, marks
-    from hardware.camera_calibration import (MARK_MARGIN_PX, calibrate_virtual, calibration_toml,
-                                             load_camera_calibration)
+    from hardware.camera import open_camera
+    from hardware.camera_calibration import calibrate_virtual, calibration_toml, load_camera_calibration
 
     cell = load_config(args.cell)
     marks_seen = []
@@ -1079,8 +1077,7 @@ def cmd_calibrate_camera(args) -> int:
         fitted, rms, points = calibrate_virtual(cell, offset, args.marks, seen)
     else:
         camera = open_camera(args.camera, cell)
-        nominal = CameraModel.from_config(cell)
-        points = marks(cell, args.marks, lambda xy: block_in_view(nominal, cell.block.size, xy, MARK_MARGIN_PX))
+        points = marks(cell, args.marks)
 
         def place(k, xy):
             input(f"mark {k + 1} of {len(points)}: put the block's centre at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) "

@@ -21,7 +21,7 @@ from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import BlockDetector, VisionError
-from dualarm_sim.perception.camera_fit import MARK_MARGIN_PX, calibrate, marks
+from dualarm_sim.perception.camera_fit import calibrate, marks
 from dualarm_sim.perception.markers import (GOAL_ID, GRIPPER_IDS, MarkerDetector, card_corners, card_in_space,
                                             card_on_table, card_side)
 from dualarm_sim.physics import moves
@@ -81,7 +81,7 @@ def vision_check(config: CellConfig, preset: Preset, poses: int, seed: int,
 def _calibrated(cell, camera: CellCamera, config: CellConfig):
     """The camera the cell's calibration finds: the block at marks in view of the nominal camera."""
     cell.reset((0.0, 0.0), 0.0)
-    points = marks(config, CALIBRATION_MARKS, lambda xy: sees_block(cell, config, xy, margin=MARK_MARGIN_PX))
+    points = marks(config, CALIBRATION_MARKS)
     fitted, _ = calibrate(camera, config, lambda k, xy: cell.place_block(xy, 0.7 * k), points, depth=True)
     return fitted
 

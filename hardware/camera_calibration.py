@@ -17,7 +17,7 @@ import numpy as np
 
 from dualarm_sim.config import CellConfig, bounded, parse_table, read_toml
 from dualarm_sim.errors import ConfigError
-from dualarm_sim.perception.camera_fit import MARK_MARGIN_PX, calibrate, marks
+from dualarm_sim.perception.camera_fit import calibrate, marks
 from dualarm_sim.perception.camera_model import CameraModel
 
 
@@ -69,10 +69,8 @@ def mounted_off(config: CellConfig, offset) -> tuple[object, object]:
 def calibrate_virtual(config: CellConfig, offset, n_marks: int, on_mark=None) -> tuple[CameraModel, float, np.ndarray]:
     """`calibrate` on the virtual cell with its camera `offset` off, the block put at each mark by hand:
     (fitted camera, RMS px, the marks)."""
-    from dualarm_sim.physics.rendering import sees_block
-
     physics, camera = mounted_off(config, offset)
     with camera:
-        points = marks(config, n_marks, lambda xy: sees_block(physics, config, xy, margin=MARK_MARGIN_PX))
+        points = marks(config, n_marks)
         fitted, rms = calibrate(camera, config, lambda k, xy: physics.reset(xy, 0.7 * k), points, on_mark)
     return fitted, rms, points

@@ -22,7 +22,7 @@ import numpy as np
 
 from dualarm_sim.config import CellConfig
 from dualarm_sim.perception.block import BlockDetector, VisionError
-from dualarm_sim.perception.camera_model import CameraModel
+from dualarm_sim.perception.camera_model import CameraModel, block_in_view
 
 MAX_RMS_PX = 2.0  # the detector's centre is good to a fraction of a pixel
 MIN_MARKS = 4
@@ -39,13 +39,19 @@ class CameraCalibrationError(VisionError):
 
 
 def marks(config: CellConfig, n: int, visible: Callable[[np.ndarray], bool] | None = None) -> np.ndarray:
-    """n table points (m) spread over the workspace the camera sees: farthest-point sampling of M'."""
+    """n table points (m) spread over the workspace the camera sees: farthest-point sampling of M'.
+
+    `visible` (default: a block there lies MARK_MARGIN_PX inside cell.toml's camera image) is what the
+    person calibrating knows before the camera is calibrated; a mark an arm hides is left out by
+    `calibrate`, as on the real cell."""
     from dualarm_sim.workspace import workspace_for
 
+    if visible is None:
+        nominal = CameraModel.from_config(config)
+        visible = lambda xy: block_in_view(nominal, config.block.size, xy, MARK_MARGIN_PX)  # noqa: E731
     ws = workspace_for(config)
     points = ws.points[ws.reach.any(axis=0)]
-    if visible is not None:
-        points = points[[visible(p) for p in points]]
+    points = points[[visible(p) for p in points]]
     if len(points) < n:
         raise CameraCalibrationError(f"only {len(points)} workspace points are in view; asked for {n} marks")
     chosen = [int(np.argmin(np.linalg.norm(points - points.mean(axis=0), axis=1)))]

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from dualarm_sim.errors import ConfigError
-from dualarm_sim.physics.rendering import sees_block
 from dualarm_sim.perception.camera_fit import CameraCalibrationError, calibrate, fit_camera, marks
-from hardware.camera_calibration import MARK_MARGIN_PX, calibration_toml, load_camera_calibration, mounted_off
+from hardware.camera_calibration import calibration_toml, load_camera_calibration, mounted_off
 from dualarm_sim.perception.block import BlockDetector
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
@@ -37,7 +36,7 @@ def test_calibration_finds_the_camera_and_vision_measures_right_again(cell, moun
     nominal = BlockDetector(camera.model, cell)
     before = _median_error_mm(nominal, camera, physics)
     assert before > 8.0  # a camera 12 mm off moves every measurement by about that much
-    points = marks(cell, 9, lambda xy: sees_block(physics, cell, xy, margin=MARK_MARGIN_PX))
+    points = marks(cell, 9)
     fitted, rms = calibrate(camera, cell, lambda k, xy: physics.reset(xy, 0.7 * k), points)
     assert rms < 0.5
     assert np.allclose(fitted.position, truth.camera.position, atol=[1e-3, 1e-3, 3e-3])
