@@ -101,8 +101,9 @@ def busy_cores(count: int | None = None):
 
 
 def policy_decision_us(config=None) -> tuple[float, float]:
-    """Median greedy decision at batch 1 on the CPU of an `improved_b` network (the shipped arch_b's shape), µs:
-    on an idle machine, and with every core busy (a busy loop per core), as on a host shared with other work."""
+    """Median greedy decision at batch 1 on the CPU of an `improved_b` network (the shipped arch_b's shape), its
+    observation's encoding and action mask included, µs: on an idle machine, and with every core busy (a busy
+    loop per core), as on a host shared with other work."""
     from training.hyperparams import load_hyperparams
     from training.networks import build_network
     from training.policy import decision_latency_us, greedy_actor
@@ -141,7 +142,7 @@ def run_all(config=None, quick: bool = False) -> dict:
     p50, p99 = planner_latency_ms(config, queries=1000 // scale)
     rtf, physics_rate = physics_speed(config, moves=2 if quick else 10)
     train = train_steps_per_s(config, steps=20_000 // scale)
-    decision, decision_loaded = policy_decision_us(config)  # after training: it leaves torch on one thread
+    decision, decision_loaded = policy_decision_us(config)
     return {
         "env_step_us": env_step_us(config, steps=20_000 // scale),
         "batched_steps_per_s": batched_steps_per_s(config, batches=100 // scale, repeats=5 if not quick else 1),

@@ -17,9 +17,9 @@ import torch
 
 from dualarm_sim.config import ARMS, CellConfig, parse_table
 from dualarm_sim.errors import ConfigError, DualarmError
-from dualarm_sim.threads import use_inference_threads
 from training.hyperparams import HyperParams
 from training.networks import build_network
+from training.numpy_actor import GreedyActor, NumpyQNetwork
 
 
 class CheckpointError(DualarmError):
@@ -130,38 +130,37 @@ class DQNPolicy:
         return greedy_actor(self.network_for(env), self.hp.masking)
 
 
-def greedy_actor(net: torch.nn.Module, masking: bool):
+def greedy_actor(net: torch.nn.Module, masking: bool) -> GreedyActor:
     """obs, info -> the action of highest Q (among the feasible ones when trained with masking).
 
-    Every batch-1 decision is made here, so this sets torch's threads for it; loading a policy does
-    not, since `train --init` loads one to train on."""
-    use_inference_threads()
+    Every batch-1 decision is made here, on a numpy copy of the network's weights as they are now
+    (numpy_actor): torch's own overhead per call was most of a decision's time."""
+    return GreedyActor(NumpyQNetwork.of(net), masking)
 
-    @torch.inference_mode()
-    def act(obs: np.ndarray, info: dict | None = None) -> int:
-        q = net(torch.as_tensor(obs, dtype=torch.float32)[None])[0]
-        if masking and info is not None:
-            mask = torch.as_tensor(info["action_mask"])
-            if mask.any():
-                q = q.masked_fill(~mask, -torch.inf)
-        return int(q.argmax())
 
-    return act
+def decision_inputs(env) -> tuple[np.ndarray, dict]:
+    """(obs, info) of a kinematic env's current state, encoded anew from what it measured: the part
+    of a decision before the network, an `info` with the action mask alone."""
+    u = env.unwrapped
+    s = u.state
+    obs = u.core.encode(s.pos, u.measured(), s.arm, s.goal, s.goal_theta, s.goal_rel)
+    return obs, {"action_mask": u.action_masks()}
 
 
 def decision_latency_us(act, env, samples: int = 500, pause_s: float = 1e-3) -> float:
-    """Median wall time of one decision `act(obs, info)` at batch 1 on the CPU, µs.
+    """Median wall time of one decision at batch 1 on the CPU, µs: the observation's encoding and the
+    action mask (`decision_inputs`), then `act(obs, info)`.
 
     As in use, each decision follows an env step and a pause, never the last decision at once: a
     helper thread that has gone to sleep in between is what makes a decision slow on a busy host."""
-    obs, info = env.reset(seed=0)
+    env.reset(seed=0)
     times = np.empty(samples)
     for i in range(samples):
         time.sleep(pause_s)
         t0 = time.perf_counter()
-        action = act(obs, info)
+        action = act(*decision_inputs(env))
         times[i] = time.perf_counter() - t0
-        obs, _, terminated, truncated, info = env.step(action)
+        _, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
-            obs, info = env.reset()
+            env.reset()
     return float(np.median(times) * 1e6)

@@ -30,6 +30,7 @@ _ARM_CODE = np.array([-1.0, 1.0, 0.0], dtype=np.float32)  # indexed by arm, NO_A
 TURN_BINS = 72
 _BUMP_KAPPA = 400.0  # von Mises concentration: a bump about 3 degrees wide (1/sqrt(kappa) rad)
 _BUMP_CENTRES = np.linspace(0, 2 * np.pi, TURN_BINS, endpoint=False)
+_LOG_FLOAT32_TINY = float(np.log(np.finfo(np.float32).tiny))  # exp of less is below the least normal float32
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,39 +79,42 @@ class Encoder:
             p = (p - self._centre) / self._half
         return [p[..., 0], p[..., 1]]
 
-    def _relative(self, site, theta, final_rels, goals_reach) -> list:
-        """Turns still needed for every (first arm, final arm), and the reach flags."""
-        phi = site.phi
-        cols, bumps = [], []
-        for b1 in (0, 1):
-            for target in final_rels:
-                turn = (2 * np.pi / self.period) * (target - (theta - phi[b1]))
-                cols += [np.sin(turn), np.cos(turn)]
-                bumps.append(np.exp(_BUMP_KAPPA * (np.cos(np.asarray(turn)[..., None] - _BUMP_CENTRES) - 1.0)))
-        reach = np.asarray(site.reach, dtype=np.float32)
-        flat = np.concatenate(bumps, -1)
-        return cols + [reach[0], reach[1], *goals_reach] + list(np.moveaxis(flat, -1, 0))
+    def _relative(self, site, theta, final_rels, goal_reach=None) -> list:
+        """Turns still needed for every (first arm, final arm), and the reach flags, as blocks of columns."""
+        phi = np.asarray(site.phi)[:, None]  # (b1, 1, ...)
+        turn = (2 * np.pi / self.period) * (np.array(final_rels) - (theta - phi))  # (b1, final, ...)
+        turn = turn.reshape(-1, *turn.shape[2:])  # b1 the outer loop
+        tasks = turn.shape[1:]
+        sin_cos = np.empty((len(turn), 2, *tasks))  # each turn's sin beside its cos, as the columns go
+        np.sin(turn, out=sin_cos[:, 0])
+        np.cos(turn, out=sin_cos[:, 1])
+        centres = _BUMP_CENTRES.reshape(-1, *(1,) * len(tasks))
+        exponent = _BUMP_KAPPA * (np.cos(turn[:, None] - centres) - 1.0)
+        # A bump's far tail is left 0, not a float32 subnormal: one carries nothing, and every multiply
+        # by one is some 100 times slower on x86 (a decision's forward pass took five times as long).
+        bumps = np.zeros(exponent.shape)
+        np.exp(exponent, out=bumps, where=exponent >= _LOG_FLOAT32_TINY)
+        reach = [site.reach] if goal_reach is None else [site.reach, goal_reach]
+        return [sin_cos.reshape(-1, *tasks), *reach, bumps.reshape(-1, *tasks)]
 
     def encode_a(self, xy, site, theta, goal_rel, arm) -> np.ndarray:
         """The block seen at xy (..., 2) with yaw theta; `site`: each arm's yaw and reach there."""
-        cols = [*self._xy(xy), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]]
+        blocks = [np.array([*self._xy(xy), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]])]
         if self.encoding == "relative":
-            cols += self._relative(site, theta, [goal_rel], [])
-        return _stack(cols)
+            blocks += self._relative(site, theta, [goal_rel])
+        return _stack(blocks)
 
     def encode_b(self, xy, site, theta, goal, goal_theta, arm) -> np.ndarray:
-        cols = [*self._xy(xy), *self._angle(theta), *self._xy(self.ws.points[goal]), *self._angle(goal_theta),
-                _ARM_CODE[arm]]
+        blocks = [np.array([*self._xy(xy), *self._angle(theta), *self._xy(self.ws.points[goal]),
+                            *self._angle(goal_theta), _ARM_CODE[arm]])]
         if self.encoding == "relative":
             phi_goal = self.ws.phi[:, goal]
-            reach_goal = self.ws.reach[:, goal].astype(np.float32)
-            cols += self._relative(site, theta, [goal_theta - phi_goal[0], goal_theta - phi_goal[1]],
-                                   [reach_goal[0], reach_goal[1]])
-        return _stack(cols)
+            blocks += self._relative(site, theta, [goal_theta - phi_goal[0], goal_theta - phi_goal[1]],
+                                     self.ws.reach[:, goal])
+        return _stack(blocks)
 
 
-def _stack(columns: list) -> np.ndarray:
-    """Columns -> float32 observations (..., d); one task's scalars take the cheap path."""
-    if np.ndim(columns[0]) == 0 and np.ndim(columns[-1]) == 0:
-        return np.array(columns, dtype=np.float32)
-    return np.stack(columns, -1).astype(np.float32)
+def _stack(blocks: list) -> np.ndarray:
+    """Blocks of columns, each (k, ...), -> float32 observations (..., d); one task's is (d,) as it comes."""
+    obs = np.concatenate(blocks, dtype=np.float32)
+    return obs if obs.ndim == 1 else np.ascontiguousarray(np.moveaxis(obs, 0, -1))

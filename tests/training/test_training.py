@@ -16,7 +16,7 @@ from dualarm_sim.errors import ConfigError
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from training.episodes import EpisodeCollector, Step
 from training.hyperparams import load_hyperparams
-from training.policy import CheckpointError, DQNPolicy, save_checkpoint
+from training.policy import CheckpointError, DQNPolicy, decision_inputs, save_checkpoint
 from training.replay import ReplayBuffer
 from training.train import History, metadata, train_network
 from training.train import stages as training_stages
@@ -148,20 +148,32 @@ def test_checkpoint_round_trip_reproduces_the_actions(checkpoint, cell):
     assert json.loads((out / "policy.json").read_text())["cell_hash"] == cell.hash
 
 
-def test_a_policy_decides_on_one_torch_thread_and_loading_one_to_train_from_leaves_them(checkpoint, cell):
+def test_a_policy_decides_without_torch_and_leaves_its_threads(checkpoint, cell):
     out, _ = checkpoint
     default = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
         policy = DQNPolicy(out, cell)
-        assert torch.get_num_threads() == 2  # train --init loads one to train on
-        policy.for_env(HandoverAEnv("left", encoding=policy.encoding))
-        assert torch.get_num_threads() == 1
-        torch.set_num_threads(2)
-        DQNPolicy.in_memory(policy.hp, policy.networks).for_env(HandoverAEnv("right", encoding=policy.encoding))
-        assert torch.get_num_threads() == 1
+        env = HandoverAEnv("left", encoding=policy.encoding)
+        act = policy.for_env(env)
+        act(*env.reset(seed=0))
+        assert torch.get_num_threads() == 2  # a process that decides and then trains keeps its threads
     finally:
         torch.set_num_threads(default)
+
+
+@pytest.mark.parametrize("arch, noise", [("a", None), ("b", None), ("b", "wide_closed_loop")])
+def test_a_timed_decision_starts_from_the_observation_and_mask_the_env_gave(arch, noise):
+    env = HandoverAEnv("right", encoding="relative", noise=noise) if arch == "a" else \
+        HandoverBEnv(encoding="relative", noise=noise)
+    rng = np.random.default_rng(0)
+    obs, info = env.reset(seed=0)
+    for _ in range(60):
+        again, again_info = decision_inputs(env)
+        assert np.array_equal(again, obs) and np.array_equal(again_info["action_mask"], info["action_mask"])
+        obs, _, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
+        if terminated or truncated:
+            obs, info = env.reset()
 
 
 def test_checkpoint_for_another_cell_is_refused_naming_both_hashes(checkpoint, cell, cell_file):

@@ -1,0 +1,106 @@
+"""Greedy decisions of a trained Q-network in numpy: its forward pass at batch 1, weights copied once.
+
+torch trains the networks; a decision runs here instead. At batch 1 torch's fixed cost per call
+(operator dispatch and tensor wrapping, layer by layer) was more than the matrix-vector products
+themselves: a shipped arch_b network took 46 µs in torch and 18 in numpy, most of that reading its
+1 MB of float32 weights.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.special import expit
+from torch import nn
+
+from training.networks import ACTIVATIONS, ParallelQNetwork, QNetwork
+
+# In place on a float32 vector; keyed by the names of networks.ACTIVATIONS.
+_NUMPY_ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "relu": lambda h: np.maximum(h, 0.0, out=h),
+    "sigmoid": lambda h: expit(h, out=h),  # torch's sigmoid without exp's overflow for large -h
+    "tanh": lambda h: np.tanh(h, out=h),
+}
+_ACTIVATION_NAMES = {cls: name for name, cls in ACTIVATIONS.items()}
+
+
+@dataclass(frozen=True, eq=False)
+class Dense:
+    """One nn.Linear (weight (out, in), C-contiguous float32) and the activation after it, if any."""
+
+    weight: np.ndarray
+    bias: np.ndarray
+    activation: str | None = None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        h = self.weight @ x
+        h += self.bias
+        if self.activation is not None:
+            _NUMPY_ACTIVATIONS[self.activation](h)
+        return h
+
+
+@dataclass(frozen=True, eq=False)
+class NumpyQNetwork:
+    """A QNetwork or ParallelQNetwork as stacks of Dense layers; the Q-values are the stacks' outputs
+    side by side (ParallelQNetwork: the hand-over moves, then the two final moves)."""
+
+    stacks: tuple[tuple[Dense, ...], ...]
+
+    @classmethod
+    def of(cls, net: nn.Module) -> "NumpyQNetwork":
+        """The network's current weights, copied; TypeError for a module this forward pass does not know."""
+        if isinstance(net, QNetwork):
+            return cls((_dense_layers(net.body),))
+        if isinstance(net, ParallelQNetwork):
+            return cls((_dense_layers(net.moves), _dense_layers(net.finals)))
+        raise TypeError(f"no numpy forward pass for a {type(net).__name__} (known: QNetwork, ParallelQNetwork)")
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """Q of every action for one observation (d,), float32."""
+        x = np.asarray(obs, dtype=np.float32)
+        outs = []
+        for stack in self.stacks:
+            h = x
+            for layer in stack:
+                h = layer(h)
+            outs.append(h)
+        return outs[0] if len(outs) == 1 else np.concatenate(outs)
+
+
+def _dense_layers(body: nn.Sequential) -> tuple[Dense, ...]:
+    layers: list[Dense] = []
+    for module in body:
+        if isinstance(module, nn.Linear):
+            layers.append(Dense(_array(module.weight), _array(module.bias)))
+        elif type(module) in _ACTIVATION_NAMES and layers and layers[-1].activation is None:
+            layers[-1] = Dense(layers[-1].weight, layers[-1].bias, _ACTIVATION_NAMES[type(module)])
+        else:
+            raise TypeError(f"no numpy forward pass for a {type(module).__name__} here (known: Linear layers, "
+                            f"each followed by one of {', '.join(ACTIVATIONS)} or by the next)")
+    return tuple(layers)
+
+
+def _array(param: nn.Parameter) -> np.ndarray:
+    return np.array(param.detach().cpu().numpy(), dtype=np.float32, order="C")  # a copy: training goes on
+
+
+@dataclass(frozen=True, eq=False)
+class GreedyActor:
+    """obs, info -> the action of highest Q (among the feasible ones when trained with masking).
+
+    The rule of the torch policy it replaces: infeasible actions count as -inf unless none is
+    feasible, and of equal Q values the first action wins (argmax)."""
+
+    q: NumpyQNetwork
+    masking: bool
+
+    def __call__(self, obs: np.ndarray, info: dict | None = None) -> int:
+        q = self.q.q_values(obs)
+        if self.masking and info is not None:
+            mask = np.asarray(info["action_mask"])
+            if mask.any():
+                q = np.where(mask, q, -np.inf)
+        return int(q.argmax())
