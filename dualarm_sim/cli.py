@@ -26,6 +26,7 @@ from rich.table import Table
 from dualarm_sim import arguments
 from dualarm_sim.config import ARMS, ASSETS_DIR, load_config
 from dualarm_sim.errors import DualarmError, UnreachableError
+from dualarm_sim.sensing_model import SENSING
 
 PAPER_MUTUAL = 177  # |M'_m| implied by Table I (354 outputs = 2 x 177)
 PAPER_TABLE_II = {"a": (98.8, 2.78), "b": (71.4, 4.54)}  # success %, average steps (simulation)
@@ -83,7 +84,7 @@ def _progress(args, total: int, label: str):
 def _evaluate(args, config, make_policy, arch: str, seed: int, episodes: int, label: str,
               encoding: str = "raw", noise=None, env_name: str = "kinematic", on_step=None, randomize=None,
               perturb: float = 0.0, workers: int = 1, ray: str | None = None, self_calibrate: int = 0,
-              closed_loop: bool = False):
+              closed_loop: bool = False, sensing: str = "model"):
     """A policy on the fixed task set of (arch, seed, episodes), with a progress bar (over `workers`
     processes or a Ray cluster when asked)."""
     from dualarm_sim.envs.tasks import evaluation_tasks
@@ -95,7 +96,7 @@ def _evaluate(args, config, make_policy, arch: str, seed: int, episodes: int, la
         return evaluate_parallel(make_policy, arch, tasks, final_arms, workers, on_episode=tick, ray=ray,
                                  config=config, encoding=encoding, noise=noise, seed=seed, env_name=env_name,
                                  on_step=on_step, randomize=randomize, perturb=perturb,
-                                 self_calibrate=self_calibrate, closed_loop=closed_loop)
+                                 self_calibrate=self_calibrate, closed_loop=closed_loop, sensing=sensing)
 
 
 def _noise(args):
@@ -147,6 +148,7 @@ def _parse_pose(pose: tuple[float, float, float]) -> tuple[np.ndarray, float]:
 
 
 def cmd_workspace(args) -> int:
+    from dualarm_sim.perception.camera_model import camera_coverage
     from dualarm_sim.plots import workspace_figure
     from dualarm_sim.workspace import load_or_compute, unusable
 
@@ -158,10 +160,15 @@ def cmd_workspace(args) -> int:
               file=sys.stderr)
     picture = workspace_figure(ws, config, args.out)
     sizes = ws.sizes()
+    seen = camera_coverage(ws, config)
+    if seen < 1.0:
+        print(f"dualarm: warning: {config.source}: the camera sees a block whole at only {100 * seen:.1f} % of M'; "
+              f"elsewhere the controller cannot see it: mount it higher (cell.toml [camera] position)",
+              file=sys.stderr)
     if args.json:
         _emit_json({**sizes, "paper_mutual": PAPER_MUTUAL, "grid_feasible_3d": {
             "left": int(ws.grid_counts[0]), "right": int(ws.grid_counts[1])},
-            "config_hash": config.hash, "usable": problem is None, "picture": str(picture)})
+            "config_hash": config.hash, "usable": problem is None, "camera_sees": seen, "picture": str(picture)})
         return 0
     table = Table(title=f"Manipulation spaces (cell {config.hash}, grid {ws.spacing * 1e3:g} mm)")
     for col in ("space", "points", "note"):
@@ -171,6 +178,7 @@ def cmd_workspace(args) -> int:
     table.add_row("M'_m", str(sizes["mutual"]),
                   f"mutual: the hand-over points; paper: {PAPER_MUTUAL} ({sizes['mutual'] - PAPER_MUTUAL:+d})")
     table.add_row("M'", str(sizes["union"]), "union: where tasks start and end")
+    table.add_row("in view", f"{100 * seen:.1f} %", "of M', where the camera sees a block whole at any yaw")
     _console().print(table)
     print(f"wrote {picture}")
     return 0
@@ -363,13 +371,16 @@ def cmd_eval(args) -> int:
     if args.perturb and args.env != "physics":
         raise DualarmError("--perturb moves the block or the goal by hand in the physics cell: add --env physics")
     world = f" in {args.env}" + (f", perturbed with probability {args.perturb:g} per step" if args.perturb else "")
-    for flag, value in (("--self-calibrate", args.self_calibrate), ("--closed-loop", args.closed_loop)):
+    for flag, value in (("--self-calibrate", args.self_calibrate), ("--closed-loop", args.closed_loop),
+                        ("--sensing rendered", args.sensing == "rendered")):
         if value and args.env != "physics":
-            raise DualarmError(f"{flag} changes how the physics cell moves: add --env physics")
+            raise DualarmError(f"{flag} changes how the physics cell moves or senses: add --env physics")
     if args.closed_loop:
         world += ", closed loop"
+    if args.sensing == "rendered":
+        world += ", rendered sensing"
     scale = {"workers": _workers(args), "ray": args.ray, "self_calibrate": args.self_calibrate,
-             "closed_loop": args.closed_loop} if args.env == "physics" else {}
+             "closed_loop": args.closed_loop, "sensing": args.sensing} if args.env == "physics" else {}
     recording = _open_recording(args.record, cell, args.env, f"eval {name}, seed {args.seed}") if args.record \
         else None
     try:
@@ -393,7 +404,7 @@ def cmd_eval(args) -> int:
              outcome_bars({k: v["outcomes"] for k, v in summaries.items()}, out / "eval_outcomes.png",
                           f"Outcomes, architecture {arch}")]
     summary.update({"arch": arch, "policy": args.policy, "seed": args.seed, "env": args.env, "perturb": args.perturb,
-                    "closed_loop": args.closed_loop,
+                    "closed_loop": args.closed_loop, "sensing": args.sensing,
                     "noise": None if noise is None else noise.name,
                     "planner_mean_moves": (optimum or summary)["mean_moves"], "files": [str(f) for f in files]})
     if recorded:
@@ -564,14 +575,16 @@ def cmd_compare(args) -> int:
     noise = load_noise_profile(args.noise if args.noise or not args.closed_loop else CLOSED_LOOP_PROFILE)
     wide = load_preset(args.preset)
     results, files = _compare_runs(args, cell, (factory, encoding, arch, name), noise, wide, workers, args.record,
-                                   args.ray, args.perturb, args.self_calibrate, args.closed_loop)
+                                   args.ray, args.perturb, args.self_calibrate, args.closed_loop, args.sensing)
     out = Path(args.out)
-    loop = ", closed loop" if args.closed_loop else ""
+    loop = (", closed loop" if args.closed_loop else "") + (", rendered sensing" if args.sensing == "rendered" else "")
     plot = compare_figure(results, out / "compare.png", f"{name}: kinematic vs physics{loop}, {args.episodes} tasks")
     summary = {**{k: {key: v[key] for key in ("episodes", "success_rate", "mean_moves", "orientation_error_deg",
-                                              "outcomes", "unstable_episodes")} for k, v in results.items()},
+                                              "outcomes", "unstable_episodes", "wall_s_per_move", "sensing")
+                      if key in v} for k, v in results.items()},
                "policy": args.policy, "arch": arch, "seed": args.seed, "noise": noise.name, "preset": wide.name,
                "workers": workers, "ray": args.ray, "perturb": args.perturb, "closed_loop": args.closed_loop,
+               "sensing": args.sensing,
                "files": [str(plot), *files]}
     if args.json:
         _emit_json(summary)
@@ -584,10 +597,12 @@ def cmd_compare(args) -> int:
 
 
 def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record: Path | None = None,
-                  ray: str | None = None, perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False):
+                  ray: str | None = None, perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False,
+                  sensing: str = "model"):
     """One policy's (results per env, recording files) on the task set of (arch, args.seed, args.episodes);
     with `perturb`, a run of the nominal physics cell perturbed by hand; with `self_calibrate`, one of the
-    randomized cell calibrating itself before each episode; `closed_loop`: every physics run camera-guided."""
+    randomized cell calibrating itself before each episode; `closed_loop`: every physics run camera-guided;
+    `sensing`: how every physics run senses."""
     from dualarm_sim.envs.tasks import evaluation_tasks
     from dualarm_sim.evaluation import evaluate_parallel
     from dualarm_sim.workspace import workspace_for
@@ -605,8 +620,8 @@ def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record
     for env_name, options in runs.items():
         physics = options.get("env_name") == "physics"
         parallel, cluster = (workers, ray) if physics else (1, None)
-        if physics and closed_loop:
-            options = {**options, "closed_loop": True}
+        if physics:
+            options = {**options, "closed_loop": closed_loop, "sensing": sensing}
         recording, make = None, factory
         if record is not None and env_name == "physics_wide":  # the hooks run here: one process
             recording = _open_recording(record, cell, "physics", f"{name}, seed {args.seed}, physics wide")
@@ -677,13 +692,13 @@ def cmd_sweep(args) -> int:
         with _progress(args, args.episodes, f"{name}, {args.param} = {value:g} {param.unit}") as tick:
             r = evaluate_parallel(factory, arch, tasks, final_arms, workers, on_episode=tick, ray=args.ray,
                                   config=cell, encoding=encoding, seed=args.seed, env_name="physics",
-                                  randomize=preset, closed_loop=args.closed_loop).summary()
+                                  randomize=preset, closed_loop=args.closed_loop, sensing=args.sensing).summary()
         points.append({"value": value, **{k: r[k] for k in ("success_rate", "mean_moves", "orientation_error_deg",
                                                             "outcomes", "unstable_episodes")}})
     plot = sweep_figure(points, args.param, param.unit, Path(args.out) / "sweep.png",
                         f"{name} in physics, {args.episodes} tasks per value (preset '{base.name}' otherwise)")
     result = {"policy": args.policy, "arch": arch, "param": args.param, "unit": param.unit, "preset": base.name,
-              "closed_loop": args.closed_loop,
+              "closed_loop": args.closed_loop, "sensing": args.sensing,
               "episodes": args.episodes, "seed": args.seed, "points": points, "files": [str(plot)]}
     if args.json:
         _emit_json(result)
@@ -706,13 +721,14 @@ def cmd_sweep(args) -> int:
 def cmd_fit_noise(args) -> int:
     from dualarm_sim import noise_fit
     from dualarm_sim.noise import load_noise_profile
-    from dualarm_sim.physics.simulation import OBSERVATION_FRAMES
+    from dualarm_sim.perception.eye import OBSERVATION_FRAMES
     from dualarm_sim.plots import noise_fit_figure
     from dualarm_sim.randomization import load_preset
 
     config, preset = load_config(args.cell), load_preset(args.preset)
     with _progress(args, args.moves, f"moves in physics '{preset.name}'") as tick:
-        errors = noise_fit.collect(config, preset, args.moves, args.seed, on_move=tick, closed_loop=args.closed_loop)
+        errors = noise_fit.collect(config, preset, args.moves, args.seed, on_move=tick, closed_loop=args.closed_loop,
+                                   sensing=args.sensing)
     n_fit = int(0.7 * args.moves)
     fit, held = errors.subset(slice(0, n_fit)), errors.subset(slice(n_fit, None))
     out = Path(args.out)
@@ -762,6 +778,45 @@ def cmd_fit_noise(args) -> int:
 
 
 # -- vision-check ---------------------------------------------------------------------------------
+
+
+def cmd_fit_sensing(args) -> int:
+    from dualarm_sim import sensing_fit
+    from dualarm_sim.randomization import load_preset
+    from dualarm_sim.sensing_model import SENSING_DIR, THIRD_AXIS, load_sensing_model, save_sensing_model
+
+    config, preset = load_config(args.cell), load_preset(args.preset)
+    out = Path(args.out) if args.out else SENSING_DIR / f"{preset.name}.toml"
+    with _progress(args, args.episodes, f"rendered episodes of '{preset.name}' cells") as tick:
+        looks = sensing_fit.collect(config, preset, args.episodes, args.seed, _workers(args), args.ray, on_episode=tick)
+    fit, held = sensing_fit.split(looks)
+    command = f"dualarm fit-sensing --preset {preset.name} --episodes {args.episodes} --seed {args.seed}"
+    model = sensing_fit.fit_model(fit, preset.name, command)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_sensing_model(model, out)
+    load_sensing_model(out)  # what was written reads back
+    check = sensing_fit.held_out_check(model, held, args.seed + 1)
+    result = {"preset": preset.name, "episodes": args.episodes, "fit_episodes": len(fit), "seed": args.seed,
+              "model": dataclasses.asdict(model), "held_out": check, "files": [str(out)]}
+    if args.json:
+        _emit_json(result)
+        return 0
+    table = Table(title=f"Sensing model fitted to rendered '{preset.name}' ({len(fit)} episodes; "
+                        f"{len(held)} held out)")
+    for col in ("sense", "looks", "refused in view", "mean (x, y, 3rd)", "cell bias sd", "look sd",
+                "held-out KS p (x, y, 3rd)", "refused held out: rendered / model"):
+        table.add_column(col, justify="right")
+    for sense in ("block", "gripper", "goal"):
+        m, c = model[sense], check[sense]
+        ps = ", ".join("-" if c[a] is None else f"{c[a]['p_value']:.2f}" for a in ("x_mm", "y_mm", THIRD_AXIS[sense]))
+        refused = c["refused_rate"]
+        table.add_row(f"{sense} (mm, mm, {THIRD_AXIS[sense].split('_')[1]})", str(m.looks), f"{100 * m.refused:.1f} %",
+                      ", ".join(f"{v:.2f}" for v in m.mean), ", ".join(f"{v:.2f}" for v in m.between_std),
+                      ", ".join(f"{v:.2f}" for v in m.within_std), ps,
+                      " / ".join("-" if v is None else f"{100 * v:.1f} %" for v in refused.values()))
+    _console().print(table)
+    print(f"wrote {out}")
+    return 0
 
 
 def cmd_vision_check(args) -> int:
@@ -1178,7 +1233,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--self-calibrate", type=SIGHTINGS, default=0, metavar="N",
                    help="physics: before each episode each arm shows its gripper to the camera at N points, and "
                         "the moves are aimed through the fitted correction")
-    _closed_loop_flag(p)
+    _physics_flags(p)
     _scale_flags(p)
     _noise_flags(p)
     p.set_defaults(func=cmd_eval)
@@ -1210,7 +1265,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--self-calibrate", type=SIGHTINGS, default=0, metavar="N",
                    help="also run the randomized physics with each cell calibrating itself first: each arm shows "
                         "its gripper to the camera at N points")
-    _closed_loop_flag(p)
+    _physics_flags(p)
     p.add_argument("--out", type=arguments.output_folder, default=Path("compare_out"), help="folder for the plot")
     p.add_argument("--record", type=RECORDING, default=None, metavar="PATH",
                    help="also write a Rerun recording (.rrd) of the randomized physics episodes")
@@ -1225,7 +1280,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the values to evaluate at")
     p.add_argument("--preset", type=PRESET, default="none",
                    help="the other parameters' randomization (default none: all nominal, the swept one alone)")
-    _closed_loop_flag(p)
+    _physics_flags(p)
     _scale_flags(p)
     p.add_argument("--out", type=arguments.output_folder, default=Path("sweep_out"), help="folder for the plot")
     p.set_defaults(func=cmd_sweep)
@@ -1238,8 +1293,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=arguments.seed, default=0)
     p.add_argument("--out", type=TOML_FILE, required=True, metavar="PROFILE",
                    help="the noise profile (.toml) to write")
-    _closed_loop_flag(p)
+    _physics_flags(p)
     p.set_defaults(func=cmd_fit_noise)
+
+    p = sub.add_parser("fit-sensing", help="fit the physics env's fast sensing model to rendered sensing")
+    _common(p)
+    p.add_argument("--preset", type=PRESET, default="wide", help="randomization preset (name or file)")
+    p.add_argument("--episodes", type=arguments.Count(10, MAX_EPISODES), default=60,
+                   help="rendered physics episodes (closed loop, self-calibrated), 70 %% fitted and 30 %% held "
+                        "out (at least 10; default 60)")
+    p.add_argument("--seed", type=arguments.seed, default=0)
+    p.add_argument("--out", type=TOML_FILE, default=None, metavar="MODEL",
+                   help="the sensing model (.toml) to write (default: assets/sensing/<preset>.toml, which the "
+                        "physics env's model sensing reads)")
+    _scale_flags(p)
+    p.set_defaults(func=cmd_fit_sensing)
 
     p = sub.add_parser("vision-check", help="perception against the simulation's truth on rendered frames of "
                                             "randomized cells, after camera calibration")
@@ -1336,10 +1404,14 @@ def _policy_flags(p, episodes: int) -> None:
     p.add_argument("--seed", type=arguments.seed, default=0)
 
 
-def _closed_loop_flag(p) -> None:
+def _physics_flags(p) -> None:
     p.add_argument("--closed-loop", action="store_true",
                    help="physics: the camera guides every move (hover over the pick and the place point, see the "
                         "error, correct, descend); default open loop, as the real cell runs today")
+    p.add_argument("--sensing", choices=SENSING, default="model",
+                   help="physics: how the controller senses the cell: 'rendered' runs perception on rendered "
+                        "frames of the true cell (the camera calibrated first), 'model' (default, fast) adds "
+                        "errors fitted to rendered sensing to the truth (assets/sensing/<preset>.toml)")
 
 
 def _noise_flags(p) -> None:

@@ -196,6 +196,9 @@ class Markers:
 
     goal_size: float = _num(0.005, 0.15)  # the goal card laid on the table
     gripper_size: float = _num(0.005, 0.03)  # each gripper's fiducial: at 0.03 its card is the servo top's 40 mm length
+    # The grasp point (between the finger pads) from the fiducial's printed centre, in the gripper's frame (x
+    # along its yaw, z up), m: measured on the gripper. A camera that sees the card knows where the hand is.
+    fiducial_to_grasp: tuple[float, float, float] = _num(-0.2, 0.2)
 
 
 @dataclass(frozen=True)
@@ -217,13 +220,13 @@ class CellConfig:
         """Short content hash of every number the kinematic world depends on (not the file's path or comments).
 
         [physics] is left out: a policy learnt in the kinematic env, or a cached
-        workspace, is as valid for a cell whose servos or timestep differ. So is
-        [markers]: the cards are printed paper, they do not change the kinematic world.
+        workspace, is as valid for a cell whose servos or timestep differ. So are
+        [markers] (the cards are printed paper) and [camera] (where it hangs changes
+        what is seen, not where the arms reach or how a move turns the block).
         """
         payload = dataclasses.asdict(self)
-        payload.pop("source")
-        payload.pop("physics")
-        payload.pop("markers")
+        for key in ("source", "physics", "markers", "camera"):
+            payload.pop(key)
         text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 

@@ -26,6 +26,9 @@ class Episode:
     steps: int
     orientation_error: float  # radians, at the end
     unstable: bool = False  # a randomized cell's physics diverged: the episode counts as nf
+    # Wall time of the episode (its decisions, moves and sensing): the machine's, not the episode's.
+    wall_s: float = field(default=0.0, compare=False)
+    sensing: dict | None = None  # the physics env's looks, per sense: {"errors": [...], "in_view": [...]}
 
 
 @dataclass
@@ -50,12 +53,35 @@ class Evaluation:
                                       "std": float(np.std(placed)) if placed else 0.0},
             "latency_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
             "unstable_episodes": sum(e.unstable for e in self.episodes),
+            "wall_s_per_move": float(sum(e.wall_s for e in self.episodes) / max(1, sum(e.moves for e in self.episodes))),
+            **({"sensing": sensing_summary(self.episodes)} if any(e.sensing for e in self.episodes) else {}),
         }
+
+
+def sensing_summary(episodes: list[Episode]) -> dict:
+    """Per sense: looks, the share refused, and the seen errors' median and p95 (position mm; yaw deg or
+    height mm), against the simulation's truth."""
+    from dualarm_sim.sensing_model import SENSES, THIRD_AXIS
+
+    out = {}
+    for sense in SENSES:
+        looks = [e for ep in episodes if ep.sensing for e in ep.sensing[sense]["errors"]]
+        seen = np.array([e for e in looks if e is not None]).reshape(-1, 3)
+        position = 1e3 * np.linalg.norm(seen[:, :2], axis=1)
+        third = np.abs(seen[:, 2]) * (1e3 if THIRD_AXIS[sense] == "z_mm" else 180.0 / np.pi)
+
+        def stats(values):
+            return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95))} if len(values) \
+                else None
+
+        out[sense] = {"looks": len(looks), "refused_rate": (len(looks) - len(seen)) / len(looks) if looks else None,
+                      "position_mm": stats(position), THIRD_AXIS[sense]: stats(third)}
+    return out
 
 
 def make_envs(arch: str, config=None, encoding: str = "raw", env_name: str = "kinematic", noise=None,
               randomize=None, perturb: float = 0.0, self_calibrate: int = 0,
-              closed_loop: bool = False) -> list[HandoverEnv]:
+              closed_loop: bool = False, sensing: str = "model") -> list[HandoverEnv]:
     """The envs an evaluation plays in: architecture a's two (one per final arm), or b's one."""
     if env_name == "physics":
         from dualarm_sim.envs.physics import HandoverPhysicsAEnv, HandoverPhysicsBEnv
@@ -64,11 +90,11 @@ def make_envs(arch: str, config=None, encoding: str = "raw", env_name: str = "ki
             raise ValueError("a noise profile is the kinematic env's; the physics env is randomized by presets")
         a_env, b_env = HandoverPhysicsAEnv, HandoverPhysicsBEnv
         options = {"randomize": randomize, "perturb": perturb, "self_calibrate": self_calibrate,
-                   "closed_loop": closed_loop}
+                   "closed_loop": closed_loop, "sensing": sensing}
     elif env_name == "kinematic":
-        if perturb or self_calibrate or closed_loop:
-            raise ValueError("perturbations, self-calibration and closed-loop moves happen in the physics cell: "
-                             "use the physics env")
+        if perturb or self_calibrate or closed_loop or sensing != "model":
+            raise ValueError("perturbations, self-calibration, closed-loop moves and rendered sensing happen in the "
+                             "physics cell: use the physics env")
         a_env, b_env, options = HandoverAEnv, HandoverBEnv, {"noise": noise}
     else:
         raise ValueError(f"unknown env {env_name!r}; choose 'kinematic' or 'physics'")
@@ -82,13 +108,15 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
              noise=None, seed: int = 0, env_name: str = "kinematic",
              on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None,
              randomize=None, first_episode: int = 0, perturb: float = 0.0, self_calibrate: int = 0,
-             closed_loop: bool = False, envs: list[HandoverEnv] | None = None) -> Evaluation:
+             closed_loop: bool = False, sensing: str = "model", envs: list[HandoverEnv] | None = None
+             ) -> Evaluation:
     """Play every task once; architecture a runs each task in the env of its final arm.
 
     `env_name`: "kinematic" or "physics" (the MuJoCo cell; `randomize` a preset for it,
     `perturb` the chance per step that the block is moved or the goal changed by hand,
     `self_calibrate` the points per arm of the hand-eye calibration before each episode,
-    `closed_loop` the camera guiding every move).
+    `closed_loop` the camera guiding every move, `sensing` how the physics env senses: "model" or
+    "rendered", `physics.sensing`).
     Episode i (counted from `first_episode`) is reset with a seed drawn from (seed, i):
     with `noise` (the kinematic env's stochastic mode) or `randomize` every policy
     evaluated with the same seed meets the same draws, however the tasks are split
@@ -97,13 +125,15 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
     settings, built before (a worker keeps its own between chunks).
     """
     if envs is None:
-        envs = make_envs(arch, config, encoding, env_name, noise, randomize, perturb, self_calibrate, closed_loop)
+        envs = make_envs(arch, config, encoding, env_name, noise, randomize, perturb, self_calibrate, closed_loop,
+                         sensing)
     policies = [make_policy(env) for env in envs]
     result = Evaluation()
     for i in range(len(tasks)):
         which = int(final_arms[i]) if final_arms is not None else 0
         env, policy = envs[which], policies[which]
         episode_seed = int(np.random.SeedSequence([seed, first_episode + i]).generate_state(1)[0])
+        started = time.perf_counter()
         obs, info = env.reset(seed=episode_seed, options={"task": tasks[i]})
         if on_step:
             on_step(env, None, 0.0, info)
@@ -122,16 +152,29 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
             if randomize is None:
                 raise  # the nominal cell must be stable: that is a bug to see, not a statistic
             # A variation at the edge of its ranges can make MuJoCo diverge; it is reported, not hidden.
-            result.episodes.append(Episode("nf", info["moves"], steps, np.pi, unstable=True))
+            result.episodes.append(Episode("nf", info["moves"], steps, np.pi, unstable=True,
+                                           wall_s=time.perf_counter() - started, sensing=_looks(env)))
         else:
-            result.episodes.append(Episode(info["outcome"], info["moves"], steps, info["orientation_error"]))
+            result.episodes.append(Episode(info["outcome"], info["moves"], steps, info["orientation_error"],
+                                           wall_s=time.perf_counter() - started, sensing=_looks(env)))
         if on_episode:
             on_episode()
     return result
 
 
+def _looks(env: HandoverEnv) -> dict | None:
+    """The episode's looks (the physics env's senses): each one's error against the truth (None: refused),
+    and whether the object was inside the true camera's image; plain lists."""
+    senses = getattr(env, "senses", None)
+    if senses is None:
+        return None
+    return {k: {"errors": [None if e is None else [float(x) for x in e] for e in v], "in_view": senses.in_view[k]}
+            for k, v in senses.errors.items()}
+
+
 _WORKER_ENVS: dict[bytes, list[HandoverEnv]] = {}  # a worker's envs, built once (a MuJoCo compile each)
-_ENV_SETTINGS = ("config", "encoding", "env_name", "noise", "randomize", "perturb", "self_calibrate", "closed_loop")
+_ENV_SETTINGS = ("config", "encoding", "env_name", "noise", "randomize", "perturb", "self_calibrate", "closed_loop",
+                 "sensing")
 
 
 def _worker_envs(arch: str, kwargs: dict) -> list[HandoverEnv]:

@@ -28,9 +28,12 @@ from scipy import stats
 
 from dualarm_sim.config import CellConfig
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
+from dualarm_sim.perception.eye import OBSERVATION_FRAMES
 from dualarm_sim.physics.check import grasp_succeeded, random_moves
-from dualarm_sim.physics.simulation import OBSERVATION_FRAMES, Guide, randomized_cell
+from dualarm_sim.physics.sensing import senses_for
+from dualarm_sim.physics.simulation import Guide, randomized_cell
 from dualarm_sim.randomization import PARAMETERS, Preset
+from dualarm_sim.sensing_model import SensingModel
 
 
 @dataclass(frozen=True)
@@ -49,17 +52,21 @@ class MoveErrors:
 
 
 def collect(config: CellConfig, preset: Preset, n: int, seed: int,
-            on_move: Callable[[], None] | None = None, closed_loop: bool = False) -> MoveErrors:
+            on_move: Callable[[], None] | None = None, closed_loop: bool = False, sensing: str = "model") -> MoveErrors:
     """n random feasible moves, each in a variation of `preset` drawn from (seed, move); with
-    `closed_loop`, camera-guided (`physics.simulation.Guide`, the variation's camera noise)."""
+    `closed_loop`, camera-guided (`physics.simulation.Guide`), sensing the gripper as `sensing` says
+    (`physics.sensing`)."""
     arms, turns, pos, yaw, placed = [], [], [], [], []
+    model = SensingModel.for_preset(preset)
     for k, (arm, pick, place, start_yaw) in enumerate(random_moves(config, n, seed)):
         v = preset.draw(np.random.default_rng([seed, k]))
         cell = randomized_cell(config, v)
-        cell.reset(pick, start_yaw, seed=k)
         if closed_loop:
-            cell.guide = Guide(v.camera_noise)
+            cell.guide, cell.senses = Guide(), senses_for(sensing, cell, config, v, k, model)
+        cell.reset(pick, start_yaw, seed=k)
         r = cell.pick_and_place(arm, pick, place)
+        if cell.senses is not None:
+            cell.senses.close()
         arms.append(arm)
         turns.append(r.turn)
         pos.append(r.after.xy - place)

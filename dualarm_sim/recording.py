@@ -186,7 +186,8 @@ class Recording:
         self.ws = workspace_for(config)
         model = self.cell.model
         self._paths = body_paths(model)
-        self._moving = np.flatnonzero(model.body_jntnum > 0)  # bodies with a joint: the rest never move
+        # Bodies with a joint, and the goal card (a mocap body the env lays at each task's goal): the rest never move.
+        self._moving = np.flatnonzero((model.body_jntnum > 0) | (model.body_mocapid >= 0))
         self._parents = model.body_parentid[self._moving]
         self._fingers = self.cell.finger_qpos
 

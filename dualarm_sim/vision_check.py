@@ -22,10 +22,9 @@ from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import BlockDetector, VisionError
 from dualarm_sim.perception.camera_fit import calibrate, marks
-from dualarm_sim.perception.markers import (GOAL_ID, GRIPPER_IDS, MarkerDetector, card_corners, card_in_space,
+from dualarm_sim.perception.markers import (CARD_THICKNESS, GOAL_ID, GRIPPER_IDS, MarkerDetector, card_corners, card_in_space,
                                             card_on_table, card_side)
 from dualarm_sim.physics import moves
-from dualarm_sim.physics.cell_model import CARD_THICKNESS
 from dualarm_sim.physics.rendering import CellCamera, sees_block, visible
 from dualarm_sim.physics.simulation import randomized_cell
 from dualarm_sim.randomization import Preset

@@ -63,16 +63,16 @@ from dualarm_sim.envs.handover import HandoverEnv
 from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
 from dualarm_sim.errors import DualarmError, UnreachableError
 from dualarm_sim.kinematics import angle_error, wrap
-from dualarm_sim.physics import moves
-from dualarm_sim.physics.simulation import OBSERVATION_FRAMES
+from dualarm_sim.perception.block import Detection, VisionError
 from dualarm_sim.perception.camera_model import CameraModel
+from dualarm_sim.perception.eye import OBSERVATION_FRAMES, Eye
+from dualarm_sim.physics import moves
 from dualarm_sim.physics.rendering import sees_block
 from hardware.camera import Camera
 from hardware.cell import HardwareCell
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
 from hardware.interrupts import deferred_interrupts
 from hardware.ssc32 import SSC32
-from dualarm_sim.perception.block import BlockDetector, Detection, VisionError, mean_detection
 
 SETTLE = 0.2  # s after each segment's move for the servos to catch up with their pulses
 VIEW_MARGIN_PX = 4.0  # a task's block must lie this far inside the image, whole
@@ -332,47 +332,46 @@ class Mover:
 
 
 class Observer:
-    """`average` frames of the block at rest -> its pose (their mean: the camera's noise on each frame
-    averages out); each pose (or failure) logged, with the simulation's truth when known."""
+    """`average` frames of the block at rest -> its pose, through the perception the simulator senses with
+    (`perception.eye.Eye.block`: the mean of the frames it is found in); each pose (or failure) logged, with
+    the simulation's truth when known."""
 
-    def __init__(self, camera: Camera, detector: BlockDetector, log: DeployLog,
-                 truth: Callable[[], tuple[np.ndarray, float]] | None = None, average: int = OBSERVATION_FRAMES):
+    def __init__(self, eye: Eye, log: DeployLog, truth: Callable[[], tuple[np.ndarray, float]] | None = None,
+                 average: int = OBSERVATION_FRAMES):
         if average < 1:
             raise ValueError(f"an observation averages at least one frame, got {average}")
-        self.camera, self.detector, self.log, self.truth, self.average = camera, detector, log, truth, average
+        self.eye, self.log, self.truth, self.average = eye, log, truth, average
         self.errors: list[tuple[float, float]] = []  # (position m, yaw rad) against the truth
         self.frames = self.observations = 0
 
     def __call__(self, what: str) -> Detection:
         self.observations += 1
-        seen, failed = [], None
-        for _ in range(self.average):
-            frame = self.camera.read()
-            self.frames += 1
-            try:
-                seen.append(self.detector.detect(frame))
-            except VisionError as exc:
-                failed = (exc, frame)  # a frame the block was not found in: the others may still see it
+        self.frames += self.average
+        try:
+            pose, refused = self.eye.block(self.average)
+        except VisionError as exc:
+            pose, failure = None, exc
         truth = self.truth() if self.truth is not None else None
         extra = {} if truth is None else {"truth": {"x_mm": round(1e3 * float(truth[0][0]), 3),
                                                     "y_mm": round(1e3 * float(truth[0][1]), 3),
                                                     "yaw_deg": round(math.degrees(truth[1]), 3)}}
-        if not seen:
-            exc, frame = failed
-            self.log.write("observe", what=what, ok=False, error=str(exc), frame=self._save(frame), **extra)
-            raise exc
-        pose = mean_detection(seen)
+        if pose is None:
+            self.log.write("observe", what=what, ok=False, error=str(failure),
+                           frame=self._save(getattr(failure, "frame", None)), **extra)
+            raise failure
         if truth is not None:
             position = float(np.linalg.norm(pose.xy - truth[0]))
             yaw = float(angle_error(pose.yaw, truth[1], 2 * math.pi))
             self.errors.append((position, yaw))
             extra["error"] = {"position_mm": round(1e3 * position, 3), "yaw_deg": round(math.degrees(yaw), 3)}
-        self.log.write("observe", what=what, ok=True, frames=len(seen), failed_frames=self.average - len(seen),
+        self.log.write("observe", what=what, ok=True, frames=self.average - refused, failed_frames=refused,
                        **pose.as_dict(), **extra)
         return pose
 
-    def _save(self, frame: np.ndarray) -> str | None:
+    def _save(self, frame: np.ndarray | None) -> str | None:
         """The frame vision failed on, beside the log, for a person to look at."""
+        if frame is None:
+            return None
         try:
             from PIL import Image
 
@@ -598,8 +597,7 @@ def run_deploy(config: CellConfig, make_policy, arch: str, encoding: str, tasks:
     t0 = time.monotonic()
     pause = rig.pause if rig is not None else time.sleep
     mover = Mover(hardware, log, pause, settle, echo)
-    observer = Observer(camera, BlockDetector(camera.model, config), log,
-                        truth=rig.truth if rig is not None else None)
+    observer = Observer(Eye(camera, config), log, truth=rig.truth if rig is not None else None)
     envs = {}
     for final in ([0, 1] if arch == "a" else [None]):
         env = DeployEnv(config, arch, mover, observer, encoding, None if final is None else ARMS[final],

@@ -12,11 +12,20 @@ fed with the measured yaw.
 `randomize=PRESET` (a name in assets/randomization/, a path, or a `Preset`)
 draws one domain-randomization variation per episode from the env's seed:
 the true cell is recomposed and its fields changed (the controller keeps
-believing the nominal cell), and the observation gets that variation's
-sensing noise and dropped observations. The preset's sensing noise is the
-camera's on one frame; an observation is the mean of `OBSERVATION_FRAMES`
-frames of the settled block, as the deployed cell takes it, so its noise is
-that over the square root of their number. `info["variation"]` holds it.
+believing the nominal cell). `info["variation"]` holds it.
+
+Everything the controller decides on comes from its senses (`physics.sensing`):
+the block's pose it observes once the arms are parked, the goal (the goal
+card, laid on the table at the task's goal and read at the start and after a
+person changes it), the closed loop's and self-calibration's sightings of the
+gripper. `sensing="rendered"` renders the true cell's camera and runs the
+perception library on the frames, after calibrating the camera as a user
+does (once per cell); `sensing="model"` (the default, fast) adds to the truth
+the errors of a model fitted to the rendered path (`sensing_model`, from
+assets/sensing/<preset>.toml). The pick is made where the block was seen.
+A look that finds nothing leaves the last one's pose (`info["block_seen"]`);
+a goal card not seen leaves the goal as the task typed it. The truth only
+scores: a final move succeeds when the block lies at the true goal's pose.
 
 Beyond the rules, physics can drop the block: a block lying on its side, or,
 before the final move, where no arm reaches it, ends the episode (`nf`); a
@@ -30,8 +39,7 @@ camera at N points and every move is aimed through the fitted correction
 
 `closed_loop=True`: every move is guided by the camera (`physics.simulation.Guide`):
 the gripper hovers over the pick and the place point, the camera sees how far
-off it is, and the arm corrects before it descends (with the variation's
-camera noise). Off, the cell runs open loop, as the paper's cell and
+off it is, and the arm corrects before it descends. Off, the cell runs open loop, as the paper's cell and
 `dualarm deploy` do.
 
 `perturb=P`: after each step, with probability P, a person moves the block
@@ -50,7 +58,6 @@ camera's noise; "human" shows it in a window.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -59,35 +66,35 @@ from dualarm_sim import dynamics
 from dualarm_sim.envs.handover import HandoverEnv
 from dualarm_sim.envs.tasks import goal_region
 from dualarm_sim.errors import UnreachableError
-from dualarm_sim.kinematics import wrap
-from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
+from dualarm_sim.kinematics import angle_error, wrap
 from dualarm_sim.physics.hand_eye import self_calibrate
 from dualarm_sim.physics.rendering import TopCamera
-from dualarm_sim.physics.simulation import OBSERVATION_FRAMES, Guide, MoveResult, PhysicsCell, randomized_cell
+from dualarm_sim.physics.sensing import Senses, check_sensing, seen_goal, senses_for
+from dualarm_sim.physics.simulation import Guide, MoveResult, PhysicsCell, randomized_cell
 from dualarm_sim.randomization import Preset, Variation, load_preset
+from dualarm_sim.sensing_model import SensingModel
 
 
 class HandoverPhysicsEnv(HandoverEnv):
     def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
                  randomize: str | Preset | None = None, perturb: float = 0.0, self_calibrate: int = 0,
-                 closed_loop: bool = False, render_mode: str | None = None, **core_options):
+                 closed_loop: bool = False, render_mode: str | None = None, sensing: str = "model",
+                 **core_options):
         super().__init__(config, encoding, max_steps, render_mode=render_mode, **core_options)
         if not 0.0 <= perturb <= 1.0:
             raise ValueError(f"perturb is a probability per step, got {perturb}")
         if self_calibrate < 0:
             raise ValueError(f"self_calibrate is a number of points per arm, got {self_calibrate}")
         self.perturb, self.self_calibrate, self.closed_loop = perturb, int(self_calibrate), bool(closed_loop)
+        self.sensing = check_sensing(sensing)
         self.preset = randomize if randomize is None or isinstance(randomize, Preset) else load_preset(randomize)
-        self._nominal_core = self.core
+        self.sensing_model = SensingModel.for_preset(self.preset)
         self.cell = PhysicsCell(self.core.cell)
         self._pristine = self.cell.cell  # the nominal cell compiled once; variations copy its model
         self._last: MoveResult | None = None
         self.variation: Variation | None = None
+        self.senses: Senses | None = None
         self._camera: TopCamera | None = None  # made at the first frame: a GL context costs
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        self.core = self._nominal_core  # no state of the last episode's variation reaches this one
-        return super().reset(seed=seed, options=options)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = super().step(action)
@@ -110,6 +117,9 @@ class HandoverPhysicsEnv(HandoverEnv):
         if self._camera is not None:
             self._camera.close()
             self._camera = None
+        if self.senses is not None:
+            self.senses.close()
+            self.senses = None
         super().close()
 
     def _perturb(self) -> str:
@@ -122,73 +132,108 @@ class HandoverPhysicsEnv(HandoverEnv):
             self.cell.advance(self.cell.config.physics.settle_time, "perturbation: block moved by hand")
             pose = self.cell.block_pose()
             self._offset, self._theta, self._arm = pose.xy - ws.points[self._pos], pose.yaw, dynamics.NO_ARM
+            self._expected = None  # the controller did not move it: it knows only what it then sees
             return "block"
         goals = goal_region(ws, self.arch, self.core.final_arm)
         self._goal, self._goal_theta = int(goals[rng.integers(len(goals))]), float(rng.uniform(-math.pi, math.pi))
         self._goal_rel = self.core.goal_rel(self._goal, self._goal_theta)
+        self._read_goal()
         return "goal"
 
     def _begin(self) -> None:
         seed = int(self.np_random.integers(2**31))
         if self.preset is not None:
-            self._randomize(np.random.default_rng(seed))
+            self.variation = self.preset.draw(np.random.default_rng(seed))
+            self.cell = randomized_cell(self.core.cell, self.variation, self._pristine)
+        if self.senses is not None:
+            self.senses.close()
+        # Before the block is placed: rendered senses calibrate the camera with it first.
+        self.senses = self.cell.senses = senses_for(self.sensing, self.cell, self.core.cell, self.variation, seed,
+                                                    self.sensing_model)
         start = self.core.ws.points[self._pos]
         pose = self.cell.reset(start, self._theta, seed=seed)
-        noise = self.variation.camera_noise if self.variation else 0.0
-        self.cell.guide = Guide(noise) if self.closed_loop else None
+        self.cell.guide = Guide() if self.closed_loop else None
         if self.self_calibrate:  # before the task: the cell learns where its grippers really go
-            self_calibrate(self.cell, self.self_calibrate, np.random.default_rng([seed, 1]), noise)
+            self_calibrate(self.cell, self.self_calibrate, np.random.default_rng([seed, 1]))
             pose = self.cell.block_pose()
         self._offset, self._theta = pose.xy - start, pose.yaw
-        self._last, self._sim_time, self._seen = None, 0.0, None
+        self._last, self._sim_time, self._seen, self._block_seen, self._expected = None, 0.0, None, False, None
+        self._read_goal()
 
-    def _randomize(self, rng: np.random.Generator) -> None:
-        """The true cell of this episode, and the sensing noise its observations get."""
-        v = self.variation = self.preset.draw(rng)
-        self.cell = randomized_cell(self._nominal_core.cell, v, self._pristine)
-        arm = Placement(0.0, 0.0, 0.0)  # the physics places the block; only the camera is noisy here
-        frame = Sensor(v.first("sensing.position_noise_mm"), v.first("sensing.yaw_noise_deg"))
-        sensing = NoiseProfile(PlacementPerArm(arm, arm), frame.averaged(OBSERVATION_FRAMES), "sensing")
-        self.core = dataclasses.replace(self._nominal_core, noise=sensing)
-        self._drop = v.first("sensing.drop_probability")
-        self._draw = self._new_draw()
+    def _read_goal(self) -> None:
+        """The goal card laid at the task's goal, and the goal the controller reads off it; a card it does not
+        see leaves the goal as the task typed it (a user's --goal)."""
+        ws = self.core.ws
+        self.cell.place_goal(ws.points[self._goal], self._goal_theta)
+        seen = self.senses.goal()
+        goal, theta = (self._goal, self._goal_theta) if seen is None else seen_goal(ws, seen)
+        self._belief = (goal, theta, self.core.goal_rel(goal, theta))
+        self._goal_seen = seen is not None
 
     def measured(self):
         """(xy, yaw, site) the last observation was made of."""
         return self._seen
 
+    def action_masks(self) -> np.ndarray:
+        """The moves the controller can ask for: from where it saw the block, to the goal it read."""
+        xy = self._seen[0] if self._seen is not None else self.core.ws.points[self._pos] + self._offset
+        return self.core.action_mask(self._pos, self._belief[0], xy - self.core.ws.points[self._pos]).copy()
+
     def _observe(self) -> np.ndarray:
-        # One observation per state; a dropped one (randomized sensing: the block not found) leaves the one before.
-        if self._seen is None or self.preset is None or self.np_random.random() >= self._drop:
-            self._seen = self.core.measure(self._pos, self._theta, self._offset, self._draw)
-        return self.core.encode(self._pos, self._seen, self._arm, self._goal, self._goal_theta, self._goal_rel)
+        # One observation per state. A look that finds nothing (the block out of the camera's view, or
+        # hidden) leaves where the controller expects it: where its last move put it and turned it by the
+        # kinematic model, or at the start where the task says it was put; else the last pose seen.
+        seen = self.senses.block()
+        self._block_seen = seen is not None
+        if seen is None and self._expected is not None:
+            seen = self._expected
+        elif seen is None and self._seen is None:
+            seen = (self.core.ws.points[self._pos], float(self.task.theta[0]))
+        if seen is not None:
+            xy, yaw = seen
+            self._seen = (xy, yaw, self.core.site(self._pos, xy - self.core.ws.points[self._pos]))
+        goal, theta, rel = self._belief
+        return self.core.encode(self._pos, self._seen, self._arm, goal, theta, rel)
 
     def _transition(self, action: int):
         c, ws = self.core, self.core.ws
-        site = c.site(self._pos, self._offset)
-        move = c.move(self._pos, self._theta, self._goal, self._goal_rel, action, site)
-        here = ws.points[self._pos] + self._offset
+        xy, yaw, site = self._seen  # the controller decides on what it saw; the physics runs on the truth
+        goal, goal_theta, goal_rel = self._belief
+        move = c.move(self._pos, yaw, goal, goal_rel, action, site)
         result = None
         if move.feasible:
             try:
-                result = self.cell.pick_and_place(int(move.arm), here, ws.points[int(move.dst)])
+                result = self.cell.pick_and_place(int(move.arm), xy, ws.points[int(move.dst)])
             except UnreachableError:
                 # The reach map (1 mm cells) said yes at M''s very edge; the exact IK says no.
                 site = site._replace(reach=site.reach.copy())
                 site.reach[int(move.arm)] = False
         self._last = result
         if result is None:  # refused, as in the kinematic env: nothing moves
-            tr = c.apply(self._pos, self._theta, self._arm, self._goal, self._goal_theta, self._goal_rel,
-                         action, site)
-            return tr, int(tr.outcome), self._offset
-        self._draw = self._new_draw()
+            tr = c.apply(self._pos, yaw, self._arm, goal, goal_theta, goal_rel, action, site)
+            return tr._replace(theta=self._theta), int(tr.outcome), self._offset
         self._sim_time += result.sim_time
-        measured, theta = result.after.yaw, self._theta
-        tr = c.apply(self._pos, theta, self._arm, self._goal, self._goal_theta, self._goal_rel, action, site,
-                     lambda mover, turn: wrap(measured - theta - turn))
-        outcome = int(tr.outcome)
+        measured, expected = result.after.yaw, []
+
+        def yaw_error(mover, turn):  # the physics turned the block to `measured`; the model expects yaw + turn
+            expected.append(float(wrap(yaw + turn)))
+            return wrap(measured - yaw - turn)
+
+        tr = c.apply(self._pos, yaw, self._arm, goal, goal_theta, goal_rel, action, site, yaw_error)
+        self._expected = (ws.points[int(tr.pos)], expected[-1])
         offset = result.after.xy - ws.points[int(tr.pos)]
-        return tr, c.settled_outcome(tr, self._goal, offset, result.placement_error, result.fallen), offset
+        outcome = c.settled_outcome(tr, self._goal, offset, result.placement_error, result.fallen)
+        return tr, self._scored(outcome, result), offset
+
+    def _scored(self, outcome: int, result: MoveResult) -> int:
+        """A final move the controller counts a success, judged at the true goal: the block within one grid
+        spacing of it and within the tolerance of its yaw (the goal it read may be off)."""
+        if outcome != dynamics.CR:
+            return outcome
+        rules, goal_xy = self.core.rules, self.core.ws.points[self._goal]
+        placed = np.linalg.norm(result.after.xy - goal_xy) <= self.core.ws.spacing
+        turned = angle_error(result.after.yaw, self._goal_theta, rules.period) <= rules.tolerance
+        return dynamics.CR if placed and turned else dynamics.CRWA
 
     def _info(self, outcome: int, moved: bool) -> dict:
         info = super()._info(outcome, moved)
@@ -200,6 +245,8 @@ class HandoverPhysicsEnv(HandoverEnv):
             "corrections": r.looks if r else 0,
             "fell": bool(r.fallen or not r.lifted) if r else False,
             "sim_time_s": self._sim_time,
+            "block_seen": self._block_seen,
+            "goal_seen": self._goal_seen,
         })
         if self.variation is not None:
             info["variation"] = self.variation.changed()
@@ -213,9 +260,9 @@ class HandoverPhysicsAEnv(HandoverPhysicsEnv):
 
     def __init__(self, final_robot: str = "left", config=None, encoding: str = "raw", max_steps: int | None = None,
                  randomize=None, perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, sensing: str = "model"):
         super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop, render_mode,
-                         final_robot=final_robot)
+                         sensing, final_robot=final_robot)
 
 
 class HandoverPhysicsBEnv(HandoverPhysicsEnv):
@@ -225,6 +272,7 @@ class HandoverPhysicsBEnv(HandoverPhysicsEnv):
 
     def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
                  orientation_cost: float | None = None, randomize=None, perturb: float = 0.0,
-                 self_calibrate: int = 0, closed_loop: bool = False, render_mode: str | None = None):
+                 self_calibrate: int = 0, closed_loop: bool = False, render_mode: str | None = None,
+                 sensing: str = "model"):
         super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop, render_mode,
-                         orientation_cost=orientation_cost)
+                         sensing, orientation_cost=orientation_cost)

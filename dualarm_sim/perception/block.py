@@ -56,6 +56,7 @@ MIN_TABLE_CONTRAST = 0.2
 MIN_AREA, MAX_AREA = 0.7, 2.2
 NOISE_AREA = 0.05  # smaller regions are specks, not a hidden brick
 MARKER_AREA = (0.25, 3.0)  # the marker cap's top against a stud's
+MARKER_SPLIT_ITERATIONS = 4  # of the 2-means split of the brick's hues: it settles in two or three
 MAX_FIT_RMS_PX = 0.8  # a whole, unhidden brick's outline fits to about 0.3 px
 MARKER_ANGLE_TOLERANCE_DEG = 30.0  # the marker's direction against the outline's nearest corner
 MARKER_RADIUS_TOLERANCE = 0.4  # the marker's distance from the centre against the stud's, relative
@@ -114,13 +115,17 @@ def mean_detection(seen: list[Detection]) -> Detection:
     figures are the frames' means, the area their median."""
     if not seen:
         raise ValueError("no detections to average")
-    yaws = np.array([d.yaw for d in seen])
-    return Detection(xy=np.mean([d.xy for d in seen], axis=0),
-                     yaw=float(np.arctan2(np.sin(yaws).mean(), np.cos(yaws).mean())),
+    return Detection(xy=np.mean([d.xy for d in seen], axis=0), yaw=circular_mean([d.yaw for d in seen]),
                      centre_px=np.mean([d.centre_px for d in seen], axis=0),
                      marker_px=np.mean([d.marker_px for d in seen], axis=0),
                      area_px=int(np.median([d.area_px for d in seen])),
                      fit_rms_px=float(np.mean([d.fit_rms_px for d in seen])))
+
+
+def circular_mean(angles) -> float:
+    """The mean direction of angles (rad): either side of +-180 deg they average to 180, not 0."""
+    a = np.asarray(angles, float)
+    return float(np.arctan2(np.sin(a).mean(), np.cos(a).mean()))
 
 
 def _hue_deg(rgb) -> float:
@@ -160,6 +165,20 @@ class BlockDetector:
 
     def masks(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(brick, marker) pixel masks of an RGB frame; the marker's holds anything of its colour, the table too."""
+        return self._masks(*self._pixels(frame))
+
+    def _masks(self, hue: np.ndarray, coloured: np.ndarray, contrast: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        degrees = np.arange(256) * (360.0 / 256.0)
+
+        def near(target: float, tolerance: float) -> np.ndarray:
+            return coloured & (np.abs((degrees - target + 180.0) % 360.0 - 180.0) <= tolerance)[hue]
+
+        # The marker is looked for on the brick only, where the table's colour does not matter.
+        return (near(self._brick_hue, BRICK_HUE_TOLERANCE_DEG) & contrast,
+                near(self._marker_hue, MARKER_HUE_TOLERANCE_DEG))
+
+    def _pixels(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(hue 0..255 for 0..360 deg, has a colour, differs from the table) per pixel of an RGB frame."""
         import cv2
 
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
@@ -173,21 +192,17 @@ class BlockDetector:
         table = np.median(frame[::4, ::4].reshape(-1, 3), axis=0)
         contrast = sum(cv2.absdiff(frame[..., i], float(table[i])).astype(np.int16) for i in range(3))
         coloured = (cv2.subtract(hi, lo) >= 255 * MIN_CHROMA) & (hi >= 255 * MIN_VALUE)
-        hue = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV_FULL)[..., 0]  # 0..255 for 0..360 deg
-        degrees = np.arange(256) * (360.0 / 256.0)
-
-        def near(target: float, tolerance: float) -> np.ndarray:
-            return coloured & (np.abs((degrees - target + 180.0) % 360.0 - 180.0) <= tolerance)[hue]
-
-        # The marker is looked for on the brick only, where the table's colour does not matter.
-        return (near(self._brick_hue, BRICK_HUE_TOLERANCE_DEG) & (contrast >= 255 * MIN_TABLE_CONTRAST),
-                near(self._marker_hue, MARKER_HUE_TOLERANCE_DEG))
+        return cv2.cvtColor(frame, cv2.COLOR_RGB2HSV_FULL)[..., 0], coloured, contrast >= 255 * MIN_TABLE_CONTRAST
 
     def detect(self, frame: np.ndarray) -> Detection:
         """The block's pose in `frame`; VisionError when it is not there, hidden, cut or ambiguous."""
         import cv2
 
-        brick, marker = self.masks(frame)
+        hue, coloured, contrast = self._pixels(frame)
+        brick, marker = self._masks(hue, coloured, contrast)
+        # A bright light turns the lit faces towards the marker's hue: the region is the brick's colour and the
+        # marker's, off the table.
+        brick = brick | (marker & contrast)
         # The marker cuts a hole in the brick's region, which closing and filling its outline mend.
         region = cv2.morphologyEx(brick.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
         n, labels, stats, _ = cv2.connectedComponentsWithStats(region, connectivity=8)
@@ -228,7 +243,7 @@ class BlockDetector:
             raise VisionError(f"the outline does not fit a 2x2 brick (RMS {rms:.2f} px, at most "
                               f"{self.max_fit_rms_px:g}): "
                               f"partly hidden, tilted, or another object touching it?")
-        marker_px = self._marker(marker, filled)
+        marker_px = self._marker(hue, coloured, filled)
         yaw = self._quarter(xy, yaw90, marker_px)
         centre_px = self.camera.project(np.array([xy[0], xy[1], self.size[2]]))
         return Detection(xy=xy, yaw=yaw, centre_px=centre_px, marker_px=marker_px, area_px=area, fit_rms_px=rms)
@@ -270,10 +285,25 @@ class BlockDetector:
         residual = self._outline_distance(fit.x, contour)
         return fit.x[:2].copy(), float(fit.x[2]), float(np.sqrt(np.mean(residual ** 2)))
 
-    def _marker(self, marker: np.ndarray, filled: np.ndarray) -> np.ndarray:
+    def _marker(self, hue: np.ndarray, coloured: np.ndarray, filled: np.ndarray) -> np.ndarray:
+        """The marker stud's centroid: the brick's pixels split in two by hue (2-means, from the region's median
+        hue, the brick's as it fills most of it, and the marker's model colour), the stud the one region of the
+        marker's side of a stud's size. Light and white balance move both hues, the brick's towards the
+        marker's in a bright light; the split follows them."""
         import cv2
 
-        inside = (marker & filled.astype(bool)).astype(np.uint8)
+        on_brick = coloured & filled.astype(bool)
+        degrees = hue[on_brick] * (360.0 / 256.0)
+        about_brick = (degrees - self._brick_hue + 180.0) % 360.0 - 180.0  # unwrapped about the model's hue
+        centres = np.array([self._brick_hue + float(np.median(about_brick)), self._marker_hue])
+        for _ in range(MARKER_SPLIT_ITERATIONS):
+            distance = np.abs((degrees[:, None] - centres[None, :] + 180.0) % 360.0 - 180.0)
+            is_marker = distance[:, 1] < distance[:, 0]
+            for k, members in enumerate((~is_marker, is_marker)):
+                if members.any():
+                    centres[k] = math.degrees(circular_mean(np.radians(degrees[members])))
+        inside = np.zeros(hue.shape, np.uint8)
+        inside[on_brick] = is_marker
         n, _, stats, centroids = cv2.connectedComponentsWithStats(inside, connectivity=8)
         lo, hi = (f * self._marker_area for f in MARKER_AREA)
         found = [i for i in range(1, n) if lo <= stats[i, cv2.CC_STAT_AREA] <= hi]

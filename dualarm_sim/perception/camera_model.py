@@ -63,3 +63,9 @@ def block_hull(xy, size) -> np.ndarray:
 def block_in_view(camera: CameraModel, size, xy, margin: float = 0.0) -> bool:
     """Whether a block at xy, at any yaw, is inside the image, `margin` pixels clear of its border."""
     return bool(camera.in_view(camera.project(block_hull(xy, size)), margin).all())
+
+
+def camera_coverage(ws, config) -> float:
+    """The share of M' (`ws`, a Workspace) where cell.toml's camera sees a block whole, at any yaw."""
+    camera = CameraModel.from_config(config)
+    return float(np.mean([block_in_view(camera, config.block.size, xy) for xy in ws.points]))

@@ -24,6 +24,7 @@ GOAL_ID = 0
 GRIPPER_IDS = (1, 2)  # the left arm's fiducial, the right arm's
 MARKER_CELLS = 6  # 4 bits and the black border, each side
 CARD_CELLS = MARKER_CELLS + 2  # and one white cell of quiet zone all round
+CARD_THICKNESS = 0.5e-3  # m: printed on card stock, a card's face lies this far above what it lies on
 
 
 def card_image(marker_id: int, cell_px: int = 16) -> np.ndarray:

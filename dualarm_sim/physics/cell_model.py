@@ -31,7 +31,7 @@ from dm_control import mjcf
 
 from dualarm_sim.config import ARMS, ASSETS_DIR, JOINTS, ArmGeometry, CellConfig, ServoModel
 from dualarm_sim.duplo import STUD_DIAMETER, STUD_HEIGHT, WALL
-from dualarm_sim.perception.markers import GOAL_ID, GRIPPER_IDS, card_image, card_side
+from dualarm_sim.perception.markers import CARD_THICKNESS, GOAL_ID, GRIPPER_IDS, card_image, card_side
 
 ARM_XML = ASSETS_DIR / "al5a" / "al5a.xml"
 BLOCK_XML = ASSETS_DIR / "duplo" / "duplo.xml"
@@ -39,7 +39,6 @@ BLOCK_XML = ASSETS_DIR / "duplo" / "duplo.xml"
 SITES = ("base", "shoulder", "elbow", "wrist", "grasp", "fiducial")
 
 WOOD_DENSITY = 600.0  # kg/m^3, the toothpick
-CARD_THICKNESS = 0.5e-3  # m: a printed card on card stock
 CARD_TEXEL_PX = 16  # texture pixels per marker cell: finer than the camera sees one (the nominal goal's: 7 px)
 # Where the goal card waits while no task shows it: under the table's centre, hidden from a camera
 # above it, and inside the cell's bounding box, so the compiled statistics (the renderer's clip

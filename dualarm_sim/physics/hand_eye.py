@@ -1,14 +1,13 @@
 """Hand-eye self-calibration in the physics cell: each arm shows its gripper to the camera at a few points.
 
 The arm holds its open gripper, level, at the clearance height above each
-point it aims at; the camera measures where the gripper really is (here: the
-grasp site, plus the camera's noise); `self_calibration.fit` turns the pairs
-into the arm's correction, and the cell aims every later move through it
-(`PhysicsCell.aim`). The block stays where it lies: the gripper passes a
-clearance height above the toothpick's tip.
-
-On the real cell the same routine needs a marker on the gripper that vision
-finds; that detector is not built yet, so this runs in simulation only.
+point it aims at; the camera measures where the grasp point really is (the
+cell's senses: the gripper's fiducial in rendered frames, or the fitted
+model of it); `self_calibration.fit` turns the pairs into the arm's
+correction, and the cell aims every later move through it (`PhysicsCell.aim`).
+A point where the gripper is not seen is left out (the fit's prior
+holds an arm seen at few points, or none, near the nominal). The block stays where it
+lies: the gripper passes a clearance height above the toothpick's tip.
 """
 
 from __future__ import annotations
@@ -22,24 +21,24 @@ from dualarm_sim.self_calibration import ArmModel, fit
 from dualarm_sim.workspace import workspace_for
 
 
-def self_calibrate(cell: PhysicsCell, n: int, rng: np.random.Generator, noise_std: float = 0.0) -> list[ArmModel]:
-    """Show each arm's gripper at n points of its reach (drawn from rng), fit both arms' corrections and
-    aim the cell's moves through them; returns the two fitted models.
-
-    `noise_std` (m, per axis): the camera's position noise on each sighting."""
+def self_calibrate(cell: PhysicsCell, n: int, rng: np.random.Generator) -> list[ArmModel]:
+    """Show each arm's gripper at n points of its reach (drawn from rng) to the cell's senses, fit both
+    arms' corrections and aim the cell's moves through them; returns the two fitted models."""
     c = cell.config
     ws = workspace_for(c)
     height = moves.heights(c)[2]  # the clearance height of every sweep
     models = []
     for arm in (0, 1):
         points = ws.points[np.flatnonzero(ws.reach[arm])]
-        aimed = points[rng.choice(len(points), size=min(n, len(points)), replace=False)]
-        seen = []
-        for xy in aimed:
+        aimed, seen = [], []
+        for xy in points[rng.choice(len(points), size=min(n, len(points)), replace=False)]:
             pose = moves.grasp_pose(c, arm, xy, height)
             cell.hold(arm, pose, f"{ARMS[arm]} arm, self-calibration at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm")
-            seen.append(cell.gripper_xy(arm) + noise_std * rng.standard_normal(2))
+            sighting = cell.senses.gripper(arm)
+            if sighting is not None:
+                aimed.append(xy)
+                seen.append(sighting[:2])
         cell.hold(arm, moves.park_pose(c, arm), "self-calibration, back to park")
-        models.append(fit(ws.base_xy[arm], aimed, np.array(seen)))
+        models.append(fit(ws.base_xy[arm], np.array(aimed), np.array(seen)))
     cell.aim = lambda arm, w: models[arm].aim(w)
     return models

@@ -87,7 +87,7 @@ class CellCamera:
         self.model = CameraModel.from_config(config if config is not None else physics.config)
         self._lock = lock
         self._top = TopCamera(self.model.width, self.model.height)
-        self.noise, self._rng = noise, rng if rng is not None else np.random.default_rng()  # a Variation's camera
+        self.noise, self.rng = noise, rng if rng is not None else np.random.default_rng()  # a Variation's camera
 
     def read(self) -> np.ndarray:
         return self.read_with_depth(depth=False)[0]
@@ -96,7 +96,7 @@ class CellCamera:
         """The colour frame and the aligned depth frame (m along the optical axis), as a D435 gives both."""
         p = self.physics
         frame, depth_frame = self._top.frames(p.model, p.data, p.cell.camera, depth=depth, lock=self._lock)
-        return (frame, depth_frame) if self.noise is None else camera_noise(frame, depth_frame, self.noise, self._rng)
+        return (frame, depth_frame) if self.noise is None else camera_noise(frame, depth_frame, self.noise, self.rng)
 
     def close(self) -> None:
         self._top.close()
@@ -149,12 +149,27 @@ def camera_noise(frame: np.ndarray, depth: np.ndarray | None, v, rng: np.random.
     hold on what a camera gives."""
     import cv2
 
-    image = frame.astype(np.float32) * v.first("camera.exposure_scale")
+    image = frame.astype(np.float32) * np.float32(v.first("camera.exposure_scale"))
     blur = v.first("camera.blur_px")
     if blur > 0:
         image = cv2.GaussianBlur(image, (0, 0), blur)
-    image += rng.normal(0.0, v.first("camera.pixel_noise"), image.shape)
+    image += _normals(image.shape, rng) * np.float32(v.first("camera.pixel_noise"))
     noisy = np.clip(np.rint(image), 0, 255).astype(np.uint8)
     if depth is None:
         return noisy, None
-    return noisy, depth + rng.normal(0.0, 1e-3 * v.first("camera.depth_noise_mm"), depth.shape)
+    return noisy, depth + _normals(depth.shape, rng) * np.float32(1e-3 * v.first("camera.depth_noise_mm"))
+
+
+_NORMALS = np.random.default_rng(20261216).standard_normal(4 * 640 * 480 * 3, dtype=np.float32)  # 15 MB
+
+
+def _normals(shape: tuple, rng: np.random.Generator) -> np.ndarray:
+    """Standard normals for one frame: a window of a fixed table at a random start. Each pixel's value is
+    a normal independent of its neighbours' and of the same pixel's in other frames (the windows of two
+    frames start apart), which is what a sensor's noise is; drawing a frame's worth afresh would cost
+    ten times as much as the rest of the frame's noise."""
+    n = int(np.prod(shape))
+    table = _NORMALS if 2 * n <= len(_NORMALS) else np.random.default_rng(rng.integers(2**32)).standard_normal(
+        4 * n, dtype=np.float32)
+    start = int(rng.integers(len(table) - n))
+    return table[start:start + n].reshape(shape)

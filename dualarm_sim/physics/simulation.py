@@ -24,6 +24,7 @@ import numpy as np
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import PhysicsError, UnreachableError
 from dualarm_sim.kinematics import Arm, base_yaw, level_correction, wrap
+from dualarm_sim.perception.eye import SIGHTING_FRAMES
 from dualarm_sim.physics import moves
 from dualarm_sim.physics.cell_model import CellModel, compile_cell
 from dualarm_sim.physics.servo import ArmServos
@@ -40,17 +41,15 @@ MAX_SETTLE = 0.6  # s
 MIN_TIMESTEP = 0.25e-3  # s: a move that diverges even at this step is reported, not retried
 CHECK_EVERY = 50  # steps between stability checks inside a segment
 FRAME_RATE = 30.0  # Hz, the camera's frames that a closed-loop move averages
-OBSERVATION_FRAMES = 8  # frames of the settled block (the arms parked) averaged into the pose a policy sees
 FALLEN_TILT = math.radians(30.0)  # a block tilted this far lies on its side: no gripper can take it again
 
 
 @dataclass(frozen=True)
 class Guide:
-    """Closed-loop moves: the camera corrects the hovering gripper before it descends (`PhysicsCell.guide`)."""
+    """Closed-loop moves: the camera corrects the hovering gripper before it descends (`PhysicsCell.guide`),
+    sighting it through the cell's senses (`PhysicsCell.senses`)."""
 
-    noise_std: float = 0.0  # m per axis, the camera's noise on one frame
     looks: int = 2  # sightings (and corrections) at most, over each end of a move
-    frames: int = 6  # camera frames averaged into one sighting (at FRAME_RATE, the arm held still)
     tolerance: float = 0.002  # m: an error seen smaller than this is left alone
 
 
@@ -108,7 +107,7 @@ class PhysicsCell:
         self.on_step = None  # f(data) after every mj_step, for a recorder's frames (recording.py); None: no cost
         self.aim = None  # f(arm, xy) -> the xy to command for the gripper to reach xy (self_calibration.py)
         self.guide: Guide | None = None  # look and correct over the pick and the place point; None: open loop
-        self._eye = np.random.default_rng()  # the camera's noise on the guide's sightings
+        self.senses = None  # what the guide sees the gripper by (physics.sensing.Senses); needed with a guide
 
     def copy_model(self) -> mujoco.MjModel:
         """A private copy of the model, for changing its fields (friction, masses) in place."""
@@ -120,7 +119,7 @@ class PhysicsCell:
     def reset(self, block_xy, block_yaw: float, seed: int | None = None) -> BlockPose:
         """Both arms parked with the gripper open, the block standing at (xy, yaw); settled."""
         if seed is not None:
-            self._rng, self._eye = np.random.default_rng(seed), np.random.default_rng([seed, 2])
+            self._rng = np.random.default_rng(seed)
         mujoco.mj_resetData(self.model, self.data)
         c, d = self.cell, self.data
         self.servos = []
@@ -212,15 +211,18 @@ class PhysicsCell:
     def _snapshot(self):
         state = np.empty(mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION))
         mujoco.mj_getState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
-        return state, copy.deepcopy(self.servos), self._rng.bit_generator.state, self._eye.bit_generator.state
+        senses = None if self.senses is None else self.senses.rng.bit_generator.state
+        return state, copy.deepcopy(self.servos), self._rng.bit_generator.state, senses
 
     def _restore(self, saved) -> None:
-        state, servos, rng, eye = saved
+        state, servos, rng, senses = saved
         mujoco.mj_resetData(self.model, self.data)  # clears the divergence warning too
         mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
         self.servos = copy.deepcopy(servos)
-        self._rng.bit_generator.state, self._eye.bit_generator.state = rng, eye
+        self._rng.bit_generator.state = rng
+        if senses is not None:
+            self.senses.rng.bit_generator.state = senses
 
     def _pick_and_place(self, arm: int, pick_xy, place_xy) -> MoveResult:
         label = f"{ARMS[arm]} arm, ({1e3 * pick_xy[0]:.0f}, {1e3 * pick_xy[1]:.0f}) -> " \
@@ -245,7 +247,7 @@ class PhysicsCell:
                 # descent itself drifts when the shoulder and elbow are off. Placing, the block sits on
                 # the table once down, so there is no second look.
                 end = int(placing)
-                looks += self._guide_end(arm, offsets, end, place_xy if placing else None, segment,
+                looks += self._guide_end(arm, offsets, end, place_xy if placing else pick_xy, segment,
                                          f"{label}, looking over the {'place' if placing else 'pick'} point")
                 segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)  # re-aimed
             if segment.name == "lower" and placing:
@@ -265,9 +267,9 @@ class PhysicsCell:
         """Move `arm` to joint targets q, gripper open, and wait until it is still."""
         self._segment(arm, moves.Segment("hold", np.asarray(q, float), self.config.arm.gripper_opening), label)
 
-    def gripper_xy(self, arm: int) -> np.ndarray:
-        """Where the arm's grasp point is over the table, as a camera looking down sees it."""
-        return self.data.site_xpos[self.cell.site(arm, "grasp")][:2].copy()
+    def grasp_point(self, arm: int) -> np.ndarray:
+        """Where the arm's grasp point (between the finger pads) truly is: x, y and its height over the table."""
+        return self.data.site_xpos[self.cell.site(arm, "grasp")] - [0.0, 0.0, self.model.geom_pos[self._table, 2]]
 
     def _aimed(self, arm: int, xy) -> np.ndarray:
         """Where to command the gripper so it reaches xy: through `self.aim` (self-calibration) when set
@@ -283,28 +285,27 @@ class PhysicsCell:
                 pass  # past the edge of the reach: aim where the model says
         return xy
 
-    def _guide_end(self, arm: int, offsets: list, end: int, place_xy, segment: moves.Segment, label: str) -> int:
+    def _guide_end(self, arm: int, offsets: list, end: int, target, segment: moves.Segment, label: str) -> int:
         """Visual servoing of one end of the move, the gripper where `segment` left it: up to `guide.looks`
-        sightings, each adding to that end's joint correction `offsets[end]` what moves the gripper by the
-        error seen, while the error exceeds `guide.tolerance`. Returns the corrections made.
+        sightings of the gripper, each adding to that end's joint correction `offsets[end]` what moves it by
+        the error seen, while the error exceeds `guide.tolerance`. Returns the corrections made.
 
-        The camera (a depth camera, like the cell's RealSense) sights points in 3-D, `guide.noise_std` on
-        each axis of each frame. Picking, the error is the toothpick's position less the gripper's; placing,
-        the place point less the carried block's; in height, where the gripper should be less where it is
-        seen. The step is `kinematics.level_correction`'s, in joint space rather than a new target for the
-        IK: it holds over the heights of that end, and past the nominal arm's reach."""
+        The camera (a depth camera, like the cell's RealSense) sights the grasp point in 3-D from the
+        gripper's fiducial (`senses.gripper`). The error is `target` (the pick point where the block was
+        seen, or the place point) less the grasp point: carried, the toothpick is in the fingers, under
+        the grasp point; in height, where the gripper should be less where it is seen. A sighting that
+        finds nothing ends the corrections. The step is `kinematics.level_correction`'s, in joint space
+        rather than a new target for the IK: it holds over the heights of that end, and past the nominal
+        arm's reach."""
         g, made = self.guide, 0
-        grasp_site = self.cell.site(arm, "grasp")
-        table_z = self.model.geom_pos[self._table, 2]
         meant = moves.heights(self.config)[0 if segment.name == "descend" else 1]
         q = segment.q
         for _ in range(g.looks):
-            self._run(g.frames / FRAME_RATE, label)  # still, while the camera takes its frames
-            gripper = self._sight(self.data.site_xpos[grasp_site] - [0.0, 0.0, table_z])
-            block = self._sight(np.array([*self.block_pose().xy, 0.0]))[:2]
-            error = np.zeros(3)
-            error[:2] = (np.asarray(place_xy) - block) if place_xy is not None else (block - gripper[:2])
-            error[2] = meant - gripper[2]
+            self._run(SIGHTING_FRAMES / FRAME_RATE, label)  # still, while the camera takes its frames
+            gripper = self.senses.gripper(arm)
+            if gripper is None:
+                break
+            error = np.array([*(np.asarray(target, float) - gripper[:2]), meant - gripper[2]])
             if np.linalg.norm(error) <= g.tolerance:
                 break
             dq = level_correction(Arm.from_config(self.config, arm), q, error)
@@ -313,11 +314,6 @@ class PhysicsCell:
             self._segment(arm, moves.Segment("correct", q, segment.gap), label)
             made += 1
         return made
-
-    def _sight(self, point) -> np.ndarray:
-        """The camera's measurement of a point (x, y, height over the table): the mean of its frames."""
-        g = self.guide
-        return np.asarray(point, float) + g.noise_std * self._eye.standard_normal((g.frames, 3)).mean(axis=0)
 
     def _segment(self, arm: int, segment: moves.Segment, label: str) -> None:
         c, d = self.cell, self.data

@@ -19,7 +19,9 @@ from dualarm_sim.perception.camera_model import CameraModel
 from hardware.camera import CameraError, OpenCVCamera, RealSenseCamera
 from hardware.virtual_cell import VirtualCamera
 from hardware.deploy import DeployLog, Observer
-from dualarm_sim.perception.block import AmbiguousBlockError, BlockDetector, BlockNotFoundError, Detection, VisionError, mean_detection
+from dualarm_sim.perception.block import (AmbiguousBlockError, BlockDetector, BlockNotFoundError, Detection,
+                                          VisionError, mean_detection)
+from dualarm_sim.perception.eye import Eye
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 
@@ -112,13 +114,13 @@ class _ShakyCamera(VirtualCamera):
             self.physics.place_block(truth.xy, truth.yaw)
 
 
-def test_an_observation_averages_its_frames_and_outlasts_a_frame_without_the_block(scene, tmp_path):
+def test_an_observation_averages_its_frames_and_outlasts_a_frame_without_the_block(scene, cell, tmp_path):
     physics, _, detector = scene
     physics.reset((0.05, -0.04), math.radians(178.0))  # frames either side of 180 deg
     d, a = 0.002, math.radians(3.0)
     camera = _ShakyCamera(physics, [(d, 0, a), (-d, 0, -a), None, (0, d, a), (0, -d, -a)])
     log = DeployLog(tmp_path / "log.jsonl")
-    observer = Observer(camera, detector, log, truth=lambda: (physics.block_pose().xy, physics.block_pose().yaw),
+    observer = Observer(Eye(camera, cell), log, truth=lambda: (physics.block_pose().xy, physics.block_pose().yaw),
                         average=5)
     seen = observer("start")
     truth = physics.block_pose()
@@ -131,12 +133,12 @@ def test_an_observation_averages_its_frames_and_outlasts_a_frame_without_the_blo
     assert (observer.observations, observer.frames) == (1, 5)
 
 
-def test_an_observation_no_frame_of_which_shows_the_block_is_a_clear_error(scene, tmp_path):
+def test_an_observation_no_frame_of_which_shows_the_block_is_a_clear_error(scene, cell, tmp_path):
     physics, _, detector = scene
     physics.reset((0.0, 0.0), 0.0)
     log = DeployLog(tmp_path / "log.jsonl")
     with pytest.raises(BlockNotFoundError, match="no block in the frame"):
-        Observer(_ShakyCamera(physics, [None]), detector, log, average=3)("start")
+        Observer(Eye(_ShakyCamera(physics, [None]), cell), log, average=3)("start")
     log.close()
     record = json.loads((tmp_path / "log.jsonl").read_text().splitlines()[-1])
     assert record["ok"] is False and "no block" in record["error"]
@@ -169,7 +171,7 @@ def test_a_block_partly_under_a_parked_arm_is_refused_not_guessed(scene):
 
 def test_a_block_cut_by_the_image_border_is_refused(scene):
     physics, camera, detector = scene
-    physics.reset((0.0, 0.235), 0.0)
+    physics.reset(detector.camera.to_plane([320.0, 6.0], 0.0), 0.0)  # its centre 6 px inside the top edge
     with pytest.raises(BlockNotFoundError, match="edge of the camera's view|not whole"):
         detector.detect(camera.read())
 

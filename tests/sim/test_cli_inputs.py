@@ -46,7 +46,9 @@ SPEC = {
 SPEC_BY_COMMAND = {
     ("workspace", "--out"): ("file", ".png", ".pdf", ".svg"), ("record", "--out"): ("file", ".rrd"),
     ("fit-noise", "--out"): ("file", ".toml"), ("calibrate-camera", "--out"): ("file", ".toml"),
-    ("calibrate", "--out"): ("file", ".toml"), ("vision-check", "--out"): ("file", ".png", ".pdf", ".svg"), ("fit-noise", "--moves"): ("count", 20, MAX_EPISODES),
+    ("calibrate", "--out"): ("file", ".toml"), ("vision-check", "--out"): ("file", ".png", ".pdf", ".svg"),
+    ("fit-noise", "--moves"): ("count", 20, MAX_EPISODES), ("fit-sensing", "--out"): ("file", ".toml"),
+    ("fit-sensing", "--episodes"): ("count", 10, MAX_EPISODES),
 }
 # Checked when the command opens them (each has its own one-line test): a device, a cluster, a name.
 AT_RUN_TIME = {"--port": "a serial device (tests/hardware/test_deploy.py)",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -9,9 +11,12 @@ from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.evaluation import make_envs
 from dualarm_sim.physics.check import check_move
+from dualarm_sim.perception.eye import SIGHTING_FRAMES
+from dualarm_sim.physics.sensing import ModelSenses, senses_for
 from dualarm_sim.physics.simulation import Guide, PhysicsCell, randomized_cell
 from dualarm_sim.planner import PlannerPolicy
 from dualarm_sim.randomization import load_preset
+from dualarm_sim.sensing_model import ErrorModel, SensingModel
 from dualarm_sim.workspace import workspace_for
 
 pytestmark = pytest.mark.physics
@@ -33,9 +38,10 @@ def pristine(cell):
 
 
 def test_a_base_servo_three_degrees_off_places_within_three_mm_when_the_camera_guides(cell, pristine):
+    """Guided through rendered frames: the gripper's fiducial, seen by the camera the controller calibrated."""
     off = _miscalibrated(cell, pristine, (3.0, 0, 0, 0, 0))
     open_loop = check_move(off, 0, PICK, PLACE, 0.0).result
-    off.guide = Guide()
+    off.guide, off.senses = Guide(), senses_for("rendered", off, cell, None, 0)
     guided = check_move(off, 0, PICK, PLACE, 0.0).result
     assert open_loop.placement_error > 8e-3 and open_loop.looks == 0  # about 3 deg at 0.2 m
     assert guided.lifted and guided.placement_error < 3e-3 and guided.looks >= 1, guided
@@ -47,7 +53,9 @@ def test_shoulder_and_elbow_four_degrees_off_miss_open_loop_and_grasp_at_the_rig
     """A top camera alone cannot see the height; the depth camera's sighting puts the fingers back on it."""
     off = _miscalibrated(cell, pristine, (0, offset, offset, 0, 0))
     open_loop = check_move(off, 0, PICK, PLACE, 0.0).result
-    off.guide = Guide(noise_std=0.001)  # 1 mm per axis per frame
+    frame_mm = 1.0  # per axis, on each of the frames a sighting averages
+    noisy = ErrorModel(within_std=(frame_mm / math.sqrt(SIGHTING_FRAMES),) * 3)
+    off.guide, off.senses = Guide(), ModelSenses(off, SensingModel(gripper=noisy), np.random.default_rng(0))
     guided = check_move(off, 0, PICK, PLACE, 0.0).result
     height = cell.task.grasp_height
     assert not open_loop.lifted and abs(open_loop.grasp_height - height) > 0.008

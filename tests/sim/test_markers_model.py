@@ -14,9 +14,9 @@ import pytest
 from dualarm_sim.config import load_config
 from dualarm_sim.kinematics import wrap
 from dualarm_sim.perception.camera_model import CameraModel
-from dualarm_sim.perception.markers import DICTIONARY, GOAL_ID, GRIPPER_IDS, MARKER_CELLS, card_side
+from dualarm_sim.perception.markers import CARD_THICKNESS, DICTIONARY, GOAL_ID, GRIPPER_IDS, MARKER_CELLS, card_side
 from dualarm_sim.physics import moves
-from dualarm_sim.physics.cell_model import CARD_THICKNESS, compile_cell
+from dualarm_sim.physics.cell_model import compile_cell
 from dualarm_sim.physics.rendering import TopCamera
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.randomization import PARAMETERS, Variation, apply_to_model
@@ -109,7 +109,8 @@ def test_each_grippers_fiducial_is_seen_where_its_site_projects_along_the_grippe
 
 
 def test_the_fiducial_lies_on_the_gripper_servo_in_the_grasp_frame(cell):
-    """Level, the card faces up 47.1 mm above the grasp point and 24 mm behind it, its x the gripper axis."""
+    """Level, the card faces up 47.1 mm above the grasp point and 24 mm behind it, its x the gripper axis:
+    where cell.toml's [markers] fiducial_to_grasp says the grasp point lies from the card."""
     cell_model = compile_cell(cell)
     m, data = cell_model.model, mujoco.MjData(cell_model.model)
     mujoco.mj_kinematics(m, data)
@@ -119,6 +120,7 @@ def test_the_fiducial_lies_on_the_gripper_servo_in_the_grasp_frame(cell):
         assert data.site_xmat[fiducial] == pytest.approx(data.site_xmat[grasp], abs=1e-12)
         offset = frame.T @ (data.site_xpos[fiducial] - data.site_xpos[grasp])
         assert offset == pytest.approx([-0.024, 0.0, 0.0283 + 0.0183 + CARD_THICKNESS], abs=1e-9)
+        assert -offset == pytest.approx(cell.markers.fiducial_to_grasp, abs=1e-6)
         geom = cell_model.fiducial_geoms[arm]
         assert m.geom_size[geom, :2] == pytest.approx([card_side(cell.markers.gripper_size) / 2] * 2)
         # Paper: no contact and no mass, so the arm's dynamics are as they were (the gripper servo and palm's).

@@ -15,6 +15,7 @@ from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from dualarm_sim.noise_fit import (MoveErrors, fit_profile, held_out_check, held_out_misses, held_out_samples,
                                    sample_errors)
+from dualarm_sim.perception.eye import OBSERVATION_FRAMES
 from dualarm_sim.physics import simulation
 from dualarm_sim.physics.check import check_move
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
@@ -122,7 +123,8 @@ def test_a_table_raised_or_lowered_is_where_the_block_stands_and_the_camera_sees
 
 @pytest.mark.physics
 def test_an_observation_averages_the_cameras_frames_of_the_settled_block(cell):
-    """The preset's sensing noise is one frame's; the policy sees the mean of OBSERVATION_FRAMES of them."""
+    """Unfitted, the sensing model takes the preset's sensing noise as one frame's; the policy sees the mean of
+    OBSERVATION_FRAMES of them."""
     per_frame = 4.0  # mm and deg
     env = HandoverPhysicsBEnv(config=cell, randomize=variation(sensing__position_noise_mm=per_frame,
                                                                sensing__yaw_noise_deg=per_frame))
@@ -133,7 +135,7 @@ def test_an_observation_averages_the_cameras_frames_of_the_settled_block(cell):
         truth = env.cell.block_pose()
         xy_err.append(1e3 * (xy - truth.xy))
         yaw_err.append(math.degrees(float(np.angle(np.exp(1j * (yaw - truth.yaw))))))
-    expected = per_frame / math.sqrt(simulation.OBSERVATION_FRAMES)
+    expected = per_frame / math.sqrt(OBSERVATION_FRAMES)
     # 120 (and 60) draws: their standard deviation lies within 25 % of sigma, far from one frame's.
     assert np.std(xy_err) == pytest.approx(expected, rel=0.25)
     assert np.std(yaw_err) == pytest.approx(expected, rel=0.3)

@@ -1,0 +1,215 @@
+"""What the simulated controller knows of its cell: the block, the grippers and the goal, as a camera sees them.
+
+Every decision of the simulated controller (the policy's observation, the closed loop's corrections,
+hand-eye calibration, the goal) goes through a `Senses`; the truth only scores what it saw.
+
+- `RenderedSenses` (sensing "rendered"): frames of the true (randomized) cell's camera, with the
+  variation's camera noise, measured by the perception library (`perception.eye.Eye`, the same code the
+  real cell's deploy runs) through the camera model the controller believes: cell.toml's, refined by
+  calibrating the camera first as a user does (`calibrated_camera`, once per cell).
+- `ModelSenses` (sensing "model"): the truth plus errors drawn from a `SensingModel` fitted to the
+  rendered path: the fast way for large evaluations.
+
+Both log each look's error against the truth (`errors`, per sense: (3,) SI vectors, None for a refused
+look) and whether the true camera had the object inside its image (`in_view`), which `dualarm
+fit-sensing` fits the model to and evaluations report. Outside the image nothing is seen, by either.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+from dualarm_sim.config import CellConfig
+from dualarm_sim.kinematics import wrap
+from dualarm_sim.perception.block import VisionError
+from dualarm_sim.perception.camera_fit import calibrate, marks
+from dualarm_sim.perception.camera_model import CameraModel, block_in_view
+from dualarm_sim.perception.eye import Eye
+from dualarm_sim.perception.markers import card_corners, card_side
+from dualarm_sim.physics.rendering import CellCamera
+from dualarm_sim.sensing_model import SENSES, SENSING, SensingModel
+
+CALIBRATION_MARKS = 9
+_CALIBRATIONS: OrderedDict = OrderedDict()  # (cell key) -> the fitted camera: a cell is calibrated once
+_MAX_CALIBRATIONS = 512
+
+
+def check_sensing(sensing: str) -> str:
+    if sensing not in SENSING:
+        raise ValueError(f"unknown sensing {sensing!r}; choose one of {', '.join(SENSING)}")
+    return sensing
+
+
+class Senses:
+    """Looks at the physics cell `cell`; subclasses say how (`_block`, `_gripper`, `_goal`)."""
+
+    def __init__(self, cell):
+        self.cell = cell
+        self.errors: dict[str, list[np.ndarray | None]] = {sense: [] for sense in SENSES}
+        self.in_view: dict[str, list[bool]] = {sense: [] for sense in SENSES}
+        self._truth_camera = CameraModel.from_config(cell.truth)  # where the camera really is, and its lens
+
+    def block(self) -> tuple[np.ndarray, float] | None:
+        """The block at rest on the table: (xy m, yaw rad), or None when it is not seen."""
+        truth = self.cell.block_pose()
+        inside = block_in_view(self._truth_camera, self.cell.truth.block.size, truth.xy)
+        seen = self._block() if inside or self.renders else None
+        self._log("block", None if seen is None else (*seen[0], seen[1]), (*truth.xy, truth.yaw), inside, yaw=True)
+        return seen
+
+    def gripper(self, arm: int) -> np.ndarray | None:
+        """The arm's grasp point, held still: (x, y, height over the table) m, or None when not seen."""
+        truth = self.cell.grasp_point(arm)
+        centre, yaw = self.cell.fiducial_pose(arm)
+        inside = self._card_in_view(centre[:2], yaw, self.cell.config.markers.gripper_size, centre[2])
+        seen = self._gripper(arm) if inside or self.renders else None
+        self._log("gripper", seen, truth, inside, yaw=False)
+        return seen
+
+    def goal(self) -> tuple[np.ndarray, float] | None:
+        """The goal card on the table: (xy m, yaw rad), or None when it is not seen."""
+        xy, yaw = self.cell.goal_pose()
+        inside = self._card_in_view(xy, yaw, self.cell.config.markers.goal_size, self.cell.goal_height())
+        seen = self._goal() if inside or self.renders else None
+        self._log("goal", None if seen is None else (*seen[0], seen[1]), (*xy, yaw), inside, yaw=True)
+        return seen
+
+    renders = False  # does this sense look at frames (which say for themselves what is out of view)?
+
+    def _card_in_view(self, xy, yaw: float, size: float, z: float) -> bool:
+        camera = self._truth_camera
+        return bool(camera.in_view(camera.project(card_corners(xy, yaw, card_side(size), z))).all())
+
+    @property
+    def rng(self) -> np.random.Generator:
+        """What the looks draw their noise from (a move run again after a divergence restores it)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Free what the senses hold (a renderer)."""
+
+    def _log(self, sense: str, seen, truth, inside: bool, yaw: bool) -> None:
+        self.in_view[sense].append(bool(inside))
+        if seen is None:
+            self.errors[sense].append(None)
+            return
+        error = np.asarray(seen, float) - np.asarray(truth, float)
+        if yaw:
+            error[2] = float(wrap(error[2]))
+        self.errors[sense].append(error)
+
+    def _block(self):
+        raise NotImplementedError
+
+    def _gripper(self, arm: int):
+        raise NotImplementedError
+
+    def _goal(self):
+        raise NotImplementedError
+
+
+class RenderedSenses(Senses):
+    """Perception on rendered frames of the true cell, through the camera the controller believes."""
+
+    renders = True
+
+    def __init__(self, cell, config: CellConfig, variation=None, rng: np.random.Generator | None = None,
+                 camera_model: CameraModel | None = None):
+        super().__init__(cell)
+        self.camera = CellCamera(cell, config, noise=variation, rng=rng)
+        self.eye = Eye(self.camera, config, camera_model)
+
+    @property
+    def rng(self) -> np.random.Generator:
+        return self.camera.rng
+
+    def _block(self):
+        try:
+            seen, _ = self.eye.block()
+        except VisionError:
+            return None
+        return seen.xy, seen.yaw
+
+    def _gripper(self, arm: int):
+        try:
+            return self.eye.gripper(arm)[0]
+        except VisionError:
+            return None
+
+    def _goal(self):
+        try:
+            return self.eye.goal()
+        except VisionError:
+            return None
+
+    def close(self) -> None:
+        self.camera.close()
+
+
+class ModelSenses(Senses):
+    """The truth plus a fitted model's errors: one bias per cell (its calibration's), noise per look; an
+    object outside the true camera's image is not seen, one inside it refused at the model's rate."""
+
+    def __init__(self, cell, model: SensingModel, rng: np.random.Generator):
+        super().__init__(cell)
+        self.model, self._rng = model, rng
+        self._bias = {sense: model[sense].bias(sense, rng) for sense in SENSES}
+
+    @property
+    def rng(self) -> np.random.Generator:
+        return self._rng
+
+    def _error(self, sense: str) -> np.ndarray | None:
+        return self.model[sense].look(sense, self._bias[sense], self._rng)
+
+    def _block(self):
+        error, truth = self._error("block"), self.cell.block_pose()
+        return None if error is None else (truth.xy + error[:2], float(wrap(truth.yaw + error[2])))
+
+    def _gripper(self, arm: int):
+        error = self._error("gripper")
+        return None if error is None else self.cell.grasp_point(arm) + error
+
+    def _goal(self):
+        error, (xy, yaw) = self._error("goal"), self.cell.goal_pose()
+        return None if error is None else (xy + error[:2], float(wrap(yaw + error[2])))
+
+
+def calibrated_camera(cell, config: CellConfig, camera: CellCamera, key=None) -> CameraModel:
+    """The camera model the cell's calibration finds, as a user finds it (`perception.camera_fit.calibrate`):
+    the block put down at marks in the nominal camera's view, the depth camera's distance to the table.
+    The block is left at the last mark. `key` (a cell's identity, e.g. its variation's seed): a cell
+    calibrated before is not calibrated again."""
+    if key is not None and key in _CALIBRATIONS:
+        _CALIBRATIONS.move_to_end(key)
+        return _CALIBRATIONS[key]
+    cell.reset((0.0, 0.0), 0.0)
+    points = marks(config, CALIBRATION_MARKS)
+    fitted, _ = calibrate(camera, config, lambda k, xy: cell.place_block(xy, 0.7 * k), points, depth=True)
+    if key is not None:
+        _CALIBRATIONS[key] = fitted
+        while len(_CALIBRATIONS) > _MAX_CALIBRATIONS:
+            _CALIBRATIONS.popitem(last=False)
+    return fitted
+
+
+def senses_for(sensing: str, cell, config: CellConfig, variation, seed: int, model: SensingModel | None = None
+               ) -> Senses:
+    """The senses of one episode's cell. `rendered` calibrates the camera first (moving the block: call it
+    before placing the episode's block); `model` draws the cell's biases from `model`."""
+    check_sensing(sensing)
+    if sensing == "model":
+        return ModelSenses(cell, model if model is not None else SensingModel(), np.random.default_rng([seed, 3]))
+    senses = RenderedSenses(cell, config, variation, np.random.default_rng([seed, 5]))
+    key = (config.hash, None if variation is None else variation.preset, seed if variation is not None else None)
+    senses.eye = Eye(senses.camera, config, calibrated_camera(cell, config, senses.camera, key))
+    senses.camera.rng = np.random.default_rng([seed, 4])  # the episode's frames: the same, calibrated now or before
+    return senses
+
+
+def seen_goal(ws, seen: tuple[np.ndarray, float]) -> tuple[int, float]:
+    """The goal a reading of the goal card means: its nearest point of M', and its yaw."""
+    return int(np.argmin(np.linalg.norm(ws.points - seen[0], axis=1))), float(seen[1])
+

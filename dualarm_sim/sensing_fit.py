@@ -1,0 +1,83 @@
+"""`dualarm fit-sensing`: the fast sensing model fitted to rendered sensing, and checked on held-out cells.
+
+Rendered episodes of a preset's cells (the exact planner playing, every move camera-guided and the
+cell self-calibrated first, so that every sense is used as an evaluation uses it) log each look's
+error against the truth (`physics.sensing`). The first 70 % of the episodes fit the model
+(`sensing_model.fit`, per sense); the other 30 % are held out: the model, drawn over cells with the
+same numbers of looks, must give the same distributions of errors (two-sample Kolmogorov-Smirnov, per
+axis) and the same share refused.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+from scipy.stats import ks_2samp
+
+from dualarm_sim.config import CellConfig
+from dualarm_sim.sensing_model import SENSES, THIRD_AXIS, SensingModel, fit, sample, si_scale
+
+FIT_SHARE = 0.7
+SELF_CALIBRATION_POINTS = 6
+AXES = ("x_mm", "y_mm")
+
+
+def collect(config: CellConfig, preset, episodes: int, seed: int, workers: int = 1, ray: str | None = None,
+            on_episode: Callable[[], None] | None = None) -> list[dict]:
+    """Each episode's looks: {sense: {"errors": [(3,) SI, or None when refused], "in_view": [bool]}}."""
+    from dualarm_sim.envs.tasks import evaluation_tasks
+    from dualarm_sim.evaluation import evaluate_parallel
+    from dualarm_sim.planner import PlannerPolicy
+    from dualarm_sim.workspace import workspace_for
+
+    tasks, _ = evaluation_tasks(workspace_for(config), "b", seed, episodes)
+    run = evaluate_parallel(PlannerPolicy, "b", tasks, None, workers, on_episode=on_episode, ray=ray, config=config,
+                            encoding="relative", seed=seed, env_name="physics", randomize=preset, closed_loop=True,
+                            self_calibrate=SELF_CALIBRATION_POINTS, sensing="rendered")
+    return [{k: {"errors": [None if e is None else np.asarray(e) for e in v["errors"]], "in_view": v["in_view"]}
+             for k, v in ep.sensing.items()} for ep in run.episodes]
+
+
+def split(looks: list[dict]) -> tuple[list[dict], list[dict]]:
+    n = int(round(FIT_SHARE * len(looks)))
+    return looks[:n], looks[n:]
+
+
+def fit_model(looks: list[dict], preset_name: str, command: str) -> SensingModel:
+    return SensingModel(preset=preset_name, fitted_by=command,
+                        **{sense: fit([ep[sense]["errors"] for ep in looks], sense,
+                                      [ep[sense]["in_view"] for ep in looks]) for sense in SENSES})
+
+
+def held_out_check(model: SensingModel, looks: list[dict], seed: int) -> dict:
+    """Per sense: the KS statistic and p-value of each axis (rendered held-out errors against the model's,
+    over cells with the same looks), and the share refused by each."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for sense in SENSES:
+        cells = [ep[sense]["errors"] for ep in looks]
+        in_view = [ep[sense]["in_view"] for ep in looks]
+        drawn = sample(model[sense], sense, in_view * 20, rng)  # 20 model cells per held-out one
+        rendered, modelled = _seen(cells, sense), _seen(drawn, sense)
+        check = {"looks": sum(len(c) for c in cells),
+                 "refused_rate": {"rendered": _refused(cells), "model": _refused(drawn)}}
+        for k, axis in enumerate((*AXES, THIRD_AXIS[sense])):
+            if len(rendered) < 2:
+                check[axis] = None
+                continue
+            ks = ks_2samp(rendered[:, k], modelled[:, k])
+            check[axis] = {"ks_statistic": float(ks.statistic), "p_value": float(ks.pvalue)}
+        out[sense] = check
+    return out
+
+
+def _seen(cells, sense: str) -> np.ndarray:
+    """The seen looks' errors in the file's units (mm, deg), (n, 3)."""
+    seen = [e for c in cells for e in c if e is not None]
+    return np.array(seen).reshape(-1, 3) / si_scale(sense)
+
+
+def _refused(cells) -> float | None:
+    looks = [e for c in cells for e in c]
+    return sum(e is None for e in looks) / len(looks) if looks else None

@@ -1,0 +1,163 @@
+"""The fast sensing path: perception's errors as a statistical model fitted to rendered frames.
+
+The simulator senses a cell in one of two ways (`physics.sensing`): `rendered` renders the true cell's
+camera and runs perception on the frames; `model` takes the truth and adds errors drawn from this
+model. The model is fitted to what `rendered` measured in the same preset (`dualarm fit-noise
+--sensing`, written to assets/sensing/<preset>.toml), so its errors, bias included, are perception's:
+
+- each sense (the block on the table, a gripper's grasp point, the goal card) has three error axes,
+  x, y (mm) and the third (mm of height for the gripper, deg of yaw for the block and the goal);
+- a cell's calibration leaves it a bias that lasts the cell's life: drawn once per cell, normal
+  about `mean` with `between_std`; every look adds `within_std` of its own;
+- a look at an object inside the camera's image is refused (not found: hidden by an arm, or too
+  near the border) with probability `refused`; outside it, always.
+
+A preset with no fitted file falls back to its own `sensing.*` parameters (unbiased, unfitted; its
+refusals its `sensing.drop_probability`): `SensingModel.for_preset` says which it used.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dualarm_sim.config import ASSETS_DIR, bounded, parse_table, read_toml
+from dualarm_sim.errors import ConfigError
+
+SENSING_DIR = ASSETS_DIR / "sensing"
+SENSING = ("model", "rendered")  # how the simulated controller senses (physics.sensing)
+SENSES = ("block", "gripper", "goal")
+# The third axis of each sense, and how to read it in SI units (m, rad) from the file's mm / deg.
+THIRD_AXIS = {"block": "yaw_deg", "gripper": "z_mm", "goal": "yaw_deg"}
+
+
+def si_scale(sense: str) -> np.ndarray:
+    """The file's units (mm, deg) to SI (m, rad), per axis of `sense`."""
+    return np.array([1e-3, 1e-3, 1e-3 if THIRD_AXIS[sense] == "z_mm" else math.pi / 180.0])
+
+
+def _vector(lo: float, hi: float):
+    return bounded((0.0, 0.0, 0.0), lo, hi)
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """One sense's errors (x mm, y mm, and z mm or yaw deg: `THIRD_AXIS`)."""
+
+    refused: float = bounded(0.0, 0.0, 1.0)  # share of looks that find nothing
+    mean: tuple[float, float, float] = _vector(-100.0, 100.0)
+    between_std: tuple[float, float, float] = _vector(0.0, 100.0)  # of a cell's bias
+    within_std: tuple[float, float, float] = _vector(0.0, 100.0)  # of one look about it
+    looks: int = bounded(0, 0, 10**9)  # looks the fit saw (0: not fitted)
+
+    def bias(self, sense: str, rng: np.random.Generator) -> np.ndarray:
+        """A cell's lasting error, SI."""
+        return si_scale(sense) * (np.array(self.mean) + np.array(self.between_std) * rng.standard_normal(3))
+
+    def look(self, sense: str, bias: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
+        """One look's error, SI; None when the look is refused."""
+        if rng.random() < self.refused:
+            return None
+        return bias + si_scale(sense) * np.array(self.within_std) * rng.standard_normal(3)
+
+
+@dataclass(frozen=True)
+class SensingModel:
+    preset: str = ""
+    fitted_by: str = ""  # the command that fitted it; "" for a preset's own, unfitted sensing numbers
+    block: ErrorModel = ErrorModel()
+    gripper: ErrorModel = ErrorModel()
+    goal: ErrorModel = ErrorModel()
+
+    def __getitem__(self, sense: str) -> ErrorModel:
+        return getattr(self, sense)
+
+    @property
+    def fitted(self) -> bool:
+        return bool(self.fitted_by)
+
+    @classmethod
+    def for_preset(cls, preset) -> SensingModel:
+        """assets/sensing/<preset>.toml when it was fitted; else the preset's own sensing numbers, drawn at
+        nominal (the mean of their distributions is not known here: the nominal value is the preset's
+        centre for the presets shipped)."""
+        if preset is None:
+            return cls()
+        path = SENSING_DIR / f"{preset.name}.toml"
+        if path.exists():
+            return load_sensing_model(path)
+        return cls.unfitted(preset.draw(np.random.default_rng(0)))
+
+    @classmethod
+    def unfitted(cls, variation) -> SensingModel:
+        """What the randomization's `sensing.*` parameters say of one frame, for a look of several."""
+        from dualarm_sim.perception.eye import OBSERVATION_FRAMES, SIGHTING_FRAMES
+
+        mm, deg = variation.first("sensing.position_noise_mm"), variation.first("sensing.yaw_noise_deg")
+        drop = variation.first("sensing.drop_probability")
+        observed = (mm / math.sqrt(OBSERVATION_FRAMES),) * 2
+        block = ErrorModel(refused=drop, within_std=(*observed, deg / math.sqrt(OBSERVATION_FRAMES)))
+        goal = ErrorModel(refused=drop, within_std=block.within_std)
+        gripper = ErrorModel(within_std=(mm / math.sqrt(SIGHTING_FRAMES),) * 3)
+        return cls(preset=variation.preset, block=block, gripper=gripper, goal=goal)
+
+
+def load_sensing_model(path: str | Path) -> SensingModel:
+    path = Path(path)
+    return parse_table(read_toml(path, "sensing model"), SensingModel, path)
+
+
+def save_sensing_model(model: SensingModel, path: str | Path) -> None:
+    """The model as TOML, every number in the file's units (mm, deg), rounded to what a fit can tell."""
+    lines = ["# Perception's errors in rendered frames, fitted (dualarm_sim/sensing_model.py).",
+             f"# Refit with: {model.fitted_by}" if model.fitted_by else "# Not fitted.",
+             f'preset = "{model.preset}"', f'fitted_by = "{model.fitted_by}"']
+    for sense in SENSES:
+        m = asdict(model[sense])
+        lines += ["", f"[{sense}]  # x mm, y mm, {THIRD_AXIS[sense].replace('_', ' ')}"]
+        for key, value in m.items():
+            shown = value if isinstance(value, int) else (
+                f"[{', '.join(f'{v:.4f}' for v in value)}]" if isinstance(value, tuple) else f"{value:.4f}")
+            lines.append(f"{key} = {shown}")
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def fit(cells: list[list[np.ndarray | None]], sense: str, in_view: list[list[bool]] | None = None) -> ErrorModel:
+    """The error model of one sense from the errors rendered sensing made, one list per cell (each look's
+    error in SI, None for a refused look): the pooled within-cell spread, the spread of the cells' means
+    beyond what their looks' noise explains, and the share refused of the looks at an object inside the
+    true camera's image (`in_view`, the same lists' shape; default: all)."""
+    if not any(cells):
+        raise ConfigError(f"no {sense} looks to fit a sensing model to")
+    inside = in_view if in_view is not None else [[True] * len(c) for c in cells]
+    to_file = 1.0 / si_scale(sense)
+    seen = [np.array([to_file * e for e in cell if e is not None]) for cell in cells]
+    seen = [c for c in seen if len(c)]
+    visible = [e for cell, flags in zip(cells, inside) for e, flag in zip(cell, flags) if flag]
+    refused = sum(e is None for e in visible) / len(visible) if visible else 1.0
+    looks = int(sum(len(c) for c in cells))
+    if not seen:
+        return ErrorModel(refused=refused, looks=looks)
+    everything = np.concatenate(seen)
+    residuals = np.concatenate([c - c.mean(axis=0) for c in seen])
+    within = np.sqrt((residuals ** 2).sum(axis=0) / max(1, len(everything) - len(seen)))
+    means = np.array([c.mean(axis=0) for c in seen])
+    spread = means.var(axis=0, ddof=1) if len(seen) > 1 else np.zeros(3)
+    between = np.sqrt(np.maximum(0.0, spread - within ** 2 * np.mean([1.0 / len(c) for c in seen])))
+    return ErrorModel(refused=float(refused), mean=tuple(float(v) for v in everything.mean(axis=0)),
+                      between_std=tuple(float(v) for v in between), within_std=tuple(float(v) for v in within),
+                      looks=looks)
+
+
+def sample(model: ErrorModel, sense: str, in_view: list[list[bool]], rng: np.random.Generator
+           ) -> list[list[np.ndarray | None]]:
+    """Errors the model makes over cells with these looks (whether each was at an object in view): what
+    `fit` takes, for comparing with rendered sensing."""
+    cells = []
+    for flags in in_view:
+        bias = model.bias(sense, rng)
+        cells.append([model.look(sense, bias, rng) if flag else None for flag in flags])
+    return cells

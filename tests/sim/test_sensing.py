@@ -1,0 +1,141 @@
+"""The simulator senses as the cell does: rendered frames through the perception library, or a model fitted to it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dualarm_sim.envs.physics import HandoverPhysicsBEnv
+from dualarm_sim.perception.eye import Eye
+from dualarm_sim.physics import moves
+from dualarm_sim.physics.sensing import ModelSenses, RenderedSenses, senses_for
+from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
+from dualarm_sim.randomization import load_preset
+from dualarm_sim.sensing_model import (ErrorModel, SensingModel, fit, load_sensing_model, sample,
+                                       save_sensing_model)
+from hardware.deploy import DeployLog, Observer
+
+pytestmark = pytest.mark.physics
+
+
+class _Frames:
+    """A camera that gives the frames it was handed, in turn."""
+
+    def __init__(self, model, frames):
+        self.model, self.frames, self.reads = model, frames, 0
+
+    def read(self):
+        self.reads += 1
+        return self.frames[(self.reads - 1) % len(self.frames)]
+
+
+@pytest.mark.render
+def test_the_simulator_and_deploy_measure_the_block_with_the_same_perception(cell, tmp_path):
+    """One code path: the rendered sensing's eye and deploy's observer give the same pose from the same frames."""
+    physics = PhysicsCell(cell)
+    senses = senses_for("rendered", physics, cell, None, 0)
+    physics.reset((0.06, -0.05), 0.8)
+    frames = [senses.camera.read() for _ in range(3)]
+    log = DeployLog(tmp_path / "log.jsonl")
+    deployed = Observer(Eye(_Frames(senses.eye.model, frames), cell, senses.eye.model), log, average=3)("start")
+    log.close()
+    senses.camera = senses.eye.camera = _Frames(senses.eye.model, frames)
+    simulated = senses.eye.block(3)[0]
+    assert isinstance(senses, RenderedSenses) and isinstance(senses.eye, Eye)
+    assert np.array_equal(simulated.xy, deployed.xy) and simulated.yaw == deployed.yaw
+    truth = physics.block_pose()
+    assert np.linalg.norm(simulated.xy - truth.xy) < 1e-3
+
+
+@pytest.mark.render
+def test_a_gripper_two_mm_off_where_the_model_says_is_seen_two_mm_off(cell):
+    """The true left base sits 2 mm further along x than cell.toml says: the same joint angles put the gripper
+    2 mm off the model's point, and the camera (calibrated, through the fiducial) sees it there."""
+    preset = load_preset("none").with_fixed("geometry.base_offset_mm", 0.0)
+    variation = preset.draw(np.random.default_rng(0))
+    values = dict(variation.values)
+    values["geometry.base_offset_mm"] = (2.0, 0.0, 0.0, 0.0)
+    off = randomized_cell(cell, type(variation)("test", values))
+    senses = senses_for("rendered", off, cell, None, 0)
+    for xy, height in (((0.0, 0.12), 0.06), ((-0.08, 0.05), 0.09)):
+        q = moves.grasp_pose(cell, 0, np.array(xy), height)
+        off.set_arm(0, q)
+        seen = senses.gripper(0)
+        assert seen is not None
+        assert np.linalg.norm(off.grasp_point(0) - [xy[0] + 0.002, xy[1], height]) < 0.3e-3  # the truth is 2 mm off
+        assert np.linalg.norm(seen - [xy[0] + 0.002, xy[1], height]) < 1e-3, seen  # and seen there
+        assert np.linalg.norm(seen - [*xy, height]) > 1.2e-3  # not where the model says
+
+
+def test_the_pick_is_made_where_the_block_was_seen_not_where_it_lies(cell):
+    """Ground truth never steers: a camera that sees the block 4 mm further along x sends the gripper there."""
+    seen_off = SensingModel(block=ErrorModel(mean=(4.0, 0.0, 0.0)))
+    env = HandoverPhysicsBEnv(config=cell)
+    env.sensing_model = seen_off
+    obs, info = env.reset(seed=3)
+    truth = env.cell.block_pose()
+    xy, _, _ = env.measured()
+    assert np.allclose(xy - truth.xy, [0.004, 0.0], atol=1e-9)
+    action = int(np.flatnonzero(env.action_masks())[0])
+    env.step(action)
+    assert np.allclose(env._last.pick_xy, xy)  # the move went where the controller saw the block
+
+
+def test_a_model_senses_nothing_outside_the_true_cameras_image(cell):
+    physics = PhysicsCell(cell)
+    senses = ModelSenses(physics, SensingModel(), np.random.default_rng(0))
+    physics.reset((0.0, 0.1), 0.0)
+    assert senses.block() is not None
+    physics.place_block((0.0, 0.45), 0.0)  # on the table, beyond the image's edge
+    assert senses.block() is None and senses.in_view["block"] == [True, False]
+
+
+def test_the_fit_recovers_a_models_bias_spread_and_refusals():
+    truth = ErrorModel(refused=0.1, mean=(0.5, -0.3, 0.2), between_std=(0.4, 0.2, 0.1), within_std=(0.3, 0.6, 0.5))
+    rng = np.random.default_rng(0)
+    in_view = [[True] * 30 for _ in range(300)]
+    fitted = fit(sample(truth, "block", in_view, rng), "block", in_view)
+    assert fitted.refused == pytest.approx(0.1, abs=0.01)
+    assert np.allclose(fitted.mean, truth.mean, atol=0.06)
+    assert np.allclose(fitted.within_std, truth.within_std, rtol=0.05)
+    assert np.allclose(fitted.between_std, truth.between_std, rtol=0.15)
+
+
+def test_a_sensing_model_file_reads_back_and_a_broken_one_is_a_clear_error(tmp_path):
+    from dualarm_sim.errors import ConfigError
+
+    model = SensingModel(preset="wide", fitted_by="dualarm fit-sensing --preset wide",
+                         gripper=ErrorModel(refused=0.05, mean=(0.1, 0.2, 0.3), within_std=(1.0, 1.0, 0.5), looks=9))
+    path = tmp_path / "wide.toml"
+    save_sensing_model(model, path)
+    again = load_sensing_model(path)
+    assert again.gripper.looks == 9 and np.allclose(again.gripper.mean, model.gripper.mean, atol=1e-4)
+    path.write_text(path.read_text().replace("refused = 0.0500", "refused = 1.5"))
+    with pytest.raises(ConfigError, match=r"gripper.refused' must be <= 1"):
+        load_sensing_model(path)
+
+
+@pytest.mark.render
+def test_the_shipped_model_reproduces_rendered_errors_on_held_out_cells(cell):
+    """assets/sensing/wide.toml against rendered episodes of cells it was not fitted on (other seeds)."""
+    from dualarm_sim import sensing_fit
+
+    model = SensingModel.for_preset(load_preset("wide"))
+    assert model.fitted, "assets/sensing/wide.toml is missing: dualarm fit-sensing --preset wide"
+    looks = sensing_fit.collect(cell, load_preset("wide"), 4, seed=7919)
+    check = sensing_fit.held_out_check(model, looks, seed=1)
+    for sense, axes in (("gripper", ("x_mm", "y_mm", "z_mm")), ("block", ("x_mm", "y_mm", "yaw_deg"))):
+        assert check[sense]["looks"] > 0
+        for axis in axes:
+            ks = check[sense][axis]
+            assert ks is not None and ks["p_value"] > 1e-3, (sense, axis, ks)
+        rates = check[sense]["refused_rate"]
+        assert abs(rates["rendered"] - rates["model"]) < 0.15, (sense, rates)
+
+
+def test_the_unfitted_model_of_a_preset_says_so():
+    model = SensingModel.for_preset(load_preset("nominal"))
+    assert not model.fitted and model.block.within_std[0] > 0
+    assert math.isclose(model.block.within_std[0], model.block.within_std[1])
