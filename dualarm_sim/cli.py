@@ -780,6 +780,21 @@ def cmd_fit_noise(args) -> int:
 # -- vision-check ---------------------------------------------------------------------------------
 
 
+def cmd_markers(args) -> int:
+    from dualarm_sim.marker_sheet import cards, write_sheet
+
+    config = load_config(args.cell)
+    path = write_sheet(config, args.out)
+    if args.json:
+        _emit_json({"cards": [{"id": i, "black_square_mm": round(1e3 * size, 2), "use": label}
+                              for label, i, size in cards(config)], "files": [str(path)]})
+        return 0
+    for label, i, size in cards(config):
+        print(f"id {i}: {1e3 * size:.1f} mm square, {label}")
+    print(f"wrote {path}: print it at 100 % (actual size) and measure the squares")
+    return 0
+
+
 def cmd_fit_sensing(args) -> int:
     from dualarm_sim import sensing_fit
     from dualarm_sim.randomization import load_preset
@@ -804,11 +819,12 @@ def cmd_fit_sensing(args) -> int:
     table = Table(title=f"Sensing model fitted to rendered '{preset.name}' ({len(fit)} episodes; "
                         f"{len(held)} held out)")
     for col in ("sense", "looks", "refused in view", "mean (x, y, 3rd)", "cell bias sd", "look sd",
-                "held-out KS p (x, y, 3rd)", "refused held out: rendered / model"):
+                "held-out KS D, looks about their cell (x, y, 3rd)", "refused held out: rendered / model"):
         table.add_column(col, justify="right")
     for sense in ("block", "gripper", "goal"):
         m, c = model[sense], check[sense]
-        ps = ", ".join("-" if c[a] is None else f"{c[a]['p_value']:.2f}" for a in ("x_mm", "y_mm", THIRD_AXIS[sense]))
+        ps = ", ".join("-" if c[a] is None or c[a]["residuals"] is None else f"{c[a]['residuals']['ks_statistic']:.2f}"
+                       for a in ("x_mm", "y_mm", THIRD_AXIS[sense]))
         refused = c["refused_rate"]
         table.add_row(f"{sense} (mm, mm, {THIRD_AXIS[sense].split('_')[1]})", str(m.looks), f"{100 * m.refused:.1f} %",
                       ", ".join(f"{v:.2f}" for v in m.mean), ", ".join(f"{v:.2f}" for v in m.between_std),
@@ -899,10 +915,11 @@ def cmd_demo(args) -> int:
     compared = _demo_compare(args, config, console)
     camera = _demo_camera(args, config, console, out)
     vision = _demo_vision(args, config, console, out)
+    sensing = _demo_sensing(args, config, console)
     results = out / "demo.json"
     results.write_text(json.dumps({"workspace": sizes, "planner": summaries, "arch_b_policy": policy_summary,
-                                   "physics": physics, "compare": compared, "camera": camera, "vision": vision},
-                                  indent=2))
+                                   "physics": physics, "compare": compared, "camera": camera, "vision": vision,
+                                   "sensing": sensing}, indent=2))
     table = Table(title="dualarm demo: what was measured and written")
     table.add_column("item")
     table.add_column("value", justify="right")
@@ -935,6 +952,9 @@ def cmd_demo(args) -> int:
         pos = vision[name]["position_mm"]
         table.add_row(f"vision-check: {name} position error, median ({args.vision_poses} wide scenes)",
                       "-" if pos is None else f"{pos['median']:.2f} mm")
+    for mode, run in sensing.items():
+        table.add_row(f"sensing {mode}: arch_b_randomized, physics wide, closed loop ({run['episodes']} tasks)",
+                      f"{100 * run['success_rate']:.0f} %, {run['wall_s_per_move']:.2f} s per move")
     table.add_row("file", str(picture))
     table.add_row("file", camera["file"])
     table.add_row("file", vision["file"])
@@ -1013,6 +1033,24 @@ def _demo_vision(args, config, console, out: Path) -> dict:
     console.print("[bold]Perception[/] on rendered frames of a wide cell, after calibration: " + ", ".join(
         f"{name} {s['position_mm']['median']:.2f} mm" for name, s in summary.items() if s["position_mm"]))
     return {**summary, "poses": args.vision_poses, "file": str(plot)}
+
+
+def _demo_sensing(args, config, console) -> dict:
+    """arch_b_randomized in wide physics cells, camera-guided, sensing through rendered frames and through the
+    model fitted to them, on the same few tasks and cells."""
+    from dualarm_sim.randomization import load_preset
+
+    policy = _shipped_policy("arch_b_randomized", config)
+    if policy is None:
+        return {}
+    runs = {mode: _evaluate(args, config, policy.for_env, "b", args.seed, args.compare_episodes,
+                            f"arch_b_randomized, {mode} sensing", policy.encoding, env_name="physics",
+                            randomize=load_preset("wide"), workers=os.cpu_count() or 1, closed_loop=True,
+                            sensing=mode).summary() for mode in ("rendered", "model")}
+    console.print("[bold]Sensing[/] (arch_b_randomized, wide physics, closed loop): " + ", ".join(
+        f"{mode} {100 * r['success_rate']:.0f} % at {r['wall_s_per_move']:.2f} s per move" for mode, r in runs.items()))
+    return {mode: {k: r[k] for k in ("episodes", "success_rate", "mean_moves", "wall_s_per_move", "sensing")}
+            for mode, r in runs.items()}
 
 
 def _demo_physics(args, config, console) -> dict:
@@ -1295,6 +1333,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the noise profile (.toml) to write")
     _physics_flags(p)
     p.set_defaults(func=cmd_fit_noise)
+
+    p = sub.add_parser("markers", help="the goal card and gripper fiducials to print, at true size on an A4 sheet")
+    _common(p)
+    p.add_argument("--out", type=arguments.OutputFile((".pdf", ".png", ".svg")), default="markers.pdf",
+                   help="the sheet (.pdf, .png or .svg; default markers.pdf)")
+    p.set_defaults(func=cmd_markers)
 
     p = sub.add_parser("fit-sensing", help="fit the physics env's fast sensing model to rendered sensing")
     _common(p)

@@ -51,31 +51,63 @@ def fit_model(looks: list[dict], preset_name: str, command: str) -> SensingModel
 
 
 def held_out_check(model: SensingModel, looks: list[dict], seed: int) -> dict:
-    """Per sense: the KS statistic and p-value of each axis (rendered held-out errors against the model's,
-    over cells with the same looks), and the share refused by each."""
+    """Per sense and axis, rendered held-out errors against the model's over cells with the same looks: the
+    KS statistic and p-value of the looks, and of their residuals about their cell's mean (the look-to-look
+    noise); the spread of the cells' means (their biases); the horizontal error's median and p95; the
+    share refused. The looks' p-value takes them as independent, but they cluster by cell: over a few
+    cells it is far too small, and the residuals' and the cell means' figures are the ones to read."""
     rng = np.random.default_rng(seed)
     out = {}
     for sense in SENSES:
         cells = [ep[sense]["errors"] for ep in looks]
         in_view = [ep[sense]["in_view"] for ep in looks]
         drawn = sample(model[sense], sense, in_view * 20, rng)  # 20 model cells per held-out one
+        by_cell = {"rendered": [_seen([c], sense) for c in cells], "model": [_seen([c], sense) for c in drawn]}
         rendered, modelled = _seen(cells, sense), _seen(drawn, sense)
         check = {"looks": sum(len(c) for c in cells),
-                 "refused_rate": {"rendered": _refused(cells), "model": _refused(drawn)}}
+                 "refused_rate": {"rendered": _refused(cells), "model": _refused(drawn)},
+                 "abs_error_mm": {"rendered": _sizes(rendered), "model": _sizes(modelled)}}
+        residuals = {k: _residuals(v) for k, v in by_cell.items()}
         for k, axis in enumerate((*AXES, THIRD_AXIS[sense])):
             if len(rendered) < 2:
                 check[axis] = None
                 continue
-            ks = ks_2samp(rendered[:, k], modelled[:, k])
-            check[axis] = {"ks_statistic": float(ks.statistic), "p_value": float(ks.pvalue)}
+            check[axis] = {**_ks(rendered[:, k], modelled[:, k]),
+                           "residuals": _ks(residuals["rendered"][:, k], residuals["model"][:, k]),
+                           "cell_mean_std": {name: _spread(cs, k) for name, cs in by_cell.items()}}
         out[sense] = check
     return out
+
+
+def _ks(a: np.ndarray, b: np.ndarray) -> dict | None:
+    if len(a) < 2 or len(b) < 2:
+        return None
+    ks = ks_2samp(a, b)
+    return {"ks_statistic": float(ks.statistic), "p_value": float(ks.pvalue)}
+
+
+def _residuals(cells: list[np.ndarray]) -> np.ndarray:
+    """Each cell's looks less their mean (cells of two looks or more), (n, 3)."""
+    return np.concatenate([c - c.mean(axis=0) for c in cells if len(c) > 1] or [np.zeros((0, 3))])
+
+
+def _spread(cells: list[np.ndarray], axis: int) -> float | None:
+    means = [c[:, axis].mean() for c in cells if len(c)]
+    return float(np.std(means, ddof=1)) if len(means) > 1 else None
 
 
 def _seen(cells, sense: str) -> np.ndarray:
     """The seen looks' errors in the file's units (mm, deg), (n, 3)."""
     seen = [e for c in cells for e in c if e is not None]
     return np.array(seen).reshape(-1, 3) / si_scale(sense)
+
+
+def _sizes(errors: np.ndarray) -> list[float] | None:
+    """The horizontal error's median and p95 (mm)."""
+    if not len(errors):
+        return None
+    size = np.linalg.norm(errors[:, :2], axis=1)
+    return [float(np.median(size)), float(np.percentile(size, 95))]
 
 
 def _refused(cells) -> float | None:

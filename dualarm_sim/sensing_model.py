@@ -7,8 +7,11 @@ model. The model is fitted to what `rendered` measured in the same preset (`dual
 
 - each sense (the block on the table, a gripper's grasp point, the goal card) has three error axes,
   x, y (mm) and the third (mm of height for the gripper, deg of yaw for the block and the goal);
-- a cell's calibration leaves it a bias that lasts the cell's life: drawn once per cell, normal
-  about `mean` with `between_std`; every look adds `within_std` of its own;
+- a cell's calibration leaves it a bias that lasts the cell's life, drawn once per cell; every look
+  adds an error of its own. Perception's errors are not normal (a tilted gripper, a corner of the
+  view), so both are drawn from the fitted distributions themselves, each axis by its quantiles
+  (`bias_quantiles`, `within_quantiles`); `mean`, `between_std` and `within_std` summarise them (and
+  are what a model without quantiles draws from, normally);
 - a look at an object inside the camera's image is refused (not found: hidden by an arm, or too
   near the border) with probability `refused`; outside it, always.
 
@@ -39,8 +42,21 @@ def si_scale(sense: str) -> np.ndarray:
     return np.array([1e-3, 1e-3, 1e-3 if THIRD_AXIS[sense] == "z_mm" else math.pi / 180.0])
 
 
+QUANTILES = 41  # per axis: every 2.5 %, the extremes included
+
+
 def _vector(lo: float, hi: float):
     return bounded((0.0, 0.0, 0.0), lo, hi)
+
+
+def _draw(quantiles: tuple[float, ...], rng: np.random.Generator) -> np.ndarray:
+    """One value per axis from (3 x QUANTILES) quantiles, axis after axis: the inverse of their CDF."""
+    table = np.asarray(quantiles, float).reshape(3, -1)
+    at = rng.random(3) * (table.shape[1] - 1)
+    low = np.minimum(at.astype(int), table.shape[1] - 2)
+    weight = at - low
+    rows = np.arange(3)
+    return table[rows, low] * (1.0 - weight) + table[rows, low + 1] * weight
 
 
 @dataclass(frozen=True)
@@ -52,15 +68,28 @@ class ErrorModel:
     between_std: tuple[float, float, float] = _vector(0.0, 100.0)  # of a cell's bias
     within_std: tuple[float, float, float] = _vector(0.0, 100.0)  # of one look about it
     looks: int = bounded(0, 0, 10**9)  # looks the fit saw (0: not fitted)
+    # x, y, third axis, QUANTILES each; empty: normal
+    bias_quantiles: tuple[float, ...] = bounded((), -1000.0, 1000.0)
+    within_quantiles: tuple[float, ...] = bounded((), -1000.0, 1000.0)
+
+    def __post_init__(self) -> None:
+        for name in ("bias_quantiles", "within_quantiles"):
+            n = len(getattr(self, name))
+            if n and (n % 3 or n < 6):
+                raise ConfigError(f"'{name}' holds three axes' quantiles, at least two each; got {n} numbers")
 
     def bias(self, sense: str, rng: np.random.Generator) -> np.ndarray:
         """A cell's lasting error, SI."""
+        if self.bias_quantiles:
+            return si_scale(sense) * _draw(self.bias_quantiles, rng)
         return si_scale(sense) * (np.array(self.mean) + np.array(self.between_std) * rng.standard_normal(3))
 
     def look(self, sense: str, bias: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
         """One look's error, SI; None when the look is refused."""
         if rng.random() < self.refused:
             return None
+        if self.within_quantiles:
+            return bias + si_scale(sense) * _draw(self.within_quantiles, rng)
         return bias + si_scale(sense) * np.array(self.within_std) * rng.standard_normal(3)
 
 
@@ -142,14 +171,25 @@ def fit(cells: list[list[np.ndarray | None]], sense: str, in_view: list[list[boo
     if not seen:
         return ErrorModel(refused=refused, looks=looks)
     everything = np.concatenate(seen)
-    residuals = np.concatenate([c - c.mean(axis=0) for c in seen])
-    within = np.sqrt((residuals ** 2).sum(axis=0) / max(1, len(everything) - len(seen)))
+    # A cell's looks about their own mean spread less than about the cell's bias, by (n - 1) / n in variance.
+    residuals = np.concatenate([(c - c.mean(axis=0)) * math.sqrt(len(c) / (len(c) - 1)) for c in seen if len(c) > 1]
+                               or [np.zeros((1, 3))])
+    within = np.sqrt((residuals ** 2).mean(axis=0))
     means = np.array([c.mean(axis=0) for c in seen])
     spread = means.var(axis=0, ddof=1) if len(seen) > 1 else np.zeros(3)
     between = np.sqrt(np.maximum(0.0, spread - within ** 2 * np.mean([1.0 / len(c) for c in seen])))
-    return ErrorModel(refused=float(refused), mean=tuple(float(v) for v in everything.mean(axis=0)),
+    # The cells' means hold their looks' noise too: shrunk about the mean to the biases' own spread.
+    shrink = np.where(spread > 0, between / np.sqrt(np.where(spread > 0, spread, 1.0)), 0.0)
+    mean_of_all = everything.mean(axis=0)
+    biases = mean_of_all + (means - mean_of_all) * shrink
+    probabilities = np.linspace(0.0, 100.0, QUANTILES)
+
+    def quantiles(values: np.ndarray) -> tuple[float, ...]:
+        return tuple(float(v) for v in np.percentile(values, probabilities, axis=0).T.ravel())
+
+    return ErrorModel(refused=float(refused), mean=tuple(float(v) for v in mean_of_all),
                       between_std=tuple(float(v) for v in between), within_std=tuple(float(v) for v in within),
-                      looks=looks)
+                      looks=looks, bias_quantiles=quantiles(biases), within_quantiles=quantiles(residuals))
 
 
 def sample(model: ErrorModel, sense: str, in_view: list[list[bool]], rng: np.random.Generator

@@ -17,21 +17,20 @@ from typing import Callable
 
 import numpy as np
 
+from dualarm_sim import moves
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import BlockDetector, VisionError
-from dualarm_sim.perception.camera_fit import calibrate, marks
-from dualarm_sim.perception.markers import (CARD_THICKNESS, GOAL_ID, GRIPPER_IDS, MarkerDetector, card_corners, card_in_space,
-                                            card_on_table, card_side)
-from dualarm_sim.physics import moves
+from dualarm_sim.perception.markers import (CARD_THICKNESS, GOAL_ID, GRIPPER_IDS, MarkerDetector, card_corners,
+                                            card_in_space, card_on_table, card_side)
 from dualarm_sim.physics.rendering import CellCamera, sees_block, visible
+from dualarm_sim.physics.sensing import calibrated_camera
 from dualarm_sim.physics.simulation import randomized_cell
 from dualarm_sim.randomization import Preset
 from dualarm_sim.workspace import workspace_for
 
 POSES_PER_CELL = 10  # scenes shown to each drawn cell: its composition and its calibration are the cost
-CALIBRATION_MARKS = 9
 GOAL_CLEARANCE = 0.07  # m between the goal card's centre and the block's: a card under the block is hidden
 
 
@@ -63,7 +62,7 @@ def vision_check(config: CellConfig, preset: Preset, poses: int, seed: int,
         variation = preset.draw(np.random.default_rng([seed, first]))
         cell = randomized_cell(config, variation)
         with CellCamera(cell, config, noise=variation, rng=np.random.default_rng([seed, first, 1])) as camera:
-            believed = _calibrated(cell, camera, config)
+            believed = calibrated_camera(cell, config, camera)
             blocks, cards = BlockDetector(believed, config), MarkerDetector(believed)
             for _ in range(min(POSES_PER_CELL, poses - first)):
                 _scene(cell, config, ws, rng)
@@ -75,14 +74,6 @@ def vision_check(config: CellConfig, preset: Preset, poses: int, seed: int,
                 if on_pose is not None:
                     on_pose()
     return errors
-
-
-def _calibrated(cell, camera: CellCamera, config: CellConfig):
-    """The camera the cell's calibration finds: the block at marks in view of the nominal camera."""
-    cell.reset((0.0, 0.0), 0.0)
-    points = marks(config, CALIBRATION_MARKS)
-    fitted, _ = calibrate(camera, config, lambda k, xy: cell.place_block(xy, 0.7 * k), points, depth=True)
-    return fitted
 
 
 def _scene(cell, config: CellConfig, ws, rng: np.random.Generator) -> None:

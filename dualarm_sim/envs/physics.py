@@ -106,11 +106,10 @@ class HandoverPhysicsEnv(HandoverEnv):
         return obs, reward, terminated, truncated, info
 
     def _frame(self) -> np.ndarray:
-        """The top camera's frame of the true cell, the goal card at the goal pose (it touches nothing)."""
+        """The top camera's frame of the true cell, the goal card where the task laid it (it touches nothing)."""
         camera = self.cell.config.camera
         if self._camera is None:
             self._camera = TopCamera(camera.width, camera.height)
-        self.cell.place_goal(self.core.ws.points[self._goal], self._goal_theta)
         return self._camera.frames(self.cell.model, self.cell.data, self.cell.cell.camera)[0]
 
     def close(self) -> None:

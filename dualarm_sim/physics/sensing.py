@@ -45,6 +45,8 @@ def check_sensing(sensing: str) -> str:
 class Senses:
     """Looks at the physics cell `cell`; subclasses say how (`_block`, `_gripper`, `_goal`)."""
 
+    renders = False  # does it look at frames (which show for themselves what is out of view)?
+
     def __init__(self, cell):
         self.cell = cell
         self.errors: dict[str, list[np.ndarray | None]] = {sense: [] for sense in SENSES}
@@ -75,8 +77,6 @@ class Senses:
         seen = self._goal() if inside or self.renders else None
         self._log("goal", None if seen is None else (*seen[0], seen[1]), (*xy, yaw), inside, yaw=True)
         return seen
-
-    renders = False  # does this sense look at frames (which say for themselves what is out of view)?
 
     def _card_in_view(self, xy, yaw: float, size: float, z: float) -> bool:
         camera = self._truth_camera
@@ -111,41 +111,41 @@ class Senses:
 
 
 class RenderedSenses(Senses):
-    """Perception on rendered frames of the true cell, through the camera the controller believes."""
+    """Perception on rendered frames of the true cell (`camera`), through the camera model the controller
+    believes (`camera_model`: cell.toml's by default, or what calibration found)."""
 
     renders = True
 
-    def __init__(self, cell, config: CellConfig, variation=None, rng: np.random.Generator | None = None,
-                 camera_model: CameraModel | None = None):
+    def __init__(self, cell, camera: CellCamera, config: CellConfig, camera_model: CameraModel | None = None):
         super().__init__(cell)
-        self.camera = CellCamera(cell, config, noise=variation, rng=rng)
-        self.eye = Eye(self.camera, config, camera_model)
+        self.camera = camera
+        self.eye = Eye(camera, config, camera_model)
 
     @property
     def rng(self) -> np.random.Generator:
         return self.camera.rng
 
     def _block(self):
-        try:
-            seen, _ = self.eye.block()
-        except VisionError:
-            return None
-        return seen.xy, seen.yaw
+        seen = _unless_refused(self.eye.block)
+        return None if seen is None else (seen[0].xy, seen[0].yaw)
 
     def _gripper(self, arm: int):
-        try:
-            return self.eye.gripper(arm)[0]
-        except VisionError:
-            return None
+        seen = _unless_refused(self.eye.gripper, arm)
+        return None if seen is None else seen[0]
 
     def _goal(self):
-        try:
-            return self.eye.goal()
-        except VisionError:
-            return None
+        return _unless_refused(self.eye.goal)
 
     def close(self) -> None:
         self.camera.close()
+
+
+def _unless_refused(look, *args):
+    """What a look saw, or None where perception refused (the object not found)."""
+    try:
+        return look(*args)
+    except VisionError:
+        return None
 
 
 class ModelSenses(Senses):
@@ -202,11 +202,11 @@ def senses_for(sensing: str, cell, config: CellConfig, variation, seed: int, mod
     check_sensing(sensing)
     if sensing == "model":
         return ModelSenses(cell, model if model is not None else SensingModel(), np.random.default_rng([seed, 3]))
-    senses = RenderedSenses(cell, config, variation, np.random.default_rng([seed, 5]))
+    camera = CellCamera(cell, config, noise=variation, rng=np.random.default_rng([seed, 5]))
     key = (config.hash, None if variation is None else variation.preset, seed if variation is not None else None)
-    senses.eye = Eye(senses.camera, config, calibrated_camera(cell, config, senses.camera, key))
-    senses.camera.rng = np.random.default_rng([seed, 4])  # the episode's frames: the same, calibrated now or before
-    return senses
+    believed = calibrated_camera(cell, config, camera, key)
+    camera.rng = np.random.default_rng([seed, 4])  # the episode's frames: the same, calibrated now or before
+    return RenderedSenses(cell, camera, config, believed)
 
 
 def seen_goal(ws, seen: tuple[np.ndarray, float]) -> tuple[int, float]:

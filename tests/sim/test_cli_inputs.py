@@ -48,7 +48,7 @@ SPEC_BY_COMMAND = {
     ("fit-noise", "--out"): ("file", ".toml"), ("calibrate-camera", "--out"): ("file", ".toml"),
     ("calibrate", "--out"): ("file", ".toml"), ("vision-check", "--out"): ("file", ".png", ".pdf", ".svg"),
     ("fit-noise", "--moves"): ("count", 20, MAX_EPISODES), ("fit-sensing", "--out"): ("file", ".toml"),
-    ("fit-sensing", "--episodes"): ("count", 10, MAX_EPISODES),
+    ("fit-sensing", "--episodes"): ("count", 10, MAX_EPISODES), ("markers", "--out"): ("file", ".pdf", ".png", ".svg"),
 }
 # Checked when the command opens them (each has its own one-line test): a device, a cluster, a name.
 AT_RUN_TIME = {"--port": "a serial device (tests/hardware/test_deploy.py)",

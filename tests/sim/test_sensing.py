@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from dualarm_sim import moves
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.perception.eye import Eye
-from dualarm_sim.physics import moves
 from dualarm_sim.physics.sensing import ModelSenses, RenderedSenses, senses_for
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
 from dualarm_sim.randomization import load_preset
@@ -119,23 +119,67 @@ def test_a_sensing_model_file_reads_back_and_a_broken_one_is_a_clear_error(tmp_p
 
 @pytest.mark.render
 def test_the_shipped_model_reproduces_rendered_errors_on_held_out_cells(cell):
-    """assets/sensing/wide.toml against rendered episodes of cells it was not fitted on (other seeds)."""
+    """assets/sensing/wide.toml against rendered episodes of cells it was not fitted on (other seeds).
+
+    The gripper's sightings steer the closed loop: their errors' distributions must match (KS, per axis).
+    The block's and the goal's errors are a hundredth of a grid spacing; there the sizes must match (their
+    looks cluster by cell, which a KS p-value over looks does not allow for)."""
     from dualarm_sim import sensing_fit
 
     model = SensingModel.for_preset(load_preset("wide"))
     assert model.fitted, "assets/sensing/wide.toml is missing: dualarm fit-sensing --preset wide"
     looks = sensing_fit.collect(cell, load_preset("wide"), 4, seed=7919)
     check = sensing_fit.held_out_check(model, looks, seed=1)
-    for sense, axes in (("gripper", ("x_mm", "y_mm", "z_mm")), ("block", ("x_mm", "y_mm", "yaw_deg"))):
-        assert check[sense]["looks"] > 0
-        for axis in axes:
-            ks = check[sense][axis]
-            assert ks is not None and ks["p_value"] > 1e-3, (sense, axis, ks)
+    gripper = check["gripper"]
+    assert gripper["looks"] >= 40
+    for axis in ("x_mm", "y_mm", "z_mm"):
+        assert gripper[axis]["residuals"]["ks_statistic"] < 0.15, (axis, gripper[axis])  # the look-to-look noise
+        spread = gripper[axis]["cell_mean_std"]  # the cells' biases: four cells tell their size, not their shape
+        assert spread["rendered"] < 3 * spread["model"] and spread["model"] < 3 * spread["rendered"], (axis, spread)
+    for sense in ("block", "goal"):
+        rendered, modelled = (np.array(check[sense]["abs_error_mm"][k]) for k in ("rendered", "model"))
+        assert np.all(modelled < 3 * rendered + 0.05) and np.all(rendered < 3 * modelled + 0.05), (sense, check[sense])
+    for sense in ("block", "gripper", "goal"):
         rates = check[sense]["refused_rate"]
-        assert abs(rates["rendered"] - rates["model"]) < 0.15, (sense, rates)
+        assert abs(rates["rendered"] - rates["model"]) < 0.1, (sense, rates)
 
 
 def test_the_unfitted_model_of_a_preset_says_so():
     model = SensingModel.for_preset(load_preset("nominal"))
     assert not model.fitted and model.block.within_std[0] > 0
     assert math.isclose(model.block.within_std[0], model.block.within_std[1])
+
+
+@pytest.mark.slow
+@pytest.mark.render
+def test_a_policys_success_agrees_under_rendered_and_model_sensing(cell):
+    """The same tasks and cells, camera-guided: what the fast model says a policy achieves is what rendered
+    sensing gives (the closing note's 200-task figure comes from `dualarm compare`)."""
+    from dualarm_sim.envs.tasks import evaluation_tasks
+    from dualarm_sim.evaluation import evaluate_parallel
+    from dualarm_sim.workspace import workspace_for
+    from training.policy import DQNPolicy
+
+    policy = DQNPolicy("checkpoints/arch_b_randomized", cell)
+    tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 30)
+    success = {mode: evaluate_parallel(policy.for_env, "b", tasks, None, 2, config=cell, encoding=policy.encoding,
+                                       seed=0, env_name="physics", randomize="wide", closed_loop=True,
+                                       sensing=mode).summary()["success_rate"] for mode in ("rendered", "model")}
+    assert abs(success["rendered"] - success["model"]) <= 0.15, success
+    assert success["rendered"] >= 0.75, success
+
+
+def test_the_fit_keeps_the_shape_of_errors_that_are_not_normal():
+    """A tilted gripper's errors are skewed: the fitted model draws from their quantiles, not a normal."""
+    from scipy.stats import ks_2samp
+
+    rng = np.random.default_rng(1)
+    cells = [[np.array([1e-3 * rng.exponential(1.0), 0.0, 0.0]) for _ in range(20)] for _ in range(200)]
+    model = fit(cells, "gripper")
+    drawn = sample(model, "gripper", [[True] * 20 for _ in range(200)], rng)
+    x = lambda cs: [e[0] for c in cs for e in c]  # noqa: E731
+    normal = ErrorModel(mean=model.mean, between_std=model.between_std, within_std=model.within_std)
+    kept = ks_2samp(x(cells), x(drawn)).statistic
+    lost = ks_2samp(x(cells), x(sample(normal, "gripper", [[True] * 20] * 200, rng))).statistic
+    # What is left is the cells' own means' noise, which a bias and a look drawn apart cannot undo.
+    assert kept < 0.08 and kept < 0.6 * lost, (kept, lost)
