@@ -5,7 +5,9 @@ Approach above the pick point, descend, close on the toothpick, lift, transfer
 levelness is shoulder + elbow + wrist_pitch = 0), descend, open, lift, and
 retreat to the park pose, turned away from the mutual space so the arms cannot
 meet. Joint targets come from the kinematic model's IK; how long each segment
-takes is the servos' business (`servo.ArmServos`).
+takes is the servos' business (`physics.servo.ArmServos` in the simulation, the
+SSC-32 on the real cell). Pure kinematics, outside the physics package: the real
+cell's deploy path plans its moves here and never imports MuJoCo.
 
 Every sweep (from the park pose, the transfer, back to it) happens at the
 clearance height, a second approach height above the approach point: a

@@ -43,9 +43,9 @@ import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 from PIL import Image  # noqa: E402
 
+from dualarm_sim import moves  # noqa: E402
 from dualarm_sim.config import ARMS, CellConfig  # noqa: E402
 from dualarm_sim.errors import DualarmError  # noqa: E402
-from dualarm_sim.physics import moves  # noqa: E402
 from dualarm_sim.physics.cell_model import compile_cell  # noqa: E402
 from dualarm_sim.physics.rendering import TopCamera  # noqa: E402
 from dualarm_sim.plots import LEFT_COLOUR, MUTUAL_COLOUR, RIGHT_COLOUR  # noqa: E402

@@ -4,7 +4,7 @@ Every step: the camera's frame -> the block's pose (`dualarm_sim.perception`) ->
 observation, built from that measured pose exactly as the kinematic env builds
 it (`DeployEnv` is a `HandoverEnv`: the core's `site` and `encode`, the block
 off its grid point by the measured offset) -> the policy's action -> the
-move's joint targets (`dualarm_sim.physics.moves.pick_and_place`) -> pulses
+move's joint targets (`dualarm_sim.moves.pick_and_place`) -> pulses
 (the calibration, in `HardwareCell`) -> one SSC-32 group move per segment,
 each waited for (Q) and given time to settle -> the next frame. The task's
 rules (feasibility, outcomes) are the kinematic env's, fed with the measured
@@ -57,7 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm_sim import dynamics
+from dualarm_sim import dynamics, moves
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.envs.handover import HandoverEnv
 from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
@@ -66,8 +66,6 @@ from dualarm_sim.kinematics import angle_error, wrap
 from dualarm_sim.perception.block import Detection, VisionError
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.eye import OBSERVATION_FRAMES, Eye
-from dualarm_sim.physics import moves
-from dualarm_sim.physics.rendering import sees_block
 from hardware.camera import Camera
 from hardware.cell import HardwareCell
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
@@ -504,6 +502,9 @@ class VirtualRig:
 
     def visible(self, xy) -> bool:
         """Whether the camera sees a block at xy whole: inside the image and not under a parked arm."""
+        # The simulation's ray test, imported here: the real cell's path never imports MuJoCo.
+        from dualarm_sim.physics.rendering import sees_block
+
         return sees_block(self.physics, self.config, xy, self.ssc32._lock, VIEW_MARGIN_PX)
 
 

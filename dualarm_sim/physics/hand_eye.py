@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from dualarm_sim import moves
 from dualarm_sim.config import ARMS
-from dualarm_sim.physics import moves
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.self_calibration import ArmModel, fit
 from dualarm_sim.workspace import workspace_for

@@ -21,11 +21,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from dualarm_sim import moves
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import PhysicsError, UnreachableError
 from dualarm_sim.kinematics import Arm, base_yaw, level_correction, wrap
 from dualarm_sim.perception.eye import SIGHTING_FRAMES
-from dualarm_sim.physics import moves
 from dualarm_sim.physics.cell_model import CellModel, compile_cell
 from dualarm_sim.physics.servo import ArmServos
 from dualarm_sim.randomization import Variation, apply_to_model, true_config

@@ -15,9 +15,8 @@ import sys
 import numpy as np
 import pytest
 
-from dualarm_sim import cli
+from dualarm_sim import cli, moves
 from dualarm_sim.config import ARMS
-from dualarm_sim.physics import moves
 from dualarm_sim.planner import PlannerPolicy
 from hardware import deploy as deploy_module
 from hardware.deploy import DeployError, DeployInterrupted, DeployLog, run_deploy, session, visible_tasks

@@ -11,11 +11,11 @@ import mujoco
 import numpy as np
 import pytest
 
+from dualarm_sim import moves
 from dualarm_sim.config import load_config
 from dualarm_sim.kinematics import wrap
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.markers import CARD_THICKNESS, DICTIONARY, GOAL_ID, GRIPPER_IDS, MARKER_CELLS, card_side
-from dualarm_sim.physics import moves
 from dualarm_sim.physics.cell_model import compile_cell
 from dualarm_sim.physics.rendering import TopCamera
 from dualarm_sim.physics.simulation import PhysicsCell

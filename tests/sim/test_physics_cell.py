@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
+from dualarm_sim import moves
 from dualarm_sim.envs.physics import HandoverPhysicsAEnv, HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
 from dualarm_sim.kinematics import base_yaw, wrap
-from dualarm_sim.physics import moves
 from dualarm_sim.physics.check import check_move, grasp_succeeded
 from dualarm_sim.physics.servo import ArmServos
 from dualarm_sim.physics.simulation import PhysicsCell, PhysicsError
