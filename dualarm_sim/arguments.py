@@ -18,6 +18,13 @@ PICTURE_SUFFIXES = (".png", ".pdf", ".svg")  # what matplotlib writes without ex
 SSC32_BAUD_RATES = (2400, 9600, 38400, 115200)  # the board's baud-rate jumpers
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with the house's error form: one line on stderr naming the option, exit code 2 (no usage dump)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 @dataclass(frozen=True)
 class Count:
     """A whole number in [lo, hi]."""

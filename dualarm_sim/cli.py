@@ -1202,17 +1202,10 @@ def cmd_calibrate_camera(args) -> int:
 # -- entry point ------------------------------------------------------------------------------------
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with the house's error form: one line on stderr naming the option, exit code 2 (no usage dump)."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
     from dualarm_sim.planner import DEFAULT_MAX_MOVES
 
-    parser = _Parser(prog="dualarm", description=__doc__.splitlines()[0])
+    parser = arguments.Parser(prog="dualarm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("workspace", help="compute M'_L, M'_R, M'_m; print their sizes; write the picture")

@@ -11,7 +11,6 @@ Regenerate it with `python -m dualarm_sim.physics.scene_file` after cell.toml or
 
 from __future__ import annotations
 
-import argparse
 import re
 import sys
 from pathlib import Path
@@ -87,15 +86,8 @@ def write_scene(config: CellConfig, out_dir: Path) -> Path:
     return path
 
 
-class _Parser(argparse.ArgumentParser):
-    """A bad option is one line on stderr and exit code 2, as for `dualarm`."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
 def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    parser = arguments.Parser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=arguments.output_folder, default=SCENE_DIR, metavar="DIR",
                         help="folder to write scene.xml and its assets into (default: assets/scene)")
     parser.add_argument("--cell", type=arguments.InputFile("cell"), default=None, metavar="PATH",
