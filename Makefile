@@ -1,10 +1,10 @@
-# Two entry points: `make demo` and `make test`. Both build .venv themselves.
+# Two entry points: `make demo` and `make test` (lint, then pytest). Both build .venv themselves.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-stress bench clean
+.PHONY: demo lint test test-stress bench clean
 
 $(STAMP): pyproject.toml constraints.txt Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,7 +16,11 @@ $(STAMP): pyproject.toml constraints.txt Makefile
 demo: $(STAMP)
 	MUJOCO_GL=egl $(VENV)/bin/dualarm demo --out demo_out
 
-test: $(STAMP)
+# ruff's rule set is in pyproject.toml ([tool.ruff]); no ruff format check (why: the comment there).
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+test: lint
 	MUJOCO_GL=egl $(PY) -m pytest
 
 # The hardware and deploy tests N times over (make test-stress N=20): their threads, ptys and signals show

@@ -688,7 +688,7 @@ def cmd_sweep(args) -> int:
     tasks, final_arms = evaluation_tasks(workspace_for(cell), arch, args.seed, args.episodes)
     param = PARAMETERS[args.param]
     points = []
-    for value, preset in zip(args.values, presets):
+    for value, preset in zip(args.values, presets, strict=True):
         with _progress(args, args.episodes, f"{name}, {args.param} = {value:g} {param.unit}") as tick:
             r = evaluate_parallel(factory, arch, tasks, final_arms, workers, on_episode=tick, ray=args.ray,
                                   config=cell, encoding=encoding, seed=args.seed, env_name="physics",

@@ -13,7 +13,7 @@ address (`host:6379` or `ray://host:10001`).
 from __future__ import annotations
 
 import logging
-from typing import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 
 from dualarm_sim.errors import DualarmError
 

@@ -1,4 +1,7 @@
-"""DUPLO dimensions that cell.toml does not give (it gives the brick's outer size): the MJCF brick and vision share them."""
+"""DUPLO dimensions that cell.toml does not give (it gives the brick's outer size).
+
+The MJCF brick and vision share them.
+"""
 
 STUD_DIAMETER = 0.0094
 STUD_HEIGHT = 0.0045

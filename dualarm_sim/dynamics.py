@@ -13,8 +13,9 @@ env and the planner's brute-force check all step through the same code.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -45,7 +46,7 @@ class Rules:
         return -self.orientation_cost * self.period / 2
 
     @classmethod
-    def from_config(cls, config, **overrides) -> "Rules":
+    def from_config(cls, config, **overrides) -> Rules:
         t = config.task
         base = {"tolerance": t.orientation_tolerance, "period": t.block_symmetry, "max_steps": t.max_steps}
         return cls(**{**base, **overrides})

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -53,7 +53,8 @@ class Evaluation:
                                       "std": float(np.std(placed)) if placed else 0.0},
             "latency_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
             "unstable_episodes": sum(e.unstable for e in self.episodes),
-            "wall_s_per_move": float(sum(e.wall_s for e in self.episodes) / max(1, sum(e.moves for e in self.episodes))),
+            "wall_s_per_move": float(sum(e.wall_s for e in self.episodes)
+                                     / max(1, sum(e.moves for e in self.episodes))),
             **({"sensing": sensing_summary(self.episodes)} if any(e.sensing for e in self.episodes) else {}),
         }
 
@@ -210,7 +211,7 @@ def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final
         workers = cluster.connect(ray)
     bounds = np.linspace(0, len(tasks), min(workers, len(tasks)) * 4 + 1).astype(int)  # small chunks: progress
     jobs = [(make_policy, arch, tasks[lo:hi], None if final_arms is None else final_arms[lo:hi], int(lo), kwargs)
-            for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]
+            for lo, hi in zip(bounds[:-1], bounds[1:], strict=True) if hi > lo]
     merged = Evaluation()
 
     def merge(parts):

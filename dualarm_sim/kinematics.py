@@ -63,7 +63,7 @@ class Arm:
     limits: np.ndarray  # (5, 2) joint (low, high)
 
     @classmethod
-    def from_config(cls, config: CellConfig, arm: int) -> "Arm":
+    def from_config(cls, config: CellConfig, arm: int) -> Arm:
         a, pose = config.arm, config.bases[arm]
         jl = a.joint_limits
         return cls(
@@ -106,7 +106,7 @@ def forward(arm: Arm, q) -> dict[str, np.ndarray]:
     azimuth = arm.facing + q[..., 0]
     c, s = np.cos(azimuth)[..., None], np.sin(azimuth)[..., None]
     out = {}
-    for name, rz in zip(("shoulder", "elbow", "wrist", "grasp"), _planar_chain(arm, q)):
+    for name, rz in zip(("shoulder", "elbow", "wrist", "grasp"), _planar_chain(arm, q), strict=True):
         r, z = rz[..., :1], rz[..., 1:]
         out[name] = np.concatenate([arm.base_xy + r * np.concatenate([c, s], -1), z], -1)
     return out

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from dualarm_sim.config import CellConfig
 from dualarm_sim.perception.markers import GOAL_ID, GRIPPER_IDS, card_image, card_side
 

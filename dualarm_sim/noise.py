@@ -60,7 +60,7 @@ class Sensor:
     position_std_mm: float = bounded(0.0, 0.0, 50.0)
     yaw_std_deg: float = bounded(0.0, 0.0, 45.0)
 
-    def averaged(self, frames: int) -> "Sensor":
+    def averaged(self, frames: int) -> Sensor:
         """The noise of the mean of `frames` independent frames of a block at rest."""
         scale = 1.0 / np.sqrt(frames)
         return Sensor(self.position_std_mm * scale, self.yaw_std_deg * scale)

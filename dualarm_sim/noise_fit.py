@@ -20,8 +20,8 @@ and errors drawn from the fitted profile at the same arms and turns.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from scipy import stats
@@ -46,7 +46,7 @@ class MoveErrors:
     yaw: np.ndarray
     placed: np.ndarray  # the move put the block down standing, near its target
 
-    def subset(self, which) -> "MoveErrors":
+    def subset(self, which) -> MoveErrors:
         return MoveErrors(self.arm[which], self.turn[which], self.position[which], self.yaw[which],
                           self.placed[which])
 

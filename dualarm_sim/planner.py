@@ -70,7 +70,8 @@ class Planner:
         """Distinct hand-over turns Delta (mod period), each with one point of M'_m giving it."""
         return _sorted_unique(np.mod(self.ws.handover_turn, self.period), np.arange(len(self.ws.mutual))[:, None])
 
-    @functools.lru_cache(maxsize=None)
+    # A per-class cache holds each Planner for good (B019); planner_for keeps at most 8 planners alive anyway.
+    @functools.cache  # noqa: B019
     def _sums(self, m: int, sign: float) -> _HalfSums:
         if m == 0:
             return _HalfSums(np.zeros(1), np.zeros((1, 0), dtype=np.int64))

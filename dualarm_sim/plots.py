@@ -87,7 +87,7 @@ def noise_fit_figure(samples: dict, path: Path, title: str) -> Path:
     """Held-out physics errors against the fitted stochastic mode's (`noise_fit.held_out_samples`)."""
     labels = {"position_error_mm": "placement position error (mm)", "yaw_error_deg": "placement yaw error (deg)"}
     fig, axes = plt.subplots(1, len(samples), figsize=(5 * len(samples), 3.8))
-    for ax, (key, (physics, model)) in zip(np.atleast_1d(axes), samples.items()):
+    for ax, (key, (physics, model)) in zip(np.atleast_1d(axes), samples.items(), strict=True):
         bins = np.histogram_bin_edges(np.concatenate([physics, model]), 30)
         ax.hist(physics, bins, density=True, alpha=0.55, label=f"physics ({len(physics)} held-out moves)")
         ax.hist(model, bins, density=True, histtype="step", linewidth=2, label="fitted stochastic mode")
@@ -142,7 +142,7 @@ def sweep_figure(points: list[dict], param: str, unit: str, path: Path, title: s
 def vision_check_figure(errors: dict, path: Path, title: str) -> Path:
     """Each object's position error where it was on the table: a map per object, errors as colours."""
     fig, axes = plt.subplots(1, len(errors), figsize=(5 * len(errors), 4.2), dpi=110, squeeze=False)
-    for ax, (name, e) in zip(axes[0], errors.items()):
+    for ax, (name, e) in zip(axes[0], errors.items(), strict=True):
         if e.where:
             xy = np.array(e.where) * 1e3
             dots = ax.scatter(*xy.T, c=e.position_mm, cmap="viridis", s=22, vmin=0)

@@ -129,7 +129,7 @@ class Preset:
     name: str
     distributions: dict  # parameter name -> Distribution
 
-    def draw(self, rng: np.random.Generator) -> "Variation":
+    def draw(self, rng: np.random.Generator) -> Variation:
         """One variation: every named parameter drawn, in the registry's order (so the seed fixes it)."""
         values = {}
         for name, param in PARAMETERS.items():
@@ -137,7 +137,7 @@ class Preset:
             values[name] = tuple(dist.sample(rng, param.count)) if dist else (param.nominal,) * param.count
         return Variation(self.name, values)
 
-    def with_fixed(self, name: str, value: float) -> "Preset":
+    def with_fixed(self, name: str, value: float) -> Preset:
         """This preset with parameter `name` held at `value` (every servo, arm or axis alike): a sweep's point."""
         param = PARAMETERS.get(name)
         if param is None:

@@ -400,7 +400,7 @@ class Recording:
         mujoco.mj_kinematics(model, data)
         arm_bodies = [k for k, b in enumerate(self._moving) if b != cell.block_body]
         pos, quat = relative_poses(data.xpos, data.xquat, self._parents[arm_bodies], self._moving[arm_bodies])
-        for k, p, q in zip(arm_bodies, pos, quat):
+        for k, p, q in zip(arm_bodies, pos, quat, strict=True):
             self.rec.log(self._paths[self._moving[k]], rr.Transform3D(translation=p,
                                                                       quaternion=rr.Quaternion(xyzw=_xyzw(q))))
 

@@ -10,7 +10,7 @@ axis) and the same share refused.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from scipy.stats import ks_2samp

@@ -165,7 +165,8 @@ def fit(cells: list[list[np.ndarray | None]], sense: str, in_view: list[list[boo
     to_file = 1.0 / si_scale(sense)
     seen = [np.array([to_file * e for e in cell if e is not None]) for cell in cells]
     seen = [c for c in seen if len(c)]
-    visible = [e for cell, flags in zip(cells, inside) for e, flag in zip(cell, flags) if flag]
+    visible = [e for cell, flags in zip(cells, inside, strict=True)
+               for e, flag in zip(cell, flags, strict=True) if flag]
     refused = sum(e is None for e in visible) / len(visible) if visible else 1.0
     looks = int(sum(len(c) for c in cells))
     if not seen:

@@ -12,8 +12,8 @@ saw it whole (no arm in the way, inside the image), and otherwise is not counted
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -22,8 +22,16 @@ from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import BlockDetector, VisionError
-from dualarm_sim.perception.markers import (CARD_THICKNESS, GOAL_ID, GRIPPER_IDS, MarkerDetector, card_corners,
-                                            card_in_space, card_on_table, card_side)
+from dualarm_sim.perception.markers import (
+    CARD_THICKNESS,
+    GOAL_ID,
+    GRIPPER_IDS,
+    MarkerDetector,
+    card_corners,
+    card_in_space,
+    card_on_table,
+    card_side,
+)
 from dualarm_sim.physics.rendering import CellCamera, sees_block, visible
 from dualarm_sim.physics.sensing import calibrated_camera
 from dualarm_sim.physics.simulation import randomized_cell

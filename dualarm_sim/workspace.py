@@ -114,15 +114,15 @@ def compute_workspace(config: CellConfig) -> Workspace:
         raise ConfigError(f"{config.source}: the grid D of 'task.grid_spacing' {1e3 * h:g} mm over arms reaching "
                           f"{1e3 * reach:.0f} mm holds {len(i) * len(j) * len(k):,} points, more than the "
                           f"{MAX_GRID_POINTS:,} this machine checks in one pass; use a coarser grid")
-    I, J, K = np.meshgrid(i, j, k, indexing="ij")
-    grid = np.stack([I * h, J * h, g + K * h], -1)
+    ii, jj, kk = np.meshgrid(i, j, k, indexing="ij")
+    grid = np.stack([ii * h, jj * h, g + kk * h], -1)
     plane_xy = grid[:, :, int(np.flatnonzero(k == 0)[0]), :2]
     per_arm, counts = [], []
     for arm in (0, 1):
         counts.append(int(grasp_feasible(config, arm, grid).sum()))
         per_arm.append(pickable(config, arm, plane_xy))
     union = per_arm[0] | per_arm[1]
-    cells = np.stack([I[:, :, 0][union], J[:, :, 0][union]], -1).astype(np.int64)
+    cells = np.stack([ii[:, :, 0][union], jj[:, :, 0][union]], -1).astype(np.int64)
     reach_mask = np.stack([per_arm[arm][union] for arm in (0, 1)])
     return Workspace(
         config_hash=config.hash,

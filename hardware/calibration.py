@@ -131,7 +131,7 @@ class Calibration:
             q = np.asarray(q, dtype=float)
             if q.shape != (len(JOINTS),):
                 raise ValueError(f"q must hold the {len(JOINTS)} joint angles ({', '.join(JOINTS)}), got {q.shape}")
-            for joint, servo, channel, angle in zip(JOINTS, cal.joints, channels, q):
+            for joint, servo, channel, angle in zip(JOINTS, cal.joints, channels, q, strict=False):
                 if not math.isfinite(angle):
                     raise PulseLimitError(f"{ARMS[arm]} {joint}: target angle {angle} is not a number")
                 pulse = int(servo.pulse_of(angle))
@@ -149,7 +149,7 @@ class Calibration:
         """Joint angles (rad; NaN where a pulse is missing) and finger gap (m or None) that pulses hold `arm` at."""
         cal, channels = self.arms[arm], self.channels[arm]
         q = np.array([servo.angle_of(pulses[ch]) if pulses.get(ch) else math.nan
-                      for servo, ch in zip(cal.joints, channels)], dtype=float)
+                      for servo, ch in zip(cal.joints, channels, strict=False)], dtype=float)
         grip = pulses.get(channels[len(JOINTS)])
         gap = float(cal.gripper.fraction_of(grip) * self.gripper_opening) if grip else None
         return q, gap
@@ -160,8 +160,8 @@ class Calibration:
         The gripper's speed limit is its full stroke in GRIPPER_STROKE_TIME.
         """
         limits = {}
-        for cal, channels in zip(self.arms, self.channels):
-            for servo, channel in zip(cal.joints, channels):
+        for cal, channels in zip(self.arms, self.channels, strict=True):
+            for servo, channel in zip(cal.joints, channels, strict=False):
                 limits[channel] = ChannelLimits(servo.pulse_min_us, servo.pulse_max_us,
                                                 abs(servo.us_per_rad) * joint_speed)
             g = cal.gripper
@@ -349,7 +349,7 @@ def _go(driver, channel: int, pulse: int) -> None:
 def _fit_arm(measured, arm: int, cell: CellConfig) -> ArmCalibration:
     lo, hi = cell.servos.pulse_min_us, cell.servos.pulse_max_us
     servos = {}
-    for index, joint in enumerate(JOINTS):
+    for joint in JOINTS:
         (a0, p0), (a1, p1) = measured[(arm, joint)]
         if p0 == p1:
             raise ConfigError(f"{ARMS[arm]} {joint}: both reference poses were accepted at {p0} us; "

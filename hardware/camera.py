@@ -17,7 +17,6 @@ without a camera on the USB bus, `RealSenseCamera` is a clear `CameraError`.
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from dualarm_sim.config import CellConfig

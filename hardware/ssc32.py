@@ -140,7 +140,7 @@ def parse_pulses(reply: bytes, channels: Iterable[int]) -> dict[int, int]:
         raise GarbledReplyError(f"garbled reply to QP (pulse widths): {len(reply)} bytes for "
                                 f"{len(channels)} channels: {reply!r}")
     pulses = {}
-    for channel, byte in zip(channels, reply):
+    for channel, byte in zip(channels, reply, strict=True):
         if byte != 0 and not QP_MIN_BYTE <= byte <= QP_MAX_BYTE:
             raise GarbledReplyError(f"garbled reply to QP: byte {byte} for channel {channel} is no pulse width "
                                     f"({QP_RESOLUTION_US * byte} us; the SSC-32 sends 0 or 500..2500 us)")

@@ -39,8 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from dualarm_sim.config import JOINTS, CellConfig
-from dualarm_sim.physics.servo import ServoMove
 from dualarm_sim.physics.rendering import CellCamera
+from dualarm_sim.physics.servo import ServoMove
 from dualarm_sim.physics.simulation import PhysicsCell
 from hardware.calibration import GRIPPER_STROKE_TIME, Calibration, load_calibration
 from hardware.camera import Camera

@@ -8,8 +8,8 @@ themselves: a shipped arch_b network took 46 µs in torch and 18 in numpy, most 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from scipy.special import expit
@@ -50,7 +50,7 @@ class NumpyQNetwork:
     stacks: tuple[tuple[Dense, ...], ...]
 
     @classmethod
-    def of(cls, net: nn.Module) -> "NumpyQNetwork":
+    def of(cls, net: nn.Module) -> NumpyQNetwork:
         """The network's current weights, copied; TypeError for a module this forward pass does not know."""
         if isinstance(net, QNetwork):
             return cls((_dense_layers(net.body),))

@@ -109,7 +109,7 @@ class DQNPolicy:
         self._use(self.hp, networks)
 
     @classmethod
-    def in_memory(cls, hp: HyperParams, networks: dict[str, torch.nn.Module]) -> "DQNPolicy":
+    def in_memory(cls, hp: HyperParams, networks: dict[str, torch.nn.Module]) -> DQNPolicy:
         """The policy of networks just trained, without a round trip through the files."""
         policy = cls.__new__(cls)
         policy._use(hp, networks)

@@ -17,17 +17,17 @@ import math
 import subprocess
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
 
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.envs.batched import BatchedHandoverEnv
-from dualarm_sim.noise import NoiseProfile
 from dualarm_sim.errors import DualarmError
+from dualarm_sim.noise import NoiseProfile
 from training.dqn import Agent, epsilon
 from training.episodes import EpisodeCollector
 from training.hyperparams import HyperParams

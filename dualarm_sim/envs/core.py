@@ -56,7 +56,7 @@ class HandoverCore:
     @classmethod
     def build(cls, config, arch: str, encoding: str = "raw", final_robot: str | int | None = None,
               max_steps: int | None = None, orientation_cost: float | None = None,
-              noise: NoiseProfile | str | Path | None = None) -> "HandoverCore":
+              noise: NoiseProfile | str | Path | None = None) -> HandoverCore:
         if arch not in ARCHS:
             raise ValueError(f"unknown architecture {arch!r}; choose 'a' or 'b'")
         cell = resolve_config(config)

@@ -21,7 +21,7 @@ class Tasks:
     def __len__(self) -> int:
         return len(self.start)
 
-    def __getitem__(self, i) -> "Tasks":
+    def __getitem__(self, i) -> Tasks:
         return Tasks(*(np.atleast_1d(getattr(self, f)[i]) for f in ("start", "theta", "goal", "goal_theta")))
 
 

@@ -28,7 +28,7 @@ class TopView:
         ax = self._figure.add_axes((0, 0, 1, 1))
         reach = ws.reach.astype(bool)
         for points, colour in zip((reach[0] & ~reach[1], reach[1] & ~reach[0], reach[0] & reach[1]),
-                                  _REGION_COLOURS):
+                                  _REGION_COLOURS, strict=True):
             ax.scatter(*ws.points[points].T, s=6, marker="s", linewidths=0, c=colour)
         for base in config.bases:
             ax.add_patch(Circle((base.x, base.y), config.arm.base_radius, color="0.35"))

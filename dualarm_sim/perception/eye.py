@@ -19,8 +19,14 @@ import numpy as np
 from dualarm_sim.config import CellConfig
 from dualarm_sim.perception.block import BlockDetector, Detection, VisionError, circular_mean, mean_detection
 from dualarm_sim.perception.camera_model import CameraModel
-from dualarm_sim.perception.markers import (CARD_THICKNESS, GOAL_ID, GRIPPER_IDS, MarkerDetector, card_in_space,
-                                            card_on_table)
+from dualarm_sim.perception.markers import (
+    CARD_THICKNESS,
+    GOAL_ID,
+    GRIPPER_IDS,
+    MarkerDetector,
+    card_in_space,
+    card_on_table,
+)
 
 OBSERVATION_FRAMES = 8  # frames of the settled block (the arms parked) averaged into the pose a policy sees
 SIGHTING_FRAMES = 6  # frames of a gripper held still, averaged into one sighting (the closed loop's, calibration's)

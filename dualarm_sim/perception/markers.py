@@ -94,8 +94,8 @@ class MarkerDetector:
         gray = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2GRAY)
         corners, ids, rejected = self._detector.detectMarkers(gray)
         # OpenCV puts a pixel's centre at its integer coordinates; CameraModel at +0.5 (hardware/camera.py).
-        found = [c.reshape(4, 2).astype(float) + 0.5 for c, i in zip(corners, [] if ids is None else ids.ravel())
-                 if i == marker_id]
+        found = [c.reshape(4, 2).astype(float) + 0.5
+                 for c, i in zip(corners, [] if ids is None else ids.ravel(), strict=False) if i == marker_id]
         if len(found) > 1:
             raise MarkerError(f"marker {marker_id} is in the frame {len(found)} times: which one is meant is ambiguous")
         if not found:

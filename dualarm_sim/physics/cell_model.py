@@ -73,7 +73,7 @@ def arm_model(arm: ArmGeometry, servo: ServoModel, fiducial_size: float, fiducia
                                             pos=[*gripper_servo.pos[:2], top + CARD_THICKNESS / 2],
                                             material=card_material(model, "fiducial", fiducial_id))
     find("site", "fiducial").pos = [*gripper_servo.pos[:2], top + CARD_THICKNESS]
-    for joint, kp, torque in zip(JOINTS, servo.stiffness, servo.torque_limit):
+    for joint, kp, torque in zip(JOINTS, servo.stiffness, servo.torque_limit, strict=True):
         find("actuator", joint).set_attributes(kp=kp, forcerange=[-torque, torque])
     find("default", "finger").position.forcerange = [-servo.gripper_force, servo.gripper_force]
 

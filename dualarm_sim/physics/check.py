@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -71,7 +71,7 @@ def physics_check(config: CellConfig, n_moves: int, seed: int,
         if on_move:
             on_move(checked[-1])
     ok = [grasp_succeeded(c.result, spacing) for c in checked]
-    placed = [c for c, good in zip(checked, ok) if good]  # errors of the moves that placed the block
+    placed = [c for c, good in zip(checked, ok, strict=True) if good]  # errors of the moves that placed the block
     pos = np.array([1e3 * c.position_error for c in placed]) if placed else np.zeros(1)
     yaw = np.array([math.degrees(abs(c.yaw_error)) for c in placed]) if placed else np.zeros(1)
     tilt = np.array([math.degrees(c.result.after.tilt) for c in placed]) if placed else np.zeros(1)

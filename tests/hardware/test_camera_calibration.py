@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from dualarm_sim.errors import ConfigError
+from dualarm_sim.perception.block import BlockDetector
 from dualarm_sim.perception.camera_fit import CameraCalibrationError, calibrate, fit_camera, marks
 from hardware.camera_calibration import calibration_toml, load_camera_calibration, mounted_off
-from dualarm_sim.perception.block import BlockDetector
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 
@@ -87,4 +87,5 @@ def test_calibrate_camera_on_the_virtual_cell_reports_the_mount_offset(tmp_path)
     assert np.allclose(out["shift_from_cell_mm"], [12, -8, 15], atol=[1, 1, 3]) and len(out["marks"]) == 6
     assert (tmp_path / "cam.toml").is_file()
     bad = subprocess.run([*run, "--camera-offset", "12,-8"], capture_output=True, text=True, cwd=tmp_path)
-    assert bad.returncode == 2 and "argument --camera-offset: must be X,Y,Z" in bad.stderr and "Traceback" not in bad.stderr
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert "argument --camera-offset: must be X,Y,Z" in bad.stderr

@@ -282,8 +282,8 @@ def test_a_missing_serial_port_stops_the_run_before_anything_is_sent(cell, tmp_p
     from dualarm_sim.envs.tasks import evaluation_tasks
     from dualarm_sim.physics.simulation import PhysicsCell
     from dualarm_sim.workspace import workspace_for
-    from hardware.virtual_cell import VirtualCamera
     from hardware.cell import HardwareCell
+    from hardware.virtual_cell import VirtualCamera
 
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 1)
     log = DeployLog(tmp_path / "x.jsonl")

@@ -155,7 +155,7 @@ def cell_on_a_pty(cell):
     """The nominal calibration's driver, connected to a scripted SSC-32 with every servo at 1500 us."""
     calibration = load_calibration(cell)
     peer = ScriptedSSC32()
-    peer.pulses = {ch: 1500 for ch in (*cell.servos.channels.left, *cell.servos.channels.right)}
+    peer.pulses = dict.fromkeys((*cell.servos.channels.left, *cell.servos.channels.right), 1500)
     driver = SSC32(SSC32Config.for_cell(peer.port, calibration, cell.physics.servo.speed, reply_timeout=0.05))
     driver.connect()
     yield peer, driver, calibration
@@ -183,8 +183,8 @@ def test_no_byte_sent_for_any_joint_targets_carries_a_pulse_outside_the_calibrat
     moves = peer.lines()[:-1]
     assert len(moves) == sent
     bounds = {channel: (getattr(arm, name).pulse_min_us, getattr(arm, name).pulse_max_us)
-              for arm, channels in zip(calibration.arms, calibration.channels)
-              for name, channel in zip(SERVOS, channels)}  # straight from the file
+              for arm, channels in zip(calibration.arms, calibration.channels, strict=True)
+              for name, channel in zip(SERVOS, channels, strict=True)}  # straight from the file
     for line in moves:
         pulses = re.findall(rb"#(\d+)P(\d+)", line)
         assert pulses

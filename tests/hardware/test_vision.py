@@ -13,15 +13,21 @@ import numpy as np
 import pytest
 
 from dualarm_sim.kinematics import angle_error
+from dualarm_sim.perception.block import (
+    AmbiguousBlockError,
+    BlockDetector,
+    BlockNotFoundError,
+    Detection,
+    VisionError,
+    mean_detection,
+)
+from dualarm_sim.perception.camera_model import CameraModel
+from dualarm_sim.perception.eye import Eye
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.randomization import PARAMETERS, Variation, apply_to_model, load_preset
-from dualarm_sim.perception.camera_model import CameraModel
 from hardware.camera import CameraError, OpenCVCamera, RealSenseCamera
-from hardware.virtual_cell import VirtualCamera
 from hardware.deploy import DeployLog, Observer
-from dualarm_sim.perception.block import (AmbiguousBlockError, BlockDetector, BlockNotFoundError, Detection,
-                                          VisionError, mean_detection)
-from dualarm_sim.perception.eye import Eye
+from hardware.virtual_cell import VirtualCamera
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 

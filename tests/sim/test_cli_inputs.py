@@ -30,7 +30,8 @@ SEED_MAX = 2**32 - 1
 SPEC = {
     "--episodes": ("count", 1, MAX_EPISODES), "--eval-episodes": ("count", 1, MAX_EPISODES),
     "--physics-moves": ("count", 1, MAX_EPISODES), "--physics-episodes": ("count", 1, MAX_EPISODES),
-    "--compare-episodes": ("count", 1, MAX_EPISODES), "--vision-poses": ("count", 1, MAX_EPISODES), "--moves": ("count", 1, MAX_EPISODES),
+    "--compare-episodes": ("count", 1, MAX_EPISODES), "--vision-poses": ("count", 1, MAX_EPISODES),
+    "--moves": ("count", 1, MAX_EPISODES),
     "--seed": ("count", 0, SEED_MAX), "--max-moves": ("count", 1, 7), "--marks": ("count", 4, 100),
     "--self-calibrate": ("count", 0, 100), "--workers": ("count", 1, 256), "--steps": ("count", 1, 10**9),
     "--refine-steps": ("count", 0, 10**9), "--poses": ("count", 1, MAX_EPISODES),
@@ -179,9 +180,11 @@ FILES = {  # kind -> (a valid file, the command that reads it first, with the fi
     "noise profile": (ASSETS_DIR / "noise" / "wide_fitted.toml",
                       ["eval", "--policy", "planner", "--noise", "{F}", "--episodes", "1", "--out", "{T}/e"]),
     "randomization preset": (ASSETS_DIR / "randomization" / "wide.toml",
-                             ["compare", "--policy", "planner", "--preset", "{F}", "--episodes", "1", "--out", "{T}/c"]),
+                             ["compare", "--policy", "planner", "--preset", "{F}", "--episodes", "1",
+                              "--out", "{T}/c"]),
     "servo calibration": (ASSETS_DIR.parent / "hardware" / "calibration" / "nominal.toml",
-                          ["deploy", "--virtual", "--policy", "planner", "--calibration", "{F}", "--log", "{T}/d.jsonl"]),
+                          ["deploy", "--virtual", "--policy", "planner", "--calibration", "{F}",
+                           "--log", "{T}/d.jsonl"]),
     "camera calibration": (None, ["deploy", "--virtual", "--policy", "planner", "--camera-calibration", "{F}",
                                   "--log", "{T}/d.jsonl"]),
 }

@@ -34,7 +34,7 @@ def test_importing_the_package_alone_registers_every_env_with_the_cells_step_cap
              "[m for m in ('torch', 'serial', 'mujoco') if m in sys.modules]]))")
     out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     caps, heavy = json.loads(out)
-    assert caps == {i: cell.task.max_steps for i in IDS}
+    assert caps == dict.fromkeys(IDS, cell.task.max_steps)
     assert heavy == []
 
 

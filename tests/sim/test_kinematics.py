@@ -4,8 +4,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dualarm_sim.dynamics import carry
-from dualarm_sim.kinematics import (Arm, base_yaw, forward, grasp_feasible, inverse, level_correction,
-                                    relative_yaw, within_limits, wrap)
+from dualarm_sim.kinematics import (
+    Arm,
+    base_yaw,
+    forward,
+    grasp_feasible,
+    inverse,
+    level_correction,
+    relative_yaw,
+    within_limits,
+    wrap,
+)
 from dualarm_sim.workspace import workspace_for
 
 

@@ -47,7 +47,7 @@ def _markers(image: np.ndarray) -> dict[int, np.ndarray]:
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX  # sub-pixel corners, for the 1 deg check
     detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(DICTIONARY), params)
     corners, ids, _ = detector.detectMarkers(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY))
-    return {} if ids is None else {int(i): c[0] + 0.5 for i, c in zip(ids.ravel(), corners)}
+    return {} if ids is None else {int(i): c[0] + 0.5 for i, c in zip(ids.ravel(), corners, strict=False)}
 
 
 def _seen_yaw(corners: np.ndarray) -> float:
@@ -157,7 +157,7 @@ def test_a_tinted_print_still_reads_and_shows_its_tint(scene, cell):
             image = _frame(physics, camera)
             assert GOAL_ID in _markers(image)
             colours.append({name: image[int(uv[1]), int(uv[0])].astype(int)
-                            for name, uv in zip(points, pinhole.project(np.array(list(points.values()))))})
+                            for name, uv in zip(points, pinhole.project(np.array(list(points.values()))), strict=True)})
     finally:
         physics.model, physics.data = pristine, mujoco.MjData(pristine)
     plain, tinted = colours

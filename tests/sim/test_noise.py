@@ -43,7 +43,7 @@ def test_zero_noise_profile_reproduces_the_deterministic_env(env_class):
         exact, noisy = run(env_class(encoding="relative"), seed), run(env_class(encoding="relative",
                                                                                 noise=profile()), seed)
         assert len(exact) == len(noisy)
-        for (o1, r1, out1, s1), (o2, r2, out2, s2) in zip(exact, noisy):
+        for (o1, r1, out1, s1), (o2, r2, out2, s2) in zip(exact, noisy, strict=True):
             assert np.allclose(o1, o2, atol=1e-6) and r1 == r2 and out1 == out2
             assert (s1.pos, s1.arm) == (s2.pos, s2.arm) and s1.theta == pytest.approx(s2.theta, abs=1e-12)
             assert s2.offset == (0.0, 0.0)
@@ -174,7 +174,7 @@ def test_the_observation_is_a_noisy_measurement_of_the_true_pose():
 def test_same_seed_gives_the_same_noisy_episode_and_another_seed_another():
     make = lambda: HandoverBEnv(noise="nominal")  # noqa: E731
     a, b, c = run(make(), 3), run(make(), 3), run(make(), 4)
-    assert all(np.array_equal(x[0], y[0]) and x[3] == y[3] for x, y in zip(a, b))
+    assert all(np.array_equal(x[0], y[0]) and x[3] == y[3] for x, y in zip(a, b, strict=True))
     assert a[1][3] != c[1][3]
 
 

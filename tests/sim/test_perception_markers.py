@@ -11,8 +11,18 @@ import numpy as np
 import pytest
 
 from dualarm_sim.perception.camera_model import CameraModel
-from dualarm_sim.perception.markers import (CARD_CELLS, GOAL_ID, GRIPPER_IDS, MarkerDetector, MarkerError,
-                                            card_corners, card_image, card_in_space, card_on_table, card_side)
+from dualarm_sim.perception.markers import (
+    CARD_CELLS,
+    GOAL_ID,
+    GRIPPER_IDS,
+    MarkerDetector,
+    MarkerError,
+    card_corners,
+    card_image,
+    card_in_space,
+    card_on_table,
+    card_side,
+)
 
 CAMERA = CameraModel(width=640, height=480, fovy=math.radians(42.0), position=np.array([0.0, 0.0, 0.6]))
 GOAL_SIZE = 0.040

@@ -117,7 +117,7 @@ def test_level_gripper_yaw_is_the_azimuth_seen_from_the_base(cell, cell_model):
                                   np.full(200, cell.task.grasp_height)])
         points = points[grasp_feasible(cell, index, points)][:30]
         assert len(points) == 30
-        for p, q in zip(points, inverse(arm, points).q):
+        for p, q in zip(points, inverse(arm, points).q, strict=True):
             data.qpos[cell_model.joint_qpos[index]] = q
             mujoco.mj_kinematics(cell_model.model, data)
             axes = _axes(data, cell_model.site(index, "grasp"))

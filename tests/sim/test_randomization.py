@@ -9,12 +9,18 @@ import numpy as np
 import pytest
 
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
+from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.errors import ConfigError
 from dualarm_sim.evaluation import evaluate, evaluate_parallel
-from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
-from dualarm_sim.noise_fit import (MoveErrors, fit_profile, held_out_check, held_out_misses, held_out_samples,
-                                   sample_errors)
+from dualarm_sim.noise_fit import (
+    MoveErrors,
+    fit_profile,
+    held_out_check,
+    held_out_misses,
+    held_out_samples,
+    sample_errors,
+)
 from dualarm_sim.perception.eye import OBSERVATION_FRAMES
 from dualarm_sim.physics import simulation
 from dualarm_sim.physics.check import check_move
@@ -26,7 +32,7 @@ from dualarm_sim.workspace import workspace_for
 PICK, PLACE = np.array([-0.04, 0.04]), np.array([0.02, -0.01])
 
 
-def variation(**fixed) -> "Preset":
+def variation(**fixed) -> Preset:
     """A preset that fixes the named parameters (dots written as double underscores)."""
     from dualarm_sim.randomization import Distribution
 

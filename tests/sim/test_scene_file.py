@@ -110,7 +110,7 @@ def test_scene_arms_have_cell_tomls_link_lengths(cell, scene):
     a = cell.arm
     parked = _parked(scene)
     for arm, name in enumerate(ARMS):
-        def span(start: str, end: str) -> float:
+        def span(start: str, end: str, name: str = name) -> float:
             ends = (_site(scene, parked, f"{name}/{site}") for site in (start, end))
             return float(np.linalg.norm(np.subtract(*ends)))
 

@@ -13,8 +13,7 @@ from dualarm_sim.perception.eye import Eye
 from dualarm_sim.physics.sensing import ModelSenses, RenderedSenses, senses_for
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
 from dualarm_sim.randomization import load_preset
-from dualarm_sim.sensing_model import (ErrorModel, SensingModel, fit, load_sensing_model, sample,
-                                       save_sensing_model)
+from dualarm_sim.sensing_model import ErrorModel, SensingModel, fit, load_sensing_model, sample, save_sensing_model
 from hardware.deploy import DeployLog, Observer
 
 pytestmark = pytest.mark.physics

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from dualarm_sim.errors import ConfigError
 from training.dqn import Agent, epsilon
 from training.episodes import n_step_transitions
 from training.hyperparams import HyperParams, load_hyperparams
-from dualarm_sim.errors import ConfigError
 
 
 def tiny(**changes) -> HyperParams:

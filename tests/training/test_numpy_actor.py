@@ -39,7 +39,7 @@ def assert_same_decisions(net: nn.Module, masking: bool, obs: np.ndarray, mask: 
     q_numpy = np.array([act.q.q_values(o) for o in obs])
     assert q_numpy.dtype == np.float32
     np.testing.assert_allclose(q_numpy, q_torch, rtol=1e-5, atol=1e-5)
-    actions = np.array([act(o, {"action_mask": m}) for o, m in zip(obs, mask)])
+    actions = np.array([act(o, {"action_mask": m}) for o, m in zip(obs, mask, strict=True)])
     top2 = np.sort(chosen, 1)[:, -2:]
     clear = top2[:, 1] - top2[:, 0] > NEAR_TIE
     assert clear.mean() > 0.99  # nearly every case is a clear one
@@ -77,7 +77,7 @@ def test_the_network_of_every_config_decides_in_numpy_as_in_torch(name):
     net = build_network(hp, core.encoder.size, core.n_actions).eval()
     seen = env_observations(hp, 200, seed=0)
     drawn = random_inputs(np.random.default_rng(0), 300, core.encoder.size, core.n_actions)
-    obs, masks = (np.concatenate(pair) for pair in zip(seen, drawn))
+    obs, masks = (np.concatenate(pair) for pair in zip(seen, drawn, strict=True))
     for masking in (True, False):
         assert_same_decisions(net, masking, obs, masks)
 

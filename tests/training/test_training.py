@@ -119,7 +119,7 @@ def test_the_same_seed_gives_the_same_training_curve(cell):
     _, _, h3 = _short_run(cell, 6)
     assert h1.returns == h2.returns and [r["loss"] for r in h1.rows] == [r["loss"] for r in h2.rows]
     assert h1.returns != h3.returns
-    for p1, p2 in zip(a1.q.parameters(), a2.q.parameters()):
+    for p1, p2 in zip(a1.q.parameters(), a2.q.parameters(), strict=True):
         assert torch.equal(p1, p2)
 
 
