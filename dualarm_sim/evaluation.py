@@ -228,8 +228,13 @@ def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final
     import concurrent.futures
     import multiprocessing
 
-    _worker_envs(arch, kwargs)  # built here, once: the forked workers start with them (and the reach maps)
-    context = multiprocessing.get_context("fork")
+    if kwargs.get("sensing") == "rendered":
+        # A forked child of a process that has rendered (an EGL context) hangs at its first frame: workers that
+        # render start from a clean server process instead, and build their envs themselves.
+        context = multiprocessing.get_context("forkserver")
+    else:
+        _worker_envs(arch, kwargs)  # built here, once: the forked workers start with them (and the reach maps)
+        context = multiprocessing.get_context("fork")
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
         merge(pool.map(_evaluate_chunk, jobs))
     return merged

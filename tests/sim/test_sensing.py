@@ -182,3 +182,24 @@ def test_the_fit_keeps_the_shape_of_errors_that_are_not_normal():
     lost = ks_2samp(x(cells), x(sample(normal, "gripper", [[True] * 20] * 200, rng))).statistic
     # What is left is the cells' own means' noise, which a bias and a look drawn apart cannot undo.
     assert kept < 0.08 and kept < 0.6 * lost, (kept, lost)
+
+
+@pytest.mark.render
+def test_rendered_sensing_runs_in_worker_processes_after_this_process_rendered(cell):
+    """A forked child of a process holding an EGL context hangs at its first frame; rendering workers start
+    from a clean server process instead (make demo renders, then evaluates in a pool)."""
+    from dualarm_sim.envs.tasks import evaluation_tasks
+    from dualarm_sim.evaluation import evaluate_parallel
+    from dualarm_sim.physics.rendering import CellCamera
+    from dualarm_sim.planner import PlannerPolicy
+    from dualarm_sim.workspace import workspace_for
+
+    physics = PhysicsCell(cell)
+    physics.reset((0.0, 0.1), 0.0)
+    with CellCamera(physics) as camera:
+        camera.read()
+    tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 2)
+    run = evaluate_parallel(PlannerPolicy, "b", tasks, None, 2, config=cell, seed=0, env_name="physics",
+                            sensing="rendered")
+    assert [e.outcome for e in run.episodes] == ["cr", "cr"]
+    assert all(e.sensing["block"]["errors"][0] is not None for e in run.episodes)  # seen in rendered frames
