@@ -16,9 +16,11 @@ $(STAMP): pyproject.toml constraints.txt Makefile
 demo: $(STAMP)
 	MUJOCO_GL=egl $(VENV)/bin/dualarm demo --out demo_out
 
-# ruff's rule set is in pyproject.toml ([tool.ruff]); no ruff format check (why: the comment there).
+# ruff's rules and mypy's strictness are in pyproject.toml ([tool.ruff], [tool.mypy]); no ruff format check
+# (why: the comment at [tool.ruff]).
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 
 test: lint
 	MUJOCO_GL=egl $(PY) -m pytest

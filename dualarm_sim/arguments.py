@@ -12,6 +12,7 @@ import math
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 SEED_MAX = 2**32 - 1  # numpy's SeedSequence and torch.manual_seed both take it
 PICTURE_SUFFIXES = (".png", ".pdf", ".svg")  # what matplotlib writes without extra packages
@@ -21,7 +22,7 @@ SSC32_BAUD_RATES = (2400, 9600, 38400, 115200)  # the board's baud-rate jumpers
 class Parser(argparse.ArgumentParser):
     """argparse with the house's error form: one line on stderr naming the option, exit code 2 (no usage dump)."""
 
-    def error(self, message: str):
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 

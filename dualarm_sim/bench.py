@@ -6,18 +6,19 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from contextlib import contextmanager
 
 import numpy as np
 
 from dualarm_sim.envs.batched import BatchedHandoverEnv
-from dualarm_sim.envs.core import HandoverCore, resolve_config
+from dualarm_sim.envs.core import ConfigSource, HandoverCore, resolve_config
 from dualarm_sim.envs.handover import HandoverBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.planner import planner_for
 
 
-def env_step_us(config=None, steps: int = 20_000, seed: int = 0) -> float:
+def env_step_us(config: ConfigSource = None, steps: int = 20_000, seed: int = 0) -> float:
     """Median wall time of one unwrapped single-env step (architecture b, random actions), µs."""
     env = HandoverBEnv(config=config)
     rng = np.random.default_rng(seed)
@@ -33,7 +34,7 @@ def env_step_us(config=None, steps: int = 20_000, seed: int = 0) -> float:
     return float(np.median(times) * 1e6)
 
 
-def batched_steps_per_s(config=None, num_envs: int = 4096, batches: int = 100, seed: int = 0,
+def batched_steps_per_s(config: ConfigSource = None, num_envs: int = 4096, batches: int = 100, seed: int = 0,
                         repeats: int = 5) -> float:
     """Env-steps per second of the batched architecture-b env (random actions), median of repeats."""
     env = BatchedHandoverEnv("b", num_envs, config=config)
@@ -49,7 +50,7 @@ def batched_steps_per_s(config=None, num_envs: int = 4096, batches: int = 100, s
     return float(np.median(rates))
 
 
-def planner_latency_ms(config=None, queries: int = 1000, seed: int = 0) -> tuple[float, float]:
+def planner_latency_ms(config: ConfigSource = None, queries: int = 1000, seed: int = 0) -> tuple[float, float]:
     """p50 and p99 of one planner query from a random task's start (architecture b), ms."""
     core = HandoverCore.build(config, "b")
     planner = planner_for(core.ws, core.rules)
@@ -62,18 +63,17 @@ def planner_latency_ms(config=None, queries: int = 1000, seed: int = 0) -> tuple
     return float(np.percentile(times, 50) * 1e3), float(np.percentile(times, 99) * 1e3)
 
 
-def train_steps_per_s(config=None, steps: int = 20_000) -> float:
+def train_steps_per_s(config: ConfigSource = None, steps: int = 20_000) -> float:
     """Env steps per second of an `improved_b` training run on the CPU, updates included."""
     import torch
 
-    from dualarm_sim.config import load_config
     from training.hyperparams import load_hyperparams
     from training.train import History, train_network
 
     hp = load_hyperparams("improved_b")
     # Past learning_starts at once, so the figure is of steady-state training, updates included.
     hp = hp.with_steps(steps + hp.learning_starts, refine_steps=0)  # the task stage alone
-    cell = load_config(config)
+    cell = resolve_config(config)  # a CellConfig too, as the other benchmarks take
     t0 = time.perf_counter()
     train_network(hp, cell, 0, torch.device("cpu"), History())
     return hp.steps / (time.perf_counter() - t0)
@@ -83,24 +83,24 @@ _SPIN = "import sys\nsys.stdout.write('.')\nsys.stdout.flush()\nwhile True:\n   
 
 
 @contextmanager
-def busy_cores(count: int | None = None):
+def busy_cores(count: int | None = None) -> Iterator[None]:
     """`count` busy-loop processes (default: one per core) for the block's duration; always stopped."""
     procs = []
     try:
         for _ in range(count or os.cpu_count() or 1):
             procs.append(subprocess.Popen([sys.executable, "-c", _SPIN], stdout=subprocess.PIPE))
         for proc in procs:
-            proc.stdout.read(1)  # spinning, past its start-up
+            proc.stdout.read(1)  # type: ignore[union-attr]  # stdout=PIPE # spinning, past its start-up
         yield
     finally:
         for proc in procs:
             proc.kill()
         for proc in procs:
             proc.wait()
-            proc.stdout.close()
+            proc.stdout.close()  # type: ignore[union-attr]  # stdout=PIPE
 
 
-def policy_decision_us(config=None) -> tuple[float, float]:
+def policy_decision_us(config: ConfigSource = None) -> tuple[float, float]:
     """Median greedy decision at batch 1 on the CPU of an `improved_b` network (the shipped arch_b's shape), its
     observation's encoding and action mask included, µs: on an idle machine, and with every core busy (a busy
     loop per core), as on a host shared with other work."""
@@ -118,7 +118,7 @@ def policy_decision_us(config=None) -> tuple[float, float]:
     return idle, loaded
 
 
-def physics_speed(config=None, moves: int = 5, seed: int = 0) -> tuple[float, float]:
+def physics_speed(config: ConfigSource = None, moves: int = 5, seed: int = 0) -> tuple[float, float]:
     """(median simulated seconds per wall second, median physics steps per second) of full pick-and-places.
 
     MuJoCo steps on one thread, so this is one core's figure."""
@@ -137,7 +137,7 @@ def physics_speed(config=None, moves: int = 5, seed: int = 0) -> tuple[float, fl
     return float(np.median(rtf)), float(np.median(rate))
 
 
-def run_all(config=None, quick: bool = False) -> dict:
+def run_all(config: ConfigSource = None, quick: bool = False) -> dict:
     scale = 10 if quick else 1
     p50, p99 = planner_latency_ms(config, queries=1000 // scale)
     rtf, physics_rate = physics_speed(config, moves=2 if quick else 10)

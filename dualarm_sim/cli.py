@@ -17,6 +17,7 @@ import re
 import sys
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rich.console import Console
@@ -250,7 +251,8 @@ def _plan_query(args) -> int:
         else:
             print(f"no plan within {args.max_moves} moves")
         return 0
-    rows, yaw, pos = [], theta, start
+    rows: list[dict[str, Any]] = []
+    yaw, pos = theta, start
     for arm, dest in plan.moves:
         yaw, pos = float(carry(ws, arm, pos, dest, yaw)), dest
         rows.append({"arm": ARMS[arm], "to_mm": [round(float(v) * 1e3, 1) for v in ws.points[dest]],
@@ -845,7 +847,7 @@ def cmd_vision_check(args) -> int:
         errors = vision_check(config, preset, args.poses, args.seed, on_pose=tick)
     plot = vision_check_figure(errors, args.out, f"Perception against the truth: {args.poses} scenes, preset "
                                                  f"'{preset.name}', seed {args.seed}, after camera calibration")
-    result = {name: e.summary() for name, e in errors.items()}
+    result: dict[str, Any] = {name: e.summary() for name, e in errors.items()}
     result.update(poses=args.poses, preset=preset.name, seed=args.seed, files=[str(plot)])
     if args.json:
         _emit_json(result)
@@ -1184,7 +1186,7 @@ def cmd_calibrate_camera(args) -> int:
     args.out.write_text(calibration_toml(fitted, rms, len(points), header))
     load_camera_calibration(args.out, cell)  # what was written reads back
     shift = 1e3 * (fitted.position - np.asarray(cell.camera.position))
-    result = {"position_mm": [round(1e3 * float(v), 2) for v in fitted.position],
+    result: dict[str, Any] = {"position_mm": [round(1e3 * float(v), 2) for v in fitted.position],
               "shift_from_cell_mm": [round(float(v), 2) for v in shift], "rms_px": round(rms, 3),
               "marks": marks_seen, "files": [str(args.out)]}
     if args.json:

@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Iterable, Iterator
+from types import ModuleType
 
 from dualarm_sim.errors import DualarmError
 
 
-def _ray():
+def _ray() -> ModuleType:
     try:
         import ray
     except ImportError:

@@ -49,7 +49,8 @@ def choice(default: str, options: tuple[str, ...]):
     return field(default=default, metadata={"choices": options})
 
 
-def bounded(default: float, lo: float | None = None, hi: float | None = None, *, strict_lo: bool = False):
+def bounded(default: float | tuple[float, ...], lo: float | None = None, hi: float | None = None, *,
+            strict_lo: bool = False) -> typing.Any:
     """A numeric field with a default and an allowed range."""
     return field(default=default, metadata={"lo": lo, "hi": hi, "strict_lo": strict_lo})
 
@@ -106,6 +107,9 @@ class Bases:
 
     def __getitem__(self, arm: int) -> BasePose:
         return (self.left, self.right)[arm]
+
+    def __iter__(self) -> typing.Iterator[BasePose]:
+        return iter((self.left, self.right))
 
 
 @dataclass(frozen=True)
@@ -278,7 +282,7 @@ def parse_table(raw: dict, cls: type, path: Path, prefix: str = ""):
             if f.default is dataclasses.MISSING or f.metadata.get("table"):
                 raise ConfigError(f"{path}: missing field '{name}'")
             continue  # the dataclass default
-        if dataclasses.is_dataclass(ftype):
+        if isinstance(ftype, type) and dataclasses.is_dataclass(ftype):
             if not isinstance(raw[key], dict):
                 raise ConfigError(f"{path}: '{name}' must be a table, got {type(raw[key]).__name__}")
             values[f.name] = parse_table(raw[key], ftype, path, name)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -14,6 +16,11 @@ from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
 from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import PhysicsError
 from dualarm_sim.threads import use_inference_threads
+
+if TYPE_CHECKING:
+    from dualarm_sim.config import CellConfig
+    from dualarm_sim.noise import NoiseProfile
+    from dualarm_sim.randomization import Preset
 
 Policy = Callable[[np.ndarray, dict], int]  # (observation, info) -> action
 PolicyFactory = Callable[[HandoverEnv], Policy]
@@ -71,7 +78,7 @@ def sensing_summary(episodes: list[Episode]) -> dict:
         position = 1e3 * np.linalg.norm(seen[:, :2], axis=1)
         third = np.abs(seen[:, 2]) * (1e3 if THIRD_AXIS[sense] == "z_mm" else 180.0 / np.pi)
 
-        def stats(values):
+        def stats(values: np.ndarray) -> dict | None:
             return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95))} if len(values) \
                 else None
 
@@ -80,8 +87,9 @@ def sensing_summary(episodes: list[Episode]) -> dict:
     return out
 
 
-def make_envs(arch: str, config=None, encoding: str = "raw", env_name: str = "kinematic", noise=None,
-              randomize=None, perturb: float = 0.0, self_calibrate: int = 0,
+def make_envs(arch: str, config: CellConfig | str | Path | None = None, encoding: str = "raw",
+              env_name: str = "kinematic", noise: NoiseProfile | str | Path | None = None,
+              randomize: Preset | str | Path | None = None, perturb: float = 0.0, self_calibrate: int = 0,
               closed_loop: bool = False, sensing: str = "model") -> list[HandoverEnv]:
     """The envs an evaluation plays in: architecture a's two (one per final arm), or b's one."""
     if env_name == "physics":
@@ -89,6 +97,9 @@ def make_envs(arch: str, config=None, encoding: str = "raw", env_name: str = "ki
 
         if noise is not None:
             raise ValueError("a noise profile is the kinematic env's; the physics env is randomized by presets")
+        a_env: type[HandoverEnv]
+        b_env: type[HandoverEnv]
+        options: dict[str, Any]
         a_env, b_env = HandoverPhysicsAEnv, HandoverPhysicsBEnv
         options = {"randomize": randomize, "perturb": perturb, "self_calibrate": self_calibrate,
                    "closed_loop": closed_loop, "sensing": sensing}
@@ -105,10 +116,12 @@ def make_envs(arch: str, config=None, encoding: str = "raw", env_name: str = "ki
 
 
 def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np.ndarray | None,
-             config=None, encoding: str = "raw", on_episode: Callable[[], None] | None = None,
-             noise=None, seed: int = 0, env_name: str = "kinematic",
+             config: CellConfig | str | Path | None = None, encoding: str = "raw",
+             on_episode: Callable[[], None] | None = None,
+             noise: NoiseProfile | str | Path | None = None, seed: int = 0, env_name: str = "kinematic",
              on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None,
-             randomize=None, first_episode: int = 0, perturb: float = 0.0, self_calibrate: int = 0,
+             randomize: Preset | str | Path | None = None, first_episode: int = 0, perturb: float = 0.0,
+             self_calibrate: int = 0,
              closed_loop: bool = False, sensing: str = "model", envs: list[HandoverEnv] | None = None
              ) -> Evaluation:
     """Play every task once; architecture a runs each task in the env of its final arm.
@@ -198,7 +211,7 @@ def _evaluate_chunk(job: tuple) -> Evaluation:
 
 def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np.ndarray | None,
                       workers: int, on_episode: Callable[[], None] | None = None, ray: str | None = None,
-                      **kwargs) -> Evaluation:
+                      **kwargs: Any) -> Evaluation:
     """`evaluate` split over a process pool (one env, one MuJoCo model per worker), or over a Ray
     cluster (`ray`: its address, see `cluster`); the same episodes either way.
 
@@ -214,7 +227,7 @@ def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final
             for lo, hi in zip(bounds[:-1], bounds[1:], strict=True) if hi > lo]
     merged = Evaluation()
 
-    def merge(parts):
+    def merge(parts: Iterable[Evaluation]) -> None:
         for part in parts:
             merged.episodes.extend(part.episodes)
             merged.decision_seconds.extend(part.decision_seconds)
@@ -231,7 +244,7 @@ def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final
     if kwargs.get("sensing") == "rendered":
         # A forked child of a process that has rendered (an EGL context) hangs at its first frame: workers that
         # render start from a clean server process instead, and build their envs themselves.
-        context = multiprocessing.get_context("forkserver")
+        context: multiprocessing.context.BaseContext = multiprocessing.get_context("forkserver")
     else:
         _worker_envs(arch, kwargs)  # built here, once: the forked workers start with them (and the reach maps)
         context = multiprocessing.get_context("fork")

@@ -19,6 +19,7 @@ height, the approach point and the grasp.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,7 +50,7 @@ def park_pose(config: CellConfig, arm: int) -> np.ndarray:
     return np.array([base, *_PARK_ARM])
 
 
-def grasp_pose(config: CellConfig, arm: int, xy, height: float) -> np.ndarray:
+def grasp_pose(config: CellConfig, arm: int, xy: np.ndarray, height: float) -> np.ndarray:
     """Level-gripper joint angles with the grasp point at (xy, height); UnreachableError if none."""
     model = Arm.from_config(config, arm)
     point = np.array([xy[0], xy[1], height], dtype=float)
@@ -73,7 +74,8 @@ def heights(config: CellConfig) -> tuple[float, float, float]:
     return t.grasp_height, t.grasp_height + t.approach_height, t.grasp_height + 2 * t.approach_height
 
 
-def pick_and_place(config: CellConfig, arm: int, pick_xy, place_xy, offsets=None) -> list[Segment]:
+def pick_and_place(config: CellConfig, arm: int, pick_xy: np.ndarray, place_xy: np.ndarray,
+                   offsets: Sequence[np.ndarray] | None = None) -> list[Segment]:
     """The segments of one move by `arm`, from its park pose back to it. `offsets`: joint-angle
     corrections (rad, (5,) each) added at the pick end and at the place end (a closed loop's)."""
     opened, closed = config.arm.gripper_opening, 0.0

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.special import ndtr
 
 from dualarm_sim.config import ASSETS_DIR, bounded, parse_table, read_toml
@@ -78,7 +79,8 @@ class NoiseProfile:
         payload.pop("name")
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
-    def placement_std(self, arm, turn, tail=None) -> tuple[np.ndarray, np.ndarray]:
+    def placement_std(self, arm: ArrayLike, turn: ArrayLike,
+                      tail: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(position sigma in m, yaw sigma in rad) of a placement by `arm` after a base rotation `turn` (rad).
 
         `tail`: a uniform draw per move; below the arm's tail probability the yaw sigma is the tail's
@@ -109,7 +111,7 @@ class NoiseProfile:
                 hit, outside = hit + weight * h, outside + weight * o
         return hit, outside
 
-    def miss_probability(self, arm) -> np.ndarray:
+    def miss_probability(self, arm: ArrayLike) -> np.ndarray:
         """The chance that a move by `arm` does not carry the block (it stays where it lay)."""
         return np.where(arm == 1, self.placement.right.miss_probability, self.placement.left.miss_probability)
 

@@ -46,7 +46,7 @@ class MoveErrors:
     yaw: np.ndarray
     placed: np.ndarray  # the move put the block down standing, near its target
 
-    def subset(self, which) -> MoveErrors:
+    def subset(self, which: np.ndarray | slice) -> MoveErrors:
         return MoveErrors(self.arm[which], self.turn[which], self.position[which], self.yaw[which],
                           self.placed[which])
 
@@ -137,7 +137,7 @@ def fit_profile(errors: MoveErrors, preset: Preset, name: str) -> NoiseProfile:
                                  yaw_tail_probability=tail_p, yaw_tail_std_deg=math.degrees(tail_std)))
     sensing = {k: preset.distributions.get(f"sensing.{k}") for k in ("position_noise_mm", "yaw_noise_deg")}
 
-    def mean(key):
+    def mean(key: str) -> float:
         dist = sensing[key]
         if dist is None:
             return PARAMETERS[f"sensing.{key}"].nominal
@@ -148,7 +148,8 @@ def fit_profile(errors: MoveErrors, preset: Preset, name: str) -> NoiseProfile:
     return NoiseProfile(PlacementPerArm(*per_arm), frame.averaged(OBSERVATION_FRAMES), name)
 
 
-def sample_errors(profile: NoiseProfile, arm: np.ndarray, turn: np.ndarray, rng: np.random.Generator):
+def sample_errors(profile: NoiseProfile, arm: np.ndarray, turn: np.ndarray,
+                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """(position error (n, 2) m, yaw error (n,) rad) the stochastic mode draws for these moves."""
     pos_std, yaw_std = profile.placement_std(arm, turn, rng.random(len(arm)))
     return pos_std[:, None] * rng.standard_normal((len(arm), 2)), yaw_std * rng.standard_normal(len(arm))

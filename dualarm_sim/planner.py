@@ -23,12 +23,16 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from dualarm_sim.dynamics import Rules, Site, at_points
 from dualarm_sim.kinematics import wrap
 from dualarm_sim.workspace import Workspace
+
+if TYPE_CHECKING:
+    import gymnasium as gym
 
 DEFAULT_MAX_MOVES = 6
 SIGN = (1.0, -1.0)  # hand-over sign of each arm as the carrier before it: left +, right -
@@ -182,7 +186,7 @@ class PlannerPolicy:
     the shortest within epsilon.
     """
 
-    def __init__(self, env, max_moves: int = DEFAULT_MAX_MOVES, margin: float = 0.0):
+    def __init__(self, env: gym.Env, max_moves: int = DEFAULT_MAX_MOVES, margin: float = 0.0) -> None:
         self.env = env.unwrapped
         core = self.env.core
         self.core = core
@@ -203,7 +207,7 @@ class PlannerPolicy:
                 return plan
         return None
 
-    def __call__(self, obs=None, info=None) -> int:
+    def __call__(self, obs: np.ndarray | None = None, info: dict | None = None) -> int:
         plan = self.plan()
         if plan is None:
             # No plan within the cap: any feasible move keeps the episode legal until it is truncated.

@@ -27,9 +27,13 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
+
+if TYPE_CHECKING:
+    from dualarm_sim.physics.cell_model import CellModel
 
 from dualarm_sim.config import ASSETS_DIR, CellConfig, read_toml
 from dualarm_sim.errors import ConfigError
@@ -50,7 +54,7 @@ class Parameter:
     doc: str
 
 
-def _p(name, group, unit, nominal, lo, hi, count, doc) -> Parameter:
+def _p(name: str, group: str, unit: str, nominal: float, lo: float, hi: float, count: int, doc: str) -> Parameter:
     return Parameter(name, group, unit, nominal, lo, hi, count, doc)
 
 
@@ -202,7 +206,7 @@ def load_preset(name_or_path: str | Path) -> Preset:
     return Preset(path.stem, dists)
 
 
-def _distribution(spec, param: Parameter, path: Path) -> Distribution:
+def _distribution(spec: object, param: Parameter, path: Path) -> Distribution:
     where = f"{path}: [{param.name}]"
     if not isinstance(spec, dict) or "dist" not in spec:
         raise ConfigError(f"{where} must be a table with 'dist' = \"fixed\", \"uniform\" or \"normal\"")
@@ -260,7 +264,8 @@ def true_config(nominal: CellConfig, v: Variation) -> CellConfig:
         backlash=s.backlash + math.radians(v.first("servo.backlash_deg")),
         torque_limit=tuple(t * v.first("servo.torque_scale") for t in s.torque_limit),
         move_noise=s.move_noise + math.radians(v.first("servo.move_noise_deg")))
-    size = tuple(x * v.first("contact.block_size_scale") for x in nominal.block.size)
+    scale = v.first("contact.block_size_scale")
+    size = (nominal.block.size[0] * scale, nominal.block.size[1] * scale, nominal.block.size[2] * scale)
     cam = nominal.camera
     camera = dataclasses.replace(cam, position=tuple(np.add(cam.position, np.array(v["geometry.camera_offset_mm"])
                                                             * 1e-3)),
@@ -269,7 +274,7 @@ def true_config(nominal: CellConfig, v: Variation) -> CellConfig:
                                camera=camera, physics=dataclasses.replace(nominal.physics, servo=servo))
 
 
-def apply_to_model(model: mujoco.MjModel, data: mujoco.MjData, cell, v: Variation) -> None:
+def apply_to_model(model: mujoco.MjModel, data: mujoco.MjData, cell: CellModel, v: Variation) -> None:
     """Change the compiled model's fields in place: friction, block mass, table height, appearance
     (the cards' tint multiplies their print: the black stays black, the white greys or yellows), and the
     constants that follow from them in `data`'s model.

@@ -34,6 +34,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: the only headless backend that works here
 
@@ -135,8 +136,9 @@ def geom_archetype(model: mujoco.MjModel, g: int):
     rgba = model.mat_rgba[model.geom_matid[g]] if model.geom_matid[g] >= 0 else model.geom_rgba[g]
     colour, solid = [_rgba8(rgba)], rr.components.FillMode.Solid
     if kind == mujoco.mjtGeom.mjGEOM_PLANE:  # drawn as a 2 mm slab whose top face is the plane
-        return rr.Boxes3D(half_sizes=[[size[0], size[1], 0.001]], centers=[pos - _rotate(quat, [0, 0, 0.001])],
-                          quaternions=[_xyzw(quat)], colors=colour, fill_mode=solid)
+        return rr.Boxes3D(half_sizes=[[size[0], size[1], 0.001]],
+                          centers=[pos - _rotate(quat, np.array([0, 0, 0.001]))], quaternions=[_xyzw(quat)],
+                          colors=colour, fill_mode=solid)
     if kind == mujoco.mjtGeom.mjGEOM_BOX:
         return rr.Boxes3D(half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=colour,
                           fill_mode=solid)
@@ -144,7 +146,7 @@ def geom_archetype(model: mujoco.MjModel, g: int):
         return rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], centers=[pos], quaternions=[_xyzw(quat)],
                               colors=colour, fill_mode=solid)
     if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:  # Rerun's capsule runs from its origin along +z
-        start = pos - _rotate(quat, [0, 0, size[1]])
+        start = pos - _rotate(quat, np.array([0, 0, size[1]]))
         return rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[start],
                              quaternions=[_xyzw(quat)], colors=colour)
     if kind in (mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_ELLIPSOID):
@@ -209,7 +211,7 @@ class Recording:
         self._end = -EPISODE_GAP  # sim_time where the last episode ended
         self._step = -1
         self._episode = 0
-        self._before = None  # (state, sim_time) the next decision starts from
+        self._before: tuple[Any, float] | None = None  # (state, sim_time) the next decision starts from
         self.frames = self.images = self.steps = 0
         self.sim_time = 0.0
         self._summary: RecordingSummary | None = None
@@ -273,8 +275,8 @@ class Recording:
         rec.log("plots/step/orientation_error_deg", rr.SeriesPoints(names="yaw error (deg)", marker_sizes=4),
                 static=True)
         rec.log("plots/step/reward", rr.SeriesPoints(names="reward", marker_sizes=4), static=True)
-        for arm in ARMS:
-            rec.log(f"plots/gripper_mm/{arm}", rr.SeriesLines(names=f"{arm} gap"), static=True)
+        for name in ARMS:
+            rec.log(f"plots/gripper_mm/{name}", rr.SeriesLines(names=f"{name} gap"), static=True)
 
     # -- hooks -------------------------------------------------------------------------------------
 
@@ -405,6 +407,7 @@ class Recording:
                                                                       quaternion=rr.Quaternion(xyzw=_xyzw(q))))
 
     def _log_decision(self, env, action: int, now: float) -> None:
+        assert self._before is not None  # set by the reset or step before
         state, start = self._before
         core = env.core
         offset = None if state.offset is None else np.array(state.offset)

@@ -38,14 +38,14 @@ class ArmModel:
     base: np.ndarray
     params: np.ndarray = field(default_factory=lambda: np.zeros(5))
 
-    def true(self, w) -> np.ndarray:
+    def true(self, w: np.ndarray) -> np.ndarray:
         """Where the gripper goes when the controller aims at w (..., 2)."""
         dx, dy, dphi, a, b = self.params
         r, phi = _polar(np.asarray(w, float) - self.base)
         reach = r * (1 + b) + a
         return self.base + np.array([dx, dy]) + np.stack([reach * np.cos(phi + dphi), reach * np.sin(phi + dphi)], -1)
 
-    def aim(self, w) -> np.ndarray:
+    def aim(self, w: np.ndarray) -> np.ndarray:
         """The point to aim at so that the gripper reaches w: true(aim(w)) = w."""
         dx, dy, dphi, a, b = self.params
         rho, psi = _polar(np.asarray(w, float) - self.base - np.array([dx, dy]))
@@ -57,7 +57,7 @@ def _polar(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.hypot(rel[..., 0], rel[..., 1]), np.arctan2(rel[..., 1], rel[..., 0])
 
 
-def fit(base, commanded, seen) -> ArmModel:
+def fit(base: np.ndarray, commanded: np.ndarray, seen: np.ndarray) -> ArmModel:
     """The MAP ArmModel for the gripper aimed at `commanded` (n, 2) and seen at `seen` (n, 2)."""
     base = np.asarray(base, float)
     commanded, seen = np.atleast_2d(commanded).astype(float), np.atleast_2d(seen).astype(float)
@@ -66,7 +66,7 @@ def fit(base, commanded, seen) -> ArmModel:
     r, phi = _polar(commanded - base)
     target = (seen - base).ravel()  # x0, y0, x1, y1, ...
     prior_rows = np.diag(1.0 / PRIOR[[0, 1, 3, 4]])  # ridge: the prior of (dx, dy, a, b) as extra rows
-    best = (np.inf, None)
+    best: tuple[float, np.ndarray | None] = (np.inf, None)
     for dphi in _TURNS:
         c, s = np.cos(phi + dphi), np.sin(phi + dphi)
         # Given dphi, seen - base = (dx, dy) + (r + a + b r) (c, s): linear in (dx, dy, a, b).
@@ -81,4 +81,5 @@ def fit(base, commanded, seen) -> ArmModel:
         cost = float(np.sum((a_aug @ x - b_aug) ** 2) + (dphi / PRIOR[2]) ** 2)
         if cost < best[0]:
             best = (cost, np.array([x[0], x[1], dphi, x[2], x[3]]))
+    assert best[1] is not None  # every dphi gives a finite cost
     return ArmModel(base, best[1])

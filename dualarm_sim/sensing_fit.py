@@ -11,6 +11,7 @@ axis) and the same share refused.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.stats import ks_2samp
@@ -18,12 +19,15 @@ from scipy.stats import ks_2samp
 from dualarm_sim.config import CellConfig
 from dualarm_sim.sensing_model import SENSES, THIRD_AXIS, SensingModel, fit, sample, si_scale
 
+if TYPE_CHECKING:
+    from dualarm_sim.randomization import Preset
+
 FIT_SHARE = 0.7
 SELF_CALIBRATION_POINTS = 6
 AXES = ("x_mm", "y_mm")
 
 
-def collect(config: CellConfig, preset, episodes: int, seed: int, workers: int = 1, ray: str | None = None,
+def collect(config: CellConfig, preset: Preset, episodes: int, seed: int, workers: int = 1, ray: str | None = None,
             on_episode: Callable[[], None] | None = None) -> list[dict]:
     """Each episode's looks: {sense: {"errors": [(3,) SI, or None when refused], "in_view": [bool]}}."""
     from dualarm_sim.envs.tasks import evaluation_tasks
@@ -36,7 +40,7 @@ def collect(config: CellConfig, preset, episodes: int, seed: int, workers: int =
                             encoding="relative", seed=seed, env_name="physics", randomize=preset, closed_loop=True,
                             self_calibrate=SELF_CALIBRATION_POINTS, sensing="rendered")
     return [{k: {"errors": [None if e is None else np.asarray(e) for e in v["errors"]], "in_view": v["in_view"]}
-             for k, v in ep.sensing.items()} for ep in run.episodes]
+             for k, v in ep.sensing.items()} for ep in run.episodes]  # type: ignore[union-attr]  # rendered: filled
 
 
 def split(looks: list[dict]) -> tuple[list[dict], list[dict]]:
@@ -69,10 +73,10 @@ def held_out_check(model: SensingModel, looks: list[dict], seed: int) -> dict:
                  "abs_error_mm": {"rendered": _sizes(rendered), "model": _sizes(modelled)}}
         residuals = {k: _residuals(v) for k, v in by_cell.items()}
         for k, axis in enumerate((*AXES, THIRD_AXIS[sense])):
-            if len(rendered) < 2:
+            if len(rendered) < 2 or len(modelled) < 2:  # _ks has no statistic for fewer
                 check[axis] = None
                 continue
-            check[axis] = {**_ks(rendered[:, k], modelled[:, k]),
+            check[axis] = {**_ks(rendered[:, k], modelled[:, k]),  # type: ignore[dict-item]  # two or more each
                            "residuals": _ks(residuals["rendered"][:, k], residuals["model"][:, k]),
                            "cell_mean_std": {name: _spread(cs, k) for name, cs in by_cell.items()}}
         out[sense] = check
@@ -96,7 +100,7 @@ def _spread(cells: list[np.ndarray], axis: int) -> float | None:
     return float(np.std(means, ddof=1)) if len(means) > 1 else None
 
 
-def _seen(cells, sense: str) -> np.ndarray:
+def _seen(cells: list[list], sense: str) -> np.ndarray:
     """The seen looks' errors in the file's units (mm, deg), (n, 3)."""
     seen = [e for c in cells for e in c if e is not None]
     return np.array(seen).reshape(-1, 3) / si_scale(sense)
@@ -110,6 +114,6 @@ def _sizes(errors: np.ndarray) -> list[float] | None:
     return [float(np.median(size)), float(np.percentile(size, 95))]
 
 
-def _refused(cells) -> float | None:
+def _refused(cells: list[list]) -> float | None:
     looks = [e for c in cells for e in c]
     return sum(e is None for e in looks) / len(looks) if looks else None

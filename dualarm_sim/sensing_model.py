@@ -24,8 +24,12 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from dualarm_sim.randomization import Preset, Variation
 
 from dualarm_sim.config import ASSETS_DIR, bounded, parse_table, read_toml
 from dualarm_sim.errors import ConfigError
@@ -45,7 +49,7 @@ def si_scale(sense: str) -> np.ndarray:
 QUANTILES = 41  # per axis: every 2.5 %, the extremes included
 
 
-def _vector(lo: float, hi: float):
+def _vector(lo: float, hi: float) -> Any:
     return bounded((0.0, 0.0, 0.0), lo, hi)
 
 
@@ -109,7 +113,7 @@ class SensingModel:
         return bool(self.fitted_by)
 
     @classmethod
-    def for_preset(cls, preset) -> SensingModel:
+    def for_preset(cls, preset: Preset | None) -> SensingModel:
         """assets/sensing/<preset>.toml when it was fitted; else the preset's own sensing numbers, drawn at
         nominal (the mean of their distributions is not known here: the nominal value is the preset's
         centre for the presets shipped)."""
@@ -121,7 +125,7 @@ class SensingModel:
         return cls.unfitted(preset.draw(np.random.default_rng(0)))
 
     @classmethod
-    def unfitted(cls, variation) -> SensingModel:
+    def unfitted(cls, variation: Variation) -> SensingModel:
         """What the randomization's `sensing.*` parameters say of one frame, for a look of several."""
         from dualarm_sim.perception.eye import OBSERVATION_FRAMES, SIGHTING_FRAMES
 
@@ -188,8 +192,10 @@ def fit(cells: list[list[np.ndarray | None]], sense: str, in_view: list[list[boo
     def quantiles(values: np.ndarray) -> tuple[float, ...]:
         return tuple(float(v) for v in np.percentile(values, probabilities, axis=0).T.ravel())
 
-    return ErrorModel(refused=float(refused), mean=tuple(float(v) for v in mean_of_all),
-                      between_std=tuple(float(v) for v in between), within_std=tuple(float(v) for v in within),
+    def xyz(v: np.ndarray) -> tuple[float, float, float]:
+        return float(v[0]), float(v[1]), float(v[2])
+
+    return ErrorModel(refused=float(refused), mean=xyz(mean_of_all), between_std=xyz(between), within_std=xyz(within),
                       looks=looks, bias_quantiles=quantiles(biases), within_quantiles=quantiles(residuals))
 
 

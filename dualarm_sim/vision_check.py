@@ -22,6 +22,7 @@ from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import BlockDetector, VisionError
+from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.markers import (
     CARD_THICKNESS,
     GOAL_ID,
@@ -34,9 +35,9 @@ from dualarm_sim.perception.markers import (
 )
 from dualarm_sim.physics.rendering import CellCamera, sees_block, visible
 from dualarm_sim.physics.sensing import calibrated_camera
-from dualarm_sim.physics.simulation import randomized_cell
+from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
 from dualarm_sim.randomization import Preset
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.workspace import Workspace, workspace_for
 
 POSES_PER_CELL = 10  # scenes shown to each drawn cell: its composition and its calibration are the cost
 GOAL_CLEARANCE = 0.07  # m between the goal card's centre and the block's: a card under the block is hidden
@@ -53,7 +54,7 @@ class Errors:
     where: list[tuple[float, float]] = field(default_factory=list)  # xy (m) of each measured pose, for the plot
 
     def summary(self, yaw: bool = True) -> dict:
-        def stats(values):
+        def stats(values: list[float]) -> dict | None:
             return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95))} if values else None
 
         return {"position_mm": stats(self.position_mm), "yaw_deg": stats(self.yaw_deg) if yaw else None,
@@ -75,6 +76,7 @@ def vision_check(config: CellConfig, preset: Preset, poses: int, seed: int,
             for _ in range(min(POSES_PER_CELL, poses - first)):
                 _scene(cell, config, ws, rng)
                 frame, depth = camera.read_with_depth()
+                assert depth is not None  # asked for
                 _score_block(cell, blocks, frame, errors["block"])
                 _score_goal(cell, cards, believed, frame, errors["goal"])
                 for arm in range(len(ARMS)):
@@ -84,7 +86,7 @@ def vision_check(config: CellConfig, preset: Preset, poses: int, seed: int,
     return errors
 
 
-def _scene(cell, config: CellConfig, ws, rng: np.random.Generator) -> None:
+def _scene(cell: PhysicsCell, config: CellConfig, ws: Workspace, rng: np.random.Generator) -> None:
     """The block, the goal card and both grippers at random poses (placed, not moved there: poses only)."""
     block = ws.points[rng.integers(ws.size)]
     cell.place_block(block, rng.uniform(-math.pi, math.pi))
@@ -103,7 +105,7 @@ def _scene(cell, config: CellConfig, ws, rng: np.random.Generator) -> None:
         cell.set_arm(arm, q)
 
 
-def _score_block(cell, detector: BlockDetector, frame, errors: Errors) -> None:
+def _score_block(cell: PhysicsCell, detector: BlockDetector, frame: np.ndarray, errors: Errors) -> None:
     truth = cell.block_pose()
     if not sees_block(cell, cell.truth, truth.xy):
         return
@@ -118,7 +120,8 @@ def _score_block(cell, detector: BlockDetector, frame, errors: Errors) -> None:
     errors.where.append(tuple(truth.xy))
 
 
-def _score_goal(cell, detector: MarkerDetector, believed, frame, errors: Errors) -> None:
+def _score_goal(cell: PhysicsCell, detector: MarkerDetector, believed: CameraModel, frame: np.ndarray,
+                errors: Errors) -> None:
     xy, yaw = cell.goal_pose()
     side = card_side(cell.config.markers.goal_size)
     if not visible(cell, card_corners(xy, yaw, side, cell.goal_height()), cell.cell.goal_body):
@@ -134,7 +137,8 @@ def _score_goal(cell, detector: MarkerDetector, believed, frame, errors: Errors)
     errors.where.append(tuple(xy))
 
 
-def _score_gripper(cell, detector: MarkerDetector, believed, frame, depth, arm: int, errors: Errors) -> None:
+def _score_gripper(cell: PhysicsCell, detector: MarkerDetector, believed: CameraModel, frame: np.ndarray,
+                   depth: np.ndarray, arm: int, errors: Errors) -> None:
     position, yaw = cell.fiducial_pose(arm)
     side = card_side(cell.config.markers.gripper_size)
     gripper = int(cell.model.geom_bodyid[cell.cell.fiducial_geoms[arm]])

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from dualarm_sim.config import CellConfig
 from dualarm_sim.errors import ConfigError
@@ -78,7 +79,7 @@ class Workspace:
         return {"left": int(self.reach[0].sum()), "right": int(self.reach[1].sum()),
                 "mutual": len(self.mutual), "union": self.size}
 
-    def index_of(self, xy) -> np.ndarray:
+    def index_of(self, xy: ArrayLike) -> np.ndarray:
         """Index of the grid point nearest each xy (..., 2), or -1 where it is not in M'."""
         lo, table = self._lookup
         ij = np.rint(np.asarray(xy, dtype=float) / self.spacing).astype(np.int64) - lo
@@ -87,7 +88,7 @@ class Workspace:
         return np.where(inside, table[clipped[..., 0], clipped[..., 1]], -1)
 
 
-def pickable(config: CellConfig, arm: int, xy) -> np.ndarray:
+def pickable(config: CellConfig, arm: int, xy: ArrayLike) -> np.ndarray:
     """Can `arm` pick (or place) the block at xy (..., 2)? The grasp on the grasp plane and its approach point.
 
     The test every point of M' passed; the stochastic mode asks it where a block really landed.
@@ -209,7 +210,7 @@ class ReachMap:
     spacing: float
     reach: np.ndarray  # (2, nx, ny) bool
 
-    def __call__(self, xy) -> np.ndarray:
+    def __call__(self, xy: ArrayLike) -> np.ndarray:
         """(2, ...) bool: can each arm pick the block at xy (..., 2)? Outside the map: no."""
         ij = np.rint((np.asarray(xy, dtype=float) - self.origin) / self.spacing).astype(np.int64)
         shape = np.array(self.reach.shape[1:])

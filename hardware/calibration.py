@@ -348,7 +348,7 @@ def _go(driver, channel: int, pulse: int) -> None:
 
 def _fit_arm(measured, arm: int, cell: CellConfig) -> ArmCalibration:
     lo, hi = cell.servos.pulse_min_us, cell.servos.pulse_max_us
-    servos = {}
+    servos: dict[str, JointCalibration | GripperCalibration] = {}
     for joint in JOINTS:
         (a0, p0), (a1, p1) = measured[(arm, joint)]
         if p0 == p1:
@@ -364,4 +364,4 @@ def _fit_arm(measured, arm: int, cell: CellConfig) -> ArmCalibration:
         raise ConfigError(f"{ARMS[arm]} gripper: closed and open were accepted at the same pulse {closed} us")
     servos["gripper"] = GripperCalibration(closed_us=float(closed), open_us=float(opened),
                                            pulse_min_us=min(closed, opened), pulse_max_us=max(closed, opened))
-    return ArmCalibration(**servos)
+    return ArmCalibration(**servos)  # type: ignore[arg-type]  # a JointCalibration per joint, the gripper's

@@ -17,6 +17,8 @@ without a camera on the USB bus, `RealSenseCamera` is a clear `CameraError`.
 
 from __future__ import annotations
 
+from typing import Self
+
 import numpy as np
 
 from dualarm_sim.config import CellConfig
@@ -42,10 +44,10 @@ class Camera:
     def close(self) -> None:
         pass
 
-    def __enter__(self):
+    def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 

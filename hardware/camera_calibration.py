@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,6 +21,10 @@ from dualarm_sim.config import CellConfig, bounded, parse_table, read_toml
 from dualarm_sim.errors import ConfigError
 from dualarm_sim.perception.camera_fit import calibrate, marks
 from dualarm_sim.perception.camera_model import CameraModel
+
+if TYPE_CHECKING:
+    from dualarm_sim.physics.simulation import PhysicsCell
+    from hardware.virtual_cell import VirtualCamera
 
 
 def calibration_toml(camera: CameraModel, rms: float, n: int, header: str) -> str:
@@ -55,7 +61,7 @@ def load_camera_calibration(path: str | Path, config: CellConfig) -> CameraModel
                                fovy=math.radians(fit.fovy_deg))
 
 
-def mounted_off(config: CellConfig, offset) -> tuple[object, object]:
+def mounted_off(config: CellConfig, offset: np.ndarray | tuple[float, ...]) -> tuple[PhysicsCell, VirtualCamera]:
     """(physics, camera) of a virtual cell whose camera sits `offset` (m, xyz) off cell.toml's: the camera
     renders the true mount and believes cell.toml's, as a real one does before calibration."""
     from dualarm_sim.physics.simulation import PhysicsCell
@@ -66,7 +72,8 @@ def mounted_off(config: CellConfig, offset) -> tuple[object, object]:
     return physics, VirtualCamera(physics, config)
 
 
-def calibrate_virtual(config: CellConfig, offset, n_marks: int, on_mark=None) -> tuple[CameraModel, float, np.ndarray]:
+def calibrate_virtual(config: CellConfig, offset: np.ndarray | tuple[float, ...], n_marks: int,
+                      on_mark: Callable[[int, dict], None] | None = None) -> tuple[CameraModel, float, np.ndarray]:
     """`calibrate` on the virtual cell with its camera `offset` off, the block put at each mark by hand:
     (fitted camera, RMS px, the marks)."""
     physics, camera = mounted_off(config, offset)

@@ -9,7 +9,10 @@ same object drives the real cell (`port="/dev/ttyUSB0"`) and the virtual one
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from dualarm_sim.config import CellConfig
 from hardware.calibration import Calibration, load_calibration
@@ -20,7 +23,7 @@ class HardwareCell:
     """connect / home / write / wait / read / disconnect for the two arms of `config`."""
 
     def __init__(self, config: CellConfig, port: str, calibration: Calibration | None = None, *,
-                 joint_speed: float | None = None, **options):
+                 joint_speed: float | None = None, **options: Any) -> None:
         self.config = config
         self.calibration = calibration if calibration is not None else load_calibration(config)
         # The simulated servos' speed by default: the real cell then moves as the one the policy was checked in.
@@ -37,14 +40,15 @@ class HardwareCell:
         self.connect()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.disconnect()
 
-    def home(self, arm: int, q, gap: float | None = None) -> GroupMove:
+    def home(self, arm: int, q: ArrayLike, gap: float | None = None) -> GroupMove:
         """The first pulses after power-up: each servo turns at its own speed (see SSC32.home)."""
         return self.driver.home(self.calibration.pulses(arm, q, gap))
 
-    def write(self, arm: int, q=None, gap: float | None = None, time_ms: int | None = None) -> GroupMove:
+    def write(self, arm: int, q: ArrayLike | None = None, gap: float | None = None,
+              time_ms: int | None = None) -> GroupMove:
         """Move `arm` to joint angles q (rad) and/or finger gap (m) in one group move, within every limit."""
         return self.driver.move(self.calibration.pulses(arm, q, gap), time_ms)
 

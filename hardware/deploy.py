@@ -191,7 +191,7 @@ class Mover:
                  settle: float = SETTLE, echo: Callable[[str], None] = print):
         self.hardware, self.config, self.log = hardware, hardware.config, log
         self.pause, self.settle, self.echo = pause, settle, echo
-        self._gap = [None, None]  # the finger gap each arm was last sent
+        self._gap: list[float | None] = [None, None]  # the finger gap each arm was last sent
         self._in_move: tuple[int, list[moves.Segment], int] | None = None  # arm, segments, segment reached
         self._sent = False  # whether any move reached the controller
         self._stopped: str | None = None  # how a park that a Ctrl-C past PARK_TIMEOUT_S stopped was told
@@ -276,7 +276,8 @@ class Mover:
                 for arm in moving + [a for a in range(len(ARMS)) if a not in moving]:
                     steps.append((arm, self.park_pose(arm), "park"))
                 for arm, q, what in steps:
-                    gap = self._gap[arm] if self._gap[arm] is not None else self.config.arm.gripper_opening
+                    last_gap = self._gap[arm]
+                    gap = last_gap if last_gap is not None else self.config.arm.gripper_opening
                     move = self._send(arm, q, gap, what)
                     try:
                         self.hardware.wait()
@@ -291,7 +292,7 @@ class Mover:
             except KeyboardInterrupt:  # past PARK_TIMEOUT_S: deferred_interrupts lets a Ctrl-C through
                 return self._stop()
             self._in_move = None
-            holding = [ARMS[a] for a in range(len(ARMS)) if self._gap[a] is not None and self._gap[a] < 0.5 *
+            holding = [ARMS[a] for a, g in enumerate(self._gap) if g is not None and g < 0.5 *
                        self.config.arm.gripper_opening]
             self.log.write("park", parked=True, confirmed=confirmed, holding=holding)
         return ("the arms were parked" + ("" if confirmed else " (the controller did not confirm the end of the moves)")
@@ -539,9 +540,9 @@ def visible_tasks(rig: VirtualRig, arch: str, seed: int, episodes: int, goal: tu
     if len(keep) < episodes:
         raise DeployError(f"the camera sees the block whole at too few task points of seed {seed}: "
                           f"{len(keep)} of {n} tasks (is the goal in view?)")
-    keep = np.array(keep[:episodes])
-    skipped = int(keep[-1]) + 1 - episodes
-    return tasks[keep], (None if final_arms is None else final_arms[keep]), skipped
+    kept = np.array(keep[:episodes])
+    skipped = int(kept[-1]) + 1 - episodes
+    return tasks[kept], (None if final_arms is None else final_arms[kept]), skipped
 
 
 # -- one run -------------------------------------------------------------------------------------
@@ -681,6 +682,7 @@ def _episode(env: DeployEnv, policy, task: Tasks, log: DeployLog, rig: VirtualRi
             xy, theta = rig.truth()
             judged = "simulation truth"
         else:
+            assert env.last_pose is not None  # the last look, which raises if it finds nothing
             xy, theta = env.last_pose.xy, env.last_pose.yaw
             judged = "camera"
         position = float(np.linalg.norm(xy - goal_xy))

@@ -7,6 +7,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from types import FrameType
 
 
 @contextmanager
@@ -22,7 +23,7 @@ def deferred_interrupts(timeout: float, on_deferred: Callable[[], None]) -> Iter
         return
     t0 = time.monotonic()
 
-    def handler(signum, frame):
+    def handler(signum: int, frame: FrameType | None) -> None:
         if time.monotonic() - t0 >= timeout:
             raise KeyboardInterrupt
         on_deferred()

@@ -39,6 +39,7 @@ import termios
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import serial
 
@@ -56,6 +57,12 @@ from hardware.errors import (
     ReplyError,
     SpeedLimitError,
 )
+
+if TYPE_CHECKING:
+    from dualarm_sim.config import CellConfig
+    from hardware.calibration import Calibration
+
+T = TypeVar("T")
 
 CR = b"\r"
 MAX_TIME_MS = 65535  # the T modifier's largest value
@@ -90,7 +97,7 @@ class SSC32Config:
     move_margin: float = 1.0  # s past a move's time before `wait` gives up
 
     @classmethod
-    def for_cell(cls, port: str, calibration, joint_speed: float, **options) -> SSC32Config:
+    def for_cell(cls, port: str, calibration: Calibration, joint_speed: float, **options: Any) -> SSC32Config:
         """The cell's channels with a calibration's pulse limits (hardware.calibration.Calibration).
 
         `joint_speed` (rad/s) is the fastest any joint may turn, typically the simulated servos'
@@ -99,7 +106,7 @@ class SSC32Config:
         return cls(port=port, limits=calibration.channel_limits(joint_speed), **options)
 
     @classmethod
-    def for_calibration(cls, port: str, cell, **options) -> SSC32Config:
+    def for_calibration(cls, port: str, cell: CellConfig, **options: Any) -> SSC32Config:
         """Every servo of the cell over its whole travel (cell.toml [servos]), before it is calibrated."""
         s = cell.servos
         speed = (s.pulse_max_us - s.pulse_min_us) / s.travel * cell.physics.servo.speed
@@ -232,7 +239,7 @@ class SSC32:
         self.connect()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.disconnect()
 
     @property
@@ -371,7 +378,7 @@ class SSC32:
             raise PortLostError(f"{self.config.port}: lost the SSC-32 while sending {what} ({exc}); check the "
                                 f"USB cable and the controller's power") from None
 
-    def _query(self, command: bytes, read, parse, name: str):
+    def _query(self, command: bytes, read: Callable[[Any], bytes], parse: Callable[[bytes], T], name: str) -> T:
         last: ReplyError | None = None
         tries = 1 + max(0, self.config.retries)
         for _ in range(tries):
@@ -392,6 +399,7 @@ class SSC32:
                 return parse(reply)
             except ReplyError as exc:
                 last = exc
+        assert last is not None  # tries >= 1
         raise type(last)(f"{self.config.port}: {last} ({tries} tries, {self.config.reply_timeout:g} s each)")
 
 

@@ -37,6 +37,7 @@ import tty
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from dualarm_sim.config import JOINTS, CellConfig
 from dualarm_sim.physics.rendering import CellCamera
@@ -88,8 +89,8 @@ class VirtualSSC32:
     """An SSC-32 on a pty whose servos are the physics cell's. Use `port` as the driver's port."""
 
     def __init__(self, config: CellConfig, calibration: Calibration | None = None, *,
-                 physics: PhysicsCell | None = None, block_xy=PARK_BLOCK_XY, block_yaw: float = 0.0,
-                 time_scale: float = 1.0, seed: int = 0):
+                 physics: PhysicsCell | None = None, block_xy: ArrayLike = PARK_BLOCK_XY, block_yaw: float = 0.0,
+                 time_scale: float = 1.0, seed: int = 0) -> None:
         self.config = config
         self.calibration = calibration if calibration is not None else load_calibration(config)
         self.physics = physics if physics is not None else PhysicsCell(config)
@@ -110,6 +111,8 @@ class VirtualSSC32:
         self.error: BaseException | None = None  # what stopped the thread, if not stop()
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._master: int | None
+        self._slave: int | None
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no CR -> LF: a serial line, not a terminal
         self.port = os.ttyname(self._slave)
@@ -136,7 +139,7 @@ class VirtualSSC32:
     def __enter__(self) -> VirtualSSC32:
         return self.start()
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.stop()
 
     @property
@@ -200,11 +203,13 @@ class VirtualSSC32:
                 if self._close_at is not None and self.physics.time >= self._close_at:
                     self._hang_up()
                     return
-                ready, _, _ = select.select([self._master], [], [], min(wait, 0.05))
+                master = self._master
+                assert master is not None  # closed only after this thread stops, or by _hang_up, which returns
+                ready, _, _ = select.select([master], [], [], min(wait, 0.05))
                 if not ready:
                     continue
                 try:
-                    data = os.read(self._master, 4096)
+                    data = os.read(master, 4096)
                 except OSError:
                     return  # the slave side is gone for good
                 self.raw += data
@@ -224,6 +229,7 @@ class VirtualSSC32:
         p.advance(FRAME, "virtual SSC-32")
 
     def _hang_up(self) -> None:
+        assert self._master is not None
         os.close(self._master)
         self._master = None
 
@@ -276,7 +282,7 @@ class VirtualSSC32:
                 # 2550 us to QP, neither '.' nor '+' to Q, not ASCII to VER (whose end is kept)
                 reply = bytes(b if b == 13 else 0xFF for b in reply)
         try:
-            os.write(self._master, reply)
+            os.write(self._master, reply)  # type: ignore[arg-type]  # replies come from the serving thread
         except OSError:
             pass
 

@@ -15,7 +15,7 @@ from training.train import History  # noqa: E402
 WINDOW = 500
 
 
-def binned(values: list[float], window: int = WINDOW) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def binned(values: list[float] | list[int], window: int = WINDOW) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(episode index at each bin's end, mean, std) over consecutive bins of `window` episodes."""
     v = np.asarray(values, dtype=float)
     n = len(v) // window

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Iterable
 
 import numpy as np
 import torch
@@ -55,7 +56,7 @@ class Agent:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
 
-    def restrict_training(self, params) -> None:
+    def restrict_training(self, params: Iterable[torch.nn.Parameter]) -> None:
         """Optimise only `params` (the paper's first pretraining stage trains the final head alone)."""
         self.optimizer = torch.optim.Adam(params, lr=self.hp.learning_rate, foreach=True)
 

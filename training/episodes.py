@@ -38,7 +38,8 @@ class Step(NamedTuple):
     draw: Draw | None = None  # and the step's own (placement, and the measurement of next_obs)
 
 
-def n_step_transitions(rewards: np.ndarray, terminated_last: bool, n: int, gamma: float):
+def n_step_transitions(rewards: np.ndarray, terminated_last: bool, n: int,
+                       gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For one episode of length L: (returns, index of the bootstrap state, discounts), each (L,).
 
     The bootstrap state of step t is the state after step min(t+n, L) - 1; its
@@ -69,13 +70,14 @@ class EpisodeCollector:
         self._episodes: list[list[Step]] = [[] for _ in range(num_envs)]
         self._goals: list[tuple] = [()] * num_envs
 
-    def begin(self, which: np.ndarray, goal, goal_theta, goal_rel) -> None:
+    def begin(self, which: np.ndarray, goal: np.ndarray, goal_theta: np.ndarray, goal_rel: np.ndarray) -> None:
         """Note the goal of each task whose episode starts now."""
         for i in np.flatnonzero(which):
             self._goals[i] = (int(goal[i]), float(goal_theta[i]), float(goal_rel[i]))
             self._episodes[i] = []
 
-    def record(self, obs, actions, rewards, next_obs, next_mask, terminated, truncated, moved, states,
+    def record(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_obs: np.ndarray,
+               next_mask: np.ndarray, terminated: np.ndarray, truncated: np.ndarray, moved: np.ndarray, states: tuple,
                draws: tuple[Draw | None, Draw | None] = (None, None)) -> None:
         """One batched step; `states` are the (pos, theta, arm, offset) arrays before it, `draws` the
         draw its observations were measured with and its own (stochastic mode)."""
@@ -86,7 +88,7 @@ class EpisodeCollector:
                                                "draw": _row(step_draw, i)}
             self._episodes[i].append(Step(obs[i], int(actions[i]), float(rewards[i]), next_obs[i], next_mask[i],
                                           int(pos[i]), float(theta[i]), int(arm[i]), bool(moved[i]), **noisy))
-        for i in np.flatnonzero(terminated | truncated):
+        for i in np.flatnonzero(terminated | truncated).tolist():
             self._flush(self._episodes[i], bool(terminated[i]), self._goals[i])
             if self.her > 0 and self._rng.random() < self.her:
                 relabelled = self.hindsight(self._episodes[i], self._goals[i])
@@ -110,13 +112,14 @@ class EpisodeCollector:
         has to average many such draws to tell a move 3 deg off the goal from one 1 deg off.
         The average is what Q-learning converges to anyway, so the optimum is the same."""
         goal_idx, goal_theta, _ = goal
+        assert final.offset is not None  # the stochastic mode's steps carry it
         reward = self.core.expected_final_reward(final.pos, final.theta, goal_idx, goal_theta, final.action,
                                                  final.offset)
         return final._replace(reward=float(reward))
 
     # -- hindsight ------------------------------------------------------------------------------
 
-    def hindsight(self, episode: list[Step], goal: tuple):
+    def hindsight(self, episode: list[Step], goal: tuple) -> tuple[list[Step], bool, tuple] | None:
         """(steps, terminated, goal): the episode replayed towards a configuration it reached, or None.
 
         A goal is (index, yaw, theta_g^rel)."""
@@ -133,8 +136,10 @@ class EpisodeCollector:
             if not moved:
                 return None
             k = moved[self._rng.integers(len(moved))]
-            pos_k, theta_k = self._sent_to(states[k], goal, actions[k], episode[k].draw) if c.stochastic \
-                else states[k + 1][:2]
+            if c.stochastic:  # its steps carry their draws
+                pos_k, theta_k = self._sent_to(states[k], goal, actions[k], episode[k].draw)  # type: ignore[arg-type]
+            else:
+                pos_k, theta_k = states[k + 1][:2]
             mover, _, _ = decode_action(ws, actions[k])
             # The same pick-and-place, now called the final move to the goal it was sent to.
             new_actions = actions[:k] + [2 * len(ws.mutual) + int(mover)]
@@ -162,10 +167,12 @@ class EpisodeCollector:
         a final move several degrees off still succeeds; towards the commanded pose it succeeds only
         when its own draw keeps the yaw within the tolerance, as in the env."""
         calm = step_draw._replace(place_yaw=np.zeros_like(step_draw.place_yaw), miss=np.ones_like(step_draw.miss))
-        tr, _ = self.core.step(*state[:3], *goal, action, state[3], calm)
+        pos, theta, arm, offset = state
+        goal_idx, goal_theta, goal_rel = goal
+        tr, _ = self.core.step(pos, theta, arm, goal_idx, goal_theta, goal_rel, action, offset, calm)
         return int(tr.pos), float(tr.theta)
 
-    def _replay(self, start: tuple, actions: list[int], goal: tuple, draws: list):
+    def _replay(self, start: tuple, actions: list[int], goal: tuple, draws: list) -> tuple[list[Step], bool]:
         """The actions from `start` towards `goal`; draws[t]: (seen, draw) of step t, as the episode met them."""
         c = self.core
         goal_idx, goal_theta, goal_rel = goal

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from training.hyperparams import HyperParams
+
 ACTIVATIONS = {"sigmoid": nn.Sigmoid, "relu": nn.ReLU, "tanh": nn.Tanh}
 
 
@@ -44,6 +46,6 @@ class ParallelQNetwork(nn.Module):
         return torch.cat([self.moves(obs), self.finals(obs)], dim=-1)
 
 
-def build_network(hp, n_obs: int, n_actions: int) -> nn.Module:
+def build_network(hp: HyperParams, n_obs: int, n_actions: int) -> nn.Module:
     cls = ParallelQNetwork if hp.network == "parallel" else QNetwork
     return cls(n_obs, n_actions, tuple(hp.hidden), hp.activation)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import expit
-from torch import nn
+from torch import Tensor, nn
 
 from training.networks import ACTIVATIONS, ParallelQNetwork, QNetwork
 
@@ -83,7 +83,7 @@ def _dense_layers(body: nn.Sequential) -> tuple[Dense, ...]:
     return tuple(layers)
 
 
-def _array(param: nn.Parameter) -> np.ndarray:
+def _array(param: Tensor) -> np.ndarray:
     return np.array(param.detach().cpu().numpy(), dtype=np.float32, order="C")  # a copy: training goes on
 
 

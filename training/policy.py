@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -20,6 +22,9 @@ from dualarm_sim.errors import ConfigError, DualarmError
 from training.hyperparams import HyperParams
 from training.networks import build_network
 from training.numpy_actor import GreedyActor, NumpyQNetwork
+
+if TYPE_CHECKING:
+    import gymnasium as gym
 
 
 class CheckpointError(DualarmError):
@@ -119,13 +124,13 @@ class DQNPolicy:
         self.hp, self.arch, self.encoding = hp, hp.arch, hp.encoding
         self.networks = {name: net.cpu().eval() for name, net in networks.items()}
 
-    def network_for(self, env) -> torch.nn.Module:
+    def network_for(self, env: gym.Env) -> torch.nn.Module:
         core = env.unwrapped.core
         if core.arch != self.arch:
             raise CheckpointError(f"policy is for architecture {self.arch}, the env is architecture {core.arch}")
         return self.networks[ARMS[core.final_arm] if self.arch == "a" else "policy"]
 
-    def for_env(self, env):
+    def for_env(self, env: gym.Env) -> GreedyActor:
         """A callable obs, info -> action for one env (architecture a: the final arm's network)."""
         return greedy_actor(self.network_for(env), self.hp.masking)
 
@@ -138,7 +143,7 @@ def greedy_actor(net: torch.nn.Module, masking: bool) -> GreedyActor:
     return GreedyActor(NumpyQNetwork.of(net), masking)
 
 
-def decision_inputs(env) -> tuple[np.ndarray, dict]:
+def decision_inputs(env: gym.Env) -> tuple[np.ndarray, dict]:
     """(obs, info) of a kinematic env's current state, encoded anew from what it measured: the part
     of a decision before the network, an `info` with the action mask alone."""
     u = env.unwrapped
@@ -147,7 +152,8 @@ def decision_inputs(env) -> tuple[np.ndarray, dict]:
     return obs, {"action_mask": u.action_masks()}
 
 
-def decision_latency_us(act, env, samples: int = 500, pause_s: float = 1e-3) -> float:
+def decision_latency_us(act: Callable[[np.ndarray, dict], int], env: gym.Env,
+                        samples: int = 500, pause_s: float = 1e-3) -> float:
     """Median wall time of one decision at batch 1 on the CPU, µs: the observation's encoding and the
     action mask (`decision_inputs`), then `act(obs, info)`.
 

@@ -28,7 +28,8 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(self, obs, action, ret, next_obs, discount, next_mask=None) -> None:
+    def add(self, obs: np.ndarray, action: np.ndarray, ret: np.ndarray, next_obs: np.ndarray, discount: np.ndarray,
+            next_mask: np.ndarray | None = None) -> None:
         """Append a batch of transitions, overwriting the oldest when full."""
         n = len(action)
         idx = (self._head + np.arange(n)) % self.capacity

@@ -70,7 +70,7 @@ Progress = Callable[[int, float, float, float], None]  # steps done, epsilon, me
 
 def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.device, history: History,
                   final_robot: str | None = None, progress: Progress | None = None, offset: int = 0,
-                  csv_writer=None, noise: NoiseProfile | None = None,
+                  csv_writer: Callable[[dict], None] | None = None, noise: NoiseProfile | None = None,
                   init: torch.nn.Module | None = None) -> Agent:
     """Train one Q-network through every stage of `hp`; with `noise`, in the kinematic env's stochastic mode.
 
@@ -89,7 +89,7 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
             if init is not None:
                 agent.start_from(init)
         if stage.head_only:
-            agent.restrict_training(agent.q.finals.parameters())
+            agent.restrict_training(agent.q.finals.parameters())  # type: ignore[union-attr]  # a head network
             allowed = np.zeros(n_actions, bool)
             allowed[-2:] = True
         else:
@@ -139,6 +139,7 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
                     csv_writer(row)
             if progress is not None:
                 progress(done_steps, eps, stats["mean_return"], stats["mean_moves"])
+    assert agent is not None  # made in the first stage
     return agent
 
 
@@ -148,7 +149,7 @@ class _Recent:
     def __init__(self, window: int = 500):
         self.items: deque[tuple[float, float, float]] = deque(maxlen=window)
 
-    def add(self, ret, moves, success) -> None:
+    def add(self, ret: float, moves: int, success: bool) -> None:
         self.items.append((float(ret), float(moves), float(success)))
 
     def means(self) -> dict:
@@ -189,7 +190,7 @@ def run_training(hp: HyperParams, cell: CellConfig, seed: int, device: torch.dev
         writer = csv.DictWriter(fh, fieldnames=fields)
         writer.writeheader()
 
-        def write(row):
+        def write(row: dict) -> None:
             writer.writerow(row)
             fh.flush()  # a run stopped early keeps its log
 

@@ -19,18 +19,21 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from numpy.typing import ArrayLike
 
 from dualarm_sim import dynamics, noise
-from dualarm_sim.envs.core import HandoverCore
+from dualarm_sim.envs.core import ConfigSource, HandoverCore, NoiseSource
 from dualarm_sim.envs.tasks import Tasks, sample_tasks
+from dualarm_sim.workspace import Workspace
 
 
 class BatchedHandoverEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
 
-    def __init__(self, arch: str, num_envs: int, config=None, encoding: str = "raw",
+    def __init__(self, arch: str, num_envs: int, config: ConfigSource = None, encoding: str = "raw",
                  final_robot: str | int | None = None, max_steps: int | None = None,
-                 orientation_cost: float | None = None, goal_at_start: bool = False, noise=None):
+                 orientation_cost: float | None = None, goal_at_start: bool = False,
+                 noise: NoiseSource = None) -> None:
         """`goal_at_start`: the paper's one-step pretraining env, where the goal is the start itself."""
         self.goal_at_start = goal_at_start
         self.core = HandoverCore.build(config, arch, encoding, final_robot=final_robot, max_steps=max_steps,
@@ -44,10 +47,10 @@ class BatchedHandoverEnv(VectorEnv):
         self._rng = np.random.default_rng()
 
     @property
-    def workspace(self):
+    def workspace(self) -> Workspace:
         return self.core.ws
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Draw N tasks from `seed`, or take `options["tasks"]` (a `Tasks` of length N)."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -64,7 +67,7 @@ class BatchedHandoverEnv(VectorEnv):
                                 np.zeros(self.num_envs, bool), obs.copy(),
                                 self.core.action_mask(self._pos, self.tasks.goal, self._offset))
 
-    def _new_draw(self):
+    def _new_draw(self) -> noise.Draw | None:
         return noise.draw(self._rng, self.num_envs) if self.core.stochastic else None
 
     def _draw(self, n: int) -> Tasks:
@@ -91,7 +94,7 @@ class BatchedHandoverEnv(VectorEnv):
                 self._offset[which] = 0.0
         self._goal_rel = self.core.goal_rel(t.goal, t.goal_theta)
 
-    def step(self, actions):
+    def step(self, actions: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         c, t = self.core, self.tasks
         actions = np.asarray(actions, dtype=np.int64)
         self.last_draw = self._new_draw()
@@ -129,7 +132,8 @@ class BatchedHandoverEnv(VectorEnv):
         return self.core.orientation_error(self._pos, self._theta, self.tasks.goal_theta, self._goal_rel,
                                            self._offset)
 
-    def _infos(self, outcome, error, moves, moved, final_obs, mask) -> dict:
+    def _infos(self, outcome: np.ndarray, error: np.ndarray, moves: np.ndarray, moved: np.ndarray,
+               final_obs: np.ndarray, mask: np.ndarray) -> dict:
         return {
             "outcome": outcome,
             "orientation_error": error,

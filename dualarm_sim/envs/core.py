@@ -27,11 +27,16 @@ from dualarm_sim.workspace import Workspace, reach_map, workspace_for
 ARCHS = ("a", "b")
 
 
-def resolve_config(config: CellConfig | str | Path | None) -> CellConfig:
+# What the envs take for a cell and a noise profile: the object, a TOML file's path, or None (cell.toml; no noise).
+ConfigSource = CellConfig | str | Path | None
+NoiseSource = NoiseProfile | str | Path | None
+
+
+def resolve_config(config: ConfigSource) -> CellConfig:
     return config if isinstance(config, CellConfig) else load_config(config)
 
 
-def resolve_noise(noise: NoiseProfile | str | Path | None) -> NoiseProfile | None:
+def resolve_noise(noise: NoiseSource) -> NoiseProfile | None:
     return noise if noise is None or isinstance(noise, NoiseProfile) else load_noise_profile(noise)
 
 
@@ -60,7 +65,7 @@ class HandoverCore:
         if arch not in ARCHS:
             raise ValueError(f"unknown architecture {arch!r}; choose 'a' or 'b'")
         cell = resolve_config(config)
-        overrides = {}
+        overrides: dict[str, float] = {}
         if max_steps is not None:
             overrides["max_steps"] = int(max_steps)
         if orientation_cost is not None:
@@ -98,13 +103,16 @@ class HandoverCore:
         """One move; with a noise profile, `draw` sets where the block lands. Returns the new offset too."""
         site, yaw_error, offset_before = None, None, offset
         if self.stochastic:
+            noise, drawn = self.noise, draw
+            assert noise is not None and drawn is not None  # the stochastic mode draws each move
             site = self.site(pos, offset)
 
             def yaw_error(mover, turn):  # the draw's, at this move's sigma
-                return self.noise.placement_std(mover, turn, draw.tail)[1] * draw.place_yaw
+                return noise.placement_std(mover, turn, drawn.tail)[1] * drawn.place_yaw
         tr = self.apply(pos, theta, arm, goal, goal_theta, goal_rel, action, site, yaw_error)
         if not self.stochastic:
             return tr, None
+        assert self.noise is not None and draw is not None
         landed = self.noise.placement_std(tr.arm, 0.0)[0][..., None] * draw.place_xy
         offset = np.where(np.asarray(tr.moved)[..., None], landed, offset)
         missed = np.asarray(tr.moved) & (draw.miss < self.noise.miss_probability(tr.arm))
@@ -127,6 +135,7 @@ class HandoverCore:
                               offset: np.ndarray) -> float:
         """Architecture b's reward for the final move `action` from this true state (one task, the
         stochastic mode), averaged over the profile's placement noise instead of drawn from it."""
+        assert self.noise is not None  # the stochastic mode's
         r, site = self.rules, self.site(pos, offset)
         arm, _, _, feasible = dynamics.move_b(self.ws, pos, action, goal, site)
         if not feasible:
@@ -141,6 +150,7 @@ class HandoverCore:
     def move(self, pos, theta, goal, goal_rel, action, site: dynamics.Site | None = None) -> dynamics.Move:
         """The pick-and-place an action asks for (after architecture a's rule)."""
         if self.arch == "a":
+            assert self.final_arm is not None  # architecture a has one
             return dynamics.move_a(self.ws, self.rules, self.final_arm, pos, theta, goal, goal_rel, action, site)
         return dynamics.move_b(self.ws, pos, action, goal, site)
 
@@ -148,6 +158,7 @@ class HandoverCore:
               yaw_error: dynamics.YawError | None = None) -> dynamics.Transition:
         """The task's rules for one step, the block at `site` and its placement off by `yaw_error`."""
         if self.arch == "a":
+            assert self.final_arm is not None
             return dynamics.step_a(self.ws, self.rules, self.final_arm, pos, theta, arm, goal, goal_rel, action,
                                    site, yaw_error)
         return dynamics.step_b(self.ws, self.rules, pos, theta, arm, goal, goal_theta, action, site, yaw_error)
@@ -160,6 +171,7 @@ class HandoverCore:
             return self.ws.points[pos], theta, None
         if not self.stochastic:
             return self.ws.points[pos] + offset, theta, self.site(pos, offset)
+        assert self.noise is not None and draw is not None
         sensor = self.noise.sensor
         seen = offset + sensor.position_std_mm * 1e-3 * draw.sense_xy
         return self.ws.points[pos] + seen, wrap(theta + np.radians(sensor.yaw_std_deg) * draw.sense_yaw), \

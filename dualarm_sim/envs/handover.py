@@ -31,16 +31,21 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from dualarm_sim import dynamics, noise
-from dualarm_sim.envs.core import HandoverCore
+from dualarm_sim.envs.core import ConfigSource, HandoverCore, NoiseSource
 from dualarm_sim.envs.tasks import sample_tasks
 from dualarm_sim.errors import DualarmError
+from dualarm_sim.workspace import Workspace
+
+if TYPE_CHECKING:
+    from dualarm_sim.dynamics import Site
+    from dualarm_sim.envs.top_view import TopView, Window
 
 RENDER_MODES = ("rgb_array", "human")
 
@@ -82,20 +87,21 @@ def _no_window() -> str | None:
 
 class HandoverEnv(gym.Env):
     # A step is one pick-and-place: two a second is slow enough to follow each in a window.
-    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 2}
+    metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 2}
     arch: str = ""
 
-    def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None, noise=None,
-                 render_mode: str | None = None, **core_options):
+    def __init__(self, config: ConfigSource = None, encoding: str = "raw", max_steps: int | None = None,
+                 noise: NoiseSource = None, render_mode: str | None = None, **core_options: Any) -> None:
         self.render_mode = check_render_mode(render_mode)
         self.core = HandoverCore.build(config, self.arch, encoding, max_steps=max_steps, noise=noise,
                                        **core_options)
         self.observation_space = self.core.encoder.space()
         self.action_space = spaces.Discrete(self.core.n_actions)
-        self._view = self._window = None  # made at the first frame
+        self._view: TopView | None = None  # made at the first frame
+        self._window: Window | None = None
 
     @property
-    def workspace(self):
+    def workspace(self) -> Workspace:
         return self.core.ws
 
     @property
@@ -105,7 +111,7 @@ class HandoverEnv(gym.Env):
         return TaskState(int(self._pos), float(self._theta), int(self._arm), int(self._goal),
                          float(self._goal_theta), float(self._goal_rel), offset)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Draw a task, or take `options["task"]` (a one-element `Tasks`)."""
         super().reset(seed=seed)
         task = (options or {}).get("task")
@@ -129,10 +135,10 @@ class HandoverEnv(gym.Env):
     def _begin(self) -> None:
         """Set the episode's first state up beyond the task's numbers (the physics env places its block)."""
 
-    def _new_draw(self):
+    def _new_draw(self) -> noise.Draw | None:
         return noise.draw(self.np_random) if self.core.stochastic else None
 
-    def step(self, action):
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self._done:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         c = self.core
@@ -193,7 +199,7 @@ class HandoverEnv(gym.Env):
         return self.core.observe(self._pos, self._theta, self._arm, self._goal, self._goal_theta, self._goal_rel,
                                  self._offset, self._draw)
 
-    def measured(self):
+    def measured(self) -> tuple[np.ndarray, float, Site | None]:
         """(xy, yaw, site) of the block as the observation saw it: without noise, the true pose and site None."""
         return self.core.measure(self._pos, self._theta, self._offset, self._draw)
 
@@ -218,8 +224,8 @@ class HandoverAEnv(HandoverEnv):
 
     arch = "a"
 
-    def __init__(self, final_robot: str = "left", config=None, encoding: str = "raw", max_steps: int | None = None,
-                 noise=None, render_mode: str | None = None):
+    def __init__(self, final_robot: str = "left", config: ConfigSource = None, encoding: str = "raw",
+                 max_steps: int | None = None, noise: NoiseSource = None, render_mode: str | None = None) -> None:
         super().__init__(config, encoding, max_steps, noise, render_mode, final_robot=final_robot)
 
 
@@ -228,6 +234,6 @@ class HandoverBEnv(HandoverEnv):
 
     arch = "b"
 
-    def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
-                 orientation_cost: float | None = None, noise=None, render_mode: str | None = None):
+    def __init__(self, config: ConfigSource = None, encoding: str = "raw", max_steps: int | None = None,
+                 orientation_cost: float | None = None, noise: NoiseSource = None, render_mode: str | None = None):
         super().__init__(config, encoding, max_steps, noise, render_mode, orientation_cost=orientation_cost)

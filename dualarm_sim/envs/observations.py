@@ -19,11 +19,15 @@ before any move. Positions in metres, angles in radians.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from gymnasium import spaces
 
 from dualarm_sim.workspace import Workspace
+
+if TYPE_CHECKING:
+    from dualarm_sim.dynamics import Site
 
 ENCODINGS = ("raw", "features", "relative")
 _ARM_CODE = np.array([-1.0, 1.0, 0.0], dtype=np.float32)  # indexed by arm, NO_ARM (-1) -> 0
@@ -42,7 +46,7 @@ class Encoder:
     encoding: str
     period: float
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.encoding not in ENCODINGS:
             raise ValueError(f"unknown observation encoding {self.encoding!r}; choose one of {ENCODINGS}")
         pts = self.ws.points
@@ -68,18 +72,19 @@ class Encoder:
         lo, hi = np.array(bounds, dtype=np.float32).T
         return spaces.Box(lo, hi, dtype=np.float32)
 
-    def _angle(self, a) -> list:
+    def _angle(self, a: np.ndarray | float) -> list:
         if self.encoding == "raw":
             return [a]
         k = 2 * np.pi / self.period
         return [np.sin(k * a), np.cos(k * a)]
 
-    def _xy(self, p) -> list:
+    def _xy(self, p: np.ndarray) -> list:
         if self.encoding != "raw":
-            p = (p - self._centre) / self._half
+            p = (p - self._centre) / self._half  # type: ignore[attr-defined]  # set in __post_init__, no fields
         return [p[..., 0], p[..., 1]]
 
-    def _relative(self, site, theta, final_rels, goal_reach=None) -> list:
+    def _relative(self, site: Site, theta: np.ndarray | float, final_rels: list,
+                  goal_reach: np.ndarray | None = None) -> list:
         """Turns still needed for every (first arm, final arm), and the reach flags, as blocks of columns."""
         phi = np.asarray(site.phi)[:, None]  # (b1, 1, ...)
         turn = (2 * np.pi / self.period) * (np.array(final_rels) - (theta - phi))  # (b1, final, ...)
@@ -97,14 +102,16 @@ class Encoder:
         reach = [site.reach] if goal_reach is None else [site.reach, goal_reach]
         return [sin_cos.reshape(-1, *tasks), *reach, bumps.reshape(-1, *tasks)]
 
-    def encode_a(self, xy, site, theta, goal_rel, arm) -> np.ndarray:
+    def encode_a(self, xy: np.ndarray, site: Site, theta: np.ndarray | float, goal_rel: np.ndarray | float,
+                 arm: np.ndarray | int) -> np.ndarray:
         """The block seen at xy (..., 2) with yaw theta; `site`: each arm's yaw and reach there."""
         blocks = [np.array([*self._xy(xy), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]])]
         if self.encoding == "relative":
             blocks += self._relative(site, theta, [goal_rel])
         return _stack(blocks)
 
-    def encode_b(self, xy, site, theta, goal, goal_theta, arm) -> np.ndarray:
+    def encode_b(self, xy: np.ndarray, site: Site, theta: np.ndarray | float, goal: np.ndarray | int,
+                 goal_theta: np.ndarray | float, arm: np.ndarray | int) -> np.ndarray:
         blocks = [np.array([*self._xy(xy), *self._angle(theta), *self._xy(self.ws.points[goal]),
                             *self._angle(goal_theta), _ARM_CODE[arm]])]
         if self.encoding == "relative":

@@ -59,10 +59,12 @@ camera's noise; "human" shows it in a window.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
 from dualarm_sim import dynamics
+from dualarm_sim.envs.core import ConfigSource
 from dualarm_sim.envs.handover import HandoverEnv
 from dualarm_sim.envs.tasks import goal_region
 from dualarm_sim.errors import UnreachableError
@@ -76,10 +78,10 @@ from dualarm_sim.sensing_model import SensingModel
 
 
 class HandoverPhysicsEnv(HandoverEnv):
-    def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
+    def __init__(self, config: ConfigSource = None, encoding: str = "raw", max_steps: int | None = None,
                  randomize: str | Preset | None = None, perturb: float = 0.0, self_calibrate: int = 0,
                  closed_loop: bool = False, render_mode: str | None = None, sensing: str = "model",
-                 **core_options):
+                 **core_options: Any) -> None:
         super().__init__(config, encoding, max_steps, render_mode=render_mode, **core_options)
         if not 0.0 <= perturb <= 1.0:
             raise ValueError(f"perturb is a probability per step, got {perturb}")
@@ -96,7 +98,7 @@ class HandoverPhysicsEnv(HandoverEnv):
         self.senses: Senses | None = None
         self._camera: TopCamera | None = None  # made at the first frame: a GL context costs
 
-    def step(self, action):
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
         obs, reward, terminated, truncated, info = super().step(action)
         if self.perturb and not (terminated or truncated) and self.np_random.random() < self.perturb:
             what = self._perturb()
@@ -131,7 +133,8 @@ class HandoverPhysicsEnv(HandoverEnv):
             self.cell.advance(self.cell.config.physics.settle_time, "perturbation: block moved by hand")
             pose = self.cell.block_pose()
             self._offset, self._theta, self._arm = pose.xy - ws.points[self._pos], pose.yaw, dynamics.NO_ARM
-            self._expected = None  # the controller did not move it: it knows only what it then sees
+            # The controller did not move it: it knows only what it then sees.
+            self._expected: tuple[np.ndarray, float] | None = None
             return "block"
         goals = goal_region(ws, self.arch, self.core.final_arm)
         self._goal, self._goal_theta = int(goals[rng.integers(len(goals))]), float(rng.uniform(-math.pi, math.pi))
@@ -156,7 +159,9 @@ class HandoverPhysicsEnv(HandoverEnv):
             self_calibrate(self.cell, self.self_calibrate, np.random.default_rng([seed, 1]))
             pose = self.cell.block_pose()
         self._offset, self._theta = pose.xy - start, pose.yaw
-        self._last, self._sim_time, self._seen, self._block_seen, self._expected = None, 0.0, None, False, None
+        self._last, self._sim_time, self._block_seen = None, 0.0, False
+        self._seen: tuple[np.ndarray, float, dynamics.Site] | None = None  # (xy, yaw, site) last seen
+        self._expected = None
         self._read_goal()
 
     def _read_goal(self) -> None:
@@ -164,12 +169,13 @@ class HandoverPhysicsEnv(HandoverEnv):
         see leaves the goal as the task typed it (a user's --goal)."""
         ws = self.core.ws
         self.cell.place_goal(ws.points[self._goal], self._goal_theta)
+        assert self.senses is not None  # made in reset
         seen = self.senses.goal()
         goal, theta = (self._goal, self._goal_theta) if seen is None else seen_goal(ws, seen)
         self._belief = (goal, theta, self.core.goal_rel(goal, theta))
         self._goal_seen = seen is not None
 
-    def measured(self):
+    def measured(self) -> tuple[np.ndarray, float, dynamics.Site] | None:  # type: ignore[override]  # None: not yet
         """(xy, yaw, site) the last observation was made of."""
         return self._seen
 
@@ -182,6 +188,7 @@ class HandoverPhysicsEnv(HandoverEnv):
         # One observation per state. A look that finds nothing (the block out of the camera's view, or
         # hidden) leaves where the controller expects it: where its last move put it and turned it by the
         # kinematic model, or at the start where the task says it was put; else the last pose seen.
+        assert self.senses is not None  # made in reset
         seen = self.senses.block()
         self._block_seen = seen is not None
         if seen is None and self._expected is not None:
@@ -192,10 +199,12 @@ class HandoverPhysicsEnv(HandoverEnv):
             xy, yaw = seen
             self._seen = (xy, yaw, self.core.site(self._pos, xy - self.core.ws.points[self._pos]))
         goal, theta, rel = self._belief
+        assert self._seen is not None  # seen now, or kept from an earlier look, or the task's start
         return self.core.encode(self._pos, self._seen, self._arm, goal, theta, rel)
 
-    def _transition(self, action: int):
+    def _transition(self, action: int) -> tuple[dynamics.Transition, int, np.ndarray | None]:
         c, ws = self.core, self.core.ws
+        assert self._seen is not None  # set by the first observation
         xy, yaw, site = self._seen  # the controller decides on what it saw; the physics runs on the truth
         goal, goal_theta, goal_rel = self._belief
         move = c.move(self._pos, yaw, goal, goal_rel, action, site)
@@ -214,7 +223,8 @@ class HandoverPhysicsEnv(HandoverEnv):
         self._sim_time += result.sim_time
         measured, expected = result.after.yaw, []
 
-        def yaw_error(mover, turn):  # the physics turned the block to `measured`; the model expects yaw + turn
+        # The physics turned the block to `measured`; the model expects yaw + turn.
+        def yaw_error(mover: np.ndarray, turn: np.ndarray) -> np.ndarray:
             expected.append(float(wrap(yaw + turn)))
             return wrap(measured - yaw - turn)
 
@@ -257,9 +267,10 @@ class HandoverPhysicsAEnv(HandoverPhysicsEnv):
 
     arch = "a"
 
-    def __init__(self, final_robot: str = "left", config=None, encoding: str = "raw", max_steps: int | None = None,
-                 randomize=None, perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False,
-                 render_mode: str | None = None, sensing: str = "model"):
+    def __init__(self, final_robot: str = "left", config: ConfigSource = None, encoding: str = "raw",
+                 max_steps: int | None = None, randomize: str | Preset | None = None, perturb: float = 0.0,
+                 self_calibrate: int = 0, closed_loop: bool = False, render_mode: str | None = None,
+                 sensing: str = "model") -> None:
         super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop, render_mode,
                          sensing, final_robot=final_robot)
 
@@ -269,9 +280,9 @@ class HandoverPhysicsBEnv(HandoverPhysicsEnv):
 
     arch = "b"
 
-    def __init__(self, config=None, encoding: str = "raw", max_steps: int | None = None,
-                 orientation_cost: float | None = None, randomize=None, perturb: float = 0.0,
+    def __init__(self, config: ConfigSource = None, encoding: str = "raw", max_steps: int | None = None,
+                 orientation_cost: float | None = None, randomize: str | Preset | None = None, perturb: float = 0.0,
                  self_calibrate: int = 0, closed_loop: bool = False, render_mode: str | None = None,
-                 sensing: str = "model"):
+                 sensing: str = "model") -> None:
         super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop, render_mode,
                          sensing, orientation_cost=orientation_cost)

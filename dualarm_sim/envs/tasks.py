@@ -21,7 +21,7 @@ class Tasks:
     def __len__(self) -> int:
         return len(self.start)
 
-    def __getitem__(self, i) -> Tasks:
+    def __getitem__(self, i: int | slice | np.ndarray) -> Tasks:
         return Tasks(*(np.atleast_1d(getattr(self, f)[i]) for f in ("start", "theta", "goal", "goal_theta")))
 
 
@@ -34,6 +34,7 @@ def goal_region(ws: Workspace, arch: str, final_arm: int | None) -> np.ndarray:
     """Indices goals are drawn from: all of M' (b), or M'_final - M'_m (a)."""
     if arch == "b":
         return np.arange(ws.size)
+    assert final_arm is not None  # architecture a has one
     return only_region(ws, final_arm)
 
 

@@ -29,7 +29,7 @@ class TopView:
         reach = ws.reach.astype(bool)
         for points, colour in zip((reach[0] & ~reach[1], reach[1] & ~reach[0], reach[0] & reach[1]),
                                   _REGION_COLOURS, strict=True):
-            ax.scatter(*ws.points[points].T, s=6, marker="s", linewidths=0, c=colour)
+            ax.scatter(ws.points[points, 0], ws.points[points, 1], s=6, marker="s", linewidths=0, c=colour)
         for base in config.bases:
             ax.add_patch(Circle((base.x, base.y), config.arm.base_radius, color="0.35"))
             ax.quiver(base.x, base.y, np.cos(base.yaw), np.sin(base.yaw), angles="xy", scale_units="xy",
@@ -41,7 +41,7 @@ class TopView:
         ax.set_aspect("equal")
         ax.set_axis_off()
 
-    def draw(self, block_xy, block_yaw: float, goal_xy, goal_yaw: float) -> np.ndarray:
+    def draw(self, block_xy: np.ndarray, block_yaw: float, goal_xy: np.ndarray, goal_yaw: float) -> np.ndarray:
         """The picture, (HEIGHT, WIDTH, 3) uint8, of the block at (xy m, yaw rad) and the goal pose."""
         for arrow, xy, yaw in ((self._block, block_xy, block_yaw), (self._goal, goal_xy, goal_yaw)):
             arrow.set_offsets([xy])

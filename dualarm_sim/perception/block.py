@@ -27,8 +27,10 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.optimize import least_squares
 
 from dualarm_sim.config import ASSETS_DIR, CellConfig
@@ -82,13 +84,14 @@ class BlockColours:
     marker: tuple[float, float, float]
 
     @classmethod
-    def from_block_model(cls, path=BLOCK_XML) -> BlockColours:
+    def from_block_model(cls, path: Path | str = BLOCK_XML) -> BlockColours:
         """The colours of the simulated brick: assets/duplo/duplo.xml's `brick` and `marker` classes."""
         root = ET.parse(path).getroot()
-        rgba = {d.get("class"): d.find("geom").get("rgba") for d in root.iter("default")
+        # Both classes hold a geom with an rgba in the shipped file; a broken one fails here, loudly enough.
+        rgba = {d.get("class"): d.find("geom").get("rgba") for d in root.iter("default")  # type: ignore[union-attr]
                 if d.get("class") in ("brick", "marker")}
-        brick, marker = (tuple(float(v) for v in rgba[k].split()[:3]) for k in ("brick", "marker"))
-        return cls(brick=brick, marker=marker)
+        brick, marker = (tuple(float(v) for v in rgba[k].split()[:3]) for k in ("brick", "marker"))  # type: ignore[union-attr]
+        return cls(brick=brick, marker=marker)  # type: ignore[arg-type]  # three values each: rgb
 
 
 @dataclass(frozen=True)
@@ -122,13 +125,13 @@ def mean_detection(seen: list[Detection]) -> Detection:
                      fit_rms_px=float(np.mean([d.fit_rms_px for d in seen])))
 
 
-def circular_mean(angles) -> float:
+def circular_mean(angles: ArrayLike) -> float:
     """The mean direction of angles (rad): either side of +-180 deg they average to 180, not 0."""
     a = np.asarray(angles, float)
     return float(np.arctan2(np.sin(a).mean(), np.cos(a).mean()))
 
 
-def _hue_deg(rgb) -> float:
+def _hue_deg(rgb: tuple[float, float, float]) -> float:
     r, g, b = rgb
     hi, lo = max(rgb), min(rgb)
     if hi == lo:
@@ -260,7 +263,7 @@ class BlockDetector:
         hull = cv2.convexHull(self.camera.project(world).astype(np.float32))[:, 0, :].astype(float)
         return hull
 
-    def _outline_distance(self, params, points: np.ndarray) -> np.ndarray:
+    def _outline_distance(self, params: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Signed distance (px, outside > 0) of points from the predicted silhouette, less half a pixel:
         the centres of a region's boundary pixels lie half a pixel inside its edge, on average."""
         hull = self.silhouette(*params)

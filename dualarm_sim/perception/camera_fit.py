@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -62,7 +63,7 @@ def marks(config: CellConfig, n: int, visible: Callable[[np.ndarray], bool] | No
     return points[chosen]
 
 
-def fit_camera(nominal: CameraModel, world_xy, pixels, height: float,
+def fit_camera(nominal: CameraModel, world_xy: np.ndarray, pixels: np.ndarray, height: float,
                table_distance: float | None = None) -> tuple[CameraModel, float]:
     """(the camera that maps the marks at `height` to their `pixels`, RMS residual in px).
 
@@ -95,7 +96,7 @@ def fit_camera(nominal: CameraModel, world_xy, pixels, height: float,
     return fitted, rms
 
 
-def calibrate(camera, config: CellConfig, place: Callable[[int, np.ndarray], None], points: np.ndarray,
+def calibrate(camera: Any, config: CellConfig, place: Callable[[int, np.ndarray], object], points: np.ndarray,
               on_mark: Callable[[int, dict], None] | None = None, depth: bool = False) -> tuple[CameraModel, float]:
     """Put the block at each point (`place`), detect it through the camera's present model, fit the camera.
 
@@ -128,7 +129,8 @@ def calibrate(camera, config: CellConfig, place: Callable[[int, np.ndarray], Non
                       float(np.median(distances)) if distances else None)
 
 
-def still_frame(camera, depth: bool = False, frames: int = FRAMES_PER_MARK) -> tuple[np.ndarray, np.ndarray | None]:
+def still_frame(camera: Any, depth: bool = False,
+                frames: int = FRAMES_PER_MARK) -> tuple[np.ndarray, np.ndarray | None]:
     """The mean of `frames` frames (and depth frames) of a scene at rest: the sensor's noise averages out."""
     colour, distance = [], []
     for _ in range(frames):

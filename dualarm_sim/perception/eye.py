@@ -13,6 +13,8 @@ along the optical axis): the RealSense driver, the virtual cell's camera, the si
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -36,7 +38,7 @@ class Eye:
     """The block, the grippers and the goal, measured in frames of `camera` through `model` (default: the
     camera's own, `camera.model`)."""
 
-    def __init__(self, camera, config: CellConfig, model: CameraModel | None = None):
+    def __init__(self, camera: Any, config: CellConfig, model: CameraModel | None = None) -> None:
         self.camera, self.config = camera, config
         self.model = model if model is not None else camera.model
         self.blocks = BlockDetector(self.model, config)
@@ -65,17 +67,19 @@ class Eye:
                                                                  CARD_THICKNESS), depth=False)
         return np.mean([xy for xy, _ in seen], axis=0), circular_mean([y for _, y in seen])
 
-    def _look(self, frames: int, measure, depth: bool) -> list:
+    def _look(self, frames: int, measure: Callable[..., Any], depth: bool) -> list:
         if frames < 1:
             raise ValueError(f"a look takes at least one frame, got {frames}")
-        seen, failed = [], None
+        seen: list = []
+        failed: VisionError | None = None
         for _ in range(frames):
             frame, depth_frame = self.camera.read_with_depth() if depth else (self.camera.read(), None)
             try:
                 seen.append(measure(frame, depth_frame))
             except VisionError as exc:
-                failed, exc.frame = exc, frame  # the others may still see it
+                failed, exc.frame = exc, frame  # type: ignore[attr-defined]  # the others may still see it
         if not seen:
+            assert failed is not None
             raise failed
         return seen
 

@@ -41,7 +41,7 @@ def card_side(size: float) -> float:
     return size * CARD_CELLS / MARKER_CELLS
 
 
-def card_corners(xy, yaw: float, side: float, z: float) -> np.ndarray:
+def card_corners(xy: np.ndarray, yaw: float, side: float, z: float) -> np.ndarray:
     """(4, 3) world corners of a level square of `side` centred at xy, height z, its +x at `yaw`, in the
     order of the printed image's: top-left, top-right, bottom-right, bottom-left (its +y is the image's up)."""
     c, s = math.cos(yaw), math.sin(yaw)
@@ -67,7 +67,7 @@ class Sighting:
         p0, p1, p2, p3 = self.corners_px
         d1, d2, r = p2 - p0, p3 - p1, p1 - p0
 
-        def cross(a, b):
+        def cross(a: np.ndarray, b: np.ndarray) -> float:
             return a[0] * b[1] - a[1] * b[0]
 
         return p0 + cross(r, d2) / cross(d1, d2) * d1

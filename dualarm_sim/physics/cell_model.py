@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import io
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import cv2
@@ -83,8 +84,7 @@ def arm_model(arm: ArmGeometry, servo: ServoModel, fiducial_size: float, fiducia
     for name in ("base_housing", "base_column"):
         find("geom", name).fromto = [0, 0, 0, 0, 0, column_top]
         find("geom", name).size = [arm.base_radius]
-    servo = find("geom", "base_servo")
-    servo.pos = [0, 0, column_top - model.find("default", "servo").geom.size[2]]
+    find("geom", "base_servo").pos = [0, 0, column_top - model.find("default", "servo").geom.size[2]]
 
     find("body", "turntable").pos = [0, 0, arm.shoulder_height]
     find("body", "humerus").pos = [arm.shoulder_offset, 0, 0]
@@ -133,7 +133,9 @@ def _brick_mesh(config: CellConfig) -> trimesh.Trimesh:
     for x, y in _stud_centres(config):
         parts.append(trimesh.creation.cylinder(STUD_DIAMETER / 2, STUD_HEIGHT, sections=32,
                                                transform=_at(x, y, sz + STUD_HEIGHT / 2)))
-    return trimesh.util.concatenate(parts)
+    mesh = trimesh.util.concatenate(parts)
+    assert isinstance(mesh, trimesh.Trimesh)  # of Trimesh parts
+    return mesh
 
 
 def _stud_centres(config: CellConfig) -> list[tuple[float, float]]:
@@ -296,7 +298,7 @@ def compile_cell(config: CellConfig, timestep: float | None = None) -> CellModel
     root = build_cell(config, timestep)
     model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
 
-    def ids(kind: mujoco.mjtObj, names) -> np.ndarray:
+    def ids(kind: mujoco.mjtObj, names: Iterable[str]) -> np.ndarray:
         return np.array([[mujoco.mj_name2id(model, kind, f"{arm}/{n}") for n in names] for arm in ARMS])
 
     joints = ids(mujoco.mjtObj.mjOBJ_JOINT, JOINTS)

@@ -53,7 +53,7 @@ def random_moves(config: CellConfig, n: int, seed: int) -> list[tuple[int, np.nd
     return out
 
 
-def check_move(cell: PhysicsCell, arm: int, pick, place, yaw: float) -> CheckedMove:
+def check_move(cell: PhysicsCell, arm: int, pick: np.ndarray, place: np.ndarray, yaw: float) -> CheckedMove:
     cell.reset(pick, yaw)
     t0 = time.perf_counter()
     result = cell.pick_and_place(arm, pick, place)
@@ -66,8 +66,8 @@ def physics_check(config: CellConfig, n_moves: int, seed: int,
     cell = PhysicsCell(config)
     spacing = config.task.grid_spacing
     checked = []
-    for arm, pick, place, yaw in random_moves(config, n_moves, seed):
-        checked.append(check_move(cell, arm, pick, place, yaw))
+    for arm, pick, place, start_yaw in random_moves(config, n_moves, seed):
+        checked.append(check_move(cell, arm, pick, place, start_yaw))
         if on_move:
             on_move(checked[-1])
     ok = [grasp_succeeded(c.result, spacing) for c in checked]

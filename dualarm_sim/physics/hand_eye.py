@@ -27,6 +27,8 @@ def self_calibrate(cell: PhysicsCell, n: int, rng: np.random.Generator) -> list[
     c = cell.config
     ws = workspace_for(c)
     height = moves.heights(c)[2]  # the clearance height of every sweep
+    senses = cell.senses
+    assert senses is not None  # the cell's senses show the grippers
     models = []
     for arm in (0, 1):
         points = ws.points[np.flatnonzero(ws.reach[arm])]
@@ -34,7 +36,7 @@ def self_calibrate(cell: PhysicsCell, n: int, rng: np.random.Generator) -> list[
         for xy in points[rng.choice(len(points), size=min(n, len(points)), replace=False)]:
             pose = moves.grasp_pose(c, arm, xy, height)
             cell.hold(arm, pose, f"{ARMS[arm]} arm, self-calibration at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm")
-            sighting = cell.senses.gripper(arm)
+            sighting = senses.gripper(arm)
             if sighting is not None:
                 aimed.append(xy)
                 seen.append(sighting[:2])

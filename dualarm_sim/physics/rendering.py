@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import threading
 from contextlib import nullcontext
+from typing import TYPE_CHECKING, Self
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: the headless backend that works here
 
@@ -18,6 +19,10 @@ import numpy as np  # noqa: E402
 
 from dualarm_sim.config import CellConfig  # noqa: E402
 from dualarm_sim.perception.camera_model import CameraModel, block_hull, block_in_view  # noqa: E402
+
+if TYPE_CHECKING:
+    from dualarm_sim.physics.simulation import PhysicsCell
+    from dualarm_sim.randomization import Variation
 
 _OFF = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX)
 
@@ -81,8 +86,8 @@ class CellCamera:
     camera.* parameters every frame gets (`camera_noise`), drawn from `rng`.
     """
 
-    def __init__(self, physics, config: CellConfig | None = None, lock: threading.Lock | None = None,
-                 noise=None, rng: np.random.Generator | None = None):
+    def __init__(self, physics: PhysicsCell, config: CellConfig | None = None, lock: threading.Lock | None = None,
+                 noise: Variation | None = None, rng: np.random.Generator | None = None) -> None:
         self.physics = physics
         self.model = CameraModel.from_config(config if config is not None else physics.config)
         self._lock = lock
@@ -101,14 +106,14 @@ class CellCamera:
     def close(self) -> None:
         self._top.close()
 
-    def __enter__(self):
+    def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 
-def sees_block(physics, config: CellConfig, xy, lock: threading.Lock | None = None,
+def sees_block(physics: PhysicsCell, config: CellConfig, xy: np.ndarray, lock: threading.Lock | None = None,
                margin: float = 0.0) -> bool:
     """Whether `config`'s camera sees a block at xy whole, `margin` px inside the image, no arm of
     `physics` (in its present pose) in the way."""
@@ -120,7 +125,7 @@ def sees_block(physics, config: CellConfig, xy, lock: threading.Lock | None = No
         return unobstructed(physics, camera.position, corners[corners[:, 2] > 0], physics.cell.block_body)
 
 
-def visible(physics, points, body: int) -> bool:
+def visible(physics: PhysicsCell, points: np.ndarray, body: int) -> bool:
     """Whether the true camera (the cell as it really is) sees `points` (n, 3) of `body`: all inside its
     image and nothing else in the way. The simulation's truth, for scoring what perception refused."""
     camera = CameraModel.from_config(physics.truth)
@@ -129,7 +134,7 @@ def visible(physics, points, body: int) -> bool:
     return unobstructed(physics, camera.position, points, body)
 
 
-def unobstructed(physics, eye, points, body: int) -> bool:
+def unobstructed(physics: PhysicsCell, eye: np.ndarray, points: np.ndarray, body: int) -> bool:
     """No geom but the table's and `body`'s on the rays from `eye` to `points` (what the renderer draws)."""
     m, d = physics.model, physics.data
     groups = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)  # what the renderer draws by default
@@ -142,7 +147,7 @@ def unobstructed(physics, eye, points, body: int) -> bool:
     return True
 
 
-def camera_noise(frame: np.ndarray, depth: np.ndarray | None, v, rng: np.random.Generator
+def camera_noise(frame: np.ndarray, depth: np.ndarray | None, v: Variation, rng: np.random.Generator
                  ) -> tuple[np.ndarray, np.ndarray | None]:
     """A rendered frame (and depth frame) as the variation `v`'s camera takes it: exposure, defocus, sensor
     noise on the colours, noise on the depth. A render is exact; a camera is not, and perception must

@@ -27,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from dualarm_sim.config import CellConfig
 
@@ -64,12 +65,12 @@ class ArmServos:
         self.motor = np.array(q0, dtype=float)
         self.direction = np.zeros(len(self.mid))
 
-    def pulse_of(self, q) -> np.ndarray:
+    def pulse_of(self, q: ArrayLike) -> np.ndarray:
         """The SSC-32 pulse (us, integer) the driver sends for joint angles q."""
         p = np.rint(self.pulse_mid + (np.asarray(q, dtype=float) - self.mid) * self.us_per_rad)
         return np.clip(p, *self.pulse_range).astype(np.int64)
 
-    def angle_of(self, pulses) -> np.ndarray:
+    def angle_of(self, pulses: ArrayLike) -> np.ndarray:
         """Where each servo turns for a pulse: the nominal angle plus its calibration error."""
         return self.mid + (np.asarray(pulses, dtype=float) - self.pulse_mid) / self.us_per_rad + self.offset
 
@@ -78,11 +79,11 @@ class ArmServos:
         """The joint setpoint now: the motor angle less half the lash on the side it came from."""
         return self.motor - 0.5 * self.backlash * self.direction
 
-    def command(self, q, rng: np.random.Generator | None = None) -> ServoMove:
+    def command(self, q: ArrayLike, rng: np.random.Generator | None = None) -> ServoMove:
         """Send joint targets q; returns the setpoint ramp the joints will follow."""
         return self.command_pulses(self.pulse_of(q), 0.0, rng)
 
-    def command_pulses(self, pulses, min_duration: float = 0.0,
+    def command_pulses(self, pulses: ArrayLike, min_duration: float = 0.0,
                        rng: np.random.Generator | None = None) -> ServoMove:
         """Send SSC-32 pulses (us) as a timed group move: the ramp takes at least `min_duration` s.
 

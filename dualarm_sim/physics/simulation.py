@@ -16,7 +16,9 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -28,6 +30,9 @@ from dualarm_sim.kinematics import Arm, base_yaw, level_correction, wrap
 from dualarm_sim.perception.eye import SIGHTING_FRAMES
 from dualarm_sim.physics.cell_model import CellModel, compile_cell
 from dualarm_sim.physics.servo import ArmServos
+
+if TYPE_CHECKING:
+    from dualarm_sim.physics.sensing import Senses
 from dualarm_sim.randomization import Variation, apply_to_model, true_config
 
 MAX_SPEED = 1000.0  # m/s or rad/s: a diverging integration passes it within steps; a 7 g block flicked
@@ -105,9 +110,10 @@ class PhysicsCell:
         self.servos: list[ArmServos] = []
         self.release_delay = 0.0  # s the gripper waits, closed, before it opens at the place point
         self.on_step = None  # f(data) after every mj_step, for a recorder's frames (recording.py); None: no cost
-        self.aim = None  # f(arm, xy) -> the xy to command for the gripper to reach xy (self_calibration.py)
+        # f(arm, xy) -> the xy to command for the gripper to reach xy (self_calibration.py)
+        self.aim: Callable[[int, np.ndarray], np.ndarray] | None = None
         self.guide: Guide | None = None  # look and correct over the pick and the place point; None: open loop
-        self.senses = None  # what the guide sees the gripper by (physics.sensing.Senses); needed with a guide
+        self.senses: Senses | None = None  # what the guide sees the gripper by; needed with a guide
 
     def copy_model(self) -> mujoco.MjModel:
         """A private copy of the model, for changing its fields (friction, masses) in place."""
@@ -222,7 +228,7 @@ class PhysicsCell:
         self.servos = copy.deepcopy(servos)
         self._rng.bit_generator.state = rng
         if senses is not None:
-            self.senses.rng.bit_generator.state = senses
+            self.senses.rng.bit_generator.state = senses  # type: ignore[union-attr]  # saved with senses
 
     def _pick_and_place(self, arm: int, pick_xy, place_xy) -> MoveResult:
         label = f"{ARMS[arm]} arm, ({1e3 * pick_xy[0]:.0f}, {1e3 * pick_xy[1]:.0f}) -> " \
@@ -298,6 +304,7 @@ class PhysicsCell:
         rather than a new target for the IK: it holds over the heights of that end, and past the nominal
         arm's reach."""
         g, made = self.guide, 0
+        assert g is not None and self.senses is not None  # called only with a guide, which needs senses
         meant = moves.heights(self.config)[0 if segment.name == "descend" else 1]
         q = segment.q
         for _ in range(g.looks):
