@@ -15,9 +15,10 @@ import math
 import os
 import re
 import sys
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rich.console import Console
@@ -25,9 +26,18 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from dualarm_sim import arguments
-from dualarm_sim.config import ARMS, ASSETS_DIR, load_config
+from dualarm_sim.config import ARMS, ASSETS_DIR, CellConfig, load_config
 from dualarm_sim.errors import DualarmError, UnreachableError
 from dualarm_sim.sensing_model import SENSING
+
+if TYPE_CHECKING:
+    from dualarm_sim.envs.handover import HandoverEnv
+    from dualarm_sim.evaluation import Evaluation
+    from dualarm_sim.noise import NoiseProfile
+    from dualarm_sim.recording import Recording
+    from dualarm_sim.workspace import Workspace
+    from training.hyperparams import HyperParams
+    from training.policy import DQNPolicy
 
 PAPER_MUTUAL = 177  # |M'_m| implied by Table I (354 outputs = 2 x 177)
 PAPER_TABLE_II = {"a": (98.8, 2.78), "b": (71.4, 4.54)}  # success %, average steps (simulation)
@@ -51,7 +61,8 @@ TRAINING_CONFIGS = ASSETS_DIR.parent / "training" / "configs"
 # -- shared plumbing ---------------------------------------------------------------------------
 
 
-def _common(parser: argparse.ArgumentParser, json_flag: bool = True, cell_flags=("--config", "--cell")) -> None:
+def _common(parser: argparse.ArgumentParser, json_flag: bool = True,
+            cell_flags: tuple[str, ...] = ("--config", "--cell")) -> None:
     parser.add_argument(*cell_flags, dest="cell", type=CELL_FILE, default=None, metavar="PATH",
                         help="cell file (default: assets/cell.toml)")
     if json_flag:
@@ -59,7 +70,7 @@ def _common(parser: argparse.ArgumentParser, json_flag: bool = True, cell_flags=
 
 
 @contextmanager
-def _progress(args, total: int, label: str):
+def _progress(args: argparse.Namespace, total: int, label: str) -> Iterator[Callable[..., None]]:
     """A rich progress bar on a terminal; silent in --json mode or when stderr is not a tty.
 
     Yields `tick(completed=None, live="")`: one more unit, or `completed` units, with a live text.
@@ -82,10 +93,11 @@ def _progress(args, total: int, label: str):
         yield tick
 
 
-def _evaluate(args, config, make_policy, arch: str, seed: int, episodes: int, label: str,
-              encoding: str = "raw", noise=None, env_name: str = "kinematic", on_step=None, randomize=None,
-              perturb: float = 0.0, workers: int = 1, ray: str | None = None, self_calibrate: int = 0,
-              closed_loop: bool = False, sensing: str = "model"):
+def _evaluate(args: argparse.Namespace, config: CellConfig, make_policy: Callable, arch: str, seed: int, episodes: int,
+              label: str, encoding: str = "raw", noise: Any = None, env_name: str = "kinematic",
+              on_step: Callable | None = None, randomize: Any = None, perturb: float = 0.0, workers: int = 1,
+              ray: str | None = None, self_calibrate: int = 0, closed_loop: bool = False,
+              sensing: str = "model") -> Evaluation:
     """A policy on the fixed task set of (arch, seed, episodes), with a progress bar (over `workers`
     processes or a Ray cluster when asked)."""
     from dualarm_sim.envs.tasks import evaluation_tasks
@@ -100,14 +112,14 @@ def _evaluate(args, config, make_policy, arch: str, seed: int, episodes: int, la
                                  self_calibrate=self_calibrate, closed_loop=closed_loop, sensing=sensing)
 
 
-def _noise(args):
+def _noise(args: argparse.Namespace) -> NoiseProfile | None:
     """The stochastic mode's profile when --randomize or --noise asks for it, else None."""
     from dualarm_sim.noise import load_noise_profile
 
     return load_noise_profile(args.noise) if args.randomize or args.noise else None
 
 
-def _scale_flags(p) -> None:
+def _scale_flags(p: argparse.ArgumentParser) -> None:
     group = p.add_mutually_exclusive_group()
     group.add_argument("--workers", type=arguments.Count(1, MAX_WORKERS), default=None,
                        help="processes for the physics runs (default: all cores)")
@@ -116,7 +128,7 @@ def _scale_flags(p) -> None:
                             "(start one here) or a cluster address; needs pip install '.[cluster]'")
 
 
-def _workers(args) -> int:
+def _workers(args: argparse.Namespace) -> int:
     return args.workers if args.workers is not None else (os.cpu_count() or 1)
 
 
@@ -148,7 +160,7 @@ def _parse_pose(pose: tuple[float, float, float]) -> tuple[np.ndarray, float]:
 # -- workspace ------------------------------------------------------------------------------------
 
 
-def cmd_workspace(args) -> int:
+def cmd_workspace(args: argparse.Namespace) -> int:
     from dualarm_sim.perception.camera_model import camera_coverage
     from dualarm_sim.plots import workspace_figure
     from dualarm_sim.workspace import load_or_compute, unusable
@@ -188,7 +200,7 @@ def cmd_workspace(args) -> int:
 # -- plan -----------------------------------------------------------------------------------------
 
 
-def cmd_plan(args) -> int:
+def cmd_plan(args: argparse.Namespace) -> int:
     if args.start or args.goal:
         if not (args.start and args.goal):
             raise DualarmError("a single query needs both --start and --goal")
@@ -201,7 +213,7 @@ def cmd_plan(args) -> int:
     return 0
 
 
-def plan_episodes(args, arch: str, episodes: int, seed: int, max_moves: int) -> dict:
+def plan_episodes(args: argparse.Namespace, arch: str, episodes: int, seed: int, max_moves: int) -> dict:
     """The planner as a closed-loop policy on a fixed task set: the `plan --episodes` figures."""
     from dualarm_sim.planner import PlannerPolicy
 
@@ -226,7 +238,7 @@ def _plan_table(summaries: list[dict]) -> Table:
     return table
 
 
-def _plan_query(args) -> int:
+def _plan_query(args: argparse.Namespace) -> int:
     from dualarm_sim.dynamics import Rules, carry
     from dualarm_sim.planner import planner_for
     from dualarm_sim.workspace import workspace_for
@@ -271,7 +283,7 @@ def _plan_query(args) -> int:
     return 0
 
 
-def _grid_index(ws, xy: np.ndarray, what: str) -> int:
+def _grid_index(ws: Workspace, xy: np.ndarray, what: str) -> int:
     index = int(ws.index_of(xy))
     if index < 0:
         nearest = ws.points[int(np.argmin(np.linalg.norm(ws.points - xy, axis=1)))] * 1e3
@@ -285,7 +297,7 @@ def _grid_index(ws, xy: np.ndarray, what: str) -> int:
 EVAL_SEED = 12_345  # the evaluation tasks written into policy.json; no training run draws from it
 
 
-def cmd_train(args) -> int:
+def cmd_train(args: argparse.Namespace) -> int:
     from training.curves import training_curves
     from training.hyperparams import load_hyperparams
     from training.policy import DQNPolicy, save_checkpoint
@@ -310,7 +322,7 @@ def cmd_train(args) -> int:
     total, plan = total_env_steps(hp), {s.name: s.steps for s in stages(hp)}  # plan: each network's
     with run_folder(out, replace=args.force) as work:
         with _progress(args, total, "training") as tick:
-            def progress(steps, eps, mean_return, mean_moves):
+            def progress(steps: int, eps: float, mean_return: float, mean_moves: float) -> None:
                 tick(steps, f"eps {eps:.3f}  return {mean_return:6.2f}  length {mean_moves:5.2f}")
 
             networks, history, wall = run_training(hp, cell, args.seed, device, work, progress, noise,
@@ -318,7 +330,7 @@ def cmd_train(args) -> int:
         probe = _probe_env(hp, cell)
         n_obs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
 
-        def save(evaluation):
+        def save(evaluation: Any) -> None:
             meta = metadata(hp, cell, args.seed, networks, wall, n_obs, n_actions, evaluation, noise)
             if init is not None:
                 meta["init"] = {"checkpoint": str(args.init), "commit": init.meta.get("commit"),
@@ -333,8 +345,9 @@ def cmd_train(args) -> int:
         summary["noise"] = None if noise is None else noise.name  # evaluated in the env it trained in
         save(summary)
         training_curves(history, work / "curves.png", f"{hp.name}, seed {args.seed}")
-    result = {"out": str(out), "wall_time_s": round(wall, 1), "steps": total, "stages": plan, "evaluation": summary,
-              "files": [str(out / f) for f in ("policy.pt", "policy.json", "log.csv", "curves.png")]}
+    result: dict[str, Any] = {"out": str(out), "wall_time_s": round(wall, 1), "steps": total, "stages": plan,
+                              "evaluation": summary,
+                              "files": [str(out / f) for f in ("policy.pt", "policy.json", "log.csv", "curves.png")]}
     if args.json:
         _emit_json(result)
         return 0
@@ -352,7 +365,7 @@ def cmd_train(args) -> int:
     return 0
 
 
-def _probe_env(hp, cell):
+def _probe_env(hp: HyperParams, cell: CellConfig) -> HandoverEnv:
     from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
 
     if hp.arch == "a":
@@ -360,7 +373,7 @@ def _probe_env(hp, cell):
     return HandoverBEnv(config=cell, encoding=hp.encoding)
 
 
-def cmd_eval(args) -> int:
+def cmd_eval(args: argparse.Namespace) -> int:
     from dualarm_sim.planner import PlannerPolicy
     from dualarm_sim.plots import moves_boxplot, outcome_bars
 
@@ -421,7 +434,7 @@ def cmd_eval(args) -> int:
     return 0
 
 
-def _resolve_policy(args, cell):
+def _resolve_policy(args: argparse.Namespace, cell: CellConfig) -> tuple[Callable, str, str, str]:
     """--policy (a checkpoint folder or its policy.pt, 'planner', 'random') and --arch as
     (policy factory, observation encoding, architecture, display name)."""
     from dualarm_sim.planner import PlannerPolicy, check_margin
@@ -454,7 +467,7 @@ class _random_policy:
     def __init__(self, seed: int):
         self.seed = seed
 
-    def __call__(self, env):
+    def __call__(self, env: HandoverEnv) -> Callable[[np.ndarray, dict], int]:
         rng = np.random.default_rng(self.seed)
         return lambda obs, info: int(rng.integers(env.action_space.n))
 
@@ -467,7 +480,7 @@ def _eval_table(name: str, summary: dict, optimum: dict | None, arch: str) -> Ta
     for col in ("policy", "success", "mean moves", "yaw error (deg)", "cr / crwa / wr / nf"):
         table.add_column(col, justify="right")
 
-    def row(label, s):
+    def row(label: str, s: dict) -> None:
         o = s["outcomes"]
         table.add_row(label, f"{100 * s['success_rate']:.1f} %", f"{s['mean_moves']:.2f}",
                       f"{s['orientation_error_deg']['mean']:.2f} ± {s['orientation_error_deg']['std']:.2f}",
@@ -485,7 +498,8 @@ def _eval_table(name: str, summary: dict, optimum: dict | None, arch: str) -> Ta
 # -- record ---------------------------------------------------------------------------------------
 
 
-def _open_recording(path, cell, env_name: str, name: str, fps: float | None = None, camera_fps: float | None = None):
+def _open_recording(path: Path, cell: CellConfig, env_name: str, name: str, fps: float | None = None,
+                    camera_fps: float | None = None) -> Recording:
     """A Rerun recording of the episodes an evaluation runs (`record`, `eval --record`)."""
     from dualarm_sim.recording import DEFAULT_CAMERA_FPS, DEFAULT_FPS, Recording
 
@@ -493,7 +507,7 @@ def _open_recording(path, cell, env_name: str, name: str, fps: float | None = No
                      camera_fps=DEFAULT_CAMERA_FPS if camera_fps is None else camera_fps, name=name)
 
 
-def cmd_record(args) -> int:
+def cmd_record(args: argparse.Namespace) -> int:
     """Episodes of a policy, headless, into a Rerun .rrd file a person can watch."""
     cell = load_config(args.cell)
     factory, encoding, arch, name = _resolve_policy(args, cell)
@@ -538,7 +552,7 @@ def cmd_record(args) -> int:
 # -- bench ----------------------------------------------------------------------------------------
 
 
-def cmd_bench(args) -> int:
+def cmd_bench(args: argparse.Namespace) -> int:
     from dualarm_sim.bench import run_all
 
     figures = run_all(args.cell, quick=args.quick)
@@ -566,7 +580,7 @@ def cmd_bench(args) -> int:
 PAPER_TABLE_III = {"a": (90.0, 3.67, 4.56, 4.78), "b": (72.0, 4.83, 5.15, 5.12)}  # real cell: %, steps, deg ± deg
 
 
-def cmd_compare(args) -> int:
+def cmd_compare(args: argparse.Namespace) -> int:
     from dualarm_sim.noise import CLOSED_LOOP_PROFILE, load_noise_profile
     from dualarm_sim.plots import compare_figure
     from dualarm_sim.randomization import load_preset
@@ -598,9 +612,9 @@ def cmd_compare(args) -> int:
     return 0
 
 
-def _compare_runs(args, cell, policy: tuple, noise, preset, workers: int, record: Path | None = None,
-                  ray: str | None = None, perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False,
-                  sensing: str = "model"):
+def _compare_runs(args: argparse.Namespace, cell: CellConfig, policy: tuple, noise: Any, preset: Any, workers: int,
+                  record: Path | None = None, ray: str | None = None, perturb: float = 0.0, self_calibrate: int = 0,
+                  closed_loop: bool = False, sensing: str = "model") -> tuple[dict, list]:
     """One policy's (results per env, recording files) on the task set of (arch, args.seed, args.episodes);
     with `perturb`, a run of the nominal physics cell perturbed by hand; with `self_calibrate`, one of the
     randomized cell calibrating itself before each episode; `closed_loop`: every physics run camera-guided;
@@ -675,7 +689,7 @@ def _compare_table(title: str, per_policy: dict, arch: str, noise_name: str, pre
 # -- sweep ----------------------------------------------------------------------------------------
 
 
-def cmd_sweep(args) -> int:
+def cmd_sweep(args: argparse.Namespace) -> int:
     from dualarm_sim.envs.tasks import evaluation_tasks
     from dualarm_sim.evaluation import evaluate_parallel
     from dualarm_sim.plots import sweep_figure
@@ -720,7 +734,7 @@ def cmd_sweep(args) -> int:
 # -- fit-noise ------------------------------------------------------------------------------------
 
 
-def cmd_fit_noise(args) -> int:
+def cmd_fit_noise(args: argparse.Namespace) -> int:
     from dualarm_sim import noise_fit
     from dualarm_sim.noise import load_noise_profile
     from dualarm_sim.perception.eye import OBSERVATION_FRAMES
@@ -782,7 +796,7 @@ def cmd_fit_noise(args) -> int:
 # -- vision-check ---------------------------------------------------------------------------------
 
 
-def cmd_markers(args) -> int:
+def cmd_markers(args: argparse.Namespace) -> int:
     from dualarm_sim.marker_sheet import cards, write_sheet
 
     config = load_config(args.cell)
@@ -797,7 +811,7 @@ def cmd_markers(args) -> int:
     return 0
 
 
-def cmd_fit_sensing(args) -> int:
+def cmd_fit_sensing(args: argparse.Namespace) -> int:
     from dualarm_sim import sensing_fit
     from dualarm_sim.randomization import load_preset
     from dualarm_sim.sensing_model import SENSING_DIR, THIRD_AXIS, load_sensing_model, save_sensing_model
@@ -837,7 +851,7 @@ def cmd_fit_sensing(args) -> int:
     return 0
 
 
-def cmd_vision_check(args) -> int:
+def cmd_vision_check(args: argparse.Namespace) -> int:
     from dualarm_sim.plots import vision_check_figure
     from dualarm_sim.randomization import load_preset
     from dualarm_sim.vision_check import vision_check
@@ -857,7 +871,7 @@ def cmd_vision_check(args) -> int:
     for col in ("object", "position median / p95 (mm)", "yaw median / p95 (deg)", "refused", "seen whole"):
         table.add_column(col, justify="right")
 
-    def pair(stats):
+    def pair(stats: dict | None) -> str:
         return "-" if stats is None else f"{stats['median']:.2f} / {stats['p95']:.2f}"
 
     for name in ("block", "gripper", "goal"):
@@ -872,7 +886,7 @@ def cmd_vision_check(args) -> int:
 # -- physics-check --------------------------------------------------------------------------------
 
 
-def cmd_physics_check(args) -> int:
+def cmd_physics_check(args: argparse.Namespace) -> int:
     from dualarm_sim.physics.check import physics_check
 
     config = load_config(args.cell)
@@ -897,7 +911,7 @@ def cmd_physics_check(args) -> int:
 # -- demo -----------------------------------------------------------------------------------------
 
 
-def cmd_demo(args) -> int:
+def cmd_demo(args: argparse.Namespace) -> int:
     """The main job on the embedded defaults: workspace, its picture, the planner on 1000 tasks."""
     from dualarm_sim.plots import workspace_figure
     from dualarm_sim.workspace import workspace_for
@@ -968,7 +982,7 @@ def cmd_demo(args) -> int:
 CHECKPOINTS = ASSETS_DIR.parent / "checkpoints"  # the shipped policies
 
 
-def _shipped_policy(name: str, config):
+def _shipped_policy(name: str, config: CellConfig) -> DQNPolicy | None:
     """A shipped DQN policy of checkpoints/, or None when this checkout has none of that name."""
     from training.policy import DQNPolicy
 
@@ -976,7 +990,7 @@ def _shipped_policy(name: str, config):
     return DQNPolicy(folder, config) if (folder / "policy.pt").exists() else None
 
 
-def _demo_compare(args, config, console) -> dict:
+def _demo_compare(args: argparse.Namespace, config: CellConfig, console: Console) -> dict:
     """The shipped arch_b against arch_b_randomized in the envs of `dualarm compare` (a few tasks), the
     physics cell open loop and then camera-guided."""
     from dualarm_sim.noise import CLOSED_LOOP_PROFILE, load_noise_profile
@@ -1006,7 +1020,7 @@ DEMO_PERTURB = 0.3  # the demo's closed-loop check: a hand moves the block or th
 DEMO_CAMERA_OFFSET_MM = (12.0, -8.0, 15.0)
 
 
-def _demo_camera(args, config, console, out: Path) -> dict:
+def _demo_camera(args: argparse.Namespace, config: CellConfig, console: Console, out: Path) -> dict:
     """Camera calibration on the virtual cell, its camera mounted off by DEMO_CAMERA_OFFSET_MM."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from hardware.camera_calibration import calibrate_virtual, calibration_toml
@@ -1021,7 +1035,7 @@ def _demo_camera(args, config, console, out: Path) -> dict:
     return {"offset_mm": list(DEMO_CAMERA_OFFSET_MM), "found_mm": found, "rms_px": rms, "file": str(path)}
 
 
-def _demo_vision(args, config, console, out: Path) -> dict:
+def _demo_vision(args: argparse.Namespace, config: CellConfig, console: Console, out: Path) -> dict:
     """`dualarm vision-check` on a few scenes of a wide cell: perception on rendered frames after calibration."""
     from dualarm_sim.plots import vision_check_figure
     from dualarm_sim.randomization import load_preset
@@ -1037,7 +1051,7 @@ def _demo_vision(args, config, console, out: Path) -> dict:
     return {**summary, "poses": args.vision_poses, "file": str(plot)}
 
 
-def _demo_sensing(args, config, console) -> dict:
+def _demo_sensing(args: argparse.Namespace, config: CellConfig, console: Console) -> dict:
     """arch_b_randomized in wide physics cells, camera-guided, sensing through rendered frames and through the
     model fitted to them, on the same few tasks and cells."""
     from dualarm_sim.randomization import load_preset
@@ -1055,7 +1069,7 @@ def _demo_sensing(args, config, console) -> dict:
             for mode, r in runs.items()}
 
 
-def _demo_physics(args, config, console) -> dict:
+def _demo_physics(args: argparse.Namespace, config: CellConfig, console: Console) -> dict:
     """Random moves in physics against the kinematic model, then the planner and arch_b in the MuJoCo cell."""
     from dualarm_sim.physics.check import physics_check
     from dualarm_sim.planner import PlannerPolicy
@@ -1075,7 +1089,7 @@ def _demo_physics(args, config, console) -> dict:
     return {"check": check, "episodes": runs}
 
 
-def _demo_policy(args, config, console, planner_b: dict) -> dict | None:
+def _demo_policy(args: argparse.Namespace, config: CellConfig, console: Console, planner_b: dict) -> dict | None:
     """The shipped arch_b policy on the planner's tasks (architecture b, same seed)."""
 
     policy = _shipped_policy("arch_b", config)
@@ -1092,7 +1106,7 @@ def _demo_policy(args, config, console, planner_b: dict) -> dict | None:
 # -- deploy / calibrate ---------------------------------------------------------------------------
 
 
-def cmd_deploy(args) -> int:
+def cmd_deploy(args: argparse.Namespace) -> int:
     """The policy closed loop on the real cell (--port) or the virtual one (--virtual)."""
     os.environ.setdefault("MUJOCO_GL", "egl")  # the virtual camera renders headless
     from dualarm_sim.workspace import workspace_for
@@ -1147,7 +1161,7 @@ def cmd_deploy(args) -> int:
     return 0
 
 
-def cmd_calibrate(args) -> int:
+def cmd_calibrate(args: argparse.Namespace) -> int:
     """Jog every servo to its reference poses and write the calibration file."""
     from hardware.calibration import calibrate_on_port
 
@@ -1157,7 +1171,7 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
-def cmd_calibrate_camera(args) -> int:
+def cmd_calibrate_camera(args: argparse.Namespace) -> int:
     """Put the block at marks over the table, detect it, and fit where the camera really is."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from dualarm_sim.perception.camera_fit import calibrate, marks
@@ -1174,7 +1188,7 @@ def cmd_calibrate_camera(args) -> int:
         camera = open_camera(args.camera, cell)
         points = marks(cell, args.marks)
 
-        def place(k, xy):
+        def place(k: int, xy: np.ndarray) -> None:
             input(f"mark {k + 1} of {len(points)}: put the block's centre at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) "
                   f"mm, arms out of view, then press Enter ")
         with camera:
@@ -1431,7 +1445,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _policy_flags(p, episodes: int) -> None:
+def _policy_flags(p: argparse.ArgumentParser, episodes: int) -> None:
     """What every command that runs a policy on a task set takes."""
     p.add_argument("--policy", type=arguments.InputFile("checkpoint", ("planner", "random")), required=True,
                    help="checkpoint folder or its policy.pt, 'planner' or 'random'")
@@ -1443,7 +1457,7 @@ def _policy_flags(p, episodes: int) -> None:
     p.add_argument("--seed", type=arguments.seed, default=0)
 
 
-def _physics_flags(p) -> None:
+def _physics_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--closed-loop", action="store_true",
                    help="physics: the camera guides every move (hover over the pick and the place point, see the "
                         "error, correct, descend); default open loop, as the real cell runs today")
@@ -1453,7 +1467,7 @@ def _physics_flags(p) -> None:
                         "errors fitted to rendered sensing to the truth (assets/sensing/<preset>.toml)")
 
 
-def _noise_flags(p) -> None:
+def _noise_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--randomize", action="store_true",
                    help="the kinematic env's stochastic mode: noisy placements and measurements")
     p.add_argument("--noise", type=NOISE, metavar="PROFILE", default=None,

@@ -19,6 +19,11 @@ from pathlib import Path
 
 from dualarm_sim.errors import ConfigError
 
+if typing.TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = typing.TypeVar("T", bound="DataclassInstance")
+
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 DEFAULT_CELL_PATH = ASSETS_DIR / "cell.toml"
 
@@ -26,25 +31,26 @@ ARMS = ("left", "right")
 JOINTS = ("base", "shoulder", "elbow", "wrist_pitch", "wrist_roll")
 
 
-def _num(lo: float | None = None, hi: float | None = None, *, strict_lo: bool = False, deg: bool = False):
+# The field helpers return Any, as dataclasses.field does when it is given a default: the field's type is its own.
+def _num(lo: float | None = None, hi: float | None = None, *, strict_lo: bool = False, deg: bool = False) -> typing.Any:
     """A numeric field and its allowed range in SI units (radians); `deg`: degrees in the file."""
     return field(metadata={"lo": lo, "hi": hi, "strict_lo": strict_lo, "deg": deg})
 
 
-def _positive():
+def _positive() -> typing.Any:
     return _num(0.0, strict_lo=True)
 
 
-def _angle(lo: float, hi: float, *, strict_lo: bool = False):
+def _angle(lo: float, hi: float, *, strict_lo: bool = False) -> typing.Any:
     return _num(lo, hi, strict_lo=strict_lo, deg=True)
 
 
-def _table(key: str | None = None):
+def _table(key: str | None = None) -> typing.Any:
     """A sub-table, filled by the loader; `key` when the file names it differently."""
     return field(default=None, metadata={"key": key, "table": True})
 
 
-def choice(default: str, options: tuple[str, ...]):
+def choice(default: str, options: tuple[str, ...]) -> typing.Any:
     """A string field that must be one of `options`."""
     return field(default=default, metadata={"choices": options})
 
@@ -72,7 +78,7 @@ class JointLimits:
         return tuple(getattr(self, joint) for joint in JOINTS)
 
 
-def _length(hi: float):
+def _length(hi: float) -> typing.Any:
     """A length above zero and at most `hi` metres."""
     return _num(0.0, hi, strict_lo=True)
 
@@ -266,7 +272,7 @@ def _file_key(cls: type, f: dataclasses.Field) -> str:
     return f.name + "_deg" if f.metadata.get("deg") and not bare else f.name
 
 
-def parse_table(raw: dict, cls: type, path: Path, prefix: str = ""):
+def parse_table(raw: dict, cls: type[T], path: Path, prefix: str = "") -> T:
     """Build dataclass `cls` from a TOML table, checking every key, type and range."""
     hints = typing.get_type_hints(cls)
     fields = {_file_key(cls, f): f for f in dataclasses.fields(cls) if f.name != "source"}
@@ -291,7 +297,7 @@ def parse_table(raw: dict, cls: type, path: Path, prefix: str = ""):
     return cls(**values)
 
 
-def _parse_value(value, ftype, f: dataclasses.Field, name: str, path: Path):
+def _parse_value(value: object, ftype: typing.Any, f: dataclasses.Field, name: str, path: Path) -> typing.Any:
     if typing.get_origin(ftype) is tuple:
         args = typing.get_args(ftype)
         if not isinstance(value, list):
@@ -302,7 +308,7 @@ def _parse_value(value, ftype, f: dataclasses.Field, name: str, path: Path):
     return _parse_scalar(value, ftype, f, name, path)
 
 
-def _parse_scalar(value, ftype, f: dataclasses.Field, name: str, path: Path):
+def _parse_scalar(value: object, ftype: typing.Any, f: dataclasses.Field, name: str, path: Path) -> typing.Any:
     if ftype is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{path}: '{name}' must be true or false, got {value!r}")

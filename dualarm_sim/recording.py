@@ -32,9 +32,10 @@ import io
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: the only headless backend that works here
 
@@ -51,6 +52,13 @@ from dualarm_sim.physics.cell_model import compile_cell  # noqa: E402
 from dualarm_sim.physics.rendering import TopCamera  # noqa: E402
 from dualarm_sim.plots import LEFT_COLOUR, MUTUAL_COLOUR, RIGHT_COLOUR  # noqa: E402
 from dualarm_sim.workspace import workspace_for  # noqa: E402
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+    from numpy.typing import ArrayLike
+
+    from dualarm_sim.envs.handover import HandoverEnv, TaskState
+    from dualarm_sim.physics.simulation import PhysicsCell
 
 DEFAULT_FPS = 30.0  # physics frames per simulated second
 DEFAULT_CAMERA_FPS = 15.0
@@ -94,13 +102,14 @@ def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v + w * t + np.cross(u, t)
 
 
-def relative_poses(xpos: np.ndarray, xquat: np.ndarray, parent: np.ndarray, child: np.ndarray):
+def relative_poses(xpos: np.ndarray, xquat: np.ndarray, parent: np.ndarray,
+                   child: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(translation, quaternion w x y z) of bodies `child` in the frames of bodies `parent`, from world poses."""
     inv = xquat[..., parent, :] * np.array([1.0, -1.0, -1.0, -1.0])
     return _rotate(inv, xpos[..., child, :] - xpos[..., parent, :]), _quat_mul(inv, xquat[..., child, :])
 
 
-def _xyzw(q) -> np.ndarray:
+def _xyzw(q: ArrayLike) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     return q[..., [1, 2, 3, 0]]
 
@@ -113,7 +122,7 @@ def _rgb(hex_colour: str) -> list[int]:
     return [int(hex_colour[i:i + 2], 16) for i in (1, 3, 5)]
 
 
-def _rgba8(rgba) -> np.ndarray:
+def _rgba8(rgba: ArrayLike) -> np.ndarray:
     return np.round(np.clip(rgba, 0.0, 1.0) * 255).astype(np.uint8)
 
 
@@ -129,7 +138,7 @@ def body_paths(model: mujoco.MjModel) -> list[str]:
     return paths
 
 
-def geom_archetype(model: mujoco.MjModel, g: int):
+def geom_archetype(model: mujoco.MjModel, g: int) -> Any:
     """The Rerun primitive of geom g, posed in its body's frame; None for a type it does not draw."""
     kind = mujoco.mjtGeom(model.geom_type[g])
     size, pos, quat = model.geom_size[g], model.geom_pos[g], model.geom_quat[g]
@@ -173,8 +182,8 @@ def geom_archetype(model: mujoco.MjModel, g: int):
 class Recording:
     """One .rrd file: the cell once, then every episode it is shown through `watch` and `log_step`."""
 
-    def __init__(self, path, config: CellConfig, physics: bool = True, fps: float = DEFAULT_FPS,
-                 camera_fps: float = DEFAULT_CAMERA_FPS, name: str = "dualarm"):
+    def __init__(self, path: str | Path, config: CellConfig, physics: bool = True, fps: float = DEFAULT_FPS,
+                 camera_fps: float = DEFAULT_CAMERA_FPS, name: str = "dualarm") -> None:
         if fps <= 0:
             raise DualarmError(f"the physics frame rate must be positive, got {fps:g}")
         if camera_fps < 0:
@@ -280,16 +289,16 @@ class Recording:
 
     # -- hooks -------------------------------------------------------------------------------------
 
-    def watch(self, make_policy):
+    def watch(self, make_policy: Callable[[Any], Any]) -> Callable[[Any], Any]:
         """`make_policy` wrapped so that every env it is given is recorded from its first reset on."""
 
-        def factory(env):
+        def factory(env: Any) -> Any:
             self.attach(env)
             return make_policy(env)
 
         return factory
 
-    def attach(self, env) -> bool:
+    def attach(self, env: gym.Env) -> bool:
         """Capture a physics env's frames (a kinematic env needs nothing beyond `log_step`).
 
         True when it hooked a cell that was not hooked yet.
@@ -303,7 +312,7 @@ class Recording:
         cell.on_step = lambda data: self._frame(key, cell, data)
         return True
 
-    def _frame(self, key: int, cell, data: mujoco.MjData) -> None:
+    def _frame(self, key: int, cell: PhysicsCell, data: mujoco.MjData) -> None:
         """PhysicsCell.on_step: keep a frame every 1/fps s of simulated time, an image every 1/camera_fps."""
         t = data.time
         if t < self._last_t:  # the cell was reset: a new episode's clock
@@ -316,7 +325,7 @@ class Recording:
             self._render(key, cell, data)
             self._next_image = (math.floor(t * self.camera_fps + 1e-6) + 1) / self.camera_fps
 
-    def _keep(self, key: int, cell) -> None:
+    def _keep(self, key: int, cell: PhysicsCell) -> None:
         """The cell's state now as a frame and an image, unless the rate just took them."""
         data = cell.data
         if self._captured != (id(data), data.time):
@@ -329,7 +338,7 @@ class Recording:
         self._buffer.append((float(data.time), data.xpos.copy(), data.xquat.copy(), gaps))
         self._captured = (id(data), data.time)
 
-    def _render(self, key: int, cell, data: mujoco.MjData) -> None:
+    def _render(self, key: int, cell: PhysicsCell, data: mujoco.MjData) -> None:
         camera = self._renderers.get(key)
         if camera is None:
             camera = self._renderers[key] = TopCamera(self.config.camera.width, self.config.camera.height)
@@ -339,7 +348,7 @@ class Recording:
         self._images.append((float(data.time), jpeg.getvalue()))
         self._rendered = (id(data), data.time)
 
-    def log_step(self, env, action: int | None, reward: float, info: dict) -> None:
+    def log_step(self, env: HandoverEnv, action: int | None, reward: float, info: dict) -> None:
         """`evaluate`'s on_step: after a reset (action None) or a step of `env`."""
         env = env.unwrapped
         cell = getattr(env, "cell", None)
@@ -383,7 +392,7 @@ class Recording:
             rec.log("log/outcomes", rr.TextLog(text, level="INFO" if info["outcome"] == "cr" else "WARN"))
         self._before = (state, now)
 
-    def _log_goal(self, state) -> None:
+    def _log_goal(self, state: TaskState) -> None:
         xy, yaw, size = self.ws.points[state.goal], state.goal_theta, self.config.block.size
         self.rec.log("world/goal/outline", rr.Boxes3D(half_sizes=[np.array(size) / 2],
                                                       centers=[[xy[0], xy[1], size[2] / 2]],
@@ -406,7 +415,7 @@ class Recording:
             self.rec.log(self._paths[self._moving[k]], rr.Transform3D(translation=p,
                                                                       quaternion=rr.Quaternion(xyzw=_xyzw(q))))
 
-    def _log_decision(self, env, action: int, now: float) -> None:
+    def _log_decision(self, env: HandoverEnv, action: int, now: float) -> None:
         assert self._before is not None  # set by the reset or step before
         state, start = self._before
         core = env.core
@@ -426,7 +435,7 @@ class Recording:
             self.rec.set_time("sim_time", duration=now)
         self.steps += 1
 
-    def _end_episode(self, key: int, cell) -> None:
+    def _end_episode(self, key: int, cell: PhysicsCell) -> None:
         """The episode's last state as a frame (and image), whatever the rate left out."""
         self._keep(key, cell)
         self._flush()
@@ -484,5 +493,5 @@ class Recording:
     def __enter__(self) -> Recording:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()

@@ -24,8 +24,10 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from dualarm_sim.config import ARMS, JOINTS, CellConfig, parse_table, read_toml
 from dualarm_sim.errors import ConfigError
@@ -41,12 +43,12 @@ SERVOS = (*JOINTS, "gripper")
 GRIPPER_STROKE_TIME = 0.25  # s
 
 
-def _number(lo: float, hi: float, *, deg: bool = False):
+def _number(lo: float, hi: float, *, deg: bool = False) -> Any:  # Any: as dataclasses.field
     """A required numeric field and its allowed range (SI units; `deg`: degrees in the file)."""
     return field(metadata={"lo": lo, "hi": hi, "strict_lo": False, "deg": deg})
 
 
-def _table():
+def _table() -> Any:
     return field(default=None, metadata={"table": True})
 
 
@@ -60,12 +62,12 @@ class JointCalibration:
     pulse_min_us: int = _number(0, 3000)
     pulse_max_us: int = _number(0, 3000)
 
-    def pulse_of(self, angle) -> np.ndarray:
+    def pulse_of(self, angle: ArrayLike) -> np.ndarray:
         """The pulse (us, integer) for a joint angle (rad); not checked against the limits."""
         return np.rint(self.offset_us + (np.asarray(angle, dtype=float) - self.reference) * self.us_per_rad
                        ).astype(np.int64)
 
-    def angle_of(self, pulse) -> np.ndarray:
+    def angle_of(self, pulse: ArrayLike) -> np.ndarray:
         """The joint angle (rad) a pulse holds the joint at."""
         return self.reference + (np.asarray(pulse, dtype=float) - self.offset_us) / self.us_per_rad
 
@@ -79,12 +81,12 @@ class GripperCalibration:
     pulse_min_us: int = _number(0, 3000)
     pulse_max_us: int = _number(0, 3000)
 
-    def pulse_of(self, fraction) -> np.ndarray:
+    def pulse_of(self, fraction: ArrayLike) -> np.ndarray:
         """The pulse for an opening `fraction` (0 closed, 1 fully open)."""
         return np.rint(self.closed_us + np.asarray(fraction, dtype=float) * (self.open_us - self.closed_us)
                        ).astype(np.int64)
 
-    def fraction_of(self, pulse) -> np.ndarray:
+    def fraction_of(self, pulse: ArrayLike) -> np.ndarray:
         return (np.asarray(pulse, dtype=float) - self.closed_us) / (self.open_us - self.closed_us)
 
 
@@ -120,7 +122,7 @@ class Calibration:
     gripper_opening: float  # m, the finger gap at `open_us`
     source: str = field(default="<built-in>", compare=False)
 
-    def pulses(self, arm: int, q=None, gap: float | None = None) -> dict[int, int]:
+    def pulses(self, arm: int, q: ArrayLike | None = None, gap: float | None = None) -> dict[int, int]:
         """SSC-32 channel -> pulse for joint angles q (5, rad) and/or a finger gap (m) of `arm`.
 
         Raises PulseLimitError naming the servo if any pulse falls outside its limits; then none is given.
@@ -169,7 +171,8 @@ class Calibration:
                                                           abs(g.open_us - g.closed_us) / GRIPPER_STROKE_TIME)
         return limits
 
-    def _check(self, arm: int, servo_name: str, servo, pulse: int, what: str) -> None:
+    def _check(self, arm: int, servo_name: str, servo: JointCalibration | GripperCalibration, pulse: int,
+               what: str) -> None:
         if not servo.pulse_min_us <= pulse <= servo.pulse_max_us:
             raise PulseLimitError(
                 f"{ARMS[arm]} {servo_name}: {what} needs a pulse of {pulse} us, outside its calibrated limits "
@@ -262,7 +265,7 @@ class CalibrationAborted(ConfigError):
     """The user stopped the calibration; nothing was written."""
 
 
-def calibrate(driver, cell: CellConfig, out: str | Path, *, start: Calibration | None = None,
+def calibrate(driver: SSC32, cell: CellConfig, out: str | Path, *, start: Calibration | None = None,
               ask: Callable[[str], str] = input, say: Callable[[str], None] = print) -> Calibration:
     """Walk the user through jogging each servo of both arms to REFERENCE_POSES; write and return the map.
 
@@ -301,7 +304,7 @@ def calibrate(driver, cell: CellConfig, out: str | Path, *, start: Calibration |
 
 def calibrate_on_port(port: str, cell: CellConfig, out: str | Path, *, start: Calibration | None = None,
                       ask: Callable[[str], str] = input, say: Callable[[str], None] = print,
-                      **options) -> Calibration:
+                      **options: Any) -> Calibration:
     """`dualarm calibrate --port P`: calibrate the servos on the SSC-32 at `port` and write `out`.
 
     The servos keep their last pulses afterwards (the arms would fall if they went limp).
@@ -311,7 +314,8 @@ def calibrate_on_port(port: str, cell: CellConfig, out: str | Path, *, start: Ca
         return calibrate(driver, cell, out, start=start, ask=ask, say=say)
 
 
-def _jog(driver, channel: int, pulse: int, target: str, cell: CellConfig, ask, say) -> int:
+def _jog(driver: SSC32, channel: int, pulse: int, target: str, cell: CellConfig, ask: Callable[[str], str],
+         say: Callable[[str], None]) -> int:
     """Jog one channel from `pulse` until the user accepts; returns the accepted pulse."""
     lo, hi = cell.servos.pulse_min_us, cell.servos.pulse_max_us
     pulse = min(max(pulse, lo), hi)
@@ -338,7 +342,7 @@ def _jog(driver, channel: int, pulse: int, target: str, cell: CellConfig, ask, s
         _go(driver, channel, pulse)
 
 
-def _go(driver, channel: int, pulse: int) -> None:
+def _go(driver: SSC32, channel: int, pulse: int) -> None:
     if driver.position(channel) is None:
         driver.home({channel: pulse})  # the servo is off: its first pulse moves it at its own speed
     else:
@@ -346,7 +350,7 @@ def _go(driver, channel: int, pulse: int) -> None:
     driver.wait()
 
 
-def _fit_arm(measured, arm: int, cell: CellConfig) -> ArmCalibration:
+def _fit_arm(measured: dict, arm: int, cell: CellConfig) -> ArmCalibration:
     lo, hi = cell.servos.pulse_min_us, cell.servos.pulse_max_us
     servos: dict[str, JointCalibration | GripperCalibration] = {}
     for joint in JOINTS:

@@ -50,10 +50,11 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -70,7 +71,11 @@ from hardware.camera import Camera
 from hardware.cell import HardwareCell
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
 from hardware.interrupts import deferred_interrupts
-from hardware.ssc32 import SSC32
+from hardware.ssc32 import SSC32, GroupMove
+
+if TYPE_CHECKING:
+    from dualarm_sim.workspace import Workspace
+    from hardware.calibration import Calibration
 
 SETTLE = 0.2  # s after each segment's move for the servos to catch up with their pulses
 VIEW_MARGIN_PX = 4.0  # a task's block must lie this far inside the image, whole
@@ -102,7 +107,7 @@ class DeployLog:
         self.on_record = on_record
         self.records = 0
 
-    def write(self, event: str, **fields) -> dict:
+    def write(self, event: str, **fields: Any) -> dict:
         record = {"t": round(time.monotonic() - self._t0, 4), "event": event, **fields}
         self._file.write(json.dumps(record, default=_jsonable) + "\n")
         self._file.flush()
@@ -119,7 +124,7 @@ class DeployLog:
         self._file.close()
 
 
-def _jsonable(value):
+def _jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, (np.floating, np.integer, np.bool_)):
@@ -129,7 +134,7 @@ def _jsonable(value):
     raise TypeError(f"{type(value).__name__} is not JSON")
 
 
-def _mm(xy) -> list[float]:
+def _mm(xy: np.ndarray | Sequence[float]) -> list[float]:
     return [round(1e3 * float(v), 2) for v in xy]
 
 
@@ -140,7 +145,7 @@ class DryRunPort:
     """A serial port with no controller behind it: prints every command line, answers queries as an idle SSC-32
     whose servos are off (VER, QP 0, Q '.'). A `serial_factory` for `SSC32`."""
 
-    def __init__(self, echo: Callable[[str], None], **_):
+    def __init__(self, echo: Callable[[str], None], **_: Any) -> None:
         self._echo = echo
         self._reply = b""
 
@@ -221,7 +226,7 @@ class Mover:
         self.hardware.wait()
         self.pause(self.settle)
 
-    def plan(self, arm: int, pick_xy, place_xy) -> list[moves.Segment]:
+    def plan(self, arm: int, pick_xy: np.ndarray, place_xy: np.ndarray) -> list[moves.Segment]:
         """The move's segments, every pulse checked against the calibrated limits before anything is sent.
 
         UnreachableError: the exact IK has no pose for a point; LimitError: a pulse outside a servo's limits.
@@ -240,7 +245,7 @@ class Mover:
             self.pause(segment.hold + self.settle)
         self._in_move = None
 
-    def _send(self, arm: int, q, gap: float, what: str):
+    def _send(self, arm: int, q: np.ndarray, gap: float, what: str) -> GroupMove:
         move = self.hardware.write(arm, q, gap)
         self._gap[arm] = gap
         self._sent = True
@@ -413,14 +418,14 @@ class DeployEnv(HandoverEnv):
             raise DeployError(f"the block at ({1e3 * seen.xy[0]:.0f}, {1e3 * seen.xy[1]:.0f}) mm is where no arm "
                               f"can pick it (outside M'); put it back in the arms' reach")
 
-    def measured(self):
+    def measured(self) -> tuple[np.ndarray, float, dynamics.Site | None]:
         """(xy, yaw, site) the last observation was made of."""
         return self.core.measure(self._pos, self._theta, self._offset)
 
     def _observe(self) -> np.ndarray:
         return self.core.encode(self._pos, self.measured(), self._arm, self._goal, self._goal_theta, self._goal_rel)
 
-    def _transition(self, action: int):
+    def _transition(self, action: int) -> tuple[dynamics.Transition, int, np.ndarray | None]:
         c, ws = self.core, self.core.ws
         site = c.site(self._pos, self._offset)
         move = c.move(self._pos, self._theta, self._goal, self._goal_rel, action, site)
@@ -460,7 +465,8 @@ class DeployEnv(HandoverEnv):
 class VirtualRig:
     """A VirtualSSC32 on a pty and a VirtualCamera on the same PhysicsCell; `port` is the driver's port."""
 
-    def __init__(self, config: CellConfig, calibration=None, time_scale: float = 4.0, seed: int = 0):
+    def __init__(self, config: CellConfig, calibration: Calibration | None = None, time_scale: float = 4.0,
+                 seed: int = 0) -> None:
         from hardware.virtual_cell import VirtualCamera, VirtualSSC32
 
         self.config = config
@@ -481,7 +487,7 @@ class VirtualRig:
     def __enter__(self) -> VirtualRig:
         return self.start()
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def pause(self, seconds: float) -> None:
@@ -495,13 +501,13 @@ class VirtualRig:
             pose = self.physics.block_pose()
         return pose.xy, pose.yaw
 
-    def place_block(self, xy, yaw: float) -> None:
+    def place_block(self, xy: np.ndarray, yaw: float) -> None:
         """Put the block down by hand, and let it settle."""
         with self.ssc32._lock:
             self.physics.place_block(xy, yaw)
         self.pause(self.config.physics.settle_time)
 
-    def visible(self, xy) -> bool:
+    def visible(self, xy: np.ndarray) -> bool:
         """Whether the camera sees a block at xy whole: inside the image and not under a parked arm."""
         # The simulation's ray test, imported here: the real cell's path never imports MuJoCo.
         from dualarm_sim.physics.rendering import sees_block
@@ -590,11 +596,11 @@ class DeployResult:
         }
 
 
-def run_deploy(config: CellConfig, make_policy, arch: str, encoding: str, tasks: Tasks,
+def run_deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: str, tasks: Tasks,
                final_arms: np.ndarray | None, *, hardware: HardwareCell, camera: Camera, log: DeployLog,
                rig: VirtualRig | None = None, predict: bool = False, settle: float = SETTLE,
                on_episode: Callable[[], None] | None = None, settings: dict | None = None,
-               on_step=None, echo: Callable[[str], None] = print) -> DeployResult:
+               on_step: Callable | None = None, echo: Callable[[str], None] = print) -> DeployResult:
     """Run every task once on the cell; a fault parks the arms and raises DeployError (the log complete)."""
     t0 = time.monotonic()
     pause = rig.pause if rig is not None else time.sleep
@@ -659,8 +665,9 @@ def _short(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k != "results"}
 
 
-def _episode(env: DeployEnv, policy, task: Tasks, log: DeployLog, rig: VirtualRig | None, predict: bool,
-             goal_xy, goal_theta: float, ws, on_step=None) -> EpisodeReport:
+def _episode(env: DeployEnv, policy: Callable[[np.ndarray, dict], int], task: Tasks, log: DeployLog,
+             rig: VirtualRig | None, predict: bool, goal_xy: np.ndarray, goal_theta: float, ws: Workspace,
+             on_step: Callable | None = None) -> EpisodeReport:
     obs, info = env.reset(options={"task": task})
     if on_step is not None:
         on_step(env, None, 0.0, info)
@@ -699,8 +706,9 @@ def _episode(env: DeployEnv, policy, task: Tasks, log: DeployLog, rig: VirtualRi
 
 @contextmanager
 def session(config: CellConfig, *, port: str | None, virtual: bool, camera_spec: str = "realsense",
-            calibration=None, dry: bool = False, echo: Callable[[str], None] = print, time_scale: float = 4.0,
-            seed: int = 0, camera_model: CameraModel | None = None, **driver_options):
+            calibration: Calibration | None = None, dry: bool = False, echo: Callable[[str], None] = print,
+            time_scale: float = 4.0, seed: int = 0, camera_model: CameraModel | None = None,
+            **driver_options: Any) -> Iterator[tuple[HardwareCell, Camera, VirtualRig | None]]:
     """(hardware, camera, rig) for a run: the real port and camera, or the virtual rig; dry: nothing sent.
 
     `camera_model`: the camera vision measures through (`dualarm calibrate-camera`); default cell.toml's."""
@@ -717,21 +725,23 @@ def session(config: CellConfig, *, port: str | None, virtual: bool, camera_spec:
     with open_camera(camera_spec, config) as camera:
         if camera_model is not None:
             camera.model = camera_model
+        assert port is not None  # a real run names its port (the CLI: --port, or --virtual)
         yield _cell(config, port, calibration, dry, echo, driver_options), camera, None
 
 
-def _cell(config, port, calibration, dry, echo, driver_options) -> HardwareCell:
+def _cell(config: CellConfig, port: str, calibration: Calibration | None, dry: bool, echo: Callable[[str], None],
+          driver_options: dict) -> HardwareCell:
     hardware = HardwareCell(config, port, calibration, **driver_options)
     return dry_run(hardware, echo) if dry else hardware
 
 
-def deploy(config: CellConfig, make_policy, arch: str, encoding: str, *, port: str | None = None,
+def deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: str, *, port: str | None = None,
            virtual: bool = False, goal: tuple[int, float] | None = None, episodes: int = 1, seed: int = 0,
            dry: bool = False, log_path: str | Path | None = None, camera_spec: str = "realsense",
-           calibration=None, time_scale: float = 4.0, echo: Callable[[str], None] = print,
+           calibration: Calibration | None = None, time_scale: float = 4.0, echo: Callable[[str], None] = print,
            on_episode: Callable[[], None] | None = None, on_record: Callable[[dict], None] | None = None,
-           settings: dict | None = None, on_step=None, camera_model: CameraModel | None = None,
-           **driver_options) -> dict:
+           settings: dict | None = None, on_step: Callable | None = None, camera_model: CameraModel | None = None,
+           **driver_options: Any) -> dict:
     """`dualarm deploy`: the whole run; its summary (the JSON keys), or DeployError after a fault.
 
     `goal`: (index into M', yaw) for every episode; None: the goals of `evaluation_tasks(seed)`. In
@@ -778,7 +788,7 @@ def _mode(virtual: bool, dry: bool) -> str:
     return ("virtual" if virtual else "port") + (" dry-run" if dry else "")
 
 
-def final_arm_of(ws, arch: str, goal: int) -> int | None:
+def final_arm_of(ws: Workspace, arch: str, goal: int) -> int | None:
     """Architecture a's final arm for a goal: the one arm that reaches it (UnreachableError in M'_m)."""
     if arch != "a":
         return None

@@ -37,7 +37,6 @@ import tty
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from dualarm_sim.config import JOINTS, CellConfig
 from dualarm_sim.physics.rendering import CellCamera
@@ -89,7 +88,8 @@ class VirtualSSC32:
     """An SSC-32 on a pty whose servos are the physics cell's. Use `port` as the driver's port."""
 
     def __init__(self, config: CellConfig, calibration: Calibration | None = None, *,
-                 physics: PhysicsCell | None = None, block_xy: ArrayLike = PARK_BLOCK_XY, block_yaw: float = 0.0,
+                 physics: PhysicsCell | None = None, block_xy: np.ndarray | tuple[float, float] = PARK_BLOCK_XY,
+                 block_yaw: float = 0.0,
                  time_scale: float = 1.0, seed: int = 0) -> None:
         self.config = config
         self.calibration = calibration if calibration is not None else load_calibration(config)

@@ -18,6 +18,8 @@ fit-sensing` fits the model to and evaluations report. Outside the image nothing
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Callable, Hashable
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -30,6 +32,13 @@ from dualarm_sim.perception.eye import Eye
 from dualarm_sim.perception.markers import card_corners, card_side
 from dualarm_sim.physics.rendering import CellCamera
 from dualarm_sim.sensing_model import SENSES, SENSING, SensingModel
+
+if TYPE_CHECKING:
+    from dualarm_sim.physics.simulation import PhysicsCell
+    from dualarm_sim.randomization import Variation
+    from dualarm_sim.workspace import Workspace
+
+T = TypeVar("T")
 
 CALIBRATION_MARKS = 9
 _CALIBRATIONS: OrderedDict = OrderedDict()  # (cell key) -> the fitted camera: a cell is calibrated once
@@ -47,7 +56,7 @@ class Senses:
 
     renders = False  # does it look at frames (which show for themselves what is out of view)?
 
-    def __init__(self, cell):
+    def __init__(self, cell: PhysicsCell) -> None:
         self.cell = cell
         self.errors: dict[str, list[np.ndarray | None]] = {sense: [] for sense in SENSES}
         self.in_view: dict[str, list[bool]] = {sense: [] for sense in SENSES}
@@ -78,7 +87,7 @@ class Senses:
         self._log("goal", None if seen is None else (*seen[0], seen[1]), (*xy, yaw), inside, yaw=True)
         return seen
 
-    def _card_in_view(self, xy, yaw: float, size: float, z: float) -> bool:
+    def _card_in_view(self, xy: np.ndarray, yaw: float, size: float, z: float) -> bool:
         camera = self._truth_camera
         return bool(camera.in_view(camera.project(card_corners(xy, yaw, card_side(size), z))).all())
 
@@ -90,7 +99,7 @@ class Senses:
     def close(self) -> None:
         """Free what the senses hold (a renderer)."""
 
-    def _log(self, sense: str, seen, truth, inside: bool, yaw: bool) -> None:
+    def _log(self, sense: str, seen: Any, truth: Any, inside: bool, yaw: bool) -> None:
         self.in_view[sense].append(bool(inside))
         if seen is None:
             self.errors[sense].append(None)
@@ -100,13 +109,13 @@ class Senses:
             error[2] = float(wrap(error[2]))
         self.errors[sense].append(error)
 
-    def _block(self):
+    def _block(self) -> tuple[np.ndarray, float] | None:
         raise NotImplementedError
 
-    def _gripper(self, arm: int):
+    def _gripper(self, arm: int) -> np.ndarray | None:
         raise NotImplementedError
 
-    def _goal(self):
+    def _goal(self) -> tuple[np.ndarray, float] | None:
         raise NotImplementedError
 
 
@@ -116,7 +125,8 @@ class RenderedSenses(Senses):
 
     renders = True
 
-    def __init__(self, cell, camera: CellCamera, config: CellConfig, camera_model: CameraModel | None = None):
+    def __init__(self, cell: PhysicsCell, camera: CellCamera, config: CellConfig,
+                 camera_model: CameraModel | None = None) -> None:
         super().__init__(cell)
         self.camera = camera
         self.eye = Eye(camera, config, camera_model)
@@ -125,22 +135,22 @@ class RenderedSenses(Senses):
     def rng(self) -> np.random.Generator:
         return self.camera.rng
 
-    def _block(self):
+    def _block(self) -> tuple[np.ndarray, float] | None:
         seen = _unless_refused(self.eye.block)
         return None if seen is None else (seen[0].xy, seen[0].yaw)
 
-    def _gripper(self, arm: int):
+    def _gripper(self, arm: int) -> np.ndarray | None:
         seen = _unless_refused(self.eye.gripper, arm)
         return None if seen is None else seen[0]
 
-    def _goal(self):
+    def _goal(self) -> tuple[np.ndarray, float] | None:
         return _unless_refused(self.eye.goal)
 
     def close(self) -> None:
         self.camera.close()
 
 
-def _unless_refused(look, *args):
+def _unless_refused(look: Callable[..., T], *args: Any) -> T | None:
     """What a look saw, or None where perception refused (the object not found)."""
     try:
         return look(*args)
@@ -152,7 +162,7 @@ class ModelSenses(Senses):
     """The truth plus a fitted model's errors: one bias per cell (its calibration's), noise per look; an
     object outside the true camera's image is not seen, one inside it refused at the model's rate."""
 
-    def __init__(self, cell, model: SensingModel, rng: np.random.Generator):
+    def __init__(self, cell: PhysicsCell, model: SensingModel, rng: np.random.Generator) -> None:
         super().__init__(cell)
         self.model, self._rng = model, rng
         self._bias = {sense: model[sense].bias(sense, rng) for sense in SENSES}
@@ -164,20 +174,20 @@ class ModelSenses(Senses):
     def _error(self, sense: str) -> np.ndarray | None:
         return self.model[sense].look(sense, self._bias[sense], self._rng)
 
-    def _block(self):
+    def _block(self) -> tuple[np.ndarray, float] | None:
         error, truth = self._error("block"), self.cell.block_pose()
         return None if error is None else (truth.xy + error[:2], float(wrap(truth.yaw + error[2])))
 
-    def _gripper(self, arm: int):
+    def _gripper(self, arm: int) -> np.ndarray | None:
         error = self._error("gripper")
         return None if error is None else self.cell.grasp_point(arm) + error
 
-    def _goal(self):
+    def _goal(self) -> tuple[np.ndarray, float] | None:
         error, (xy, yaw) = self._error("goal"), self.cell.goal_pose()
         return None if error is None else (xy + error[:2], float(wrap(yaw + error[2])))
 
 
-def calibrated_camera(cell, config: CellConfig, camera: CellCamera, key=None) -> CameraModel:
+def calibrated_camera(cell: PhysicsCell, config: CellConfig, camera: CellCamera, key: Hashable = None) -> CameraModel:
     """The camera model the cell's calibration finds, as a user finds it (`perception.camera_fit.calibrate`):
     the block put down at marks in the nominal camera's view, the depth camera's distance to the table.
     The block is left at the last mark. `key` (a cell's identity, e.g. its variation's seed): a cell
@@ -195,8 +205,8 @@ def calibrated_camera(cell, config: CellConfig, camera: CellCamera, key=None) ->
     return fitted
 
 
-def senses_for(sensing: str, cell, config: CellConfig, variation, seed: int, model: SensingModel | None = None
-               ) -> Senses:
+def senses_for(sensing: str, cell: PhysicsCell, config: CellConfig, variation: Variation | None, seed: int,
+               model: SensingModel | None = None) -> Senses:
     """The senses of one episode's cell. `rendered` calibrates the camera first (moving the block: call it
     before placing the episode's block); `model` draws the cell's biases from `model`."""
     check_sensing(sensing)
@@ -209,7 +219,7 @@ def senses_for(sensing: str, cell, config: CellConfig, variation, seed: int, mod
     return RenderedSenses(cell, camera, config, believed)
 
 
-def seen_goal(ws, seen: tuple[np.ndarray, float]) -> tuple[int, float]:
+def seen_goal(ws: Workspace, seen: tuple[np.ndarray, float]) -> tuple[int, float]:
     """The goal a reading of the goal card means: its nearest point of M', and its yaw."""
     return int(np.argmin(np.linalg.norm(ws.points - seen[0], axis=1))), float(seen[1])
 

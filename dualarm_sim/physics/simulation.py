@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
+from numpy.typing import ArrayLike
 
 from dualarm_sim import moves
 from dualarm_sim.config import ARMS, CellConfig
@@ -122,7 +123,7 @@ class PhysicsCell:
 
     # -- state --------------------------------------------------------------------------------
 
-    def reset(self, block_xy, block_yaw: float, seed: int | None = None) -> BlockPose:
+    def reset(self, block_xy: np.ndarray | tuple[float, float], block_yaw: float, seed: int | None = None) -> BlockPose:
         """Both arms parked with the gripper open, the block standing at (xy, yaw); settled."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -139,7 +140,7 @@ class PhysicsCell:
         self._run(self.config.physics.settle_time, "reset")
         return self.block_pose()
 
-    def place_block(self, xy, yaw: float) -> None:
+    def place_block(self, xy: np.ndarray | tuple[float, float], yaw: float) -> None:
         """Put the block down at (xy, yaw), at rest (the perturbation a user makes by hand)."""
         d = self.data
         table_z = self.model.geom_pos[self._table, 2]
@@ -147,7 +148,7 @@ class PhysicsCell:
         d.qvel[self.cell.block_dof:self.cell.block_dof + 6] = 0.0
         mujoco.mj_forward(self.model, d)
 
-    def place_goal(self, xy, yaw: float = 0.0) -> None:
+    def place_goal(self, xy: np.ndarray | None, yaw: float = 0.0) -> None:
         """Lay the goal card on the table, its centre at xy, its +x at `yaw`; `xy` None takes it away
         (stowed under the table, out of every camera's sight, as after `reset`)."""
         c, d = self.cell, self.data
@@ -175,7 +176,7 @@ class PhysicsCell:
         x_axis = self.data.site_xmat[site].reshape(3, 3)[:, 0]
         return self.data.site_xpos[site].copy(), math.atan2(x_axis[1], x_axis[0])
 
-    def set_arm(self, arm: int, q) -> None:
+    def set_arm(self, arm: int, q: ArrayLike) -> None:
         """Put `arm`'s joints at q at once (a pose, not a move: for pictures of the cell, not for tasks)."""
         self.data.qpos[self.cell.joint_qpos[arm]] = q
         mujoco.mj_forward(self.model, self.data)
@@ -194,7 +195,7 @@ class PhysicsCell:
 
     # -- moves --------------------------------------------------------------------------------
 
-    def pick_and_place(self, arm: int, pick_xy, place_xy) -> MoveResult:
+    def pick_and_place(self, arm: int, pick_xy: np.ndarray, place_xy: np.ndarray) -> MoveResult:
         """Run one move of `arm` (the other stays parked) and measure the block once it settled.
 
         A move whose integration diverges (a stiff pinch in an unlucky variation) is run again from the
@@ -214,13 +215,13 @@ class PhysicsCell:
         finally:
             self.model.opt.timestep = timestep
 
-    def _snapshot(self):
+    def _snapshot(self) -> tuple:
         state = np.empty(mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION))
         mujoco.mj_getState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
         senses = None if self.senses is None else self.senses.rng.bit_generator.state
         return state, copy.deepcopy(self.servos), self._rng.bit_generator.state, senses
 
-    def _restore(self, saved) -> None:
+    def _restore(self, saved: tuple) -> None:
         state, servos, rng, senses = saved
         mujoco.mj_resetData(self.model, self.data)  # clears the divergence warning too
         mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
@@ -230,7 +231,7 @@ class PhysicsCell:
         if senses is not None:
             self.senses.rng.bit_generator.state = senses  # type: ignore[union-attr]  # saved with senses
 
-    def _pick_and_place(self, arm: int, pick_xy, place_xy) -> MoveResult:
+    def _pick_and_place(self, arm: int, pick_xy: np.ndarray, place_xy: np.ndarray) -> MoveResult:
         label = f"{ARMS[arm]} arm, ({1e3 * pick_xy[0]:.0f}, {1e3 * pick_xy[1]:.0f}) -> " \
                 f"({1e3 * place_xy[0]:.0f}, {1e3 * place_xy[1]:.0f}) mm"
         pick_aim, place_aim = self._aimed(arm, pick_xy), self._aimed(arm, place_xy)
@@ -269,7 +270,7 @@ class PhysicsCell:
                           timestep=self.model.opt.timestep,
                           turn=float(wrap(base_yaw(base, place_xy) - base_yaw(base, pick_xy))))
 
-    def hold(self, arm: int, q, label: str) -> None:
+    def hold(self, arm: int, q: np.ndarray, label: str) -> None:
         """Move `arm` to joint targets q, gripper open, and wait until it is still."""
         self._segment(arm, moves.Segment("hold", np.asarray(q, float), self.config.arm.gripper_opening), label)
 
@@ -277,7 +278,7 @@ class PhysicsCell:
         """Where the arm's grasp point (between the finger pads) truly is: x, y and its height over the table."""
         return self.data.site_xpos[self.cell.site(arm, "grasp")] - [0.0, 0.0, self.model.geom_pos[self._table, 2]]
 
-    def _aimed(self, arm: int, xy) -> np.ndarray:
+    def _aimed(self, arm: int, xy: np.ndarray) -> np.ndarray:
         """Where to command the gripper so it reaches xy: through `self.aim` (self-calibration) when set
         and the corrected point is in reach, else xy itself."""
         xy = np.asarray(xy, float)
@@ -291,7 +292,8 @@ class PhysicsCell:
                 pass  # past the edge of the reach: aim where the model says
         return xy
 
-    def _guide_end(self, arm: int, offsets: list, end: int, target, segment: moves.Segment, label: str) -> int:
+    def _guide_end(self, arm: int, offsets: list, end: int, target: np.ndarray, segment: moves.Segment,
+                   label: str) -> int:
         """Visual servoing of one end of the move, the gripper where `segment` left it: up to `guide.looks`
         sightings of the gripper, each adding to that end's joint correction `offsets[end]` what moves it by
         the error seen, while the error exceeds `guide.tolerance`. Returns the corrections made.
