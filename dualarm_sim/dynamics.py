@@ -15,12 +15,20 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from dualarm_sim.kinematics import angle_error, wrap
 from dualarm_sim.workspace import Workspace
+
+if TYPE_CHECKING:
+    from dualarm_sim.config import CellConfig
+
+# One task's numbers (the single env steps Python scalars through these rules) or a batch's arrays (the vector
+# env); what the rules return follows their inputs (`select`), so it is Any to mypy.
+Index = int | np.integer | np.ndarray  # a grid point, an arm, an action
+Value = float | np.floating | np.ndarray  # a yaw, a relative yaw
 
 # Outcome classes of the paper's Fig. 8a; code 0 while an episode runs.
 OUTCOMES = ("", "cr", "crwa", "wr", "nf")
@@ -46,7 +54,7 @@ class Rules:
         return -self.orientation_cost * self.period / 2
 
     @classmethod
-    def from_config(cls, config, **overrides) -> Rules:
+    def from_config(cls, config: CellConfig, **overrides: Any) -> Rules:
         t = config.task
         base = {"tolerance": t.orientation_tolerance, "period": t.block_symmetry, "max_steps": t.max_steps}
         return cls(**{**base, **overrides})
@@ -63,16 +71,16 @@ class Site(NamedTuple):
     reach: np.ndarray  # (2, ...) bool: arm b can pick the block there
 
 
-def at_points(ws: Workspace, pos) -> Site:
+def at_points(ws: Workspace, pos: Index) -> Site:
     return Site(ws.phi[:, pos], ws.reach[:, pos])
 
 
-def for_arm(table, arm):
+def for_arm(table: np.ndarray, arm: Index) -> Any:
     """table[arm] of a per-arm (2, ...) table, for one arm or one arm per task."""
     return select(arm == 1, table[1], table[0])
 
 
-def can_pick(ws: Workspace, arm, pos, site: Site | None = None):
+def can_pick(ws: Workspace, arm: Index, pos: Index, site: Site | None = None) -> Any:
     """Can `arm` pick the block at grid point pos (or where `site` says it lies)?"""
     return ws.reach[arm, pos] if site is None else for_arm(site.reach, arm)
 
@@ -87,23 +95,24 @@ class Transition(NamedTuple):
     moved: np.ndarray  # a pick-and-place was executed (infeasible requests move nothing)
 
 
-def select(condition, if_true, if_false):
+def select(condition: Any, if_true: Any, if_false: Any) -> Any:
     """np.where that stays cheap for one task: the single env steps scalars through these rules."""
     if isinstance(condition, (bool, np.bool_)):
         return if_true if condition else if_false
     return np.where(condition, if_true, if_false)
 
 
-YawError = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (arm, base rotation) -> placement yaw error
+YawError = Callable[[Any, Any], Any]  # (arm, base rotation) -> placement yaw error, of one task or a batch
 
 
-def base_turn(ws: Workspace, arm, src, dst, site: Site | None = None):
+def base_turn(ws: Workspace, arm: Index, src: Index, dst: Index, site: Site | None = None) -> Any:
     """How far `arm`'s base turns carrying the block from index src (or where `site` says it lies) to dst."""
     src_phi = ws.phi[arm, src] if site is None else for_arm(site.phi, arm)
     return wrap(ws.phi[arm, dst] - src_phi)
 
 
-def carry(ws: Workspace, arm, src, dst, theta, site: Site | None = None, yaw_error: YawError | None = None):
+def carry(ws: Workspace, arm: Index, src: Index, dst: Index, theta: Value, site: Site | None = None,
+          yaw_error: YawError | None = None) -> Any:
     """Yaw after `arm` picks the block at index src (or where `site` says it lies) and places it at dst."""
     turn = base_turn(ws, arm, src, dst, site)
     return wrap(theta + turn if yaw_error is None else theta + turn + yaw_error(arm, turn))
@@ -114,7 +123,7 @@ def n_actions(ws: Workspace, arch: str) -> int:
     return 2 * len(ws.mutual) + (2 if arch == "b" else 0)
 
 
-def decode_action(ws: Workspace, action):
+def decode_action(ws: Workspace, action: Index) -> tuple[Any, Any, Any]:
     """(arm, index into M'_m, is_final) of an action number; for a final, the index is 0."""
     m = len(ws.mutual)
     final = action >= 2 * m
@@ -132,14 +141,14 @@ class Move(NamedTuple):
     feasible: np.ndarray
 
 
-def move_b(ws: Workspace, pos, action, goal, site: Site | None = None) -> Move:
+def move_b(ws: Workspace, pos: Index, action: Index, goal: Index, site: Site | None = None) -> Move:
     arm, slot, final = decode_action(ws, action)
     dst = select(final, goal, ws.mutual[slot])
     return Move(arm, dst, final, can_pick(ws, arm, pos, site) & ws.reach[arm, dst])
 
 
-def move_a(ws: Workspace, rules: Rules, final_arm: int, pos, theta, goal, goal_rel, action,
-           site: Site | None = None) -> Move:
+def move_a(ws: Workspace, rules: Rules, final_arm: int, pos: Index, theta: Value, goal: Index, goal_rel: Value,
+           action: Index, site: Site | None = None) -> Move:
     """Architecture a's rule first: the final move as soon as it would succeed, else the policy's move."""
     ready = final_ready(ws, rules, final_arm, pos, theta, goal_rel, site)
     arm, slot, _ = decode_action(ws, action)
@@ -148,8 +157,8 @@ def move_a(ws: Workspace, rules: Rules, final_arm: int, pos, theta, goal, goal_r
     return Move(arm, dst, ready, can_pick(ws, arm, pos, site))  # M'_m and the goal are reachable by their arm
 
 
-def step_b(ws: Workspace, rules: Rules, pos, theta, prev_arm, goal, goal_theta, action,
-           site: Site | None = None, yaw_error: YawError | None = None) -> Transition:
+def step_b(ws: Workspace, rules: Rules, pos: Index, theta: Value, prev_arm: Index, goal: Index, goal_theta: Value,
+           action: Index, site: Site | None = None, yaw_error: YawError | None = None) -> Transition:
     """Architecture b: the policy also chooses when to make the final move (reward of III-B-2b).
 
     `site`: where the block really is, when it lies off the grid point `pos`;
@@ -173,7 +182,8 @@ def step_b(ws: Workspace, rules: Rules, pos, theta, prev_arm, goal, goal_theta, 
     )
 
 
-def final_ready(ws: Workspace, rules: Rules, final_arm: int, pos, theta, goal_rel, site: Site | None = None):
+def final_ready(ws: Workspace, rules: Rules, final_arm: int, pos: Index, theta: Value, goal_rel: Value,
+                site: Site | None = None) -> Any:
     """Architecture a's rule: the final arm can pick here and would place the block within epsilon."""
     if site is None:
         rel, reach = theta - ws.phi[final_arm, pos], ws.reach[final_arm, pos]
@@ -182,8 +192,8 @@ def final_ready(ws: Workspace, rules: Rules, final_arm: int, pos, theta, goal_re
     return reach & (angle_error(rel, goal_rel, rules.period) <= rules.tolerance)
 
 
-def step_a(ws: Workspace, rules: Rules, final_arm: int, pos, theta, prev_arm, goal, goal_rel, action,
-           site: Site | None = None, yaw_error: YawError | None = None) -> Transition:
+def step_a(ws: Workspace, rules: Rules, final_arm: int, pos: Index, theta: Value, prev_arm: Index, goal: Index,
+           goal_rel: Value, action: Index, site: Site | None = None, yaw_error: YawError | None = None) -> Transition:
     """Architecture a: the rule makes the final move as soon as it would succeed; else the policy's move.
 
     Reward 0 for the step that makes the final move, -1 for every other step. A
@@ -221,7 +231,7 @@ def _mask_table(ws: Workspace, arch: str) -> tuple[np.ndarray, np.ndarray]:
     return table, point_code
 
 
-def feasible_actions(ws: Workspace, arch: str, pos, goal, site: Site | None = None) -> np.ndarray:
+def feasible_actions(ws: Workspace, arch: str, pos: Index, goal: Index, site: Site | None = None) -> np.ndarray:
     """Action mask(s), shape (..., n_actions): the acting arm can pick here (and, if final, place at the goal).
 
     A read-only view for a single task: copy it before handing it out.

@@ -17,32 +17,45 @@ and takes arrays of points shaped (..., 2) or (..., 3).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from dualarm_sim.config import CellConfig
 
 TWO_PI = 2.0 * np.pi
 
 
-def wrap(angle, period: float = TWO_PI):
+@overload
+def wrap(angle: np.ndarray, period: float = TWO_PI) -> np.ndarray: ...
+@overload
+def wrap(angle: float | np.floating, period: float = TWO_PI) -> float: ...
+def wrap(angle: float | np.floating | np.ndarray, period: float = TWO_PI) -> float | np.floating | np.ndarray:
     """Wrap angles to (-period/2, period/2]; the one angle-difference helper of the project."""
     half = 0.5 * period
     return half - (half - angle) % period  # the operator, not np.mod: as exact, and fast on scalars
 
 
-def angle_error(a, b, period: float = TWO_PI):
+@overload
+def angle_error(a: np.ndarray, b: float | np.floating | np.ndarray, period: float = TWO_PI) -> np.ndarray: ...
+@overload
+def angle_error(a: float | np.floating, b: np.ndarray, period: float = TWO_PI) -> np.ndarray: ...
+@overload
+def angle_error(a: float | np.floating, b: float | np.floating, period: float = TWO_PI) -> float: ...
+def angle_error(a: float | np.floating | np.ndarray, b: float | np.floating | np.ndarray,
+                period: float = TWO_PI) -> float | np.ndarray:
     """|a - b| on the circle of the given period (the block's symmetry), in [0, period/2]."""
     return abs(wrap(a - b, period))
 
 
-def base_yaw(base_xy, points):
+def base_yaw(base_xy: np.ndarray, points: ArrayLike) -> np.ndarray:
     """phi_b(x, y): the world yaw of a level gripper whose grasp point is at `points`."""
     d = np.asarray(points)[..., :2] - base_xy
     return np.arctan2(d[..., 1], d[..., 0])
 
 
-def relative_yaw(theta, base_xy, points):
+def relative_yaw(theta: float | np.ndarray, base_xy: np.ndarray, points: ArrayLike) -> np.ndarray:
     """theta - phi_b(x, y) (paper eq. III-B-2a): invariant under the arm's own pick-and-place."""
     return wrap(theta - base_yaw(base_xy, points))
 
@@ -89,7 +102,7 @@ def _fixed_point(r: float, z: float, shape: tuple) -> np.ndarray:
     return np.broadcast_to(np.array([r, z]), shape + (2,))
 
 
-def _planar_chain(arm: Arm, q):
+def _planar_chain(arm: Arm, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Joint positions in the arm's vertical plane as (r, z): shoulder, elbow, wrist, grasp."""
     q1, q2, q3 = q[..., 1], q[..., 2], q[..., 3]
     shoulder = _fixed_point(arm.shoulder_offset, arm.shoulder_height, q1.shape)
@@ -100,7 +113,7 @@ def _planar_chain(arm: Arm, q):
     return shoulder, elbow, wrist, grasp
 
 
-def forward(arm: Arm, q) -> dict[str, np.ndarray]:
+def forward(arm: Arm, q: np.ndarray) -> dict[str, np.ndarray]:
     """World positions (..., 3) of shoulder, elbow, wrist and grasp point for joint angles q (..., 5)."""
     q = np.asarray(q, dtype=float)
     azimuth = arm.facing + q[..., 0]
@@ -116,7 +129,7 @@ _JACOBIAN_STEP = 1e-4  # rad, the finite difference of level_correction's Jacobi
 _DAMPING = 0.02  # m: damped least squares, so a correction near full reach stays small
 
 
-def level_correction(arm: Arm, q, error) -> np.ndarray:
+def level_correction(arm: Arm, q: np.ndarray, error: np.ndarray) -> np.ndarray:
     """The joint change (5,) that moves the grasp point by `error` (3,, m) from joint angles q, the gripper
     kept level (the wrist pitch takes back what shoulder and elbow turn).
 
@@ -152,7 +165,7 @@ class IKSolution:
     reachable: np.ndarray  # (...,) the level-gripper pose exists (within the links' reach)
 
 
-def inverse(arm: Arm, points) -> IKSolution:
+def inverse(arm: Arm, points: ArrayLike) -> IKSolution:
     """Level-gripper, elbow-up IK for grasp points (..., 3); joint limits are not applied here."""
     p = np.asarray(points, dtype=float)
     d = p[..., :2] - arm.base_xy
@@ -173,21 +186,21 @@ def inverse(arm: Arm, points) -> IKSolution:
     return IKSolution(q=q, reachable=reachable)
 
 
-def within_limits(arm: Arm, q) -> np.ndarray:
+def within_limits(arm: Arm, q: np.ndarray) -> np.ndarray:
     """Every joint inside its range (NaN counts as outside)."""
     q = np.asarray(q)
     return np.all((q >= arm.limits[:, 0] - 1e-12) & (q <= arm.limits[:, 1] + 1e-12), axis=-1)
 
 
-def _segment_distance_2d(a0, a1, b0, b1):
+def _segment_distance_2d(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
     """Shortest distance between 2-D segments a0-a1 and b0-b1, batched over leading axes."""
 
-    def point_segment(p, s0, s1):
+    def point_segment(p: np.ndarray, s0: np.ndarray, s1: np.ndarray) -> np.ndarray:
         v = s1 - s0
         t = np.clip(np.sum((p - s0) * v, -1) / np.maximum(np.sum(v * v, -1), 1e-300), 0.0, 1.0)
         return np.linalg.norm(p - (s0 + t[..., None] * v), axis=-1)
 
-    def cross(u, v):
+    def cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
         return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
     da, db = a1 - a0, b1 - b0
@@ -199,7 +212,7 @@ def _segment_distance_2d(a0, a1, b0, b1):
     return np.where(crossing, 0.0, dist)
 
 
-def collision_free(arm: Arm, q) -> np.ndarray:
+def collision_free(arm: Arm, q: np.ndarray) -> np.ndarray:
     """No link below the table and no self-collision, on a capsule model of the links.
 
     The links and the base column all lie in the arm's vertical plane, so the
@@ -218,7 +231,7 @@ def collision_free(arm: Arm, q) -> np.ndarray:
     return above_table & forearm_clear & gripper_clear & gripper_humerus
 
 
-def grasp_feasible(config: CellConfig, arm: int, points) -> np.ndarray:
+def grasp_feasible(config: CellConfig, arm: int, points: ArrayLike) -> np.ndarray:
     """Can `arm` hold the block's toothpick at `points` (..., 3) with a level gripper?
 
     Checks reach, joint limits, the table, self-collision, and that the block

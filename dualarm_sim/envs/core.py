@@ -14,11 +14,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from dualarm_sim import dynamics
 from dualarm_sim.config import ARMS, CellConfig, load_config
+from dualarm_sim.dynamics import Index, Value
 from dualarm_sim.envs.observations import Encoder
 from dualarm_sim.kinematics import angle_error, base_yaw, wrap
 from dualarm_sim.noise import Draw, NoiseProfile, load_noise_profile
@@ -59,7 +61,7 @@ class HandoverCore:
     noise: NoiseProfile | None = None  # the stochastic mode's profile
 
     @classmethod
-    def build(cls, config, arch: str, encoding: str = "raw", final_robot: str | int | None = None,
+    def build(cls, config: ConfigSource, arch: str, encoding: str = "raw", final_robot: str | int | None = None,
               max_steps: int | None = None, orientation_cost: float | None = None,
               noise: NoiseProfile | str | Path | None = None) -> HandoverCore:
         if arch not in ARCHS:
@@ -80,7 +82,7 @@ class HandoverCore:
     def n_actions(self) -> int:
         return dynamics.n_actions(self.ws, self.arch)
 
-    def goal_rel(self, goal, goal_theta):
+    def goal_rel(self, goal: Index, goal_theta: Value) -> Any:
         """theta_g^rel: the goal yaw relative to the final arm (architecture a's target)."""
         if self.arch == "b":
             return np.zeros_like(goal_theta)
@@ -90,7 +92,7 @@ class HandoverCore:
     def stochastic(self) -> bool:
         return self.noise is not None
 
-    def site(self, pos, offset=None) -> dynamics.Site:
+    def site(self, pos: Index, offset: np.ndarray | None = None) -> dynamics.Site:
         """Each arm's gripper yaw and reach where the block lies: on its grid point, or off it by `offset`."""
         if offset is None:
             return dynamics.at_points(self.ws, pos)
@@ -98,7 +100,8 @@ class HandoverCore:
         return dynamics.Site(np.stack([base_yaw(self.ws.base_xy[arm], xy) for arm in (0, 1)]),
                              reach_map(self.cell)(xy))
 
-    def step(self, pos, theta, arm, goal, goal_theta, goal_rel, action, offset=None,
+    def step(self, pos: Index, theta: Value, arm: Index, goal: Index, goal_theta: Value, goal_rel: Value,
+             action: Index, offset: Any = None,
              draw: Draw | None = None) -> tuple[dynamics.Transition, np.ndarray | None]:
         """One move; with a noise profile, `draw` sets where the block lands. Returns the new offset too."""
         site, yaw_error, offset_before = None, None, offset
@@ -107,7 +110,7 @@ class HandoverCore:
             assert noise is not None and drawn is not None  # the stochastic mode draws each move
             site = self.site(pos, offset)
 
-            def yaw_error(mover, turn):  # the draw's, at this move's sigma
+            def yaw_error(mover: Any, turn: Any) -> Any:  # the draw's, at this move's sigma
                 return noise.placement_std(mover, turn, drawn.tail)[1] * drawn.place_yaw
         tr = self.apply(pos, theta, arm, goal, goal_theta, goal_rel, action, site, yaw_error)
         if not self.stochastic:
@@ -120,7 +123,8 @@ class HandoverCore:
             return tr, offset
         return self._missed(tr, missed, pos, theta, offset, offset_before)
 
-    def _missed(self, tr: dynamics.Transition, missed, pos, theta, offset, offset_before):
+    def _missed(self, tr: dynamics.Transition, missed: np.ndarray, pos: Index, theta: Value, offset: np.ndarray,
+                offset_before: Any) -> tuple[dynamics.Transition, np.ndarray]:
         """`tr` where the `missed` moves left the block where it lay: a missed final move is crwa,
         and architecture b's reward for it the worst orientation error's."""
         r = self.rules
@@ -147,14 +151,16 @@ class HandoverCore:
         missed = float(self.noise.miss_probability(arm))
         return (1.0 - missed) * placed + missed * r.missed_final_reward
 
-    def move(self, pos, theta, goal, goal_rel, action, site: dynamics.Site | None = None) -> dynamics.Move:
+    def move(self, pos: Index, theta: Value, goal: Index, goal_rel: Value, action: Index,
+             site: dynamics.Site | None = None) -> dynamics.Move:
         """The pick-and-place an action asks for (after architecture a's rule)."""
         if self.arch == "a":
             assert self.final_arm is not None  # architecture a has one
             return dynamics.move_a(self.ws, self.rules, self.final_arm, pos, theta, goal, goal_rel, action, site)
         return dynamics.move_b(self.ws, pos, action, goal, site)
 
-    def apply(self, pos, theta, arm, goal, goal_theta, goal_rel, action, site: dynamics.Site | None = None,
+    def apply(self, pos: Index, theta: Value, arm: Index, goal: Index, goal_theta: Value, goal_rel: Value,
+              action: Index, site: dynamics.Site | None = None,
               yaw_error: dynamics.YawError | None = None) -> dynamics.Transition:
         """The task's rules for one step, the block at `site` and its placement off by `yaw_error`."""
         if self.arch == "a":
@@ -163,7 +169,8 @@ class HandoverCore:
                                    site, yaw_error)
         return dynamics.step_b(self.ws, self.rules, pos, theta, arm, goal, goal_theta, action, site, yaw_error)
 
-    def measure(self, pos, theta, offset=None, draw: Draw | None = None):
+    def measure(self, pos: Index, theta: Value, offset: np.ndarray | None = None,
+                draw: Draw | None = None) -> tuple[np.ndarray, Any, dynamics.Site | None]:
         """What the camera sees: (xy, yaw, site) of the block, with the profile's sensor noise.
 
         On its grid point (offset None) the site is None, the grid's own."""
@@ -177,10 +184,12 @@ class HandoverCore:
         return self.ws.points[pos] + seen, wrap(theta + np.radians(sensor.yaw_std_deg) * draw.sense_yaw), \
             self.site(pos, seen)
 
-    def observe(self, pos, theta, arm, goal, goal_theta, goal_rel, offset=None, draw: Draw | None = None):
+    def observe(self, pos: Index, theta: Value, arm: Index, goal: Index, goal_theta: Value, goal_rel: Value,
+                offset: np.ndarray | None = None, draw: Draw | None = None) -> np.ndarray:
         return self.encode(pos, self.measure(pos, theta, offset, draw), arm, goal, goal_theta, goal_rel)
 
-    def encode(self, pos, measured: tuple, arm, goal, goal_theta, goal_rel) -> np.ndarray:
+    def encode(self, pos: Index, measured: tuple, arm: Index, goal: Index, goal_theta: Value,
+               goal_rel: Value) -> np.ndarray:
         """The observation of a measurement (xy, yaw, site) of the block placed at grid point `pos`."""
         xy, seen_theta, site = measured
         if site is None and self.encoder.encoding == "relative":
@@ -189,7 +198,8 @@ class HandoverCore:
             return self.encoder.encode_a(xy, site, seen_theta, goal_rel, arm)
         return self.encoder.encode_b(xy, site, seen_theta, goal, goal_theta, arm)
 
-    def orientation_error(self, pos, theta, goal_theta, goal_rel, offset=None):
+    def orientation_error(self, pos: Index, theta: Value, goal_theta: Value, goal_rel: Value,
+                          offset: np.ndarray | None = None) -> Any:
         """Yaw error, radians: of the block now (b), or of the final move made from here (a)."""
         if self.arch == "a":
             f = self.final_arm
@@ -197,7 +207,7 @@ class HandoverCore:
             return angle_error(theta - phi, goal_rel, self.rules.period)
         return angle_error(theta, goal_theta, self.rules.period)
 
-    def settled_outcome(self, tr: dynamics.Transition, goal, offset, placement_error: float,
+    def settled_outcome(self, tr: dynamics.Transition, goal: Index, offset: np.ndarray, placement_error: float,
                         fallen: bool = False) -> int:
         """The outcome of a move a real (or simulated) cell made, from where the block settled: `nf` for a
         block on its side or, before the final move, where no arm reaches it; `crwa` for a final move that
@@ -209,6 +219,6 @@ class HandoverCore:
             return dynamics.CRWA
         return int(tr.outcome)
 
-    def action_mask(self, pos, goal, offset=None) -> np.ndarray:
+    def action_mask(self, pos: Index, goal: Index, offset: np.ndarray | None = None) -> np.ndarray:
         site = None if offset is None else self.site(pos, offset)
         return dynamics.feasible_actions(self.ws, self.arch, pos, goal, site)

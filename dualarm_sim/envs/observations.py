@@ -27,7 +27,7 @@ from gymnasium import spaces
 from dualarm_sim.workspace import Workspace
 
 if TYPE_CHECKING:
-    from dualarm_sim.dynamics import Site
+    from dualarm_sim.dynamics import Index, Site, Value
 
 ENCODINGS = ("raw", "features", "relative")
 _ARM_CODE = np.array([-1.0, 1.0, 0.0], dtype=np.float32)  # indexed by arm, NO_ARM (-1) -> 0
@@ -72,7 +72,7 @@ class Encoder:
         lo, hi = np.array(bounds, dtype=np.float32).T
         return spaces.Box(lo, hi, dtype=np.float32)
 
-    def _angle(self, a: np.ndarray | float) -> list:
+    def _angle(self, a: Value) -> list:
         if self.encoding == "raw":
             return [a]
         k = 2 * np.pi / self.period
@@ -83,7 +83,7 @@ class Encoder:
             p = (p - self._centre) / self._half  # type: ignore[attr-defined]  # set in __post_init__, no fields
         return [p[..., 0], p[..., 1]]
 
-    def _relative(self, site: Site, theta: np.ndarray | float, final_rels: list,
+    def _relative(self, site: Site, theta: Value, final_rels: list,
                   goal_reach: np.ndarray | None = None) -> list:
         """Turns still needed for every (first arm, final arm), and the reach flags, as blocks of columns."""
         phi = np.asarray(site.phi)[:, None]  # (b1, 1, ...)
@@ -102,16 +102,16 @@ class Encoder:
         reach = [site.reach] if goal_reach is None else [site.reach, goal_reach]
         return [sin_cos.reshape(-1, *tasks), *reach, bumps.reshape(-1, *tasks)]
 
-    def encode_a(self, xy: np.ndarray, site: Site, theta: np.ndarray | float, goal_rel: np.ndarray | float,
-                 arm: np.ndarray | int) -> np.ndarray:
+    def encode_a(self, xy: np.ndarray, site: Site, theta: Value, goal_rel: Value,
+                 arm: Index) -> np.ndarray:
         """The block seen at xy (..., 2) with yaw theta; `site`: each arm's yaw and reach there."""
         blocks = [np.array([*self._xy(xy), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]])]
         if self.encoding == "relative":
             blocks += self._relative(site, theta, [goal_rel])
         return _stack(blocks)
 
-    def encode_b(self, xy: np.ndarray, site: Site, theta: np.ndarray | float, goal: np.ndarray | int,
-                 goal_theta: np.ndarray | float, arm: np.ndarray | int) -> np.ndarray:
+    def encode_b(self, xy: np.ndarray, site: Site, theta: Value, goal: Index,
+                 goal_theta: Value, arm: Index) -> np.ndarray:
         blocks = [np.array([*self._xy(xy), *self._angle(theta), *self._xy(self.ws.points[goal]),
                             *self._angle(goal_theta), _ARM_CODE[arm]])]
         if self.encoding == "relative":
