@@ -90,7 +90,7 @@ def busy_cores(count: int | None = None) -> Iterator[None]:
         for _ in range(count or os.cpu_count() or 1):
             procs.append(subprocess.Popen([sys.executable, "-c", _SPIN], stdout=subprocess.PIPE))
         for proc in procs:
-            proc.stdout.read(1)  # type: ignore[union-attr]  # stdout=PIPE # spinning, past its start-up
+            proc.stdout.read(1)  # type: ignore[union-attr]  # stdout=PIPE; spinning, past its start-up
         yield
     finally:
         for proc in procs:

@@ -90,7 +90,8 @@ class BlockColours:
         # Both classes hold a geom with an rgba in the shipped file; a broken one fails here, loudly enough.
         rgba = {d.get("class"): d.find("geom").get("rgba") for d in root.iter("default")  # type: ignore[union-attr]
                 if d.get("class") in ("brick", "marker")}
-        brick, marker = (tuple(float(v) for v in rgba[k].split()[:3]) for k in ("brick", "marker"))  # type: ignore[union-attr]
+        brick, marker = (tuple(float(v) for v in rgba[k].split()[:3])  # type: ignore[union-attr]
+                         for k in ("brick", "marker"))
         return cls(brick=brick, marker=marker)  # type: ignore[arg-type]  # three values each: rgb
 
 
