@@ -198,11 +198,12 @@ class PlannerPolicy:
     def plan(self) -> Plan | None:
         s, c = self.env.state, self.core
         _, theta, site = self.env.measured()
+        goal, goal_theta, goal_rel = self.env.believed_goal()
         for tol in self.tolerances:
             if c.arch == "a":
-                plan = self.planner.solve_a(s.pos, theta, c.final_arm, s.goal_rel, s.goal, site, tol)
+                plan = self.planner.solve_a(s.pos, theta, c.final_arm, goal_rel, goal, site, tol)
             else:
-                plan = self.planner.solve_b(s.pos, theta, s.goal, s.goal_theta, site, tol)
+                plan = self.planner.solve_b(s.pos, theta, goal, goal_theta, site, tol)
             if plan is not None:
                 return plan
         return None
@@ -211,8 +212,7 @@ class PlannerPolicy:
         plan = self.plan()
         if plan is None:
             # No plan within the cap: any feasible move keeps the episode legal until it is truncated.
-            s = self.env.state
-            mask = self.core.action_mask(s.pos, s.goal, None if s.offset is None else np.array(s.offset))
+            mask = self.env.action_masks()
             return int(np.flatnonzero(mask)[0]) if mask.any() else 0
         return self.action_of(plan)
 

@@ -148,7 +148,7 @@ def decision_inputs(env: gym.Env) -> tuple[np.ndarray, dict]:
     of a decision before the network, an `info` with the action mask alone."""
     u = env.unwrapped
     s = u.state
-    obs = u.core.encode(s.pos, u.measured(), s.arm, s.goal, s.goal_theta, s.goal_rel)
+    obs = u.core.encode(s.pos, u.measured(), s.arm, *u.believed_goal())
     return obs, {"action_mask": u.action_masks()}
 
 

@@ -199,6 +199,10 @@ class HandoverEnv(gym.Env):
         return self.core.observe(self._pos, self._theta, self._arm, self._goal, self._goal_theta, self._goal_rel,
                                  self._offset, self._draw)
 
+    def believed_goal(self) -> tuple[int, float, float]:
+        """(goal, goal_theta, goal_rel) the controller aims at: the task's; the physics env's is what it read."""
+        return int(self._goal), float(self._goal_theta), float(self._goal_rel)
+
     def measured(self) -> tuple[np.ndarray, float, Site | None]:
         """(xy, yaw, site) of the block as the observation saw it: without noise, the true pose and site None."""
         return self.core.measure(self._pos, self._theta, self._offset, self._draw)

@@ -179,9 +179,14 @@ class HandoverPhysicsEnv(HandoverEnv):
         """(xy, yaw, site) the last observation was made of."""
         return self._seen
 
+    def believed_goal(self) -> tuple[int, float, float]:
+        """The goal the controller read off the goal card (the typed one where it saw no card)."""
+        return self._belief
+
     def action_masks(self) -> np.ndarray:
         """The moves the controller can ask for: from where it saw the block, to the goal it read."""
-        xy = self._seen[0] if self._seen is not None else self.core.ws.points[self._pos] + self._offset
+        assert self._seen is not None  # every reset and step observes before it reports
+        xy = self._seen[0]
         return self.core.action_mask(self._pos, self._belief[0], xy - self.core.ws.points[self._pos]).copy()
 
     def _observe(self) -> np.ndarray:
@@ -197,10 +202,21 @@ class HandoverPhysicsEnv(HandoverEnv):
             seen = (self.core.ws.points[self._pos], float(self.task.theta[0]))
         if seen is not None:
             xy, yaw = seen
+            if self._expected is None:  # not where a move of the controller put it: it knows what it sees
+                self._anchor(xy)
             self._seen = (xy, yaw, self.core.site(self._pos, xy - self.core.ws.points[self._pos]))
         goal, theta, rel = self._belief
         assert self._seen is not None  # seen now, or kept from an earlier look, or the task's start
         return self.core.encode(self._pos, self._seen, self._arm, goal, theta, rel)
+
+    def _anchor(self, xy: np.ndarray) -> None:
+        """The block's grid point (the task state's `pos`) becomes the one nearest where it was seen; its true
+        offset from it follows (as deploy places a block it finds)."""
+        points = self.core.ws.points
+        assert self._offset is not None  # the physics env's blocks lie off the grid
+        true_xy = points[self._pos] + self._offset
+        self._pos = int(np.argmin(np.linalg.norm(points - xy, axis=1)))
+        self._offset = true_xy - points[self._pos]
 
     def _transition(self, action: int) -> tuple[dynamics.Transition, int, np.ndarray | None]:
         c, ws = self.core, self.core.ws
