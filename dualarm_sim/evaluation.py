@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -69,22 +69,22 @@ class Evaluation:
 def sensing_summary(episodes: list[Episode]) -> dict:
     """Per sense: looks, the share refused, and the seen errors' median and p95 (position mm; yaw deg or
     height mm), against the simulation's truth."""
-    from dualarm_sim.sensing_model import SENSES, THIRD_AXIS
+    from dualarm_sim.sensing_model import SENSES, THIRD_AXIS, si_scale
 
     out = {}
     for sense in SENSES:
         looks = [e for ep in episodes if ep.sensing for e in ep.sensing[sense]["errors"]]
-        seen = np.array([e for e in looks if e is not None]).reshape(-1, 3)
-        position = 1e3 * np.linalg.norm(seen[:, :2], axis=1)
-        third = np.abs(seen[:, 2]) * (1e3 if THIRD_AXIS[sense] == "z_mm" else 180.0 / np.pi)
-
-        def stats(values: np.ndarray) -> dict | None:
-            return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95))} if len(values) \
-                else None
-
+        seen = np.array([e for e in looks if e is not None]).reshape(-1, 3) / si_scale(sense)  # mm, mm, mm | deg
         out[sense] = {"looks": len(looks), "refused_rate": (len(looks) - len(seen)) / len(looks) if looks else None,
-                      "position_mm": stats(position), THIRD_AXIS[sense]: stats(third)}
+                      "position_mm": median_p95(np.linalg.norm(seen[:, :2], axis=1)),
+                      THIRD_AXIS[sense]: median_p95(np.abs(seen[:, 2]))}
     return out
+
+
+def median_p95(values: Sequence[float] | np.ndarray) -> dict | None:
+    """{"median", "p95"} of some errors; None for none."""
+    array = np.asarray(values, float)
+    return {"median": float(np.median(array)), "p95": float(np.percentile(array, 95))} if array.size else None
 
 
 def make_envs(arch: str, config: CellConfig | str | Path | None = None, encoding: str = "raw",
@@ -178,11 +178,11 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
 
 def _looks(env: HandoverEnv) -> dict | None:
     """The episode's looks (the physics env's senses): each one's error against the truth (None: refused),
-    and whether the object was inside the true camera's image; plain lists."""
+    and whether the object was inside the true camera's image; plain lists, so that episodes compare."""
     senses = getattr(env, "senses", None)
     if senses is None:
         return None
-    return {k: {"errors": [None if e is None else [float(x) for x in e] for e in v], "in_view": senses.in_view[k]}
+    return {k: {"errors": [None if e is None else [float(x) for x in e] for e in v], "in_view": list(senses.in_view[k])}
             for k, v in senses.errors.items()}
 
 

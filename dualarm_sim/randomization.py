@@ -177,11 +177,6 @@ class Variation:
         return f"variation of preset '{self.preset}'" + ("".join(f"\n  {line}" for line in lines) or ": nominal")
 
     @property
-    def camera_noise(self) -> float:
-        """m per axis: the camera's position noise on one frame (hand-eye sightings, closed-loop moves)."""
-        return 1e-3 * self.first("sensing.position_noise_mm")
-
-    @property
     def recompose(self) -> bool:
         """Does the true cell differ in what the MJCF holds (a new one), or only in model fields?"""
         return any(k.startswith("geometry.") or k in _COMPOSED for k in self.changed())

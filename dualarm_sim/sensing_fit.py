@@ -39,8 +39,7 @@ def collect(config: CellConfig, preset: Preset, episodes: int, seed: int, worker
     run = evaluate_parallel(PlannerPolicy, "b", tasks, None, workers, on_episode=on_episode, ray=ray, config=config,
                             encoding="relative", seed=seed, env_name="physics", randomize=preset, closed_loop=True,
                             self_calibrate=SELF_CALIBRATION_POINTS, sensing="rendered")
-    return [{k: {"errors": [None if e is None else np.asarray(e) for e in v["errors"]], "in_view": v["in_view"]}
-             for k, v in ep.sensing.items()} for ep in run.episodes]  # type: ignore[union-attr]  # rendered: filled
+    return [ep.sensing for ep in run.episodes]  # type: ignore[misc]  # rendered sensing fills every episode's
 
 
 def split(looks: list[dict]) -> tuple[list[dict], list[dict]]:

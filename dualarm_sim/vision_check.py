@@ -20,6 +20,7 @@ import numpy as np
 from dualarm_sim import moves
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import UnreachableError
+from dualarm_sim.evaluation import median_p95
 from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import BlockDetector, VisionError
 from dualarm_sim.perception.camera_model import CameraModel
@@ -54,10 +55,7 @@ class Errors:
     where: list[tuple[float, float]] = field(default_factory=list)  # xy (m) of each measured pose, for the plot
 
     def summary(self, yaw: bool = True) -> dict:
-        def stats(values: list[float]) -> dict | None:
-            return {"median": float(np.median(values)), "p95": float(np.percentile(values, 95))} if values else None
-
-        return {"position_mm": stats(self.position_mm), "yaw_deg": stats(self.yaw_deg) if yaw else None,
+        return {"position_mm": median_p95(self.position_mm), "yaw_deg": median_p95(self.yaw_deg) if yaw else None,
                 "refused_rate": self.refused / self.seen if self.seen else None, "seen": self.seen}
 
 
