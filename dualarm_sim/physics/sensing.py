@@ -1,7 +1,8 @@
 """What the simulated controller knows of its cell: the block, the grippers and the goal, as a camera sees them.
 
 Every decision of the simulated controller (the policy's observation, the closed loop's corrections,
-hand-eye calibration, the goal) goes through a `Senses`; the truth only scores what it saw.
+hand-eye calibration, the goal) goes through a `SimulatedSenses` (the cell interface's `Senses`); the
+truth only scores what it saw.
 
 - `RenderedSenses` (sensing "rendered"): frames of the true (randomized) cell's camera, with the
   variation's camera noise, measured by the perception library (`perception.eye.Eye`, the same code the
@@ -51,7 +52,7 @@ def check_sensing(sensing: str) -> str:
     return sensing
 
 
-class Senses:
+class SimulatedSenses:
     """Looks at the physics cell `cell`; subclasses say how (`_block`, `_gripper`, `_goal`)."""
 
     renders = False  # does it look at frames (which show for themselves what is out of view)?
@@ -119,7 +120,7 @@ class Senses:
         raise NotImplementedError
 
 
-class RenderedSenses(Senses):
+class RenderedSenses(SimulatedSenses):
     """Perception on rendered frames of the true cell (`camera`), through the camera model the controller
     believes (`camera_model`: cell.toml's by default, or what calibration found)."""
 
@@ -158,7 +159,7 @@ def _unless_refused(look: Callable[..., T], *args: Any) -> T | None:
         return None
 
 
-class ModelSenses(Senses):
+class ModelSenses(SimulatedSenses):
     """The truth plus a fitted model's errors: one bias per cell (its calibration's), noise per look; an
     object outside the true camera's image is not seen, one inside it refused at the model's rate."""
 
@@ -206,7 +207,7 @@ def calibrated_camera(cell: PhysicsCell, config: CellConfig, camera: CellCamera,
 
 
 def senses_for(sensing: str, cell: PhysicsCell, config: CellConfig, variation: Variation | None, seed: int,
-               model: SensingModel | None = None) -> Senses:
+               model: SensingModel | None = None) -> SimulatedSenses:
     """The senses of one episode's cell. `rendered` calibrates the camera first (moving the block: call it
     before placing the episode's block); `model` draws the cell's biases from `model`."""
     check_sensing(sensing)

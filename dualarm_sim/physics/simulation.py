@@ -1,11 +1,12 @@
-"""The MuJoCo cell run open loop, one pick-and-place at a time, as the SSC-32 would drive it.
+"""The MuJoCo backend of the cell interface (`dualarm_sim.cell.Cell`), one pick-and-place at a time.
 
 `PhysicsCell` owns one MjData of the compiled cell, both arms' servo state and
-the block. `pick_and_place` sends each segment of `moves.pick_and_place` to
-the servos, lets MuJoCo's position actuators follow the setpoint ramps, and
-measures what the block did: where it settled, its yaw, its tilt, how far
-the toothpick slid in the fingers while carried, and whether it fell. The
-grasp is contact friction only; nothing welds the block to a hand.
+the block. The interface's `pick_and_place` (open loop or camera-guided, the
+same code the real cell runs) sends each segment to the servos (`go`), MuJoCo's
+position actuators follow the setpoint ramps, and the cell measures what the
+block did: where it settled, its yaw, its tilt, how far the toothpick slid in
+the fingers while carried, and whether it fell (`MoveResult`, for scoring).
+The grasp is contact friction only; nothing welds the block to a hand.
 
 A simulation that blows up (NaN or runaway velocities) raises `PhysicsError`
 naming the move and the segment, never a NaN pose.
@@ -16,7 +17,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -25,16 +25,16 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from dualarm_sim import moves
+from dualarm_sim.cell import Cell, Move
 from dualarm_sim.config import ARMS, CellConfig
-from dualarm_sim.errors import PhysicsError, UnreachableError
-from dualarm_sim.kinematics import Arm, base_yaw, level_correction, wrap
-from dualarm_sim.perception.eye import SIGHTING_FRAMES
+from dualarm_sim.errors import PhysicsError
+from dualarm_sim.kinematics import wrap
 from dualarm_sim.physics.cell_model import CellModel, compile_cell
 from dualarm_sim.physics.servo import ArmServos
+from dualarm_sim.randomization import Variation, apply_to_model, true_config
 
 if TYPE_CHECKING:
-    from dualarm_sim.physics.sensing import Senses
-from dualarm_sim.randomization import Variation, apply_to_model, true_config
+    from dualarm_sim.physics.sensing import SimulatedSenses
 
 MAX_SPEED = 1000.0  # m/s or rad/s: a diverging integration passes it within steps; a 7 g block flicked
 # out of a pinch can spin at ~100 rad/s without anything being wrong
@@ -46,17 +46,7 @@ SETTLED_FOR = 0.02  # s
 MAX_SETTLE = 0.6  # s
 MIN_TIMESTEP = 0.25e-3  # s: a move that diverges even at this step is reported, not retried
 CHECK_EVERY = 50  # steps between stability checks inside a segment
-FRAME_RATE = 30.0  # Hz, the camera's frames that a closed-loop move averages
 FALLEN_TILT = math.radians(30.0)  # a block tilted this far lies on its side: no gripper can take it again
-
-
-@dataclass(frozen=True)
-class Guide:
-    """Closed-loop moves: the camera corrects the hovering gripper before it descends (`PhysicsCell.guide`),
-    sighting it through the cell's senses (`PhysicsCell.senses`)."""
-
-    looks: int = 2  # sightings (and corrections) at most, over each end of a move
-    tolerance: float = 0.002  # m: an error seen smaller than this is left alone
 
 
 @dataclass(frozen=True)
@@ -68,19 +58,16 @@ class BlockPose:
 
 
 @dataclass(frozen=True)
-class MoveResult:
-    arm: int
-    pick_xy: np.ndarray
-    place_xy: np.ndarray  # where the block was commanded to go
+class MoveResult(Move):
+    """A move as the MuJoCo cell made it, and what the block truly did (for scoring and diagnostics)."""
+
     before: BlockPose
     after: BlockPose
     slip: float  # m the toothpick slid down the fingers between the grasp and the release
     lifted: bool  # the block left the table with the gripper (else the grasp failed)
     fallen: bool  # it lies on its side, or rests on something other than the table
     sim_time: float  # s simulated
-    turn: float  # rad the kinematic model says the move turns the block: phi_b(place) - phi_b(pick)
     grasp_height: float = 0.0  # m of the grasp point over the table as the fingers closed
-    looks: int = 0  # corrections the guide made (0 when open loop)
     timestep: float = 0.0  # s MuJoCo integrated the move with (halved from the cell's after a divergence)
 
     @property
@@ -94,10 +81,20 @@ class MoveResult:
         return float(wrap(self.after.yaw - self.before.yaw - self.turn))
 
 
-class PhysicsCell:
-    """`config` is the cell the controller believes in (its IK, its pulse map); `truth`, the cell as it
-    really is (a domain-randomization variation; default: the same). The MuJoCo model and the servos'
-    behaviour are the truth's."""
+@dataclass
+class _Carry:
+    """What the block did during a move, taken as its segments pass (PhysicsCell.go)."""
+
+    grip: float | None = None  # the toothpick's depth in the fingers as they closed
+    release: float | None = None  # ... as the block was lowered to the place point
+    lifted: bool = False
+    grasp_height: float = 0.0
+
+
+class PhysicsCell(Cell):
+    """The MuJoCo backend of the cell interface. `config` is the cell the controller believes in (its IK,
+    its pulse map); `truth`, the cell as it really is (a domain-randomization variation; default: the
+    same). The MuJoCo model and the servos' behaviour are the truth's."""
 
     def __init__(self, config: CellConfig, cell: CellModel | None = None, truth: CellConfig | None = None):
         self.config = config
@@ -111,10 +108,8 @@ class PhysicsCell:
         self.servos: list[ArmServos] = []
         self.release_delay = 0.0  # s the gripper waits, closed, before it opens at the place point
         self.on_step = None  # f(data) after every mj_step, for a recorder's frames (recording.py); None: no cost
-        # f(arm, xy) -> the xy to command for the gripper to reach xy (self_calibration.py)
-        self.aim: Callable[[int, np.ndarray], np.ndarray] | None = None
-        self.guide: Guide | None = None  # look and correct over the pick and the place point; None: open loop
-        self.senses: Senses | None = None  # what the guide sees the gripper by; needed with a guide
+        self.senses: SimulatedSenses | None = None  # the rendered camera's, or the fitted model's
+        self._carry: _Carry | None = None  # set while a move runs
 
     def copy_model(self) -> mujoco.MjModel:
         """A private copy of the model, for changing its fields (friction, masses) in place."""
@@ -146,18 +141,6 @@ class PhysicsCell:
         table_z = self.model.geom_pos[self._table, 2]
         d.qpos[self._block] = [xy[0], xy[1], table_z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
         d.qvel[self.cell.block_dof:self.cell.block_dof + 6] = 0.0
-        mujoco.mj_forward(self.model, d)
-
-    def place_goal(self, xy: np.ndarray | None, yaw: float = 0.0) -> None:
-        """Lay the goal card on the table, its centre at xy, its +x at `yaw`; `xy` None takes it away
-        (stowed under the table, out of every camera's sight, as after `reset`)."""
-        c, d = self.cell, self.data
-        if xy is None:
-            d.mocap_pos[c.goal_mocap] = self.model.body_pos[c.goal_body]
-            d.mocap_quat[c.goal_mocap] = self.model.body_quat[c.goal_body]
-        else:
-            d.mocap_pos[c.goal_mocap] = [xy[0], xy[1], self.model.geom_pos[self._table, 2]]
-            d.mocap_quat[c.goal_mocap] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
         mujoco.mj_forward(self.model, d)
 
     def goal_pose(self) -> tuple[np.ndarray, float]:
@@ -232,97 +215,57 @@ class PhysicsCell:
             self.senses.rng.bit_generator.state = senses  # type: ignore[union-attr]  # saved with senses
 
     def _pick_and_place(self, arm: int, pick_xy: np.ndarray, place_xy: np.ndarray) -> MoveResult:
-        label = f"{ARMS[arm]} arm, ({1e3 * pick_xy[0]:.0f}, {1e3 * pick_xy[1]:.0f}) -> " \
-                f"({1e3 * place_xy[0]:.0f}, {1e3 * place_xy[1]:.0f}) mm"
-        pick_aim, place_aim = self._aimed(arm, pick_xy), self._aimed(arm, place_xy)
-        offsets = [np.zeros(5), np.zeros(5)]  # the closed loop's joint corrections at each end
-        segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)
+        """One try at the move (`Cell.pick_and_place`), and what the block did."""
         before, t0 = self.block_pose(), self.time
-        grip_offset, release_offset, lifted, looks, grasp_height = None, None, False, 0, 0.0
-        for k in range(len(segments)):
-            segment = segments[k]  # by index: a correction re-plans the list, each segment keeping its place
-            self._segment(arm, segment, f"{label}, {segment.name}")
-            placing = grip_offset is not None
-            if segment.name == "close":
-                grip_offset = self._toothpick_in_hand(arm)
-                grasp_height = float(self.data.site_xpos[self.cell.site(arm, "grasp")][2]
-                                     - self.model.geom_pos[self._table, 2])
-            elif segment.name == "rise" and placing and release_offset is None:
-                lifted = self.block_pose().height > self.config.task.approach_height
-            elif self.guide is not None and (segment.name == "lower" or (segment.name == "descend" and not placing)):
-                # The camera looks before each descent, and once more before the fingers close: the
-                # descent itself drifts when the shoulder and elbow are off. Placing, the block sits on
-                # the table once down, so there is no second look.
-                end = int(placing)
-                looks += self._guide_end(arm, offsets, end, place_xy if placing else pick_xy, segment,
-                                         f"{label}, looking over the {'place' if placing else 'pick'} point")
-                segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)  # re-aimed
-            if segment.name == "lower" and placing:
-                release_offset = self._toothpick_in_hand(arm)  # before the block meets the table
-        self._run(self.config.physics.settle_time, f"{label}, settling")
+        self._carry = carry = _Carry()
+        try:
+            move = super().pick_and_place(arm, pick_xy, place_xy)
+        finally:
+            self._carry = None
+        self._run(self.config.physics.settle_time, f"{ARMS[arm]} arm, settling")
         after = self.block_pose()
-        slip = 0.0 if grip_offset is None or release_offset is None else float(release_offset - grip_offset)
+        slip = 0.0 if carry.grip is None or carry.release is None else float(carry.release - carry.grip)
         fallen = after.tilt > FALLEN_TILT or not self._on_table(after)
-        base = np.array([self.config.bases[arm].x, self.config.bases[arm].y])  # where the controller thinks
-        return MoveResult(arm=arm, pick_xy=np.asarray(pick_xy, float), place_xy=np.asarray(place_xy, float),
-                          before=before, after=after, slip=slip, lifted=lifted, fallen=bool(fallen),
-                          sim_time=self.time - t0, grasp_height=grasp_height, looks=looks,
-                          timestep=self.model.opt.timestep,
-                          turn=float(wrap(base_yaw(base, place_xy) - base_yaw(base, pick_xy))))
+        return MoveResult(**{f.name: getattr(move, f.name) for f in dataclasses.fields(move)},
+                          before=before, after=after, slip=slip, lifted=carry.lifted, fallen=bool(fallen),
+                          sim_time=self.time - t0, grasp_height=carry.grasp_height, timestep=self.model.opt.timestep)
 
-    def hold(self, arm: int, q: np.ndarray, label: str) -> None:
-        """Move `arm` to joint targets q, gripper open, and wait until it is still."""
-        self._segment(arm, moves.Segment("hold", np.asarray(q, float), self.config.arm.gripper_opening), label)
+    def go(self, arm: int, segment: moves.Segment, label: str) -> None:
+        self._segment(arm, segment, label)
+        carry = self._carry
+        if carry is None:
+            return
+        if segment.name == "close":
+            carry.grip = self._toothpick_in_hand(arm)
+            carry.grasp_height = float(self.grasp_point(arm)[2])
+        elif segment.name == "rise" and carry.grip is not None and carry.release is None:
+            carry.lifted = self.block_pose().height > self.config.task.approach_height
+        elif segment.name == "lower" and carry.grip is not None:
+            carry.release = self._toothpick_in_hand(arm)  # before the block meets the table
+
+    def still(self, seconds: float, label: str) -> None:
+        self._run(seconds, label)
+
+    def place_goal(self, xy: np.ndarray | None, yaw: float = 0.0) -> bool:
+        """Lay the goal card on the table, its centre at xy, its +x at `yaw`; `xy` None takes it away
+        (stowed under the table, out of every camera's sight, as after `reset`)."""
+        c, d = self.cell, self.data
+        if xy is None:
+            d.mocap_pos[c.goal_mocap] = self.model.body_pos[c.goal_body]
+            d.mocap_quat[c.goal_mocap] = self.model.body_quat[c.goal_body]
+        else:
+            d.mocap_pos[c.goal_mocap] = [xy[0], xy[1], self.model.geom_pos[self._table, 2]]
+            d.mocap_quat[c.goal_mocap] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        mujoco.mj_forward(self.model, d)
+        return True
+
+    def true_block(self) -> tuple[np.ndarray, float]:
+        pose = self.block_pose()
+        return pose.xy, pose.yaw
 
     def grasp_point(self, arm: int) -> np.ndarray:
         """Where the arm's grasp point (between the finger pads) truly is: x, y and its height over the table."""
         return self.data.site_xpos[self.cell.site(arm, "grasp")] - [0.0, 0.0, self.model.geom_pos[self._table, 2]]
-
-    def _aimed(self, arm: int, xy: np.ndarray) -> np.ndarray:
-        """Where to command the gripper so it reaches xy: through `self.aim` (self-calibration) when set
-        and the corrected point is in reach, else xy itself."""
-        xy = np.asarray(xy, float)
-        if self.aim is not None:
-            aimed = self.aim(arm, xy)
-            try:
-                for z in moves.heights(self.config):
-                    moves.grasp_pose(self.config, arm, aimed, z)
-                return aimed
-            except UnreachableError:
-                pass  # past the edge of the reach: aim where the model says
-        return xy
-
-    def _guide_end(self, arm: int, offsets: list, end: int, target: np.ndarray, segment: moves.Segment,
-                   label: str) -> int:
-        """Visual servoing of one end of the move, the gripper where `segment` left it: up to `guide.looks`
-        sightings of the gripper, each adding to that end's joint correction `offsets[end]` what moves it by
-        the error seen, while the error exceeds `guide.tolerance`. Returns the corrections made.
-
-        The camera (a depth camera, like the cell's RealSense) sights the grasp point in 3-D from the
-        gripper's fiducial (`senses.gripper`). The error is `target` (the pick point where the block was
-        seen, or the place point) less the grasp point: carried, the toothpick is in the fingers, under
-        the grasp point; in height, where the gripper should be less where it is seen. A sighting that
-        finds nothing ends the corrections. The step is `kinematics.level_correction`'s, in joint space
-        rather than a new target for the IK: it holds over the heights of that end, and past the nominal
-        arm's reach."""
-        g, made = self.guide, 0
-        assert g is not None and self.senses is not None  # called only with a guide, which needs senses
-        meant = moves.heights(self.config)[0 if segment.name == "descend" else 1]
-        q = segment.q
-        for _ in range(g.looks):
-            self._run(SIGHTING_FRAMES / FRAME_RATE, label)  # still, while the camera takes its frames
-            gripper = self.senses.gripper(arm)
-            if gripper is None:
-                break
-            error = np.array([*(np.asarray(target, float) - gripper[:2]), meant - gripper[2]])
-            if np.linalg.norm(error) <= g.tolerance:
-                break
-            dq = level_correction(Arm.from_config(self.config, arm), q, error)
-            offsets[end] = offsets[end] + dq
-            q = q + dq
-            self._segment(arm, moves.Segment("correct", q, segment.gap), label)
-            made += 1
-        return made
 
     def _segment(self, arm: int, segment: moves.Segment, label: str) -> None:
         c, d = self.cell, self.data

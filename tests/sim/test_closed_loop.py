@@ -7,13 +7,14 @@ import math
 import numpy as np
 import pytest
 
+from dualarm_sim.cell import Guide
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.evaluation import make_envs
 from dualarm_sim.perception.eye import SIGHTING_FRAMES
 from dualarm_sim.physics.check import check_move
 from dualarm_sim.physics.sensing import ModelSenses, senses_for
-from dualarm_sim.physics.simulation import Guide, PhysicsCell, randomized_cell
+from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
 from dualarm_sim.planner import PlannerPolicy
 from dualarm_sim.randomization import load_preset
 from dualarm_sim.sensing_model import ErrorModel, SensingModel

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from dualarm_sim.physics.check import check_move
-from dualarm_sim.physics.hand_eye import self_calibrate
 from dualarm_sim.physics.sensing import senses_for
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
 from dualarm_sim.randomization import load_preset
@@ -51,7 +50,7 @@ def test_a_cell_with_its_base_servo_three_degrees_off_calibrates_itself(cell):
     pick, place = np.array([-0.04, 0.04]), np.array([0.02, -0.01])
     before = check_move(off, 0, pick, place, 0.0).result
     off.senses = senses_for("rendered", off, cell, None, 0)  # the gripper's fiducial in rendered frames
-    self_calibrate(off, 6, np.random.default_rng(0))
+    off.calibrate_hand_eye(6, np.random.default_rng(0))
     after = check_move(off, 0, pick, place, 0.0).result
     assert before.placement_error > 8e-3  # about 3 deg at 0.2 m
     assert after.lifted and after.placement_error < 3e-3, (before.placement_error, after.placement_error)

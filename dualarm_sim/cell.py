@@ -1,0 +1,220 @@
+"""One cell, two backends: what the controller drives, whether MuJoCo's cell or the real one.
+
+A `Cell` is what the envs above it see of a cell: it makes one pick-and-place (open loop, or guided by
+the camera when `guide` is set), aims its moves through a hand-eye correction (`calibrate_hand_eye`),
+parks its arms, and looks through its `senses` (the block, a gripper, the goal card). Nothing above it
+asks which cell it drives.
+
+The moves are made here, once, for both backends: a backend only drives one arm to a segment's joint
+targets and waits until it is still (`go`), holds still while the camera takes its frames (`still`),
+and checks a planned move before its first segment is sent (`check`: the real cell's pulse limits).
+The MuJoCo backend is `physics.simulation.PhysicsCell`; the real one, `hardware.real_cell.RealCell`
+(the SSC-32 and the camera; the virtual cell is that same backend on a pty and a rendered camera).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from dualarm_sim import moves
+from dualarm_sim.config import ARMS, CellConfig
+from dualarm_sim.errors import DualarmError, UnreachableError
+from dualarm_sim.kinematics import Arm, base_yaw, level_correction, wrap
+from dualarm_sim.perception.eye import SIGHTING_FRAMES
+from dualarm_sim.self_calibration import ArmModel, fit
+from dualarm_sim.workspace import workspace_for
+
+FRAME_RATE = 30.0  # Hz, the camera's frames that a sighting of a gripper held still averages
+
+
+class Senses(Protocol):
+    """What the controller can know of its cell: camera looks, each None where nothing was seen."""
+
+    def block(self) -> tuple[np.ndarray, float] | None:
+        """The block at rest on the table: (xy m, yaw rad)."""
+
+    def gripper(self, arm: int) -> np.ndarray | None:
+        """The arm's grasp point, held still: (x, y, height over the table) m."""
+
+    def goal(self) -> tuple[np.ndarray, float] | None:
+        """The goal card on the table: (xy m, yaw rad)."""
+
+
+@dataclass(frozen=True)
+class Guide:
+    """Camera-guided moves: the camera corrects the hovering gripper before it descends (`Cell.guide`)."""
+
+    looks: int = 2  # sightings (and corrections) at most, over each end of a move
+    tolerance: float = 0.002  # m: an error seen smaller than this is left alone
+
+
+@dataclass(frozen=True)
+class Move:
+    """One pick-and-place as the controller made it (the MuJoCo backend adds what the block truly did)."""
+
+    arm: int
+    pick_xy: np.ndarray
+    place_xy: np.ndarray  # where the block was sent
+    turn: float  # rad the kinematic model says the move turns the block: phi_b(place) - phi_b(pick)
+    looks: int  # corrections the guide made (0 when open loop)
+
+
+class Cell(ABC):
+    """A cell the controller drives. `config` is the cell it believes in (its IK, its pulse map); `senses`
+    what it sees by; `guide` (None: open loop) and `aim` (None: no hand-eye correction) how it moves."""
+
+    config: CellConfig
+    senses: Senses | None = None
+    guide: Guide | None = None
+    # f(arm, xy) -> the xy to command for the gripper to reach xy (calibrate_hand_eye)
+    aim: Callable[[int, np.ndarray], np.ndarray] | None = None
+
+    # -- what a backend does -------------------------------------------------------------------
+
+    @abstractmethod
+    def go(self, arm: int, segment: moves.Segment, label: str) -> None:
+        """Drive `arm` to the segment's joint targets and finger gap, and wait until it is still."""
+
+    @abstractmethod
+    def still(self, seconds: float, label: str) -> None:
+        """Hold everything still for `seconds` (while the camera takes its frames)."""
+
+    def check(self, arm: int, segments: list[moves.Segment]) -> None:  # noqa: B027  # most cells refuse nothing
+        """Refuse a planned move before any of it is sent (the real cell: a pulse past a servo's limit)."""
+
+    def place_block(self, xy: np.ndarray, yaw: float) -> None:
+        """Put the block down at (xy, yaw) by hand, and let it settle (a person's perturbation)."""
+        raise DualarmError("this cell cannot move the block by itself: a person puts it down")
+
+    def place_goal(self, xy: np.ndarray, yaw: float) -> bool:
+        """Lay the goal card at (xy, yaw): True where the cell lays it itself (a simulated cell), False where
+        a person does (the real cell: the card lies where they put it)."""
+        return False
+
+    def true_block(self) -> tuple[np.ndarray, float] | None:
+        """Where the block truly lies (xy, yaw), for scoring only; None where no one knows (the real cell)."""
+        return None
+
+    # -- what every cell does the same way -------------------------------------------------------
+
+    def pick_and_place(self, arm: int, pick_xy: np.ndarray, place_xy: np.ndarray) -> Move:
+        """One move of `arm` (the other parked): open loop, or guided by the camera over each end.
+
+        UnreachableError: the exact IK has no pose for a point; a backend's own errors (a pulse past a
+        limit, a serial fault, a diverging simulation) go through."""
+        label = f"{ARMS[arm]} arm, ({1e3 * pick_xy[0]:.0f}, {1e3 * pick_xy[1]:.0f}) -> " \
+                f"({1e3 * place_xy[0]:.0f}, {1e3 * place_xy[1]:.0f}) mm"
+        pick_aim, place_aim = self._aimed(arm, pick_xy), self._aimed(arm, place_xy)
+        offsets = [np.zeros(5), np.zeros(5)]  # the guide's joint corrections at each end
+        segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)
+        self.check(arm, segments)
+        placing, looks = False, 0
+        for k in range(len(segments)):
+            segment = segments[k]  # by index: a correction re-plans the list, each segment keeping its place
+            self.go(arm, segment, f"{label}, {segment.name}")
+            placing = placing or segment.name == "close"
+            if self.guide is not None and (segment.name == "lower" or (segment.name == "descend" and not placing)):
+                # The camera looks before each descent, and once more before the fingers close: the
+                # descent itself drifts when the shoulder and elbow are off. Placing, the block sits on
+                # the table once down, so there is no second look.
+                end = int(placing)
+                looks += self._guide_end(arm, offsets, end, place_xy if placing else pick_xy, segment,
+                                         f"{label}, looking over the {'place' if placing else 'pick'} point")
+                segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)  # re-aimed
+                self.check(arm, segments)
+        base = np.array([self.config.bases[arm].x, self.config.bases[arm].y])  # where the controller thinks
+        return Move(arm=arm, pick_xy=np.asarray(pick_xy, float), place_xy=np.asarray(place_xy, float),
+                    turn=float(wrap(base_yaw(base, place_xy) - base_yaw(base, pick_xy))), looks=looks)
+
+    def hold(self, arm: int, q: np.ndarray, label: str) -> None:
+        """Move `arm` to joint targets q, gripper open, and wait until it is still."""
+        self.go(arm, moves.Segment("hold", np.asarray(q, float), self.config.arm.gripper_opening), label)
+
+    def park(self) -> None:
+        """Both arms to the park pose, grippers open."""
+        for arm in range(len(ARMS)):
+            self.hold(arm, moves.park_pose(self.config, arm), f"{ARMS[arm]} arm, park")
+
+    def calibrate_hand_eye(self, n: int, rng: np.random.Generator) -> list[ArmModel]:
+        """Hand-eye self-calibration: each arm holds its open gripper, level, at the clearance height over n
+        points of its reach (drawn from rng); the camera sees where its grasp point really is;
+        `self_calibration.fit` turns the pairs into the arm's correction and every later move is aimed
+        through it (`aim`). A point where the gripper is not seen is left out (the fit's prior holds an
+        arm seen at few points, or none, near the nominal). The block stays where it lies: the gripper
+        passes a clearance height above the toothpick's tip. Returns the two fitted models."""
+        c = self.config
+        ws = workspace_for(c)
+        height = moves.heights(c)[2]  # the clearance height of every sweep
+        assert self.senses is not None  # a cell that calibrates sees its grippers
+        models = []
+        for arm in range(len(ARMS)):
+            points = ws.points[np.flatnonzero(ws.reach[arm])]
+            aimed, seen = [], []
+            for xy in points[rng.choice(len(points), size=min(n, len(points)), replace=False)]:
+                pose = moves.grasp_pose(c, arm, xy, height)
+                self.check(arm, [moves.Segment("hold", pose, c.arm.gripper_opening)])
+                self.hold(arm, pose, f"{ARMS[arm]} arm, hand-eye calibration at ({1e3 * xy[0]:.0f}, "
+                                     f"{1e3 * xy[1]:.0f}) mm")
+                sighting = self.senses.gripper(arm)
+                if sighting is not None:
+                    aimed.append(xy)
+                    seen.append(sighting[:2])
+            self.hold(arm, moves.park_pose(c, arm), "hand-eye calibration, back to park")
+            models.append(fit(ws.base_xy[arm], np.array(aimed), np.array(seen)))
+        self.aim = lambda arm, w: models[arm].aim(w)
+        return models
+
+    # -- the guided move ------------------------------------------------------------------------
+
+    def _aimed(self, arm: int, xy: np.ndarray) -> np.ndarray:
+        """Where to command the gripper so it reaches xy: through `aim` (hand-eye calibration) when set and
+        the corrected point is in reach, else xy itself."""
+        xy = np.asarray(xy, float)
+        if self.aim is not None:
+            aimed = self.aim(arm, xy)
+            try:
+                for z in moves.heights(self.config):
+                    moves.grasp_pose(self.config, arm, aimed, z)
+                return aimed
+            except UnreachableError:
+                pass  # past the edge of the reach: aim where the model says
+        return xy
+
+    def _guide_end(self, arm: int, offsets: list[np.ndarray], end: int, target: np.ndarray,
+                   segment: moves.Segment, label: str) -> int:
+        """Visual servoing of one end of the move, the gripper where `segment` left it: up to `guide.looks`
+        sightings of the gripper, each adding to that end's joint correction `offsets[end]` what moves it by
+        the error seen, while the error exceeds `guide.tolerance`. Returns the corrections made.
+
+        The camera (a depth camera, like the cell's RealSense) sights the grasp point in 3-D from the
+        gripper's fiducial (`senses.gripper`). The error is `target` (the pick point where the block was
+        seen, or the place point) less the grasp point: carried, the toothpick is in the fingers, under
+        the grasp point; in height, where the gripper should be less where it is seen. A sighting that
+        finds nothing ends the corrections. The step is `kinematics.level_correction`'s, in joint space
+        rather than a new target for the IK: it holds over the heights of that end, and past the nominal
+        arm's reach."""
+        g, made = self.guide, 0
+        assert g is not None and self.senses is not None  # called only with a guide, which needs senses
+        meant = moves.heights(self.config)[0 if segment.name == "descend" else 1]
+        q = segment.q
+        for _ in range(g.looks):
+            self.still(SIGHTING_FRAMES / FRAME_RATE, label)  # still, while the camera takes its frames
+            gripper = self.senses.gripper(arm)
+            if gripper is None:
+                break
+            error = np.array([*(np.asarray(target, float) - gripper[:2]), meant - gripper[2]])
+            if np.linalg.norm(error) <= g.tolerance:
+                break
+            dq = level_correction(Arm.from_config(self.config, arm), q, error)
+            correction = moves.Segment("correct", q + dq, segment.gap)
+            self.check(arm, [correction])
+            offsets[end] = offsets[end] + dq
+            q = q + dq
+            self.go(arm, correction, label)
+            made += 1
+        return made

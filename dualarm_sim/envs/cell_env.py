@@ -1,0 +1,248 @@
+"""The hand-over task on a cell (`dualarm_sim.cell.Cell`): the kinematic env's spaces and rules, every
+decision on what the cell's camera sees. The one env of the physics evaluation and of `dualarm deploy`.
+
+A step that asks for a feasible move makes it on the cell (`Cell.pick_and_place`: open loop, or guided by
+the camera with `closed_loop`); the policy then observes the block where the camera sees it (the pick is
+made there too). A look that finds nothing leaves where the controller expects the block: where its last
+move put it, turned by the kinematic model (a dry run sees only each episode's start); a block the
+controller did not put where it lies (the start, a person's hand) is placed on the grid point nearest where
+it was seen. The goal is the goal card's: on a simulated cell the card is laid at the task's goal and read;
+on the real cell it lies where a person put it (`read_goal`), and `follow_goal` reads it again before every
+decision, so a goal moved between steps is followed. With `read_goal` off, or a card not seen, the goal
+is the task's (a user's --goal).
+
+Where the cell knows the truth (MuJoCo's, `Cell.true_block`), the task state follows the block as it truly
+lies and the truth scores the episode; nothing decides on it. On the real cell the state is what the
+camera saw.
+
+`self_calibrate=N`: before the episode, a cell not yet calibrated shows each gripper to the camera at N
+points (`Cell.calibrate_hand_eye`) and aims every move through the fitted correction.
+
+`perturb=P`: after each step, with probability P, a person moves the block to another point of M' (any
+yaw) or moves the goal card (`info["perturbed"]`), and the policy carries on from what it then sees; on
+the real cell a person does it themselves, so P must stay 0 there.
+
+`info` adds `corrections` (the guide's, in the move), `block_seen` and `goal_seen`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from dualarm_sim import dynamics
+from dualarm_sim.cell import Cell, Guide, Move
+from dualarm_sim.envs.core import ConfigSource
+from dualarm_sim.envs.handover import HandoverEnv
+from dualarm_sim.envs.tasks import goal_region
+from dualarm_sim.errors import UnreachableError
+from dualarm_sim.kinematics import angle_error, wrap
+
+Pose = tuple[np.ndarray, float]
+
+
+class CellEnv(HandoverEnv):
+    """Set `cell` before the first reset (or in `_prepare`, which every reset calls first)."""
+
+    cell: Cell
+
+    def __init__(self, config: ConfigSource = None, encoding: str = "raw", max_steps: int | None = None, *,
+                 perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False, read_goal: bool = True,
+                 follow_goal: bool = False, render_mode: str | None = None, **core_options: Any) -> None:
+        super().__init__(config, encoding, max_steps, render_mode=render_mode, **core_options)
+        if not 0.0 <= perturb <= 1.0:
+            raise ValueError(f"perturb is a probability per step, got {perturb}")
+        if self_calibrate < 0:
+            raise ValueError(f"self_calibrate is a number of points per arm, got {self_calibrate}")
+        self.perturb, self.self_calibrate, self.closed_loop = perturb, int(self_calibrate), bool(closed_loop)
+        self.read_goal, self.follow_goal = bool(read_goal), bool(follow_goal)
+        self._last: Move | None = None
+        self._look: Pose | None = None  # the block as the transition saw it, for the observation that follows
+        self._looked = False
+
+    # -- the episode -------------------------------------------------------------------------------
+
+    def _prepare(self, seed: int) -> None:
+        """Set the episode's cell up: a simulated one lays the block at the task's start."""
+
+    def _begin(self) -> None:
+        seed = int(self.np_random.integers(2**31))
+        self._prepare(seed)
+        cell = self.cell
+        cell.guide = Guide() if self.closed_loop else None
+        if self.self_calibrate and cell.aim is None:  # before the task: the cell learns where its grippers go
+            cell.calibrate_hand_eye(self.self_calibrate, np.random.default_rng([seed, 1]))
+        truth = cell.true_block()
+        if truth is not None:
+            self._offset, self._theta = truth[0] - self.core.ws.points[self._pos], truth[1]
+        self._last, self._block_seen, self._looked = None, False, False
+        self._seen: tuple[np.ndarray, float, dynamics.Site] | None = None  # (xy, yaw, site) last seen
+        self._expected: Pose | None = None
+        self._read_goal(place=True)
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = super().step(action)
+        if terminated or truncated:
+            return obs, reward, terminated, truncated, info
+        changed = None
+        if self.perturb and self.np_random.random() < self.perturb:
+            changed = self._perturb()
+        elif self.follow_goal:
+            before = self._belief[:2]
+            self._read_goal(place=False)
+            changed = "goal" if self._belief[:2] != before else None
+        if changed is not None:
+            obs, info = self._observe(), {**self._info(dynamics.RUNNING, info["moved"]), "perturbed": changed}
+            if self.render_mode == "human":
+                self.render()  # the window shows the step's move, then what the person changed
+        return obs, reward, terminated, truncated, info
+
+    def _perturb(self) -> str:
+        """A person moves the block to another point of M' (any yaw), or the goal card: the controller must
+        carry on from what it sees (the paper's claim for a time-invariant policy)."""
+        ws, rng = self.core.ws, self.np_random
+        if rng.random() < 0.5:
+            self._pos, yaw = int(rng.integers(ws.size)), float(rng.uniform(-math.pi, math.pi))
+            self.cell.place_block(ws.points[self._pos], yaw)
+            self.cell.still(self.core.cell.physics.settle_time, "perturbation: block moved by hand")
+            truth = self.cell.true_block()
+            if truth is not None:
+                self._offset, self._theta = truth[0] - ws.points[self._pos], truth[1]
+            self._arm, self._expected = dynamics.NO_ARM, None  # it knows only what it then sees
+            return "block"
+        goals = goal_region(ws, self.arch, self.core.final_arm)
+        self._goal, self._goal_theta = int(goals[rng.integers(len(goals))]), float(rng.uniform(-math.pi, math.pi))
+        self._goal_rel = self.core.goal_rel(self._goal, self._goal_theta)
+        self._read_goal(place=True)
+        return "goal"
+
+    def _read_goal(self, place: bool) -> None:
+        """The goal the controller reads off the goal card (laid at the task's goal where the cell lays it
+        itself, `place`); a card it does not see, or `read_goal` off, leaves the task's goal. On a cell where
+        a person lays the card, what is read is the goal."""
+        ws = self.core.ws
+        laid = self.cell.place_goal(ws.points[self._goal], self._goal_theta) if place else True
+        seen = self._senses().goal() if self.read_goal else None
+        if seen is None:
+            goal, theta = self._goal, self._goal_theta
+        else:
+            goal = int(np.argmin(np.linalg.norm(ws.points - seen[0], axis=1)))
+            theta = float(seen[1])
+        if seen is not None and not laid:
+            self._goal, self._goal_theta = goal, theta
+            self._goal_rel = self.core.goal_rel(goal, theta)
+        self._belief = (int(goal), float(theta), self.core.goal_rel(goal, theta))
+        self._goal_seen = seen is not None
+
+    def _senses(self) -> Any:
+        assert self.cell.senses is not None  # a cell the env drives has senses
+        return self.cell.senses
+
+    # -- what the controller knows ---------------------------------------------------------------
+
+    def measured(self) -> tuple[np.ndarray, float, dynamics.Site] | None:  # type: ignore[override]  # None: not yet
+        """(xy, yaw, site) the last observation was made of."""
+        return self._seen
+
+    def believed_goal(self) -> tuple[int, float, float]:
+        """The goal the controller read off the goal card (the typed one where it saw no card)."""
+        return self._belief
+
+    def action_masks(self) -> np.ndarray:
+        """The moves the controller can ask for: from where it saw the block, to the goal it read."""
+        assert self._seen is not None  # every reset and step observes before it reports
+        xy = self._seen[0]
+        return self.core.action_mask(self._pos, self._belief[0], xy - self.core.ws.points[self._pos]).copy()
+
+    def _observe(self) -> np.ndarray:
+        # One look per state (the transition's, when it looked). A look that finds nothing leaves where the
+        # controller expects the block: where its last move put it, or at the start where the task says it
+        # was put; else the last pose seen.
+        seen = self._look if self._looked else self._senses().block()
+        self._looked, self._look = False, None
+        self._block_seen = seen is not None
+        if seen is None and self._expected is not None:
+            seen = self._expected
+        elif seen is None and self._seen is None:
+            seen = (self.core.ws.points[self._pos], float(self.task.theta[0]))
+        if seen is not None:
+            xy, yaw = seen
+            if self._expected is None:  # not where a move of the controller put it: it knows what it sees
+                self._anchor(xy, yaw)
+            self._seen = (xy, yaw, self.core.site(self._pos, xy - self.core.ws.points[self._pos]))
+        goal, theta, rel = self._belief
+        assert self._seen is not None  # seen now, or kept from an earlier look, or the task's start
+        return self.core.encode(self._pos, self._seen, self._arm, goal, theta, rel)
+
+    def _anchor(self, xy: np.ndarray, yaw: float) -> None:
+        """The block's grid point (the task state's `pos`) becomes the one nearest where it was seen; the
+        state follows the block as it truly lies where that is known, else as it was seen."""
+        points = self.core.ws.points
+        truth = self.cell.true_block()
+        self._pos = int(np.argmin(np.linalg.norm(points - xy, axis=1)))
+        if truth is None:
+            truth = (np.asarray(xy, float), float(yaw))
+            self._theta = truth[1]
+        self._offset = truth[0] - points[self._pos]
+
+    # -- one step ----------------------------------------------------------------------------------
+
+    def _transition(self, action: int) -> tuple[dynamics.Transition, int, np.ndarray | None]:
+        c, ws = self.core, self.core.ws
+        assert self._seen is not None  # set by the first observation
+        xy, yaw, site = self._seen  # the controller decides on what it saw
+        goal, goal_theta, goal_rel = self._belief
+        move = c.move(self._pos, yaw, goal, goal_rel, action, site)
+        result = None
+        if move.feasible:
+            try:
+                result = self.cell.pick_and_place(int(move.arm), xy, ws.points[int(move.dst)])
+            except UnreachableError:
+                # The reach map (1 mm cells) said yes at M''s very edge; the exact IK says no.
+                site = site._replace(reach=site.reach.copy())
+                site.reach[int(move.arm)] = False
+        self._last = result
+        if result is None:  # refused, as in the kinematic env: nothing moves
+            tr = c.apply(self._pos, yaw, self._arm, goal, goal_theta, goal_rel, action, site)
+            return tr._replace(theta=self._theta), int(tr.outcome), self._offset
+        after = self.cell.true_block()
+        if after is None:  # the camera's look is all the controller has: the state is what it sees
+            self._look, self._looked = self._senses().block(), True
+            after = self._look
+        expected: list[float] = []
+
+        # The cell turned the block to `after`'s yaw; the model expects yaw + turn.
+        def yaw_error(mover: np.ndarray, turn: np.ndarray) -> np.ndarray:
+            expected.append(float(wrap(yaw + turn)))
+            return wrap(after[1] - yaw - turn) if after is not None else np.zeros_like(turn)
+
+        tr = c.apply(self._pos, yaw, self._arm, goal, goal_theta, goal_rel, action, site, yaw_error)
+        self._expected = (ws.points[int(tr.pos)], expected[-1])
+        after_xy = after[0] if after is not None else ws.points[int(tr.pos)]
+        offset = after_xy - ws.points[int(tr.pos)]
+        placement_error = float(np.linalg.norm(after_xy - result.place_xy))
+        outcome = c.settled_outcome(tr, self._goal, offset, placement_error, self._fallen(result))
+        if outcome == dynamics.CR and after is not None:
+            outcome = self._scored(after)
+        return tr, outcome, offset
+
+    def _fallen(self, result: Move) -> bool:
+        """Whether the move left the block where no gripper can take it again (known only to a simulation)."""
+        return False
+
+    def _scored(self, after: Pose) -> int:
+        """A final move the controller counts a success, judged at the task's goal: the block within one grid
+        spacing of it and within the tolerance of its yaw (the goal it read may be off)."""
+        rules, goal_xy = self.core.rules, self.core.ws.points[self._goal]
+        placed = np.linalg.norm(after[0] - goal_xy) <= self.core.ws.spacing
+        turned = angle_error(after[1], self._goal_theta, rules.period) <= rules.tolerance
+        return dynamics.CR if placed and turned else dynamics.CRWA
+
+    def _info(self, outcome: int, moved: bool) -> dict:
+        info = super()._info(outcome, moved)
+        r = self._last if moved else None
+        info.update({"corrections": r.looks if r else 0, "block_seen": self._block_seen,
+                     "goal_seen": self._goal_seen})
+        return info
