@@ -1,7 +1,14 @@
-"""Run a policy over a fixed task set in the kinematic envs and summarise what happened."""
+"""Run a policy over a fixed task set in the kinematic or the physics envs and summarise what happened.
+
+The Python API of `dualarm eval`, `compare`, `sweep` and `record`: `EvalSettings` says where and how a task
+set is played, `run_tasks` plays it, `evaluate_policy` adds the planner's optimum and the plots, `compare`
+plays one policy in every env side by side, `sweep` across one randomization parameter's values, `record`
+into a Rerun file.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -14,13 +21,16 @@ import numpy as np
 from dualarm_sim.dynamics import OUTCOMES
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
 from dualarm_sim.envs.tasks import Tasks
-from dualarm_sim.errors import PhysicsError
+from dualarm_sim.errors import DualarmError, PhysicsError
+from dualarm_sim.progress import Progress, quiet
 from dualarm_sim.threads import use_inference_threads
 
 if TYPE_CHECKING:
     from dualarm_sim.config import CellConfig
     from dualarm_sim.noise import NoiseProfile
+    from dualarm_sim.policies import Choice
     from dualarm_sim.randomization import Preset
+    from dualarm_sim.recording import Recording, RecordingSummary
 
 Policy = Callable[[np.ndarray, dict], int]  # (observation, info) -> action
 PolicyFactory = Callable[[HandoverEnv], Policy]
@@ -251,3 +261,222 @@ def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
         merge(pool.map(_evaluate_chunk, jobs))
     return merged
+
+
+# -- task sets: where and how they are played -----------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """Where a task set is played and what changes the cell: checked once, here.
+
+    `env` "kinematic" (`noise`: its stochastic mode) or "physics" (the MuJoCo cell: `randomize` a preset,
+    `perturb` the chance per step of a hand moving the block or the goal, `self_calibrate` hand-eye points per
+    arm before each episode, `closed_loop` camera-guided moves, `sensing` "model" or "rendered"); the physics
+    episodes run over `workers` processes or a Ray cluster (`ray`, its address)."""
+
+    env: str = "kinematic"
+    noise: NoiseProfile | None = None
+    randomize: Preset | None = None
+    perturb: float = 0.0
+    self_calibrate: int = 0
+    closed_loop: bool = False
+    sensing: str = "model"
+    workers: int = 1
+    ray: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.env not in ("kinematic", "physics"):
+            raise DualarmError(f"unknown env {self.env!r}; choose 'kinematic' or 'physics'")
+        if self.noise is not None and self.env == "physics":
+            raise DualarmError("--randomize / --noise: a noise profile drives the kinematic env's stochastic mode; "
+                               "the physics env is randomized by the domain-randomization presets")
+        if self.perturb and self.env != "physics":
+            raise DualarmError("--perturb moves the block or the goal by hand in the physics cell: add --env physics")
+        for flag, value in (("--self-calibrate", self.self_calibrate), ("--closed-loop", self.closed_loop),
+                            ("--sensing rendered", self.sensing == "rendered")):
+            if value and self.env != "physics":
+                raise DualarmError(f"{flag} changes how the physics cell moves or senses: add --env physics")
+        if self.randomize is not None and self.env != "physics":
+            raise DualarmError("--randomize PRESET randomizes the physics env; use --env physics")
+
+    @property
+    def physics(self) -> bool:
+        return self.env == "physics"
+
+    def describe(self) -> str:
+        """' in physics, perturbed ..., closed loop, rendered sensing': for a label."""
+        world = f" in {self.env}" + (f", perturbed with probability {self.perturb:g} per step" if self.perturb else "")
+        return world + (", closed loop" if self.closed_loop else "") + (
+            ", rendered sensing" if self.sensing == "rendered" else "")
+
+    def env_options(self) -> dict[str, Any]:
+        """The keywords of `evaluate` that build its envs."""
+        return {"env_name": self.env, "noise": self.noise, "randomize": self.randomize, "perturb": self.perturb,
+                "self_calibrate": self.self_calibrate, "closed_loop": self.closed_loop, "sensing": self.sensing}
+
+    def parallel(self) -> tuple[int, str | None]:
+        """(workers, ray): the physics episodes' spread; a kinematic task set runs in this process."""
+        return (self.workers, self.ray) if self.physics else (1, None)
+
+
+def run_tasks(make_policy: PolicyFactory, arch: str, config: CellConfig, seed: int, episodes: int,
+              settings: EvalSettings = EvalSettings(), encoding: str = "raw", label: str = "evaluating",
+              progress: Progress = quiet, recording: Recording | None = None) -> Evaluation:
+    """A policy on the fixed task set of (arch, seed, episodes), under `settings`; a `recording` watches
+    every episode (then in this process)."""
+    from dualarm_sim.envs.tasks import evaluation_tasks
+    from dualarm_sim.workspace import workspace_for
+
+    tasks, final_arms = evaluation_tasks(workspace_for(config), arch, seed, episodes)
+    workers, ray = settings.parallel()
+    make, on_step = (make_policy, None) if recording is None else (recording.watch(make_policy), recording.log_step)
+    with progress(episodes, label) as tick:
+        return evaluate_parallel(make, arch, tasks, final_arms, workers, on_episode=tick, ray=ray, config=config,
+                                 encoding=encoding, seed=seed, on_step=on_step, **settings.env_options())
+
+
+def open_recording(path: Path, config: CellConfig, physics: bool, name: str, fps: float | None = None,
+                   camera_fps: float | None = None) -> Recording:
+    """A Rerun recording of the episodes a task set runs (the default frame rates unless given)."""
+    from dualarm_sim.recording import DEFAULT_CAMERA_FPS, DEFAULT_FPS, Recording
+
+    return Recording(path, config, physics=physics, fps=DEFAULT_FPS if fps is None else fps,
+                     camera_fps=DEFAULT_CAMERA_FPS if camera_fps is None else camera_fps, name=name)
+
+
+@dataclass(frozen=True)
+class Report:
+    """`evaluate_policy`'s figures: the policy's summary (with its settings and files), the planner's on the
+    same tasks (None when not run) and the plots written."""
+
+    summary: dict
+    optimum: dict | None
+    plots: list[Path]
+
+
+def evaluate_policy(policy: Choice, config: CellConfig, seed: int, episodes: int, out: Path | str,
+                    settings: EvalSettings = EvalSettings(), with_optimum: bool = True, record: Path | None = None,
+                    progress: Progress = quiet) -> Report:
+    """A policy on a fixed task set, the planner on the same tasks (`with_optimum`), the moves and outcome
+    plots in `out`; `record`: a Rerun recording of the policy's episodes."""
+    from dualarm_sim.planner import PlannerPolicy
+    from dualarm_sim.plots import moves_boxplot, outcome_bars
+
+    world = settings.describe()
+    recording = open_recording(record, config, settings.physics, f"eval {policy.name}, seed {seed}") \
+        if record else None
+    try:
+        runs = {policy.name: run_tasks(policy.make, policy.arch, config, seed, episodes, settings, policy.encoding,
+                                       f"evaluating {policy.name}{world}", progress, recording)}
+    finally:
+        recorded = recording.close() if recording else None
+    if with_optimum:
+        runs["planner (optimum)"] = run_tasks(PlannerPolicy, policy.arch, config, seed, episodes, settings,
+                                              label=f"planner on the same tasks{world}", progress=progress)
+    summaries = {k: r.summary() for k, r in runs.items()}
+    summary, optimum = summaries[policy.name], summaries.get("planner (optimum)")
+    summary["decision_latency_us"] = float(np.median(runs[policy.name].decision_seconds) * 1e6)  # batch 1, CPU
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plots = [moves_boxplot({k: [e.moves for e in r.episodes] for k, r in runs.items()}, out / "eval_moves.png",
+                           f"Moves per episode, architecture {policy.arch}"),
+             outcome_bars({k: v["outcomes"] for k, v in summaries.items()}, out / "eval_outcomes.png",
+                          f"Outcomes, architecture {policy.arch}")]
+    summary.update({"arch": policy.arch, "policy": policy.spec, "seed": seed, "env": settings.env,
+                    "perturb": settings.perturb, "closed_loop": settings.closed_loop, "sensing": settings.sensing,
+                    "noise": None if settings.noise is None else settings.noise.name,
+                    "planner_mean_moves": (optimum or summary)["mean_moves"], "files": [str(f) for f in plots]})
+    if recorded:
+        summary["recording"] = recorded.as_dict()
+        summary["files"].append(str(recorded.path))
+    return Report(summary, optimum, plots)
+
+
+def record(policy: Choice, config: CellConfig, seed: int, episodes: int, path: Path,
+           settings: EvalSettings = EvalSettings(env="physics"), fps: float | None = None,
+           camera_fps: float | None = None, progress: Progress = quiet) -> tuple[dict, RecordingSummary]:
+    """A policy's episodes, headless, into a Rerun .rrd file: (the evaluation's summary, the recording's)."""
+    recording = open_recording(path, config, settings.physics, f"{policy.name}, seed {seed}, {settings.env}", fps,
+                               camera_fps)
+    try:
+        result = run_tasks(policy.make, policy.arch, config, seed, episodes, settings, policy.encoding,
+                           f"recording {policy.name} in {settings.env}", progress, recording)
+    finally:
+        recorded = recording.close()
+    return result.summary(), recorded
+
+
+# -- the same tasks in every env ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CompareSettings:
+    """The envs `compare` plays: kinematic (exact, and with `noise`), the nominal physics cell and cells drawn
+    from `preset`; with `perturb` also the nominal cell perturbed by hand, with `self_calibrate` also the
+    randomized cells calibrating themselves first; `closed_loop` and `sensing` hold for every physics run."""
+
+    noise: NoiseProfile
+    preset: Preset
+    perturb: float = 0.0
+    self_calibrate: int = 0
+    closed_loop: bool = False
+    sensing: str = "model"
+    workers: int = 1
+    ray: str | None = None
+
+    def runs(self) -> dict[str, EvalSettings]:
+        physics = EvalSettings("physics", closed_loop=self.closed_loop, sensing=self.sensing, workers=self.workers,
+                               ray=self.ray)
+        runs = {"kinematic": EvalSettings(), "kinematic_randomized": EvalSettings(noise=self.noise),
+                "physics_nominal": physics, "physics_wide": dataclasses.replace(physics, randomize=self.preset)}
+        if self.perturb:
+            runs["physics_perturbed"] = dataclasses.replace(physics, perturb=self.perturb)
+        if self.self_calibrate:
+            runs["physics_wide_calibrated"] = dataclasses.replace(physics, randomize=self.preset,
+                                                                  self_calibrate=self.self_calibrate)
+        return runs
+
+
+def compare(policy: Choice, config: CellConfig, seed: int, episodes: int, settings: CompareSettings,
+            record: Path | None = None, progress: Progress = quiet,
+            plot: tuple[Path, str] | None = None) -> tuple[dict[str, dict], list[str]]:
+    """One policy on the task set of (arch, seed, episodes) in each env of `settings`: (summary per env,
+    files); `record`: a Rerun recording of the randomized physics episodes; `plot`: (path, title) of the
+    figure of the envs' figures side by side (the first file)."""
+    results: dict[str, dict] = {}
+    files: list[str] = []
+    for env_name, run in settings.runs().items():
+        recording = None
+        if record is not None and env_name == "physics_wide":  # the hooks run here: one process
+            recording = open_recording(record, config, True, f"{policy.name}, seed {seed}, physics wide")
+        try:
+            results[env_name] = run_tasks(policy.make, policy.arch, config, seed, episodes, run, policy.encoding,
+                                          f"{policy.name} in {env_name}", progress, recording).summary()
+        finally:
+            if recording is not None:
+                files.append(str(recording.close().path))
+    if plot is not None:
+        from dualarm_sim.plots import compare_figure
+
+        files.insert(0, str(compare_figure(results, *plot)))
+    return results, files
+
+
+SWEPT = ("success_rate", "mean_moves", "orientation_error_deg", "outcomes", "unstable_episodes")
+
+
+def sweep(policy: Choice, config: CellConfig, seed: int, episodes: int, preset: Preset, param: str,
+          values: Sequence[float], settings: EvalSettings = EvalSettings("physics"),
+          progress: Progress = quiet) -> list[dict]:
+    """The policy in physics cells of `preset` with `param` held at each of `values` in turn: one point each."""
+    from dualarm_sim.randomization import PARAMETERS
+
+    presets = [preset.with_fixed(param, v) for v in values]  # every value checked before any run
+    unit = PARAMETERS[param].unit
+    points = []
+    for value, fixed in zip(values, presets, strict=True):
+        r = run_tasks(policy.make, policy.arch, config, seed, episodes, dataclasses.replace(settings, randomize=fixed),
+                      policy.encoding, f"{policy.name}, {param} = {value:g} {unit}", progress).summary()
+        points.append({"value": value, **{k: r[k] for k in SWEPT}})
+    return points

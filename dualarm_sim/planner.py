@@ -22,17 +22,23 @@ at that k the nearest match gives the smallest final error (the tie-break).
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dualarm_sim.dynamics import Rules, Site, at_points
+from dualarm_sim.config import ARMS
+from dualarm_sim.dynamics import Rules, Site, at_points, carry
+from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import wrap
-from dualarm_sim.workspace import Workspace
+from dualarm_sim.progress import Progress, quiet
+from dualarm_sim.workspace import Workspace, grid_point, workspace_for
 
 if TYPE_CHECKING:
     import gymnasium as gym
+
+    from dualarm_sim.config import CellConfig
 
 DEFAULT_MAX_MOVES = 6
 SIGN = (1.0, -1.0)  # hand-over sign of each arm as the carrier before it: left +, right -
@@ -230,3 +236,43 @@ def planner_for(ws: Workspace, rules: Rules, max_moves: int = DEFAULT_MAX_MOVES)
     """One planner (and its precomputed sums) per workspace and rule set."""
     return Planner(ws, rules, max_moves)
 
+
+
+Pose = tuple[np.ndarray, float]  # a block's (xy in metres, yaw in radians)
+
+
+def query(config: CellConfig, start: Pose, goal: Pose, arch: str = "b", max_moves: int = DEFAULT_MAX_MOVES) -> dict:
+    """The minimal-move plan from `start` to `goal` (both points of M'), replayed move by move:
+    {"found": False, "max_moves"} when none within the cap, else the moves (arm, place point in mm,
+    block yaw after in degrees), their number and the final yaw error (degrees)."""
+    ws = workspace_for(config)
+    planner = planner_for(ws, Rules.from_config(config), max_moves)
+    (start_xy, theta), (goal_xy, goal_theta) = start, goal
+    start_i, goal_i = (grid_point(ws, xy, what) for xy, what in ((start_xy, "--start"), (goal_xy, "--goal")))
+    if arch == "a":
+        if ws.reach[0, goal_i] == ws.reach[1, goal_i]:
+            raise UnreachableError("architecture a needs a goal that only one arm reaches (in M' - M'_m); "
+                                   f"goal ({goal_xy[0] * 1e3:g}, {goal_xy[1] * 1e3:g}) mm is in the mutual space")
+        final_arm = 0 if ws.reach[0, goal_i] else 1
+        plan = planner.solve_a(start_i, theta, final_arm, float(goal_theta - ws.phi[final_arm, goal_i]), goal_i)
+    else:
+        plan = planner.solve_b(start_i, theta, goal_i, goal_theta)
+    if plan is None:
+        return {"found": False, "max_moves": max_moves}
+    rows: list[dict[str, Any]] = []
+    yaw, pos = theta, start_i
+    for arm, dest in plan.moves:
+        yaw, pos = float(carry(ws, arm, pos, dest, yaw)), dest
+        rows.append({"arm": ARMS[arm], "to_mm": [round(float(v) * 1e3, 1) for v in ws.points[dest]],
+                     "yaw_deg": round(math.degrees(yaw), 2)})
+    return {"found": True, "moves": rows, "n_moves": plan.n_moves, "orientation_error_deg": math.degrees(plan.error)}
+
+
+def statistics(config: CellConfig, arch: str, episodes: int, seed: int, max_moves: int = DEFAULT_MAX_MOVES,
+               progress: Progress = quiet) -> dict:
+    """The planner as a closed-loop policy on the fixed task set of (arch, seed, episodes), in the kinematic env."""
+    from dualarm_sim.evaluation import run_tasks
+
+    result = run_tasks(functools.partial(PlannerPolicy, max_moves=max_moves), arch, config, seed, episodes,
+                       label=f"planner, architecture {arch}", progress=progress)
+    return {"arch": arch, "seed": seed, "max_moves": max_moves, **result.summary()}

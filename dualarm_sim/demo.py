@@ -1,0 +1,185 @@
+"""The main job on the embedded defaults (`dualarm demo`, `make demo`): every part of the project, measured once.
+
+    from dualarm_sim import demo
+    results = demo.run(load_config(), Path("demo_out"), demo.DemoSettings(episodes=100))
+
+In order: the manipulation spaces and their picture, the planner on a task set of each architecture, the
+shipped arch_b policy on the same tasks, random moves and tasks in the MuJoCo cell, a short `compare` open
+and closed loop, a camera calibration of a mounted-off camera, a short `vision-check`, and rendered against
+model sensing. What the shipped policies and the camera calibration need from the training and hardware
+packages the caller passes in (`policies`, `calibrate_camera`), so this module imports neither; each part's
+figures go to `show(part, figures)` as they come, and all of them into demo.json.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dualarm_sim.config import ASSETS_DIR, CellConfig
+from dualarm_sim.evaluation import CompareSettings, EvalSettings, compare, run_tasks
+from dualarm_sim.planner import DEFAULT_MAX_MOVES, PlannerPolicy, statistics
+from dualarm_sim.policies import TrainedPolicy, trained
+from dualarm_sim.progress import Progress, quiet
+
+CHECKPOINTS = ASSETS_DIR.parent / "checkpoints"  # the shipped policies
+SHIPPED = ("arch_b", "arch_b_randomized")  # the policies the demo runs, when this checkout has them
+DEMO_PERTURB = 0.3  # the closed-loop check: a hand moves the block or the goal after 30 % of the steps
+DEMO_CAMERA_OFFSET_MM = (12.0, -8.0, 15.0)
+CAMERA_MARKS = 9
+
+# calibrate_camera(config, offset in m, calibration file to write, its header) -> (found position m, RMS px, marks)
+CameraCalibration = Callable[[CellConfig, np.ndarray, Path, str], tuple[np.ndarray, float, int]]
+Show = Callable[[str, Any], None]
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    """How much of each part: planner tasks (`episodes`), physics moves and tasks, compare tasks, scenes."""
+
+    episodes: int = 1000
+    seed: int = 0
+    max_moves: int = DEFAULT_MAX_MOVES
+    physics_moves: int = 20
+    physics_episodes: int = 10
+    compare_episodes: int = 3
+    vision_poses: int = 10
+
+
+def _ignore(part: str, figures: Any) -> None:
+    return None
+
+
+def run(config: CellConfig, out: Path, settings: DemoSettings = DemoSettings(),
+        policies: Mapping[str, TrainedPolicy] | None = None, calibrate_camera: CameraCalibration | None = None,
+        progress: Progress = quiet, show: Show = _ignore) -> dict:
+    """Every part in turn; returns (and writes to out/demo.json) their figures. `policies`: the shipped
+    policies by name (SHIPPED; a missing one is skipped); `calibrate_camera`: None skips the camera part."""
+    from dualarm_sim.plots import workspace_figure
+    from dualarm_sim.workspace import workspace_for
+
+    policies = policies or {}
+    ws = workspace_for(config)
+    sizes = ws.sizes()
+    picture = workspace_figure(ws, config, out / "workspace.png")
+    show("workspace", sizes)
+    s = settings
+    planner = [statistics(config, arch, s.episodes, s.seed, s.max_moves, progress) for arch in ("a", "b")]
+    show("planner", planner)
+    results: dict[str, Any] = {"workspace": sizes, "planner": planner,
+               "arch_b_policy": _policy(config, s, policies.get("arch_b"), planner[1], progress, show),
+               "physics": _physics(config, s, policies.get("arch_b"), progress, show),
+               "compare": _compare(config, s, policies, progress, show),
+               "camera": _camera(config, out, calibrate_camera, show),
+               "vision": _vision(config, s, out, progress, show),
+               "sensing": _sensing(config, s, policies.get("arch_b_randomized"), progress, show)}
+    path = out / "demo.json"
+    path.write_text(json.dumps(results, indent=2))
+    return {**results, "files": [str(picture), *(part["file"] for part in (results["camera"], results["vision"])
+                                                 if part), str(path)]}
+
+
+def _policy(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, planner_b: dict, progress: Progress,
+            show: Show) -> dict | None:
+    """The shipped arch_b policy on the planner's tasks (architecture b, same seed)."""
+    if policy is None:
+        show("arch_b_policy", None)
+        return None
+    summary = run_tasks(policy.for_env, "b", config, s.seed, s.episodes, encoding=policy.encoding,
+                        label="shipped arch_b policy", progress=progress).summary()
+    summary.update(seed=s.seed, policy=str(CHECKPOINTS / "arch_b"))
+    show("arch_b_policy", (summary, planner_b))
+    return summary
+
+
+def _physics(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, progress: Progress,
+             show: Show) -> dict:
+    """Random moves in physics against the kinematic model, then the planner and arch_b in the MuJoCo cell."""
+    from dualarm_sim.physics.check import physics_check
+
+    with progress(s.physics_moves, "moves in physics") as tick:
+        check = physics_check(config, s.physics_moves, s.seed, on_move=lambda _: tick())
+    physics, n = EvalSettings("physics"), s.physics_episodes
+    runs = {"planner": run_tasks(PlannerPolicy, "b", config, s.seed, n, physics, label="planner in physics",
+                                 progress=progress).summary()}
+    if policy is not None:
+        runs["arch_b DQN"] = run_tasks(policy.for_env, "b", config, s.seed, n, physics, policy.encoding,
+                                       "arch_b in physics", progress).summary()
+    for run_ in runs.values():
+        run_.update(seed=s.seed, env="physics")
+    show("physics", runs)
+    return {"check": check, "episodes": runs}
+
+
+def _compare(config: CellConfig, s: DemoSettings, policies: Mapping[str, TrainedPolicy], progress: Progress,
+             show: Show) -> dict:
+    """The shipped arch_b against arch_b_randomized in the envs of `compare` (a few tasks), the physics cell
+    open loop and then camera-guided."""
+    from dualarm_sim.noise import CLOSED_LOOP_PROFILE, load_noise_profile
+    from dualarm_sim.randomization import load_preset
+
+    wide = load_preset("wide")
+    compared = {}
+    for closed_loop in (False, True):
+        noise = load_noise_profile(CLOSED_LOOP_PROFILE if closed_loop else None)
+        settings = CompareSettings(noise, wide, perturb=DEMO_PERTURB, closed_loop=closed_loop,
+                                   workers=os.cpu_count() or 1)
+        runs = {name: compare(trained(policies[name], name), config, s.seed, s.compare_episodes, settings,
+                              progress=progress)[0] for name in SHIPPED if name in policies}
+        show("compare", {"closed_loop": closed_loop, "runs": runs, "noise": noise.name, "preset": wide.name,
+                         "perturb": DEMO_PERTURB})
+        loop = ", closed loop" if closed_loop else ", open loop"
+        compared.update({f"{name}{loop}": r for name, r in runs.items()})
+    return compared
+
+
+def _camera(config: CellConfig, out: Path, calibrate_camera: CameraCalibration | None, show: Show) -> dict:
+    """Camera calibration on the virtual cell, its camera mounted off by DEMO_CAMERA_OFFSET_MM."""
+    if calibrate_camera is None:
+        return {}
+    path = out / "camera.toml"
+    position, rms, marks = calibrate_camera(config, np.array(DEMO_CAMERA_OFFSET_MM) * 1e-3, path,
+                                            f"dualarm demo: the virtual cell's camera, mounted "
+                                            f"{DEMO_CAMERA_OFFSET_MM} mm off")
+    found = [round(float(v), 2) for v in 1e3 * (position - np.asarray(config.camera.position))]
+    camera = {"offset_mm": list(DEMO_CAMERA_OFFSET_MM), "found_mm": found, "rms_px": rms, "file": str(path)}
+    show("camera", {**camera, "marks": marks})
+    return camera
+
+
+def _vision(config: CellConfig, s: DemoSettings, out: Path, progress: Progress, show: Show) -> dict:
+    """`vision-check` on a few scenes of a wide cell: perception on rendered frames after calibration."""
+    from dualarm_sim.plots import vision_check_figure
+    from dualarm_sim.randomization import load_preset
+    from dualarm_sim.vision_check import vision_check
+
+    with progress(s.vision_poses, "vision-check scenes") as tick:
+        errors = vision_check(config, load_preset("wide"), s.vision_poses, s.seed, on_pose=tick)
+    plot = vision_check_figure(errors, out / "vision_check.png", f"vision-check: {s.vision_poses} scenes of "
+                                                                  f"wide cells, seed {s.seed}")
+    summary = {name: e.summary() for name, e in errors.items()}
+    show("vision", summary)
+    return {**summary, "poses": s.vision_poses, "file": str(plot)}
+
+
+def _sensing(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, progress: Progress,
+             show: Show) -> dict:
+    """arch_b_randomized in wide physics cells, camera-guided, sensing through rendered frames and through the
+    model fitted to them, on the same few tasks and cells."""
+    from dualarm_sim.randomization import load_preset
+
+    if policy is None:
+        return {}
+    runs = {mode: run_tasks(policy.for_env, "b", config, s.seed, s.compare_episodes,
+                            EvalSettings("physics", randomize=load_preset("wide"), workers=os.cpu_count() or 1,
+                                         closed_loop=True, sensing=mode), policy.encoding,
+                            f"arch_b_randomized, {mode} sensing", progress).summary() for mode in ("rendered", "model")}
+    show("sensing", runs)
+    return {mode: {k: r[k] for k in ("episodes", "success_rate", "mean_moves", "wall_s_per_move", "sensing")}
+            for mode, r in runs.items()}

@@ -1,0 +1,89 @@
+"""The policies a task set can be played by, named as a user names them: a checkpoint, 'planner' or 'random'.
+
+A trained checkpoint is loaded by the caller's `load_checkpoint` (the command line passes
+`training.policy.DQNPolicy`), so that this package never imports torch or the training package.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from dualarm_sim.errors import DualarmError
+
+if TYPE_CHECKING:
+    from dualarm_sim.config import CellConfig
+    from dualarm_sim.envs.handover import HandoverEnv
+    from dualarm_sim.evaluation import Policy, PolicyFactory
+
+BUILT_IN = ("planner", "random")
+
+
+class TrainedPolicy(Protocol):
+    """What a loaded checkpoint offers (training.policy.DQNPolicy)."""
+
+    arch: str
+    encoding: str
+
+    def for_env(self, env: HandoverEnv) -> Policy: ...
+
+
+@dataclass(frozen=True)
+class Choice:
+    """A policy ready to play: its factory (one policy per env, picklable for worker processes), its
+    observation encoding, architecture, display name and the name the user gave (`spec`)."""
+
+    make: PolicyFactory
+    encoding: str
+    arch: str
+    name: str
+    spec: str
+
+
+class RandomPolicy:
+    """Uniform random actions, seeded per env: a factory that pickles (for worker processes)."""
+
+    def __init__(self, seed: int):
+        self.seed = seed
+
+    def __call__(self, env: HandoverEnv) -> Callable[[np.ndarray, dict], int]:
+        rng = np.random.default_rng(self.seed)
+        return lambda obs, info: int(rng.integers(env.action_space.n))
+
+
+def resolve(spec: str, config: CellConfig, arch: str | None = None, margin_deg: float = 0.0, seed: int = 0,
+            load_checkpoint: Callable[[Path, CellConfig], TrainedPolicy] | None = None) -> Choice:
+    """`spec` (a checkpoint folder or its policy.pt, 'planner', 'random') and `arch` (None: the policy's, or
+    b) as a playable policy; `margin_deg` the planner's, `seed` the random policy's."""
+    from dualarm_sim.planner import PlannerPolicy, check_margin
+
+    if margin_deg and spec != "planner":
+        raise DualarmError(f"--margin is the planner's (--policy planner), not {spec}'s")
+    if spec == "planner":
+        try:  # here, not in the worker processes that build the policy
+            check_margin(math.radians(margin_deg), config.task.orientation_tolerance)
+        except ValueError as exc:
+            raise DualarmError(f"--margin: {exc}") from None
+        if not margin_deg:
+            return Choice(PlannerPolicy, "raw", arch or "b", spec, spec)
+        return Choice(functools.partial(PlannerPolicy, margin=math.radians(margin_deg)), "raw", arch or "b",
+                      f"planner, margin {margin_deg:g} deg", spec)
+    if spec == "random":
+        return Choice(RandomPolicy(seed), "raw", arch or "b", spec, spec)
+    if load_checkpoint is None:
+        raise DualarmError(f"{spec}: a checkpoint needs a loader (training.policy.DQNPolicy)")
+    policy = load_checkpoint(Path(spec), config)
+    if arch is not None and arch != policy.arch:
+        raise DualarmError(f"--arch {arch}: the policy {spec} is architecture {policy.arch}")
+    return trained(policy, Path(spec).name if Path(spec).suffix != ".pt" else Path(spec).parent.name, spec)
+
+
+def trained(policy: TrainedPolicy, name: str, spec: str | None = None) -> Choice:
+    """A loaded (or just trained) policy as a playable one."""
+    return Choice(policy.for_env, policy.encoding, policy.arch, name, name if spec is None else spec)

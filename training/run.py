@@ -1,0 +1,129 @@
+"""A training run as `dualarm train` makes it: train, save the checkpoint, evaluate it, save again, plot.
+
+    from training.run import RunSettings, run
+    result = run(RunSettings(arch="b", steps=20_000, out=Path("runs/mine")), load_config())
+
+The weights are on disk (in the partial folder of `training.run_folder`) before the evaluation starts, so a
+run that fails there keeps them; the folder becomes `out` only when everything is written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dualarm_sim.config import CellConfig
+from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
+from dualarm_sim.errors import DualarmError
+from dualarm_sim.evaluation import EvalSettings, run_tasks
+from dualarm_sim.noise import NoiseProfile
+from dualarm_sim.progress import Progress, quiet
+from training.curves import training_curves
+from training.hyperparams import HyperParams, load_hyperparams
+from training.policy import DQNPolicy, save_checkpoint
+from training.run_folder import run_folder
+from training.train import metadata, pick_device, run_training, stages, total_env_steps
+
+EVAL_SEED = 12_345  # the evaluation tasks written into policy.json; no training run draws from it
+FILES = ("policy.pt", "policy.json", "log.csv", "curves.png")
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """One run: the architecture, its hyperparameters (`hyperparams`: a file or a name in training/configs/,
+    default improved_<arch>), the step budget (None: the config's), seed, device, output folder (default
+    runs/<config>-seed<S>; `force` replaces a run there), evaluation tasks, a checkpoint to start from (`init`)
+    and the kinematic env's stochastic mode (`noise`)."""
+
+    arch: str
+    hyperparams: str | Path | None = None
+    steps: int | None = None
+    refine_steps: int | None = None
+    seed: int = 0
+    device: str = "auto"
+    out: Path | None = None
+    force: bool = False
+    eval_episodes: int = 1000
+    init: Path | None = None
+    noise: NoiseProfile | None = None
+
+
+@dataclass(frozen=True)
+class TrainingRun:
+    """What a run made: its hyperparameters, folder, wall time, env steps (in all, and per stage of each
+    network) and the evaluation written into policy.json."""
+
+    hp: HyperParams
+    out: Path
+    wall_s: float
+    steps: int
+    stages: dict[str, int]
+    evaluation: dict
+
+    @property
+    def files(self) -> list[str]:
+        return [str(self.out / f) for f in FILES]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"out": str(self.out), "wall_time_s": round(self.wall_s, 1), "steps": self.steps,
+                "stages": self.stages, "evaluation": self.evaluation, "files": self.files}
+
+
+def hyperparams(settings: RunSettings, cell: CellConfig) -> tuple[HyperParams, DQNPolicy | None]:
+    """The run's hyperparameters (the config's, with the step budget) and the policy it starts from; no
+    pretraining from a trained `init`."""
+    hp = load_hyperparams(settings.hyperparams or f"improved_{settings.arch}")
+    if hp.arch != settings.arch:
+        raise DualarmError(f"--config {settings.hyperparams} is for architecture {hp.arch}, not --arch {settings.arch}")
+    hp = hp.with_steps(settings.steps, settings.refine_steps)
+    if settings.init is None:
+        return hp, None
+    init = DQNPolicy(settings.init, cell)
+    if (init.arch, init.encoding) != (hp.arch, hp.encoding):
+        raise DualarmError(f"--init {settings.init}: a policy for architecture {init.arch} with the "
+                           f"'{init.encoding}' encoding; {hp.name} trains {hp.arch} with '{hp.encoding}'")
+    return dataclasses.replace(hp, pretrain_head_steps=0, pretrain_full_steps=0), init  # it is trained already
+
+
+def run(settings: RunSettings, cell: CellConfig, progress: Progress = quiet) -> TrainingRun:
+    """Train, save, evaluate on the EVAL_SEED tasks, save with the evaluation, plot the curves."""
+    hp, init = hyperparams(settings, cell)
+    device = pick_device(settings.device)
+    out = Path(settings.out or f"runs/{hp.name}-seed{settings.seed}")
+    total, plan = total_env_steps(hp), {s.name: s.steps for s in stages(hp)}  # plan: each network's
+    noise = settings.noise
+    with run_folder(out, replace=settings.force) as work:
+        with progress(total, "training") as tick:
+            def report(steps: int, eps: float, mean_return: float, mean_moves: float) -> None:
+                tick(steps, f"eps {eps:.3f}  return {mean_return:6.2f}  length {mean_moves:5.2f}")
+
+            networks, history, wall = run_training(hp, cell, settings.seed, device, work, report, noise,
+                                                   None if init is None else init.networks)
+        probe = _probe_env(hp, cell)
+        n_obs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
+
+        def save(evaluation: Any) -> None:  # None until the evaluation is done
+            meta = metadata(hp, cell, settings.seed, networks, wall, n_obs, n_actions, evaluation, noise)
+            if init is not None:
+                meta["init"] = {"checkpoint": str(settings.init), "commit": init.meta.get("commit"),
+                                "steps": init.meta.get("steps")}
+            save_checkpoint(work, networks, meta)
+
+        save(None)  # the weights are on disk, in the partial folder if what follows fails
+        policy = DQNPolicy.in_memory(hp, networks)
+        summary = run_tasks(policy.for_env, hp.arch, cell, EVAL_SEED, settings.eval_episodes, encoding=hp.encoding,
+                            label=f"evaluating {hp.name}", progress=progress,
+                            settings=EvalSettings(noise=noise)).summary()
+        summary["seed"] = EVAL_SEED
+        summary["noise"] = None if noise is None else noise.name  # evaluated in the env it trained in
+        save(summary)
+        training_curves(history, work / "curves.png", f"{hp.name}, seed {settings.seed}")
+    return TrainingRun(hp, out, wall, total, plan, summary)
+
+
+def _probe_env(hp: HyperParams, cell: CellConfig) -> HandoverEnv:
+    if hp.arch == "a":
+        return HandoverAEnv(config=cell, encoding=hp.encoding)
+    return HandoverBEnv(config=cell, encoding=hp.encoding)
