@@ -67,6 +67,7 @@ def test_train_force_replaces_the_old_run_with_the_new_one_and_splits_steps_as_t
 def test_a_run_stopped_midway_leaves_the_old_run_untouched_and_keeps_its_partial_folder(trained, tmp_path,
                                                                                          monkeypatch, capsys):
     from dualarm_sim import cli
+    from dualarm_sim.commands import progress
 
     out = tmp_path / "run"
     shutil.copytree(trained[0], out)
@@ -75,13 +76,13 @@ def test_a_run_stopped_midway_leaves_the_old_run_untouched_and_keeps_its_partial
     before = contents(out)
 
     @contextmanager
-    def interrupted(args, total, label):
+    def interrupted(total, label, quiet=False):
         def tick(completed=None, live=""):
             if completed is not None and completed >= 320:
                 raise KeyboardInterrupt  # Ctrl-C halfway through the first network
         yield tick
 
-    monkeypatch.setattr(cli, "_progress", interrupted)
+    monkeypatch.setattr(progress, "bar", interrupted)
     assert cli.main(["train", "--arch", "a", "--steps", "600", "--refine-steps", "0", "--eval-episodes", "2",
                      "--out", str(out), "--force", "--json"]) == 130
     assert contents(out) == before

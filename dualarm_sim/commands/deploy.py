@@ -1,0 +1,90 @@
+"""`dualarm deploy`: a policy closed loop on the real cell (--port) or the virtual one (--virtual)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from dualarm_sim import arguments
+from dualarm_sim.commands import flags, progress, tables
+from dualarm_sim.config import load_config
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("deploy", help="run a policy closed loop on the real cell (--port) or the virtual one")
+    flags.common(p)
+    flags.policy_flags(p, episodes=1)
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--port", default=None, metavar="DEV", help="the SSC-32's serial port, e.g. /dev/ttyUSB0")
+    where.add_argument("--virtual", action="store_true",
+                       help="the virtual cell: a virtual SSC-32 on a pty and a rendered camera on the MuJoCo cell")
+    p.add_argument("--goal", type=flags.POSE, metavar="X,Y,DEG", default=None,
+                   help="goal position (mm) and yaw (deg) of every episode (default: random goals from --seed)")
+    p.add_argument("--dry-run", action="store_true", help="print the SSC-32 commands instead of sending them")
+    p.add_argument("--log", type=arguments.OutputFile((".jsonl",)), default=None, metavar="FILE",
+                   help="JSON-lines log of every command and pose (default: deploy_logs/deploy-<time>.jsonl)")
+    p.add_argument("--camera", default="realsense", metavar="SPEC",
+                   help="realsense[:SERIAL] or opencv:N|PATH (real cell only; default realsense)")
+    p.add_argument("--camera-calibration", type=arguments.InputFile("camera calibration"), default=None,
+                   metavar="FILE",
+                   help="the camera as `dualarm calibrate-camera` measured it (default: cell.toml [camera])")
+    p.add_argument("--calibration", type=arguments.InputFile("servo calibration"), default=None, metavar="FILE",
+                   help="servo calibration (default: hardware/calibration/nominal.toml)")
+    p.add_argument("--baud", type=arguments.baud, default=None, help="the SSC-32's baud rate (default 9600)")
+    p.add_argument("--time-scale", type=arguments.positive(100.0), default=4.0,
+                   help="virtual cell: simulated seconds per wall-clock second (default 4, at most 100)")
+    p.add_argument("--record", type=flags.RECORDING, default=None, metavar="PATH",
+                   help="also write a Rerun recording (.rrd) of the decisions and the observed poses")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")  # the virtual camera renders headless
+    from dualarm_sim.evaluation import open_recording
+    from dualarm_sim.workspace import grid_point, workspace_for
+    from hardware.calibration import load_calibration
+    from hardware.camera_calibration import load_camera_calibration
+    from hardware.deploy import DeployInterrupted, deploy
+
+    cell = load_config(args.cell)
+    policy = flags.policy(args, cell)
+    goal = None
+    if args.goal:
+        xy, theta = flags.pose(args.goal)
+        goal = (grid_point(workspace_for(cell), xy, "--goal"), theta)
+    calibration = load_calibration(cell, args.calibration) if args.calibration else None
+    camera_model = load_camera_calibration(args.camera_calibration, cell) if args.camera_calibration else None
+    echo = (lambda line: print(line, file=sys.stderr)) if args.json else print
+    options = {"baudrate": args.baud} if args.baud else {}
+    # Deploy records what the loop saw and decided, step by step (the cell's frames run in the controller).
+    recording = open_recording(args.record, cell, False, f"deploy {policy.name}, seed {args.seed}") \
+        if args.record else None
+    try:
+        with progress.for_args(args)(args.episodes, f"deploying {policy.name}") as tick:
+            summary = deploy(cell, policy.make, policy.arch, policy.encoding, port=args.port, virtual=args.virtual,
+                             goal=goal, episodes=args.episodes, seed=args.seed, dry=args.dry_run, log_path=args.log,
+                             camera_spec=args.camera, calibration=calibration, time_scale=args.time_scale,
+                             echo=echo, on_episode=tick, settings={"policy": args.policy},
+                             on_step=recording.log_step if recording else None, camera_model=camera_model,
+                             **options)
+    except DeployInterrupted as exc:
+        print(f"dualarm: {exc}", file=sys.stderr)
+        return 130
+    finally:
+        if recording is not None:
+            print(f"wrote {recording.close().path}", file=sys.stderr)
+    summary["policy"] = args.policy
+    if args.json:
+        tables.emit_json(summary)
+        return 0
+    rows = [("episodes", str(summary["episodes"])), ("success", f"{100 * summary['success_rate']:.1f} %"),
+            ("mean moves", f"{summary['mean_moves']:.2f}"), ("outcomes (camera)", tables.counts(summary["outcomes"]))]
+    vision = summary["vision_error"]
+    if vision["position_mm_median"] is not None:
+        rows.append(("vision error, median (against the simulation)",
+                     f"{vision['position_mm_median']:.2f} mm / {vision['yaw_deg_median']:.2f} deg"))
+    rows += [("wall time", f"{summary['wall_time_s']:.1f} s"), ("log", summary["log"])]
+    tables.show(tables.figures(f"deploy {policy.name} ({summary['mode']}), architecture {policy.arch}, "
+                               f"seed {args.seed}", rows))
+    return 0
