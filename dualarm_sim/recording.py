@@ -303,8 +303,8 @@ class Recording:
 
         True when it hooked a cell that was not hooked yet.
         """
-        cell = getattr(env.unwrapped, "cell", None)
-        if cell is None or not hasattr(cell, "on_step") or cell.on_step is not None:
+        cell = _physics_cell(env)
+        if cell is None or cell.on_step is not None:
             return False
         if not self.physics:
             raise ValueError("a kinematic recording was handed a physics env")
@@ -350,8 +350,8 @@ class Recording:
 
     def log_step(self, env: HandoverEnv, action: int | None, reward: float, info: dict) -> None:
         """`evaluate`'s on_step: after a reset (action None) or a step of `env`."""
+        cell = _physics_cell(env)
         env = env.unwrapped
-        cell = getattr(env, "cell", None)
         self._step += 1
         if action is None:
             self._episode += 1
@@ -495,3 +495,9 @@ class Recording:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _physics_cell(env: gym.Env) -> PhysicsCell | None:
+    """The MuJoCo cell a physics env runs on (whose frames a recording takes); None for any other env."""
+    cell = getattr(env.unwrapped, "cell", None)
+    return cell if hasattr(cell, "on_step") else None

@@ -86,14 +86,8 @@ class CellEnv(HandoverEnv):
         obs, reward, terminated, truncated, info = super().step(action)
         if terminated or truncated:
             return obs, reward, terminated, truncated, info
-        changed = None
         if self.perturb and self.np_random.random() < self.perturb:
             changed = self._perturb()
-        elif self.follow_goal:
-            before = self._belief[:2]
-            self._read_goal(place=False)
-            changed = "goal" if self._belief[:2] != before else None
-        if changed is not None:
             obs, info = self._observe(), {**self._info(dynamics.RUNNING, info["moved"]), "perturbed": changed}
             if self.render_mode == "human":
                 self.render()  # the window shows the step's move, then what the person changed
@@ -123,7 +117,7 @@ class CellEnv(HandoverEnv):
         itself, `place`); a card it does not see, or `read_goal` off, leaves the task's goal. On a cell where
         a person lays the card, what is read is the goal."""
         ws = self.core.ws
-        laid = self.cell.place_goal(ws.points[self._goal], self._goal_theta) if place else True
+        laid = self.cell.place_goal(ws.points[self._goal], self._goal_theta) if place else self._goal_laid
         seen = self._senses().goal() if self.read_goal else None
         if seen is None:
             goal, theta = self._goal, self._goal_theta
@@ -134,7 +128,7 @@ class CellEnv(HandoverEnv):
             self._goal, self._goal_theta = goal, theta
             self._goal_rel = self.core.goal_rel(goal, theta)
         self._belief = (int(goal), float(theta), self.core.goal_rel(goal, theta))
-        self._goal_seen = seen is not None
+        self._goal_seen, self._goal_laid, self._goal_fresh = seen is not None, laid, True
 
     def _senses(self) -> Any:
         assert self.cell.senses is not None  # a cell the env drives has senses
@@ -160,6 +154,9 @@ class CellEnv(HandoverEnv):
         # One look per state (the transition's, when it looked). A look that finds nothing leaves where the
         # controller expects the block: where its last move put it, or at the start where the task says it
         # was put; else the last pose seen.
+        if self.follow_goal and not self._goal_fresh:  # a person may have moved the card since
+            self._read_goal(place=False)
+        self._goal_fresh = False
         seen = self._look if self._looked else self._senses().block()
         self._looked, self._look = False, None
         self._block_seen = seen is not None

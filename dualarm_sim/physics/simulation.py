@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -107,7 +108,8 @@ class PhysicsCell(Cell):
         self._rng = np.random.default_rng()
         self.servos: list[ArmServos] = []
         self.release_delay = 0.0  # s the gripper waits, closed, before it opens at the place point
-        self.on_step = None  # f(data) after every mj_step, for a recorder's frames (recording.py); None: no cost
+        # f(data) after every mj_step, for a recorder's frames (recording.py); None: no cost
+        self.on_step: Callable[[mujoco.MjData], None] | None = None
         self.senses: SimulatedSenses | None = None  # the rendered camera's, or the fitted model's
         self._carry: _Carry | None = None  # set while a move runs
 

@@ -19,7 +19,9 @@ from dualarm_sim import cli, moves
 from dualarm_sim.config import ARMS
 from dualarm_sim.planner import PlannerPolicy
 from hardware import deploy as deploy_module
-from hardware.deploy import DeployError, DeployInterrupted, DeployLog, run_deploy, session, visible_tasks
+from hardware import real_cell
+from hardware.deploy import DeployError, DeployInterrupted, run_deploy, session, visible_tasks
+from hardware.deploy_log import DeployLog
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 
@@ -268,7 +270,7 @@ def test_a_ctrl_c_during_the_parking_at_the_end_of_a_run_waits_for_the_park(cell
 
 
 def test_a_ctrl_c_past_the_park_timeout_stops_the_park_and_says_so(cell, tmp_path, monkeypatch, ctrl_c_raises):
-    monkeypatch.setattr(deploy_module, "PARK_TIMEOUT_S", 0.0)  # the park has used up its time at once
+    monkeypatch.setattr(real_cell, "PARK_TIMEOUT_S", 0.0)  # the park has used up its time at once
     error, records, state = _fault_run(cell, tmp_path, _ctrl_c_twice([]))
     assert isinstance(error, DeployInterrupted)
     assert "the arms were NOT parked: a Ctrl-C after 0 s of parking stopped the park" in str(error)
@@ -282,13 +284,13 @@ def test_a_missing_serial_port_stops_the_run_before_anything_is_sent(cell, tmp_p
     from dualarm_sim.envs.tasks import evaluation_tasks
     from dualarm_sim.physics.simulation import PhysicsCell
     from dualarm_sim.workspace import workspace_for
-    from hardware.cell import HardwareCell
+    from hardware.servo_arms import ServoArms
     from hardware.virtual_cell import VirtualCamera
 
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 1)
     log = DeployLog(tmp_path / "x.jsonl")
     with pytest.raises(DeployError, match=r"no such serial port.*no move was sent"):
-        run_deploy(cell, PlannerPolicy, "b", "raw", tasks, None, hardware=HardwareCell(cell, str(tmp_path / "tty9")),
+        run_deploy(cell, PlannerPolicy, "b", "raw", tasks, None, hardware=ServoArms(cell, str(tmp_path / "tty9")),
                    camera=VirtualCamera(PhysicsCell(cell)), log=log)
     records = _records(tmp_path / "x.jsonl")
     assert [r["event"] for r in records] == ["start", "error", "park", "end"]

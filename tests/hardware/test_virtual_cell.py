@@ -15,8 +15,8 @@ import pytest
 from dualarm_sim.config import JOINTS
 from dualarm_sim.physics.servo import ArmServos
 from hardware.calibration import load_calibration
-from hardware.cell import HardwareCell
 from hardware.errors import GarbledReplyError, NoReplyError, PortBusyError, PortLostError
+from hardware.servo_arms import ServoArms
 from hardware.ssc32 import SSC32, SSC32Config
 from hardware.virtual_cell import VirtualSSC32
 
@@ -134,7 +134,7 @@ def test_the_same_move_through_the_hardware_path_and_the_servo_model_ends_alike(
 
 
 def test_hardware_cell_writes_joint_targets_and_reads_back_what_the_controller_holds(cell):
-    with VirtualSSC32(cell) as virtual, HardwareCell(cell, virtual.port, reply_timeout=0.05) as hardware:
+    with VirtualSSC32(cell) as virtual, ServoArms(cell, virtual.port, reply_timeout=0.05) as hardware:
         for arm in (0, 1):
             hardware.home(arm, virtual.physics.servos[arm].output, gap=0.03)
         q = virtual.physics.servos[1].output + np.radians([-30.0, -20.0, 15.0, 5.0, 45.0])

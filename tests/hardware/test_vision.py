@@ -26,7 +26,8 @@ from dualarm_sim.perception.eye import Eye
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.randomization import PARAMETERS, Variation, apply_to_model, load_preset
 from hardware.camera import CameraError, OpenCVCamera, RealSenseCamera
-from hardware.deploy import DeployLog, Observer
+from hardware.deploy_log import DeployLog
+from hardware.real_cell import Observer
 from hardware.virtual_cell import VirtualCamera
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]

@@ -14,7 +14,8 @@ from dualarm_sim.physics.sensing import ModelSenses, RenderedSenses, senses_for
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
 from dualarm_sim.randomization import load_preset
 from dualarm_sim.sensing_model import ErrorModel, SensingModel, fit, load_sensing_model, sample, save_sensing_model
-from hardware.deploy import DeployLog, Observer
+from hardware.deploy_log import DeployLog
+from hardware.real_cell import Observer
 
 pytestmark = pytest.mark.physics
 

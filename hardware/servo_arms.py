@@ -1,6 +1,6 @@
 """Both arms' servos on one SSC-32, in joint space: the robot layer above the driver.
 
-`HardwareCell` turns joint angles and finger gaps into pulses through the
+`ServoArms` turns joint angles and finger gaps into pulses through the
 calibration (`hardware.calibration.Calibration.pulses`, the only way they are
 turned) and sends them with the driver's limits (`hardware.ssc32.SSC32`). The
 same object drives the real cell (`port="/dev/ttyUSB0"`) and the virtual one
@@ -19,7 +19,7 @@ from hardware.calibration import Calibration, load_calibration
 from hardware.ssc32 import SSC32, GroupMove, SSC32Config
 
 
-class HardwareCell:
+class ServoArms:
     """connect / home / write / wait / read / disconnect for the two arms of `config`."""
 
     def __init__(self, config: CellConfig, port: str, calibration: Calibration | None = None, *,
@@ -36,7 +36,7 @@ class HardwareCell:
     def disconnect(self) -> None:
         self.driver.disconnect()
 
-    def __enter__(self) -> HardwareCell:
+    def __enter__(self) -> ServoArms:
         self.connect()
         return self
 
