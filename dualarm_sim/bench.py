@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -63,20 +64,47 @@ def planner_latency_ms(config: ConfigSource = None, queries: int = 1000, seed: i
     return float(np.percentile(times, 50) * 1e3), float(np.percentile(times, 99) * 1e3)
 
 
-def train_steps_per_s(config: ConfigSource = None, steps: int = 20_000) -> float:
-    """Env steps per second of an `improved_b` training run on the CPU, updates included."""
+# The configs of the shipped checkpoints (checkpoints/<name>: the config that made it), whose training rates
+# `bench` reports; finetune_robust trains in the stochastic mode on the closed-loop noise profile.
+SHIPPED_CONFIGS = {"arch_a": "improved_a", "arch_b": "improved_b", "arch_b_randomized": "finetune_robust",
+                   "paper_a": "paper_a", "paper_b": "paper_b"}
+
+
+def train_steps_per_s(config: ConfigSource = None, name: str = "improved_b", steps: int = 4_000,
+                      repeats: int = 3) -> float:
+    """Env steps per second of config `name`'s task stage on the CPU, updates included, median of `repeats`
+    short runs; each is timed from its first update to its end, so setting up and the replay's warm-up are
+    not in it. Architecture a: one final arm's network (the two train one after the other)."""
     import torch
 
+    from dualarm_sim.noise import CLOSED_LOOP_PROFILE, load_noise_profile
     from training.hyperparams import load_hyperparams
     from training.train import History, train_network
 
-    hp = load_hyperparams("improved_b")
-    # Past learning_starts at once, so the figure is of steady-state training, updates included.
-    hp = hp.with_steps(steps + hp.learning_starts, refine_steps=0)  # the task stage alone
+    hp = load_hyperparams(name)
+    # The task stage alone, past learning_starts: steady-state training.
+    hp = dataclasses.replace(hp.with_steps(steps + hp.learning_starts, refine_steps=0),
+                             pretrain_head_steps=0, pretrain_full_steps=0)
+    noise = load_noise_profile(CLOSED_LOOP_PROFILE) if name == "finetune_robust" else None
     cell = resolve_config(config)  # a CellConfig too, as the other benchmarks take
-    t0 = time.perf_counter()
-    train_network(hp, cell, 0, torch.device("cpu"), History())
-    return hp.steps / (time.perf_counter() - t0)
+    rates = []
+    for _ in range(repeats):
+        marks: list[tuple[int, float]] = []
+
+        def progress(done: int, *_: float, marks: list[tuple[int, float]] = marks) -> None:
+            if done > hp.learning_starts + hp.num_envs:  # updates have begun
+                marks.append((done, time.perf_counter()))
+
+        train_network(hp, cell, 0, torch.device("cpu"), History(), "left" if hp.arch == "a" else None,
+                      progress, noise=noise)
+        (s0, t0), (s1, t1) = marks[0], marks[-1]
+        rates.append((s1 - s0) / (t1 - t0))
+    return float(np.median(rates))
+
+
+def train_rates(config: ConfigSource = None, steps: int = 4_000, repeats: int = 3) -> dict[str, float]:
+    """`train_steps_per_s` of each shipped checkpoint's config, by config name."""
+    return {name: train_steps_per_s(config, name, steps, repeats) for name in SHIPPED_CONFIGS.values()}
 
 
 _SPIN = "import sys\nsys.stdout.write('.')\nsys.stdout.flush()\nwhile True:\n    pass\n"
@@ -141,14 +169,15 @@ def run_all(config: ConfigSource = None, quick: bool = False) -> dict:
     scale = 10 if quick else 1
     p50, p99 = planner_latency_ms(config, queries=1000 // scale)
     rtf, physics_rate = physics_speed(config, moves=2 if quick else 10)
-    train = train_steps_per_s(config, steps=20_000 // scale)
+    train = train_rates(config, steps=4_000 // scale, repeats=1 if quick else 3)
     decision, decision_loaded = policy_decision_us(config)
     return {
         "env_step_us": env_step_us(config, steps=20_000 // scale),
         "batched_steps_per_s": batched_steps_per_s(config, batches=100 // scale, repeats=5 if not quick else 1),
         "planner_p50_ms": p50,
         "planner_p99_ms": p99,
-        "train_steps_per_s": train,
+        "train_steps_per_s": train["improved_b"],  # the shipped arch_b's config
+        "train_steps_per_s_by_config": train,
         "decision_latency_us": decision,
         "decision_latency_loaded_us": decision_loaded,
         "decision_latency_load_ratio": decision_loaded / decision,

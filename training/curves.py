@@ -1,7 +1,15 @@
-"""Training curves in the style of the paper's Fig. 7a/b: mean and spread per 500 episodes."""
+"""Training curves in the style of the paper's Fig. 7a/b (mean and spread per 500 episodes), and the
+learning curve: greedy success on a fixed task set against wall time.
+
+`python -m training.curves RUN/log.csv [...] --out learning_curve.png` draws the learning curves of
+finished (or running) training runs from their log.csv, with the peers' figures of issue 19 beside them.
+"""
 
 from __future__ import annotations
 
+import argparse
+import csv
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
@@ -25,9 +33,59 @@ def binned(values: list[float] | list[int], window: int = WINDOW) -> tuple[np.nd
     return (np.arange(1, n + 1) * window), bins.mean(1), bins.std(1)
 
 
+# Other learners on the same task (architecture b, the `relative` encoding, the same 1000 tasks), as measured for
+# issue 19 on the loaded 2-core machine: (label, [(wall s, success)]). Their wall times are 100k-step multiples
+# at the measured rates: stable-baselines3's DQN 306 s, sb3-contrib's MaskablePPO 268 s per 100k env steps.
+PEERS = (("SB3 DQN (standard settings)", ((306.0, 0.09), (612.0, 0.49))),
+         ("sb3-contrib MaskablePPO", ((268.0, 0.32), (804.0, 0.98))))
+
+
+def read_log(path: Path) -> dict[str, list[tuple[float, float]]]:
+    """(wall s, greedy success) of each network's rows in a run's log.csv, by network ('policy', 'left', ...)."""
+    curves: dict[str, list[tuple[float, float]]] = {}
+    with open(path, newline="") as fh:
+        for row in csv.DictReader(fh):
+            if row.get("greedy_success") not in (None, "") and row.get("wall_s") not in (None, ""):
+                curves.setdefault(row["policy"], []).append((float(row["wall_s"]), float(row["greedy_success"])))
+    return curves
+
+
+def success_axis(ax: plt.Axes, curves: Sequence[tuple[str, Sequence[tuple[float, float]]]],
+                 peers: bool = False) -> None:
+    """Greedy success against wall time (minutes) on `ax`: one line per (label, points)."""
+    for label, points in curves:
+        if points:
+            t, v = np.array(points).T
+            ax.plot(t / 60, 100 * v, lw=1.5, marker=".", ms=3, label=label)
+    if peers:
+        for (label, points), marker in zip(PEERS, ("s", "^"), strict=True):
+            t, v = np.array(points).T
+            ax.plot(t / 60, 100 * v, ls=":", color="0.45", marker=marker, label=f"{label} (issue 19)")
+    ax.axhline(99, color="#c8463d", lw=0.8, ls=":", label="99 %")
+    ax.set_xlabel("wall time [min]")
+    ax.set_ylabel("greedy success [%]")
+    ax.set_ylim(0, 101)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+
+
+def learning_curve(logs: Sequence[Path], path: Path, title: str, peers: bool = True) -> Path:
+    """Greedy success against wall time of the runs of `logs` (their log.csv), PNG."""
+    fig, ax = plt.subplots(figsize=(6.5, 4), dpi=110)
+    curves = [(f"{Path(log).parent.name} ({name})" if name != "policy" else Path(log).parent.name, points)
+              for log in logs for name, points in read_log(Path(log)).items()]
+    success_axis(ax, curves, peers)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def training_curves(history: History, path: Path, title: str) -> Path:
-    """Return (Fig. 7a) and episode length in moves (Fig. 7b) per 500 episodes, stages marked."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
+    """Return (Fig. 7a) and episode length in moves (Fig. 7b) per 500 episodes, stages marked; beside them
+    the greedy success on the fixed check tasks against wall time, where the run logged it."""
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4), dpi=110)
     for ax, values, label in ((axes[0], history.returns, "episode return"),
                               (axes[1], history.moves, "episode length [moves]")):
         x, mean, std = binned(values)
@@ -42,8 +100,31 @@ def training_curves(history: History, path: Path, title: str) -> Path:
         ax.grid(alpha=0.3)
     axes[1].axhline(25, color="#c8463d", lw=0.8, ls=":", label="25-step cap")
     axes[1].legend(fontsize=8, loc="upper right")
+    by_network: dict[str, list[tuple[float, float]]] = {}
+    for row in history.rows:
+        if "greedy_success" in row:
+            by_network.setdefault(row["policy"], []).append((row["wall_s"], row["greedy_success"]))
+    success_axis(axes[2], list(by_network.items()))
+    axes[2].set_title("greedy success on the check tasks", fontsize=9)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m training.curves",
+                                     description="learning curves (greedy success against wall time) of training "
+                                                 "runs, from their log.csv")
+    parser.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="a run's log.csv")
+    parser.add_argument("--out", type=Path, default=Path("learning_curve.png"), help="PNG to write")
+    parser.add_argument("--title", default="greedy success on 500 fixed tasks against wall time")
+    parser.add_argument("--no-peers", action="store_true", help="leave out the peers' figures")
+    args = parser.parse_args(argv)
+    print(learning_curve(args.logs, args.out, args.title, peers=not args.no_peers))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

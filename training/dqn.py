@@ -36,12 +36,20 @@ def masked(q: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
     return q if mask is None else q.masked_fill(~mask, -torch.inf)
 
 
+def _adam(params: Iterable[torch.nn.Parameter], lr: float, device: torch.device) -> torch.optim.Adam:
+    """Adam in one fused kernel: its elementwise passes over the weights (foreach: five of them, each
+    a kernel per tensor) took 40 % of a 256-256 network's update at batch 64 on the CPU."""
+    return torch.optim.Adam(params, lr=lr, fused=device.type in ("cpu", "cuda"))
+
+
 class Agent:
-    def __init__(self, hp: HyperParams, n_obs: int, n_actions: int, device: torch.device):
+    def __init__(self, hp: HyperParams, n_obs: int, n_actions: int, device: torch.device,
+                 box: tuple[np.ndarray, np.ndarray] | None = None):
+        """`box`: the observation space's (low, high), for a config that scales its inputs."""
         self.hp, self.device, self.n_actions = hp, device, n_actions
-        self.q = build_network(hp, n_obs, n_actions).to(device)
+        self.q = build_network(hp, n_obs, n_actions, box).to(device)
         self.target = copy.deepcopy(self.q).requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=hp.learning_rate, foreach=True)
+        self.optimizer = _adam(self.q.parameters(), hp.learning_rate, device)
         self.updates = 0
 
     def start_from(self, net: torch.nn.Module) -> None:
@@ -58,7 +66,7 @@ class Agent:
 
     def restrict_training(self, params: Iterable[torch.nn.Parameter]) -> None:
         """Optimise only `params` (the paper's first pretraining stage trains the final head alone)."""
-        self.optimizer = torch.optim.Adam(params, lr=self.hp.learning_rate, foreach=True)
+        self.optimizer = _adam(params, self.hp.learning_rate, self.device)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, mask: np.ndarray, eps: float, rng: np.random.Generator,
@@ -77,6 +85,15 @@ class Agent:
         random = np.argmax(rng.random(choose.shape) * choose, axis=1)
         explore = rng.random(n) < eps
         return np.where(explore, random, greedy)
+
+    @torch.no_grad()
+    def greedy(self, obs: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Greedy actions for a batch (among the feasible ones with masking on, as the policy decides)."""
+        q = self.q(torch.as_tensor(obs, device=self.device))
+        if self.hp.masking:
+            choose = mask | ~mask.any(1, keepdims=True)
+            q = masked(q, torch.as_tensor(choose, device=self.device))
+        return q.argmax(1).cpu().numpy()
 
     def loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         q = self.q(batch["obs"]).gather(1, batch["action"][:, None]).squeeze(1)

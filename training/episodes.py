@@ -60,15 +60,24 @@ class EpisodeCollector:
     """Per-task episode memory for a batched env, flushed to the replay when an episode ends."""
 
     def __init__(self, core: HandoverCore, num_envs: int, replay: ReplayBuffer, gamma: float, n_step: int,
-                 her: float, masking: bool, seed: int, expected_final: bool = False):
+                 her: float, masking: bool, seed: int, expected_final: bool = False,
+                 refused_reward: float | None = None):
         """`expected_final`: store architecture b's final moves in the stochastic mode with the reward
-        averaged over the placement noise (`HandoverCore.expected_final_reward`), not the one drawn."""
+        averaged over the placement noise (`HandoverCore.expected_final_reward`), not the one drawn.
+        `refused_reward`: architecture a's reward for a refused request, instead of the env's."""
         self.core, self.replay = core, replay
+        self.refused_reward = refused_reward if core.arch == "a" else None
         self.expected_final = expected_final and core.stochastic and core.arch == "b"
         self.gamma, self.n_step, self.her, self.masking = gamma, n_step, her, masking
         self._rng = np.random.default_rng(seed)
         self._episodes: list[list[Step]] = [[] for _ in range(num_envs)]
         self._goals: list[tuple] = [()] * num_envs
+
+    def shaped(self, rewards: np.ndarray, moved: np.ndarray, terminated: np.ndarray) -> np.ndarray:
+        """The rewards training learns from: the env's, with a refused request's set (architecture a)."""
+        if self.refused_reward is None:
+            return rewards
+        return np.where(~np.asarray(moved) & ~np.asarray(terminated), np.float32(self.refused_reward), rewards)
 
     def begin(self, which: np.ndarray, goal: np.ndarray, goal_theta: np.ndarray, goal_rel: np.ndarray) -> None:
         """Note the goal of each task whose episode starts now."""
@@ -186,7 +195,8 @@ class EpisodeCollector:
             noisy = {} if offset is None else {"offset": offset, "seen": seen, "draw": step_draw}
             pos, theta, arm, offset = int(tr.pos), float(tr.theta), int(tr.arm), new_offset
             next_obs = c.observe(pos, theta, arm, goal_idx, goal_theta, goal_rel, offset, step_draw)
-            episode.append(Step(obs, action, float(tr.reward), next_obs, c.action_mask(pos, goal_idx, offset),
+            reward = float(self.shaped(np.asarray(tr.reward), np.asarray(tr.moved), np.asarray(tr.terminated)))
+            episode.append(Step(obs, action, reward, next_obs, c.action_mask(pos, goal_idx, offset),
                                 *before, bool(tr.moved), **noisy))
             if tr.terminated:
                 terminated = True

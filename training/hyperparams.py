@@ -24,6 +24,7 @@ class HyperParams:
     network: str = choice("mlp", ("mlp", "parallel"))
     hidden: tuple[int, ...] = bounded((64,), 1, 4096)
     activation: str = choice("sigmoid", ("sigmoid", "relu", "tanh"))
+    scale_inputs: bool = False  # each input mapped from the observation space's box to [-1, 1] (networks.py)
     # DQN (Mnih et al. 2015; paper III-B-3)
     learning_rate: float = bounded(1e-3, 0.0, 1.0, strict_lo=True)
     gamma: float = bounded(0.99, 0.0, 1.0)
@@ -55,6 +56,9 @@ class HyperParams:
     n_step: int = bounded(1, 1, 25)
     her: float = bounded(0.0, 0.0, 1.0)  # fraction of episodes also stored with a hindsight goal
     orientation_cost: float = bounded(5.0, 0.0)  # C of -C*|dtheta|, per radian
+    # Architecture a's reward for a refused request (the arm asked cannot pick the block, which stays): the
+    # env's, a step's -1, unless set. The paper gives architecture b -25 for it and a nothing (III-B-2).
+    refused_reward: float = bounded(-1.0, -1000.0, 0.0)
     # Architecture b with --randomize: learn from a final move's reward averaged over the placement
     # noise, not the drawn one (same optimum, far less variance in the target).
     expected_final_reward: bool = False
@@ -95,6 +99,9 @@ def load_hyperparams(path: str | Path) -> HyperParams:
     if hp.expected_final_reward and hp.arch != "b":
         raise ConfigError(f"{path}: 'expected_final_reward' averages architecture b's final-move reward; "
                           f"architecture a's final move earns 0 whatever it lands")
+    if hp.refused_reward != HyperParams.refused_reward and hp.arch != "a":
+        raise ConfigError(f"{path}: 'refused_reward' is architecture a's; b's refused request costs the "
+                          f"paper's -25")
     if hp.network == "parallel" and hp.arch != "b":
         raise ConfigError(f"{path}: 'network = \"parallel\"' is architecture b's (Fig. 5); use 'mlp' for a")
     return hp

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.special import expit
 from torch import Tensor, nn
 
-from training.networks import ACTIVATIONS, ParallelQNetwork, QNetwork
+from training.networks import ACTIVATIONS, InputBox, ParallelQNetwork, QNetwork
 
 # In place on a float32 vector; keyed by the names of networks.ACTIVATIONS.
 _NUMPY_ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
@@ -53,9 +53,9 @@ class NumpyQNetwork:
     def of(cls, net: nn.Module) -> NumpyQNetwork:
         """The network's current weights, copied; TypeError for a module this forward pass does not know."""
         if isinstance(net, QNetwork):
-            return cls((_dense_layers(net.body),))
+            return cls((_scaled(_dense_layers(net.body), net.inputs),))
         if isinstance(net, ParallelQNetwork):
-            return cls((_dense_layers(net.moves), _dense_layers(net.finals)))
+            return cls((_scaled(_dense_layers(net.moves), net.inputs), _scaled(_dense_layers(net.finals), net.inputs)))
         raise TypeError(f"no numpy forward pass for a {type(net).__name__} (known: QNetwork, ParallelQNetwork)")
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
@@ -81,6 +81,17 @@ def _dense_layers(body: nn.Sequential) -> tuple[Dense, ...]:
             raise TypeError(f"no numpy forward pass for a {type(module).__name__} here (known: Linear layers, "
                             f"each followed by one of {', '.join(ACTIVATIONS)} or by the next)")
     return tuple(layers)
+
+
+def _scaled(stack: tuple[Dense, ...], inputs: InputBox | None) -> tuple[Dense, ...]:
+    """The stack with the input scaling folded into its first layer: W (x - c) / r + b = (W / r) x + b - (W / r) c."""
+    if inputs is None:
+        return stack
+    first = stack[0]
+    centre, radius = (_array(t).astype(np.float64) for t in (inputs.centre, inputs.radius))
+    weight = first.weight / radius
+    bias = first.bias - weight @ centre
+    return (Dense(weight.astype(np.float32), bias.astype(np.float32), first.activation), *stack[1:])
 
 
 def _array(param: Tensor) -> np.ndarray:

@@ -24,6 +24,15 @@ class ReplayBuffer:
         self.size = 0
         self._head = 0
         self._rng = np.random.default_rng(seed)
+        # torch views of the same memory: a batch is gathered straight into tensors, one copy, no conversion.
+        self._tensors = {name: torch.from_numpy(array) for name, array in self._arrays().items()}
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        arrays: dict[str, np.ndarray] = {"obs": self.obs, "action": self.action, "ret": self.ret,
+                                         "next_obs": self.next_obs, "discount": self.discount}
+        if self.next_mask is not None:
+            arrays["next_mask"] = self.next_mask
+        return arrays
 
     def __len__(self) -> int:
         return self.size
@@ -41,11 +50,5 @@ class ReplayBuffer:
         self.size = min(self.size + n, self.capacity)
 
     def sample(self, batch_size: int, device: torch.device) -> dict[str, torch.Tensor]:
-        idx = self._rng.integers(0, self.size, batch_size)
-        batch = {
-            "obs": self.obs[idx], "action": self.action[idx], "ret": self.ret[idx],
-            "next_obs": self.next_obs[idx], "discount": self.discount[idx],
-        }
-        if self.next_mask is not None:
-            batch["next_mask"] = self.next_mask[idx]
-        return {k: torch.from_numpy(v).to(device) for k, v in batch.items()}
+        idx = torch.from_numpy(self._rng.integers(0, self.size, batch_size))
+        return {k: v.index_select(0, idx).to(device) for k, v in self._tensors.items()}

@@ -26,6 +26,7 @@ import torch
 
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.envs.batched import BatchedHandoverEnv
+from dualarm_sim.envs.tasks import sample_tasks
 from dualarm_sim.errors import DualarmError
 from dualarm_sim.noise import NoiseProfile
 from training.dqn import Agent, epsilon
@@ -34,6 +35,12 @@ from training.hyperparams import HyperParams
 from training.replay import ReplayBuffer
 
 LOG_EVERY = 10_000  # env steps between CSV rows
+CHECK_TASKS = 500  # greedy success on these fixed tasks at each CSV row: the learning curve against wall time
+CHECK_SEED = 424_242  # the checks' task set; no training run or evaluation set draws from it
+# Training computes on one torch thread. Its matrices (a 256-256 network at batch 64-256) are small enough that
+# a second thread gains little on an idle 2-core machine, and on a host shared with other work the waits for
+# a descheduled helper thread made `improved_b` run 8 times slower (119 against 977 env steps/s).
+TRAIN_THREADS = 1
 
 
 @dataclass(frozen=True)
@@ -63,6 +70,10 @@ class History:
     returns: list[float] = field(default_factory=list)
     moves: list[int] = field(default_factory=list)
     rows: list[dict] = field(default_factory=list)
+    started: float = field(default_factory=time.perf_counter)  # the rows' wall_s counts from here
+
+    def wall_s(self) -> float:
+        return time.perf_counter() - self.started
 
 
 Progress = Callable[[int, float, float, float], None]  # steps done, epsilon, mean return, mean moves
@@ -75,6 +86,19 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
     """Train one Q-network through every stage of `hp`; with `noise`, in the kinematic env's stochastic mode.
 
     `init`: a trained network of the same shape to start from (fine-tuning)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(TRAIN_THREADS)
+    try:
+        return _train_network(hp, cell, seed, device, history, final_robot, progress, offset, csv_writer, noise,
+                              init)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.device, history: History,
+                   final_robot: str | None, progress: Progress | None, offset: int,
+                   csv_writer: Callable[[dict], None] | None, noise: NoiseProfile | None,
+                   init: torch.nn.Module | None) -> Agent:
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     agent = None
@@ -85,7 +109,8 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
                                  goal_at_start=stage.one_step_env, noise=noise)
         n_obs, n_actions = env.single_observation_space.shape[0], env.single_action_space.n
         if agent is None:
-            agent = Agent(hp, n_obs, n_actions, device)
+            box = (env.single_observation_space.low, env.single_observation_space.high)
+            agent = Agent(hp, n_obs, n_actions, device, box)
             if init is not None:
                 agent.start_from(init)
         if stage.head_only:
@@ -98,7 +123,9 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
         agent.set_learning_rate(stage.hp.learning_rate)
         replay = ReplayBuffer(hp.buffer_size, n_obs, n_actions, hp.masking, seed + 7919 * (stage_index + 1))
         collector = EpisodeCollector(env.core, hp.num_envs, replay, hp.gamma, hp.n_step, hp.her, hp.masking,
-                                     seed + 104729 * (stage_index + 1), hp.expected_final_reward)
+                                     seed + 104729 * (stage_index + 1), hp.expected_final_reward,
+                                     hp.refused_reward if hp.refused_reward != HyperParams.refused_reward else None)
+        checks = _Checks(hp, cell, final_robot, noise)
         obs, infos = env.reset(seed=seed + 1000 * stage_index)
         collector.begin(np.ones(hp.num_envs, bool), *env.goal_arrays())
         running_return = np.zeros(hp.num_envs)
@@ -110,6 +137,7 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
             actions = agent.act(obs, infos["action_mask"], eps, rng, allowed)
             states, seen = env.state_arrays(), env.last_draw
             next_obs, rewards, terminated, truncated, infos = env.step(actions)
+            rewards = collector.shaped(rewards, infos["moved"], terminated)
             collector.record(obs, actions, rewards, infos["final_obs"], infos["final_action_mask"], terminated,
                              truncated, infos["moved"], states, (seen, env.last_draw))
             running_return += rewards
@@ -132,8 +160,11 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
                     last_loss = agent.update(replay.sample(hp.batch_size, device))
                     pending_updates -= 1
             if done_steps // LOG_EVERY != (done_steps - hp.num_envs) // LOG_EVERY:
+                check_success, check_moves = checks.run(agent)
                 row = {"step": done_steps, "stage": stage.name, "policy": final_robot or "policy",
-                       "epsilon": round(eps, 5), **stats, "loss": last_loss, "updates": agent.updates}
+                       "epsilon": round(eps, 5), **stats, "loss": last_loss, "updates": agent.updates,
+                       "greedy_success": check_success, "greedy_moves": check_moves,
+                       "wall_s": round(history.wall_s(), 2)}
                 history.rows.append(row)
                 if csv_writer is not None:
                     csv_writer(row)
@@ -141,6 +172,36 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
                 progress(done_steps, eps, stats["mean_return"], stats["mean_moves"])
     assert agent is not None  # made in the first stage
     return agent
+
+
+class _Checks:
+    """Greedy success on a fixed task set (CHECK_TASKS of them, the task env's, whatever the stage), all
+    tasks at once in one batched env: each task's first episode counts."""
+
+    def __init__(self, hp: HyperParams, cell: CellConfig, final_robot: str | None, noise: NoiseProfile | None):
+        self.env = BatchedHandoverEnv(hp.arch, CHECK_TASKS, config=cell, encoding=hp.encoding,
+                                      final_robot=final_robot, max_steps=hp.max_steps,
+                                      orientation_cost=hp.orientation_cost, noise=noise)
+        final_arm = self.env.core.final_arm
+        self.tasks = sample_tasks(self.env.core.ws, hp.arch, np.random.default_rng(CHECK_SEED), CHECK_TASKS,
+                                  final_arm)
+        self.masking = hp.masking
+
+    @torch.no_grad()
+    def run(self, agent: Agent) -> tuple[float, float]:
+        """(success rate, mean moves) of the greedy policy."""
+        obs, infos = self.env.reset(seed=CHECK_SEED, options={"tasks": self.tasks})
+        success = np.zeros(CHECK_TASKS, bool)
+        moves = np.zeros(CHECK_TASKS)
+        running = np.ones(CHECK_TASKS, bool)
+        while running.any():
+            actions = agent.greedy(obs, infos["action_mask"])
+            obs, _, terminated, truncated, infos = self.env.step(actions)
+            ended = running & (terminated | truncated)
+            success[ended] = infos["outcome"][ended] == 1
+            moves[ended] = infos["moves"][ended]
+            running &= ~ended
+        return round(float(success.mean()), 4), round(float(moves.mean()), 3)
 
 
 class _Recent:
@@ -185,7 +246,8 @@ def run_training(hp: HyperParams, cell: CellConfig, seed: int, device: torch.dev
     out.mkdir(parents=True, exist_ok=True)
     history = History()
     t0 = time.perf_counter()
-    fields = ["step", "stage", "policy", "epsilon", "mean_return", "mean_moves", "success_rate", "loss", "updates"]
+    fields = ["step", "stage", "policy", "epsilon", "mean_return", "mean_moves", "success_rate", "loss", "updates",
+              "greedy_success", "greedy_moves", "wall_s"]
     with open(out / "log.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=fields)
         writer.writeheader()
