@@ -13,7 +13,7 @@ from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
 from training.hyperparams import CONFIG_DIR, load_hyperparams
 from training.networks import ACTIVATIONS, build_network
 from training.numpy_actor import GreedyActor, NumpyQNetwork
-from training.policy import DQNPolicy, greedy_actor
+from training.policy import DQNPolicy, greedy_actor, save_checkpoint
 
 CONFIGS = sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
 CHECKPOINTS = sorted(p.parent for p in (ASSETS_DIR.parent / "checkpoints").glob("*/policy.json"))  # the shipped ones
@@ -143,3 +143,24 @@ def test_relative_observations_hold_no_float32_subnormals(arch):
     hp = load_hyperparams(f"improved_{arch}")
     obs, _ = env_observations(hp, 200, seed=2)
     assert not np.any((obs != 0) & (np.abs(obs) < np.finfo(np.float32).tiny))
+
+
+@pytest.mark.parametrize("network", ["mlp", "parallel"])
+def test_a_network_that_scales_its_inputs_decides_in_numpy_as_in_torch_and_keeps_its_box(network, tmp_path, cell):
+    hp = dataclasses.replace(load_hyperparams("paper_b"), network=network, hidden=(32, 16), scale_inputs=True)
+    core = HandoverCore.build(None, "b", hp.encoding)
+    space = core.encoder.space()
+    torch.manual_seed(2)
+    net = build_network(hp, core.encoder.size, core.n_actions, (space.low, space.high)).eval()
+    with torch.no_grad():
+        corners = net.inputs(torch.as_tensor(np.stack([space.low, space.high])))
+    np.testing.assert_allclose(corners.numpy(), [[-1.0] * space.shape[0], [1.0] * space.shape[0]], atol=1e-6)
+    obs, masks = env_observations(hp, 300, seed=2)
+    assert_same_decisions(net, False, obs, masks)
+    nets = {"policy": net}
+    save_checkpoint(tmp_path, nets, {"arch": "b", "hyperparams": dataclasses.asdict(hp), "cell_hash": cell.hash,
+                                     "networks": ["policy"], "n_obs": core.encoder.size,
+                                     "n_actions": core.n_actions})
+    loaded = DQNPolicy(tmp_path, cell).networks["policy"]
+    assert torch.equal(loaded.inputs.centre, net.inputs.centre) and torch.equal(loaded.inputs.radius, net.inputs.radius)
+    assert_same_decisions(loaded, False, obs, masks)

@@ -14,6 +14,7 @@ from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
 from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import ConfigError
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
+from training.dqn import Agent
 from training.episodes import EpisodeCollector, Step
 from training.hyperparams import load_hyperparams
 from training.policy import CheckpointError, DQNPolicy, decision_inputs, save_checkpoint
@@ -239,3 +240,75 @@ def test_an_averaged_final_reward_for_architecture_a_is_a_config_error_saying_wh
     bad.write_text('arch = "a"\nexpected_final_reward = true\n')
     with pytest.raises(ConfigError, match="expected_final_reward.*architecture b"):
         load_hyperparams(bad)
+
+
+def test_a_refused_request_earns_the_configured_reward_in_the_replay_architecture_a_only(tmp_path):
+    core = HandoverCore.build(None, "a", "raw", final_robot="left")
+    replay = ReplayBuffer(1000, core.encoder.size, core.n_actions, False, 0)
+    collector = EpisodeCollector(core, 4, replay, gamma=1.0, n_step=1, her=0.0, masking=False, seed=0,
+                                 refused_reward=-25.0)
+    env = BatchedHandoverEnv("a", 4, final_robot="left")
+    obs, infos = env.reset(seed=0)
+    collector.begin(np.ones(4, bool), *env.goal_arrays())
+    refused = moved = 0
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        actions = rng.integers(0, core.n_actions, 4)
+        states = env.state_arrays()
+        nxt, rewards, terminated, truncated, infos = env.step(actions)
+        shaped = collector.shaped(rewards, infos["moved"], terminated)
+        stays = ~infos["moved"] & ~terminated
+        assert np.all(shaped[stays] == -25.0) and np.all(shaped[~stays] == rewards[~stays])
+        refused, moved = refused + stays.sum(), moved + (~stays).sum()
+        collector.record(obs, actions, shaped, infos["final_obs"], infos["final_action_mask"], terminated,
+                         truncated, infos["moved"], states)
+        collector.begin(terminated | truncated, *env.goal_arrays())
+        obs = nxt
+    assert refused > 0 and moved > 100
+    assert set(np.unique(replay.ret[:len(replay)])) <= {-25.0, -1.0, 0.0}
+    assert (replay.ret[:len(replay)] == -25.0).sum() > 0
+    b = HandoverCore.build(None, "b", "raw")
+    b_collector = EpisodeCollector(b, 1, ReplayBuffer(10, b.encoder.size, b.n_actions, False, 0), 1.0, 1, 0.0,
+                                   False, 0, refused_reward=-5.0)
+    rewards = np.array([-25.0], np.float32)
+    assert b_collector.shaped(rewards, np.array([False]), np.array([False]))[0] == -25.0  # b keeps the paper's
+    path = tmp_path / "b.toml"
+    path.write_text('name = "x"\narch = "b"\nrefused_reward = -5.0\n')
+    with pytest.raises(ConfigError, match="refused_reward"):
+        load_hyperparams(path)
+
+
+def test_the_log_checks_the_greedy_policy_on_fixed_tasks_as_an_evaluation_of_it_would(cell):
+    from dualarm_sim.envs.tasks import sample_tasks
+    from training.train import CHECK_SEED, CHECK_TASKS, _Checks
+
+    hp = dataclasses.replace(load_hyperparams("improved_b"), hidden=(32,))
+    checks = _Checks(hp, cell, None, None)
+    agent = Agent(hp, checks.env.single_observation_space.shape[0], checks.env.single_action_space.n,
+                  torch.device("cpu"))
+    success, moves = checks.run(agent)
+    assert checks.run(agent) == (success, moves)  # the same tasks each time
+    tasks = sample_tasks(checks.env.core.ws, "b", np.random.default_rng(CHECK_SEED), CHECK_TASKS)
+    act = DQNPolicy.in_memory(hp, {"policy": agent.q}).for_env(HandoverBEnv(encoding=hp.encoding))
+    env = HandoverBEnv(encoding=hp.encoding)
+    won, made = [], []
+    for i in range(CHECK_TASKS):
+        obs, info = env.reset(options={"task": tasks[i]})
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(act(obs, info))
+            done = terminated or truncated
+        won.append(info["outcome"] == "cr")
+        made.append(info["moves"])
+    assert success == round(float(np.mean(won)), 4) and moves == round(float(np.mean(made)), 3)
+
+
+def test_every_log_row_holds_the_greedy_success_and_the_wall_time_so_far(cell):
+    hp = dataclasses.replace(load_hyperparams("improved_a"), steps=20_000, refine_steps=0, learning_starts=200,
+                             num_envs=32, env_steps_per_update=32, hidden=(32,))
+    history = History()
+    train_network(hp, cell, 0, torch.device("cpu"), history, "left")
+    rows = history.rows
+    assert [r["step"] for r in rows] == [10_016, 20_000]
+    assert all(0.0 <= r["greedy_success"] <= 1.0 and 1 <= r["greedy_moves"] <= hp.max_steps for r in rows)
+    assert 0 < rows[0]["wall_s"] < rows[1]["wall_s"]
