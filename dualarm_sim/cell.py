@@ -23,7 +23,7 @@ import numpy as np
 
 from dualarm_sim import moves
 from dualarm_sim.config import ARMS, CellConfig
-from dualarm_sim.errors import DualarmError, UnreachableError
+from dualarm_sim.errors import DualarmError, RefusedMoveError, UnreachableError
 from dualarm_sim.kinematics import Arm, base_yaw, level_correction, wrap
 from dualarm_sim.perception.eye import SIGHTING_FRAMES
 from dualarm_sim.self_calibration import ArmModel, fit
@@ -124,9 +124,10 @@ class Cell(ABC):
                 # the table once down, so there is no second look.
                 end = int(placing)
                 looks += self._guide_end(arm, offsets, end, place_xy if placing else pick_xy, segment,
-                                         f"{label}, looking over the {'place' if placing else 'pick'} point")
+                                         f"{label}, looking over the {'place' if placing else 'pick'} point",
+                                         lambda dq: moves.pick_and_place(self.config, arm, pick_aim, place_aim, dq))
                 segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)  # re-aimed
-                self.check(arm, segments)
+                self.check(arm, segments)  # as the guide checked it: the move goes on with these
         base = np.array([self.config.bases[arm].x, self.config.bases[arm].y])  # where the controller thinks
         return Move(arm=arm, pick_xy=np.asarray(pick_xy, float), place_xy=np.asarray(place_xy, float),
                     turn=float(wrap(base_yaw(base, place_xy) - base_yaw(base, pick_xy))), looks=looks)
@@ -186,7 +187,8 @@ class Cell(ABC):
         return xy
 
     def _guide_end(self, arm: int, offsets: list[np.ndarray], end: int, target: np.ndarray,
-                   segment: moves.Segment, label: str) -> int:
+                   segment: moves.Segment, label: str, plan: Callable[[list[np.ndarray]], list[moves.Segment]]
+                   ) -> int:
         """Visual servoing of one end of the move, the gripper where `segment` left it: up to `guide.looks`
         sightings of the gripper, each adding to that end's joint correction `offsets[end]` what moves it by
         the error seen, while the error exceeds `guide.tolerance`. Returns the corrections made.
@@ -197,7 +199,8 @@ class Cell(ABC):
         the grasp point; in height, where the gripper should be less where it is seen. A sighting that
         finds nothing ends the corrections. The step is `kinematics.level_correction`'s, in joint space
         rather than a new target for the IK: it holds over the heights of that end, and past the nominal
-        arm's reach."""
+        arm's reach. A correction the cell refuses (`check`: with the rest of the move it re-aims, past a
+        servo's limits) is not made, and ends the corrections."""
         g, made = self.guide, 0
         assert g is not None and self.senses is not None  # called only with a guide, which needs senses
         meant = moves.heights(self.config)[0 if segment.name == "descend" else 1]
@@ -212,8 +215,13 @@ class Cell(ABC):
                 break
             dq = level_correction(Arm.from_config(self.config, arm), q, error)
             correction = moves.Segment("correct", q + dq, segment.gap)
-            self.check(arm, [correction])
-            offsets[end] = offsets[end] + dq
+            corrected = [offsets[0] + dq * (end == 0), offsets[1] + dq * (end == 1)]
+            try:
+                self.check(arm, [correction])
+                self.check(arm, plan(corrected))
+            except RefusedMoveError:
+                break
+            offsets[end] = corrected[end]
             q = q + dq
             self.go(arm, correction, label)
             made += 1

@@ -13,5 +13,9 @@ class UnreachableError(DualarmError):
     """A requested position the arms cannot reach."""
 
 
+class RefusedMoveError(DualarmError):
+    """A move the cell refuses before any of it is sent (the real cell: a pulse past a servo's limits)."""
+
+
 class PhysicsError(DualarmError):
     """The physics simulation went unstable."""

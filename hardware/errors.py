@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dualarm_sim.errors import DualarmError
+from dualarm_sim.errors import DualarmError, RefusedMoveError
 
 
 class HardwareError(DualarmError):
@@ -37,7 +37,7 @@ class NoReplyError(ReplyError):
     """No reply, or not all of it, within the reply timeout."""
 
 
-class LimitError(HardwareError):
+class LimitError(HardwareError, RefusedMoveError):
     """A commanded move the cell's safety limits refuse; nothing was sent."""
 
 

@@ -20,7 +20,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     where.add_argument("--virtual", action="store_true",
                        help="the virtual cell: a virtual SSC-32 on a pty and a rendered camera on the MuJoCo cell")
     p.add_argument("--goal", type=flags.POSE, metavar="X,Y,DEG", default=None,
-                   help="goal position (mm) and yaw (deg) of every episode (default: random goals from --seed)")
+                   help="goal position (mm) and yaw (deg) of every episode (default: the goal card's, followed "
+                        "when it is moved; on the virtual cell laid at random goals from --seed)")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="the camera guides every move (hover over the pick and the place point, see the gripper's "
+                        "error, correct, descend), as `dualarm eval --env physics --closed-loop` does")
+    p.add_argument("--self-calibrate", type=flags.SIGHTINGS, default=0, metavar="N",
+                   help="at the start, each arm shows its gripper to the camera at N points and every move is "
+                        "aimed through the fitted hand-eye correction (default 0: off)")
+    truth = p.add_mutually_exclusive_group()
+    truth.add_argument("--preset", type=flags.PRESET, default=None, metavar="PRESET",
+                       help="virtual cell: the true cell drawn from this randomization preset with --seed (servo "
+                            "calibration, geometry, camera, friction, light); the controller believes cell.toml")
+    truth.add_argument("--virtual-cell", type=flags.CELL_FILE, default=None, metavar="FILE",
+                       help="virtual cell: the true cell as a cell file (the controller believes --cell's)")
+    p.add_argument("--perturb", type=arguments.fraction, default=0.0, metavar="P",
+                   help="virtual cell: after each step, with probability P, a hand moves the block or the goal card")
     p.add_argument("--dry-run", action="store_true", help="print the SSC-32 commands instead of sending them")
     p.add_argument("--log", type=arguments.OutputFile((".jsonl",)), default=None, metavar="FILE",
                    help="JSON-lines log of every command and pose (default: deploy_logs/deploy-<time>.jsonl)")
@@ -67,7 +82,9 @@ def run(args: argparse.Namespace) -> int:
                              camera_spec=args.camera, calibration=calibration, time_scale=args.time_scale,
                              echo=echo, on_episode=tick, settings={"policy": args.policy},
                              on_step=recording.log_step if recording else None, camera_model=camera_model,
-                             **options)
+                             closed_loop=args.closed_loop, self_calibrate=args.self_calibrate, preset=args.preset,
+                             virtual_cell=load_config(args.virtual_cell) if args.virtual_cell else None,
+                             perturb=args.perturb, **options)
     except DeployInterrupted as exc:
         print(f"dualarm: {exc}", file=sys.stderr)
         return 130
@@ -78,7 +95,11 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         tables.emit_json(summary)
         return 0
-    rows = [("episodes", str(summary["episodes"])), ("success", f"{100 * summary['success_rate']:.1f} %"),
+    moves = ("guided" if args.closed_loop else "open loop") + (
+        f", hand-eye calibrated at {args.self_calibrate} points" if args.self_calibrate else "")
+    rows = [("true cell", (args.preset or args.virtual_cell or "cell.toml's") if args.virtual else "the real one"),
+            ("moves", moves), ("goal", "the goal card's" if goal is None else "--goal"),
+            ("episodes", str(summary["episodes"])), ("success", f"{100 * summary['success_rate']:.1f} %"),
             ("mean moves", f"{summary['mean_moves']:.2f}"), ("outcomes (camera)", tables.counts(summary["outcomes"]))]
     vision = summary["vision_error"]
     if vision["position_mm_median"] is not None:

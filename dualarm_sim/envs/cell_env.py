@@ -61,6 +61,7 @@ class CellEnv(HandoverEnv):
         self._last: Move | None = None
         self._look: Pose | None = None  # the block as the transition saw it, for the observation that follows
         self._looked = False
+        self._goal_laid = False  # whether the cell lays the goal card itself (a simulated cell)
 
     # -- the episode -------------------------------------------------------------------------------
 
