@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from dualarm_sim.errors import DualarmError
+from dualarm_sim.errors import ConfigError, DualarmError
 from training.hyperparams import load_hyperparams
 
 IMPROVED_B = load_hyperparams("improved_b")  # 320,000 task steps, then 180,000 refining
@@ -41,3 +41,14 @@ def test_steps_are_the_budget_after_pretraining_and_refine_steps_its_refining_sh
 def test_impossible_step_counts_are_refused_naming_the_flag(steps, refine_steps, flag):
     with pytest.raises(DualarmError, match=flag):
         IMPROVED_B.with_steps(steps, refine_steps)
+
+
+def test_an_ablation_changes_the_fields_it_names_and_checks_them_as_a_config_file_would():
+    from training.ablation import changed
+
+    hp = changed(load_hyperparams("paper_a"), ["scale_inputs=true", "refused_reward=-25", "hidden=[32, 16]"])
+    assert (hp.scale_inputs, hp.refused_reward, hp.hidden, hp.name) == (True, -25.0, (32, 16), "paper_a")
+    with pytest.raises(ConfigError, match="gamma"):
+        changed(hp, ["gamma=2"])
+    with pytest.raises(ConfigError, match="no_such_field"):
+        changed(hp, ["no_such_field=1"])
