@@ -1,7 +1,7 @@
 """One cell, two backends: what the controller drives, whether MuJoCo's cell or the real one.
 
 A `Cell` is what the envs above it see of a cell: it makes one pick-and-place (open loop, or guided by
-the camera when `guide` is set), aims its moves through a hand-eye correction (`calibrate_hand_eye`),
+the camera when `guide` is set), corrects its moves by a hand-eye calibration (`calibrate_hand_eye`),
 parks its arms, and looks through its `senses` (the block, a gripper, the goal card). Nothing above it
 asks which cell it drives.
 
@@ -26,7 +26,7 @@ from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import DualarmError, RefusedMoveError, UnreachableError
 from dualarm_sim.kinematics import Arm, base_yaw, level_correction, wrap
 from dualarm_sim.perception.eye import SIGHTING_FRAMES
-from dualarm_sim.self_calibration import ArmModel, fit
+from dualarm_sim.self_calibration import HandEye, fit
 from dualarm_sim.workspace import workspace_for
 
 FRAME_RATE = 30.0  # Hz, the camera's frames that a sighting of a gripper held still averages
@@ -66,13 +66,12 @@ class Move:
 
 class Cell(ABC):
     """A cell the controller drives. `config` is the cell it believes in (its IK, its pulse map); `senses`
-    what it sees by; `guide` (None: open loop) and `aim` (None: no hand-eye correction) how it moves."""
+    what it sees by; `guide` (None: open loop) and `hand_eye` (None: not calibrated) how it moves."""
 
     config: CellConfig
     senses: Senses | None = None
     guide: Guide | None = None
-    # f(arm, xy) -> the xy to command for the gripper to reach xy (calibrate_hand_eye)
-    aim: Callable[[int, np.ndarray], np.ndarray] | None = None
+    hand_eye: list[HandEye] | None = None  # per arm, from calibrate_hand_eye
 
     # -- what a backend does -------------------------------------------------------------------
 
@@ -110,7 +109,8 @@ class Cell(ABC):
         label = f"{ARMS[arm]} arm, ({1e3 * pick_xy[0]:.0f}, {1e3 * pick_xy[1]:.0f}) -> " \
                 f"({1e3 * place_xy[0]:.0f}, {1e3 * place_xy[1]:.0f}) mm"
         pick_aim, place_aim = self._aimed(arm, pick_xy), self._aimed(arm, place_xy)
-        offsets = [np.zeros(5), np.zeros(5)]  # the guide's joint corrections at each end
+        servos = np.zeros(5) if self.hand_eye is None else -self.hand_eye[arm].joints
+        offsets = [servos, servos.copy()]  # hand-eye's, then the guide's joint corrections at each end
         segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)
         self.check(arm, segments)
         placing, looks = False, 0
@@ -141,13 +141,14 @@ class Cell(ABC):
         for arm in range(len(ARMS)):
             self.hold(arm, moves.park_pose(self.config, arm), f"{ARMS[arm]} arm, park")
 
-    def calibrate_hand_eye(self, n: int, rng: np.random.Generator) -> list[ArmModel]:
+    def calibrate_hand_eye(self, n: int, rng: np.random.Generator) -> list[HandEye]:
         """Hand-eye self-calibration: each arm holds its open gripper, level, at the clearance height over n
         points of its reach (drawn from rng); the camera sees where its grasp point really is;
-        `self_calibration.fit` turns the pairs into the arm's correction and every later move is aimed
-        through it (`aim`). A point where the gripper is not seen is left out (the fit's prior holds an
-        arm seen at few points, or none, near the nominal). The block stays where it lies: the gripper
-        passes a clearance height above the toothpick's tip. Returns the two fitted models."""
+        `self_calibration.fit` turns the joint angles and sightings into the arm's base shift and servo
+        errors, and every later move is corrected by them (`hand_eye`). A point where the gripper is not
+        seen is left out (the fit's prior holds an arm seen at few points, or none, near the nominal). The
+        block stays where it lies: the gripper passes a clearance height above the toothpick's tip.
+        Returns the two fitted models."""
         c = self.config
         ws = workspace_for(c)
         height = moves.heights(c)[2]  # the clearance height of every sweep
@@ -155,7 +156,7 @@ class Cell(ABC):
         models = []
         for arm in range(len(ARMS)):
             points = ws.points[np.flatnonzero(ws.reach[arm])]
-            aimed, seen = [], []
+            held, seen = [], []
             for xy in points[rng.choice(len(points), size=min(n, len(points)), replace=False)]:
                 pose = moves.grasp_pose(c, arm, xy, height)
                 self.check(arm, [moves.Segment("hold", pose, c.arm.gripper_opening)])
@@ -163,21 +164,22 @@ class Cell(ABC):
                                      f"{1e3 * xy[1]:.0f}) mm")
                 sighting = self.senses.gripper(arm)
                 if sighting is not None:
-                    aimed.append(xy)
-                    seen.append(sighting[:2])
+                    held.append(pose)
+                    seen.append(sighting)
             self.hold(arm, moves.park_pose(c, arm), "hand-eye calibration, back to park")
-            models.append(fit(ws.base_xy[arm], np.array(aimed), np.array(seen)))
-        self.aim = lambda arm, w: models[arm].aim(w)
+            models.append(fit(Arm.from_config(c, arm), np.asarray(c.markers.fiducial_to_grasp, float),
+                              np.reshape(held, (-1, 5)), np.reshape(seen, (-1, 3))))
+        self.hand_eye = models
         return models
 
     # -- the guided move ------------------------------------------------------------------------
 
     def _aimed(self, arm: int, xy: np.ndarray) -> np.ndarray:
-        """Where to command the gripper so it reaches xy: through `aim` (hand-eye calibration) when set and
-        the corrected point is in reach, else xy itself."""
+        """Where to aim the IK so the gripper reaches xy: the hand-eye calibration's base shift taken back when
+        there is one and the corrected point is in reach, else xy itself."""
         xy = np.asarray(xy, float)
-        if self.aim is not None:
-            aimed = self.aim(arm, xy)
+        if self.hand_eye is not None:
+            aimed = self.hand_eye[arm].target(xy)
             try:
                 for z in moves.heights(self.config):
                     moves.grasp_pose(self.config, arm, aimed, z)

@@ -1,85 +1,93 @@
-"""Self-calibration: where each arm's gripper really goes, learned from where the camera saw the gripper.
+"""Hand-eye self-calibration: where each arm's gripper really goes, learned from where the camera saw it.
 
-An arm nobody calibrated carefully puts its gripper off the point its IK aims
-at: a base a few millimetres off, a base servo's zero a degree off, shoulder
-and elbow zeros that lengthen or shorten the reach. Seen from the arm's
-nominal base these are, to first order, a shift (dx, dy), a turn of the
-azimuth dphi and a reach error a + b r:
+An arm nobody calibrated carefully puts its gripper off the point its IK aims at: its base a few
+millimetres off, its base, shoulder and elbow servos' zeros a few degrees off. The shoulder's and
+elbow's errors also tilt the gripper off level, and with it the gripper's fiducial card, which the
+camera reads as if it were level (`perception.eye.Eye.gripper`): a 6 deg tilt moves the reported grasp
+point 5 mm. The model is the arm's own kinematics with five numbers added, the base's shift (dx, dy)
+and the three servos' zero errors (d_base, d_shoulder, d_elbow):
 
-    true(w) = base + (dx, dy) + (r (1 + b) + a) (cos(phi + dphi), sin(phi + dphi))
+    seen(q) = what a level-assuming sighting reports of the arm at joint angles q + d, its base shifted
 
-with (r, phi) the polar coordinates of w about the nominal base. Each time
-the camera sights the gripper held at a commanded w (`physics.hand_eye`) it
-gives a sample of true(w). The five numbers per arm are a MAP fit (least squares with a
-Gaussian prior of the `wide` preset's scale, so one or two samples give a
-sensible shift rather than a wild turn), and `aim` inverts the model in closed
-form: the point to command so that the gripper reaches w.
-
-The controller keeps its IK and pulse map; only its targets move.
+Each time the camera sights the gripper held at commanded joint angles q (`Cell.calibrate_hand_eye`) it
+gives a 3-D sample. The five numbers per arm are a MAP fit (Gauss-Newton on least squares with a
+Gaussian prior of a badly calibrated hobby cell's scale, so one or two samples give a sensible
+correction rather than a wild one). The controller then aims its IK at the target less the base's
+shift and commands its joints less the servos' errors: the gripper goes where it was sent, level.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-# Prior sigmas: base shift (m), azimuth (rad), reach offset (m) and scale: a badly calibrated hobby cell.
-PRIOR = np.array([0.006, 0.006, math.radians(2.5), 0.006, 0.03])
+from dualarm_sim.kinematics import Arm, forward
+
+# Prior sigmas: base shift (m), the base, shoulder and elbow servos' zeros (rad).
+PRIOR = np.array([0.006, 0.006, math.radians(2.5), math.radians(3.0), math.radians(3.0)])
 MEASUREMENT_STD = 0.003  # m: the camera's noise on a sighting, with margin
-_TURNS = np.radians(np.linspace(-8.0, 8.0, 321))  # dphi candidates; the rest is linear given dphi
+_ITERATIONS = 12
+_STEP = 1e-6  # the finite difference of the fit's Jacobian (m, rad)
 
 
 @dataclass(frozen=True)
-class ArmModel:
-    """true(w) of one arm: its nominal base and the five fitted numbers (dx, dy, dphi, a, b)."""
+class HandEye:
+    """One arm's fitted errors: (dx, dy, d_base, d_shoulder, d_elbow), m and rad."""
 
-    base: np.ndarray
     params: np.ndarray = field(default_factory=lambda: np.zeros(5))
 
-    def true(self, w: np.ndarray) -> np.ndarray:
-        """Where the gripper goes when the controller aims at w (..., 2)."""
-        dx, dy, dphi, a, b = self.params
-        r, phi = _polar(np.asarray(w, float) - self.base)
-        reach = r * (1 + b) + a
-        return self.base + np.array([dx, dy]) + np.stack([reach * np.cos(phi + dphi), reach * np.sin(phi + dphi)], -1)
+    @property
+    def shift(self) -> np.ndarray:
+        """Where the arm's base truly is, less where the controller believes it (m)."""
+        return self.params[:2]
 
-    def aim(self, w: np.ndarray) -> np.ndarray:
-        """The point to aim at so that the gripper reaches w: true(aim(w)) = w."""
-        dx, dy, dphi, a, b = self.params
-        rho, psi = _polar(np.asarray(w, float) - self.base - np.array([dx, dy]))
-        r, phi = (rho - a) / (1 + b), psi - dphi
-        return self.base + np.stack([r * np.cos(phi), r * np.sin(phi)], -1)
+    @property
+    def joints(self) -> np.ndarray:
+        """(5,) rad the servos turn past what they are sent (the wrists' are not fitted)."""
+        return np.array([*self.params[2:], 0.0, 0.0])
 
-
-def _polar(rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return np.hypot(rel[..., 0], rel[..., 1]), np.arctan2(rel[..., 1], rel[..., 0])
+    def target(self, xy: np.ndarray) -> np.ndarray:
+        """The point to aim the IK at for the gripper to reach xy: the base's shift taken back."""
+        return np.asarray(xy, float) - self.shift
 
 
-def fit(base: np.ndarray, commanded: np.ndarray, seen: np.ndarray) -> ArmModel:
-    """The MAP ArmModel for the gripper aimed at `commanded` (n, 2) and seen at `seen` (n, 2)."""
-    base = np.asarray(base, float)
+def sighted(arm: Arm, fiducial_to_grasp: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The grasp point (..., 3: x, y, height over the table) that a sighting of the gripper's fiducial reports
+    for joint angles q (..., 5): the card's centre plus `fiducial_to_grasp` turned by the card's yaw only,
+    as `Eye.gripper` reads it; off the true grasp point where the gripper pitches off level."""
+    q = np.asarray(q, float)
+    grasp = forward(arm, q)["grasp"]
+    pitch = q[..., 1] + q[..., 2] + q[..., 3]
+    fx, _, fz = np.asarray(fiducial_to_grasp, float)
+    c, s = np.cos(pitch), np.sin(pitch)
+    # The card sits at grasp - fx * forward - fz * up of the pitched gripper; the sighting adds (fx, fz) back.
+    radial = fx * (1.0 - c) + fz * s
+    height = -fx * s + fz * (1.0 - c)
+    azimuth = arm.facing + q[..., 0]
+    return grasp + np.stack([radial * np.cos(azimuth), radial * np.sin(azimuth), height], -1)
+
+
+def _predicted(arm: Arm, fiducial_to_grasp: np.ndarray, q: np.ndarray, params: np.ndarray) -> np.ndarray:
+    shifted = replace(arm, base_xy=arm.base_xy + params[:2])
+    return sighted(shifted, fiducial_to_grasp, q + HandEye(params).joints)
+
+
+def fit(arm: Arm, fiducial_to_grasp: np.ndarray, commanded: np.ndarray, seen: np.ndarray) -> HandEye:
+    """The MAP HandEye of an arm held at joint angles `commanded` (n, 5) and sighted at `seen` (n, 3)."""
     commanded, seen = np.atleast_2d(commanded).astype(float), np.atleast_2d(seen).astype(float)
     if len(commanded) == 0:
-        return ArmModel(base)
-    r, phi = _polar(commanded - base)
-    target = (seen - base).ravel()  # x0, y0, x1, y1, ...
-    prior_rows = np.diag(1.0 / PRIOR[[0, 1, 3, 4]])  # ridge: the prior of (dx, dy, a, b) as extra rows
-    best: tuple[float, np.ndarray | None] = (np.inf, None)
-    for dphi in _TURNS:
-        c, s = np.cos(phi + dphi), np.sin(phi + dphi)
-        # Given dphi, seen - base = (dx, dy) + (r + a + b r) (c, s): linear in (dx, dy, a, b).
-        design = np.zeros((2 * len(r), 4))
-        design[0::2, 0], design[1::2, 1] = 1.0, 1.0
-        design[0::2, 2], design[1::2, 2] = c, s
-        design[0::2, 3], design[1::2, 3] = r * c, r * s
-        rhs = target - np.column_stack([r * c, r * s]).ravel()
-        a_aug = np.vstack([design / MEASUREMENT_STD, prior_rows])
-        b_aug = np.concatenate([rhs / MEASUREMENT_STD, np.zeros(4)])
-        x, *_ = np.linalg.lstsq(a_aug, b_aug, rcond=None)
-        cost = float(np.sum((a_aug @ x - b_aug) ** 2) + (dphi / PRIOR[2]) ** 2)
-        if cost < best[0]:
-            best = (cost, np.array([x[0], x[1], dphi, x[2], x[3]]))
-    assert best[1] is not None  # every dphi gives a finite cost
-    return ArmModel(base, best[1])
+        return HandEye()
+    params = np.zeros(5)
+    for _ in range(_ITERATIONS):
+        at = _predicted(arm, fiducial_to_grasp, commanded, params)
+        jac = np.stack([(_predicted(arm, fiducial_to_grasp, commanded, params + _STEP * e) - at).ravel() / _STEP
+                        for e in np.eye(5)], -1)
+        a = np.vstack([jac / MEASUREMENT_STD, np.diag(1.0 / PRIOR)])
+        b = np.concatenate([(seen - at).ravel() / MEASUREMENT_STD, -params / PRIOR])
+        step, *_ = np.linalg.lstsq(a, b, rcond=None)
+        params = params + step
+        if np.abs(step).max() < 1e-9:
+            break
+    return HandEye(params)

@@ -32,7 +32,7 @@ from dualarm_sim.config import ARMS
 from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import Detection, VisionError
 from dualarm_sim.perception.eye import OBSERVATION_FRAMES, Eye
-from dualarm_sim.self_calibration import ArmModel
+from dualarm_sim.self_calibration import HandEye
 from hardware.deploy_log import DeployLog, mm
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
 from hardware.interrupts import deferred_interrupts
@@ -212,20 +212,18 @@ class RealCell(Cell):
 
     def pick_and_place(self, arm: int, pick_xy: np.ndarray, place_xy: np.ndarray) -> Move:
         self.log.write("move", arm=ARMS[arm], pick_mm=mm(pick_xy), place_mm=mm(place_xy),
-                       guided=self.guide is not None, aimed=self.aim is not None)
+                       guided=self.guide is not None, hand_eye=self.hand_eye is not None)
         move = super().pick_and_place(arm, pick_xy, place_xy)
         if move.looks:
             self.log.write("guided", arm=ARMS[arm], corrections=move.looks)
         return move
 
-    def calibrate_hand_eye(self, n: int, rng: np.random.Generator) -> list[ArmModel]:
+    def calibrate_hand_eye(self, n: int, rng: np.random.Generator) -> list[HandEye]:
         self.log.write("hand-eye", points=n, status="started")
         models = super().calibrate_hand_eye(n, rng)
         self.log.write("hand-eye", points=n, status="fitted",
-                       fitted=[{"arm": ARMS[a], "shift_mm": mm(m.params[:2]),
-                                "turn_deg": round(math.degrees(float(m.params[2])), 3),
-                                "reach_mm": round(1e3 * float(m.params[3]), 2),
-                                "reach_scale": round(float(m.params[4]), 5)}
+                       fitted=[{"arm": ARMS[a], "base_shift_mm": mm(m.shift),
+                                "servo_zero_deg": [round(math.degrees(float(v)), 3) for v in m.params[2:]]}
                                for a, m in enumerate(models)])
         return models
 

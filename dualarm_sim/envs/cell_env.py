@@ -73,7 +73,7 @@ class CellEnv(HandoverEnv):
         self._prepare(seed)
         cell = self.cell
         cell.guide = Guide() if self.closed_loop else None
-        if self.self_calibrate and cell.aim is None:  # before the task: the cell learns where its grippers go
+        if self.self_calibrate and cell.hand_eye is None:  # before the task: the cell learns where its grippers go
             cell.calibrate_hand_eye(self.self_calibrate, np.random.default_rng([seed, 1]))
         truth = cell.true_block()
         if truth is not None:

@@ -108,7 +108,7 @@ class HandoverPhysicsEnv(CellEnv):
         self.senses = self.cell.senses = senses_for(self.sensing, self.cell, self.core.cell, self.variation, seed,
                                                     self.sensing_model)
         self.cell.reset(self.core.ws.points[self._pos], self._theta, seed=seed)
-        self.cell.aim, self._sim_time = None, 0.0  # a cell set up anew calibrates anew
+        self.cell.hand_eye, self._sim_time = None, 0.0  # a cell set up anew calibrates anew
 
     def _transition(self, action: int) -> Any:
         out = super()._transition(action)

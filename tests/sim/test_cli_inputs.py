@@ -42,7 +42,7 @@ SPEC = {
     "--record": ("file", ".rrd"), "--log": ("file", ".jsonl"), "--out": ("folder",),
     "--config": ("input",), "--cell": ("input",), "--init": ("input",), "--policy": ("input",),
     "--noise": ("input",), "--preset": ("input",), "--randomize": ("input",), "--calibration": ("input",),
-    "--camera-calibration": ("input",),
+    "--camera-calibration": ("input",), "--virtual-cell": ("input",),
 }
 SPEC_BY_COMMAND = {
     ("workspace", "--out"): ("file", ".png", ".pdf", ".svg"), ("record", "--out"): ("file", ".rrd"),

@@ -11,34 +11,55 @@ from dualarm_sim.physics.check import check_move
 from dualarm_sim.physics.sensing import senses_for
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
 from dualarm_sim.randomization import load_preset
-from dualarm_sim.self_calibration import ArmModel, fit
+from dualarm_sim.kinematics import Arm, forward
+from dualarm_sim.moves import grasp_pose, heights
+from dualarm_sim.self_calibration import HandEye, fit, sighted
 
-BASE = np.array([-0.21, 0.0])
-TRUTH = ArmModel(BASE, np.array([0.004, -0.003, math.radians(2.0), 0.005, -0.02]))
+TRUTH = HandEye(np.array([0.004, -0.003, math.radians(2.0), math.radians(3.0), math.radians(3.0)]))
 
 
-def _reach_points(n: int, seed: int) -> np.ndarray:
+def _held(cell, n: int, seed: int) -> np.ndarray:
+    """Joint angles of the left arm holding its gripper at the clearance height over n points of its reach."""
     rng = np.random.default_rng(seed)
-    r, a = rng.uniform(0.12, 0.30, n), rng.uniform(-1.2, 1.2, n)
-    return BASE + np.column_stack([r * np.cos(a), r * np.sin(a)])
+    base = np.array([cell.bases[0].x, cell.bases[0].y])
+    r, a = rng.uniform(0.12, 0.26, n), rng.uniform(-1.0, 1.0, n)
+    points = base + np.column_stack([r * np.cos(a), r * np.sin(a)])
+    return np.array([grasp_pose(cell, 0, xy, heights(cell)[2]) for xy in points])
 
 
-def test_aim_inverts_the_arm_model():
-    w = _reach_points(200, 0)
-    assert np.allclose(TRUTH.true(TRUTH.aim(w)), w, atol=1e-12)
-    assert np.allclose(ArmModel(BASE).aim(w), w)  # no correction: aim where you want to be
+def _seen(arm: Arm, fiducial: np.ndarray, q: np.ndarray, errors: HandEye = TRUTH) -> np.ndarray:
+    shifted = type(arm)(**{**arm.__dict__, "base_xy": arm.base_xy + errors.shift})
+    return sighted(shifted, fiducial, q + errors.joints)
 
 
-def test_the_fit_recovers_an_arms_errors_from_its_gripper_sightings():
-    w = _reach_points(12, 1)
-    model = fit(BASE, w, TRUTH.true(w))
-    test = _reach_points(50, 2)
-    assert np.abs(TRUTH.true(model.aim(test)) - test).max() < 1e-3  # from 9 mm off to under 1 mm
-    assert np.abs(TRUTH.true(test) - test).max() > 5e-3
-    # Even one sighting (a 2 mm camera error on it) cuts the error by 40 %: the prior splits it sensibly.
-    one = fit(BASE, w[:1], TRUTH.true(w[:1]) + 0.002)
-    error = lambda m: np.linalg.norm(TRUTH.true(m.aim(test)) - test, axis=1).mean()  # noqa: E731
-    assert error(one) < 0.6 * error(ArmModel(BASE))
+def test_a_level_gripper_is_sighted_where_it_is_and_a_pitched_one_off_by_its_card_lever(cell):
+    arm, fiducial = Arm.from_config(cell, 0), np.asarray(cell.markers.fiducial_to_grasp)
+    q = _held(cell, 1, 0)[0]
+    assert np.allclose(sighted(arm, fiducial, q), forward(arm, q)["grasp"], atol=1e-12)
+    tilted = q + np.radians([0.0, 3.0, 3.0, 0.0, 0.0])  # 6 deg nose up: the card 47 mm over the fingers
+    off = sighted(arm, fiducial, tilted) - forward(arm, tilted)["grasp"]
+    assert 4e-3 < np.linalg.norm(off) < 6e-3
+
+
+def test_the_fit_recovers_an_arms_base_shift_and_servo_zeros_from_its_gripper_sightings(cell):
+    arm, fiducial = Arm.from_config(cell, 0), np.asarray(cell.markers.fiducial_to_grasp)
+    held = _held(cell, 6, 1)
+    model = fit(arm, fiducial, held, _seen(arm, fiducial, held))
+    # Aimed through the fit, the gripper reaches new points at the grasp height (not the height it was
+    # sighted at) within a millimetre or so, level; uncorrected, it misses by more than a centimetre.
+    shifted = type(arm)(**{**arm.__dict__, "base_xy": arm.base_xy + TRUTH.shift})
+    for xy in ([-0.08, 0.05], [-0.02, -0.06], [0.02, 0.1]):
+        goal = np.array([*xy, cell.task.grasp_height])
+        bare = forward(shifted, grasp_pose(cell, 0, np.array(xy), goal[2]) + TRUTH.joints)["grasp"]
+        truly = grasp_pose(cell, 0, model.target(np.array(xy)), goal[2]) - model.joints + TRUTH.joints
+        reached = forward(shifted, truly)["grasp"]
+        assert np.linalg.norm(bare - goal) > 0.01
+        assert np.linalg.norm(reached - goal) < 1.5e-3, (xy, reached - goal)
+        assert abs(truly[1] + truly[2] + truly[3]) < math.radians(1.0)
+    # Even one sighting with a 2 mm camera error on it gives a sensible fit: the prior holds the rest.
+    one = fit(arm, fiducial, held[:1], _seen(arm, fiducial, held[:1]) + 0.002)
+    assert np.all(np.abs(one.params) < 3 * np.array([0.006, 0.006, *np.radians([2.5, 3.0, 3.0])]))
+    assert fit(arm, fiducial, held[:0], np.zeros((0, 3))).params.tolist() == [0.0] * 5
 
 
 @pytest.mark.physics
