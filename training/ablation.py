@@ -58,7 +58,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("changes", nargs="*", metavar="FIELD=VALUE")
     parser.add_argument("--arm", choices=("left", "right"), default="left", help="architecture a's final arm")
     parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
+    args = parser.parse_intermixed_args(argv)  # changes before or after --arm
     print(json.dumps(run(args.config, args.changes, args.arm, args.seed)))
     return 0
 
