@@ -112,7 +112,17 @@ class Cell(ABC):
         servos = np.zeros(5) if self.hand_eye is None else -self.hand_eye[arm].joints
         offsets = [servos, servos.copy()]  # hand-eye's, then the guide's joint corrections at each end
         segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)
-        self.check(arm, segments)
+        try:
+            self.check(arm, segments)
+        except RefusedMoveError:
+            if self.hand_eye is None:
+                raise
+            # Corrected, a servo would go past its limit (an arm at the edge of its travel): move as the model
+            # says, as past the edge of the reach.
+            pick_aim, place_aim = np.asarray(pick_xy, float), np.asarray(place_xy, float)
+            offsets = [np.zeros(5), np.zeros(5)]
+            segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)
+            self.check(arm, segments)
         placing, looks = False, 0
         for k in range(len(segments)):
             segment = segments[k]  # by index: a correction re-plans the list, each segment keeping its place

@@ -20,7 +20,7 @@ from dualarm_sim.config import ARMS
 from dualarm_sim.planner import PlannerPolicy
 from hardware import deploy as deploy_module
 from hardware import real_cell
-from hardware.deploy import DeployError, DeployInterrupted, run_deploy, session, visible_tasks
+from hardware.deploy import DeployError, DeployInterrupted, Loop, run_deploy, session, visible_tasks
 from hardware.deploy_log import DeployLog
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
@@ -102,7 +102,7 @@ def test_a_dry_run_prints_the_commands_and_sends_none(tmp_path, capsys, captured
     assert summary["mode"] == "virtual dry-run" and summary["results"][0]["judged_by"].startswith("kinematic")
 
 
-def _fault_run(cell, tmp_path, trigger):
+def _fault_run(cell, tmp_path, trigger, loop: Loop | None = None):
     """A virtual deploy whose on_record hook `trigger(record, rig)` injects a fault; -> (error, records, rig)."""
     log_path = tmp_path / "fault.jsonl"
     with session(cell, port=None, virtual=True, time_scale=TIME_SCALE, seed=0, reply_timeout=0.05) as (
@@ -112,7 +112,7 @@ def _fault_run(cell, tmp_path, trigger):
         with pytest.raises(DeployError) as caught:
             try:
                 run_deploy(cell, PlannerPolicy, "b", "raw", tasks, final_arms, hardware=hardware, camera=camera,
-                           log=log, rig=rig)
+                           log=log, rig=rig, loop=loop or Loop())
             except KeyboardInterrupt:  # one that got out would stop the whole test session: fail this test
                 pytest.fail("a Ctrl-C got out of the deploy loop")
         rig.pause(1.0)  # the park's last move has time to end
@@ -166,6 +166,38 @@ def test_a_reply_fault_mid_move_stops_the_run_and_parks_the_arms(cell, tmp_path,
     after = [r["segment"] for r in records[records.index(errors[0]):] if r["event"] == "command"]
     assert after[0] == "rise above the pick point" and after[1:] == ["park", "park"]
     assert state["running"]
+    _assert_parked(cell, state)
+
+
+def _at_event(event: str, n: int, action):
+    """A trigger that runs action(rig) once, when the n-th record of `event` has been logged."""
+    seen = {"records": 0}
+
+    def trigger(record, rig):
+        if record["event"] == event:
+            seen["records"] += 1
+            if seen["records"] == n:
+                action(rig)
+
+    return trigger
+
+
+@pytest.mark.parametrize("during, loop, trigger", [
+    # The 3rd command holds the left gripper over its first hand-eye calibration point.
+    ("hand-eye calibration", Loop(self_calibrate=3), _at_command(3, lambda rig: rig.ssc32.inject("garble"))),
+    # The first sighting of a guided move: the gripper hovers over the pick point, about to be corrected.
+    ("a guided move", Loop(closed_loop=True), _at_event("sighting", 1, lambda rig: rig.ssc32.inject("no_reply")))])
+def test_a_reply_fault_during_calibration_or_a_guided_move_parks_the_arms(cell, tmp_path, during, loop, trigger):
+    error, records, state = _fault_run(cell, tmp_path, trigger, loop)
+    assert "the arms were parked" in str(error) and "log:" in str(error), during
+    events = [r["event"] for r in records[:[r["event"] for r in records].index("error")]]
+    if loop.self_calibrate:  # the fault came while the arm was held for the camera, before any fit
+        assert "hand-eye" in events and not any(r.get("status") == "fitted" for r in records)
+    else:  # ... while the camera guided the first move, before it ended
+        assert "sighting" in events and events.count("move") == 1
+        assert "observe" not in events[events.index("move"):]  # the move had not ended
+    _assert_log_complete(records, state["received"])
+    assert [r for r in records if r["event"] == "park"][-1]["parked"] is True
     _assert_parked(cell, state)
 
 

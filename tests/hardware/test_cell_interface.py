@@ -1,0 +1,119 @@
+"""One cell interface, two backends: the MuJoCo cell and the real one (here on the virtual SSC-32 and camera)
+pass the same test body; a virtual cell is any true cell, drawn from a preset or given as a file."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from dualarm_sim import cli
+from dualarm_sim.cell import Cell, Guide
+from dualarm_sim.perception.eye import Eye
+from dualarm_sim.physics.sensing import senses_for
+from dualarm_sim.physics.simulation import PhysicsCell
+from hardware.deploy import VirtualRig, _true_cell
+from hardware.deploy_log import DeployLog
+from hardware.real_cell import CameraSenses, RealCell
+from hardware.servo_arms import ServoArms
+
+pytestmark = [pytest.mark.physics, pytest.mark.render]
+
+PICK, PLACE = np.array([-0.06, 0.08]), np.array([0.0, 0.05])
+
+
+@contextlib.contextmanager
+def _physics(cell, tmp_path):
+    physics = PhysicsCell(cell)
+    physics.senses = senses_for("rendered", physics, cell, None, 0)
+    physics.reset(PICK, 0.3)
+    yield physics
+    physics.senses.close()
+
+
+@contextlib.contextmanager
+def _real(cell, tmp_path):
+    """The real backend, unmodified, on the virtual cell's pty and rendered camera."""
+    with VirtualRig(cell, time_scale=20.0) as rig:
+        log = DeployLog(tmp_path / "cell.jsonl")
+        real = RealCell(ServoArms(cell, rig.port), CameraSenses(Eye(rig.camera, cell), log, hand=rig), log,
+                        rig.pause, hand=rig)
+        real.start()
+        real.place_block(PICK, 0.3)
+        yield real
+        real.finish()
+        log.close()
+
+
+@pytest.mark.parametrize("backend", [_physics, _real], ids=["mujoco", "real-on-virtual"])
+def test_both_backends_move_the_block_guide_calibrate_and_see_alike(cell, tmp_path, backend):
+    with backend(cell, tmp_path) as c:
+        assert isinstance(c, Cell) and c.senses is not None
+        c.place_goal(PLACE, 0.5)
+        goal = c.senses.goal()
+        assert goal is not None and np.linalg.norm(goal[0] - PLACE) < 2e-3
+        seen = c.senses.block()
+        assert seen is not None and np.linalg.norm(seen[0] - PICK) < 2e-3
+        move = c.pick_and_place(0, seen[0], PLACE)  # open loop
+        after = c.senses.block()
+        assert move.looks == 0 and after is not None and np.linalg.norm(after[0] - PLACE) < 3e-3
+        c.guide = Guide()
+        back = c.pick_and_place(0, after[0], PICK)  # guided: it looks, and corrects what it sees off
+        assert back.looks >= 0 and np.linalg.norm(c.senses.block()[0] - PICK) < 3e-3
+        c.guide = None
+        models = c.calibrate_hand_eye(3, np.random.default_rng(0))
+        assert c.hand_eye is models and len(models) == 2
+        # A nominal cell: the fit finds (almost) nothing to correct.
+        for m in models:
+            assert np.abs(m.shift).max() < 2e-3 and np.degrees(np.abs(m.joints)).max() < 1.0
+        gripper = c.senses.gripper(0)  # the left arm parked: its card may be out of view, else near the truth
+        assert gripper is None or gripper.shape == (3,)
+
+
+def _off_by_three_degrees(cell, path):
+    """A copy of the cell file whose base, shoulder and elbow servos are 3 deg off their calibration (the
+    controller, believing cell.toml, does not know)."""
+    text = open(cell.source).read()
+    table = "[physics.servo.calibration_offset_deg]"
+    head, tail = text.split(table)
+    rest = tail.split("\n[", 1)[1]
+    path.write_text(f"{head}{table}\nleft = [3.0, 3.0, 3.0, 0.0, 0.0]\nright = [3.0, 3.0, 3.0, 0.0, 0.0]\n\n[{rest}")
+    return path
+
+
+def _deploy(capsys, *flags):
+    code = cli.main(["deploy", "--policy", "planner", "--virtual", "--episodes", "1", "--seed", "0", "--json",
+                     "--time-scale", "20", *flags])
+    assert code == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_a_virtual_cell_three_degrees_off_defeats_the_open_loop_and_the_camera_guided_deploy_succeeds(
+        cell, tmp_path, capsys):
+    off = str(_off_by_three_degrees(cell, tmp_path / "off.toml"))
+    log = str(tmp_path / "d.jsonl")
+    open_loop = _deploy(capsys, "--virtual-cell", off, "--log", log)
+    guided = _deploy(capsys, "--virtual-cell", off, "--log", log, "--closed-loop")
+    calibrated = _deploy(capsys, "--virtual-cell", off, "--log", log, "--self-calibrate", "6")
+    assert open_loop["success_rate"] == 0.0
+    assert guided["success_rate"] == 1.0 and guided["results"][0]["final_position_error_mm"] < 5.0
+    assert calibrated["success_rate"] == 1.0
+
+
+def test_the_virtual_cell_is_the_drawn_variation_and_the_same_seed_draws_the_same_cell(cell):
+    drawn, again, other = _true_cell("wide", 7), _true_cell("wide", 7), _true_cell("wide", 8)
+    assert drawn == again and drawn != other
+    with VirtualRig(cell, truth=drawn) as rig:
+        truth = rig.physics.truth
+        assert rig.differs and rig.physics.config is cell  # the controller still believes cell.toml
+        offsets = np.concatenate([truth.physics.servo.calibration_offset.left,
+                                  truth.physics.servo.calibration_offset.right])
+        assert np.allclose(np.degrees(offsets), drawn["servo.calibration_offset_deg"])
+        moved = np.array([truth.bases[0].x - cell.bases[0].x, truth.bases[0].y - cell.bases[0].y])
+        assert np.allclose(1e3 * moved, drawn["geometry.base_offset_mm"][:2], atol=1e-9)
+        assert not np.allclose(truth.camera.position, cell.camera.position)  # the camera hangs elsewhere too
+    with VirtualRig(cell, truth=dataclasses.replace(cell)) as same_file:
+        assert same_file.differs  # a file given is its own cell: its camera is calibrated first
