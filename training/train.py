@@ -29,6 +29,7 @@ from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.tasks import sample_tasks
 from dualarm_sim.errors import DualarmError
 from dualarm_sim.noise import NoiseProfile
+from dualarm_sim.threads import training_threads
 from training.dqn import Agent, epsilon
 from training.episodes import EpisodeCollector
 from training.hyperparams import HyperParams
@@ -37,10 +38,6 @@ from training.replay import ReplayBuffer
 LOG_EVERY = 10_000  # env steps between CSV rows
 CHECK_TASKS = 500  # greedy success on these fixed tasks at each CSV row: the learning curve against wall time
 CHECK_SEED = 424_242  # the checks' task set; no training run or evaluation set draws from it
-# Training computes on one torch thread. Its matrices (a 256-256 network at batch 64-256) are small enough that
-# a second thread gains little on an idle 2-core machine, and on a host shared with other work the waits for
-# a descheduled helper thread made `improved_b` run 8 times slower (119 against 977 env steps/s).
-TRAIN_THREADS = 1
 
 
 @dataclass(frozen=True)
@@ -86,13 +83,9 @@ def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.de
     """Train one Q-network through every stage of `hp`; with `noise`, in the kinematic env's stochastic mode.
 
     `init`: a trained network of the same shape to start from (fine-tuning)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(TRAIN_THREADS)
-    try:
+    with training_threads():
         return _train_network(hp, cell, seed, device, history, final_robot, progress, offset, csv_writer, noise,
                               init)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.device, history: History,

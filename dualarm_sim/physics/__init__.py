@@ -1,1 +1,1 @@
-"""The MuJoCo physics cell: the arms, the block and the table composed from the CellConfig (`cell_model`)."""
+"""The MuJoCo backend of the cell interface: arms, block and table composed from the CellConfig (`cell_scene`)."""
