@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 if TYPE_CHECKING:
-    from dualarm_sim.physics.cell_model import CellModel
+    from dualarm_sim.physics.cell_scene import CellScene
 
 from dualarm_sim.config import ASSETS_DIR, CellConfig, read_toml
 from dualarm_sim.errors import ConfigError
@@ -269,12 +269,12 @@ def true_config(nominal: CellConfig, v: Variation) -> CellConfig:
                                camera=camera, physics=dataclasses.replace(nominal.physics, servo=servo))
 
 
-def apply_to_model(model: mujoco.MjModel, data: mujoco.MjData, cell: CellModel, v: Variation) -> None:
+def apply_to_model(model: mujoco.MjModel, data: mujoco.MjData, cell: CellScene, v: Variation) -> None:
     """Change the compiled model's fields in place: friction, block mass, table height, appearance
     (the cards' tint multiplies their print: the black stays black, the white greys or yellows), and the
     constants that follow from them in `data`'s model.
 
-    `cell` is the CellModel the model was compiled with (its ids)."""
+    `cell` is the CellScene the model was compiled with (its ids)."""
     for geom in cell.finger_geoms.ravel():
         model.geom_friction[geom, 0] = v.first("contact.finger_friction")
     model.geom_friction[cell.toothpick_geom, 0] = v.first("contact.toothpick_friction")

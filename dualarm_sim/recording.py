@@ -48,7 +48,7 @@ from PIL import Image  # noqa: E402
 from dualarm_sim import moves  # noqa: E402
 from dualarm_sim.config import ARMS, CellConfig  # noqa: E402
 from dualarm_sim.errors import DualarmError  # noqa: E402
-from dualarm_sim.physics.cell_model import compile_cell  # noqa: E402
+from dualarm_sim.physics.cell_scene import compile_cell  # noqa: E402
 from dualarm_sim.physics.rendering import TopCamera  # noqa: E402
 from dualarm_sim.plots import LEFT_COLOUR, MUTUAL_COLOUR, RIGHT_COLOUR  # noqa: E402
 from dualarm_sim.workspace import workspace_for  # noqa: E402
@@ -193,14 +193,14 @@ class Recording:
             raise DualarmError(f"a Rerun recording is an .rrd file, got {self.path}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.config, self.physics, self.fps, self.camera_fps = config, physics, float(fps), float(camera_fps)
-        self.cell = compile_cell(config)
+        self.scene = compile_cell(config)
         self.ws = workspace_for(config)
-        model = self.cell.model
+        model = self.scene.model
         self._paths = body_paths(model)
         # Bodies with a joint, and the goal card (a mocap body the env lays at each task's goal): the rest never move.
         self._moving = np.flatnonzero((model.body_jntnum > 0) | (model.body_mocapid >= 0))
         self._parents = model.body_parentid[self._moving]
-        self._fingers = self.cell.finger_qpos
+        self._fingers = self.scene.finger_qpos
 
         self.rec = rr.RecordingStream("dualarm", recording_id=None)
         self.rec.set_log_time_enabled(False)  # wall-clock stamps are noise to a viewer of simulated time
@@ -243,7 +243,7 @@ class Recording:
             collapse_panels=True)
 
     def _log_cell(self) -> None:
-        rec, model, config = self.rec, self.cell.model, self.config
+        rec, model, config = self.rec, self.scene.model, self.config
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         moving = set(self._moving.tolist())
         for b in range(1, model.nbody):
@@ -272,7 +272,7 @@ class Recording:
                                                            colors=[_rgb(colour)], radii=0.3 * ws.spacing),
                     static=True)
 
-        cam = self.cell.camera
+        cam = self.scene.camera
         width, height = config.camera.width, config.camera.height
         focal = (height / 2) / math.tan(math.radians(model.cam_fovy[cam]) / 2)  # MuJoCo: fovy, square pixels
         rec.log("world/camera", rr.Transform3D(translation=model.cam_pos[cam],
@@ -342,7 +342,7 @@ class Recording:
         camera = self._renderers.get(key)
         if camera is None:
             camera = self._renderers[key] = TopCamera(self.config.camera.width, self.config.camera.height)
-        frame, _ = camera.frames(cell.model, data, cell.cell.camera)
+        frame, _ = camera.frames(cell.model, data, cell.scene.camera)
         jpeg = io.BytesIO()
         Image.fromarray(frame).save(jpeg, format="JPEG", quality=JPEG_QUALITY)
         self._images.append((float(data.time), jpeg.getvalue()))
@@ -403,7 +403,7 @@ class Recording:
 
     def _log_parked(self) -> None:
         """The kinematic env has no arm states: both arms parked as the physics cell parks them."""
-        model, cell = self.cell.model, self.cell
+        model, cell = self.scene.model, self.scene
         data = mujoco.MjData(model)
         for arm in range(len(ARMS)):
             data.qpos[cell.joint_qpos[arm]] = moves.park_pose(self.config, arm)
@@ -458,7 +458,7 @@ class Recording:
             for arm, name in enumerate(ARMS):
                 self.rec.send_columns(f"plots/gripper_mm/{name}", indexes=index,
                                       columns=rr.Scalars.columns(scalars=1e3 * gaps[:, arm]))
-            b = self.cell.block_body
+            b = self.scene.block_body
             w, x, y, z = xquat[:, b].T
             yaw = np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
             self.rec.send_columns("plots/block/yaw_deg", indexes=index, columns=rr.Scalars.columns(scalars=yaw))

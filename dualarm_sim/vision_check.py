@@ -122,7 +122,7 @@ def _score_goal(cell: PhysicsCell, detector: MarkerDetector, believed: CameraMod
                 errors: Errors) -> None:
     xy, yaw = cell.goal_pose()
     side = card_side(cell.config.markers.goal_size)
-    if not visible(cell, card_corners(xy, yaw, side, cell.goal_height()), cell.cell.goal_body):
+    if not visible(cell, card_corners(xy, yaw, side, cell.goal_height()), cell.scene.goal_body):
         return
     errors.seen += 1
     try:
@@ -139,7 +139,7 @@ def _score_gripper(cell: PhysicsCell, detector: MarkerDetector, believed: Camera
                    depth: np.ndarray, arm: int, errors: Errors) -> None:
     position, yaw = cell.fiducial_pose(arm)
     side = card_side(cell.config.markers.gripper_size)
-    gripper = int(cell.model.geom_bodyid[cell.cell.fiducial_geoms[arm]])
+    gripper = int(cell.model.geom_bodyid[cell.scene.fiducial_geoms[arm]])
     if not visible(cell, card_corners(position[:2], yaw, side, position[2]), gripper):
         return
     errors.seen += 1

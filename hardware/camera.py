@@ -6,7 +6,7 @@ carries the `CameraModel` vision measures through: the pinhole of cell.toml
 [camera] (vertical field of view, width, height; square pixels, the principal
 point at the image centre) placed at `camera.position`, looking straight
 down with image right = world +x and image up = world +y (the MuJoCo cell's
-`top` camera, `dualarm_sim.physics.cell_model.build_cell`).
+`top` camera, `dualarm_sim.physics.cell_scene.build_cell`).
 
 Pixel coordinates are continuous: pixel (column i, row j) covers
 [i, i + 1) x [j, j + 1), so its centre is (i + 0.5, j + 0.5).

@@ -184,7 +184,7 @@ class VirtualSSC32:
     def joint_angles(self, arm: int) -> np.ndarray:
         """The simulated joints' angles now (rad), sag and all."""
         with self._lock:
-            return self.physics.data.qpos[self.physics.cell.joint_qpos[arm]].copy()
+            return self.physics.data.qpos[self.physics.scene.joint_qpos[arm]].copy()
 
     # -- the firmware thread ---------------------------------------------------------------------
 
@@ -222,7 +222,7 @@ class VirtualSSC32:
             raise
 
     def _frame(self) -> None:
-        p, c, t = self.physics, self.physics.cell, self.physics.time
+        p, c, t = self.physics, self.physics.scene, self.physics.time
         for arm, ramp in self._ramps.items():
             p.data.ctrl[c.joint_actuators[arm]] = ramp.joints.at(t - ramp.t0)
             p.data.ctrl[c.gripper_actuator[arm]] = ramp.gap(t)
@@ -306,7 +306,7 @@ class VirtualSSC32:
             self._command_arm(arm, t, duration)
 
     def _command_arm(self, arm: int, t: float, duration: float) -> None:
-        servos, cell = self.physics.servos[arm], self.physics.cell
+        servos, cell = self.physics.servos[arm], self.physics.scene
         channels = self.config.servos.channels.left if arm == 0 else self.config.servos.channels.right
         ramp = self._ramps.get(arm)
         if ramp is not None:

@@ -92,7 +92,7 @@ class HandoverPhysicsEnv(CellEnv):
         self.sensing_model = SensingModel.for_preset(self.preset if self.fixed is None else
                                                      load_preset(self.fixed.preset))
         self.cell = PhysicsCell(self.core.cell)
-        self._pristine = self.cell.cell  # the nominal cell compiled once; variations copy its model
+        self._pristine = self.cell.scene  # the nominal cell compiled once; variations copy its model
         self.variation: Variation | None = None
         self.senses: SimulatedSenses | None = None
         self._sim_time = 0.0
@@ -125,7 +125,7 @@ class HandoverPhysicsEnv(CellEnv):
         camera = self.cell.config.camera
         if self._camera is None:
             self._camera = TopCamera(camera.width, camera.height)
-        return self._camera.frames(self.cell.model, self.cell.data, self.cell.cell.camera)[0]
+        return self._camera.frames(self.cell.model, self.cell.data, self.cell.scene.camera)[0]
 
     def close(self) -> None:
         if self._camera is not None:

@@ -100,7 +100,7 @@ class CellCamera:
     def read_with_depth(self, depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """The colour frame and the aligned depth frame (m along the optical axis), as a D435 gives both."""
         p = self.physics
-        frame, depth_frame = self._top.frames(p.model, p.data, p.cell.camera, depth=depth, lock=self._lock)
+        frame, depth_frame = self._top.frames(p.model, p.data, p.scene.camera, depth=depth, lock=self._lock)
         return (frame, depth_frame) if self.noise is None else camera_noise(frame, depth_frame, self.noise, self.rng)
 
     def close(self) -> None:
@@ -122,7 +122,7 @@ def sees_block(physics: PhysicsCell, config: CellConfig, xy: np.ndarray, lock: t
         return False
     corners = block_hull(xy, config.block.size)
     with lock if lock is not None else nullcontext():
-        return unobstructed(physics, camera.position, corners[corners[:, 2] > 0], physics.cell.block_body)
+        return unobstructed(physics, camera.position, corners[corners[:, 2] > 0], physics.scene.block_body)
 
 
 def visible(physics: PhysicsCell, points: np.ndarray, body: int) -> bool:

@@ -22,7 +22,7 @@ from dualarm_sim import arguments
 from dualarm_sim.config import ARMS, ASSETS_DIR, CellConfig, load_config
 from dualarm_sim.errors import DualarmError
 from dualarm_sim.moves import park_pose
-from dualarm_sim.physics.cell_model import build_cell, compile_cell
+from dualarm_sim.physics.cell_scene import build_cell, compile_cell
 
 PROG = "python -m dualarm_sim.physics.scene_file"
 SCENE_DIR = ASSETS_DIR / "scene"

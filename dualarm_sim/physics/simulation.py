@@ -30,7 +30,7 @@ from dualarm_sim.cell import Cell, Move
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import PhysicsError
 from dualarm_sim.kinematics import wrap
-from dualarm_sim.physics.cell_model import CellModel, compile_cell
+from dualarm_sim.physics.cell_scene import CellScene, compile_cell
 from dualarm_sim.physics.servo import ArmServos
 from dualarm_sim.randomization import Variation, apply_to_model, true_config
 
@@ -97,13 +97,13 @@ class PhysicsCell(Cell):
     its pulse map); `truth`, the cell as it really is (a domain-randomization variation; default: the
     same). The MuJoCo model and the servos' behaviour are the truth's."""
 
-    def __init__(self, config: CellConfig, cell: CellModel | None = None, truth: CellConfig | None = None):
+    def __init__(self, config: CellConfig, scene: CellScene | None = None, truth: CellConfig | None = None):
         self.config = config
         self.truth = truth if truth is not None else config
-        self.cell = cell if cell is not None else compile_cell(self.truth)
-        self.model = self.cell.model
+        self.scene = scene if scene is not None else compile_cell(self.truth)
+        self.model = self.scene.model
         self.data = mujoco.MjData(self.model)
-        self._block = slice(self.cell.block_qpos, self.cell.block_qpos + 7)
+        self._block = slice(self.scene.block_qpos, self.scene.block_qpos + 7)
         self._table = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "table")
         self._rng = np.random.default_rng()
         self.servos: list[ArmServos] = []
@@ -125,7 +125,7 @@ class PhysicsCell(Cell):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         mujoco.mj_resetData(self.model, self.data)
-        c, d = self.cell, self.data
+        c, d = self.scene, self.data
         self.servos = []
         for arm in range(len(ARMS)):
             park = moves.park_pose(self.config, arm)
@@ -142,28 +142,28 @@ class PhysicsCell(Cell):
         d = self.data
         table_z = self.model.geom_pos[self._table, 2]
         d.qpos[self._block] = [xy[0], xy[1], table_z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-        d.qvel[self.cell.block_dof:self.cell.block_dof + 6] = 0.0
+        d.qvel[self.scene.block_dof:self.scene.block_dof + 6] = 0.0
         mujoco.mj_forward(self.model, d)
 
     def goal_pose(self) -> tuple[np.ndarray, float]:
         """Where the goal card lies: (its centre's xy, the yaw of its +x)."""
-        c, d = self.cell, self.data
+        c, d = self.scene, self.data
         w, _, _, z = d.mocap_quat[c.goal_mocap]
         return d.mocap_pos[c.goal_mocap][:2].copy(), 2.0 * math.atan2(z, w)
 
     def goal_height(self) -> float:
         """The height of the goal card's printed face (the table's, as it really is, and the card's)."""
-        return float(self.data.site_xpos[self.cell.sites["goal_card"]][2])
+        return float(self.data.site_xpos[self.scene.sites["goal_card"]][2])
 
     def fiducial_pose(self, arm: int) -> tuple[np.ndarray, float]:
         """The arm's fiducial card as it really is: (its printed face's centre, xyz; the yaw of its +x)."""
-        site = self.cell.site(arm, "fiducial")
+        site = self.scene.site(arm, "fiducial")
         x_axis = self.data.site_xmat[site].reshape(3, 3)[:, 0]
         return self.data.site_xpos[site].copy(), math.atan2(x_axis[1], x_axis[0])
 
     def set_arm(self, arm: int, q: ArrayLike) -> None:
         """Put `arm`'s joints at q at once (a pose, not a move: for pictures of the cell, not for tasks)."""
-        self.data.qpos[self.cell.joint_qpos[arm]] = q
+        self.data.qpos[self.scene.joint_qpos[arm]] = q
         mujoco.mj_forward(self.model, self.data)
 
     def block_pose(self) -> BlockPose:
@@ -251,7 +251,7 @@ class PhysicsCell(Cell):
     def place_goal(self, xy: np.ndarray | None, yaw: float = 0.0) -> bool:
         """Lay the goal card on the table, its centre at xy, its +x at `yaw`; `xy` None takes it away
         (stowed under the table, out of every camera's sight, as after `reset`)."""
-        c, d = self.cell, self.data
+        c, d = self.scene, self.data
         if xy is None:
             d.mocap_pos[c.goal_mocap] = self.model.body_pos[c.goal_body]
             d.mocap_quat[c.goal_mocap] = self.model.body_quat[c.goal_body]
@@ -267,10 +267,10 @@ class PhysicsCell(Cell):
 
     def grasp_point(self, arm: int) -> np.ndarray:
         """Where the arm's grasp point (between the finger pads) truly is: x, y and its height over the table."""
-        return self.data.site_xpos[self.cell.site(arm, "grasp")] - [0.0, 0.0, self.model.geom_pos[self._table, 2]]
+        return self.data.site_xpos[self.scene.site(arm, "grasp")] - [0.0, 0.0, self.model.geom_pos[self._table, 2]]
 
     def _segment(self, arm: int, segment: moves.Segment, label: str) -> None:
-        c, d = self.cell, self.data
+        c, d = self.scene, self.data
         ramp = self.servos[arm].command(segment.q, self._rng)
         gap0, gap1 = float(d.ctrl[c.gripper_actuator[arm]]), segment.gap
         gripper_time = moves.GRIPPER_TIME if gap1 != gap0 else 0.0
@@ -323,7 +323,7 @@ class PhysicsCell(Cell):
 
     def _toothpick_in_hand(self, arm: int) -> float:
         """Height of the block's bottom below the grasp site: it grows when the toothpick slides down."""
-        grasp = self.data.site_xpos[self.cell.site(arm, "grasp")]
+        grasp = self.data.site_xpos[self.scene.site(arm, "grasp")]
         return float(grasp[2] - self.data.qpos[self._block][2])
 
     @staticmethod
@@ -331,7 +331,7 @@ class PhysicsCell(Cell):
         return abs(pose.height) < 0.01  # not left lying on a finger or the other arm
 
 
-def randomized_cell(config: CellConfig, v: Variation, pristine: CellModel | None = None) -> PhysicsCell:
+def randomized_cell(config: CellConfig, v: Variation, pristine: CellScene | None = None) -> PhysicsCell:
     """The true cell of variation `v`, the controller still believing `config`.
 
     What the MJCF holds (geometry, the servos' stiffness and torque) recomposes it; without such
@@ -341,8 +341,8 @@ def randomized_cell(config: CellConfig, v: Variation, pristine: CellModel | None
     if v.recompose or pristine is None:
         cell = PhysicsCell(config, truth=truth)
     else:
-        cell = PhysicsCell(config, cell=dataclasses.replace(pristine, model=copy.deepcopy(pristine.model)),
+        cell = PhysicsCell(config, scene=dataclasses.replace(pristine, model=copy.deepcopy(pristine.model)),
                            truth=truth)
-    apply_to_model(cell.model, cell.data, cell.cell, v)
+    apply_to_model(cell.model, cell.data, cell.scene, v)
     cell.release_delay = v.first("contact.release_delay_s")
     return cell

@@ -91,7 +91,7 @@ def test_virtual_ssc32_moves_each_simulated_servo_to_the_commanded_pulse_within_
     assert abs(base_error_us) <= DEADBAND_US / 2 + 1.5
     # QP reads the firmware's pulses at 10 us resolution; the gripper's gap follows its calibration.
     assert driver.query_pulses(sorted(targets)) == {ch: 10 * (p // 10) for ch, p in targets.items()}
-    gripper = virtual.physics.cell.gripper_actuator[arm]
+    gripper = virtual.physics.scene.gripper_actuator[arm]
     assert virtual.physics.data.ctrl[gripper] == pytest.approx(0.012, abs=5e-5)
 
 

@@ -58,7 +58,7 @@ def test_the_camera_model_projects_points_where_the_renderer_draws_them(scene, c
     physics, camera, _ = scene
     physics.reset((0.12, -0.08), 0.4)
     model = CameraModel.from_config(cell)
-    marker = physics.data.site_xpos[physics.cell.sites["block/marker"]]
+    marker = physics.data.site_xpos[physics.scene.sites["block/marker"]]
     u, v = model.project(marker)
     frame = camera.read()
     assert frame.shape == (cell.camera.height, cell.camera.width, 3)
@@ -90,7 +90,7 @@ def test_vision_holds_under_the_wide_presets_light_and_colours(cell):
         v = Variation("wide appearance", {k: x if k.startswith("appearance.") else (PARAMETERS[k].nominal,) *
                                           PARAMETERS[k].count for k, x in drawn.values.items()})
         physics.model = copy.deepcopy(pristine)
-        apply_to_model(physics.model, physics.data, physics.cell, v)
+        apply_to_model(physics.model, physics.data, physics.scene, v)
         physics.data = mujoco.MjData(physics.model)
         physics.reset(xy, yaw)
         errors.append(_errors(detector, camera, physics))

@@ -35,7 +35,7 @@ def _miscalibrated(cell, pristine, left_offsets_deg):
 
 @pytest.fixture(scope="module")
 def pristine(cell):
-    return PhysicsCell(cell).cell
+    return PhysicsCell(cell).scene
 
 
 def test_a_base_servo_three_degrees_off_places_within_three_mm_when_the_camera_guides(cell, pristine):
@@ -69,8 +69,8 @@ def test_a_move_that_diverges_is_run_again_at_half_the_timestep(cell):
     model = sim.copy_model()
     sim.reset(PICK, 0.0)
     # 300 times stiffer servos: unstable at 2 ms (explicit in kp), stable at 1 ms.
-    model.actuator_gainprm[sim.cell.joint_actuators[0], 0] *= 300
-    model.actuator_biasprm[sim.cell.joint_actuators[0], 1] *= 300
+    model.actuator_gainprm[sim.scene.joint_actuators[0], 0] *= 300
+    model.actuator_biasprm[sim.scene.joint_actuators[0], 1] *= 300
     model.actuator_forcerange[:] = [-1e9, 1e9]
     result = sim.pick_and_place(0, PICK, PLACE)
     assert result.timestep == pytest.approx(cell.physics.timestep / 2)

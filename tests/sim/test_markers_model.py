@@ -16,7 +16,7 @@ from dualarm_sim.config import load_config
 from dualarm_sim.kinematics import wrap
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.markers import CARD_THICKNESS, DICTIONARY, GOAL_ID, GRIPPER_IDS, MARKER_CELLS, card_side
-from dualarm_sim.physics.cell_model import compile_cell
+from dualarm_sim.physics.cell_scene import compile_cell
 from dualarm_sim.physics.rendering import TopCamera
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.randomization import PARAMETERS, Variation, apply_to_model
@@ -38,7 +38,7 @@ def scene(cell):
 
 
 def _frame(physics: PhysicsCell, camera: TopCamera) -> np.ndarray:
-    return camera.frames(physics.model, physics.data, physics.cell.camera)[0]
+    return camera.frames(physics.model, physics.data, physics.scene.camera)[0]
 
 
 def _markers(image: np.ndarray) -> dict[int, np.ndarray]:
@@ -69,7 +69,7 @@ def test_the_goal_card_is_seen_where_it_was_laid_with_its_yaw(scene, cell):
     for xy, yaw in GOALS:
         physics.place_goal(xy, yaw)
         centre = np.array([*xy, CARD_THICKNESS])  # the printed face's centre, the card lying on the table
-        assert physics.data.site_xpos[physics.cell.sites["goal_card"]] == pytest.approx(centre, abs=1e-9)
+        assert physics.data.site_xpos[physics.scene.sites["goal_card"]] == pytest.approx(centre, abs=1e-9)
         seen = _markers(_frame(physics, camera))
         assert GOAL_ID in seen, (xy, yaw, sorted(seen))
         corners = seen[GOAL_ID]
@@ -98,7 +98,7 @@ def test_each_grippers_fiducial_is_seen_where_its_site_projects_along_the_grippe
     _hold_over_the_table(physics, cell)
     seen = _markers(_frame(physics, camera))
     for arm, marker in enumerate(GRIPPER_IDS):
-        site = physics.cell.site(arm, "fiducial")
+        site = physics.scene.site(arm, "fiducial")
         assert marker in seen, (arm, sorted(seen))
         corners = seen[marker]
         assert np.linalg.norm(corners.mean(axis=0) - pinhole.project(physics.data.site_xpos[site])) < 1.0
@@ -150,7 +150,7 @@ def test_a_tinted_print_still_reads_and_shows_its_tint(scene, cell):
         for v in (None, yellowed):
             physics.model = copy.deepcopy(pristine)
             if v is not None:
-                apply_to_model(physics.model, physics.data, physics.cell, v)
+                apply_to_model(physics.model, physics.data, physics.scene, v)
             physics.data = mujoco.MjData(physics.model)
             physics.reset((0.0, 0.18), 0.0)
             physics.place_goal((0.0, 0.0), 0.0)

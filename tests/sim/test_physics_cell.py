@@ -50,8 +50,8 @@ def test_a_nominal_move_carries_the_block_with_the_gripper_and_puts_it_down_flat
 def test_the_grasp_is_friction_a_slippery_toothpick_is_not_carried(cell):
     slippery = PhysicsCell(cell)
     model = slippery.copy_model()
-    weak = 0.3 * model.body_mass[slippery.cell.block_body] * 9.81 / (2 * cell.physics.servo.gripper_force)
-    for geom in (*slippery.cell.finger_geoms.ravel(), slippery.cell.toothpick_geom):
+    weak = 0.3 * model.body_mass[slippery.scene.block_body] * 9.81 / (2 * cell.physics.servo.gripper_force)
+    for geom in (*slippery.scene.finger_geoms.ravel(), slippery.scene.toothpick_geom):
         model.geom_friction[geom, 0] = weak  # well below what two 4 N pads need to hold 7 g
     r = check_move(slippery, 0, PICK, PLACE, yaw=0.3).result
     assert not r.lifted
@@ -80,7 +80,7 @@ def test_deadband_stops_the_servo_short_by_half_of_it_in_physics(cell):
         target = park + np.array([math.radians(30.0), 0, 0, 0, 0])
         sim._segment(0, moves.Segment("turn", target, config.arm.gripper_opening), "test")
         sim._run(0.5, "test")
-        return sim.data.qpos[sim.cell.joint_qpos[0, 0]], target[0]
+        return sim.data.qpos[sim.scene.joint_qpos[0, 0]], target[0]
 
     exact, target = reached(cell)
     banded, _ = reached(with_servo(cell, deadband_us=8.0))
@@ -131,8 +131,8 @@ def test_an_unstable_simulation_raises_the_projects_error_naming_the_move(cell):
     sim = PhysicsCell(cell)
     model = sim.copy_model()
     sim.reset(PICK, 0.0)
-    model.actuator_gainprm[sim.cell.joint_actuators[0], 0] *= 1e6  # absurdly stiff servos
-    model.actuator_biasprm[sim.cell.joint_actuators[0], 1] *= 1e6
+    model.actuator_gainprm[sim.scene.joint_actuators[0], 0] *= 1e6  # absurdly stiff servos
+    model.actuator_biasprm[sim.scene.joint_actuators[0], 1] *= 1e6
     model.actuator_forcerange[:] = [-1e9, 1e9]
     with pytest.raises(PhysicsError, match=r"left arm.*\(-40, 40\) -> \(20, -10\) mm"):
         sim.pick_and_place(0, PICK, PLACE)

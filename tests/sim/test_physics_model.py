@@ -12,7 +12,7 @@ import pytest
 
 from dualarm_sim.config import ARMS, load_config
 from dualarm_sim.kinematics import Arm, base_yaw, forward, grasp_feasible, inverse, wrap
-from dualarm_sim.physics.cell_model import block_inertia, compile_cell
+from dualarm_sim.physics.cell_scene import block_inertia, compile_cell
 
 pytestmark = pytest.mark.physics
 

@@ -108,9 +108,9 @@ def test_each_group_changes_the_physics(cell):
         assert moved > 1e-3 or not r.lifted, group
     v = variation(appearance__block_rgb=0.3, appearance__table_rgb=0.05).draw(rng)
     sim = PhysicsCell(cell)
-    before = sim.model.geom_rgba[sim.cell.block_geom].copy()
+    before = sim.model.geom_rgba[sim.scene.block_geom].copy()
     apply_to_model(sim.model, sim.data, sim.cell, v)
-    assert np.all(sim.model.geom_rgba[sim.cell.block_geom, :3] >= np.minimum(before[:3] + 0.3, 1.0) - 1e-6)
+    assert np.all(sim.model.geom_rgba[sim.scene.block_geom, :3] >= np.minimum(before[:3] + 0.3, 1.0) - 1e-6)
     table = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_GEOM, "table")
     material = sim.model.mat_rgba[sim.model.geom_matid[table], :3]  # the table's own colour, shifted
     assert np.allclose(sim.model.geom_rgba[table, :3], np.minimum(material + 0.05, 1.0))
@@ -121,7 +121,7 @@ def test_each_group_changes_the_physics(cell):
 def test_a_table_raised_or_lowered_is_where_the_block_stands_and_the_camera_sees_it(cell, height_mm):
     true_cell = randomized_cell(cell, variation(geometry__table_height_mm=height_mm).draw(np.random.default_rng(0)))
     true_cell.reset(PICK, 0.3)
-    block_z = true_cell.data.qpos[true_cell.cell.block_qpos + 2]
+    block_z = true_cell.data.qpos[true_cell.scene.block_qpos + 2]
     assert abs(block_z - 1e-3 * height_mm) < 0.2e-3  # it rests on the table as it really is
     table = mujoco.mj_name2id(true_cell.model, mujoco.mjtObj.mjOBJ_GEOM, "table")
     assert abs(true_cell.data.geom_xpos[table][2] - 1e-3 * height_mm) < 1e-9  # what contacts and the camera use

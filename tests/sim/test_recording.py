@@ -90,7 +90,7 @@ def physics_run(cell, tmp_path_factory):
 
 
 def _block_pose(env) -> tuple[np.ndarray, np.ndarray]:
-    q = env.unwrapped.cell.data.qpos[env.unwrapped.cell.cell.block_qpos:][:7]
+    q = env.unwrapped.cell.data.qpos[env.unwrapped.cell.scene.block_qpos:][:7]
     return q[:3].copy(), q[[4, 5, 6, 3]].copy()  # position, quaternion x y z w
 
 
@@ -209,7 +209,7 @@ def test_camera_image_shows_the_block_colour_at_its_projected_pixel(cell, physic
     _, env, _, rrd = physics_run
     _, blobs = rrd.series("/world/camera/image", "EncodedImage:blob", "sim_time")
     image = np.asarray(Image.open(io.BytesIO(bytes(blobs[-1][0]))).convert("RGB")).astype(float)
-    model, c = env.unwrapped.cell.model, env.unwrapped.cell.cell
+    model, c = env.unwrapped.cell.model, env.unwrapped.cell.scene
     height, width = cell.camera.height, cell.camera.width
     assert image.shape == (height, width, 3) and image.std() > 10  # not blank
 

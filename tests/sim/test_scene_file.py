@@ -12,7 +12,7 @@ import pytest
 
 from dualarm_sim.config import ARMS, load_config
 from dualarm_sim.moves import park_pose
-from dualarm_sim.physics.cell_model import compile_cell
+from dualarm_sim.physics.cell_scene import compile_cell
 from dualarm_sim.physics.scene_file import HASHED_ASSET, PARK_KEY, SCENE_DIR, SCENE_XML, main
 
 pytestmark = pytest.mark.physics

@@ -67,7 +67,7 @@ def test_a_cell_with_its_base_servo_three_degrees_off_calibrates_itself(cell):
     variation = load_preset("none").with_fixed("servo.calibration_offset_deg", 0.0).draw(np.random.default_rng(0))
     values = dict(variation.values)
     values["servo.calibration_offset_deg"] = (3.0,) + (0.0,) * 9  # the left base servo
-    off = randomized_cell(cell, type(variation)("test", values), PhysicsCell(cell).cell)
+    off = randomized_cell(cell, type(variation)("test", values), PhysicsCell(cell).scene)
     pick, place = np.array([-0.04, 0.04]), np.array([0.02, -0.01])
     before = check_move(off, 0, pick, place, 0.0).result
     off.senses = senses_for("rendered", off, cell, None, 0)  # the gripper's fiducial in rendered frames

@@ -267,7 +267,7 @@ def build_cell(config: CellConfig, timestep: float | None = None) -> mjcf.RootEl
 
 
 @dataclass(frozen=True, eq=False)
-class CellModel:
+class CellScene:
     """The compiled cell and the indices code needs; arm rows follow `config.ARMS` (left, right)."""
 
     model: mujoco.MjModel
@@ -293,7 +293,7 @@ class CellModel:
         return self.sites[f"{ARMS[arm]}/{name}"]
 
 
-def compile_cell(config: CellConfig, timestep: float | None = None) -> CellModel:
+def compile_cell(config: CellConfig, timestep: float | None = None) -> CellScene:
     """Compile `build_cell(config)` and look up the ids once."""
     root = build_cell(config, timestep)
     model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
@@ -308,7 +308,7 @@ def compile_cell(config: CellConfig, timestep: float | None = None) -> CellModel
     site_names.append("goal_card")
     free = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "block/block")
     goal = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "goal")
-    cell = CellModel(
+    cell = CellScene(
         model=model,
         joint_qpos=model.jnt_qposadr[joints],
         joint_dof=model.jnt_dofadr[joints],
