@@ -30,14 +30,15 @@ from __future__ import annotations
 
 import io
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: the only headless backend that works here
+from dualarm_sim.physics import headless_rendering
+
+headless_rendering()  # before mujoco is imported
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +11,7 @@ import numpy as np
 from dualarm_sim import arguments
 from dualarm_sim.commands import flags, tables
 from dualarm_sim.config import CellConfig, load_config
+from dualarm_sim.physics import headless_rendering
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -31,7 +31,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    headless_rendering()  # the virtual camera renders
     from hardware.camera_calibration import calibration_toml, load_camera_calibration
 
     cell = load_config(args.cell)

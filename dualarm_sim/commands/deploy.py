@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 from dualarm_sim import arguments
 from dualarm_sim.commands import flags, progress, tables
 from dualarm_sim.config import load_config
+from dualarm_sim.physics import headless_rendering
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -55,7 +55,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    os.environ.setdefault("MUJOCO_GL", "egl")  # the virtual camera renders headless
+    headless_rendering()  # the virtual camera renders
     from dualarm_sim.evaluation import open_recording
     from dualarm_sim.workspace import grid_point, workspace_for
     from hardware.calibration import load_calibration

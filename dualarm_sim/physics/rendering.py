@@ -7,12 +7,13 @@ faster without multisampling, and a third faster again without the rest, none of
 
 from __future__ import annotations
 
-import os
 import threading
 from contextlib import nullcontext
 from typing import TYPE_CHECKING, Self
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: the headless backend that works here
+from dualarm_sim.physics import headless_rendering
+
+headless_rendering()  # before mujoco is imported
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
