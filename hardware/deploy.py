@@ -345,21 +345,65 @@ class DeployResult:
 
 
 @dataclass(frozen=True)
+class DeploySettings:
+    """What a deploy run is, checked once, here: where it runs (a serial `port`, or the `virtual` cell; `dry`:
+    nothing sent), which tasks (`episodes` of `evaluation_tasks(seed)`; `goal`, an (index into M', yaw) for
+    every episode, or None: the goal card's), how the loop moves and reads (`closed_loop` camera-guided moves,
+    `self_calibrate` hand-eye points per arm at the start, `perturb` the chance per step of a hand moving the
+    block or the card), and the virtual cell's truth (`preset`, drawn with `seed`, or `virtual_cell`)."""
+
+    port: str | None = None
+    virtual: bool = False
+    goal: tuple[int, float] | None = None
+    episodes: int = 1
+    seed: int = 0
+    dry: bool = False
+    log_path: str | Path | None = None  # None: deploy_logs/deploy-<time>.jsonl
+    camera_spec: str = "realsense"  # the real cell's camera: realsense[:SERIAL] or opencv:N|PATH
+    time_scale: float = 4.0  # the virtual cell's simulated seconds per wall-clock second
+    closed_loop: bool = False
+    self_calibrate: int = 0
+    perturb: float = 0.0
+    preset: str | None = None
+    virtual_cell: CellConfig | None = None
+
+    def __post_init__(self) -> None:
+        if (self.port is None) == (not self.virtual):
+            raise DeployError("deploy needs exactly one of a serial port and the virtual cell")
+        if (self.preset is not None or self.virtual_cell is not None) and not self.virtual:
+            raise DeployError("--preset and --virtual-cell draw the virtual cell: they need --virtual")
+        if self.preset is not None and self.virtual_cell is not None:
+            raise DeployError("give the virtual cell either as a preset (--preset) or as a file (--virtual-cell)")
+        if self.self_calibrate < 0:
+            raise DeployError(f"--self-calibrate is a number of points per arm, got {self.self_calibrate}")
+        if not 0.0 <= self.perturb <= 1.0:
+            raise DeployError(f"--perturb is a probability per step, got {self.perturb}")
+        if self.perturb and not self.virtual:
+            raise DeployError("--perturb needs the virtual cell: on the real cell a person moves the block themselves")
+
+    @property
+    def loop(self) -> Loop:
+        return Loop(self.closed_loop, self.self_calibrate, read_goal=self.goal is None, perturb=self.perturb)
+
+    @property
+    def mode(self) -> str:
+        return ("virtual" if self.virtual else "port") + (" dry-run" if self.dry else "")
+
+    def truth(self) -> Variation | CellConfig | None:
+        """The virtual cell as it really is (None: the controller's own cell.toml)."""
+        return _true_cell(self.preset, self.seed) if self.preset is not None else self.virtual_cell
+
+
+@dataclass(frozen=True)
 class Loop:
-    """How the deploy loop moves and what it reads: camera-guided moves, hand-eye calibration (points per
-    arm, once at the start), the goal from the goal card (followed when it is moved between steps), and a
-    person's perturbations (the virtual cell's rig makes them)."""
+    """How the deploy loop moves and what it reads (a part of `DeploySettings`, which checks it): camera-guided
+    moves, hand-eye calibration (points per arm, once at the start), the goal from the goal card (followed when
+    it is moved between steps), and a person's perturbations (the virtual cell's rig makes them)."""
 
     closed_loop: bool = False
     self_calibrate: int = 0
     read_goal: bool = False
     perturb: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.self_calibrate < 0:
-            raise DeployError(f"--self-calibrate is a number of points per arm, got {self.self_calibrate}")
-        if not 0.0 <= self.perturb <= 1.0:
-            raise DeployError(f"--perturb is a probability per step, got {self.perturb}")
 
     def env_options(self) -> dict:
         return {"closed_loop": self.closed_loop, "self_calibrate": self.self_calibrate,
@@ -369,12 +413,13 @@ class Loop:
 def run_deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: str, tasks: Tasks,
                final_arms: np.ndarray | None, *, hardware: ServoArms, camera: Camera, log: DeployLog,
                rig: VirtualRig | None = None, predict: bool = False, settle: float = SETTLE,
-               on_episode: Callable[[], None] | None = None, settings: dict | None = None,
+               on_episode: Callable[[], None] | None = None, notes: dict | None = None,
                on_step: Callable | None = None, echo: Callable[[str], None] = print, loop: Loop = Loop(),
                seed: int = 0) -> DeployResult:
-    """Run every task once on the cell; a fault parks the arms and raises DeployError (the log complete)."""
-    if loop.perturb and rig is None:
-        raise DeployError("--perturb needs the virtual cell: on the real cell a person moves the block themselves")
+    """Run every task once on the cell; a fault parks the arms and raises DeployError (the log complete).
+
+    `notes`: more of the run's settings for the log's start record (`skipped_tasks`: how many drawn tasks the
+    camera could not see)."""
     t0 = time.monotonic()
     senses = CameraSenses(Eye(camera, config), log, hand=rig, predict=predict)
     cell = RealCell(hardware, senses, log, rig.pause if rig is not None else time.sleep, settle, echo, hand=rig)
@@ -383,8 +428,8 @@ def run_deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: s
         env = DeployEnv(config, arch, cell, encoding, None if final is None else ARMS[final], **loop.env_options())
         envs[final] = (env, make_policy(env))
     ws = envs[next(iter(envs))][0].core.ws
-    result = DeployResult(log=str(log.path), skipped_tasks=int((settings or {}).get("skipped_tasks", 0)))
-    log.write("start", **(settings or {}), episodes=len(tasks), arch=arch, cell_hash=config.hash,
+    result = DeployResult(log=str(log.path), skipped_tasks=int((notes or {}).get("skipped_tasks", 0)))
+    log.write("start", **(notes or {}), episodes=len(tasks), arch=arch, cell_hash=config.hash,
               closed_loop=loop.closed_loop, self_calibrate=loop.self_calibrate, goal_from_camera=loop.read_goal,
               perturb=loop.perturb, variation=rig.variation.changed() if rig and rig.variation else None)
     status, reason, park = "ok", None, None
@@ -496,33 +541,32 @@ def _episode(env: DeployEnv, policy: Callable[[np.ndarray, dict], int], task: Ta
 
 
 @contextmanager
-def session(config: CellConfig, *, port: str | None, virtual: bool, camera_spec: str = "realsense",
-            calibration: Calibration | None = None, dry: bool = False, echo: Callable[[str], None] = print,
-            time_scale: float = 4.0, seed: int = 0, camera_model: CameraModel | None = None,
-            truth: Variation | CellConfig | None = None,
+def session(config: CellConfig, settings: DeploySettings, *, calibration: Calibration | None = None,
+            camera_model: CameraModel | None = None, echo: Callable[[str], None] = print,
             **driver_options: Any) -> Iterator[tuple[ServoArms, Camera, VirtualRig | None]]:
     """(hardware, camera, rig) for a run: the real port and camera, or the virtual rig; dry: nothing sent.
 
     `camera_model`: the camera vision measures through (`dualarm calibrate-camera`); default cell.toml's,
-    except on a virtual cell that is not the controller's own (`truth`), whose camera is calibrated first
-    as a user calibrates a real one."""
+    except on a virtual cell that is not the controller's own (`settings.truth()`), whose camera is
+    calibrated first as a user calibrates a real one."""
     from hardware.calibration import load_calibration
     from hardware.camera import open_camera
 
     calibration = calibration if calibration is not None else load_calibration(config)
-    if virtual:
-        with VirtualRig(config, calibration, time_scale=time_scale, seed=seed, truth=truth) as rig:
+    if settings.virtual:
+        with VirtualRig(config, calibration, time_scale=settings.time_scale, seed=settings.seed,
+                        truth=settings.truth()) as rig:
             if camera_model is not None:
                 rig.camera.model = camera_model
             elif rig.differs:
                 rig.camera.model = rig.calibrate_camera()
-            yield _cell(config, rig.port, calibration, dry, echo, driver_options), rig.camera, rig
+            yield _cell(config, rig.port, calibration, settings.dry, echo, driver_options), rig.camera, rig
         return
-    with open_camera(camera_spec, config) as camera:
+    with open_camera(settings.camera_spec, config) as camera:
         if camera_model is not None:
             camera.model = camera_model
-        assert port is not None  # a real run names its port (the CLI: --port, or --virtual)
-        yield _cell(config, port, calibration, dry, echo, driver_options), camera, None
+        assert settings.port is not None  # DeploySettings: a real run names its port
+        yield _cell(config, settings.port, calibration, settings.dry, echo, driver_options), camera, None
 
 
 def _cell(config: CellConfig, port: str, calibration: Calibration | None, dry: bool, echo: Callable[[str], None],
@@ -531,67 +575,53 @@ def _cell(config: CellConfig, port: str, calibration: Calibration | None, dry: b
     return dry_run(hardware, echo) if dry else hardware
 
 
-def deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: str, *, port: str | None = None,
-           virtual: bool = False, goal: tuple[int, float] | None = None, episodes: int = 1, seed: int = 0,
-           dry: bool = False, log_path: str | Path | None = None, camera_spec: str = "realsense",
-           calibration: Calibration | None = None, time_scale: float = 4.0, echo: Callable[[str], None] = print,
-           on_episode: Callable[[], None] | None = None, on_record: Callable[[dict], None] | None = None,
-           settings: dict | None = None, on_step: Callable | None = None, camera_model: CameraModel | None = None,
-           closed_loop: bool = False, self_calibrate: int = 0, preset: str | None = None,
-           virtual_cell: CellConfig | None = None, perturb: float = 0.0, **driver_options: Any) -> dict:
+def deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: str, settings: DeploySettings, *,
+           calibration: Calibration | None = None, camera_model: CameraModel | None = None,
+           echo: Callable[[str], None] = print, on_episode: Callable[[], None] | None = None,
+           on_record: Callable[[dict], None] | None = None, on_step: Callable | None = None,
+           notes: dict | None = None, **driver_options: Any) -> dict:
     """`dualarm deploy`: the whole run; its summary (the JSON keys), or DeployError after a fault.
 
-    `goal`: (index into M', yaw) for every episode; None: the goal card's (on the virtual cell laid at the
-    goals of `evaluation_tasks(seed)`, on the real cell where a person lays it), followed when it moves. In
-    virtual mode each episode starts at its task's start (the block put there by hand), on the real
-    cell where the block lies. `preset` (a randomization preset: the true cell drawn from it with `seed`)
-    or `virtual_cell` (the true cell) make the virtual cell one the controller does not know.
-    `closed_loop`, `self_calibrate` (points per arm, at the start): the simulator's camera-guided moves
-    and hand-eye calibration. `on_step(env, action, reward, info)` after every reset (action None) and
-    step, as `evaluate` calls it (a recording's hook).
+    With no `settings.goal`, the goal card's (on the virtual cell laid at the goals of `evaluation_tasks(seed)`,
+    on the real cell where a person lays it), followed when it moves. In virtual mode each episode starts at
+    its task's start (the block put there by hand), on the real cell where the block lies. `notes`: more
+    for the log's start record (the CLI's policy). `on_record(record)` for every log record;
+    `on_step(env, action, reward, info)` after every reset (action None) and step, as `evaluate` calls it
+    (a recording's hook); `driver_options` for `SSC32` (`baudrate`, `reply_timeout`).
     """
     from dualarm_sim.workspace import workspace_for
 
-    if (port is None) == (not virtual):
-        raise DeployError("deploy needs exactly one of a serial port and the virtual cell")
-    if (preset is not None or virtual_cell is not None) and not virtual:
-        raise DeployError("--preset and --virtual-cell draw the virtual cell: they need --virtual")
-    if preset is not None and virtual_cell is not None:
-        raise DeployError("give the virtual cell either as a preset (--preset) or as a file (--virtual-cell)")
-    loop = Loop(closed_loop, self_calibrate, read_goal=goal is None, perturb=perturb)
-    truth = _true_cell(preset, seed) if preset is not None else virtual_cell
+    s = settings
     ws = workspace_for(config)
-    goal_spec = None if goal is None else (int(goal[0]), float(goal[1]), final_arm_of(ws, arch, int(goal[0])))
-    path = Path(log_path) if log_path is not None else Path("deploy_logs") / time.strftime(
+    goal_spec = None if s.goal is None else (int(s.goal[0]), float(s.goal[1]), final_arm_of(ws, arch, int(s.goal[0])))
+    path = Path(s.log_path) if s.log_path is not None else Path("deploy_logs") / time.strftime(
         "deploy-%Y%m%d-%H%M%S.jsonl", time.gmtime())
     log = DeployLog(path, on_record)
     try:
-        with session(config, port=port, virtual=virtual, camera_spec=camera_spec, calibration=calibration,
-                     dry=dry, echo=echo, time_scale=time_scale, seed=seed, camera_model=camera_model,
-                     truth=truth, **driver_options) as (hardware, camera, rig):
+        with session(config, s, calibration=calibration, camera_model=camera_model, echo=echo,
+                     **driver_options) as (hardware, camera, rig):
             skipped = 0
             if rig is not None:
-                tasks, final_arms, skipped = visible_tasks(rig, arch, seed, episodes, goal_spec)
+                tasks, final_arms, skipped = visible_tasks(rig, arch, s.seed, s.episodes, goal_spec)
             else:
-                tasks, final_arms = evaluation_tasks(ws, arch, seed, episodes)
+                tasks, final_arms = evaluation_tasks(ws, arch, s.seed, s.episodes)
                 if goal_spec is not None:
-                    tasks = Tasks(tasks.start, tasks.theta, np.full(episodes, goal_spec[0]),
-                                  np.full(episodes, goal_spec[1]))
-                    final_arms = None if goal_spec[2] is None else np.full(episodes, goal_spec[2])
+                    tasks = Tasks(tasks.start, tasks.theta, np.full(s.episodes, goal_spec[0]),
+                                  np.full(s.episodes, goal_spec[1]))
+                    final_arms = None if goal_spec[2] is None else np.full(s.episodes, goal_spec[2])
             result = run_deploy(config, make_policy, arch, encoding, tasks, final_arms, hardware=hardware,
-                                camera=camera, log=log, rig=rig, predict=dry, on_episode=on_episode,
-                                on_step=on_step, echo=echo, loop=loop, seed=seed,
-                                settings={**(settings or {}), "mode": _mode(virtual, dry), "seed": seed,
-                                          "skipped_tasks": skipped, "preset": preset,
-                                          "camera_calibrated": rig is not None and rig.differs
-                                          and camera_model is None})
+                                camera=camera, log=log, rig=rig, predict=s.dry, on_episode=on_episode,
+                                on_step=on_step, echo=echo, loop=s.loop, seed=s.seed,
+                                notes={**(notes or {}), "mode": s.mode, "seed": s.seed, "skipped_tasks": skipped,
+                                       "preset": s.preset,
+                                       "camera_calibrated": rig is not None and rig.differs and camera_model is None})
     except (HardwareError, VisionError) as exc:  # before the loop began: opening the camera or the rig
         if not log.closed:
             log.write("end", status="error", reason=str(exc), park="no move was sent", message=str(exc))
             log.close()
         raise DeployError(f"deploy could not start: {exc}; nothing was sent; log: {path}") from None
-    return {**result.summary(), "mode": _mode(virtual, dry), "arch": arch, "seed": seed, "preset": preset,
-            "closed_loop": closed_loop, "self_calibrate": self_calibrate, "goal_from_camera": goal is None,
+    return {**result.summary(), "mode": s.mode, "arch": arch, "seed": s.seed, "preset": s.preset,
+            "closed_loop": s.closed_loop, "self_calibrate": s.self_calibrate, "goal_from_camera": s.goal is None,
             "variation": None if rig is None or rig.variation is None else rig.variation.changed()}
 
 
@@ -600,10 +630,6 @@ def _true_cell(preset: str, seed: int) -> Variation:
     from dualarm_sim.randomization import load_preset
 
     return load_preset(preset).draw(np.random.default_rng(seed))
-
-
-def _mode(virtual: bool, dry: bool) -> str:
-    return ("virtual" if virtual else "port") + (" dry-run" if dry else "")
 
 
 def final_arm_of(ws: Workspace, arch: str, goal: int) -> int | None:

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from dualarm_sim import arguments
 from dualarm_sim.commands import flags, progress, tables
-from dualarm_sim.config import load_config
+from dualarm_sim.config import CellConfig, load_config
 from dualarm_sim.physics import headless_rendering
+
+if TYPE_CHECKING:
+    from hardware.deploy import DeploySettings
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -57,17 +61,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     headless_rendering()  # the virtual camera renders
     from dualarm_sim.evaluation import open_recording
-    from dualarm_sim.workspace import grid_point, workspace_for
     from hardware.calibration import load_calibration
     from hardware.camera_calibration import load_camera_calibration
     from hardware.deploy import DeployInterrupted, deploy
 
     cell = load_config(args.cell)
     policy = flags.policy(args, cell)
-    goal = None
-    if args.goal:
-        xy, theta = flags.pose(args.goal)
-        goal = (grid_point(workspace_for(cell), xy, "--goal"), theta)
+    settings = _settings(args, cell)
     calibration = load_calibration(cell, args.calibration) if args.calibration else None
     camera_model = load_camera_calibration(args.camera_calibration, cell) if args.camera_calibration else None
     echo = (lambda line: print(line, file=sys.stderr)) if args.json else print
@@ -77,14 +77,9 @@ def run(args: argparse.Namespace) -> int:
         if args.record else None
     try:
         with progress.for_args(args)(args.episodes, f"deploying {policy.name}") as tick:
-            summary = deploy(cell, policy.make, policy.arch, policy.encoding, port=args.port, virtual=args.virtual,
-                             goal=goal, episodes=args.episodes, seed=args.seed, dry=args.dry_run, log_path=args.log,
-                             camera_spec=args.camera, calibration=calibration, time_scale=args.time_scale,
-                             echo=echo, on_episode=tick, settings={"policy": args.policy},
-                             on_step=recording.log_step if recording else None, camera_model=camera_model,
-                             closed_loop=args.closed_loop, self_calibrate=args.self_calibrate, preset=args.preset,
-                             virtual_cell=load_config(args.virtual_cell) if args.virtual_cell else None,
-                             perturb=args.perturb, **options)
+            summary = deploy(cell, policy.make, policy.arch, policy.encoding, settings, calibration=calibration,
+                             camera_model=camera_model, echo=echo, on_episode=tick, notes={"policy": args.policy},
+                             on_step=recording.log_step if recording else None, **options)
     except DeployInterrupted as exc:
         print(f"dualarm: {exc}", file=sys.stderr)
         return 130
@@ -98,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     moves = ("guided" if args.closed_loop else "open loop") + (
         f", hand-eye calibrated at {args.self_calibrate} points" if args.self_calibrate else "")
     rows = [("true cell", (args.preset or args.virtual_cell or "cell.toml's") if args.virtual else "the real one"),
-            ("moves", moves), ("goal", "the goal card's" if goal is None else "--goal"),
+            ("moves", moves), ("goal", "the goal card's" if settings.goal is None else "--goal"),
             ("episodes", str(summary["episodes"])), ("success", f"{100 * summary['success_rate']:.1f} %"),
             ("mean moves", f"{summary['mean_moves']:.2f}"), ("outcomes (camera)", tables.counts(summary["outcomes"]))]
     vision = summary["vision_error"]
@@ -109,3 +104,18 @@ def run(args: argparse.Namespace) -> int:
     tables.show(tables.figures(f"deploy {policy.name} ({summary['mode']}), architecture {policy.arch}, "
                                f"seed {args.seed}", rows))
     return 0
+
+
+def _settings(args: argparse.Namespace, cell: CellConfig) -> DeploySettings:
+    from dualarm_sim.workspace import grid_point, workspace_for
+    from hardware.deploy import DeploySettings
+
+    goal = None
+    if args.goal:
+        xy, theta = flags.pose(args.goal)
+        goal = (grid_point(workspace_for(cell), xy, "--goal"), theta)
+    return DeploySettings(port=args.port, virtual=args.virtual, goal=goal, episodes=args.episodes, seed=args.seed,
+                          dry=args.dry_run, log_path=args.log, camera_spec=args.camera, time_scale=args.time_scale,
+                          closed_loop=args.closed_loop, self_calibrate=args.self_calibrate, perturb=args.perturb,
+                          preset=args.preset,
+                          virtual_cell=load_config(args.virtual_cell) if args.virtual_cell else None)

@@ -20,12 +20,13 @@ from dualarm_sim.config import ARMS
 from dualarm_sim.planner import PlannerPolicy
 from hardware import deploy as deploy_module
 from hardware import real_cell
-from hardware.deploy import DeployError, DeployInterrupted, Loop, run_deploy, session, visible_tasks
+from hardware.deploy import DeployError, DeployInterrupted, DeploySettings, Loop, run_deploy, session, visible_tasks
 from hardware.deploy_log import DeployLog
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 
 TIME_SCALE = 8.0  # simulated seconds per second: the virtual cell runs ahead of the wall clock
+VIRTUAL = DeploySettings(virtual=True, time_scale=TIME_SCALE, seed=0)
 
 
 def _records(path) -> list[dict]:
@@ -105,8 +106,7 @@ def test_a_dry_run_prints_the_commands_and_sends_none(tmp_path, capsys, captured
 def _fault_run(cell, tmp_path, trigger, loop: Loop | None = None):
     """A virtual deploy whose on_record hook `trigger(record, rig)` injects a fault; -> (error, records, rig)."""
     log_path = tmp_path / "fault.jsonl"
-    with session(cell, port=None, virtual=True, time_scale=TIME_SCALE, seed=0, reply_timeout=0.05) as (
-            hardware, camera, rig):
+    with session(cell, VIRTUAL, reply_timeout=0.05) as (hardware, camera, rig):
         tasks, final_arms, _ = visible_tasks(rig, "b", 0, 1, None)
         log = DeployLog(log_path, on_record=lambda record: trigger(record, rig))
         with pytest.raises(DeployError) as caught:
@@ -288,7 +288,7 @@ def test_a_ctrl_c_during_the_parking_at_the_end_of_a_run_waits_for_the_park(cell
             pressed.append("SIGINT")
             os.kill(os.getpid(), signal.SIGINT)
 
-    with session(cell, port=None, virtual=True, time_scale=TIME_SCALE, seed=0) as (hardware, camera, rig):
+    with session(cell, VIRTUAL) as (hardware, camera, rig):
         tasks, final_arms, _ = visible_tasks(rig, "b", 0, 1, None)
         log = DeployLog(tmp_path / "end.jsonl", on_record=lambda record: ctrl_c_in_the_last_park(record, rig))
         result = run_deploy(cell, PlannerPolicy, "b", "raw", tasks, final_arms, hardware=hardware, camera=camera,
@@ -332,6 +332,21 @@ def test_deploy_needs_a_port_or_the_virtual_cell(capsys):
     assert cli.main(["deploy", "--policy", "planner"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "one of the arguments --port --virtual is required" in err
+
+
+@pytest.mark.parametrize("settings, message", [
+    ({}, "exactly one of a serial port and the virtual cell"),
+    ({"port": "/dev/ttyUSB0", "virtual": True}, "exactly one of a serial port and the virtual cell"),
+    ({"port": "/dev/ttyUSB0", "preset": "wide"}, "they need --virtual"),
+    ({"virtual": True, "preset": "wide", "virtual_cell": "cell"}, "either as a preset"),
+    ({"virtual": True, "self_calibrate": -1}, "--self-calibrate is a number of points per arm, got -1"),
+    ({"virtual": True, "perturb": 1.5}, "--perturb is a probability per step, got 1.5"),
+    ({"port": "/dev/ttyUSB0", "perturb": 0.2}, "--perturb needs the virtual cell")])
+def test_deploy_settings_refuse_a_run_that_cannot_be(cell, settings, message):
+    if settings.get("virtual_cell") == "cell":
+        settings = {**settings, "virtual_cell": cell}
+    with pytest.raises(DeployError, match=message):
+        DeploySettings(**settings)
 
 
 def test_a_missing_camera_is_one_line_and_exit_code_2(tmp_path, capsys):
