@@ -1,10 +1,10 @@
 <!--
-  Lynxmotion AL5A, one arm, for dualarm_sim.physics.cell_model.
+  Lynxmotion AL5A, one arm, for dualarm_sim.physics.cell_scene.
 
   NOT A COMPLETE MODEL ON ITS OWN: every number that lives in assets/cell.toml
   (shoulder height and offset, humerus, forearm, wrist-to-grasp, gripper opening,
   base and link radii, joint limits) is a zero or 1 mm placeholder here, marked
-  "cell.toml", and is set by cell_model.build_cell from the CellConfig. See README.md.
+  "cell.toml", and is set by cell_scene.build_cell from the CellConfig. See README.md.
 
   Frame of the arm: origin on the table on the base's turning axis, x the
   direction the arm faces at base angle 0, z up. Pitch hinges turn about -y so a

@@ -1,10 +1,10 @@
 <!--
   DUPLO 2x2 brick with a toothpick standing in the centre of its top, for
-  dualarm_sim.physics.cell_model.
+  dualarm_sim.physics.cell_scene.
 
   NOT A COMPLETE MODEL ON ITS OWN: the brick's mesh, its mass properties, the
   toothpick's size and the grasp site's height are generated from assets/cell.toml
-  ([block], [task] grasp_height) by cell_model.build_cell; see README.md.
+  ([block], [task] grasp_height) by cell_scene.build_cell; see README.md.
   The worldbody holds the parts directly: the cell attaches them to a frame with a
   free joint (MuJoCo allows a free joint on top-level bodies only).
 

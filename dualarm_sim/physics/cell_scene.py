@@ -9,7 +9,7 @@ poses from [bases], the brick's mesh, mass and toothpick from [block], the
 grasp site from [task], the top camera from [camera], the printed ArUco cards'
 sides from [markers].
 
-Frames and names: the world frame of DESIGN.md (table top at z = 0); each arm
+Frames and names: the world frame of docs/architecture.md, *Conventions* (table top at z = 0); each arm
 is attached with the prefix `left/` or `right/` at its base pose; the block's
 frame is the centre of its bottom face, prefix `block/`. The goal card (geom and
 site `goal_card`) lies on the mocap body `goal`, whose frame is the card's centre
