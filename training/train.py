@@ -1,4 +1,7 @@
-"""The training run: stages, the batched env, the replay, logging; then evaluation and the checkpoint.
+"""Training a config's networks: the stages, the batched env, the replay and log.csv (with its greedy checks).
+
+The checkpoint, its evaluation and the curves are `training.run`'s (`dualarm train` calls it); this module
+returns the trained networks and the metadata that goes beside them.
 
 Architecture b with pretraining runs the paper's three stages (IV-B2):
   1. the final head alone on the one-step env (goal = start), choosing only
@@ -24,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dualarm_sim import dynamics
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.tasks import sample_tasks
@@ -141,7 +145,7 @@ def _train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.d
                     history.stage.append(stage.name)
                     history.returns.append(float(running_return[i]))
                     history.moves.append(int(infos["moves"][i]))
-                    recent.add(running_return[i], infos["moves"][i], infos["outcome"][i] == 1)
+                    recent.add(running_return[i], infos["moves"][i], infos["outcome"][i] == dynamics.CR)
                 running_return[done] = 0.0
                 stats = recent.means()  # they change only when episodes end
             obs = next_obs
@@ -191,7 +195,7 @@ class _Checks:
             actions = agent.greedy(obs, infos["action_mask"])
             obs, _, terminated, truncated, infos = self.env.step(actions)
             ended = running & (terminated | truncated)
-            success[ended] = infos["outcome"][ended] == 1
+            success[ended] = infos["outcome"][ended] == dynamics.CR
             moves[ended] = infos["moves"][ended]
             running &= ~ended
         return round(float(success.mean()), 4), round(float(moves.mean()), 3)
