@@ -154,7 +154,7 @@ class Block:
 class Camera:
     width: int = _num(1, 10_000)
     height: int = _num(1, 10_000)
-    fovx: float = _angle(0.0, math.pi, strict_lo=True)
+    # The vertical field alone: MuJoCo and the pinhole model take square pixels, the horizontal field follows.
     fovy: float = _angle(0.0, math.pi, strict_lo=True)
     position: tuple[float, float, float] = _num(-5.0, 5.0)
 

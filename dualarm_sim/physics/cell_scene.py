@@ -261,7 +261,7 @@ def build_cell(config: CellConfig, timestep: float | None = None) -> mjcf.RootEl
     # MuJoCo takes the vertical fov and square pixels, so a width x height image spans
     # 2 atan(tan(fovy/2) width/height) across: 54.2 deg for 640 x 480 at 42 deg. The D435's
     # 69 x 42 deg is its 16:9 field (tan 34.5 / tan 21 = 1.79); a 4:3 mode that crops the
-    # sensor's sides sees the same 54 deg across, so camera.fovx is not used here.
+    # sensor's sides sees the same 54 deg across, which is why cell.toml gives fovy alone.
     root.worldbody.add("camera", name="top", pos=cam.position, fovy=math.degrees(cam.fovy))
     return root
 
