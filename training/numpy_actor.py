@@ -3,13 +3,15 @@
 torch trains the networks; a decision runs here instead. At batch 1 torch's fixed cost per call
 (operator dispatch and tensor wrapping, layer by layer) was more than the matrix-vector products
 themselves: a shipped arch_b network took 46 µs in torch and 18 in numpy, most of that reading its
-1 MB of float32 weights.
+1 MB of float32 weights. A masked decision reads less of them: the output layer's rows of the feasible
+actions alone, copied once for each mask (the envs' masks are one of 16: which arms reach the block and
+the goal), so the infeasible half of arch_b's 392 Q-values is never computed.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.special import expit
@@ -60,14 +62,39 @@ class NumpyQNetwork:
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Q of every action for one observation (d,), float32."""
+        return self.q_of(self.features(obs), tuple(stack[-1] for stack in self.stacks))
+
+    def features(self, obs: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Each stack's last hidden layer for one observation (d,): what its output layer reads."""
         x = np.asarray(obs, dtype=np.float32)
         outs = []
         for stack in self.stacks:
             h = x
-            for layer in stack:
+            for layer in stack[:-1]:
                 h = layer(h)
             outs.append(h)
-        return outs[0] if len(outs) == 1 else np.concatenate(outs)
+        return tuple(outs)
+
+    @staticmethod
+    def q_of(features: tuple[np.ndarray, ...], outputs: tuple[Dense, ...]) -> np.ndarray:
+        """The stacks' outputs side by side, each output layer of `outputs` on its stack's features."""
+        if len(outputs) == 1:
+            return outputs[0](features[0])
+        return np.concatenate([layer(h) for layer, h in zip(outputs, features, strict=True)])
+
+    @property
+    def n_actions(self) -> int:
+        return sum(len(stack[-1].bias) for stack in self.stacks)
+
+    def restricted(self, actions: np.ndarray) -> tuple[Dense, ...]:
+        """Each stack's output layer with the rows of `actions` (ascending indices into all Q-values) alone."""
+        layers, start = [], 0
+        for stack in self.stacks:
+            out = stack[-1]
+            rows = actions[(actions >= start) & (actions < start + len(out.bias))] - start
+            layers.append(Dense(np.ascontiguousarray(out.weight[rows]), out.bias[rows].copy(), out.activation))
+            start += len(out.bias)
+        return tuple(layers)
 
 
 def _dense_layers(body: nn.Sequential) -> tuple[Dense, ...]:
@@ -107,11 +134,33 @@ class GreedyActor:
 
     q: NumpyQNetwork
     masking: bool
+    # mask bytes -> (the feasible actions, the output layers restricted to them); bounded by _MASKS_KEPT
+    _by_mask: dict[bytes, tuple[np.ndarray, tuple[Dense, ...]]] = field(default_factory=dict, init=False,
+                                                                       repr=False)
 
     def __call__(self, obs: np.ndarray, info: dict | None = None) -> int:
-        q = self.q.q_values(obs)
-        if self.masking and info is not None:
-            mask = np.asarray(info["action_mask"])
-            if mask.any():
-                q = np.where(mask, q, -np.inf)
-        return int(q.argmax())
+        if not self.masking or info is None:
+            return int(self.q.q_values(obs).argmax())
+        mask = np.asarray(info["action_mask"], dtype=bool)
+        feasible, outputs = self._restricted(mask)
+        if not len(feasible):
+            return int(self.q.q_values(obs).argmax())
+        # Of the feasible Q-values, in ascending action order: the first highest is torch's argmax too.
+        return int(feasible[self.q.q_of(self.q.features(obs), outputs).argmax()])
+
+    def _restricted(self, mask: np.ndarray) -> tuple[np.ndarray, tuple[Dense, ...]]:
+        key = mask.tobytes()
+        kept = self._by_mask.get(key)
+        if kept is None:
+            if mask.shape != (self.q.n_actions,):
+                raise ValueError(f"action mask of shape {mask.shape} for a network of {self.q.n_actions} actions")
+            feasible = np.flatnonzero(mask)
+            kept = (feasible, self.q.restricted(feasible))
+            if len(self._by_mask) >= _MASKS_KEPT:
+                del self._by_mask[next(iter(self._by_mask))]  # the oldest
+            self._by_mask[key] = kept
+        return kept
+
+
+# The envs' masks are one of 16; a caller with masks of its own keeps at most this many output layers.
+_MASKS_KEPT = 32

@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 
 ENCODINGS = ("raw", "features", "relative")
 _ARM_CODE = np.array([-1.0, 1.0, 0.0], dtype=np.float32)  # indexed by arm, NO_ARM (-1) -> 0
+_ARM_CODE_ROWS = _ARM_CODE[:, None]  # the same, each a (1,) block of columns
 TURN_BINS = 72
 _BUMP_KAPPA = 400.0  # von Mises concentration: a bump about 3 degrees wide (1/sqrt(kappa) rad)
 _BUMP_CENTRES = np.linspace(0, 2 * np.pi, TURN_BINS, endpoint=False)
@@ -53,6 +54,9 @@ class Encoder:
         lo, hi = pts.min(0), pts.max(0)
         object.__setattr__(self, "_centre", (lo + hi) / 2)
         object.__setattr__(self, "_half", np.maximum((hi - lo) / 2, self.ws.spacing))
+        # Each grid point as `_xy` scales it (the same operations, so the same bits): a goal's, looked up.
+        object.__setattr__(self, "_points_xy", (pts - self._centre) / self._half)  # type: ignore[attr-defined]
+        object.__setattr__(self, "_head_order", _head_order(self.arch))
 
     @property
     def size(self) -> int:
@@ -105,6 +109,10 @@ class Encoder:
     def encode_a(self, xy: np.ndarray, site: Site, theta: Value, goal_rel: Value,
                  arm: Index) -> np.ndarray:
         """The block seen at xy (..., 2) with yaw theta; `site`: each arm's yaw and reach there."""
+        # One task, its angles float64 (np.float64 is a float; a float32 yaw turns in float32 below).
+        if self.encoding == "relative" and np.ndim(xy) == 1 and isinstance(theta, float) \
+                and isinstance(goal_rel, float):
+            return self._relative_one(xy, site, theta, goal_rel, None, int(arm))
         blocks = [np.array([*self._xy(xy), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]])]
         if self.encoding == "relative":
             blocks += self._relative(site, theta, [goal_rel])
@@ -112,6 +120,9 @@ class Encoder:
 
     def encode_b(self, xy: np.ndarray, site: Site, theta: Value, goal: Index,
                  goal_theta: Value, arm: Index) -> np.ndarray:
+        if self.encoding == "relative" and np.ndim(xy) == 1 and isinstance(theta, float) \
+                and isinstance(goal_theta, float):
+            return self._relative_one(xy, site, theta, goal_theta, int(goal), int(arm))
         blocks = [np.array([*self._xy(xy), *self._angle(theta), *self._xy(self.ws.points[goal]),
                             *self._angle(goal_theta), _ARM_CODE[arm]])]
         if self.encoding == "relative":
@@ -119,6 +130,57 @@ class Encoder:
             blocks += self._relative(site, theta, [goal_theta - phi_goal[0], goal_theta - phi_goal[1]],
                                      self.ws.reach[:, goal])
         return _stack(blocks)
+
+    def _relative_one(self, xy: np.ndarray, site: Site, theta: float, goal_angle: float, goal: int | None,
+                      arm: int) -> np.ndarray:
+        """One task's `relative` observation (a: goal_angle is goal_rel, goal None; b: goal_theta and
+        the goal's index): `encode_a` / `encode_b` to the bit, in a fifth of the numpy calls.
+
+        A decision at batch 1 encodes one task, where numpy's fixed cost per call, not arithmetic,
+        was the time. Every value is made by the same float64 operations as in the batched path, in
+        one call for all of a kind (the sines and cosines, the bumps), then cast to float32 once."""
+        k = 2 * np.pi / self.period
+        phi = np.asarray(site.phi)
+        if goal is None:  # a: the turn for each first arm b1 to the one final arm
+            n_turns = 2
+            turn = goal_angle - (theta - phi)
+            reach: tuple = (site.reach,)
+            head = 13
+        else:  # b: for each (first arm b1, final arm), b1 the outer loop
+            n_turns = 4
+            turn = (goal_angle - self.ws.phi[:, goal]) - (theta - phi)[:, None]
+            reach = (site.reach, self.ws.reach[:, goal])
+            head = 21
+        angles = np.empty(2 + n_turns)
+        angles[0], angles[1] = theta, goal_angle
+        angles[2:] = turn.ravel()
+        angles *= k
+        sin_cos = np.empty((2, 2 + n_turns))
+        np.sin(angles, out=sin_cos[0])
+        np.cos(angles, out=sin_cos[1])
+        turns = angles[2:, None]
+        exponent = np.cos(turns - _BUMP_CENTRES)
+        exponent -= 1.0
+        exponent *= _BUMP_KAPPA
+        obs = np.zeros(head + n_turns * TURN_BINS, dtype=np.float32)
+        # The bumps' far tails stay 0, as in `_relative`; float64 exp, cast to float32 as it is stored.
+        np.exp(exponent, out=obs[head:].reshape(n_turns, TURN_BINS), where=exponent >= _LOG_FLOAT32_TINY)
+        scaled = (xy - self._centre) / self._half  # type: ignore[attr-defined]  # set in __post_init__
+        goal_xy = () if goal is None else (self._points_xy[goal],)  # type: ignore[attr-defined]
+        obs[self._head_order] = np.concatenate(  # type: ignore[attr-defined]
+            [scaled, *goal_xy, sin_cos.ravel(), _ARM_CODE_ROWS[arm], *reach])
+        return obs
+
+
+def _head_order(arch: str) -> np.ndarray:
+    """Where `_relative_one`'s head values (xy, [goal xy,] the sines, the cosines, b, the reach flags) go
+    in an observation: the columns of `encode_a` / `encode_b` before the bumps."""
+    if arch == "a":  # x y, sin cos theta, sin cos goal_rel, b; sin cos of 2 turns; reach
+        sines, cosines = [2, 4, 7, 9], [3, 5, 8, 10]
+        return np.array([0, 1, *sines, *cosines, 6, 11, 12])
+    # x y, sin cos theta, goal x y, sin cos goal_theta, b; sin cos of 4 turns; reach, goal reach
+    sines, cosines = [2, 6, 9, 11, 13, 15], [3, 7, 10, 12, 14, 16]
+    return np.array([0, 1, 4, 5, *sines, *cosines, 8, 17, 18, 19, 20])
 
 
 def _stack(blocks: list) -> np.ndarray:

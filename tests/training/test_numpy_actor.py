@@ -164,3 +164,64 @@ def test_a_network_that_scales_its_inputs_decides_in_numpy_as_in_torch_and_keeps
     loaded = DQNPolicy(tmp_path, cell).networks["policy"]
     assert torch.equal(loaded.inputs.centre, net.inputs.centre) and torch.equal(loaded.inputs.radius, net.inputs.radius)
     assert_same_decisions(loaded, False, obs, masks)
+
+
+@pytest.mark.parametrize("arch", ["a", "b"])
+@pytest.mark.parametrize("on_grid", [True, False])
+def test_one_task_is_encoded_to_the_bit_as_in_a_batch(arch, on_grid):
+    # A decision encodes one task through its own short path (observations.Encoder._relative_one); the
+    # batched envs and the training encode many at once: the network must see the same numbers.
+    core = HandoverCore.build(None, arch, "relative", final_robot="right")
+    rng = np.random.default_rng(3)
+    n = 400
+    pos = rng.integers(0, len(core.ws.points), n)
+    goal = rng.integers(0, len(core.ws.points), n)
+    theta = rng.uniform(-12.0, 12.0, n)  # past a turn too: the encoding wraps nothing itself
+    goal_theta = rng.uniform(-np.pi, np.pi, n)
+    goal_rel = core.goal_rel(goal, goal_theta)
+    arm = rng.integers(-1, 2, n)
+    offset = None if on_grid else rng.normal(0.0, 0.01, (n, 2))
+    xy, seen, site = core.measure(pos, theta, offset)
+    batch = core.encode(pos, (xy, seen, site), arm, goal, goal_theta, goal_rel)
+    for i in range(n):
+        one_site = None if on_grid else core.site(int(pos[i]), offset[i])
+        measured = (core.ws.points[pos[i]] + (0 if on_grid else offset[i]), float(theta[i]), one_site)
+        one = core.encode(int(pos[i]), measured, int(arm[i]), int(goal[i]), float(goal_theta[i]), float(goal_rel[i]))
+        assert one.dtype == np.float32 and one.shape == (core.encoder.size,)
+        assert one.tobytes() == batch[i].tobytes(), i
+
+
+def test_a_float32_yaw_is_encoded_as_a_batch_of_float32_yaws():
+    core = HandoverCore.build(None, "b", "relative")
+    theta = np.array([0.3, -2.0, 4.0], dtype=np.float32)
+    pos, goal = np.array([3, 40, 77]), np.array([10, 5, 120])
+    batch = core.encode(pos, (core.ws.points[pos], theta, None), np.array([0, 1, -1]), goal, np.zeros(3),
+                        np.zeros(3))
+    for i in range(3):
+        one = core.encode(int(pos[i]), (core.ws.points[pos[i]], theta[i], None), [0, 1, -1][i], int(goal[i]),
+                          0.0, 0.0)
+        assert one.tobytes() == batch[i].tobytes()
+
+
+def test_a_mask_reused_and_changed_in_place_decides_by_what_it_holds_now():
+    hp = load_hyperparams("improved_b")
+    torch.manual_seed(3)
+    net = build_network(hp, 9, 6).eval()
+    act = greedy_actor(net, masking=True)
+    obs = np.linspace(-1, 1, 9, dtype=np.float32)
+    q = act.q.q_values(obs)
+    mask = np.zeros(6, bool)
+    info = {"action_mask": mask}
+    for feasible in ([0], [4, 5], [1, 2, 3], [], [0, 5], [4, 5]):
+        mask[:] = False
+        mask[feasible] = True
+        expected = feasible[int(np.argmax(q[feasible]))] if feasible else int(q.argmax())
+        assert act(obs, info) == expected
+    assert act(obs, {"action_mask": [1, 0, 0, 0, 0, 0]}) == 0  # a list of 0/1 is a mask too
+
+
+def test_a_mask_that_does_not_fit_the_network_is_refused():
+    hp = load_hyperparams("improved_b")
+    act = greedy_actor(build_network(hp, 9, 6), masking=True)
+    with pytest.raises(ValueError, match="6 actions"):
+        act(np.ones(9, dtype=np.float32), {"action_mask": np.ones(7, bool)})
