@@ -24,9 +24,9 @@ import numpy as np
 from dualarm_sim import moves
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import DualarmError, RefusedMoveError, UnreachableError
-from dualarm_sim.kinematics import Arm, base_yaw, level_correction, wrap
+from dualarm_sim.kinematics import Arm, base_yaw, joint_correction, wrap
 from dualarm_sim.perception.eye import SIGHTING_FRAMES
-from dualarm_sim.self_calibration import HandEye, fit
+from dualarm_sim.self_calibration import HandEye, fit, sighted
 from dualarm_sim.workspace import workspace_for
 
 FRAME_RATE = 30.0  # Hz, the camera's frames that a sighting of a gripper held still averages
@@ -209,13 +209,22 @@ class Cell(ABC):
         gripper's fiducial (`senses.gripper`). The error is `target` (the pick point where the block was
         seen, or the place point) less the grasp point: carried, the toothpick is in the fingers, under
         the grasp point; in height, where the gripper should be less where it is seen. A sighting that
-        finds nothing ends the corrections. The step is `kinematics.level_correction`'s, in joint space
-        rather than a new target for the IK: it holds over the heights of that end, and past the nominal
-        arm's reach. A correction the cell refuses (`check`: with the rest of the move it re-aims, past a
+        finds nothing ends the corrections. The step is `kinematics.joint_correction`'s over base, shoulder
+        and elbow, the wrist left alone, on the camera's reading of the grasp point (`self_calibration.
+        sighted`: a gripper pitched by shoulder and elbow zero errors reads 5 mm off at 6 deg). In joint
+        space rather than a new target for the IK, it takes a servo's zero error back where it is: it holds
+        over the heights of that end, levels the gripper again, and works past the nominal arm's reach.
+        A correction the cell refuses (`check`: with the rest of the move it re-aims, past a
         servo's limits) is not made, and ends the corrections."""
         g, made = self.guide, 0
         assert g is not None and self.senses is not None  # called only with a guide, which needs senses
         meant = moves.heights(self.config)[0 if segment.name == "descend" else 1]
+        model = Arm.from_config(self.config, arm)
+        fiducial = np.asarray(self.config.markers.fiducial_to_grasp, float)
+
+        def reading(x: np.ndarray) -> np.ndarray:  # what the camera reads of the grasp point at joint angles x
+            return sighted(model, fiducial, x)
+
         q = segment.q
         for _ in range(g.looks):
             self.still(SIGHTING_FRAMES / FRAME_RATE, label)  # still, while the camera takes its frames
@@ -225,7 +234,7 @@ class Cell(ABC):
             error = np.array([*(np.asarray(target, float) - gripper[:2]), meant - gripper[2]])
             if np.linalg.norm(error) <= g.tolerance:
                 break
-            dq = level_correction(Arm.from_config(self.config, arm), q, error)
+            dq = joint_correction(model, q, error, reading)
             correction = moves.Segment("correct", q + dq, segment.gap)
             corrected = [offsets[0] + dq * (end == 0), offsets[1] + dq * (end == 1)]
             try:

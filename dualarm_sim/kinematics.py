@@ -16,6 +16,7 @@ and takes arrays of points shaped (..., 2) or (..., 3).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import overload
 
@@ -125,24 +126,26 @@ def forward(arm: Arm, q: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-_JACOBIAN_STEP = 1e-4  # rad, the finite difference of level_correction's Jacobian
+_JACOBIAN_STEP = 1e-4  # rad, the finite difference of a joint correction's Jacobian
 _DAMPING = 0.02  # m: damped least squares, so a correction near full reach stays small
+# What a closed loop's correction turns: base, shoulder and elbow, each alone (the wrist left as it is). What is
+# wrong on a hobby arm are its servos' zeros; turning those joints back by their errors puts the grasp point
+# where it was aimed and the gripper level again, over every height of that end of the move.
+SERVO_JOINTS = np.eye(5)[:3]
 
 
-def level_correction(arm: Arm, q: np.ndarray, error: np.ndarray) -> np.ndarray:
-    """The joint change (5,) that moves the grasp point by `error` (3,, m) from joint angles q, the gripper
-    kept level (the wrist pitch takes back what shoulder and elbow turn).
+def joint_correction(arm: Arm, q: np.ndarray, error: np.ndarray,
+                     point: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+    """The joint change (5,) of base, shoulder and elbow that moves `point(q)` (default the grasp point; a
+    camera's reading of it, say) by `error` (3,, m) from joint angles q.
 
-    Damped least squares over base, shoulder and elbow; a joint the step would drive past its travel stops
-    at its end (a servo would), and the others take what is left. A closed loop's correction: what is
-    wrong on a real arm are its servos' zeros, so a joint-space step holds over the heights it is used at."""
+    Damped least squares; a joint the step would drive past its travel stops at its end (a servo would),
+    and the others take what is left."""
     q = np.asarray(q, float)
-    basis = np.zeros((3, 5))
-    basis[0, 0] = 1.0
-    basis[1, [1, 3]] = 1.0, -1.0
-    basis[2, [2, 3]] = 1.0, -1.0
-    at = forward(arm, q)["grasp"]
-    jac = np.stack([(forward(arm, q + _JACOBIAN_STEP * b)["grasp"] - at) / _JACOBIAN_STEP for b in basis], -1)
+    at_q = point if point is not None else (lambda x: forward(arm, x)["grasp"])
+    basis = SERVO_JOINTS
+    at = at_q(q)
+    jac = np.stack([(at_q(q + _JACOBIAN_STEP * b) - at) / _JACOBIAN_STEP for b in basis], -1)
     lo, hi = arm.limits[:, 0], arm.limits[:, 1]
     free, step = [0, 1, 2], np.zeros(3)  # base, shoulder, elbow: column k drives joint k
     while free:

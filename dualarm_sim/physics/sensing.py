@@ -72,8 +72,10 @@ class SimulatedSenses:
         return seen
 
     def gripper(self, arm: int) -> np.ndarray | None:
-        """The arm's grasp point, held still: (x, y, height over the table) m, or None when not seen."""
-        truth = self.cell.grasp_point(arm)
+        """The arm's grasp point as the camera reads it off the fiducial card, held still: (x, y, height over the
+        table) m, or None when not seen. Its error is against a perfect camera's reading of the card
+        (`PhysicsCell.gripper_reading`): how a pitched gripper reads is geometry, not the camera's error."""
+        truth = self.cell.gripper_reading(arm)
         centre, yaw = self.cell.fiducial_pose(arm)
         inside = self._card_in_view(centre[:2], yaw, self.cell.config.markers.gripper_size, centre[2])
         seen = self._gripper(arm) if inside or self.renders else None
@@ -181,7 +183,7 @@ class ModelSenses(SimulatedSenses):
 
     def _gripper(self, arm: int) -> np.ndarray | None:
         error = self._error("gripper")
-        return None if error is None else self.cell.grasp_point(arm) + error
+        return None if error is None else self.cell.gripper_reading(arm) + error
 
     def _goal(self) -> tuple[np.ndarray, float] | None:
         error, (xy, yaw) = self._error("goal"), self.cell.goal_pose()

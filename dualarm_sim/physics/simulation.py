@@ -265,6 +265,15 @@ class PhysicsCell(Cell):
         pose = self.block_pose()
         return pose.xy, pose.yaw
 
+    def gripper_reading(self, arm: int) -> np.ndarray:
+        """What a perfect camera reads of the arm's grasp point from its fiducial card (`Eye.gripper`): the
+        card's centre plus cell.toml's `fiducial_to_grasp` turned by the card's yaw, z over the table. The
+        grasp point itself where the gripper is level; off it where the gripper pitches."""
+        centre, yaw = self.fiducial_pose(arm)
+        dx, dy, dz = self.config.markers.fiducial_to_grasp
+        c, s = math.cos(yaw), math.sin(yaw)
+        return centre + np.array([c * dx - s * dy, s * dx + c * dy, dz - self.model.geom_pos[self._table, 2]])
+
     def grasp_point(self, arm: int) -> np.ndarray:
         """Where the arm's grasp point (between the finger pads) truly is: x, y and its height over the table."""
         return self.data.site_xpos[self.scene.site(arm, "grasp")] - [0.0, 0.0, self.model.geom_pos[self._table, 2]]

@@ -10,7 +10,7 @@ from dualarm_sim.kinematics import (
     forward,
     grasp_feasible,
     inverse,
-    level_correction,
+    joint_correction,
     relative_yaw,
     within_limits,
     wrap,
@@ -106,20 +106,33 @@ def test_a_handover_changes_the_relative_orientation_by_the_yaw_difference(cell)
     assert np.allclose(wrap(rel_left_again - rel_right + turn), 0, atol=1e-12)
 
 
-def test_a_level_correction_moves_the_grasp_point_by_the_error_and_keeps_the_gripper_level(left):
+def test_a_joint_correction_moves_the_grasp_point_by_the_error_turning_base_shoulder_and_elbow_only(left):
     q = inverse(left, np.array([-0.05, 0.08, 0.07])).q
     error = np.array([0.004, -0.003, -0.006])
-    dq = level_correction(left, q, error)
+    dq = joint_correction(left, q, error)
     moved = forward(left, q + dq)["grasp"] - forward(left, q)["grasp"]
     assert np.linalg.norm(moved - error) < 0.15 * np.linalg.norm(error)  # first order, damped: a loop iterates
-    assert dq[1] + dq[2] + dq[3] == pytest.approx(0.0, abs=1e-12) and dq[4] == 0.0
+    assert dq[3] == 0.0 and dq[4] == 0.0  # the wrist left alone: a servo zero's error is taken back where it is
 
 
-def test_a_level_correction_stops_a_joint_at_its_travel_and_moves_the_others(left):
+def test_a_joint_correction_takes_back_shoulder_and_elbow_zero_errors_and_levels_the_gripper(left):
+    q = inverse(left, np.array([-0.05, 0.08, 0.07])).q
+    zeros = np.radians([0.0, 3.0, 3.0, 0.0, 0.0])  # what the servos turn past their commands
+    at = forward(left, q)["grasp"]
+    q_true = q.copy()
+    for _ in range(3):  # the closed loop's looks
+        dq = joint_correction(left, q_true, at - forward(left, q_true + zeros)["grasp"])
+        q_true = q_true + dq
+    truly = q_true + zeros
+    assert np.linalg.norm(forward(left, truly)["grasp"] - at) < 2e-4
+    assert abs(truly[1] + truly[2] + truly[3]) < np.radians(0.5)  # level again, not 6 deg nose up
+
+
+def test_a_joint_correction_stops_a_joint_at_its_travel_and_moves_the_others(left):
     q = inverse(left, np.array([-0.21, 0.20, 0.07])).q  # straight ahead of the base's +90 degree end
     q[0] = left.limits[0, 1]
     error = np.array([-0.005, 0.0, -0.004])  # sideways (the base would turn past +90) and down
-    dq = level_correction(left, q, error)
+    dq = joint_correction(left, q, error)
     assert q[0] + dq[0] <= left.limits[0, 1] + 1e-12
     moved = forward(left, q + dq)["grasp"] - forward(left, q)["grasp"]
     assert moved[2] == pytest.approx(error[2], abs=3e-4)  # shoulder and elbow still do their part
