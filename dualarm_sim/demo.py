@@ -5,9 +5,10 @@
 
 In order: the manipulation spaces and their picture, the planner on a task set of each architecture, the
 shipped arch_b policy on the same tasks, random moves and tasks in the MuJoCo cell, a short `compare` open
-and closed loop, a camera calibration of a mounted-off camera, a short `vision-check`, and rendered against
-model sensing. What the shipped policies and the camera calibration need from the training and hardware
-packages the caller passes in (`policies`, `calibrate_camera`), so this module imports neither; each part's
+and closed loop, a camera calibration of a mounted-off camera, a short `vision-check`, rendered against
+model sensing, and a camera-guided `deploy` on a virtual cell drawn from the wide preset. What the shipped
+policies, the camera calibration and the deploy need from the training and hardware packages the caller
+passes in (`policies`, `calibrate_camera`, `deploy_virtual`), so this module imports neither; each part's
 figures go to `show(part, figures)` as they come, and all of them into demo.json.
 """
 
@@ -36,6 +37,8 @@ CAMERA_MARKS = 9
 
 # calibrate_camera(config, offset in m, calibration file to write, its header) -> (found position m, RMS px, marks)
 CameraCalibration = Callable[[CellConfig, np.ndarray, Path, str], tuple[np.ndarray, float, int]]
+# deploy_virtual(config, policy, episodes, seed, log file) -> deploy's summary, on a virtual `wide` cell, guided
+VirtualDeploy = Callable[[CellConfig, TrainedPolicy, int, int, Path], dict]
 Show = Callable[[str, Any], None]
 
 
@@ -50,6 +53,7 @@ class DemoSettings:
     physics_episodes: int = 10
     compare_episodes: int = 3
     vision_poses: int = 10
+    deploy_episodes: int = 2
 
 
 def _ignore(part: str, figures: Any) -> None:
@@ -58,9 +62,10 @@ def _ignore(part: str, figures: Any) -> None:
 
 def run(config: CellConfig, out: Path, settings: DemoSettings = DemoSettings(),
         policies: Mapping[str, TrainedPolicy] | None = None, calibrate_camera: CameraCalibration | None = None,
-        progress: Progress = quiet, show: Show = _ignore) -> dict:
+        progress: Progress = quiet, show: Show = _ignore, deploy_virtual: VirtualDeploy | None = None) -> dict:
     """Every part in turn; returns (and writes to out/demo.json) their figures. `policies`: the shipped
-    policies by name (SHIPPED; a missing one is skipped); `calibrate_camera`: None skips the camera part."""
+    policies by name (SHIPPED; a missing one is skipped); `calibrate_camera`, `deploy_virtual`: None skips
+    the camera part, the deploy part."""
     from dualarm_sim.plots import workspace_figure
     from dualarm_sim.workspace import workspace_for
 
@@ -78,11 +83,12 @@ def run(config: CellConfig, out: Path, settings: DemoSettings = DemoSettings(),
                "compare": _compare(config, s, policies, progress, show),
                "camera": _camera(config, out, calibrate_camera, show),
                "vision": _vision(config, s, out, progress, show),
-               "sensing": _sensing(config, s, policies.get("arch_b_randomized"), progress, show)}
+               "sensing": _sensing(config, s, policies.get("arch_b_randomized"), progress, show),
+               "deploy": _deploy(config, s, out, policies.get("arch_b_randomized"), deploy_virtual, show)}
     path = out / "demo.json"
     path.write_text(json.dumps(results, indent=2))
-    return {**results, "files": [str(picture), *(part["file"] for part in (results["camera"], results["vision"])
-                                                 if part), str(path)]}
+    parts = (results["camera"], results["vision"], results["deploy"])
+    return {**results, "files": [str(picture), *(part["file"] for part in parts if part), str(path)]}
 
 
 def _policy(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, planner_b: dict, progress: Progress,
@@ -183,3 +189,16 @@ def _sensing(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, 
     show("sensing", runs)
     return {mode: {k: r[k] for k in ("episodes", "success_rate", "mean_moves", "wall_s_per_move", "sensing")}
             for mode, r in runs.items()}
+
+
+def _deploy(config: CellConfig, s: DemoSettings, out: Path, policy: TrainedPolicy | None,
+            deploy_virtual: VirtualDeploy | None, show: Show) -> dict:
+    """arch_b_randomized deployed, camera-guided, on a virtual cell drawn from the wide preset: the real
+    cell's driver, perception and loop over a pty, the controller believing cell.toml."""
+    if policy is None or deploy_virtual is None:
+        return {}
+    log = out / "deploy.jsonl"
+    summary = deploy_virtual(config, policy, s.deploy_episodes, s.seed + 1, log)
+    figures = {k: summary[k] for k in ("episodes", "success_rate", "mean_moves", "wall_time_s", "seed")}
+    show("deploy", figures)
+    return {**figures, "file": str(log)}

@@ -4,15 +4,13 @@ from __future__ import annotations
 
 import argparse
 import functools
-import os
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from rich.table import Table
 
 from dualarm_sim import arguments
-from dualarm_sim.commands import flags, progress, tables
+from dualarm_sim.commands import demo_hardware, flags, progress, tables
 from dualarm_sim.config import CellConfig, load_config
 
 
@@ -38,8 +36,8 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.cell)
     settings = demo.DemoSettings(args.episodes, args.seed, args.max_moves, args.physics_moves, args.physics_episodes,
                                  args.compare_episodes, args.vision_poses)
-    results = demo.run(config, Path(args.out), settings, shipped_policies(config), calibrate_camera,
-                       progress.for_args(args), functools.partial(show_part, settings))
+    results = demo.run(config, Path(args.out), settings, shipped_policies(config), demo_hardware.calibrate_camera,
+                       progress.for_args(args), functools.partial(show_part, settings), demo_hardware.deploy_virtual)
     tables.show(summary(results, settings))
     return 0
 
@@ -51,17 +49,6 @@ def shipped_policies(config: CellConfig) -> dict[str, Any]:
 
     return {name: DQNPolicy(CHECKPOINTS / name, config) for name in SHIPPED
             if (CHECKPOINTS / name / "policy.pt").exists()}
-
-
-def calibrate_camera(config: CellConfig, offset: np.ndarray, path: Path, header: str) -> tuple[np.ndarray, float, int]:
-    """The virtual cell's camera calibration (hardware.camera_calibration), its file written to `path`."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from dualarm_sim.demo import CAMERA_MARKS
-    from hardware.camera_calibration import calibrate_virtual, calibration_toml
-
-    fitted, rms, points = calibrate_virtual(config, offset, CAMERA_MARKS)
-    path.write_text(calibration_toml(fitted, rms, len(points), header))
-    return np.asarray(fitted.position), rms, len(points)
 
 
 def show_part(s: Any, part: str, figures: Any) -> None:
@@ -93,6 +80,9 @@ def show_part(s: Any, part: str, figures: Any) -> None:
         out.print("[bold]Sensing[/] (arch_b_randomized, wide physics, closed loop): " + ", ".join(
             f"{mode} {100 * r['success_rate']:.0f} % at {r['wall_s_per_move']:.2f} s per move"
             for mode, r in figures.items()))
+    elif part == "deploy":
+        out.print(f"[bold]Deploy[/] on a virtual wide cell, camera-guided: {100 * figures['success_rate']:.0f} % of "
+                  f"{figures['episodes']} tasks, {figures['wall_time_s']:.0f} s")
 
 
 def summary(results: dict, s: Any) -> Table:
@@ -136,6 +126,10 @@ def summary(results: dict, s: Any) -> Table:
     for mode, run in results["sensing"].items():
         table.add_row(f"sensing {mode}: arch_b_randomized, physics wide, closed loop ({run['episodes']} tasks)",
                       f"{100 * run['success_rate']:.0f} %, {run['wall_s_per_move']:.2f} s per move")
+    if results["deploy"]:
+        d = results["deploy"]
+        table.add_row(f"deploy --virtual --preset wide --closed-loop: arch_b_randomized ({d['episodes']} tasks)",
+                      f"{100 * d['success_rate']:.0f} %, {d['mean_moves']:.2f} moves")
     for f in results["files"]:
         table.add_row("file", f)
     return table
