@@ -146,6 +146,20 @@ def policy_decision_us(config: ConfigSource = None) -> tuple[float, float]:
     return idle, loaded
 
 
+def decision_inputs_us(config: ConfigSource = None) -> float:
+    """The part of `policy_decision_us` before the network, µs: one task's observation encoded anew
+    (`improved_b`'s encoding) and its action mask, median on an idle machine. The rest is the network's."""
+    from training.hyperparams import load_hyperparams
+    from training.policy import decision_latency_us
+
+    env = HandoverBEnv(config=config, encoding=load_hyperparams("improved_b").encoding)
+
+    def first_feasible(_: np.ndarray, info: dict) -> int:  # an answer that costs nothing, to step on
+        return int(np.argmax(info["action_mask"]))
+
+    return decision_latency_us(first_feasible, env)
+
+
 def physics_speed(config: ConfigSource = None, moves: int = 5, seed: int = 0) -> tuple[float, float]:
     """(median simulated seconds per wall second, median physics steps per second) of full pick-and-places.
 
@@ -171,6 +185,7 @@ def run_all(config: ConfigSource = None, quick: bool = False) -> dict:
     rtf, physics_rate = physics_speed(config, moves=2 if quick else 10)
     train = train_rates(config, steps=4_000 // scale, repeats=1 if quick else 3)
     decision, decision_loaded = policy_decision_us(config)
+    decision_inputs = decision_inputs_us(config)
     return {
         "env_step_us": env_step_us(config, steps=20_000 // scale),
         "batched_steps_per_s": batched_steps_per_s(config, batches=100 // scale, repeats=5 if not quick else 1),
@@ -181,6 +196,7 @@ def run_all(config: ConfigSource = None, quick: bool = False) -> dict:
         "decision_latency_us": decision,
         "decision_latency_loaded_us": decision_loaded,
         "decision_latency_load_ratio": decision_loaded / decision,
+        "decision_inputs_us": decision_inputs,  # of decision_latency_us: the encoding and the mask
         "physics_realtime_factor": rtf,
         "physics_steps_per_s": physics_rate,
     }

@@ -35,12 +35,16 @@ class Dense:
     weight: np.ndarray
     bias: np.ndarray
     activation: str | None = None
+    _activate: Callable[[np.ndarray], np.ndarray] | None = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_activate", None if self.activation is None else _NUMPY_ACTIVATIONS[self.activation])
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         h = self.weight @ x
         h += self.bias
-        if self.activation is not None:
-            _NUMPY_ACTIVATIONS[self.activation](h)
+        if self._activate is not None:
+            self._activate(h)
         return h
 
 
@@ -50,6 +54,13 @@ class NumpyQNetwork:
     side by side (ParallelQNetwork: the hand-over moves, then the two final moves)."""
 
     stacks: tuple[tuple[Dense, ...], ...]
+    _hidden: tuple[tuple[Dense, ...], ...] = field(init=False, repr=False)
+    outputs: tuple[Dense, ...] = field(init=False, repr=False)  # each stack's output layer
+
+    def __post_init__(self) -> None:
+        # Each decision walks these; slicing the stacks anew was a measurable part of one.
+        object.__setattr__(self, "_hidden", tuple(stack[:-1] for stack in self.stacks))
+        object.__setattr__(self, "outputs", tuple(stack[-1] for stack in self.stacks))
 
     @classmethod
     def of(cls, net: nn.Module) -> NumpyQNetwork:
@@ -62,15 +73,15 @@ class NumpyQNetwork:
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Q of every action for one observation (d,), float32."""
-        return self.q_of(self.features(obs), tuple(stack[-1] for stack in self.stacks))
+        return self.q_of(self.features(obs), self.outputs)
 
     def features(self, obs: np.ndarray) -> tuple[np.ndarray, ...]:
         """Each stack's last hidden layer for one observation (d,): what its output layer reads."""
         x = np.asarray(obs, dtype=np.float32)
         outs = []
-        for stack in self.stacks:
+        for hidden in self._hidden:
             h = x
-            for layer in stack[:-1]:
+            for layer in hidden:
                 h = layer(h)
             outs.append(h)
         return tuple(outs)
@@ -84,13 +95,12 @@ class NumpyQNetwork:
 
     @property
     def n_actions(self) -> int:
-        return sum(len(stack[-1].bias) for stack in self.stacks)
+        return sum(len(out.bias) for out in self.outputs)
 
     def restricted(self, actions: np.ndarray) -> tuple[Dense, ...]:
         """Each stack's output layer with the rows of `actions` (ascending indices into all Q-values) alone."""
         layers, start = [], 0
-        for stack in self.stacks:
-            out = stack[-1]
+        for out in self.outputs:
             rows = actions[(actions >= start) & (actions < start + len(out.bias))] - start
             layers.append(Dense(np.ascontiguousarray(out.weight[rows]), out.bias[rows].copy(), out.activation))
             start += len(out.bias)

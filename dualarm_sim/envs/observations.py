@@ -141,19 +141,17 @@ class Encoder:
         one call for all of a kind (the sines and cosines, the bumps), then cast to float32 once."""
         k = 2 * np.pi / self.period
         phi = np.asarray(site.phi)
+        n_turns = 2 if goal is None else 4
+        angles = np.empty(2 + n_turns)
+        angles[0], angles[1] = theta, goal_angle
         if goal is None:  # a: the turn for each first arm b1 to the one final arm
-            n_turns = 2
-            turn = goal_angle - (theta - phi)
+            np.subtract(goal_angle, theta - phi, out=angles[2:])
             reach: tuple = (site.reach,)
             head = 13
         else:  # b: for each (first arm b1, final arm), b1 the outer loop
-            n_turns = 4
-            turn = (goal_angle - self.ws.phi[:, goal]) - (theta - phi)[:, None]
+            np.subtract(goal_angle - self.ws.phi[:, goal], (theta - phi)[:, None], out=angles[2:].reshape(2, 2))
             reach = (site.reach, self.ws.reach[:, goal])
             head = 21
-        angles = np.empty(2 + n_turns)
-        angles[0], angles[1] = theta, goal_angle
-        angles[2:] = turn.ravel()
         angles *= k
         sin_cos = np.empty((2, 2 + n_turns))
         np.sin(angles, out=sin_cos[0])
