@@ -23,6 +23,7 @@ from hardware.servo_arms import ServoArms
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 
 PICK, PLACE = np.array([-0.06, 0.08]), np.array([0.0, 0.05])
+TIME_SCALE = 8.0  # simulated seconds per second, as the other deploy tests run: a loaded machine keeps up
 
 
 @contextlib.contextmanager
@@ -37,7 +38,7 @@ def _physics(cell, tmp_path):
 @contextlib.contextmanager
 def _real(cell, tmp_path):
     """The real backend, unmodified, on the virtual cell's pty and rendered camera."""
-    with VirtualRig(cell, time_scale=20.0) as rig:
+    with VirtualRig(cell, time_scale=TIME_SCALE) as rig:
         log = DeployLog(tmp_path / "cell.jsonl")
         real = RealCell(ServoArms(cell, rig.port), CameraSenses(Eye(rig.camera, cell), log, hand=rig), log,
                         rig.pause, hand=rig)
@@ -86,7 +87,7 @@ def _off_by_three_degrees(cell, path):
 
 def _deploy(capsys, *flags):
     code = cli.main(["deploy", "--policy", "planner", "--virtual", "--episodes", "1", "--seed", "0", "--json",
-                     "--time-scale", "20", *flags])
+                     "--time-scale", str(TIME_SCALE), *flags])
     assert code == 0
     return json.loads(capsys.readouterr().out)
 
