@@ -423,10 +423,7 @@ def run_deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: s
     t0 = time.monotonic()
     senses = CameraSenses(Eye(camera, config), log, hand=rig, predict=predict)
     cell = RealCell(hardware, senses, log, rig.pause if rig is not None else time.sleep, settle, echo, hand=rig)
-    envs = {}
-    for final in ([0, 1] if arch == "a" else [None]):
-        env = DeployEnv(config, arch, cell, encoding, None if final is None else ARMS[final], **loop.env_options())
-        envs[final] = (env, make_policy(env))
+    envs = _envs(config, arch, cell, encoding, make_policy, loop)
     ws = envs[next(iter(envs))][0].core.ws
     result = DeployResult(log=str(log.path), skipped_tasks=int((notes or {}).get("skipped_tasks", 0)))
     log.write("start", **(notes or {}), episodes=len(tasks), arch=arch, cell_hash=config.hash,
@@ -436,18 +433,12 @@ def run_deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: s
     try:
         cell.start()
         for i in range(len(tasks)):
-            task = tasks[i]
             final = int(final_arms[i]) if final_arms is not None else None
             if loop.read_goal and rig is None and arch == "a":
                 final = _final_arm_seen(cell, ws)
             env, policy = envs[final]
-            log.write("episode", index=i, goal_mm=None if loop.read_goal and rig is None else mm(
-                ws.points[int(task.goal[0])]), goal_deg=round(math.degrees(float(task.goal_theta[0])), 2),
-                start_mm=mm(ws.points[int(task.start[0])]) if rig is not None else None,
-                start_deg=round(math.degrees(float(task.theta[0])), 2) if rig is not None else None)
-            if rig is not None:
-                rig.place_block(ws.points[int(task.start[0])], float(task.theta[0]))
-            result.episodes.append(_episode(env, policy, task, log, rig, predict, seed + i, on_step))
+            _set_up(tasks[i], i, ws, log, rig, goal_known=not loop.read_goal or rig is not None)
+            result.episodes.append(_episode(env, policy, tasks[i], log, rig, predict, seed + i, on_step))
             if on_episode is not None:
                 on_episode()
         park = cell.finish()
@@ -479,6 +470,27 @@ def run_deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: s
     if status == "error":
         raise DeployError(f"deploy stopped: {message}; log: {log.path}")
     return result
+
+
+def _envs(config: CellConfig, arch: str, cell: RealCell, encoding: str, make_policy: Callable, loop: Loop
+          ) -> dict[int | None, tuple[DeployEnv, Callable]]:
+    """The run's env and policy by final arm (architecture a: one per arm; b: one, under None), on one cell."""
+    envs = {}
+    for final in ([0, 1] if arch == "a" else [None]):
+        env = DeployEnv(config, arch, cell, encoding, None if final is None else ARMS[final], **loop.env_options())
+        envs[final] = (env, make_policy(env))
+    return envs
+
+
+def _set_up(task: Tasks, index: int, ws: Workspace, log: DeployLog, rig: VirtualRig | None, goal_known: bool) -> None:
+    """An episode's record, and on the virtual cell its block put at the task's start by hand."""
+    start, theta = ws.points[int(task.start[0])], float(task.theta[0])
+    log.write("episode", index=index, goal_mm=mm(ws.points[int(task.goal[0])]) if goal_known else None,
+              goal_deg=round(math.degrees(float(task.goal_theta[0])), 2) if goal_known else None,
+              start_mm=mm(start) if rig is not None else None,
+              start_deg=round(math.degrees(theta), 2) if rig is not None else None)
+    if rig is not None:
+        rig.place_block(start, theta)
 
 
 def _final_arm_seen(cell: RealCell, ws: Workspace) -> int:
