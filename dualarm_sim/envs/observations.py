@@ -134,11 +134,12 @@ class Encoder:
     def _relative_one(self, xy: np.ndarray, site: Site, theta: float, goal_angle: float, goal: int | None,
                       arm: int) -> np.ndarray:
         """One task's `relative` observation (a: goal_angle is goal_rel, goal None; b: goal_theta and
-        the goal's index): `encode_a` / `encode_b` to the bit, in a fifth of the numpy calls.
+        the goal's index): `encode_a` / `encode_b` to the bit, in under half the numpy calls.
 
-        A decision at batch 1 encodes one task, where numpy's fixed cost per call, not arithmetic,
-        was the time. Every value is made by the same float64 operations as in the batched path, in
-        one call for all of a kind (the sines and cosines, the bumps), then cast to float32 once."""
+        A decision at batch 1 encodes one task, where numpy's fixed cost per call was much of the time.
+        Every value is made by the same float64 operations as in the batched path, in one call for all
+        of a kind (the sines and cosines, the bumps), then cast to float32 once; what is left is mostly
+        architecture b's 288 bump cosines and exponentials, which must stay these to keep the bits."""
         k = 2 * np.pi / self.period
         phi = np.asarray(site.phi)
         n_turns = 2 if goal is None else 4
