@@ -79,6 +79,9 @@ if TYPE_CHECKING:
     from hardware.calibration import Calibration
 
 VIEW_MARGIN_PX = 4.0  # a task's block must lie this far inside the image, whole
+# s a reply from the virtual SSC-32 may take: the real one starts it within 5 ms (the driver waits 0.1 s), the
+# virtual one's thread shares two loaded cores with the renderer and the physics (it once took over 0.3 s).
+VIRTUAL_REPLY_TIMEOUT_S = 1.0
 CAMERA_MARKS = 9  # where the virtual cell's camera is calibrated, as the simulator calibrates its cells
 
 
@@ -572,7 +575,9 @@ def session(config: CellConfig, settings: DeploySettings, *, calibration: Calibr
                 rig.camera.model = camera_model
             elif rig.differs:
                 rig.camera.model = rig.calibrate_camera()
-            yield _cell(config, rig.port, calibration, settings.dry, echo, driver_options), rig.camera, rig
+            # The virtual controller is a thread of this process: on a loaded host it answers late, not never.
+            options = {"reply_timeout": VIRTUAL_REPLY_TIMEOUT_S, **driver_options}
+            yield _cell(config, rig.port, calibration, settings.dry, echo, options), rig.camera, rig
         return
     with open_camera(settings.camera_spec, config) as camera:
         if camera_model is not None:

@@ -106,7 +106,7 @@ def test_a_dry_run_prints_the_commands_and_sends_none(tmp_path, capsys, captured
 def _fault_run(cell, tmp_path, trigger, loop: Loop | None = None):
     """A virtual deploy whose on_record hook `trigger(record, rig)` injects a fault; -> (error, records, rig)."""
     log_path = tmp_path / "fault.jsonl"
-    with session(cell, VIRTUAL, reply_timeout=0.05) as (hardware, camera, rig):
+    with session(cell, VIRTUAL) as (hardware, camera, rig):  # the virtual cell's reply timeout: load-proof
         tasks, final_arms, _ = visible_tasks(rig, "b", 0, 1, None)
         log = DeployLog(log_path, on_record=lambda record: trigger(record, rig))
         with pytest.raises(DeployError) as caught:
