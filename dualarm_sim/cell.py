@@ -136,6 +136,9 @@ class Cell(ABC):
                 looks += self._guide_end(arm, offsets, end, place_xy if placing else pick_xy, segment,
                                          f"{label}, looking over the {'place' if placing else 'pick'} point",
                                          lambda dq: moves.pick_and_place(self.config, arm, pick_aim, place_aim, dq))
+                if not placing:  # the servos' errors the pick end found are the place end's too: start from them
+                    offsets[1] = self._carried(arm, offsets, lambda dq: moves.pick_and_place(
+                        self.config, arm, pick_aim, place_aim, dq))
                 segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)  # re-aimed
                 self.check(arm, segments)  # as the guide checked it: the move goes on with these
         base = np.array([self.config.bases[arm].x, self.config.bases[arm].y])  # where the controller thinks
@@ -197,6 +200,16 @@ class Cell(ABC):
             except UnreachableError:
                 pass  # past the edge of the reach: aim where the model says
         return xy
+
+    def _carried(self, arm: int, offsets: list[np.ndarray],
+                 plan: Callable[[list[np.ndarray]], list[moves.Segment]]) -> np.ndarray:
+        """The place end's joint correction: the pick end's (the same servos, off by the same), unless the move
+        re-aimed with it is one the cell refuses; then the place end's own."""
+        try:
+            self.check(arm, plan([offsets[0], offsets[0]]))
+        except RefusedMoveError:
+            return offsets[1]
+        return offsets[0].copy()
 
     def _guide_end(self, arm: int, offsets: list[np.ndarray], end: int, target: np.ndarray,
                    segment: moves.Segment, label: str, plan: Callable[[list[np.ndarray]], list[moves.Segment]]

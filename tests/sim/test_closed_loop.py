@@ -78,8 +78,11 @@ def test_a_move_that_diverges_is_run_again_at_half_the_timestep(cell):
     assert result.lifted and result.placement_error < 3e-3
 
 
-def test_with_every_servo_three_degrees_off_the_planner_fails_open_loop_and_succeeds_guided(cell):
-    off = load_preset("none").with_fixed("servo.calibration_offset_deg", 3.0)
+def test_with_base_shoulder_and_elbow_three_degrees_off_the_planner_fails_open_loop_and_succeeds_guided(cell):
+    # Both arms. A wrist pitch's zero error is left out: the card over the gripper reads its tilt as a shift
+    # no top view can tell from one (docs/architecture.md, Closed loop).
+    drawn = load_preset("none").with_fixed("servo.calibration_offset_deg", 0.0).draw(np.random.default_rng(0))
+    off = type(drawn)("none", {**drawn.values, "servo.calibration_offset_deg": (3.0, 3.0, 3.0, 0.0, 0.0) * 2})
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 3)
     outcomes = {}
     for closed_loop in (False, True):
