@@ -103,13 +103,13 @@ def test_each_group_changes_the_physics(cell):
     }
     for group, preset in cases.items():
         v = preset.draw(rng)
-        r = check_move(randomized_cell(cell, v, nominal.cell), 0, PICK, PLACE, 0.0).result
+        r = check_move(randomized_cell(cell, v, nominal.scene), 0, PICK, PLACE, 0.0).result
         moved = np.linalg.norm(r.after.xy - exact.after.xy)
         assert moved > 1e-3 or not r.lifted, group
     v = variation(appearance__block_rgb=0.3, appearance__table_rgb=0.05).draw(rng)
     sim = PhysicsCell(cell)
     before = sim.model.geom_rgba[sim.scene.block_geom].copy()
-    apply_to_model(sim.model, sim.data, sim.cell, v)
+    apply_to_model(sim.model, sim.data, sim.scene, v)
     assert np.all(sim.model.geom_rgba[sim.scene.block_geom, :3] >= np.minimum(before[:3] + 0.3, 1.0) - 1e-6)
     table = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_GEOM, "table")
     material = sim.model.mat_rgba[sim.model.geom_matid[table], :3]  # the table's own colour, shifted
