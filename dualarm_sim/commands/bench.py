@@ -16,8 +16,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from dualarm_sim.bench import run_all
+    from training import bench as training_bench
 
-    f = run_all(args.cell, quick=args.quick)
+    f = {**run_all(args.cell, quick=args.quick), **training_bench.run_all(args.cell, quick=args.quick)}
     if args.json:
         tables.emit_json(f)
         return 0
@@ -27,7 +28,8 @@ def run(args: argparse.Namespace) -> int:
         ("planner query p50", f"{f['planner_p50_ms']:.3f} ms", ""),
         ("planner query p99", f"{f['planner_p99_ms']:.3f} ms", "≤ 2 ms"),
         ("training, improved_b on CPU", f"{f['train_steps_per_s']:,.0f} env steps/s", ""),
-        ("policy decision, batch 1, CPU", f"{f['decision_latency_us']:.0f} µs", "≤ 200 µs"),
+        ("policy decision, batch 1, CPU, encoding and mask included", f"{f['decision_latency_us']:.0f} µs",
+         "≤ 30 µs"),
         ("policy decision, a busy loop on every core", f"{f['decision_latency_loaded_us']:.0f} µs "
          f"({f['decision_latency_load_ratio']:.1f} x idle)", "≤ 2 x idle"),
         ("physics pick-and-place, one core", f"{f['physics_realtime_factor']:.1f} x real time", "≥ 25 x"),
