@@ -76,6 +76,12 @@ class History:
     def wall_s(self) -> float:
         return time.perf_counter() - self.started
 
+    def log(self, row: dict, csv_writer: Callable[[dict], None] | None) -> None:
+        """A CSV row kept, and written where a writer is given."""
+        self.rows.append(row)
+        if csv_writer is not None:
+            csv_writer(row)
+
 
 Progress = Callable[[int, float, float, float], None]  # steps done, epsilon, mean return, mean moves
 
@@ -101,22 +107,10 @@ def _train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.d
     agent = None
     done_steps = offset
     for stage_index, stage in enumerate(stages(hp)):
-        env = BatchedHandoverEnv(hp.arch, hp.num_envs, config=cell, encoding=hp.encoding, final_robot=final_robot,
-                                 max_steps=hp.max_steps, orientation_cost=hp.orientation_cost,
-                                 goal_at_start=stage.one_step_env, noise=noise)
+        env = _stage_env(hp, cell, final_robot, stage.one_step_env, noise)
         n_obs, n_actions = env.single_observation_space.shape[0], env.single_action_space.n
-        if agent is None:
-            box = (env.single_observation_space.low, env.single_observation_space.high)
-            agent = Agent(hp, n_obs, n_actions, device, box)
-            if init is not None:
-                agent.start_from(init)
-        if stage.head_only:
-            agent.restrict_training(agent.q.finals.parameters())  # type: ignore[union-attr]  # a head network
-            allowed = np.zeros(n_actions, bool)
-            allowed[-2:] = True
-        else:
-            agent.restrict_training(agent.q.parameters())
-            allowed = None
+        agent = agent if agent is not None else _new_agent(hp, env, device, init)
+        allowed = _trainable(agent, stage.head_only, n_actions)
         agent.set_learning_rate(stage.hp.learning_rate)
         replay = ReplayBuffer(hp.buffer_size, n_obs, n_actions, hp.masking, seed + 7919 * (stage_index + 1))
         collector = EpisodeCollector(env.core, hp.num_envs, replay, hp.gamma, hp.n_step, hp.her, hp.masking,
@@ -141,12 +135,7 @@ def _train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.d
             done = terminated | truncated
             if done.any():
                 collector.begin(done, *env.goal_arrays())
-                for i in np.flatnonzero(done):
-                    history.stage.append(stage.name)
-                    history.returns.append(float(running_return[i]))
-                    history.moves.append(int(infos["moves"][i]))
-                    recent.add(running_return[i], infos["moves"][i], infos["outcome"][i] == dynamics.CR)
-                running_return[done] = 0.0
+                _episodes_ended(done, running_return, infos, stage.name, history, recent)
                 stats = recent.means()  # they change only when episodes end
             obs = next_obs
             stage_steps += hp.num_envs
@@ -162,13 +151,51 @@ def _train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.d
                        "epsilon": round(eps, 5), **stats, "loss": last_loss, "updates": agent.updates,
                        "greedy_success": check_success, "greedy_moves": check_moves,
                        "wall_s": round(history.wall_s(), 2)}
-                history.rows.append(row)
-                if csv_writer is not None:
-                    csv_writer(row)
+                history.log(row, csv_writer)
             if progress is not None:
                 progress(done_steps, eps, stats["mean_return"], stats["mean_moves"])
     assert agent is not None  # made in the first stage
     return agent
+
+
+def _new_agent(hp: HyperParams, env: BatchedHandoverEnv, device: torch.device, init: torch.nn.Module | None) -> Agent:
+    """The run's agent, made at its first stage (from `init`'s weights when fine-tuning)."""
+    box = (env.single_observation_space.low, env.single_observation_space.high)
+    agent = Agent(hp, env.single_observation_space.shape[0], env.single_action_space.n, device, box)
+    if init is not None:
+        agent.start_from(init)
+    return agent
+
+
+def _stage_env(hp: HyperParams, cell: CellConfig, final_robot: str | None, one_step: bool,
+               noise: NoiseProfile | None) -> BatchedHandoverEnv:
+    """A stage's batched env: the task's, or the one-step env of pretraining (goal = start)."""
+    return BatchedHandoverEnv(hp.arch, hp.num_envs, config=cell, encoding=hp.encoding, final_robot=final_robot,
+                              max_steps=hp.max_steps, orientation_cost=hp.orientation_cost, goal_at_start=one_step,
+                              noise=noise)
+
+
+def _trainable(agent: Agent, head_only: bool, n_actions: int) -> np.ndarray | None:
+    """What a stage trains (the final head alone in the first pretraining stage, else all of it), and the
+    actions it may take (None: all)."""
+    if not head_only:
+        agent.restrict_training(agent.q.parameters())
+        return None
+    agent.restrict_training(agent.q.finals.parameters())  # type: ignore[union-attr]  # a head network
+    allowed = np.zeros(n_actions, bool)
+    allowed[-2:] = True
+    return allowed
+
+
+def _episodes_ended(done: np.ndarray, running_return: np.ndarray, infos: dict, stage: str, history: History,
+                    recent: _Recent) -> None:
+    """The ended episodes into the history and the recent means; their returns start again at 0."""
+    for i in np.flatnonzero(done):
+        history.stage.append(stage)
+        history.returns.append(float(running_return[i]))
+        history.moves.append(int(infos["moves"][i]))
+        recent.add(running_return[i], infos["moves"][i], infos["outcome"][i] == dynamics.CR)
+    running_return[done] = 0.0
 
 
 class _Checks:
