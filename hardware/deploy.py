@@ -1,48 +1,38 @@
-"""The deploy loop: a policy drives the cell closed loop, one observed move at a time.
+"""`dualarm deploy`: a policy drives the real cell (or a virtual one), one observed move at a time.
 
-Every step: the camera's frame -> the block's pose (`dualarm_sim.perception`) -> the
-observation, built from that measured pose exactly as the kinematic env builds
-it (`DeployEnv` is a `HandoverEnv`: the core's `site` and `encode`, the block
-off its grid point by the measured offset) -> the policy's action -> the
-move's joint targets (`dualarm_sim.moves.pick_and_place`) -> pulses
-(the calibration, in `ServoArms`) -> one SSC-32 group move per segment,
-each waited for (Q) and given time to settle -> the next frame. The task's
-rules (feasibility, outcomes) are the kinematic env's, fed with the measured
-pose, as in the physics env.
+The env is the physics evaluation's (`DeployEnv` is a `CellEnv`) on the real backend of the cell
+interface (`hardware.real_cell.RealCell`): every step the goal card is read (unless a goal was typed) and
+the block seen (`perception.eye`, the simulator's own code); the policy's action becomes a
+pick-and-place, open loop or guided by the camera (`--closed-loop`), through the hand-eye calibration
+made at the start (`--self-calibrate N`): joint targets (`dualarm_sim.moves`) -> pulses (the servo
+calibration, in `ServoArms`) -> one SSC-32 group move per segment, each waited for (Q) and given time to
+settle. The task's rules (feasibility, outcomes) are the kinematic env's, fed with what the camera saw.
 
-Safety: the arms start from and end in the park pose. A move is planned
-whole, every pulse checked against the calibrated limits, before its first
-segment is sent. Ctrl-C, a serial fault (the port lost, a garbled or missing
-reply, a move that does not end), a pulse outside the limits and a vision
-failure stop the run: an arm caught in a move first goes up to the
-clearance height above the pick or place point it was working at (keeping
-its grip), then both arms park, if the port still works; a park the controller cannot confirm
-(no reply to Q) is waited out for its move time. While the arms park (after
-a fault, or at the end of the run) a further Ctrl-C is deferred until they
-are parked, for up to PARK_TIMEOUT_S; past it one stops the park, and the
-error says so. The `DeployError` raised says what happened and whether the
+Safety (`RealCell`): the arms start from and end in the park pose; a move is checked whole against the
+calibrated limits before its first segment is sent, and so is every correction. Ctrl-C, a serial fault
+(the port lost, a garbled or missing reply, a move that does not end), a pulse outside the limits and a
+vision failure stop the run: an arm caught in a move first rises above the point it was working at, then
+both arms park, if the port still works. The `DeployError` raised says what happened and whether the
 arms were parked.
 
-The log (JSON lines, flushed per record, written as things happen) holds the
-run's settings, every group move sent (its exact bytes), every pose observed
-(with the simulation's truth in virtual mode), every decision, every episode's
-result, the error if any, the park's outcome, and a last `end` record that
-says why the run stopped (`reason`) and how the park went (`park`). Queries
-(Q, QP, VER) are not logged one by one; a failed one is the error.
+The log (JSON lines, flushed per record, `hardware.deploy_log`) holds the run's settings (the virtual
+cell's drawn variation among them), every group move sent (its exact bytes), every look (block, gripper
+sighting, goal card; with the simulation's truth in virtual mode), every decision, the hand-eye fit,
+every episode's result, the error if any, the park's outcome, and a last `end` record that says why the
+run stopped (`reason`) and how the park went (`park`).
 
-`--dry-run`: the driver talks to no controller (`DryRunPort` prints each line
-it would send); the first pose of each episode is observed, the rest are the
-kinematic model's prediction of where each move leaves the block.
+`--dry-run`: the driver talks to no controller (`DryRunPort` prints each line it would send); the first
+pose of each episode is observed, the rest are the kinematic model's prediction.
 
-Virtual mode (`VirtualRig`): a `VirtualSSC32` on a pty and a `VirtualCamera`
-on the same `PhysicsCell`; the real driver, vision and loop run against them,
-and the simulation's truth measures vision and success. Tasks are
-`evaluation_tasks(seed)`, less those whose start or goal the camera does not
-see whole (out of its view, or under a parked arm).
+Virtual mode (`VirtualRig`): a `VirtualSSC32` on a pty and a `VirtualCamera` on one `PhysicsCell`, whose
+true cell is the controller's own, a randomization variation (`--preset P --seed S`) or a cell file
+(`--virtual-cell`); the controller believes cell.toml and its calibration files, and the rig calibrates
+its camera first, lays the goal card at each task's goal and puts the block at its start, as a person
+would. Tasks are `evaluation_tasks(seed)`, less those whose start or goal the camera does not see whole.
 
-An episode succeeds when its final move leaves the block within the
-orientation tolerance of the goal yaw and within one grid spacing of the goal
-point (by the simulation's truth in virtual mode, by the camera on the cell).
+An episode succeeds when its final move leaves the block within the orientation tolerance of the goal yaw
+and within one grid spacing of the goal point (by the simulation's truth in virtual mode, by the camera on
+the cell).
 """
 
 from __future__ import annotations
