@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from dualarm_sim import cli
+from dualarm_sim import cli, moves
 from dualarm_sim.cell import Cell, Guide
 from dualarm_sim.perception.eye import Eye
 from dualarm_sim.physics.sensing import senses_for
@@ -62,16 +62,21 @@ def test_both_backends_move_the_block_guide_calibrate_and_see_alike(cell, tmp_pa
         after = c.senses.block()
         assert move.looks == 0 and after is not None and np.linalg.norm(after[0] - PLACE) < 3e-3
         c.guide = Guide()
-        back = c.pick_and_place(0, after[0], PICK)  # guided: it looks, and corrects what it sees off
-        assert back.looks >= 0 and np.linalg.norm(c.senses.block()[0] - PICK) < 3e-3
+        c.pick_and_place(0, after[0], PICK)  # guided: it looks, and corrects what it sees off
+        assert np.linalg.norm(c.senses.block()[0] - PICK) < 3e-3
         c.guide = None
         models = c.calibrate_hand_eye(3, np.random.default_rng(0))
         assert c.hand_eye is models and len(models) == 2
         # A nominal cell: the fit finds (almost) nothing to correct.
         for m in models:
             assert np.abs(m.shift).max() < 2e-3 and np.degrees(np.abs(m.joints)).max() < 1.0
-        gripper = c.senses.gripper(0)  # the left arm parked: its card may be out of view, else near the truth
-        assert gripper is None or gripper.shape == (3,)
+        clear = moves.heights(cell)[2]
+        c.hold(0, moves.grasp_pose(cell, 0, PLACE, clear), "held over the place point")
+        c.still(0.2, "sighting")
+        gripper = c.senses.gripper(0)  # the fiducial's reading of the grasp point, held still
+        assert gripper is not None and np.linalg.norm(gripper[:2] - PLACE) < 2e-3
+        assert -6e-3 < gripper[2] - clear < 0.0  # the arm sags under its weight, a few millimetres
+        c.park()
 
 
 def _off_by_three_degrees(cell, path):
