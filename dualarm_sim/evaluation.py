@@ -98,59 +98,44 @@ def median_p95(values: Sequence[float] | np.ndarray) -> dict | None:
 
 
 def make_envs(arch: str, config: CellConfig | str | Path | None = None, encoding: str = "raw",
-              env_name: str = "kinematic", noise: NoiseProfile | str | Path | None = None,
-              randomize: Preset | str | Path | None = None, perturb: float = 0.0, self_calibrate: int = 0,
-              closed_loop: bool = False, sensing: str = "model") -> list[HandoverEnv]:
-    """The envs an evaluation plays in: architecture a's two (one per final arm), or b's one."""
-    if env_name == "physics":
+              settings: EvalSettings | None = None) -> list[HandoverEnv]:
+    """The envs an evaluation plays in (`settings`: where and how; default the kinematic env): architecture a's
+    two (one per final arm), or b's one."""
+    s = settings if settings is not None else EvalSettings()
+    a_env: type[HandoverEnv]
+    b_env: type[HandoverEnv]
+    options: dict[str, Any]
+    if s.physics:
         from dualarm_sim.envs.physics import HandoverPhysicsAEnv, HandoverPhysicsBEnv
 
-        if noise is not None:
-            raise ValueError("a noise profile is the kinematic env's; the physics env is randomized by presets")
-        a_env: type[HandoverEnv]
-        b_env: type[HandoverEnv]
-        options: dict[str, Any]
         a_env, b_env = HandoverPhysicsAEnv, HandoverPhysicsBEnv
-        options = {"randomize": randomize, "perturb": perturb, "self_calibrate": self_calibrate,
-                   "closed_loop": closed_loop, "sensing": sensing}
-    elif env_name == "kinematic":
-        if perturb or self_calibrate or closed_loop or sensing != "model":
-            raise ValueError("perturbations, self-calibration, closed-loop moves and rendered sensing happen in the "
-                             "physics cell: use the physics env")
-        a_env, b_env, options = HandoverAEnv, HandoverBEnv, {"noise": noise}
+        options = {"randomize": s.randomize, "perturb": s.perturb, "self_calibrate": s.self_calibrate,
+                   "closed_loop": s.closed_loop, "sensing": s.sensing}
     else:
-        raise ValueError(f"unknown env {env_name!r}; choose 'kinematic' or 'physics'")
+        a_env, b_env, options = HandoverAEnv, HandoverBEnv, {"noise": s.noise}
     if arch == "a":
         return [a_env(final_robot=arm, config=config, encoding=encoding, **options) for arm in ("left", "right")]
     return [b_env(config=config, encoding=encoding, **options)]
 
 
 def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np.ndarray | None,
-             config: CellConfig | str | Path | None = None, encoding: str = "raw",
+             config: CellConfig | str | Path | None = None, settings: EvalSettings | None = None,
+             encoding: str = "raw", *, seed: int = 0, first_episode: int = 0,
              on_episode: Callable[[], None] | None = None,
-             noise: NoiseProfile | str | Path | None = None, seed: int = 0, env_name: str = "kinematic",
              on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None,
-             randomize: Preset | str | Path | None = None, first_episode: int = 0, perturb: float = 0.0,
-             self_calibrate: int = 0,
-             closed_loop: bool = False, sensing: str = "model", envs: list[HandoverEnv] | None = None
-             ) -> Evaluation:
-    """Play every task once; architecture a runs each task in the env of its final arm.
+             envs: list[HandoverEnv] | None = None) -> Evaluation:
+    """Play every task once, in this process, in the envs of `settings` (default the kinematic env);
+    architecture a runs each task in the env of its final arm.
 
-    `env_name`: "kinematic" or "physics" (the MuJoCo cell; `randomize` a preset for it,
-    `perturb` the chance per step that the block is moved or the goal changed by hand,
-    `self_calibrate` the points per arm of the hand-eye calibration before each episode,
-    `closed_loop` the camera guiding every move, `sensing` how the physics env senses: "model" or
-    "rendered", `physics.sensing`).
-    Episode i (counted from `first_episode`) is reset with a seed drawn from (seed, i):
-    with `noise` (the kinematic env's stochastic mode) or `randomize` every policy
-    evaluated with the same seed meets the same draws, however the tasks are split
-    between workers. `on_step(env, action, reward, info)` is called after every reset
-    (action None, reward 0) and step (a recording's hook). `envs`: the `make_envs` of these
-    settings, built before (a worker keeps its own between chunks).
+    Episode i (counted from `first_episode`) is reset with a seed drawn from (seed, i): with a noise
+    profile (the kinematic env's stochastic mode) or a randomization preset every policy evaluated with
+    the same seed meets the same draws, however the tasks are split between workers. `on_step(env,
+    action, reward, info)` is called after every reset (action None, reward 0) and step (a recording's
+    hook). `envs`: the `make_envs` of these settings, built before (a worker keeps its own between chunks).
     """
+    settings = settings if settings is not None else EvalSettings()
     if envs is None:
-        envs = make_envs(arch, config, encoding, env_name, noise, randomize, perturb, self_calibrate, closed_loop,
-                         sensing)
+        envs = make_envs(arch, config, encoding, settings)
     policies = [make_policy(env) for env in envs]
     result = Evaluation()
     for i in range(len(tasks)):
@@ -173,7 +158,7 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
                 steps += 1
                 done = terminated or truncated
         except PhysicsError:
-            if randomize is None:
+            if settings.randomize is None:
                 raise  # the nominal cell must be stable: that is a bug to see, not a statistic
             # A variation at the edge of its ranges can make MuJoCo diverge; it is reported, not hidden.
             result.episodes.append(Episode("nf", info["moves"], steps, np.pi, unstable=True,
@@ -197,44 +182,45 @@ def _looks(env: HandoverEnv) -> dict | None:
 
 
 _WORKER_ENVS: dict[bytes, list[HandoverEnv]] = {}  # a worker's envs, built once (a MuJoCo compile each)
-_ENV_SETTINGS = ("config", "encoding", "env_name", "noise", "randomize", "perturb", "self_calibrate", "closed_loop",
-                 "sensing")
 
 
-def _worker_envs(arch: str, kwargs: dict) -> list[HandoverEnv]:
+def _worker_envs(arch: str, config: CellConfig | str | Path | None, encoding: str,
+                 settings: EvalSettings) -> list[HandoverEnv]:
     """This process's envs for these settings, built on first use."""
     import pickle
 
-    settings = {k: kwargs[k] for k in _ENV_SETTINGS if k in kwargs}
-    key = pickle.dumps((arch, settings))
+    key = pickle.dumps((arch, config, encoding, dataclasses.replace(settings, workers=1, ray=None)))
     if key not in _WORKER_ENVS:
-        _WORKER_ENVS[key] = make_envs(arch, **settings)
+        _WORKER_ENVS[key] = make_envs(arch, config, encoding, settings)
     return _WORKER_ENVS[key]
 
 
 def _evaluate_chunk(job: tuple) -> Evaluation:
-    make_policy, arch, tasks, final_arms, start, kwargs = job
+    make_policy, arch, tasks, final_arms, start, config, settings, encoding, seed = job
     use_inference_threads()  # a worker process decides at batch 1; the other cores run other workers
-    return evaluate(make_policy, arch, tasks, final_arms, first_episode=start, envs=_worker_envs(arch, kwargs),
-                    **kwargs)
+    return evaluate(make_policy, arch, tasks, final_arms, config, settings, encoding, seed=seed, first_episode=start,
+                    envs=_worker_envs(arch, config, encoding, settings))
 
 
 def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np.ndarray | None,
-                      workers: int, on_episode: Callable[[], None] | None = None, ray: str | None = None,
-                      **kwargs: Any) -> Evaluation:
-    """`evaluate` split over a process pool (one env, one MuJoCo model per worker), or over a Ray
-    cluster (`ray`: its address, see `cluster`); the same episodes either way.
+                      config: CellConfig | str | Path | None, settings: EvalSettings, encoding: str = "raw", *,
+                      seed: int = 0, on_episode: Callable[[], None] | None = None,
+                      on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None) -> Evaluation:
+    """`evaluate` split over `settings.workers` processes (one env, one MuJoCo model per worker), or over a
+    Ray cluster (`settings.ray`: its address, see `cluster`); the same episodes either way.
 
     The policy factory must pickle (a class, or a bound method of a picklable policy)."""
-    if kwargs.get("on_step") or (ray is None and (workers <= 1 or len(tasks) < 2)):
-        return evaluate(make_policy, arch, tasks, final_arms, on_episode=on_episode, **kwargs)  # hooks run here
+    workers, ray = settings.workers, settings.ray
+    if on_step or (ray is None and (workers <= 1 or len(tasks) < 2)):
+        return evaluate(make_policy, arch, tasks, final_arms, config, settings, encoding, seed=seed,
+                        on_episode=on_episode, on_step=on_step)  # hooks run here
     if ray is not None:
         from dualarm_sim import cluster
 
         workers = cluster.connect(ray)
     bounds = np.linspace(0, len(tasks), min(workers, len(tasks)) * 4 + 1).astype(int)  # small chunks: progress
-    jobs = [(make_policy, arch, tasks[lo:hi], None if final_arms is None else final_arms[lo:hi], int(lo), kwargs)
-            for lo, hi in zip(bounds[:-1], bounds[1:], strict=True) if hi > lo]
+    jobs = [(make_policy, arch, tasks[lo:hi], None if final_arms is None else final_arms[lo:hi], int(lo), config,
+             settings, encoding, seed) for lo, hi in zip(bounds[:-1], bounds[1:], strict=True) if hi > lo]
     merged = Evaluation()
 
     def merge(parts: Iterable[Evaluation]) -> None:
@@ -251,12 +237,13 @@ def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final
     import concurrent.futures
     import multiprocessing
 
-    if kwargs.get("sensing") == "rendered":
+    if settings.sensing == "rendered":
         # A forked child of a process that has rendered (an EGL context) hangs at its first frame: workers that
         # render start from a clean server process instead, and build their envs themselves.
         context: multiprocessing.context.BaseContext = multiprocessing.get_context("forkserver")
     else:
-        _worker_envs(arch, kwargs)  # built here, once: the forked workers start with them (and the reach maps)
+        # Built here, once: the forked workers start with them (and the reach maps).
+        _worker_envs(arch, config, encoding, settings)
         context = multiprocessing.get_context("fork")
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
         merge(pool.map(_evaluate_chunk, jobs))
@@ -310,14 +297,9 @@ class EvalSettings:
         return world + (", closed loop" if self.closed_loop else "") + (
             ", rendered sensing" if self.sensing == "rendered" else "")
 
-    def env_options(self) -> dict[str, Any]:
-        """The keywords of `evaluate` that build its envs."""
-        return {"env_name": self.env, "noise": self.noise, "randomize": self.randomize, "perturb": self.perturb,
-                "self_calibrate": self.self_calibrate, "closed_loop": self.closed_loop, "sensing": self.sensing}
-
-    def parallel(self) -> tuple[int, str | None]:
-        """(workers, ray): the physics episodes' spread; a kinematic task set runs in this process."""
-        return (self.workers, self.ray) if self.physics else (1, None)
+    def spread(self) -> EvalSettings:
+        """These settings with the physics episodes' spread; a kinematic task set runs in this process."""
+        return self if self.physics else dataclasses.replace(self, workers=1, ray=None)
 
 
 def run_tasks(make_policy: PolicyFactory, arch: str, config: CellConfig, seed: int, episodes: int,
@@ -329,11 +311,10 @@ def run_tasks(make_policy: PolicyFactory, arch: str, config: CellConfig, seed: i
     from dualarm_sim.workspace import workspace_for
 
     tasks, final_arms = evaluation_tasks(workspace_for(config), arch, seed, episodes)
-    workers, ray = settings.parallel()
     make, on_step = (make_policy, None) if recording is None else (recording.watch(make_policy), recording.log_step)
     with progress(episodes, label) as tick:
-        return evaluate_parallel(make, arch, tasks, final_arms, workers, on_episode=tick, ray=ray, config=config,
-                                 encoding=encoding, seed=seed, on_step=on_step, **settings.env_options())
+        return evaluate_parallel(make, arch, tasks, final_arms, config, settings.spread(), encoding, seed=seed,
+                                 on_episode=tick, on_step=on_step)
 
 
 def open_recording(path: Path, config: CellConfig, physics: bool, name: str, fps: float | None = None,

@@ -31,14 +31,15 @@ def collect(config: CellConfig, preset: Preset, episodes: int, seed: int, worker
             on_episode: Callable[[], None] | None = None) -> list[dict]:
     """Each episode's looks: {sense: {"errors": [(3,) SI, or None when refused], "in_view": [bool]}}."""
     from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.evaluation import evaluate_parallel
+    from dualarm_sim.evaluation import EvalSettings, evaluate_parallel
     from dualarm_sim.planner import PlannerPolicy
     from dualarm_sim.workspace import workspace_for
 
     tasks, _ = evaluation_tasks(workspace_for(config), "b", seed, episodes)
-    run = evaluate_parallel(PlannerPolicy, "b", tasks, None, workers, on_episode=on_episode, ray=ray, config=config,
-                            encoding="relative", seed=seed, env_name="physics", randomize=preset, closed_loop=True,
-                            self_calibrate=SELF_CALIBRATION_POINTS, sensing="rendered")
+    settings = EvalSettings("physics", randomize=preset, closed_loop=True, self_calibrate=SELF_CALIBRATION_POINTS,
+                            sensing="rendered", workers=workers, ray=ray)
+    run = evaluate_parallel(PlannerPolicy, "b", tasks, None, config, settings, "relative", seed=seed,
+                            on_episode=on_episode)
     return [ep.sensing for ep in run.episodes]  # type: ignore[misc]  # rendered sensing fills every episode's
 
 

@@ -10,7 +10,8 @@ import pytest
 from dualarm_sim.cell import Guide
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
-from dualarm_sim.evaluation import make_envs
+from dualarm_sim.errors import DualarmError
+from dualarm_sim.evaluation import EvalSettings
 from dualarm_sim.perception.eye import SIGHTING_FRAMES
 from dualarm_sim.physics.check import check_move
 from dualarm_sim.physics.sensing import ModelSenses, senses_for
@@ -98,5 +99,5 @@ def test_with_base_shoulder_and_elbow_three_degrees_off_the_planner_fails_open_l
             outcomes[closed_loop].append(info["outcome"])
         assert (corrections > 0) == closed_loop
     assert outcomes[True] == ["cr"] * len(tasks) and "cr" not in outcomes[False], outcomes
-    with pytest.raises(ValueError, match="physics env"):
-        make_envs("b", cell, closed_loop=True)
+    with pytest.raises(DualarmError, match="add --env physics"):
+        EvalSettings("kinematic", closed_loop=True)

@@ -7,7 +7,7 @@ from dualarm_sim import dynamics
 from dualarm_sim.dynamics import Rules
 from dualarm_sim.envs import HandoverAEnv, HandoverBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
-from dualarm_sim.evaluation import evaluate
+from dualarm_sim.evaluation import EvalSettings, evaluate
 from dualarm_sim.kinematics import angle_error, wrap
 from dualarm_sim.planner import Planner, PlannerPolicy
 from dualarm_sim.workspace import workspace_for
@@ -157,7 +157,7 @@ def test_a_planner_with_a_margin_keeps_its_final_yaw_inside_it_and_succeeds_more
     arm = Placement(position_std_mm=1.0, yaw_std_deg=2.0)
     noise = NoiseProfile(PlacementPerArm(arm, arm), Sensor(0.5, 0.5), "test")
     tasks, finals = evaluation_tasks(workspace_for(cell), "b", seed=3, n=300)
-    rates = [evaluate(factory, "b", tasks, finals, cell, noise=noise, seed=3).summary()["success_rate"]
+    rates = [evaluate(factory, "b", tasks, finals, cell, EvalSettings(noise=noise), seed=3).summary()["success_rate"]
              for factory in (PlannerPolicy, functools.partial(PlannerPolicy, margin=margin))]
     assert rates[1] > rates[0] + 0.03, rates
     with pytest.raises(ValueError, match="margin must lie in"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -11,7 +12,7 @@ import pytest
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.errors import ConfigError
-from dualarm_sim.evaluation import evaluate, evaluate_parallel
+from dualarm_sim.evaluation import EvalSettings, evaluate, evaluate_parallel
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from dualarm_sim.noise_fit import (
     MoveErrors,
@@ -200,9 +201,9 @@ def test_the_fitted_profile_reproduces_a_known_synthetic_noise():
 @pytest.mark.physics
 def test_a_process_pool_gives_the_same_episodes_as_one_process(cell):
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 3, 4)
-    kwargs = dict(config=cell, seed=3, env_name="physics", randomize=load_preset("nominal"))
-    one = evaluate(PlannerPolicy, "b", tasks, None, **kwargs)
-    two = evaluate_parallel(PlannerPolicy, "b", tasks, None, workers=2, **kwargs)
+    physics = EvalSettings("physics", randomize=load_preset("nominal"))
+    one = evaluate(PlannerPolicy, "b", tasks, None, cell, physics, seed=3)
+    two = evaluate_parallel(PlannerPolicy, "b", tasks, None, cell, dataclasses.replace(physics, workers=2), seed=3)
     assert [e.outcome for e in one.episodes] == [e.outcome for e in two.episodes]
     assert [e.orientation_error for e in one.episodes] == [e.orientation_error for e in two.episodes]
 
@@ -212,11 +213,12 @@ def test_ray_gives_the_same_episodes_as_the_local_pool(cell):
     """`--ray`: the same chunks, seeded the same, on a local Ray instance (two CPUs)."""
     ray = pytest.importorskip("ray")
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 3, 4)
-    kwargs = dict(config=cell, seed=3, env_name="physics", randomize=load_preset("nominal"))
-    local = evaluate_parallel(PlannerPolicy, "b", tasks, None, workers=2, **kwargs)
+    physics = EvalSettings("physics", randomize=load_preset("nominal"))
+    local = evaluate_parallel(PlannerPolicy, "b", tasks, None, cell, dataclasses.replace(physics, workers=2), seed=3)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        on_ray = evaluate_parallel(PlannerPolicy, "b", tasks, None, workers=1, ray="auto", **kwargs)
+        on_ray = evaluate_parallel(PlannerPolicy, "b", tasks, None, cell, dataclasses.replace(physics, ray="auto"),
+                                   seed=3)
     finally:
         ray.shutdown()
     assert [(e.outcome, e.moves, e.orientation_error) for e in on_ray.episodes] == \
@@ -246,8 +248,8 @@ def test_a_move_that_diverges_is_retried_at_smaller_steps_and_else_counts_as_uns
     monkeypatch.setattr(PhysicsCell, "_pick_and_place", diverging_at_the_cells_timestep)
 
     def run():
-        return evaluate(PlannerPolicy, "b", tasks, None, config=cell, seed=0, env_name="physics",
-                        randomize=load_preset("none"))  # a randomized run: the nominal cell's divergence is a bug
+        # A randomized run: the nominal cell's divergence is a bug.
+        return evaluate(PlannerPolicy, "b", tasks, None, cell, EvalSettings("physics", randomize=load_preset("none")))
 
     assert [e.outcome for e in run().episodes] == ["cr", "cr"]  # the diverging moves were rerun at 1 ms or less
     monkeypatch.setattr(simulation, "MIN_TIMESTEP", cell.physics.timestep)  # no smaller step to retry at

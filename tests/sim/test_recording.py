@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from dualarm_sim.cli import main
 from dualarm_sim.envs.tasks import evaluation_tasks
-from dualarm_sim.evaluation import evaluate
+from dualarm_sim.evaluation import EvalSettings, evaluate
 from dualarm_sim.planner import PlannerPolicy
 from dualarm_sim.plots import LEFT_COLOUR, MUTUAL_COLOUR, RIGHT_COLOUR
 from dualarm_sim.recording import Recording, body_paths
@@ -27,6 +27,8 @@ from dualarm_sim.workspace import workspace_for
 RERUN = Path(sys.executable).parent / "rerun"
 FPS, CAMERA_FPS = 30.0, 5.0  # the camera below its default rate: the test renders a third as many images
 TASK_SEED = 1  # architecture b, seed 1: a two-move task, the block ends clear of the parked arms
+PHYSICS = EvalSettings("physics")
+
 
 
 class Rrd:
@@ -75,9 +77,9 @@ def _record_physics(path: Path, cell, rate=(FPS, CAMERA_FPS)):
 
     tasks, final_arms = evaluation_tasks(workspace_for(cell), "b", TASK_SEED, 1)
     if rate is None:  # the same episode, nothing recorded
-        return evaluate(factory, "b", tasks, final_arms, cell, seed=TASK_SEED, env_name="physics"), envs[0], None
+        return evaluate(factory, "b", tasks, final_arms, cell, PHYSICS, seed=TASK_SEED), envs[0], None
     recording = Recording(path, cell, physics=True, fps=rate[0], camera_fps=rate[1])
-    result = evaluate(recording.watch(factory), "b", tasks, final_arms, cell, seed=TASK_SEED, env_name="physics",
+    result = evaluate(recording.watch(factory), "b", tasks, final_arms, cell, PHYSICS, seed=TASK_SEED,
                       on_step=recording.log_step)
     return result, envs[0], recording.close()
 

@@ -156,15 +156,16 @@ def test_a_policys_success_agrees_under_rendered_and_model_sensing(cell):
     """The same tasks and cells, camera-guided: what the fast model says a policy achieves is what rendered
     sensing gives (the closing note's 200-task figure comes from `dualarm compare`)."""
     from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.evaluation import evaluate_parallel
+    from dualarm_sim.evaluation import EvalSettings, evaluate_parallel
     from dualarm_sim.workspace import workspace_for
     from training.policy import DQNPolicy
 
     policy = DQNPolicy("checkpoints/arch_b_randomized", cell)
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 30)
-    success = {mode: evaluate_parallel(policy.for_env, "b", tasks, None, 2, config=cell, encoding=policy.encoding,
-                                       seed=0, env_name="physics", randomize="wide", closed_loop=True,
-                                       sensing=mode).summary()["success_rate"] for mode in ("rendered", "model")}
+    success = {mode: evaluate_parallel(policy.for_env, "b", tasks, None, cell,
+                                       EvalSettings("physics", randomize=load_preset("wide"), closed_loop=True,
+                                                    sensing=mode, workers=2),
+                                       policy.encoding).summary()["success_rate"] for mode in ("rendered", "model")}
     assert abs(success["rendered"] - success["model"]) <= 0.15, success
     assert success["rendered"] >= 0.75, success
 
@@ -190,7 +191,7 @@ def test_rendered_sensing_runs_in_worker_processes_after_this_process_rendered(c
     """A forked child of a process holding an EGL context hangs at its first frame; rendering workers start
     from a clean server process instead (make demo renders, then evaluates in a pool)."""
     from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.evaluation import evaluate_parallel
+    from dualarm_sim.evaluation import EvalSettings, evaluate_parallel
     from dualarm_sim.physics.rendering import CellCamera
     from dualarm_sim.planner import PlannerPolicy
     from dualarm_sim.workspace import workspace_for
@@ -200,7 +201,7 @@ def test_rendered_sensing_runs_in_worker_processes_after_this_process_rendered(c
     with CellCamera(physics) as camera:
         camera.read()
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 2)
-    run = evaluate_parallel(PlannerPolicy, "b", tasks, None, 2, config=cell, seed=0, env_name="physics",
-                            sensing="rendered")
+    run = evaluate_parallel(PlannerPolicy, "b", tasks, None, cell, EvalSettings("physics", sensing="rendered",
+                                                                                 workers=2))
     assert [e.outcome for e in run.episodes] == ["cr", "cr"]
     assert all(e.sensing["block"]["errors"][0] is not None for e in run.episodes)  # seen in rendered frames
