@@ -108,10 +108,14 @@ class Cell(ABC):
         limit, a serial fault, a diverging simulation) go through."""
         label = f"{ARMS[arm]} arm, ({1e3 * pick_xy[0]:.0f}, {1e3 * pick_xy[1]:.0f}) -> " \
                 f"({1e3 * place_xy[0]:.0f}, {1e3 * place_xy[1]:.0f}) mm"
-        pick_aim, place_aim = self._aimed(arm, pick_xy), self._aimed(arm, place_xy)
+        aims = (self._aimed(arm, pick_xy), self._aimed(arm, place_xy))
         servos = np.zeros(5) if self.hand_eye is None else -self.hand_eye[arm].joints
         offsets = [servos, servos.copy()]  # hand-eye's, then the guide's joint corrections at each end
-        segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)
+
+        def plan(corrections: list[np.ndarray]) -> list[moves.Segment]:
+            return moves.pick_and_place(self.config, arm, *aims, corrections)
+
+        segments = plan(offsets)
         try:
             self.check(arm, segments)
         except RefusedMoveError:
@@ -119,9 +123,8 @@ class Cell(ABC):
                 raise
             # Corrected, a servo would go past its limit (an arm at the edge of its travel): move as the model
             # says, as past the edge of the reach.
-            pick_aim, place_aim = np.asarray(pick_xy, float), np.asarray(place_xy, float)
-            offsets = [np.zeros(5), np.zeros(5)]
-            segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)
+            aims, offsets = (np.asarray(pick_xy, float), np.asarray(place_xy, float)), [np.zeros(5), np.zeros(5)]
+            segments = plan(offsets)
             self.check(arm, segments)
         placing, looks = False, 0
         for k in range(len(segments)):
@@ -134,12 +137,10 @@ class Cell(ABC):
                 # the table once down, so there is no second look.
                 end = int(placing)
                 looks += self._guide_end(arm, offsets, end, place_xy if placing else pick_xy, segment,
-                                         f"{label}, looking over the {'place' if placing else 'pick'} point",
-                                         lambda dq: moves.pick_and_place(self.config, arm, pick_aim, place_aim, dq))
-                if not placing:  # the servos' errors the pick end found are the place end's too: start from them
-                    offsets[1] = self._carried(arm, offsets, lambda dq: moves.pick_and_place(
-                        self.config, arm, pick_aim, place_aim, dq))
-                segments = moves.pick_and_place(self.config, arm, pick_aim, place_aim, offsets)  # re-aimed
+                                         f"{label}, looking over the {'place' if placing else 'pick'} point", plan)
+                if segment.name == "descend":  # the pick end's last look: its servos' errors are the place end's too
+                    offsets[1] = self._carried(arm, offsets, plan)
+                segments = plan(offsets)  # re-aimed
                 self.check(arm, segments)  # as the guide checked it: the move goes on with these
         base = np.array([self.config.bases[arm].x, self.config.bases[arm].y])  # where the controller thinks
         return Move(arm=arm, pick_xy=np.asarray(pick_xy, float), place_xy=np.asarray(place_xy, float),

@@ -134,8 +134,8 @@ def _compare(config: CellConfig, s: DemoSettings, policies: Mapping[str, Trained
     compared = {}
     for closed_loop in (False, True):
         noise = load_noise_profile(CLOSED_LOOP_PROFILE if closed_loop else None)
-        settings = CompareSettings(noise, wide, perturb=DEMO_PERTURB, closed_loop=closed_loop,
-                                   workers=os.cpu_count() or 1)
+        physics = EvalSettings("physics", closed_loop=closed_loop, workers=os.cpu_count() or 1)
+        settings = CompareSettings(noise, wide, perturb=DEMO_PERTURB, physics=physics)
         runs = {name: compare(trained(policies[name], name), config, s.seed, s.compare_episodes, settings,
                               progress=progress)[0] for name in SHIPPED if name in policies}
         show("compare", {"closed_loop": closed_loop, "runs": runs, "noise": noise.name, "preset": wide.name,

@@ -395,20 +395,17 @@ def record(policy: Choice, config: CellConfig, seed: int, episodes: int, path: P
 class CompareSettings:
     """The envs `compare` plays: kinematic (exact, and with `noise`), the nominal physics cell and cells drawn
     from `preset`; with `perturb` also the nominal cell perturbed by hand, with `self_calibrate` also the
-    randomized cells calibrating themselves first; `closed_loop` and `sensing` hold for every physics run."""
+    randomized cells calibrating themselves first. `physics`: how every physics run moves, senses and
+    spreads (its closed loop, sensing, workers and ray)."""
 
     noise: NoiseProfile
     preset: Preset
     perturb: float = 0.0
     self_calibrate: int = 0
-    closed_loop: bool = False
-    sensing: str = "model"
-    workers: int = 1
-    ray: str | None = None
+    physics: EvalSettings = EvalSettings("physics")
 
     def runs(self) -> dict[str, EvalSettings]:
-        physics = EvalSettings("physics", closed_loop=self.closed_loop, sensing=self.sensing, workers=self.workers,
-                               ray=self.ray)
+        physics = self.physics
         runs = {"kinematic": EvalSettings(), "kinematic_randomized": EvalSettings(noise=self.noise),
                 "physics_nominal": physics, "physics_wide": dataclasses.replace(physics, randomize=self.preset)}
         if self.perturb:

@@ -79,6 +79,10 @@ class Workspace:
         return {"left": int(self.reach[0].sum()), "right": int(self.reach[1].sum()),
                 "mutual": len(self.mutual), "union": self.size}
 
+    def nearest(self, xy: ArrayLike) -> int:
+        """Index of the point of M' nearest xy (2,), m: where a block or a card seen there belongs."""
+        return int(np.argmin(np.linalg.norm(self.points - np.asarray(xy, float), axis=1)))
+
     def index_of(self, xy: ArrayLike) -> np.ndarray:
         """Index of the grid point nearest each xy (..., 2), or -1 where it is not in M'."""
         lo, table = self._lookup
@@ -230,7 +234,7 @@ def grid_point(ws: Workspace, xy: np.ndarray, what: str) -> int:
     """The index of the point of M' at `xy` (m); UnreachableError naming `what` and the nearest point if none."""
     index = int(ws.index_of(xy))
     if index < 0:
-        nearest = ws.points[int(np.argmin(np.linalg.norm(ws.points - xy, axis=1)))] * 1e3
+        nearest = ws.points[ws.nearest(xy)] * 1e3
         raise UnreachableError(f"{what} ({xy[0] * 1e3:g}, {xy[1] * 1e3:g}) mm is not a point of M' (grid "
                                f"{ws.spacing * 1e3:g} mm); the nearest is ({nearest[0]:.0f}, {nearest[1]:.0f}) mm")
     return index

@@ -491,7 +491,7 @@ def _final_arm_seen(cell: RealCell, ws: Workspace) -> int:
     seen = cell.senses.goal()
     if seen is None:
         raise DeployError("the goal card is not in view: lay it where the block should go (or give --goal)")
-    goal = int(np.argmin(np.linalg.norm(ws.points - seen[0], axis=1)))
+    goal = ws.nearest(seen[0])
     try:
         final = final_arm_of(ws, "a", goal)
     except UnreachableError as exc:

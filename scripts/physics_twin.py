@@ -43,7 +43,7 @@ def main() -> None:
     act = choice.make(env)
 
     def near(mm: list[float]) -> int:
-        return int(np.argmin(np.linalg.norm(ws.points - 1e-3 * np.array(mm), axis=1)))
+        return ws.nearest(1e-3 * np.array(mm))
 
     outcomes, moves = [], []
     for k, e in enumerate(episodes):

@@ -36,7 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.evaluation import CompareSettings, compare
+    from dualarm_sim.evaluation import CompareSettings, EvalSettings, compare
     from dualarm_sim.noise import CLOSED_LOOP_PROFILE, load_noise_profile
     from dualarm_sim.randomization import load_preset
 
@@ -45,8 +45,8 @@ def run(args: argparse.Namespace) -> int:
     policy = flags.policy(args, cell)
     noise = load_noise_profile(args.noise if args.noise or not args.closed_loop else CLOSED_LOOP_PROFILE)
     wide = load_preset(args.preset)
-    settings = CompareSettings(noise, wide, args.perturb, args.self_calibrate, args.closed_loop, args.sensing,
-                               workers, args.ray)
+    settings = CompareSettings(noise, wide, args.perturb, args.self_calibrate, EvalSettings(
+        "physics", closed_loop=args.closed_loop, sensing=args.sensing, workers=workers, ray=args.ray))
     loop = (", closed loop" if args.closed_loop else "") + (", rendered sensing" if args.sensing == "rendered" else "")
     results, files = compare(policy, cell, args.seed, args.episodes, settings, args.record, progress.for_args(args),
                              plot=(Path(args.out) / "compare.png",

@@ -120,15 +120,10 @@ class CellEnv(HandoverEnv):
         ws = self.core.ws
         laid = self.cell.place_goal(ws.points[self._goal], self._goal_theta) if place else self._goal_laid
         seen = self._senses().goal() if self.read_goal else None
-        if seen is None:
-            goal, theta = self._goal, self._goal_theta
-        else:
-            goal = int(np.argmin(np.linalg.norm(ws.points - seen[0], axis=1)))
-            theta = float(seen[1])
-        if seen is not None and not laid:
-            self._goal, self._goal_theta = goal, theta
-            self._goal_rel = self.core.goal_rel(goal, theta)
+        goal, theta = (self._goal, self._goal_theta) if seen is None else (ws.nearest(seen[0]), float(seen[1]))
         self._belief = (int(goal), float(theta), self.core.goal_rel(goal, theta))
+        if seen is not None and not laid:
+            self._goal, self._goal_theta, self._goal_rel = self._belief
         self._goal_seen, self._goal_laid, self._goal_fresh = seen is not None, laid, True
 
     def _senses(self) -> Any:
@@ -179,7 +174,7 @@ class CellEnv(HandoverEnv):
         state follows the block as it truly lies where that is known, else as it was seen."""
         points = self.core.ws.points
         truth = self.cell.true_block()
-        self._pos = int(np.argmin(np.linalg.norm(points - xy, axis=1)))
+        self._pos = self.core.ws.nearest(xy)
         if truth is None:
             truth = (np.asarray(xy, float), float(yaw))
             self._theta = truth[1]

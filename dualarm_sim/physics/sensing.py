@@ -37,7 +37,6 @@ from dualarm_sim.sensing_model import SENSES, SENSING, SensingModel
 if TYPE_CHECKING:
     from dualarm_sim.physics.simulation import PhysicsCell
     from dualarm_sim.randomization import Variation
-    from dualarm_sim.workspace import Workspace
 
 T = TypeVar("T")
 
@@ -220,9 +219,3 @@ def senses_for(sensing: str, cell: PhysicsCell, config: CellConfig, variation: V
     believed = calibrated_camera(cell, config, camera, key)
     camera.rng = np.random.default_rng([seed, 4])  # the episode's frames: the same, calibrated now or before
     return RenderedSenses(cell, camera, config, believed)
-
-
-def seen_goal(ws: Workspace, seen: tuple[np.ndarray, float]) -> tuple[int, float]:
-    """The goal a reading of the goal card means: its nearest point of M', and its yaw."""
-    return int(np.argmin(np.linalg.norm(ws.points - seen[0], axis=1))), float(seen[1])
-
