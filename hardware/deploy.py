@@ -72,7 +72,6 @@ VIEW_MARGIN_PX = 4.0  # a task's block must lie this far inside the image, whole
 # s a reply from the virtual SSC-32 may take: the real one starts it within 5 ms (the driver waits 0.1 s), the
 # virtual one's thread shares two loaded cores with the renderer and the physics (it once took over 0.3 s).
 VIRTUAL_REPLY_TIMEOUT_S = 1.0
-CAMERA_MARKS = 9  # where the virtual cell's camera is calibrated, as the simulator calibrates its cells
 
 
 class DeployError(DualarmError):
@@ -243,9 +242,10 @@ class VirtualRig:
         """The camera calibrated as a user calibrates it (`dualarm calibrate-camera`): the block put at marks
         in the camera's view by hand, its depth frames for the distance to the table."""
         from dualarm_sim.perception.camera_fit import calibrate, marks
+        from dualarm_sim.physics.sensing import CALIBRATION_MARKS  # as the simulator calibrates its cells
 
         fitted, _ = calibrate(self.camera, self.config, lambda k, xy: self.place_block(xy, 0.7 * k),
-                              marks(self.config, CAMERA_MARKS), depth=True)
+                              marks(self.config, CALIBRATION_MARKS), depth=True)
         return fitted
 
     def visible(self, xy: np.ndarray) -> bool:
