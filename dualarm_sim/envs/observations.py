@@ -18,6 +18,7 @@ before any move. Positions in metres, angles in radians.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -31,7 +32,7 @@ if TYPE_CHECKING:
 
 ENCODINGS = ("raw", "features", "relative")
 _ARM_CODE = np.array([-1.0, 1.0, 0.0], dtype=np.float32)  # indexed by arm, NO_ARM (-1) -> 0
-_ARM_CODE_ROWS = _ARM_CODE[:, None]  # the same, each a (1,) block of columns
+_ARM_CODE_FLOATS = _ARM_CODE.tolist()  # the same, as Python floats
 TURN_BINS = 72
 _BUMP_KAPPA = 400.0  # von Mises concentration: a bump about 3 degrees wide (1/sqrt(kappa) rad)
 _BUMP_CENTRES = np.linspace(0, 2 * np.pi, TURN_BINS, endpoint=False)
@@ -56,7 +57,11 @@ class Encoder:
         object.__setattr__(self, "_half", np.maximum((hi - lo) / 2, self.ws.spacing))
         # Each grid point as `_xy` scales it (the same operations, so the same bits): a goal's, looked up.
         object.__setattr__(self, "_points_xy", (pts - self._centre) / self._half)  # type: ignore[attr-defined]
-        object.__setattr__(self, "_head_order", _head_order(self.arch))
+        object.__setattr__(self, "_centre_xy", self._centre.tolist())  # type: ignore[attr-defined]
+        object.__setattr__(self, "_half_xy", self._half.tolist())  # type: ignore[attr-defined]
+        # Each grid point's (phi of both arms, scaled xy, reach of both arms) as Python values, for a goal there.
+        object.__setattr__(self, "_goal_lists", list(zip(self.ws.phi.T.tolist(), self._points_xy.tolist(),  # type: ignore[attr-defined]
+                                                         self.ws.reach.T.tolist(), strict=True)))
 
     @property
     def size(self) -> int:
@@ -134,52 +139,44 @@ class Encoder:
     def _relative_one(self, xy: np.ndarray, site: Site, theta: float, goal_angle: float, goal: int | None,
                       arm: int) -> np.ndarray:
         """One task's `relative` observation (a: goal_angle is goal_rel, goal None; b: goal_theta and
-        the goal's index): `encode_a` / `encode_b` to the bit, in under half the numpy calls.
+        the goal's index): `encode_a` / `encode_b` to the bit, in half the numpy calls and no numpy scalars.
 
-        A decision at batch 1 encodes one task, where numpy's fixed cost per call was much of the time.
-        Every value is made by the same float64 operations as in the batched path, in one call for all
-        of a kind (the sines and cosines, the bumps), then cast to float32 once; what is left is mostly
-        architecture b's 288 bump cosines and exponentials, which must stay these to keep the bits."""
-        k = 2 * np.pi / self.period
-        phi = np.asarray(site.phi)
-        n_turns = 2 if goal is None else 4
-        angles = np.empty(2 + n_turns)
-        angles[0], angles[1] = theta, goal_angle
+        A decision at batch 1 encodes one task, where numpy's fixed cost per call (about a microsecond)
+        was most of the time. The head's few values are Python floats, made by the same float64
+        operations as in the batched path (math's sin and cos are numpy's to the bit here; a test
+        holds them to it), and written into the observation at once in its column order; numpy is left
+        the bumps, architecture b's 288 cosines and exponentials, which must stay numpy's to keep the bits."""
+        k = 2 * math.pi / float(self.period)
+        theta, goal_angle = float(theta), float(goal_angle)  # np.float64 arithmetic is several times slower
+        phi = site.phi.tolist()
+        reach = site.reach.tolist()
+        (x, y), (cx, cy), (hx, hy) = xy.tolist(), self._centre_xy, self._half_xy  # type: ignore[attr-defined]
+        x, y = (x - cx) / hx, (y - cy) / hy
         if goal is None:  # a: the turn for each first arm b1 to the one final arm
-            np.subtract(goal_angle, theta - phi, out=angles[2:])
-            reach: tuple = (site.reach,)
-            head = 13
+            turns = [k * (goal_angle - (theta - p)) for p in phi]
+            head = [x, y, *_sin_cos(k * theta), *_sin_cos(k * goal_angle), _ARM_CODE_FLOATS[arm]]
         else:  # b: for each (first arm b1, final arm), b1 the outer loop
-            np.subtract(goal_angle - self.ws.phi[:, goal], (theta - phi)[:, None], out=angles[2:].reshape(2, 2))
-            reach = (site.reach, self.ws.reach[:, goal])
-            head = 21
-        angles *= k
-        sin_cos = np.empty((2, 2 + n_turns))
-        np.sin(angles, out=sin_cos[0])
-        np.cos(angles, out=sin_cos[1])
-        turns = angles[2:, None]
-        exponent = np.cos(turns - _BUMP_CENTRES)
+            goal_phi, goal_xy, goal_reach = self._goal_lists[goal]  # type: ignore[attr-defined]
+            final_rels = [goal_angle - p for p in goal_phi]
+            turns = [k * (rel - (theta - p)) for p in phi for rel in final_rels]
+            head = [x, y, *_sin_cos(k * theta), *goal_xy, *_sin_cos(k * goal_angle), _ARM_CODE_FLOATS[arm]]
+            reach += goal_reach
+        for turn in turns:
+            head += _sin_cos(turn)
+        head += reach
+        exponent = np.subtract.outer(np.array(turns), _BUMP_CENTRES)
+        np.cos(exponent, out=exponent)
         exponent -= 1.0
         exponent *= _BUMP_KAPPA
-        obs = np.zeros(head + n_turns * TURN_BINS, dtype=np.float32)
+        obs = np.zeros(len(head) + len(turns) * TURN_BINS, dtype=np.float32)
+        obs[:len(head)] = head
         # The bumps' far tails stay 0, as in `_relative`; float64 exp, cast to float32 as it is stored.
-        np.exp(exponent, out=obs[head:].reshape(n_turns, TURN_BINS), where=exponent >= _LOG_FLOAT32_TINY)
-        scaled = (xy - self._centre) / self._half  # type: ignore[attr-defined]  # set in __post_init__
-        goal_xy = () if goal is None else (self._points_xy[goal],)  # type: ignore[attr-defined]
-        obs[self._head_order] = np.concatenate(  # type: ignore[attr-defined]
-            [scaled, *goal_xy, sin_cos.ravel(), _ARM_CODE_ROWS[arm], *reach])
+        np.exp(exponent, out=obs[len(head):].reshape(exponent.shape), where=exponent >= _LOG_FLOAT32_TINY)
         return obs
 
 
-def _head_order(arch: str) -> np.ndarray:
-    """Where `_relative_one`'s head values (xy, [goal xy,] the sines, the cosines, b, the reach flags) go
-    in an observation: the columns of `encode_a` / `encode_b` before the bumps."""
-    if arch == "a":  # x y, sin cos theta, sin cos goal_rel, b; sin cos of 2 turns; reach
-        sines, cosines = [2, 4, 7, 9], [3, 5, 8, 10]
-        return np.array([0, 1, *sines, *cosines, 6, 11, 12])
-    # x y, sin cos theta, goal x y, sin cos goal_theta, b; sin cos of 4 turns; reach, goal reach
-    sines, cosines = [2, 6, 9, 11, 13, 15], [3, 7, 10, 12, 14, 16]
-    return np.array([0, 1, 4, 5, *sines, *cosines, 8, 17, 18, 19, 20])
+def _sin_cos(angle: float) -> tuple[float, float]:
+    return math.sin(angle), math.cos(angle)
 
 
 def _stack(blocks: list) -> np.ndarray:
