@@ -20,6 +20,7 @@ demo: $(STAMP)
 # (why: the comment at [tool.ruff]).
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
 
 test: lint

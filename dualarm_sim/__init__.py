@@ -15,8 +15,10 @@ __all__ = ["CellConfig", "ConfigError", "DualarmError", "load_config"]
 # The spec's step cap is the default cell's (cell.toml task.max_steps), the cap each env already
 # ends its episodes at itself (outcome nf); an env made with another cap needs max_episode_steps too.
 _cap = load_config().task.max_steps
-for _id, _entry in (("dualarm/HandoverA-v0", "dualarm_sim.envs.handover:HandoverAEnv"),
-                    ("dualarm/HandoverB-v0", "dualarm_sim.envs.handover:HandoverBEnv"),
-                    ("dualarm/HandoverPhysicsA-v0", "dualarm_sim.envs.physics:HandoverPhysicsAEnv"),
-                    ("dualarm/HandoverPhysicsB-v0", "dualarm_sim.envs.physics:HandoverPhysicsBEnv")):
+for _id, _entry in (
+    ("dualarm/HandoverA-v0", "dualarm_sim.envs.handover:HandoverAEnv"),
+    ("dualarm/HandoverB-v0", "dualarm_sim.envs.handover:HandoverBEnv"),
+    ("dualarm/HandoverPhysicsA-v0", "dualarm_sim.envs.physics:HandoverPhysicsAEnv"),
+    ("dualarm/HandoverPhysicsB-v0", "dualarm_sim.envs.physics:HandoverPhysicsBEnv"),
+):
     gym.register(id=_id, entry_point=_entry, max_episode_steps=_cap)

@@ -99,8 +99,9 @@ def baud(text: str) -> int:
     """One of the SSC-32's baud rates."""
     value = Count(1)(text)
     if value not in SSC32_BAUD_RATES:
-        raise argparse.ArgumentTypeError(f"the SSC-32 runs at {', '.join(map(str, SSC32_BAUD_RATES))} baud, "
-                                         f"got {value}")
+        raise argparse.ArgumentTypeError(
+            f"the SSC-32 runs at {', '.join(map(str, SSC32_BAUD_RATES))} baud, got {value}"
+        )
     return value
 
 
@@ -140,8 +141,9 @@ def _check_writable(folder: Path, text: str) -> None:
         with tempfile.TemporaryFile(dir=existing):
             pass
     except OSError as exc:
-        raise argparse.ArgumentTypeError(f"cannot write {text}: {existing} is not writable "
-                                         f"({exc.strerror or exc})") from None
+        raise argparse.ArgumentTypeError(
+            f"cannot write {text}: {existing} is not writable ({exc.strerror or exc})"
+        ) from None
 
 
 @dataclass(frozen=True)

@@ -35,8 +35,9 @@ def env_step_us(config: ConfigSource = None, steps: int = 20_000, seed: int = 0)
     return float(np.median(times) * 1e6)
 
 
-def batched_steps_per_s(config: ConfigSource = None, num_envs: int = 4096, batches: int = 100, seed: int = 0,
-                        repeats: int = 5) -> float:
+def batched_steps_per_s(
+    config: ConfigSource = None, num_envs: int = 4096, batches: int = 100, seed: int = 0, repeats: int = 5
+) -> float:
     """Env-steps per second of the batched architecture-b env (random actions), median of repeats."""
     env = BatchedHandoverEnv("b", num_envs, config=config)
     env.reset(seed=seed)

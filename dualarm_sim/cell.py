@@ -106,8 +106,10 @@ class Cell(ABC):
 
         UnreachableError: the exact IK has no pose for a point; a backend's own errors (a pulse past a
         limit, a serial fault, a diverging simulation) go through."""
-        label = f"{ARMS[arm]} arm, ({1e3 * pick_xy[0]:.0f}, {1e3 * pick_xy[1]:.0f}) -> " \
-                f"({1e3 * place_xy[0]:.0f}, {1e3 * place_xy[1]:.0f}) mm"
+        label = (
+            f"{ARMS[arm]} arm, ({1e3 * pick_xy[0]:.0f}, {1e3 * pick_xy[1]:.0f}) -> "
+            f"({1e3 * place_xy[0]:.0f}, {1e3 * place_xy[1]:.0f}) mm"
+        )
         aims = (self._aimed(arm, pick_xy), self._aimed(arm, place_xy))
         servos = np.zeros(5) if self.hand_eye is None else -self.hand_eye[arm].joints
         offsets = [servos, servos.copy()]  # hand-eye's, then the guide's joint corrections at each end
@@ -136,15 +138,27 @@ class Cell(ABC):
                 # descent itself drifts when the shoulder and elbow are off. Placing, the block sits on
                 # the table once down, so there is no second look.
                 end = int(placing)
-                looks += self._guide_end(arm, offsets, end, place_xy if placing else pick_xy, segment,
-                                         f"{label}, looking over the {'place' if placing else 'pick'} point", plan)
+                looks += self._guide_end(
+                    arm,
+                    offsets,
+                    end,
+                    place_xy if placing else pick_xy,
+                    segment,
+                    f"{label}, looking over the {'place' if placing else 'pick'} point",
+                    plan,
+                )
                 if segment.name == "descend":  # the pick end's last look: its servos' errors are the place end's too
                     offsets[1] = self._carried(arm, offsets, plan)
                 segments = plan(offsets)  # re-aimed
                 self.check(arm, segments)  # as the guide checked it: the move goes on with these
         base = np.array([self.config.bases[arm].x, self.config.bases[arm].y])  # where the controller thinks
-        return Move(arm=arm, pick_xy=np.asarray(pick_xy, float), place_xy=np.asarray(place_xy, float),
-                    turn=float(wrap(base_yaw(base, place_xy) - base_yaw(base, pick_xy))), looks=looks)
+        return Move(
+            arm=arm,
+            pick_xy=np.asarray(pick_xy, float),
+            place_xy=np.asarray(place_xy, float),
+            turn=float(wrap(base_yaw(base, place_xy) - base_yaw(base, pick_xy))),
+            looks=looks,
+        )
 
     def hold(self, arm: int, q: np.ndarray, label: str) -> None:
         """Move `arm` to joint targets q, gripper open, and wait until it is still."""
@@ -174,15 +188,22 @@ class Cell(ABC):
             for xy in points[rng.choice(len(points), size=min(n, len(points)), replace=False)]:
                 pose = moves.grasp_pose(c, arm, xy, height)
                 self.check(arm, [moves.Segment("hold", pose, c.arm.gripper_opening)])
-                self.hold(arm, pose, f"{ARMS[arm]} arm, hand-eye calibration at ({1e3 * xy[0]:.0f}, "
-                                     f"{1e3 * xy[1]:.0f}) mm")
+                self.hold(
+                    arm, pose, f"{ARMS[arm]} arm, hand-eye calibration at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm"
+                )
                 sighting = self.senses.gripper(arm)
                 if sighting is not None:
                     held.append(pose)
                     seen.append(sighting)
             self.hold(arm, moves.park_pose(c, arm), "hand-eye calibration, back to park")
-            models.append(fit(Arm.from_config(c, arm), np.asarray(c.markers.fiducial_to_grasp, float),
-                              np.reshape(held, (-1, 5)), np.reshape(seen, (-1, 3))))
+            models.append(
+                fit(
+                    Arm.from_config(c, arm),
+                    np.asarray(c.markers.fiducial_to_grasp, float),
+                    np.reshape(held, (-1, 5)),
+                    np.reshape(seen, (-1, 3)),
+                )
+            )
         self.hand_eye = models
         return models
 
@@ -202,8 +223,9 @@ class Cell(ABC):
                 pass  # past the edge of the reach: aim where the model says
         return xy
 
-    def _carried(self, arm: int, offsets: list[np.ndarray],
-                 plan: Callable[[list[np.ndarray]], list[moves.Segment]]) -> np.ndarray:
+    def _carried(
+        self, arm: int, offsets: list[np.ndarray], plan: Callable[[list[np.ndarray]], list[moves.Segment]]
+    ) -> np.ndarray:
         """The place end's joint correction: the pick end's (the same servos, off by the same), unless the move
         re-aimed with it is one the cell refuses; then the place end's own."""
         try:
@@ -212,9 +234,16 @@ class Cell(ABC):
             return offsets[1]
         return offsets[0].copy()
 
-    def _guide_end(self, arm: int, offsets: list[np.ndarray], end: int, target: np.ndarray,
-                   segment: moves.Segment, label: str, plan: Callable[[list[np.ndarray]], list[moves.Segment]]
-                   ) -> int:
+    def _guide_end(
+        self,
+        arm: int,
+        offsets: list[np.ndarray],
+        end: int,
+        target: np.ndarray,
+        segment: moves.Segment,
+        label: str,
+        plan: Callable[[list[np.ndarray]], list[moves.Segment]],
+    ) -> int:
         """Visual servoing of one end of the move, the gripper where `segment` left it: up to `guide.looks`
         sightings of the gripper, each adding to that end's joint correction `offsets[end]` what moves it by
         the error seen, while the error exceeds `guide.tolerance`. Returns the corrections made.

@@ -32,8 +32,13 @@ def connect(address: str) -> int:
     ray = _ray()
     if not ray.is_initialized():
         try:
-            ray.init(address=None if address == "local" else address, include_dashboard=False,
-                     log_to_driver=False, logging_level=logging.ERROR, configure_logging=True)
+            ray.init(
+                address=None if address == "local" else address,
+                include_dashboard=False,
+                log_to_driver=False,
+                logging_level=logging.ERROR,
+                configure_logging=True,
+            )
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise DualarmError(f"--ray {address}: cannot reach a Ray cluster ({type(exc).__name__}: {exc})") from None
     return max(1, int(ray.cluster_resources().get("CPU", 1)))

@@ -55,8 +55,9 @@ def choice(default: str, options: tuple[str, ...]) -> typing.Any:
     return field(default=default, metadata={"choices": options})
 
 
-def bounded(default: float | tuple[float, ...], lo: float | None = None, hi: float | None = None, *,
-            strict_lo: bool = False) -> typing.Any:
+def bounded(
+    default: float | tuple[float, ...], lo: float | None = None, hi: float | None = None, *, strict_lo: bool = False
+) -> typing.Any:
     """A numeric field with a default and an allowed range."""
     return field(default=default, metadata={"lo": lo, "hi": hi, "strict_lo": strict_lo})
 
@@ -176,8 +177,9 @@ class CalibrationOffsets:
 class ServoModel:
     """How a hobby servo turns (dualarm_sim.physics.servo); the nominal cell's are noise-free."""
 
-    speed: float = field(metadata={"lo": 0.0, "hi": 100 * math.pi, "strict_lo": True, "deg": True,
-                                   "key": "speed_deg_s"})  # rad/s of the motor
+    speed: float = field(
+        metadata={"lo": 0.0, "hi": 100 * math.pi, "strict_lo": True, "deg": True, "key": "speed_deg_s"}
+    )  # rad/s of the motor
     deadband_us: float = _num(0.0, 100.0)
     backlash: float = _angle(0.0, math.pi / 18)
     move_noise: float = _angle(0.0, math.pi / 18)  # random error of each servo per move, 1 sigma
@@ -350,8 +352,9 @@ def _check_consistency(c: CellConfig, path: Path) -> None:
         raise ConfigError(f"{path}: 'servos.pulse_min_us' must be below 'servos.pulse_max_us'")
     for arm in ARMS:
         if len(getattr(c.servos.channels, arm)) != len(JOINTS) + 1:
-            raise ConfigError(f"{path}: 'servos.channels.{arm}' must list {len(JOINTS) + 1} channels "
-                              f"({', '.join(JOINTS)}, gripper)")
+            raise ConfigError(
+                f"{path}: 'servos.channels.{arm}' must list {len(JOINTS) + 1} channels ({', '.join(JOINTS)}, gripper)"
+            )
     if len(set(c.servos.channels.left + c.servos.channels.right)) != 2 * (len(JOINTS) + 1):
         raise ConfigError(f"{path}: 'servos.channels' gives one SSC-32 channel to two servos")
     for name in ("stiffness", "torque_limit"):
@@ -359,14 +362,18 @@ def _check_consistency(c: CellConfig, path: Path) -> None:
             raise ConfigError(f"{path}: 'physics.servo.{name}' must list {len(JOINTS)} values ({', '.join(JOINTS)})")
     for arm in ARMS:
         if len(getattr(c.physics.servo.calibration_offset, arm)) != len(JOINTS):
-            raise ConfigError(f"{path}: 'physics.servo.calibration_offset_deg.{arm}' must list {len(JOINTS)} "
-                              f"offsets ({', '.join(JOINTS)})")
+            raise ConfigError(
+                f"{path}: 'physics.servo.calibration_offset_deg.{arm}' must list {len(JOINTS)} "
+                f"offsets ({', '.join(JOINTS)})"
+            )
     if c.bases.left.x >= c.bases.right.x:
         raise ConfigError(f"{path}: 'bases.left.x' must be less than 'bases.right.x' (x runs left to right)")
     block_top = c.block.size[2]
     if not block_top < c.task.grasp_height < block_top + c.block.toothpick_length:
-        raise ConfigError(f"{path}: 'task.grasp_height' must lie on the toothpick, between the block top "
-                          f"({block_top:g} m) and the toothpick tip ({block_top + c.block.toothpick_length:g} m)")
+        raise ConfigError(
+            f"{path}: 'task.grasp_height' must lie on the toothpick, between the block top "
+            f"({block_top:g} m) and the toothpick tip ({block_top + c.block.toothpick_length:g} m)"
+        )
     copies = 2 * math.pi / c.task.block_symmetry
     if abs(copies - round(copies)) > 1e-9:
         raise ConfigError(f"{path}: 'task.block_symmetry_deg' must divide 360")

@@ -60,9 +60,16 @@ def _ignore(part: str, figures: Any) -> None:
     return None
 
 
-def run(config: CellConfig, out: Path, settings: DemoSettings = DemoSettings(),
-        policies: Mapping[str, TrainedPolicy] | None = None, calibrate_camera: CameraCalibration | None = None,
-        progress: Progress = quiet, show: Show = _ignore, deploy_virtual: VirtualDeploy | None = None) -> dict:
+def run(
+    config: CellConfig,
+    out: Path,
+    settings: DemoSettings = DemoSettings(),
+    policies: Mapping[str, TrainedPolicy] | None = None,
+    calibrate_camera: CameraCalibration | None = None,
+    progress: Progress = quiet,
+    show: Show = _ignore,
+    deploy_virtual: VirtualDeploy | None = None,
+) -> dict:
     """Every part in turn; returns (and writes to out/demo.json) their figures. `policies`: the shipped
     policies by name (SHIPPED; a missing one is skipped); `calibrate_camera`, `deploy_virtual`: None skips
     the camera part, the deploy part."""
@@ -77,54 +84,70 @@ def run(config: CellConfig, out: Path, settings: DemoSettings = DemoSettings(),
     s = settings
     planner = [statistics(config, arch, s.episodes, s.seed, s.max_moves, progress) for arch in ("a", "b")]
     show("planner", planner)
-    results: dict[str, Any] = {"workspace": sizes, "planner": planner,
-               "arch_b_policy": _policy(config, s, policies.get("arch_b"), planner[1], progress, show),
-               "physics": _physics(config, s, policies.get("arch_b"), progress, show),
-               "compare": _compare(config, s, policies, progress, show),
-               "camera": _camera(config, out, calibrate_camera, show),
-               "vision": _vision(config, s, out, progress, show),
-               "sensing": _sensing(config, s, policies.get("arch_b_randomized"), progress, show),
-               "deploy": _deploy(config, s, out, policies.get("arch_b_randomized"), deploy_virtual, show)}
+    results: dict[str, Any] = {
+        "workspace": sizes,
+        "planner": planner,
+        "arch_b_policy": _policy(config, s, policies.get("arch_b"), planner[1], progress, show),
+        "physics": _physics(config, s, policies.get("arch_b"), progress, show),
+        "compare": _compare(config, s, policies, progress, show),
+        "camera": _camera(config, out, calibrate_camera, show),
+        "vision": _vision(config, s, out, progress, show),
+        "sensing": _sensing(config, s, policies.get("arch_b_randomized"), progress, show),
+        "deploy": _deploy(config, s, out, policies.get("arch_b_randomized"), deploy_virtual, show),
+    }
     path = out / "demo.json"
     path.write_text(json.dumps(results, indent=2))
     parts = (results["camera"], results["vision"], results["deploy"])
     return {**results, "files": [str(picture), *(part["file"] for part in parts if part), str(path)]}
 
 
-def _policy(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, planner_b: dict, progress: Progress,
-            show: Show) -> dict | None:
+def _policy(
+    config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, planner_b: dict, progress: Progress, show: Show
+) -> dict | None:
     """The shipped arch_b policy on the planner's tasks (architecture b, same seed)."""
     if policy is None:
         show("arch_b_policy", None)
         return None
-    summary = run_tasks(policy.for_env, "b", config, s.seed, s.episodes, encoding=policy.encoding,
-                        label="shipped arch_b policy", progress=progress).summary()
+    summary = run_tasks(
+        policy.for_env,
+        "b",
+        config,
+        s.seed,
+        s.episodes,
+        encoding=policy.encoding,
+        label="shipped arch_b policy",
+        progress=progress,
+    ).summary()
     summary.update(seed=s.seed, policy=str(CHECKPOINTS / "arch_b"))
     show("arch_b_policy", (summary, planner_b))
     return summary
 
 
-def _physics(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, progress: Progress,
-             show: Show) -> dict:
+def _physics(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, progress: Progress, show: Show) -> dict:
     """Random moves in physics against the kinematic model, then the planner and arch_b in the MuJoCo cell."""
     from dualarm_sim.physics.check import physics_check
 
     with progress(s.physics_moves, "moves in physics") as tick:
         check = physics_check(config, s.physics_moves, s.seed, on_move=lambda _: tick())
     physics, n = EvalSettings("physics"), s.physics_episodes
-    runs = {"planner": run_tasks(PlannerPolicy, "b", config, s.seed, n, physics, label="planner in physics",
-                                 progress=progress).summary()}
+    runs = {
+        "planner": run_tasks(
+            PlannerPolicy, "b", config, s.seed, n, physics, label="planner in physics", progress=progress
+        ).summary()
+    }
     if policy is not None:
-        runs["arch_b DQN"] = run_tasks(policy.for_env, "b", config, s.seed, n, physics, policy.encoding,
-                                       "arch_b in physics", progress).summary()
+        runs["arch_b DQN"] = run_tasks(
+            policy.for_env, "b", config, s.seed, n, physics, policy.encoding, "arch_b in physics", progress
+        ).summary()
     for run_ in runs.values():
         run_.update(seed=s.seed, env="physics")
     show("physics", runs)
     return {"check": check, "episodes": runs}
 
 
-def _compare(config: CellConfig, s: DemoSettings, policies: Mapping[str, TrainedPolicy], progress: Progress,
-             show: Show) -> dict:
+def _compare(
+    config: CellConfig, s: DemoSettings, policies: Mapping[str, TrainedPolicy], progress: Progress, show: Show
+) -> dict:
     """The shipped arch_b against arch_b_randomized in the envs of `compare` (a few tasks), the physics cell
     open loop and then camera-guided."""
     from dualarm_sim.noise import CLOSED_LOOP_PROFILE, load_noise_profile
@@ -136,10 +159,23 @@ def _compare(config: CellConfig, s: DemoSettings, policies: Mapping[str, Trained
         noise = load_noise_profile(CLOSED_LOOP_PROFILE if closed_loop else None)
         physics = EvalSettings("physics", closed_loop=closed_loop, workers=os.cpu_count() or 1)
         settings = CompareSettings(noise, wide, perturb=DEMO_PERTURB, physics=physics)
-        runs = {name: compare(trained(policies[name], name), config, s.seed, s.compare_episodes, settings,
-                              progress=progress)[0] for name in SHIPPED if name in policies}
-        show("compare", {"closed_loop": closed_loop, "runs": runs, "noise": noise.name, "preset": wide.name,
-                         "perturb": DEMO_PERTURB})
+        runs = {
+            name: compare(
+                trained(policies[name], name), config, s.seed, s.compare_episodes, settings, progress=progress
+            )[0]
+            for name in SHIPPED
+            if name in policies
+        }
+        show(
+            "compare",
+            {
+                "closed_loop": closed_loop,
+                "runs": runs,
+                "noise": noise.name,
+                "preset": wide.name,
+                "perturb": DEMO_PERTURB,
+            },
+        )
         loop = ", closed loop" if closed_loop else ", open loop"
         compared.update({f"{name}{loop}": r for name, r in runs.items()})
     return compared
@@ -150,9 +186,12 @@ def _camera(config: CellConfig, out: Path, calibrate_camera: CameraCalibration |
     if calibrate_camera is None:
         return {}
     path = out / "camera.toml"
-    position, rms, marks = calibrate_camera(config, np.array(DEMO_CAMERA_OFFSET_MM) * 1e-3, path,
-                                            f"dualarm demo: the virtual cell's camera, mounted "
-                                            f"{DEMO_CAMERA_OFFSET_MM} mm off")
+    position, rms, marks = calibrate_camera(
+        config,
+        np.array(DEMO_CAMERA_OFFSET_MM) * 1e-3,
+        path,
+        f"dualarm demo: the virtual cell's camera, mounted {DEMO_CAMERA_OFFSET_MM} mm off",
+    )
     found = [round(float(v), 2) for v in 1e3 * (position - np.asarray(config.camera.position))]
     camera = {"offset_mm": list(DEMO_CAMERA_OFFSET_MM), "found_mm": found, "rms_px": rms, "file": str(path)}
     show("camera", {**camera, "marks": marks})
@@ -167,32 +206,52 @@ def _vision(config: CellConfig, s: DemoSettings, out: Path, progress: Progress, 
 
     with progress(s.vision_poses, "vision-check scenes") as tick:
         errors = vision_check(config, load_preset("wide"), s.vision_poses, s.seed, on_pose=tick)
-    plot = vision_check_figure(errors, out / "vision_check.png", f"vision-check: {s.vision_poses} scenes of "
-                                                                  f"wide cells, seed {s.seed}")
+    plot = vision_check_figure(
+        errors, out / "vision_check.png", f"vision-check: {s.vision_poses} scenes of wide cells, seed {s.seed}"
+    )
     summary = {name: e.summary() for name, e in errors.items()}
     show("vision", summary)
     return {**summary, "poses": s.vision_poses, "file": str(plot)}
 
 
-def _sensing(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, progress: Progress,
-             show: Show) -> dict:
+def _sensing(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, progress: Progress, show: Show) -> dict:
     """arch_b_randomized in wide physics cells, camera-guided, sensing through rendered frames and through the
     model fitted to them, on the same few tasks and cells."""
     from dualarm_sim.randomization import load_preset
 
     if policy is None:
         return {}
-    runs = {mode: run_tasks(policy.for_env, "b", config, s.seed, s.compare_episodes,
-                            EvalSettings("physics", randomize=load_preset("wide"), workers=os.cpu_count() or 1,
-                                         closed_loop=True, sensing=mode), policy.encoding,
-                            f"arch_b_randomized, {mode} sensing", progress).summary() for mode in ("rendered", "model")}
+    runs = {
+        mode: run_tasks(
+            policy.for_env,
+            "b",
+            config,
+            s.seed,
+            s.compare_episodes,
+            EvalSettings(
+                "physics", randomize=load_preset("wide"), workers=os.cpu_count() or 1, closed_loop=True, sensing=mode
+            ),
+            policy.encoding,
+            f"arch_b_randomized, {mode} sensing",
+            progress,
+        ).summary()
+        for mode in ("rendered", "model")
+    }
     show("sensing", runs)
-    return {mode: {k: r[k] for k in ("episodes", "success_rate", "mean_moves", "wall_s_per_move", "sensing")}
-            for mode, r in runs.items()}
+    return {
+        mode: {k: r[k] for k in ("episodes", "success_rate", "mean_moves", "wall_s_per_move", "sensing")}
+        for mode, r in runs.items()
+    }
 
 
-def _deploy(config: CellConfig, s: DemoSettings, out: Path, policy: TrainedPolicy | None,
-            deploy_virtual: VirtualDeploy | None, show: Show) -> dict:
+def _deploy(
+    config: CellConfig,
+    s: DemoSettings,
+    out: Path,
+    policy: TrainedPolicy | None,
+    deploy_virtual: VirtualDeploy | None,
+    show: Show,
+) -> dict:
     """arch_b_randomized deployed, camera-guided, on a virtual cell drawn from the wide preset: the real
     cell's driver, perception and loop over a pty, the controller believing cell.toml."""
     if policy is None or deploy_virtual is None:

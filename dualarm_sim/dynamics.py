@@ -111,8 +111,15 @@ def base_turn(ws: Workspace, arm: Index, src: Index, dst: Index, site: Site | No
     return wrap(ws.phi[arm, dst] - src_phi)
 
 
-def carry(ws: Workspace, arm: Index, src: Index, dst: Index, theta: Value, site: Site | None = None,
-          yaw_error: YawError | None = None) -> Any:
+def carry(
+    ws: Workspace,
+    arm: Index,
+    src: Index,
+    dst: Index,
+    theta: Value,
+    site: Site | None = None,
+    yaw_error: YawError | None = None,
+) -> Any:
     """Yaw after `arm` picks the block at index src (or where `site` says it lies) and places it at dst."""
     turn = base_turn(ws, arm, src, dst, site)
     return wrap(theta + turn if yaw_error is None else theta + turn + yaw_error(arm, turn))
@@ -147,8 +154,17 @@ def move_b(ws: Workspace, pos: Index, action: Index, goal: Index, site: Site | N
     return Move(arm, dst, final, can_pick(ws, arm, pos, site) & ws.reach[arm, dst])
 
 
-def move_a(ws: Workspace, rules: Rules, final_arm: int, pos: Index, theta: Value, goal: Index, goal_rel: Value,
-           action: Index, site: Site | None = None) -> Move:
+def move_a(
+    ws: Workspace,
+    rules: Rules,
+    final_arm: int,
+    pos: Index,
+    theta: Value,
+    goal: Index,
+    goal_rel: Value,
+    action: Index,
+    site: Site | None = None,
+) -> Move:
     """Architecture a's rule first: the final move as soon as it would succeed, else the policy's move."""
     ready = final_ready(ws, rules, final_arm, pos, theta, goal_rel, site)
     arm, slot, _ = decode_action(ws, action)
@@ -157,8 +173,18 @@ def move_a(ws: Workspace, rules: Rules, final_arm: int, pos: Index, theta: Value
     return Move(arm, dst, ready, can_pick(ws, arm, pos, site))  # M'_m and the goal are reachable by their arm
 
 
-def step_b(ws: Workspace, rules: Rules, pos: Index, theta: Value, prev_arm: Index, goal: Index, goal_theta: Value,
-           action: Index, site: Site | None = None, yaw_error: YawError | None = None) -> Transition:
+def step_b(
+    ws: Workspace,
+    rules: Rules,
+    pos: Index,
+    theta: Value,
+    prev_arm: Index,
+    goal: Index,
+    goal_theta: Value,
+    action: Index,
+    site: Site | None = None,
+    yaw_error: YawError | None = None,
+) -> Transition:
     """Architecture b: the policy also chooses when to make the final move (reward of III-B-2b).
 
     `site`: where the block really is, when it lies off the grid point `pos`;
@@ -168,8 +194,11 @@ def step_b(ws: Workspace, rules: Rules, pos: Index, theta: Value, prev_arm: Inde
     new_theta = carry(ws, arm, pos, dst, theta, site, yaw_error)
     error = angle_error(new_theta, goal_theta, rules.period)
     hit = error <= rules.tolerance
-    reward = select(feasible, select(final, select(hit, rules.success_reward, -rules.orientation_cost * error),
-                                     rules.step_reward), rules.infeasible_reward)
+    reward = select(
+        feasible,
+        select(final, select(hit, rules.success_reward, -rules.orientation_cost * error), rules.step_reward),
+        rules.infeasible_reward,
+    )
     outcome = select(final, select(feasible, select(hit, CR, CRWA), WR), RUNNING)
     return Transition(
         pos=select(feasible, dst, pos),
@@ -182,8 +211,9 @@ def step_b(ws: Workspace, rules: Rules, pos: Index, theta: Value, prev_arm: Inde
     )
 
 
-def final_ready(ws: Workspace, rules: Rules, final_arm: int, pos: Index, theta: Value, goal_rel: Value,
-                site: Site | None = None) -> Any:
+def final_ready(
+    ws: Workspace, rules: Rules, final_arm: int, pos: Index, theta: Value, goal_rel: Value, site: Site | None = None
+) -> Any:
     """Architecture a's rule: the final arm can pick here and would place the block within epsilon."""
     if site is None:
         rel, reach = theta - ws.phi[final_arm, pos], ws.reach[final_arm, pos]
@@ -192,8 +222,19 @@ def final_ready(ws: Workspace, rules: Rules, final_arm: int, pos: Index, theta: 
     return reach & (angle_error(rel, goal_rel, rules.period) <= rules.tolerance)
 
 
-def step_a(ws: Workspace, rules: Rules, final_arm: int, pos: Index, theta: Value, prev_arm: Index, goal: Index,
-           goal_rel: Value, action: Index, site: Site | None = None, yaw_error: YawError | None = None) -> Transition:
+def step_a(
+    ws: Workspace,
+    rules: Rules,
+    final_arm: int,
+    pos: Index,
+    theta: Value,
+    prev_arm: Index,
+    goal: Index,
+    goal_rel: Value,
+    action: Index,
+    site: Site | None = None,
+    yaw_error: YawError | None = None,
+) -> Transition:
     """Architecture a: the rule makes the final move as soon as it would succeed; else the policy's move.
 
     Reward 0 for the step that makes the final move, -1 for every other step. A
@@ -203,8 +244,11 @@ def step_a(ws: Workspace, rules: Rules, final_arm: int, pos: Index, theta: Value
     arm, dst, ready, feasible = move_a(ws, rules, final_arm, pos, theta, goal, goal_rel, action, site)
     new_theta = carry(ws, arm, pos, dst, theta, site, yaw_error)
     # The final arm's relative yaw is kept by its own move, up to the placement's error.
-    hit = ready if yaw_error is None else (
-        angle_error(new_theta - ws.phi[final_arm, goal], goal_rel, rules.period) <= rules.tolerance)
+    hit = (
+        ready
+        if yaw_error is None
+        else (angle_error(new_theta - ws.phi[final_arm, goal], goal_rel, rules.period) <= rules.tolerance)
+    )
     return Transition(
         pos=select(feasible, dst, pos),
         theta=select(feasible, new_theta, theta),

@@ -66,12 +66,15 @@ class Evaluation:
             "mean_moves": float(np.mean([e.moves for e in self.episodes])) if n else 0.0,
             "moves_histogram": {str(k): moves[k] for k in sorted(moves)},
             "outcomes": {name: outcomes[name] for name in OUTCOMES[1:]},
-            "orientation_error_deg": {"mean": float(np.mean(placed)) if placed else 0.0,
-                                      "std": float(np.std(placed)) if placed else 0.0},
+            "orientation_error_deg": {
+                "mean": float(np.mean(placed)) if placed else 0.0,
+                "std": float(np.std(placed)) if placed else 0.0,
+            },
             "latency_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
             "unstable_episodes": sum(e.unstable for e in self.episodes),
-            "wall_s_per_move": float(sum(e.wall_s for e in self.episodes)
-                                     / max(1, sum(e.moves for e in self.episodes))),
+            "wall_s_per_move": float(
+                sum(e.wall_s for e in self.episodes) / max(1, sum(e.moves for e in self.episodes))
+            ),
             **({"sensing": sensing_summary(self.episodes)} if any(e.sensing for e in self.episodes) else {}),
         }
 
@@ -85,9 +88,12 @@ def sensing_summary(episodes: list[Episode]) -> dict:
     for sense in SENSES:
         looks = [e for ep in episodes if ep.sensing for e in ep.sensing[sense]["errors"]]
         seen = np.array([e for e in looks if e is not None]).reshape(-1, 3) / si_scale(sense)  # mm, mm, mm | deg
-        out[sense] = {"looks": len(looks), "refused_rate": (len(looks) - len(seen)) / len(looks) if looks else None,
-                      "position_mm": median_p95(np.linalg.norm(seen[:, :2], axis=1)),
-                      THIRD_AXIS[sense]: median_p95(np.abs(seen[:, 2]))}
+        out[sense] = {
+            "looks": len(looks),
+            "refused_rate": (len(looks) - len(seen)) / len(looks) if looks else None,
+            "position_mm": median_p95(np.linalg.norm(seen[:, :2], axis=1)),
+            THIRD_AXIS[sense]: median_p95(np.abs(seen[:, 2])),
+        }
     return out
 
 
@@ -97,8 +103,12 @@ def median_p95(values: Sequence[float] | np.ndarray) -> dict | None:
     return {"median": float(np.median(array)), "p95": float(np.percentile(array, 95))} if array.size else None
 
 
-def make_envs(arch: str, config: CellConfig | str | Path | None = None, encoding: str = "raw",
-              settings: EvalSettings | None = None) -> list[HandoverEnv]:
+def make_envs(
+    arch: str,
+    config: CellConfig | str | Path | None = None,
+    encoding: str = "raw",
+    settings: EvalSettings | None = None,
+) -> list[HandoverEnv]:
     """The envs an evaluation plays in (`settings`: where and how; default the kinematic env): architecture a's
     two (one per final arm), or b's one."""
     s = settings if settings is not None else EvalSettings()
@@ -109,8 +119,13 @@ def make_envs(arch: str, config: CellConfig | str | Path | None = None, encoding
         from dualarm_sim.envs.physics import HandoverPhysicsAEnv, HandoverPhysicsBEnv
 
         a_env, b_env = HandoverPhysicsAEnv, HandoverPhysicsBEnv
-        options = {"randomize": s.randomize, "perturb": s.perturb, "self_calibrate": s.self_calibrate,
-                   "closed_loop": s.closed_loop, "sensing": s.sensing}
+        options = {
+            "randomize": s.randomize,
+            "perturb": s.perturb,
+            "self_calibrate": s.self_calibrate,
+            "closed_loop": s.closed_loop,
+            "sensing": s.sensing,
+        }
     else:
         a_env, b_env, options = HandoverAEnv, HandoverBEnv, {"noise": s.noise}
     if arch == "a":
@@ -118,12 +133,21 @@ def make_envs(arch: str, config: CellConfig | str | Path | None = None, encoding
     return [b_env(config=config, encoding=encoding, **options)]
 
 
-def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np.ndarray | None,
-             config: CellConfig | str | Path | None = None, settings: EvalSettings | None = None,
-             encoding: str = "raw", *, seed: int = 0, first_episode: int = 0,
-             on_episode: Callable[[], None] | None = None,
-             on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None,
-             envs: list[HandoverEnv] | None = None) -> Evaluation:
+def evaluate(
+    make_policy: PolicyFactory,
+    arch: str,
+    tasks: Tasks,
+    final_arms: np.ndarray | None,
+    config: CellConfig | str | Path | None = None,
+    settings: EvalSettings | None = None,
+    encoding: str = "raw",
+    *,
+    seed: int = 0,
+    first_episode: int = 0,
+    on_episode: Callable[[], None] | None = None,
+    on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None,
+    envs: list[HandoverEnv] | None = None,
+) -> Evaluation:
     """Play every task once, in this process, in the envs of `settings` (default the kinematic env);
     architecture a runs each task in the env of its final arm.
 
@@ -161,11 +185,28 @@ def evaluate(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np
             if settings.randomize is None:
                 raise  # the nominal cell must be stable: that is a bug to see, not a statistic
             # A variation at the edge of its ranges can make MuJoCo diverge; it is reported, not hidden.
-            result.episodes.append(Episode("nf", info["moves"], steps, np.pi, unstable=True,
-                                           wall_s=time.perf_counter() - started, sensing=_looks(env)))
+            result.episodes.append(
+                Episode(
+                    "nf",
+                    info["moves"],
+                    steps,
+                    np.pi,
+                    unstable=True,
+                    wall_s=time.perf_counter() - started,
+                    sensing=_looks(env),
+                )
+            )
         else:
-            result.episodes.append(Episode(info["outcome"], info["moves"], steps, info["orientation_error"],
-                                           wall_s=time.perf_counter() - started, sensing=_looks(env)))
+            result.episodes.append(
+                Episode(
+                    info["outcome"],
+                    info["moves"],
+                    steps,
+                    info["orientation_error"],
+                    wall_s=time.perf_counter() - started,
+                    sensing=_looks(env),
+                )
+            )
         if on_episode:
             on_episode()
     return result
@@ -177,15 +218,18 @@ def _looks(env: HandoverEnv) -> dict | None:
     senses = getattr(env, "senses", None)
     if senses is None:
         return None
-    return {k: {"errors": [None if e is None else [float(x) for x in e] for e in v], "in_view": list(senses.in_view[k])}
-            for k, v in senses.errors.items()}
+    return {
+        k: {"errors": [None if e is None else [float(x) for x in e] for e in v], "in_view": list(senses.in_view[k])}
+        for k, v in senses.errors.items()
+    }
 
 
 _WORKER_ENVS: dict[bytes, list[HandoverEnv]] = {}  # a worker's envs, built once (a MuJoCo compile each)
 
 
-def _worker_envs(arch: str, config: CellConfig | str | Path | None, encoding: str,
-                 settings: EvalSettings) -> list[HandoverEnv]:
+def _worker_envs(
+    arch: str, config: CellConfig | str | Path | None, encoding: str, settings: EvalSettings
+) -> list[HandoverEnv]:
     """This process's envs for these settings, built on first use."""
     import pickle
 
@@ -198,29 +242,71 @@ def _worker_envs(arch: str, config: CellConfig | str | Path | None, encoding: st
 def _evaluate_chunk(job: tuple) -> Evaluation:
     make_policy, arch, tasks, final_arms, start, config, settings, encoding, seed = job
     use_inference_threads()  # a worker process decides at batch 1; the other cores run other workers
-    return evaluate(make_policy, arch, tasks, final_arms, config, settings, encoding, seed=seed, first_episode=start,
-                    envs=_worker_envs(arch, config, encoding, settings))
+    return evaluate(
+        make_policy,
+        arch,
+        tasks,
+        final_arms,
+        config,
+        settings,
+        encoding,
+        seed=seed,
+        first_episode=start,
+        envs=_worker_envs(arch, config, encoding, settings),
+    )
 
 
-def evaluate_parallel(make_policy: PolicyFactory, arch: str, tasks: Tasks, final_arms: np.ndarray | None,
-                      config: CellConfig | str | Path | None, settings: EvalSettings, encoding: str = "raw", *,
-                      seed: int = 0, on_episode: Callable[[], None] | None = None,
-                      on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None) -> Evaluation:
+def evaluate_parallel(
+    make_policy: PolicyFactory,
+    arch: str,
+    tasks: Tasks,
+    final_arms: np.ndarray | None,
+    config: CellConfig | str | Path | None,
+    settings: EvalSettings,
+    encoding: str = "raw",
+    *,
+    seed: int = 0,
+    on_episode: Callable[[], None] | None = None,
+    on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None = None,
+) -> Evaluation:
     """`evaluate` split over `settings.workers` processes (one env, one MuJoCo model per worker), or over a
     Ray cluster (`settings.ray`: its address, see `cluster`); the same episodes either way.
 
     The policy factory must pickle (a class, or a bound method of a picklable policy)."""
     workers, ray = settings.workers, settings.ray
     if on_step or (ray is None and (workers <= 1 or len(tasks) < 2)):
-        return evaluate(make_policy, arch, tasks, final_arms, config, settings, encoding, seed=seed,
-                        on_episode=on_episode, on_step=on_step)  # hooks run here
+        return evaluate(
+            make_policy,
+            arch,
+            tasks,
+            final_arms,
+            config,
+            settings,
+            encoding,
+            seed=seed,
+            on_episode=on_episode,
+            on_step=on_step,
+        )  # hooks run here
     if ray is not None:
         from dualarm_sim import cluster
 
         workers = cluster.connect(ray)
     bounds = np.linspace(0, len(tasks), min(workers, len(tasks)) * 4 + 1).astype(int)  # small chunks: progress
-    jobs = [(make_policy, arch, tasks[lo:hi], None if final_arms is None else final_arms[lo:hi], int(lo), config,
-             settings, encoding, seed) for lo, hi in zip(bounds[:-1], bounds[1:], strict=True) if hi > lo]
+    jobs = [
+        (
+            make_policy,
+            arch,
+            tasks[lo:hi],
+            None if final_arms is None else final_arms[lo:hi],
+            int(lo),
+            config,
+            settings,
+            encoding,
+            seed,
+        )
+        for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
+        if hi > lo
+    ]
     merged = Evaluation()
 
     def merge(parts: Iterable[Evaluation]) -> None:
@@ -276,12 +362,17 @@ class EvalSettings:
         if self.env not in ("kinematic", "physics"):
             raise DualarmError(f"unknown env {self.env!r}; choose 'kinematic' or 'physics'")
         if self.noise is not None and self.env == "physics":
-            raise DualarmError("--randomize / --noise: a noise profile drives the kinematic env's stochastic mode; "
-                               "the physics env is randomized by the domain-randomization presets")
+            raise DualarmError(
+                "--randomize / --noise: a noise profile drives the kinematic env's stochastic mode; "
+                "the physics env is randomized by the domain-randomization presets"
+            )
         if self.perturb and self.env != "physics":
             raise DualarmError("--perturb moves the block or the goal by hand in the physics cell: add --env physics")
-        for flag, value in (("--self-calibrate", self.self_calibrate), ("--closed-loop", self.closed_loop),
-                            ("--sensing rendered", self.sensing == "rendered")):
+        for flag, value in (
+            ("--self-calibrate", self.self_calibrate),
+            ("--closed-loop", self.closed_loop),
+            ("--sensing rendered", self.sensing == "rendered"),
+        ):
             if value and self.env != "physics":
                 raise DualarmError(f"{flag} changes how the physics cell moves or senses: add --env physics")
         if self.randomize is not None and self.env != "physics":
@@ -294,17 +385,29 @@ class EvalSettings:
     def describe(self) -> str:
         """' in physics, perturbed ..., closed loop, rendered sensing': for a label."""
         world = f" in {self.env}" + (f", perturbed with probability {self.perturb:g} per step" if self.perturb else "")
-        return world + (", closed loop" if self.closed_loop else "") + (
-            ", rendered sensing" if self.sensing == "rendered" else "")
+        return (
+            world
+            + (", closed loop" if self.closed_loop else "")
+            + (", rendered sensing" if self.sensing == "rendered" else "")
+        )
 
     def spread(self) -> EvalSettings:
         """These settings with the physics episodes' spread; a kinematic task set runs in this process."""
         return self if self.physics else dataclasses.replace(self, workers=1, ray=None)
 
 
-def run_tasks(make_policy: PolicyFactory, arch: str, config: CellConfig, seed: int, episodes: int,
-              settings: EvalSettings = EvalSettings(), encoding: str = "raw", label: str = "evaluating",
-              progress: Progress = quiet, recording: Recording | None = None) -> Evaluation:
+def run_tasks(
+    make_policy: PolicyFactory,
+    arch: str,
+    config: CellConfig,
+    seed: int,
+    episodes: int,
+    settings: EvalSettings = EvalSettings(),
+    encoding: str = "raw",
+    label: str = "evaluating",
+    progress: Progress = quiet,
+    recording: Recording | None = None,
+) -> Evaluation:
     """A policy on the fixed task set of (arch, seed, episodes), under `settings`; a `recording` watches
     every episode (then in this process)."""
     from dualarm_sim.envs.tasks import evaluation_tasks
@@ -313,17 +416,34 @@ def run_tasks(make_policy: PolicyFactory, arch: str, config: CellConfig, seed: i
     tasks, final_arms = evaluation_tasks(workspace_for(config), arch, seed, episodes)
     make, on_step = (make_policy, None) if recording is None else (recording.watch(make_policy), recording.log_step)
     with progress(episodes, label) as tick:
-        return evaluate_parallel(make, arch, tasks, final_arms, config, settings.spread(), encoding, seed=seed,
-                                 on_episode=tick, on_step=on_step)
+        return evaluate_parallel(
+            make,
+            arch,
+            tasks,
+            final_arms,
+            config,
+            settings.spread(),
+            encoding,
+            seed=seed,
+            on_episode=tick,
+            on_step=on_step,
+        )
 
 
-def open_recording(path: Path, config: CellConfig, physics: bool, name: str, fps: float | None = None,
-                   camera_fps: float | None = None) -> Recording:
+def open_recording(
+    path: Path, config: CellConfig, physics: bool, name: str, fps: float | None = None, camera_fps: float | None = None
+) -> Recording:
     """A Rerun recording of the episodes a task set runs (the default frame rates unless given)."""
     from dualarm_sim.recording import DEFAULT_CAMERA_FPS, DEFAULT_FPS, Recording
 
-    return Recording(path, config, physics=physics, fps=DEFAULT_FPS if fps is None else fps,
-                     camera_fps=DEFAULT_CAMERA_FPS if camera_fps is None else camera_fps, name=name)
+    return Recording(
+        path,
+        config,
+        physics=physics,
+        fps=DEFAULT_FPS if fps is None else fps,
+        camera_fps=DEFAULT_CAMERA_FPS if camera_fps is None else camera_fps,
+        name=name,
+    )
 
 
 @dataclass(frozen=True)
@@ -336,53 +456,117 @@ class Report:
     plots: list[Path]
 
 
-def evaluate_policy(policy: Choice, config: CellConfig, seed: int, episodes: int, out: Path | str,
-                    settings: EvalSettings = EvalSettings(), with_optimum: bool = True, record: Path | None = None,
-                    progress: Progress = quiet) -> Report:
+def evaluate_policy(
+    policy: Choice,
+    config: CellConfig,
+    seed: int,
+    episodes: int,
+    out: Path | str,
+    settings: EvalSettings = EvalSettings(),
+    with_optimum: bool = True,
+    record: Path | None = None,
+    progress: Progress = quiet,
+) -> Report:
     """A policy on a fixed task set, the planner on the same tasks (`with_optimum`), the moves and outcome
     plots in `out`; `record`: a Rerun recording of the policy's episodes."""
     from dualarm_sim.planner import PlannerPolicy
     from dualarm_sim.plots import moves_boxplot, outcome_bars
 
     world = settings.describe()
-    recording = open_recording(record, config, settings.physics, f"eval {policy.name}, seed {seed}") \
-        if record else None
+    recording = open_recording(record, config, settings.physics, f"eval {policy.name}, seed {seed}") if record else None
     try:
-        runs = {policy.name: run_tasks(policy.make, policy.arch, config, seed, episodes, settings, policy.encoding,
-                                       f"evaluating {policy.name}{world}", progress, recording)}
+        runs = {
+            policy.name: run_tasks(
+                policy.make,
+                policy.arch,
+                config,
+                seed,
+                episodes,
+                settings,
+                policy.encoding,
+                f"evaluating {policy.name}{world}",
+                progress,
+                recording,
+            )
+        }
     finally:
         recorded = recording.close() if recording else None
     if with_optimum:
-        runs["planner (optimum)"] = run_tasks(PlannerPolicy, policy.arch, config, seed, episodes, settings,
-                                              label=f"planner on the same tasks{world}", progress=progress)
+        runs["planner (optimum)"] = run_tasks(
+            PlannerPolicy,
+            policy.arch,
+            config,
+            seed,
+            episodes,
+            settings,
+            label=f"planner on the same tasks{world}",
+            progress=progress,
+        )
     summaries = {k: r.summary() for k, r in runs.items()}
     summary, optimum = summaries[policy.name], summaries.get("planner (optimum)")
     summary["decision_latency_us"] = float(np.median(runs[policy.name].decision_seconds) * 1e6)  # batch 1, CPU
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    plots = [moves_boxplot({k: [e.moves for e in r.episodes] for k, r in runs.items()}, out / "eval_moves.png",
-                           f"Moves per episode, architecture {policy.arch}"),
-             outcome_bars({k: v["outcomes"] for k, v in summaries.items()}, out / "eval_outcomes.png",
-                          f"Outcomes, architecture {policy.arch}")]
-    summary.update({"arch": policy.arch, "policy": policy.spec, "seed": seed, "env": settings.env,
-                    "perturb": settings.perturb, "closed_loop": settings.closed_loop, "sensing": settings.sensing,
-                    "noise": None if settings.noise is None else settings.noise.name,
-                    "planner_mean_moves": (optimum or summary)["mean_moves"], "files": [str(f) for f in plots]})
+    plots = [
+        moves_boxplot(
+            {k: [e.moves for e in r.episodes] for k, r in runs.items()},
+            out / "eval_moves.png",
+            f"Moves per episode, architecture {policy.arch}",
+        ),
+        outcome_bars(
+            {k: v["outcomes"] for k, v in summaries.items()},
+            out / "eval_outcomes.png",
+            f"Outcomes, architecture {policy.arch}",
+        ),
+    ]
+    summary.update(
+        {
+            "arch": policy.arch,
+            "policy": policy.spec,
+            "seed": seed,
+            "env": settings.env,
+            "perturb": settings.perturb,
+            "closed_loop": settings.closed_loop,
+            "sensing": settings.sensing,
+            "noise": None if settings.noise is None else settings.noise.name,
+            "planner_mean_moves": (optimum or summary)["mean_moves"],
+            "files": [str(f) for f in plots],
+        }
+    )
     if recorded:
         summary["recording"] = recorded.as_dict()
         summary["files"].append(str(recorded.path))
     return Report(summary, optimum, plots)
 
 
-def record(policy: Choice, config: CellConfig, seed: int, episodes: int, path: Path,
-           settings: EvalSettings = EvalSettings(env="physics"), fps: float | None = None,
-           camera_fps: float | None = None, progress: Progress = quiet) -> tuple[dict, RecordingSummary]:
+def record(
+    policy: Choice,
+    config: CellConfig,
+    seed: int,
+    episodes: int,
+    path: Path,
+    settings: EvalSettings = EvalSettings(env="physics"),
+    fps: float | None = None,
+    camera_fps: float | None = None,
+    progress: Progress = quiet,
+) -> tuple[dict, RecordingSummary]:
     """A policy's episodes, headless, into a Rerun .rrd file: (the evaluation's summary, the recording's)."""
-    recording = open_recording(path, config, settings.physics, f"{policy.name}, seed {seed}, {settings.env}", fps,
-                               camera_fps)
+    recording = open_recording(
+        path, config, settings.physics, f"{policy.name}, seed {seed}, {settings.env}", fps, camera_fps
+    )
     try:
-        result = run_tasks(policy.make, policy.arch, config, seed, episodes, settings, policy.encoding,
-                           f"recording {policy.name} in {settings.env}", progress, recording)
+        result = run_tasks(
+            policy.make,
+            policy.arch,
+            config,
+            seed,
+            episodes,
+            settings,
+            policy.encoding,
+            f"recording {policy.name} in {settings.env}",
+            progress,
+            recording,
+        )
     finally:
         recorded = recording.close()
     return result.summary(), recorded
@@ -406,19 +590,31 @@ class CompareSettings:
 
     def runs(self) -> dict[str, EvalSettings]:
         physics = self.physics
-        runs = {"kinematic": EvalSettings(), "kinematic_randomized": EvalSettings(noise=self.noise),
-                "physics_nominal": physics, "physics_wide": dataclasses.replace(physics, randomize=self.preset)}
+        runs = {
+            "kinematic": EvalSettings(),
+            "kinematic_randomized": EvalSettings(noise=self.noise),
+            "physics_nominal": physics,
+            "physics_wide": dataclasses.replace(physics, randomize=self.preset),
+        }
         if self.perturb:
             runs["physics_perturbed"] = dataclasses.replace(physics, perturb=self.perturb)
         if self.self_calibrate:
-            runs["physics_wide_calibrated"] = dataclasses.replace(physics, randomize=self.preset,
-                                                                  self_calibrate=self.self_calibrate)
+            runs["physics_wide_calibrated"] = dataclasses.replace(
+                physics, randomize=self.preset, self_calibrate=self.self_calibrate
+            )
         return runs
 
 
-def compare(policy: Choice, config: CellConfig, seed: int, episodes: int, settings: CompareSettings,
-            record: Path | None = None, progress: Progress = quiet,
-            plot: tuple[Path, str] | None = None) -> tuple[dict[str, dict], list[str]]:
+def compare(
+    policy: Choice,
+    config: CellConfig,
+    seed: int,
+    episodes: int,
+    settings: CompareSettings,
+    record: Path | None = None,
+    progress: Progress = quiet,
+    plot: tuple[Path, str] | None = None,
+) -> tuple[dict[str, dict], list[str]]:
     """One policy on the task set of (arch, seed, episodes) in each env of `settings`: (summary per env,
     files); `record`: a Rerun recording of the randomized physics episodes; `plot`: (path, title) of the
     figure of the envs' figures side by side (the first file)."""
@@ -429,8 +625,18 @@ def compare(policy: Choice, config: CellConfig, seed: int, episodes: int, settin
         if record is not None and env_name == "physics_wide":  # the hooks run here: one process
             recording = open_recording(record, config, True, f"{policy.name}, seed {seed}, physics wide")
         try:
-            results[env_name] = run_tasks(policy.make, policy.arch, config, seed, episodes, run, policy.encoding,
-                                          f"{policy.name} in {env_name}", progress, recording).summary()
+            results[env_name] = run_tasks(
+                policy.make,
+                policy.arch,
+                config,
+                seed,
+                episodes,
+                run,
+                policy.encoding,
+                f"{policy.name} in {env_name}",
+                progress,
+                recording,
+            ).summary()
         finally:
             if recording is not None:
                 files.append(str(recording.close().path))
@@ -444,9 +650,17 @@ def compare(policy: Choice, config: CellConfig, seed: int, episodes: int, settin
 SWEPT = ("success_rate", "mean_moves", "orientation_error_deg", "outcomes", "unstable_episodes")
 
 
-def sweep(policy: Choice, config: CellConfig, seed: int, episodes: int, preset: Preset, param: str,
-          values: Sequence[float], settings: EvalSettings = EvalSettings("physics"),
-          progress: Progress = quiet) -> list[dict]:
+def sweep(
+    policy: Choice,
+    config: CellConfig,
+    seed: int,
+    episodes: int,
+    preset: Preset,
+    param: str,
+    values: Sequence[float],
+    settings: EvalSettings = EvalSettings("physics"),
+    progress: Progress = quiet,
+) -> list[dict]:
     """The policy in physics cells of `preset` with `param` held at each of `values` in turn: one point each."""
     from dualarm_sim.randomization import PARAMETERS
 
@@ -454,7 +668,16 @@ def sweep(policy: Choice, config: CellConfig, seed: int, episodes: int, preset: 
     unit = PARAMETERS[param].unit
     points = []
     for value, fixed in zip(values, presets, strict=True):
-        r = run_tasks(policy.make, policy.arch, config, seed, episodes, dataclasses.replace(settings, randomize=fixed),
-                      policy.encoding, f"{policy.name}, {param} = {value:g} {unit}", progress).summary()
+        r = run_tasks(
+            policy.make,
+            policy.arch,
+            config,
+            seed,
+            episodes,
+            dataclasses.replace(settings, randomize=fixed),
+            policy.encoding,
+            f"{policy.name}, {param} = {value:g} {unit}",
+            progress,
+        ).summary()
         points.append({"value": value, **{k: r[k] for k in SWEPT}})
     return points

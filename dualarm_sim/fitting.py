@@ -33,8 +33,16 @@ class NoiseFit:
     figures: dict[str, Any]
 
 
-def fit_noise(config: CellConfig, preset: Preset, moves: int, seed: int, out: Path, closed_loop: bool = False,
-              sensing: str = "model", progress: Progress = quiet) -> NoiseFit:
+def fit_noise(
+    config: CellConfig,
+    preset: Preset,
+    moves: int,
+    seed: int,
+    out: Path,
+    closed_loop: bool = False,
+    sensing: str = "model",
+    progress: Progress = quiet,
+) -> NoiseFit:
     """Fit a noise profile to `moves` physics moves of `preset`'s cells, write it to `out` (.toml, named by
     its stem) with a plot of the held-out check beside it."""
     from dualarm_sim import noise_fit
@@ -48,23 +56,36 @@ def fit_noise(config: CellConfig, preset: Preset, moves: int, seed: int, out: Pa
     fit, held = errors.subset(slice(0, n_fit)), errors.subset(slice(n_fit, None))
     profile = noise_fit.fit_profile(fit, preset, out.stem)
     loop = " --closed-loop" if closed_loop else ""
-    header = (f"Noise profile fitted by `dualarm fit-noise --preset {preset.name} --moves {moves} "
-              f"--seed {seed}{loop}`\nto randomized physics ({n_fit} moves; {moves - n_fit} held out).\n"
-              "Sensor noise: the preset's sensing parameters (their mean, on one frame), not fitted,\n"
-              f"over the square root of the {OBSERVATION_FRAMES} frames an observation averages.")
+    header = (
+        f"Noise profile fitted by `dualarm fit-noise --preset {preset.name} --moves {moves} "
+        f"--seed {seed}{loop}`\nto randomized physics ({n_fit} moves; {moves - n_fit} held out).\n"
+        "Sensor noise: the preset's sensing parameters (their mean, on one frame), not fitted,\n"
+        f"over the square root of the {OBSERVATION_FRAMES} frames an observation averages."
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(noise_fit.profile_toml(profile, header))
     load_noise_profile(out)  # what was written reads back
     samples = noise_fit.held_out_samples(profile, held, seed + 1)
     check = {**noise_fit.held_out_check(samples), "miss_rate": noise_fit.held_out_misses(profile, held)}
-    plot = noise_fit_figure(samples, out.with_name(f"{out.stem}_fit.png"),
-                            f"Noise profile '{profile.name}' against randomized physics '{preset.name}'")
-    figures = {"preset": preset.name, "moves": moves, "fit_moves": n_fit, "closed_loop": closed_loop,
-               "placed_rate": float(np.mean(errors.placed)),
-               "profile": {"left": dataclasses.asdict(profile.placement.left),
-                           "right": dataclasses.asdict(profile.placement.right),
-                           "sensor": dataclasses.asdict(profile.sensor)},
-               "held_out": check, "files": [str(out), str(plot)]}
+    plot = noise_fit_figure(
+        samples,
+        out.with_name(f"{out.stem}_fit.png"),
+        f"Noise profile '{profile.name}' against randomized physics '{preset.name}'",
+    )
+    figures = {
+        "preset": preset.name,
+        "moves": moves,
+        "fit_moves": n_fit,
+        "closed_loop": closed_loop,
+        "placed_rate": float(np.mean(errors.placed)),
+        "profile": {
+            "left": dataclasses.asdict(profile.placement.left),
+            "right": dataclasses.asdict(profile.placement.right),
+            "sensor": dataclasses.asdict(profile.sensor),
+        },
+        "held_out": check,
+        "files": [str(out), str(plot)],
+    }
     return NoiseFit(profile, figures)
 
 
@@ -78,8 +99,16 @@ class SensingFit:
     figures: dict[str, Any]
 
 
-def fit_sensing(config: CellConfig, preset: Preset, episodes: int, seed: int, out: Path | None = None,
-                workers: int = 1, ray: str | None = None, progress: Progress = quiet) -> SensingFit:
+def fit_sensing(
+    config: CellConfig,
+    preset: Preset,
+    episodes: int,
+    seed: int,
+    out: Path | None = None,
+    workers: int = 1,
+    ray: str | None = None,
+    progress: Progress = quiet,
+) -> SensingFit:
     """Fit the sensing model to `episodes` rendered episodes of `preset`'s cells and write it to `out`
     (default assets/sensing/<preset>.toml, which the physics env's model sensing reads)."""
     from dualarm_sim import sensing_fit
@@ -95,6 +124,13 @@ def fit_sensing(config: CellConfig, preset: Preset, episodes: int, seed: int, ou
     save_sensing_model(model, out)
     load_sensing_model(out)  # what was written reads back
     check = sensing_fit.held_out_check(model, held, seed + 1)
-    figures = {"preset": preset.name, "episodes": episodes, "fit_episodes": len(fit), "seed": seed,
-               "model": dataclasses.asdict(model), "held_out": check, "files": [str(out)]}
+    figures = {
+        "preset": preset.name,
+        "episodes": episodes,
+        "fit_episodes": len(fit),
+        "seed": seed,
+        "model": dataclasses.asdict(model),
+        "held_out": check,
+        "files": [str(out)],
+    }
     return SensingFit(model, len(fit), len(held), figures)

@@ -44,8 +44,9 @@ def angle_error(a: np.ndarray, b: float | np.floating | np.ndarray, period: floa
 def angle_error(a: float | np.floating, b: np.ndarray, period: float = TWO_PI) -> np.ndarray: ...
 @overload
 def angle_error(a: float | np.floating, b: float | np.floating, period: float = TWO_PI) -> float: ...
-def angle_error(a: float | np.floating | np.ndarray, b: float | np.floating | np.ndarray,
-                period: float = TWO_PI) -> float | np.ndarray:
+def angle_error(
+    a: float | np.floating | np.ndarray, b: float | np.floating | np.ndarray, period: float = TWO_PI
+) -> float | np.ndarray:
     """|a - b| on the circle of the given period (the block's symmetry), in [0, period/2]."""
     return abs(wrap(a - b, period))
 
@@ -134,8 +135,9 @@ _DAMPING = 0.02  # m: damped least squares, so a correction near full reach stay
 SERVO_JOINTS = np.eye(5)[:3]
 
 
-def joint_correction(arm: Arm, q: np.ndarray, error: np.ndarray,
-                     point: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+def joint_correction(
+    arm: Arm, q: np.ndarray, error: np.ndarray, point: Callable[[np.ndarray], np.ndarray] | None = None
+) -> np.ndarray:
     """The joint change (5,) of base, shoulder and elbow that moves `point(q)` (default the grasp point; a
     camera's reading of it, say) by `error` (3,, m) from joint angles q.
 
@@ -152,7 +154,7 @@ def joint_correction(arm: Arm, q: np.ndarray, error: np.ndarray,
         j = jac[:, free]
         step[free] = 0.0
         rest = np.asarray(error, float) - jac @ step  # what the joints stopped at their travel leave the others
-        step[free] = np.linalg.solve(j.T @ j + _DAMPING ** 2 * np.eye(len(free)), j.T @ rest)
+        step[free] = np.linalg.solve(j.T @ j + _DAMPING**2 * np.eye(len(free)), j.T @ rest)
         past = [k for k in free if not lo[k] <= q[k] + step[k] <= hi[k]]
         if not past:
             break
@@ -210,8 +212,9 @@ def _segment_distance_2d(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.
     d1, d2 = cross(db, a0 - b0), cross(db, a1 - b0)
     d3, d4 = cross(da, b0 - a0), cross(da, b1 - a0)
     crossing = (d1 * d2 < 0) & (d3 * d4 < 0)
-    dist = np.minimum.reduce([point_segment(a0, b0, b1), point_segment(a1, b0, b1),
-                              point_segment(b0, a0, a1), point_segment(b1, a0, a1)])
+    dist = np.minimum.reduce(
+        [point_segment(a0, b0, b1), point_segment(a1, b0, b1), point_segment(b0, a0, a1), point_segment(b1, a0, a1)]
+    )
     return np.where(crossing, 0.0, dist)
 
 

@@ -23,9 +23,11 @@ MM_PER_INCH = 25.4
 def cards(config: CellConfig) -> list[tuple[str, int, float]]:
     """(label, marker id, black square's side m) of every card the cell uses."""
     m = config.markers
-    return [("goal card: lay it flat on the table where the block must go", GOAL_ID, m.goal_size),
-            ("left gripper: glue it on the servo's top, its rows along the gripper", GRIPPER_IDS[0], m.gripper_size),
-            ("right gripper: glue it on the servo's top, its rows along the gripper", GRIPPER_IDS[1], m.gripper_size)]
+    return [
+        ("goal card: lay it flat on the table where the block must go", GOAL_ID, m.goal_size),
+        ("left gripper: glue it on the servo's top, its rows along the gripper", GRIPPER_IDS[0], m.gripper_size),
+        ("right gripper: glue it on the servo's top, its rows along the gripper", GRIPPER_IDS[1], m.gripper_size),
+    ]
 
 
 def write_sheet(config: CellConfig, path: str | Path, dpi: int = 300) -> Path:
@@ -39,8 +41,14 @@ def write_sheet(config: CellConfig, path: str | Path, dpi: int = 300) -> Path:
     width, height = A4_MM
     fig = plt.figure(figsize=(width / MM_PER_INCH, height / MM_PER_INCH))
     top = height - MARGIN_MM
-    fig.text(MARGIN_MM / width, top / height, "dualarm markers: print at 100 % (actual size)",
-             fontsize=12, weight="bold", va="top")
+    fig.text(
+        MARGIN_MM / width,
+        top / height,
+        "dualarm markers: print at 100 % (actual size)",
+        fontsize=12,
+        weight="bold",
+        va="top",
+    )
     top -= 12.0
     for label, marker_id, size in cards(config):
         side_mm = 1e3 * card_side(size)
@@ -51,11 +59,15 @@ def write_sheet(config: CellConfig, path: str | Path, dpi: int = 300) -> Path:
         for spine in ax.spines.values():  # a thin cut line round the white quiet zone
             spine.set_linewidth(0.3)
             spine.set_linestyle((0, (2, 2)))
-        fig.text((MARGIN_MM + side_mm + 6.0) / width, (top - 2.0) / height,
-                 f"{label}\nArUco 4x4 id {marker_id}; black square {1e3 * size:.1f} mm\n"
-                 f"(cell.toml [markers]): measure it after printing", fontsize=8, va="top")
+        fig.text(
+            (MARGIN_MM + side_mm + 6.0) / width,
+            (top - 2.0) / height,
+            f"{label}\nArUco 4x4 id {marker_id}; black square {1e3 * size:.1f} mm\n"
+            f"(cell.toml [markers]): measure it after printing",
+            fontsize=8,
+            va="top",
+        )
         top -= side_mm + GAP_MM
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
-

@@ -63,8 +63,10 @@ def grasp_pose(config: CellConfig, arm: int, xy: np.ndarray, height: float) -> n
         if np.abs(clipped - q).max() <= LIMIT_SLACK:
             q = clipped
     if not (sol.reachable and within_limits(model, q) and collision_free(model, q)):
-        raise UnreachableError(f"the {ARMS[arm]} arm cannot hold the toothpick at "
-                               f"({1e3 * point[0]:.1f}, {1e3 * point[1]:.1f}, {1e3 * point[2]:.1f}) mm")
+        raise UnreachableError(
+            f"the {ARMS[arm]} arm cannot hold the toothpick at "
+            f"({1e3 * point[0]:.1f}, {1e3 * point[1]:.1f}, {1e3 * point[2]:.1f}) mm"
+        )
     return q
 
 
@@ -74,8 +76,9 @@ def heights(config: CellConfig) -> tuple[float, float, float]:
     return t.grasp_height, t.grasp_height + t.approach_height, t.grasp_height + 2 * t.approach_height
 
 
-def pick_and_place(config: CellConfig, arm: int, pick_xy: np.ndarray, place_xy: np.ndarray,
-                   offsets: Sequence[np.ndarray] | None = None) -> list[Segment]:
+def pick_and_place(
+    config: CellConfig, arm: int, pick_xy: np.ndarray, place_xy: np.ndarray, offsets: Sequence[np.ndarray] | None = None
+) -> list[Segment]:
     """The segments of one move by `arm`, from its park pose back to it. `offsets`: joint-angle
     corrections (rad, (5,) each) added at the pick end and at the place end (a closed loop's)."""
     opened, closed = config.arm.gripper_opening, 0.0

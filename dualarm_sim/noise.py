@@ -79,8 +79,9 @@ class NoiseProfile:
         payload.pop("name")
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
-    def placement_std(self, arm: ArrayLike, turn: ArrayLike,
-                      tail: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def placement_std(
+        self, arm: ArrayLike, turn: ArrayLike, tail: ArrayLike | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(position sigma in m, yaw sigma in rad) of a placement by `arm` after a base rotation `turn` (rad).
 
         `tail`: a uniform draw per move; below the arm's tail probability the yaw sigma is the tail's

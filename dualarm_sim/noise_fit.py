@@ -48,12 +48,18 @@ class MoveErrors:
     placed: np.ndarray  # the move put the block down standing, near its target
 
     def subset(self, which: np.ndarray | slice) -> MoveErrors:
-        return MoveErrors(self.arm[which], self.turn[which], self.position[which], self.yaw[which],
-                          self.placed[which])
+        return MoveErrors(self.arm[which], self.turn[which], self.position[which], self.yaw[which], self.placed[which])
 
 
-def collect(config: CellConfig, preset: Preset, n: int, seed: int,
-            on_move: Callable[[], None] | None = None, closed_loop: bool = False, sensing: str = "model") -> MoveErrors:
+def collect(
+    config: CellConfig,
+    preset: Preset,
+    n: int,
+    seed: int,
+    on_move: Callable[[], None] | None = None,
+    closed_loop: bool = False,
+    sensing: str = "model",
+) -> MoveErrors:
     """n random feasible moves, each in a variation of `preset` drawn from (seed, move); with
     `closed_loop`, camera-guided (`physics.simulation.Guide`), sensing the gripper as `sensing` says
     (`physics.sensing`)."""
@@ -117,7 +123,7 @@ def _fit_tail(err: np.ndarray, sigma: np.ndarray) -> tuple[float, float]:
         core = (1 - p) * stats.norm.pdf(err, scale=sigma)
         wide = p * stats.norm.pdf(err, scale=tail)
         r = wide / (core + wide)
-        p, tail = float(r.mean()), max(float(np.sqrt(np.sum(r * err ** 2) / max(np.sum(r), 1e-12))), 1e-6)
+        p, tail = float(r.mean()), max(float(np.sqrt(np.sum(r * err**2) / max(np.sum(r), 1e-12))), 1e-6)
     return (p, tail) if tail > 2 * float(np.median(sigma)) else (0.0, 0.0)
 
 
@@ -133,24 +139,35 @@ def fit_profile(errors: MoveErrors, preset: Preset, name: str) -> NoiseProfile:
         position_std = float(np.median(np.linalg.norm(e.position, axis=1)) / math.sqrt(2 * math.log(2)))
         a, b = _fit_yaw(e.yaw, e.turn)
         tail_p, tail_std = _fit_tail(e.yaw, a + b * np.abs(e.turn))
-        per_arm.append(Placement(position_std_mm=1e3 * position_std, yaw_std_deg=math.degrees(a),
-                                 yaw_std_per_turn=b, miss_probability=1.0 - len(e.arm) / int(tried.sum()),
-                                 yaw_tail_probability=tail_p, yaw_tail_std_deg=math.degrees(tail_std)))
+        per_arm.append(
+            Placement(
+                position_std_mm=1e3 * position_std,
+                yaw_std_deg=math.degrees(a),
+                yaw_std_per_turn=b,
+                miss_probability=1.0 - len(e.arm) / int(tried.sum()),
+                yaw_tail_probability=tail_p,
+                yaw_tail_std_deg=math.degrees(tail_std),
+            )
+        )
     sensing = {k: preset.distributions.get(f"sensing.{k}") for k in ("position_noise_mm", "yaw_noise_deg")}
 
     def mean(key: str) -> float:
         dist = sensing[key]
         if dist is None:
             return PARAMETERS[f"sensing.{key}"].nominal
-        return dist.value if dist.kind == "fixed" else (dist.mean if dist.kind == "normal" else
-                                                       0.5 * (dist.low + dist.high))
+        return (
+            dist.value
+            if dist.kind == "fixed"
+            else (dist.mean if dist.kind == "normal" else 0.5 * (dist.low + dist.high))
+        )
 
     frame = Sensor(mean("position_noise_mm"), mean("yaw_noise_deg"))
     return NoiseProfile(PlacementPerArm(*per_arm), frame.averaged(OBSERVATION_FRAMES), name)
 
 
-def sample_errors(profile: NoiseProfile, arm: np.ndarray, turn: np.ndarray,
-                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def sample_errors(
+    profile: NoiseProfile, arm: np.ndarray, turn: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """(position error (n, 2) m, yaw error (n,) rad) the stochastic mode draws for these moves."""
     pos_std, yaw_std = profile.placement_std(arm, turn, rng.random(len(arm)))
     return pos_std[:, None] * rng.standard_normal((len(arm), 2)), yaw_std * rng.standard_normal(len(arm))
@@ -162,8 +179,10 @@ def held_out_samples(profile: NoiseProfile, errors: MoveErrors, seed: int) -> di
     e = errors.subset(errors.placed)
     reps = 20  # the model side drawn several times per move: its sample is then not the noisy one
     pos, yaw = sample_errors(profile, np.repeat(e.arm, reps), np.repeat(e.turn, reps), np.random.default_rng(seed))
-    return {"position_error_mm": (1e3 * np.linalg.norm(e.position, axis=1), 1e3 * np.linalg.norm(pos, axis=1)),
-            "yaw_error_deg": (np.degrees(e.yaw), np.degrees(yaw))}
+    return {
+        "position_error_mm": (1e3 * np.linalg.norm(e.position, axis=1), 1e3 * np.linalg.norm(pos, axis=1)),
+        "yaw_error_deg": (np.degrees(e.yaw), np.degrees(yaw)),
+    }
 
 
 def held_out_check(samples: dict) -> dict:
@@ -171,16 +190,21 @@ def held_out_check(samples: dict) -> dict:
     out = {}
     for key, (physics, model) in samples.items():
         ks = stats.ks_2samp(physics, model)
-        out[key] = {"ks_statistic": float(ks.statistic), "p_value": float(ks.pvalue),
-                    "physics_median_abs": float(np.median(np.abs(physics))),
-                    "model_median_abs": float(np.median(np.abs(model)))}
+        out[key] = {
+            "ks_statistic": float(ks.statistic),
+            "p_value": float(ks.pvalue),
+            "physics_median_abs": float(np.median(np.abs(physics))),
+            "model_median_abs": float(np.median(np.abs(model))),
+        }
     return out
 
 
 def held_out_misses(profile: NoiseProfile, errors: MoveErrors) -> dict:
     """The share of moves that missed, in the physics and as the fitted profile expects for the same arms."""
-    return {"physics": float(1.0 - np.mean(errors.placed)),
-            "model": float(np.mean(profile.miss_probability(errors.arm)))}
+    return {
+        "physics": float(1.0 - np.mean(errors.placed)),
+        "model": float(np.mean(profile.miss_probability(errors.arm))),
+    }
 
 
 def profile_toml(profile: NoiseProfile, header: str) -> str:
@@ -188,11 +212,20 @@ def profile_toml(profile: NoiseProfile, header: str) -> str:
     lines = [f"# {line}" if line else "#" for line in header.splitlines()] + [""]
     for side in ("left", "right"):
         p = getattr(profile.placement, side)
-        lines += [f"[placement.{side}]", f"position_std_mm = {p.position_std_mm:.4f}",
-                  f"yaw_std_deg = {p.yaw_std_deg:.4f}", f"yaw_std_per_turn = {p.yaw_std_per_turn:.4f}",
-                  f"miss_probability = {p.miss_probability:.4f}",
-                  f"yaw_tail_probability = {p.yaw_tail_probability:.4f}",
-                  f"yaw_tail_std_deg = {p.yaw_tail_std_deg:.4f}", ""]
-    lines += ["[sensor]", f"position_std_mm = {profile.sensor.position_std_mm:.4f}",
-              f"yaw_std_deg = {profile.sensor.yaw_std_deg:.4f}", ""]
+        lines += [
+            f"[placement.{side}]",
+            f"position_std_mm = {p.position_std_mm:.4f}",
+            f"yaw_std_deg = {p.yaw_std_deg:.4f}",
+            f"yaw_std_per_turn = {p.yaw_std_per_turn:.4f}",
+            f"miss_probability = {p.miss_probability:.4f}",
+            f"yaw_tail_probability = {p.yaw_tail_probability:.4f}",
+            f"yaw_tail_std_deg = {p.yaw_tail_std_deg:.4f}",
+            "",
+        ]
+    lines += [
+        "[sensor]",
+        f"position_std_mm = {profile.sensor.position_std_mm:.4f}",
+        f"yaw_std_deg = {profile.sensor.yaw_std_deg:.4f}",
+        "",
+    ]
     return "\n".join(lines)

@@ -88,8 +88,9 @@ class Planner:
         turns = self._turns
         rest = self._sums(m - 1, -sign)  # the remaining terms start with the other sign
         values = np.mod(sign * turns.values[:, None] + rest.values[None, :], self.period).ravel()
-        members = np.concatenate([np.repeat(turns.members, len(rest.values), 0),
-                                  np.tile(rest.members, (len(turns.values), 1))], 1)
+        members = np.concatenate(
+            [np.repeat(turns.members, len(rest.values), 0), np.tile(rest.members, (len(turns.values), 1))], 1
+        )
         return _sorted_unique(values, members)
 
     def _nearest(self, target: float, n_terms: int, first_sign: float) -> tuple[float, np.ndarray]:
@@ -108,8 +109,15 @@ class Planner:
         j = int(hi[i] if pick_hi[i] else lo[i])
         return float(err[i]), np.concatenate([a.members[i], b.members[j]])
 
-    def solve(self, start: int, theta: float, final_rel: np.ndarray, final_ok: np.ndarray,
-              site: Site | None = None, tolerance: float | None = None) -> Plan | None:
+    def solve(
+        self,
+        start: int,
+        theta: float,
+        final_rel: np.ndarray,
+        final_ok: np.ndarray,
+        site: Site | None = None,
+        tolerance: float | None = None,
+    ) -> Plan | None:
         """Shortest plan from (start, theta) so that a final arm b with final_ok[b] ends with
         yaw relative to b within `tolerance` (default epsilon) of final_rel[b]; None if none within max_moves.
 
@@ -143,15 +151,30 @@ class Planner:
 
     # -- the two architectures' goals ---------------------------------------------------------
 
-    def solve_b(self, start: int, theta: float, goal: int, goal_theta: float,
-                site: Site | None = None, tolerance: float | None = None) -> Plan | None:
+    def solve_b(
+        self,
+        start: int,
+        theta: float,
+        goal: int,
+        goal_theta: float,
+        site: Site | None = None,
+        tolerance: float | None = None,
+    ) -> Plan | None:
         """Architecture b: either arm that reaches the goal may make the final move."""
         final_rel = goal_theta - self.ws.phi[:, goal]
         plan = self.solve(start, theta, final_rel, self.ws.reach[:, goal], site, tolerance)
         return plan and _with_goal(plan, goal)
 
-    def solve_a(self, start: int, theta: float, final_arm: int, goal_rel: float, goal: int = -1,
-                site: Site | None = None, tolerance: float | None = None) -> Plan | None:
+    def solve_a(
+        self,
+        start: int,
+        theta: float,
+        final_arm: int,
+        goal_rel: float,
+        goal: int = -1,
+        site: Site | None = None,
+        tolerance: float | None = None,
+    ) -> Plan | None:
         """Architecture a: the final arm is fixed; goal_rel is theta_g^rel for it."""
         final_rel = np.array([goal_rel, goal_rel])
         final_ok = np.array([final_arm == 0, final_arm == 1])
@@ -175,8 +198,10 @@ def _with_goal(plan: Plan, goal: int) -> Plan:
 def check_margin(margin: float, tolerance: float) -> None:
     """ValueError unless a planner's margin (rad) leaves some of the orientation tolerance (rad) to plan for."""
     if not 0.0 <= margin < tolerance:
-        raise ValueError(f"the planner's margin must lie in [0, {np.degrees(tolerance):g}) deg, inside the cell's "
-                         f"orientation tolerance; got {np.degrees(margin):g}")
+        raise ValueError(
+            f"the planner's margin must lie in [0, {np.degrees(tolerance):g}) deg, inside the cell's "
+            f"orientation tolerance; got {np.degrees(margin):g}"
+        )
 
 
 class PlannerPolicy:
@@ -237,7 +262,6 @@ def planner_for(ws: Workspace, rules: Rules, max_moves: int = DEFAULT_MAX_MOVES)
     return Planner(ws, rules, max_moves)
 
 
-
 Pose = tuple[np.ndarray, float]  # a block's (xy in metres, yaw in radians)
 
 
@@ -251,8 +275,10 @@ def query(config: CellConfig, start: Pose, goal: Pose, arch: str = "b", max_move
     start_i, goal_i = (grid_point(ws, xy, what) for xy, what in ((start_xy, "--start"), (goal_xy, "--goal")))
     if arch == "a":
         if ws.reach[0, goal_i] == ws.reach[1, goal_i]:
-            raise UnreachableError("architecture a needs a goal that only one arm reaches (in M' - M'_m); "
-                                   f"goal ({goal_xy[0] * 1e3:g}, {goal_xy[1] * 1e3:g}) mm is in the mutual space")
+            raise UnreachableError(
+                "architecture a needs a goal that only one arm reaches (in M' - M'_m); "
+                f"goal ({goal_xy[0] * 1e3:g}, {goal_xy[1] * 1e3:g}) mm is in the mutual space"
+            )
         final_arm = 0 if ws.reach[0, goal_i] else 1
         plan = planner.solve_a(start_i, theta, final_arm, float(goal_theta - ws.phi[final_arm, goal_i]), goal_i)
     else:
@@ -263,16 +289,34 @@ def query(config: CellConfig, start: Pose, goal: Pose, arch: str = "b", max_move
     yaw, pos = theta, start_i
     for arm, dest in plan.moves:
         yaw, pos = float(carry(ws, arm, pos, dest, yaw)), dest
-        rows.append({"arm": ARMS[arm], "to_mm": [round(float(v) * 1e3, 1) for v in ws.points[dest]],
-                     "yaw_deg": round(math.degrees(yaw), 2)})
+        rows.append(
+            {
+                "arm": ARMS[arm],
+                "to_mm": [round(float(v) * 1e3, 1) for v in ws.points[dest]],
+                "yaw_deg": round(math.degrees(yaw), 2),
+            }
+        )
     return {"found": True, "moves": rows, "n_moves": plan.n_moves, "orientation_error_deg": math.degrees(plan.error)}
 
 
-def statistics(config: CellConfig, arch: str, episodes: int, seed: int, max_moves: int = DEFAULT_MAX_MOVES,
-               progress: Progress = quiet) -> dict:
+def statistics(
+    config: CellConfig,
+    arch: str,
+    episodes: int,
+    seed: int,
+    max_moves: int = DEFAULT_MAX_MOVES,
+    progress: Progress = quiet,
+) -> dict:
     """The planner as a closed-loop policy on the fixed task set of (arch, seed, episodes), in the kinematic env."""
     from dualarm_sim.evaluation import run_tasks
 
-    result = run_tasks(functools.partial(PlannerPolicy, max_moves=max_moves), arch, config, seed, episodes,
-                       label=f"planner, architecture {arch}", progress=progress)
+    result = run_tasks(
+        functools.partial(PlannerPolicy, max_moves=max_moves),
+        arch,
+        config,
+        seed,
+        episodes,
+        label=f"planner, architecture {arch}",
+        progress=progress,
+    )
     return {"arch": arch, "seed": seed, "max_moves": max_moves, **result.summary()}

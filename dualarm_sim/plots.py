@@ -28,8 +28,13 @@ def workspace_figure(ws: Workspace, config: CellConfig, path: Path) -> Path:
     marker = dict(marker="s", s=13, linewidths=0)
     ax.scatter(*pts[only_l].T, c=LEFT_COLOUR, label=f"M'_L only ({int(only_l.sum())})", **marker)
     ax.scatter(*pts[only_r].T, c=RIGHT_COLOUR, label=f"M'_R only ({int(only_r.sum())})", **marker)
-    ax.scatter(*pts[mutual].T, c=MUTUAL_COLOUR, label=f"M'_m mutual ({sizes['mutual']}; paper: 177)",
-               edgecolors="k", **{**marker, "linewidths": 0.2})
+    ax.scatter(
+        *pts[mutual].T,
+        c=MUTUAL_COLOUR,
+        label=f"M'_m mutual ({sizes['mutual']}; paper: 177)",
+        edgecolors="k",
+        **{**marker, "linewidths": 0.2},
+    )
     for arm, name in ((0, "L"), (1, "R")):
         pose = config.bases[arm]
         centre = np.array([pose.x, pose.y]) * 1e3
@@ -40,8 +45,11 @@ def workspace_figure(ws: Workspace, config: CellConfig, path: Path) -> Path:
     ax.set_aspect("equal")
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
-    ax.set_title(f"Discretised manipulation spaces at the grasp plane (z = {ws.grasp_height * 1e3:.0f} mm, "
-                 f"grid {ws.spacing * 1e3:.0f} mm)", fontsize=10)
+    ax.set_title(
+        f"Discretised manipulation spaces at the grasp plane (z = {ws.grasp_height * 1e3:.0f} mm, "
+        f"grid {ws.spacing * 1e3:.0f} mm)",
+        fontsize=10,
+    )
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=8, frameon=False)
     ax.grid(alpha=0.25)
     return _save(fig, path)
@@ -75,8 +83,7 @@ def outcome_bars(named_outcomes: dict[str, dict[str, int]], path: Path, title: s
         total = max(sum(counts.values()), 1)
         x = np.arange(len(classes)) + (k - (len(named_outcomes) - 1) / 2) * width
         ax.bar(x, [100 * counts.get(c, 0) / total for c in classes], width, label=name)
-    ax.set_xticks(np.arange(len(classes)), ["cr\ncorrect", "crwa\nwrong angle", "wr\nwrong robot",
-                                            "nf\nno final"])
+    ax.set_xticks(np.arange(len(classes)), ["cr\ncorrect", "crwa\nwrong angle", "wr\nwrong robot", "nf\nno final"])
     ax.set_ylabel("% of episodes")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
@@ -125,13 +132,20 @@ def sweep_figure(points: list[dict], param: str, unit: str, path: Path, title: s
     centre = (rate + z * z / (2 * n)) / (1 + z * z / n)
     half = z * np.sqrt(rate * (1 - rate) / n + z * z / (4 * n * n)) / (1 + z * z / n)
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 3.8))
-    left.errorbar(values, 100 * rate, yerr=[100 * (rate - centre + half), 100 * (centre + half - rate)],
-                  marker="o", capsize=4, color="#4C72B0")
+    left.errorbar(
+        values,
+        100 * rate,
+        yerr=[100 * (rate - centre + half), 100 * (centre + half - rate)],
+        marker="o",
+        capsize=4,
+        color="#4C72B0",
+    )
     left.set_ylabel("success (%), 95 % interval")
     left.set_ylim(0, 105)
     err = [p["orientation_error_deg"] for p in points]
-    right.errorbar(values, [e["mean"] for e in err], yerr=[e["std"] for e in err], marker="o", capsize=4,
-                   color="#DD8452")
+    right.errorbar(
+        values, [e["mean"] for e in err], yerr=[e["std"] for e in err], marker="o", capsize=4, color="#DD8452"
+    )
     right.set_ylabel("orientation error (deg), mean ± std")
     for ax in (left, right):
         ax.set_xlabel(f"{param} ({unit})")

@@ -57,8 +57,14 @@ class RandomPolicy:
         return lambda obs, info: int(rng.integers(env.action_space.n))
 
 
-def resolve(spec: str, config: CellConfig, arch: str | None = None, margin_deg: float = 0.0, seed: int = 0,
-            load_checkpoint: Callable[[Path, CellConfig], TrainedPolicy] | None = None) -> Choice:
+def resolve(
+    spec: str,
+    config: CellConfig,
+    arch: str | None = None,
+    margin_deg: float = 0.0,
+    seed: int = 0,
+    load_checkpoint: Callable[[Path, CellConfig], TrainedPolicy] | None = None,
+) -> Choice:
     """`spec` (a checkpoint folder or its policy.pt, 'planner', 'random') and `arch` (None: the policy's, or
     b) as a playable policy; `margin_deg` the planner's, `seed` the random policy's."""
     from dualarm_sim.planner import PlannerPolicy, check_margin
@@ -72,8 +78,13 @@ def resolve(spec: str, config: CellConfig, arch: str | None = None, margin_deg: 
             raise DualarmError(f"--margin: {exc}") from None
         if not margin_deg:
             return Choice(PlannerPolicy, "raw", arch or "b", spec, spec)
-        return Choice(functools.partial(PlannerPolicy, margin=math.radians(margin_deg)), "raw", arch or "b",
-                      f"planner, margin {margin_deg:g} deg", spec)
+        return Choice(
+            functools.partial(PlannerPolicy, margin=math.radians(margin_deg)),
+            "raw",
+            arch or "b",
+            f"planner, margin {margin_deg:g} deg",
+            spec,
+        )
     if spec == "random":
         return Choice(RandomPolicy(seed), "raw", arch or "b", spec, spec)
     if load_checkpoint is None:

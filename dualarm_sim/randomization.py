@@ -58,50 +58,85 @@ def _p(name: str, group: str, unit: str, nominal: float, lo: float, hi: float, c
     return Parameter(name, group, unit, nominal, lo, hi, count, doc)
 
 
-PARAMETERS: dict[str, Parameter] = {p.name: p for p in (
-    # servos (the true servos; the pulse map the controller uses stays nominal)
-    _p("servo.calibration_offset_deg", "servos", "deg", 0.0, -45, 45, 10,
-       "each servo's zero error, left base..wrist_roll then right"),
-    _p("servo.deadband_us", "servos", "us", 0.0, 0, 100, 1, "deadband of every servo"),
-    _p("servo.speed_scale", "servos", "x", 1.0, 0.05, 20, 1, "servo speed against the nominal"),
-    _p("servo.gain_scale", "servos", "x", 1.0, 0.05, 20, 1, "position-loop stiffness against the nominal"),
-    _p("servo.backlash_deg", "servos", "deg", 0.0, 0, 10, 1, "gear lash of every servo"),
-    _p("servo.torque_scale", "servos", "x", 1.0, 0.05, 20, 1, "torque limits against the nominal"),
-    _p("servo.move_noise_deg", "servos", "deg", 0.0, 0, 10, 1, "random error per servo per move, 1 sigma"),
-    # geometry and calibration (the true cell against what cell.toml says)
-    _p("geometry.link_error_mm", "geometry", "mm", 0.0, -30, 30, 3,
-       "humerus, forearm, wrist-to-grasp length errors (both arms)"),
-    _p("geometry.base_offset_mm", "geometry", "mm", 0.0, -50, 50, 4, "left x, y, right x, y base position errors"),
-    _p("geometry.base_yaw_deg", "geometry", "deg", 0.0, -20, 20, 2, "left, right base yaw errors"),
-    _p("geometry.table_height_mm", "geometry", "mm", 0.0, -15, 15, 1, "table top above where the bases think"),
-    _p("geometry.camera_offset_mm", "geometry", "mm", 0.0, -100, 100, 3, "camera position error x, y, z"),
-    _p("geometry.camera_fovy_deg", "geometry", "deg", 0.0, -10, 10, 1, "camera vertical field-of-view error"),
-    # contact and mass
-    _p("contact.finger_friction", "contact", "mu", 1.0, 0.0, 3, 1, "finger pads' sliding friction"),
-    _p("contact.toothpick_friction", "contact", "mu", 1.0, 0.0, 3, 1, "toothpick's sliding friction"),
-    _p("contact.table_friction", "contact", "mu", 1.0, 0.0, 3, 1, "table's sliding friction"),
-    _p("contact.block_mass_scale", "contact", "x", 1.0, 0.1, 10, 1, "block mass against the nominal"),
-    _p("contact.block_size_scale", "contact", "x", 1.0, 0.8, 1.2, 1, "block size against the nominal"),
-    _p("contact.release_delay_s", "contact", "s", 0.0, 0, 2, 1, "extra wait before the gripper opens"),
-    # sensing (applied by the env to what it observes)
-    _p("sensing.position_noise_mm", "sensing", "mm", 0.0, 0, 50, 1, "pose measurement noise, 1 sigma per axis"),
-    _p("sensing.yaw_noise_deg", "sensing", "deg", 0.0, 0, 45, 1, "yaw measurement noise, 1 sigma"),
-    _p("sensing.drop_probability", "sensing", "p", 0.0, 0, 1, 1,
-       "chance that an observation is lost and the last one is seen again"),
-    # appearance (rendered images only)
-    _p("appearance.light_offset_m", "appearance", "m", 0.0, -2, 2, 3, "top light position offset"),
-    _p("appearance.light_brightness", "appearance", "x", 1.0, 0, 3, 1, "top light intensity scale"),
-    _p("appearance.block_rgb", "appearance", "rgb", 0.0, -1, 1, 3, "block colour shift"),
-    _p("appearance.table_rgb", "appearance", "rgb", 0.0, -1, 1, 3, "table colour shift"),
-    # Last, so that adding it left every earlier parameter's draws from a seed as they were.
-    _p("appearance.card_rgb", "appearance", "rgb", 0.0, -1, 0, 3,
-       "printed ArUco cards' colour shift: white paper greyed or yellowed (never whiter than white)"),
-    # The camera's own noise on a rendered frame (physics/rendering.py camera_noise), after the cards.
-    _p("camera.pixel_noise", "camera", "DN", 0.0, 0, 40, 1, "sensor noise on each colour value, 1 sigma (0..255)"),
-    _p("camera.blur_px", "camera", "px", 0.0, 0, 5, 1, "defocus: a Gaussian blur's sigma"),
-    _p("camera.exposure_scale", "camera", "x", 1.0, 0.3, 3, 1, "exposure: every colour value times this"),
-    _p("camera.depth_noise_mm", "camera", "mm", 0.0, 0, 20, 1, "depth frame noise per pixel, 1 sigma"),
-)}
+PARAMETERS: dict[str, Parameter] = {
+    p.name: p
+    for p in (
+        # servos (the true servos; the pulse map the controller uses stays nominal)
+        _p(
+            "servo.calibration_offset_deg",
+            "servos",
+            "deg",
+            0.0,
+            -45,
+            45,
+            10,
+            "each servo's zero error, left base..wrist_roll then right",
+        ),
+        _p("servo.deadband_us", "servos", "us", 0.0, 0, 100, 1, "deadband of every servo"),
+        _p("servo.speed_scale", "servos", "x", 1.0, 0.05, 20, 1, "servo speed against the nominal"),
+        _p("servo.gain_scale", "servos", "x", 1.0, 0.05, 20, 1, "position-loop stiffness against the nominal"),
+        _p("servo.backlash_deg", "servos", "deg", 0.0, 0, 10, 1, "gear lash of every servo"),
+        _p("servo.torque_scale", "servos", "x", 1.0, 0.05, 20, 1, "torque limits against the nominal"),
+        _p("servo.move_noise_deg", "servos", "deg", 0.0, 0, 10, 1, "random error per servo per move, 1 sigma"),
+        # geometry and calibration (the true cell against what cell.toml says)
+        _p(
+            "geometry.link_error_mm",
+            "geometry",
+            "mm",
+            0.0,
+            -30,
+            30,
+            3,
+            "humerus, forearm, wrist-to-grasp length errors (both arms)",
+        ),
+        _p("geometry.base_offset_mm", "geometry", "mm", 0.0, -50, 50, 4, "left x, y, right x, y base position errors"),
+        _p("geometry.base_yaw_deg", "geometry", "deg", 0.0, -20, 20, 2, "left, right base yaw errors"),
+        _p("geometry.table_height_mm", "geometry", "mm", 0.0, -15, 15, 1, "table top above where the bases think"),
+        _p("geometry.camera_offset_mm", "geometry", "mm", 0.0, -100, 100, 3, "camera position error x, y, z"),
+        _p("geometry.camera_fovy_deg", "geometry", "deg", 0.0, -10, 10, 1, "camera vertical field-of-view error"),
+        # contact and mass
+        _p("contact.finger_friction", "contact", "mu", 1.0, 0.0, 3, 1, "finger pads' sliding friction"),
+        _p("contact.toothpick_friction", "contact", "mu", 1.0, 0.0, 3, 1, "toothpick's sliding friction"),
+        _p("contact.table_friction", "contact", "mu", 1.0, 0.0, 3, 1, "table's sliding friction"),
+        _p("contact.block_mass_scale", "contact", "x", 1.0, 0.1, 10, 1, "block mass against the nominal"),
+        _p("contact.block_size_scale", "contact", "x", 1.0, 0.8, 1.2, 1, "block size against the nominal"),
+        _p("contact.release_delay_s", "contact", "s", 0.0, 0, 2, 1, "extra wait before the gripper opens"),
+        # sensing (applied by the env to what it observes)
+        _p("sensing.position_noise_mm", "sensing", "mm", 0.0, 0, 50, 1, "pose measurement noise, 1 sigma per axis"),
+        _p("sensing.yaw_noise_deg", "sensing", "deg", 0.0, 0, 45, 1, "yaw measurement noise, 1 sigma"),
+        _p(
+            "sensing.drop_probability",
+            "sensing",
+            "p",
+            0.0,
+            0,
+            1,
+            1,
+            "chance that an observation is lost and the last one is seen again",
+        ),
+        # appearance (rendered images only)
+        _p("appearance.light_offset_m", "appearance", "m", 0.0, -2, 2, 3, "top light position offset"),
+        _p("appearance.light_brightness", "appearance", "x", 1.0, 0, 3, 1, "top light intensity scale"),
+        _p("appearance.block_rgb", "appearance", "rgb", 0.0, -1, 1, 3, "block colour shift"),
+        _p("appearance.table_rgb", "appearance", "rgb", 0.0, -1, 1, 3, "table colour shift"),
+        # Last, so that adding it left every earlier parameter's draws from a seed as they were.
+        _p(
+            "appearance.card_rgb",
+            "appearance",
+            "rgb",
+            0.0,
+            -1,
+            0,
+            3,
+            "printed ArUco cards' colour shift: white paper greyed or yellowed (never whiter than white)",
+        ),
+        # The camera's own noise on a rendered frame (physics/rendering.py camera_noise), after the cards.
+        _p("camera.pixel_noise", "camera", "DN", 0.0, 0, 40, 1, "sensor noise on each colour value, 1 sigma (0..255)"),
+        _p("camera.blur_px", "camera", "px", 0.0, 0, 5, 1, "defocus: a Gaussian blur's sigma"),
+        _p("camera.exposure_scale", "camera", "x", 1.0, 0.3, 3, 1, "exposure: every colour value times this"),
+        _p("camera.depth_noise_mm", "camera", "mm", 0.0, 0, 20, 1, "depth frame noise per pixel, 1 sigma"),
+    )
+}
 
 
 @dataclass(frozen=True)
@@ -147,8 +182,9 @@ class Preset:
         if param is None:
             raise ConfigError(f"unknown parameter '{name}' (known: {', '.join(PARAMETERS)})")
         if not param.lo <= value <= param.hi:
-            raise ConfigError(f"{name} = {value:g} {param.unit} is outside what is physical "
-                              f"([{param.lo:g}, {param.hi:g}])")
+            raise ConfigError(
+                f"{name} = {value:g} {param.unit} is outside what is physical ([{param.lo:g}, {param.hi:g}])"
+            )
         return Preset(f"{self.name}, {name} = {value:g}", {**self.distributions, name: Distribution("fixed", value)})
 
 
@@ -169,8 +205,11 @@ class Variation:
 
     def changed(self) -> dict:
         """The parameters away from nominal, rounded, for info and recordings."""
-        return {k: [round(float(x), 4) for x in v] for k, v in self.values.items()
-                if any(x != PARAMETERS[k].nominal for x in v)}
+        return {
+            k: [round(float(x), 4) for x in v]
+            for k, v in self.values.items()
+            if any(x != PARAMETERS[k].nominal for x in v)
+        }
 
     def describe(self) -> str:
         lines = [f"{k} = {', '.join(f'{x:g}' for x in v)} {PARAMETERS[k].unit}" for k, v in self.changed().items()]
@@ -204,7 +243,7 @@ def load_preset(name_or_path: str | Path) -> Preset:
 def _distribution(spec: object, param: Parameter, path: Path) -> Distribution:
     where = f"{path}: [{param.name}]"
     if not isinstance(spec, dict) or "dist" not in spec:
-        raise ConfigError(f"{where} must be a table with 'dist' = \"fixed\", \"uniform\" or \"normal\"")
+        raise ConfigError(f'{where} must be a table with \'dist\' = "fixed", "uniform" or "normal"')
     kind = spec["dist"]
     allowed = {"fixed": {"value"}, "uniform": {"low", "high"}, "normal": {"mean", "std", "low", "high"}}
     if not isinstance(kind, str) or kind not in allowed:
@@ -228,8 +267,10 @@ def _distribution(spec: object, param: Parameter, path: Path) -> Distribution:
         raise ConfigError(f"{where} std must not be negative, got {dist.std:g}")
     lo, hi = dist.support
     if lo < param.lo or hi > param.hi:
-        raise ConfigError(f"{where} can draw values in [{lo:g}, {hi:g}] {param.unit}, outside what is physical "
-                          f"([{param.lo:g}, {param.hi:g}]); bound it (a normal takes low/high)")
+        raise ConfigError(
+            f"{where} can draw values in [{lo:g}, {hi:g}] {param.unit}, outside what is physical "
+            f"([{param.lo:g}, {param.hi:g}]); bound it (a normal takes low/high)"
+        )
     return dist
 
 
@@ -239,34 +280,59 @@ def _distribution(spec: object, param: Parameter, path: Path) -> Distribution:
 def true_config(nominal: CellConfig, v: Variation) -> CellConfig:
     """The cell as it really is under `v`: geometry, servos and block size (what needs the MJCF or servo model)."""
     link = np.array(v["geometry.link_error_mm"]) * 1e-3
-    arm = dataclasses.replace(nominal.arm, humerus=nominal.arm.humerus + link[0],
-                              forearm=nominal.arm.forearm + link[1],
-                              wrist_to_grasp=nominal.arm.wrist_to_grasp + link[2])
+    arm = dataclasses.replace(
+        nominal.arm,
+        humerus=nominal.arm.humerus + link[0],
+        forearm=nominal.arm.forearm + link[1],
+        wrist_to_grasp=nominal.arm.wrist_to_grasp + link[2],
+    )
     offset = np.array(v["geometry.base_offset_mm"]) * 1e-3
     yaw = np.radians(v["geometry.base_yaw_deg"])
-    bases = dataclasses.replace(nominal.bases, **{
-        side: dataclasses.replace(nominal.bases[i], x=nominal.bases[i].x + offset[2 * i],
-                                  y=nominal.bases[i].y + offset[2 * i + 1], yaw=nominal.bases[i].yaw + yaw[i])
-        for i, side in enumerate(("left", "right"))})
+    bases = dataclasses.replace(
+        nominal.bases,
+        **{
+            side: dataclasses.replace(
+                nominal.bases[i],
+                x=nominal.bases[i].x + offset[2 * i],
+                y=nominal.bases[i].y + offset[2 * i + 1],
+                yaw=nominal.bases[i].yaw + yaw[i],
+            )
+            for i, side in enumerate(("left", "right"))
+        },
+    )
     s = nominal.physics.servo
     cal = np.radians(v["servo.calibration_offset_deg"])
-    offsets = dataclasses.replace(s.calibration_offset, left=tuple(np.add(s.calibration_offset.left, cal[:5])),
-                                  right=tuple(np.add(s.calibration_offset.right, cal[5:])))
+    offsets = dataclasses.replace(
+        s.calibration_offset,
+        left=tuple(np.add(s.calibration_offset.left, cal[:5])),
+        right=tuple(np.add(s.calibration_offset.right, cal[5:])),
+    )
     servo = dataclasses.replace(
-        s, calibration_offset=offsets, deadband_us=s.deadband_us + v.first("servo.deadband_us"),
+        s,
+        calibration_offset=offsets,
+        deadband_us=s.deadband_us + v.first("servo.deadband_us"),
         speed=s.speed * v.first("servo.speed_scale"),
         stiffness=tuple(k * v.first("servo.gain_scale") for k in s.stiffness),
         backlash=s.backlash + math.radians(v.first("servo.backlash_deg")),
         torque_limit=tuple(t * v.first("servo.torque_scale") for t in s.torque_limit),
-        move_noise=s.move_noise + math.radians(v.first("servo.move_noise_deg")))
+        move_noise=s.move_noise + math.radians(v.first("servo.move_noise_deg")),
+    )
     scale = v.first("contact.block_size_scale")
     size = (nominal.block.size[0] * scale, nominal.block.size[1] * scale, nominal.block.size[2] * scale)
     cam = nominal.camera
-    camera = dataclasses.replace(cam, position=tuple(np.add(cam.position, np.array(v["geometry.camera_offset_mm"])
-                                                            * 1e-3)),
-                                 fovy=cam.fovy + math.radians(v.first("geometry.camera_fovy_deg")))
-    return dataclasses.replace(nominal, arm=arm, bases=bases, block=dataclasses.replace(nominal.block, size=size),
-                               camera=camera, physics=dataclasses.replace(nominal.physics, servo=servo))
+    camera = dataclasses.replace(
+        cam,
+        position=tuple(np.add(cam.position, np.array(v["geometry.camera_offset_mm"]) * 1e-3)),
+        fovy=cam.fovy + math.radians(v.first("geometry.camera_fovy_deg")),
+    )
+    return dataclasses.replace(
+        nominal,
+        arm=arm,
+        bases=bases,
+        block=dataclasses.replace(nominal.block, size=size),
+        camera=camera,
+        physics=dataclasses.replace(nominal.physics, servo=servo),
+    )
 
 
 def apply_to_model(model: mujoco.MjModel, data: mujoco.MjData, cell: CellScene, v: Variation) -> None:

@@ -81,9 +81,16 @@ class RecordingSummary:
     size_mb: float
 
     def as_dict(self) -> dict:
-        return {"out": str(self.path), "episodes": self.episodes, "steps": self.steps, "frames": self.frames,
-                "images": self.images, "sim_time_s": round(self.sim_time_s, 3),
-                "wall_time_s": round(self.wall_time_s, 2), "size_mb": round(self.size_mb, 3)}
+        return {
+            "out": str(self.path),
+            "episodes": self.episodes,
+            "steps": self.steps,
+            "frames": self.frames,
+            "images": self.images,
+            "sim_time_s": round(self.sim_time_s, 3),
+            "wall_time_s": round(self.wall_time_s, 2),
+            "size_mb": round(self.size_mb, 3),
+        }
 
 
 # -- pose helpers (MuJoCo quaternions are w x y z, Rerun's x y z w) -------------------------------
@@ -92,8 +99,15 @@ class RecordingSummary:
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     aw, ax, ay, az = np.moveaxis(a, -1, 0)
     bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
 
 
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -103,8 +117,9 @@ def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v + w * t + np.cross(u, t)
 
 
-def relative_poses(xpos: np.ndarray, xquat: np.ndarray, parent: np.ndarray,
-                   child: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def relative_poses(
+    xpos: np.ndarray, xquat: np.ndarray, parent: np.ndarray, child: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(translation, quaternion w x y z) of bodies `child` in the frames of bodies `parent`, from world poses."""
     inv = xquat[..., parent, :] * np.array([1.0, -1.0, -1.0, -1.0])
     return _rotate(inv, xpos[..., child, :] - xpos[..., parent, :]), _quat_mul(inv, xquat[..., child, :])
@@ -120,7 +135,7 @@ def _yaw_quat(yaw: float) -> np.ndarray:
 
 
 def _rgb(hex_colour: str) -> list[int]:
-    return [int(hex_colour[i:i + 2], 16) for i in (1, 3, 5)]
+    return [int(hex_colour[i : i + 2], 16) for i in (1, 3, 5)]
 
 
 def _rgba8(rgba: ArrayLike) -> np.ndarray:
@@ -146,34 +161,49 @@ def geom_archetype(model: mujoco.MjModel, g: int) -> Any:
     rgba = model.mat_rgba[model.geom_matid[g]] if model.geom_matid[g] >= 0 else model.geom_rgba[g]
     colour, solid = [_rgba8(rgba)], rr.components.FillMode.Solid
     if kind == mujoco.mjtGeom.mjGEOM_PLANE:  # drawn as a 2 mm slab whose top face is the plane
-        return rr.Boxes3D(half_sizes=[[size[0], size[1], 0.001]],
-                          centers=[pos - _rotate(quat, np.array([0, 0, 0.001]))], quaternions=[_xyzw(quat)],
-                          colors=colour, fill_mode=solid)
+        return rr.Boxes3D(
+            half_sizes=[[size[0], size[1], 0.001]],
+            centers=[pos - _rotate(quat, np.array([0, 0, 0.001]))],
+            quaternions=[_xyzw(quat)],
+            colors=colour,
+            fill_mode=solid,
+        )
     if kind == mujoco.mjtGeom.mjGEOM_BOX:
-        return rr.Boxes3D(half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=colour,
-                          fill_mode=solid)
+        return rr.Boxes3D(half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=colour, fill_mode=solid)
     if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:  # MuJoCo: radius, half-length about the centre
-        return rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], centers=[pos], quaternions=[_xyzw(quat)],
-                              colors=colour, fill_mode=solid)
+        return rr.Cylinders3D(
+            lengths=[2 * size[1]],
+            radii=[size[0]],
+            centers=[pos],
+            quaternions=[_xyzw(quat)],
+            colors=colour,
+            fill_mode=solid,
+        )
     if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:  # Rerun's capsule runs from its origin along +z
         start = pos - _rotate(quat, np.array([0, 0, size[1]]))
-        return rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[start],
-                             quaternions=[_xyzw(quat)], colors=colour)
+        return rr.Capsules3D(
+            lengths=[2 * size[1]], radii=[size[0]], translations=[start], quaternions=[_xyzw(quat)], colors=colour
+        )
     if kind in (mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_ELLIPSOID):
         half = [size[0]] * 3 if kind == mujoco.mjtGeom.mjGEOM_SPHERE else size
-        return rr.Ellipsoids3D(half_sizes=[half], centers=[pos], quaternions=[_xyzw(quat)], colors=colour,
-                               fill_mode=solid)
+        return rr.Ellipsoids3D(
+            half_sizes=[half], centers=[pos], quaternions=[_xyzw(quat)], colors=colour, fill_mode=solid
+        )
     if kind == mujoco.mjtGeom.mjGEOM_MESH:
         m = model.geom_dataid[g]
-        verts = model.mesh_vert[model.mesh_vertadr[m]:model.mesh_vertadr[m] + model.mesh_vertnum[m]]
-        faces = model.mesh_face[model.mesh_faceadr[m]:model.mesh_faceadr[m] + model.mesh_facenum[m]]
+        verts = model.mesh_vert[model.mesh_vertadr[m] : model.mesh_vertadr[m] + model.mesh_vertnum[m]]
+        faces = model.mesh_face[model.mesh_faceadr[m] : model.mesh_faceadr[m] + model.mesh_facenum[m]]
         # One vertex per face corner with the face's normal: a brick's edges stay sharp when shaded.
         corners = _rotate(quat, verts[faces.reshape(-1)].astype(float)) + pos
         tri = corners.reshape(-1, 3, 3)
         normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-12
-        return rr.Mesh3D(vertex_positions=corners, triangle_indices=np.arange(len(corners)).reshape(-1, 3),
-                         vertex_normals=np.repeat(normal, 3, axis=0), albedo_factor=colour[0])
+        return rr.Mesh3D(
+            vertex_positions=corners,
+            triangle_indices=np.arange(len(corners)).reshape(-1, 3),
+            vertex_normals=np.repeat(normal, 3, axis=0),
+            albedo_factor=colour[0],
+        )
     return None
 
 
@@ -183,8 +213,15 @@ def geom_archetype(model: mujoco.MjModel, g: int) -> Any:
 class Recording:
     """One .rrd file: the cell once, then every episode it is shown through `watch` and `log_step`."""
 
-    def __init__(self, path: str | Path, config: CellConfig, physics: bool = True, fps: float = DEFAULT_FPS,
-                 camera_fps: float = DEFAULT_CAMERA_FPS, name: str = "dualarm") -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        config: CellConfig,
+        physics: bool = True,
+        fps: float = DEFAULT_FPS,
+        camera_fps: float = DEFAULT_CAMERA_FPS,
+        name: str = "dualarm",
+    ) -> None:
         if fps <= 0:
             raise DualarmError(f"the physics frame rate must be positive, got {fps:g}")
         if camera_fps < 0:
@@ -229,19 +266,27 @@ class Recording:
     # -- static ----------------------------------------------------------------------------------
 
     def _blueprint(self) -> rrb.Blueprint:
-        panels = [rrb.TimeSeriesView(name="per step", origin="/plots/step"),
-                  rrb.TextLogView(name="decisions and outcomes", origin="/log")]
+        panels = [
+            rrb.TimeSeriesView(name="per step", origin="/plots/step"),
+            rrb.TextLogView(name="decisions and outcomes", origin="/log"),
+        ]
         if self.physics:
-            panels = [rrb.Spatial2DView(name="top camera", origin="/world/camera"),
-                      rrb.TimeSeriesView(name="gripper opening (mm)", origin="/plots/gripper_mm"),
-                      rrb.TimeSeriesView(name="block", origin="/plots/block"), *panels]
+            panels = [
+                rrb.Spatial2DView(name="top camera", origin="/world/camera"),
+                rrb.TimeSeriesView(name="gripper opening (mm)", origin="/plots/gripper_mm"),
+                rrb.TimeSeriesView(name="block", origin="/plots/block"),
+                *panels,
+            ]
         return rrb.Blueprint(
             # The camera's image stays in its own view: in the 3-D one it would hang over the cell.
-            rrb.Horizontal(rrb.Spatial3DView(name="cell", origin="/world", contents=["+ /world/**",
-                                                                                   "- /world/camera/image"]),
-                           rrb.Vertical(*panels), column_shares=[3, 2]),
+            rrb.Horizontal(
+                rrb.Spatial3DView(name="cell", origin="/world", contents=["+ /world/**", "- /world/camera/image"]),
+                rrb.Vertical(*panels),
+                column_shares=[3, 2],
+            ),
             rrb.TimePanel(timeline="sim_time" if self.physics else "step"),
-            collapse_panels=True)
+            collapse_panels=True,
+        )
 
     def _log_cell(self) -> None:
         rec, model, config = self.rec, self.scene.model, self.config
@@ -249,9 +294,13 @@ class Recording:
         moving = set(self._moving.tolist())
         for b in range(1, model.nbody):
             if b not in moving:  # fixed to its parent: the MJCF's own offset, once
-                rec.log(self._paths[b], rr.Transform3D(translation=model.body_pos[b],
-                                                       quaternion=rr.Quaternion(xyzw=_xyzw(model.body_quat[b]))),
-                        static=True)
+                rec.log(
+                    self._paths[b],
+                    rr.Transform3D(
+                        translation=model.body_pos[b], quaternion=rr.Quaternion(xyzw=_xyzw(model.body_quat[b]))
+                    ),
+                    static=True,
+                )
         for g in range(model.ngeom):
             if model.geom_group[g] not in VISIBLE_GROUPS:
                 continue
@@ -262,28 +311,49 @@ class Recording:
 
         for arm, pose in enumerate(config.bases):
             facing = 0.06 * np.array([math.cos(pose.yaw), math.sin(pose.yaw), 0.0])
-            rec.log(f"world/bases/{ARMS[arm]}", rr.Arrows3D(origins=[[pose.x, pose.y, 0.002]], vectors=[facing],
-                                                             colors=[[20, 20, 20]], radii=0.002), static=True)
+            rec.log(
+                f"world/bases/{ARMS[arm]}",
+                rr.Arrows3D(origins=[[pose.x, pose.y, 0.002]], vectors=[facing], colors=[[20, 20, 20]], radii=0.002),
+                static=True,
+            )
         ws, z = self.ws, 0.0005  # the spaces are grasp-plane slices; drawn on the table under the block
         only_l, only_r = ws.reach[0] & ~ws.reach[1], ws.reach[1] & ~ws.reach[0]
-        for name, members, colour in (("left_only", only_l, LEFT_COLOUR), ("right_only", only_r, RIGHT_COLOUR),
-                                      ("mutual", ws.reach[0] & ws.reach[1], MUTUAL_COLOUR)):
+        for name, members, colour in (
+            ("left_only", only_l, LEFT_COLOUR),
+            ("right_only", only_r, RIGHT_COLOUR),
+            ("mutual", ws.reach[0] & ws.reach[1], MUTUAL_COLOUR),
+        ):
             pts = ws.points[members]
-            rec.log(f"world/workspace/{name}", rr.Points3D(np.column_stack([pts, np.full(len(pts), z)]),
-                                                           colors=[_rgb(colour)], radii=0.3 * ws.spacing),
-                    static=True)
+            rec.log(
+                f"world/workspace/{name}",
+                rr.Points3D(
+                    np.column_stack([pts, np.full(len(pts), z)]), colors=[_rgb(colour)], radii=0.3 * ws.spacing
+                ),
+                static=True,
+            )
 
         cam = self.scene.camera
         width, height = config.camera.width, config.camera.height
         focal = (height / 2) / math.tan(math.radians(model.cam_fovy[cam]) / 2)  # MuJoCo: fovy, square pixels
-        rec.log("world/camera", rr.Transform3D(translation=model.cam_pos[cam],
-                                               quaternion=rr.Quaternion(xyzw=_xyzw(model.cam_quat[cam]))),
-                static=True)
-        rec.log("world/camera", rr.Pinhole(focal_length=focal, width=width, height=height,
-                                           camera_xyz=rr.ViewCoordinates.RUB, image_plane_distance=0.15),
-                static=True)
-        rec.log("plots/step/orientation_error_deg", rr.SeriesPoints(names="yaw error (deg)", marker_sizes=4),
-                static=True)
+        rec.log(
+            "world/camera",
+            rr.Transform3D(translation=model.cam_pos[cam], quaternion=rr.Quaternion(xyzw=_xyzw(model.cam_quat[cam]))),
+            static=True,
+        )
+        rec.log(
+            "world/camera",
+            rr.Pinhole(
+                focal_length=focal,
+                width=width,
+                height=height,
+                camera_xyz=rr.ViewCoordinates.RUB,
+                image_plane_distance=0.15,
+            ),
+            static=True,
+        )
+        rec.log(
+            "plots/step/orientation_error_deg", rr.SeriesPoints(names="yaw error (deg)", marker_sizes=4), static=True
+        )
         rec.log("plots/step/reward", rr.SeriesPoints(names="reward", marker_sizes=4), static=True)
         for name in ARMS:
             rec.log(f"plots/gripper_mm/{name}", rr.SeriesLines(names=f"{name} gap"), static=True)
@@ -381,26 +451,44 @@ class Recording:
             rec.log("plots/step/reward", rr.Scalars(float(reward)))
         if cell is None:
             xy = env.core.ws.points[state.pos] + (0.0 if state.offset is None else np.array(state.offset))
-            rec.log("world/block", rr.Transform3D(translation=[xy[0], xy[1], 0.0],
-                                                  quaternion=rr.Quaternion(xyzw=_xyzw(_yaw_quat(state.theta)))))
+            rec.log(
+                "world/block",
+                rr.Transform3D(
+                    translation=[xy[0], xy[1], 0.0], quaternion=rr.Quaternion(xyzw=_xyzw(_yaw_quat(state.theta)))
+                ),
+            )
         if info["outcome"]:
             if cell is not None:
                 self._end_episode(id(env), cell)
                 now = self._end
                 rec.set_time("sim_time", duration=now)
-            text = (f"episode {self._episode}: {info['outcome']} ({OUTCOME_TEXT.get(info['outcome'], '')}) after "
-                    f"{info['moves']} move(s), yaw error {math.degrees(info['orientation_error']):.2f} deg")
+            text = (
+                f"episode {self._episode}: {info['outcome']} ({OUTCOME_TEXT.get(info['outcome'], '')}) after "
+                f"{info['moves']} move(s), yaw error {math.degrees(info['orientation_error']):.2f} deg"
+            )
             rec.log("log/outcomes", rr.TextLog(text, level="INFO" if info["outcome"] == "cr" else "WARN"))
         self._before = (state, now)
 
     def _log_goal(self, state: TaskState) -> None:
         xy, yaw, size = self.ws.points[state.goal], state.goal_theta, self.config.block.size
-        self.rec.log("world/goal/outline", rr.Boxes3D(half_sizes=[np.array(size) / 2],
-                                                      centers=[[xy[0], xy[1], size[2] / 2]],
-                                                      quaternions=[_xyzw(_yaw_quat(yaw))], colors=[[40, 170, 70]]))
-        self.rec.log("world/goal/yaw", rr.Arrows3D(origins=[[xy[0], xy[1], size[2] + 0.002]],
-                                                   vectors=[[0.04 * math.cos(yaw), 0.04 * math.sin(yaw), 0.0]],
-                                                   colors=[[40, 170, 70]], radii=0.0015))
+        self.rec.log(
+            "world/goal/outline",
+            rr.Boxes3D(
+                half_sizes=[np.array(size) / 2],
+                centers=[[xy[0], xy[1], size[2] / 2]],
+                quaternions=[_xyzw(_yaw_quat(yaw))],
+                colors=[[40, 170, 70]],
+            ),
+        )
+        self.rec.log(
+            "world/goal/yaw",
+            rr.Arrows3D(
+                origins=[[xy[0], xy[1], size[2] + 0.002]],
+                vectors=[[0.04 * math.cos(yaw), 0.04 * math.sin(yaw), 0.0]],
+                colors=[[40, 170, 70]],
+                radii=0.0015,
+            ),
+        )
 
     def _log_parked(self) -> None:
         """The kinematic env has no arm states: both arms parked as the physics cell parks them."""
@@ -413,8 +501,9 @@ class Recording:
         arm_bodies = [k for k, b in enumerate(self._moving) if b != cell.block_body]
         pos, quat = relative_poses(data.xpos, data.xquat, self._parents[arm_bodies], self._moving[arm_bodies])
         for k, p, q in zip(arm_bodies, pos, quat, strict=True):
-            self.rec.log(self._paths[self._moving[k]], rr.Transform3D(translation=p,
-                                                                      quaternion=rr.Quaternion(xyzw=_xyzw(q))))
+            self.rec.log(
+                self._paths[self._moving[k]], rr.Transform3D(translation=p, quaternion=rr.Quaternion(xyzw=_xyzw(q)))
+            )
 
     def _log_decision(self, env: HandoverEnv, action: int, now: float) -> None:
         assert self._before is not None  # set by the reset or step before
@@ -424,8 +513,11 @@ class Recording:
         move = core.move(state.pos, state.theta, state.goal, state.goal_rel, action, core.site(state.pos, offset))
         arm, dst, final, feasible = int(move.arm), int(move.dst), bool(move.final), bool(move.feasible)
         x, y = 1e3 * core.ws.points[dst]
-        what = f"places the block at the goal ({x:.0f}, {y:.0f}) mm (final)" if final else \
-            f"hands over at ({x:.0f}, {y:.0f}) mm"
+        what = (
+            f"places the block at the goal ({x:.0f}, {y:.0f}) mm (final)"
+            if final
+            else f"hands over at ({x:.0f}, {y:.0f}) mm"
+        )
         text = f"episode {self._episode}, decision {action}: {ARMS[arm]} arm {what}"
         if not feasible:
             text += " - refused, nothing moves"
@@ -453,25 +545,33 @@ class Recording:
             pos, quat = relative_poses(xpos, xquat, self._parents, self._moving)
             index = [rr.TimeColumn("sim_time", duration=times)]
             for k, body in enumerate(self._moving):
-                self.rec.send_columns(self._paths[body], indexes=index,
-                                      columns=rr.Transform3D.columns(translation=pos[:, k],
-                                                                     quaternion=_xyzw(quat[:, k])))
+                self.rec.send_columns(
+                    self._paths[body],
+                    indexes=index,
+                    columns=rr.Transform3D.columns(translation=pos[:, k], quaternion=_xyzw(quat[:, k])),
+                )
             for arm, name in enumerate(ARMS):
-                self.rec.send_columns(f"plots/gripper_mm/{name}", indexes=index,
-                                      columns=rr.Scalars.columns(scalars=1e3 * gaps[:, arm]))
+                self.rec.send_columns(
+                    f"plots/gripper_mm/{name}", indexes=index, columns=rr.Scalars.columns(scalars=1e3 * gaps[:, arm])
+                )
             b = self.scene.block_body
             w, x, y, z = xquat[:, b].T
             yaw = np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
             self.rec.send_columns("plots/block/yaw_deg", indexes=index, columns=rr.Scalars.columns(scalars=yaw))
-            self.rec.send_columns("plots/block/height_mm", indexes=index,
-                                  columns=rr.Scalars.columns(scalars=1e3 * xpos[:, b, 2]))
+            self.rec.send_columns(
+                "plots/block/height_mm", indexes=index, columns=rr.Scalars.columns(scalars=1e3 * xpos[:, b, 2])
+            )
             self.frames += len(self._buffer)
             self._buffer.clear()
         if self._images:
             times = self._offset + np.array([t for t, _ in self._images])
-            self.rec.send_columns("world/camera/image", indexes=[rr.TimeColumn("sim_time", duration=times)],
-                                  columns=rr.EncodedImage.columns(blob=[b for _, b in self._images],
-                                                                  media_type=["image/jpeg"] * len(self._images)))
+            self.rec.send_columns(
+                "world/camera/image",
+                indexes=[rr.TimeColumn("sim_time", duration=times)],
+                columns=rr.EncodedImage.columns(
+                    blob=[b for _, b in self._images], media_type=["image/jpeg"] * len(self._images)
+                ),
+            )
             self.images += len(self._images)
             self._images.clear()
 
@@ -486,9 +586,15 @@ class Recording:
             for camera in self._renderers.values():
                 camera.close()
             self._summary = RecordingSummary(
-                path=self.path, episodes=self._episode, steps=self.steps, frames=self.frames, images=self.images,
-                sim_time_s=self.sim_time, wall_time_s=time.perf_counter() - self._t0,
-                size_mb=self.path.stat().st_size / 1e6)
+                path=self.path,
+                episodes=self._episode,
+                steps=self.steps,
+                frames=self.frames,
+                images=self.images,
+                sim_time_s=self.sim_time,
+                wall_time_s=time.perf_counter() - self._t0,
+                size_mb=self.path.stat().st_size / 1e6,
+            )
         return self._summary
 
     def __enter__(self) -> Recording:

@@ -82,8 +82,13 @@ def fit(arm: Arm, fiducial_to_grasp: np.ndarray, commanded: np.ndarray, seen: np
     params = np.zeros(5)
     for _ in range(_ITERATIONS):
         at = _predicted(arm, fiducial_to_grasp, commanded, params)
-        jac = np.stack([(_predicted(arm, fiducial_to_grasp, commanded, params + _STEP * e) - at).ravel() / _STEP
-                        for e in np.eye(5)], -1)
+        jac = np.stack(
+            [
+                (_predicted(arm, fiducial_to_grasp, commanded, params + _STEP * e) - at).ravel() / _STEP
+                for e in np.eye(5)
+            ],
+            -1,
+        )
         a = np.vstack([jac / MEASUREMENT_STD, np.diag(1.0 / PRIOR)])
         b = np.concatenate([(seen - at).ravel() / MEASUREMENT_STD, -params / PRIOR])
         step, *_ = np.linalg.lstsq(a, b, rcond=None)

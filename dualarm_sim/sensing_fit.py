@@ -27,8 +27,15 @@ SELF_CALIBRATION_POINTS = 6
 AXES = ("x_mm", "y_mm")
 
 
-def collect(config: CellConfig, preset: Preset, episodes: int, seed: int, workers: int = 1, ray: str | None = None,
-            on_episode: Callable[[], None] | None = None) -> list[dict]:
+def collect(
+    config: CellConfig,
+    preset: Preset,
+    episodes: int,
+    seed: int,
+    workers: int = 1,
+    ray: str | None = None,
+    on_episode: Callable[[], None] | None = None,
+) -> list[dict]:
     """Each episode's looks: {sense: {"errors": [(3,) SI, or None when refused], "in_view": [bool]}}."""
     from dualarm_sim.envs.tasks import evaluation_tasks
     from dualarm_sim.evaluation import EvalSettings, evaluate_parallel
@@ -36,10 +43,18 @@ def collect(config: CellConfig, preset: Preset, episodes: int, seed: int, worker
     from dualarm_sim.workspace import workspace_for
 
     tasks, _ = evaluation_tasks(workspace_for(config), "b", seed, episodes)
-    settings = EvalSettings("physics", randomize=preset, closed_loop=True, self_calibrate=SELF_CALIBRATION_POINTS,
-                            sensing="rendered", workers=workers, ray=ray)
-    run = evaluate_parallel(PlannerPolicy, "b", tasks, None, config, settings, "relative", seed=seed,
-                            on_episode=on_episode)
+    settings = EvalSettings(
+        "physics",
+        randomize=preset,
+        closed_loop=True,
+        self_calibrate=SELF_CALIBRATION_POINTS,
+        sensing="rendered",
+        workers=workers,
+        ray=ray,
+    )
+    run = evaluate_parallel(
+        PlannerPolicy, "b", tasks, None, config, settings, "relative", seed=seed, on_episode=on_episode
+    )
     return [ep.sensing for ep in run.episodes]  # type: ignore[misc]  # rendered sensing fills every episode's
 
 
@@ -49,9 +64,14 @@ def split(looks: list[dict]) -> tuple[list[dict], list[dict]]:
 
 
 def fit_model(looks: list[dict], preset_name: str, command: str) -> SensingModel:
-    return SensingModel(preset=preset_name, fitted_by=command,
-                        **{sense: fit([ep[sense]["errors"] for ep in looks], sense,
-                                      [ep[sense]["in_view"] for ep in looks]) for sense in SENSES})
+    return SensingModel(
+        preset=preset_name,
+        fitted_by=command,
+        **{
+            sense: fit([ep[sense]["errors"] for ep in looks], sense, [ep[sense]["in_view"] for ep in looks])
+            for sense in SENSES
+        },
+    )
 
 
 def held_out_check(model: SensingModel, looks: list[dict], seed: int) -> dict:
@@ -68,17 +88,21 @@ def held_out_check(model: SensingModel, looks: list[dict], seed: int) -> dict:
         drawn = sample(model[sense], sense, in_view * 20, rng)  # 20 model cells per held-out one
         by_cell = {"rendered": [_seen([c], sense) for c in cells], "model": [_seen([c], sense) for c in drawn]}
         rendered, modelled = _seen(cells, sense), _seen(drawn, sense)
-        check = {"looks": sum(len(c) for c in cells),
-                 "refused_rate": {"rendered": _refused(cells), "model": _refused(drawn)},
-                 "abs_error_mm": {"rendered": _sizes(rendered), "model": _sizes(modelled)}}
+        check = {
+            "looks": sum(len(c) for c in cells),
+            "refused_rate": {"rendered": _refused(cells), "model": _refused(drawn)},
+            "abs_error_mm": {"rendered": _sizes(rendered), "model": _sizes(modelled)},
+        }
         residuals = {k: _residuals(v) for k, v in by_cell.items()}
         for k, axis in enumerate((*AXES, THIRD_AXIS[sense])):
             if len(rendered) < 2 or len(modelled) < 2:  # _ks has no statistic for fewer
                 check[axis] = None
                 continue
-            check[axis] = {**_ks(rendered[:, k], modelled[:, k]),  # type: ignore[dict-item]  # two or more each
-                           "residuals": _ks(residuals["rendered"][:, k], residuals["model"][:, k]),
-                           "cell_mean_std": {name: _spread(cs, k) for name, cs in by_cell.items()}}
+            check[axis] = {
+                **_ks(rendered[:, k], modelled[:, k]),  # type: ignore[dict-item]  # two or more each
+                "residuals": _ks(residuals["rendered"][:, k], residuals["model"][:, k]),
+                "cell_mean_std": {name: _spread(cs, k) for name, cs in by_cell.items()},
+            }
         out[sense] = check
     return out
 

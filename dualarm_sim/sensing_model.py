@@ -145,15 +145,21 @@ def load_sensing_model(path: str | Path) -> SensingModel:
 
 def save_sensing_model(model: SensingModel, path: str | Path) -> None:
     """The model as TOML, every number in the file's units (mm, deg), rounded to what a fit can tell."""
-    lines = ["# Perception's errors in rendered frames, fitted (dualarm_sim/sensing_model.py).",
-             f"# Refit with: {model.fitted_by}" if model.fitted_by else "# Not fitted.",
-             f'preset = "{model.preset}"', f'fitted_by = "{model.fitted_by}"']
+    lines = [
+        "# Perception's errors in rendered frames, fitted (dualarm_sim/sensing_model.py).",
+        f"# Refit with: {model.fitted_by}" if model.fitted_by else "# Not fitted.",
+        f'preset = "{model.preset}"',
+        f'fitted_by = "{model.fitted_by}"',
+    ]
     for sense in SENSES:
         m = asdict(model[sense])
         lines += ["", f"[{sense}]  # x mm, y mm, {THIRD_AXIS[sense].replace('_', ' ')}"]
         for key, value in m.items():
-            shown = value if isinstance(value, int) else (
-                f"[{', '.join(f'{v:.4f}' for v in value)}]" if isinstance(value, tuple) else f"{value:.4f}")
+            shown = (
+                value
+                if isinstance(value, int)
+                else (f"[{', '.join(f'{v:.4f}' for v in value)}]" if isinstance(value, tuple) else f"{value:.4f}")
+            )
             lines.append(f"{key} = {shown}")
     Path(path).write_text("\n".join(lines) + "\n")
 
@@ -169,20 +175,22 @@ def fit(cells: list[list[np.ndarray | None]], sense: str, in_view: list[list[boo
     to_file = 1.0 / si_scale(sense)
     seen = [np.array([to_file * e for e in cell if e is not None]) for cell in cells]
     seen = [c for c in seen if len(c)]
-    visible = [e for cell, flags in zip(cells, inside, strict=True)
-               for e, flag in zip(cell, flags, strict=True) if flag]
+    visible = [
+        e for cell, flags in zip(cells, inside, strict=True) for e, flag in zip(cell, flags, strict=True) if flag
+    ]
     refused = sum(e is None for e in visible) / len(visible) if visible else 1.0
     looks = int(sum(len(c) for c in cells))
     if not seen:
         return ErrorModel(refused=refused, looks=looks)
     everything = np.concatenate(seen)
     # A cell's looks about their own mean spread less than about the cell's bias, by (n - 1) / n in variance.
-    residuals = np.concatenate([(c - c.mean(axis=0)) * math.sqrt(len(c) / (len(c) - 1)) for c in seen if len(c) > 1]
-                               or [np.zeros((1, 3))])
-    within = np.sqrt((residuals ** 2).mean(axis=0))
+    residuals = np.concatenate(
+        [(c - c.mean(axis=0)) * math.sqrt(len(c) / (len(c) - 1)) for c in seen if len(c) > 1] or [np.zeros((1, 3))]
+    )
+    within = np.sqrt((residuals**2).mean(axis=0))
     means = np.array([c.mean(axis=0) for c in seen])
     spread = means.var(axis=0, ddof=1) if len(seen) > 1 else np.zeros(3)
-    between = np.sqrt(np.maximum(0.0, spread - within ** 2 * np.mean([1.0 / len(c) for c in seen])))
+    between = np.sqrt(np.maximum(0.0, spread - within**2 * np.mean([1.0 / len(c) for c in seen])))
     # The cells' means hold their looks' noise too: shrunk about the mean to the biases' own spread.
     shrink = np.where(spread > 0, between / np.sqrt(np.where(spread > 0, spread, 1.0)), 0.0)
     mean_of_all = everything.mean(axis=0)
@@ -195,12 +203,20 @@ def fit(cells: list[list[np.ndarray | None]], sense: str, in_view: list[list[boo
     def xyz(v: np.ndarray) -> tuple[float, float, float]:
         return float(v[0]), float(v[1]), float(v[2])
 
-    return ErrorModel(refused=float(refused), mean=xyz(mean_of_all), between_std=xyz(between), within_std=xyz(within),
-                      looks=looks, bias_quantiles=quantiles(biases), within_quantiles=quantiles(residuals))
+    return ErrorModel(
+        refused=float(refused),
+        mean=xyz(mean_of_all),
+        between_std=xyz(between),
+        within_std=xyz(within),
+        looks=looks,
+        bias_quantiles=quantiles(biases),
+        within_quantiles=quantiles(residuals),
+    )
 
 
-def sample(model: ErrorModel, sense: str, in_view: list[list[bool]], rng: np.random.Generator
-           ) -> list[list[np.ndarray | None]]:
+def sample(
+    model: ErrorModel, sense: str, in_view: list[list[bool]], rng: np.random.Generator
+) -> list[list[np.ndarray | None]]:
     """Errors the model makes over cells with these looks (whether each was at an object in view): what
     `fit` takes, for comparing with rendered sensing."""
     cells = []

@@ -55,12 +55,17 @@ class Errors:
     where: list[tuple[float, float]] = field(default_factory=list)  # xy (m) of each measured pose, for the plot
 
     def summary(self, yaw: bool = True) -> dict:
-        return {"position_mm": median_p95(self.position_mm), "yaw_deg": median_p95(self.yaw_deg) if yaw else None,
-                "refused_rate": self.refused / self.seen if self.seen else None, "seen": self.seen}
+        return {
+            "position_mm": median_p95(self.position_mm),
+            "yaw_deg": median_p95(self.yaw_deg) if yaw else None,
+            "refused_rate": self.refused / self.seen if self.seen else None,
+            "seen": self.seen,
+        }
 
 
-def vision_check(config: CellConfig, preset: Preset, poses: int, seed: int,
-                 on_pose: Callable[[], None] | None = None) -> dict[str, Errors]:
+def vision_check(
+    config: CellConfig, preset: Preset, poses: int, seed: int, on_pose: Callable[[], None] | None = None
+) -> dict[str, Errors]:
     """Errors of the block, gripper and goal sightings over `poses` scenes of cells drawn from `preset`."""
     errors = {"block": Errors(), "gripper": Errors(), "goal": Errors()}
     rng = np.random.default_rng(seed)
@@ -118,8 +123,9 @@ def _score_block(cell: PhysicsCell, detector: BlockDetector, frame: np.ndarray, 
     errors.where.append(tuple(truth.xy))
 
 
-def _score_goal(cell: PhysicsCell, detector: MarkerDetector, believed: CameraModel, frame: np.ndarray,
-                errors: Errors) -> None:
+def _score_goal(
+    cell: PhysicsCell, detector: MarkerDetector, believed: CameraModel, frame: np.ndarray, errors: Errors
+) -> None:
     xy, yaw = cell.goal_pose()
     side = card_side(cell.config.markers.goal_size)
     if not visible(cell, card_corners(xy, yaw, side, cell.goal_height()), cell.scene.goal_body):
@@ -135,8 +141,15 @@ def _score_goal(cell: PhysicsCell, detector: MarkerDetector, believed: CameraMod
     errors.where.append(tuple(xy))
 
 
-def _score_gripper(cell: PhysicsCell, detector: MarkerDetector, believed: CameraModel, frame: np.ndarray,
-                   depth: np.ndarray, arm: int, errors: Errors) -> None:
+def _score_gripper(
+    cell: PhysicsCell,
+    detector: MarkerDetector,
+    believed: CameraModel,
+    frame: np.ndarray,
+    depth: np.ndarray,
+    arm: int,
+    errors: Errors,
+) -> None:
     position, yaw = cell.fiducial_pose(arm)
     side = card_side(cell.config.markers.gripper_size)
     gripper = int(cell.model.geom_bodyid[cell.scene.fiducial_geoms[arm]])
@@ -151,4 +164,3 @@ def _score_gripper(cell: PhysicsCell, detector: MarkerDetector, believed: Camera
     errors.position_mm.append(1e3 * float(np.linalg.norm(found - position)))
     errors.yaw_deg.append(math.degrees(float(angle_error(found_yaw, yaw))))
     errors.where.append(tuple(position[:2]))
-

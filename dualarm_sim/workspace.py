@@ -76,8 +76,12 @@ class Workspace:
         return len(self.cells)
 
     def sizes(self) -> dict[str, int]:
-        return {"left": int(self.reach[0].sum()), "right": int(self.reach[1].sum()),
-                "mutual": len(self.mutual), "union": self.size}
+        return {
+            "left": int(self.reach[0].sum()),
+            "right": int(self.reach[1].sum()),
+            "mutual": len(self.mutual),
+            "union": self.size,
+        }
 
     def nearest(self, xy: ArrayLike) -> int:
         """Index of the point of M' nearest xy (2,), m: where a block or a card seen there belongs."""
@@ -116,9 +120,11 @@ def compute_workspace(config: CellConfig) -> Workspace:
     g = config.task.grasp_height
     k = np.arange(-np.floor(g / h), np.ceil((a.shoulder_height + a.humerus + a.forearm - g) / h) + 1)
     if len(i) * len(j) * len(k) > MAX_GRID_POINTS:
-        raise ConfigError(f"{config.source}: the grid D of 'task.grid_spacing' {1e3 * h:g} mm over arms reaching "
-                          f"{1e3 * reach:.0f} mm holds {len(i) * len(j) * len(k):,} points, more than the "
-                          f"{MAX_GRID_POINTS:,} this machine checks in one pass; use a coarser grid")
+        raise ConfigError(
+            f"{config.source}: the grid D of 'task.grid_spacing' {1e3 * h:g} mm over arms reaching "
+            f"{1e3 * reach:.0f} mm holds {len(i) * len(j) * len(k):,} points, more than the "
+            f"{MAX_GRID_POINTS:,} this machine checks in one pass; use a coarser grid"
+        )
     ii, jj, kk = np.meshgrid(i, j, k, indexing="ij")
     grid = np.stack([ii * h, jj * h, g + kk * h], -1)
     plane_xy = grid[:, :, int(np.flatnonzero(k == 0)[0]), :2]
@@ -148,8 +154,13 @@ def _save(ws: Workspace, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     # Written to a temporary file and renamed, so a crash never leaves half a cache file.
     with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as tmp:
-        np.savez(tmp, version=CACHE_VERSION, spacing=ws.spacing, grasp_height=ws.grasp_height,
-                 **{name: getattr(ws, name) for name in _ARRAYS})
+        np.savez(
+            tmp,
+            version=CACHE_VERSION,
+            spacing=ws.spacing,
+            grasp_height=ws.grasp_height,
+            **{name: getattr(ws, name) for name in _ARRAYS},
+        )
     os.replace(tmp.name, path)
 
 
@@ -158,9 +169,12 @@ def _load(path: Path, config_hash: str) -> Workspace | None:
         with np.load(path) as data:
             if int(data["version"]) != CACHE_VERSION:
                 return None
-            return Workspace(config_hash=config_hash, spacing=float(data["spacing"]),
-                             grasp_height=float(data["grasp_height"]),
-                             **{name: data[name] for name in _ARRAYS})
+            return Workspace(
+                config_hash=config_hash,
+                spacing=float(data["spacing"]),
+                grasp_height=float(data["grasp_height"]),
+                **{name: data[name] for name in _ARRAYS},
+            )
     except (OSError, KeyError, ValueError):
         return None  # missing or damaged: recompute
 
@@ -176,7 +190,6 @@ def load_or_compute(config: CellConfig) -> Workspace:
         except OSError:
             pass  # a read-only home still gets a correct (uncached) workspace
     return ws
-
 
 
 @functools.lru_cache(maxsize=8)
@@ -197,8 +210,10 @@ def unusable(ws: Workspace) -> str | None:
     if n >= MIN_MUTUAL:
         return None
     gap = 1e3 * float(np.linalg.norm(ws.base_xy[1] - ws.base_xy[0]))
-    return (f"the arms share {n} hand-over point(s) (M'_m), at least {MIN_MUTUAL} are needed: bases {gap:.0f} mm "
-            f"apart are too far for their reach, or the grid is too coarse")
+    return (
+        f"the arms share {n} hand-over point(s) (M'_m), at least {MIN_MUTUAL} are needed: bases {gap:.0f} mm "
+        f"apart are too far for their reach, or the grid is too coarse"
+    )
 
 
 @dataclass(frozen=True)
@@ -225,8 +240,10 @@ def survey(config: CellConfig, picture: Path) -> Survey:
     written = workspace_figure(ws, config, picture)
     seen = camera_coverage(ws, config)
     if seen < 1.0:
-        warnings.append(f"the camera sees a block whole at only {100 * seen:.1f} % of M'; elsewhere the controller "
-                        f"cannot see it: mount it higher (cell.toml [camera] position)")
+        warnings.append(
+            f"the camera sees a block whole at only {100 * seen:.1f} % of M'; elsewhere the controller "
+            f"cannot see it: mount it higher (cell.toml [camera] position)"
+        )
     return Survey(ws, problem, seen, written, warnings)
 
 
@@ -235,8 +252,10 @@ def grid_point(ws: Workspace, xy: np.ndarray, what: str) -> int:
     index = int(ws.index_of(xy))
     if index < 0:
         nearest = ws.points[ws.nearest(xy)] * 1e3
-        raise UnreachableError(f"{what} ({xy[0] * 1e3:g}, {xy[1] * 1e3:g}) mm is not a point of M' (grid "
-                               f"{ws.spacing * 1e3:g} mm); the nearest is ({nearest[0]:.0f}, {nearest[1]:.0f}) mm")
+        raise UnreachableError(
+            f"{what} ({xy[0] * 1e3:g}, {xy[1] * 1e3:g}) mm is not a point of M' (grid "
+            f"{ws.spacing * 1e3:g} mm); the nearest is ({nearest[0]:.0f}, {nearest[1]:.0f}) mm"
+        )
     return index
 
 

@@ -64,8 +64,9 @@ class JointCalibration:
 
     def pulse_of(self, angle: ArrayLike) -> np.ndarray:
         """The pulse (us, integer) for a joint angle (rad); not checked against the limits."""
-        return np.rint(self.offset_us + (np.asarray(angle, dtype=float) - self.reference) * self.us_per_rad
-                       ).astype(np.int64)
+        return np.rint(self.offset_us + (np.asarray(angle, dtype=float) - self.reference) * self.us_per_rad).astype(
+            np.int64
+        )
 
     def angle_of(self, pulse: ArrayLike) -> np.ndarray:
         """The joint angle (rad) a pulse holds the joint at."""
@@ -83,8 +84,9 @@ class GripperCalibration:
 
     def pulse_of(self, fraction: ArrayLike) -> np.ndarray:
         """The pulse for an opening `fraction` (0 closed, 1 fully open)."""
-        return np.rint(self.closed_us + np.asarray(fraction, dtype=float) * (self.open_us - self.closed_us)
-                       ).astype(np.int64)
+        return np.rint(self.closed_us + np.asarray(fraction, dtype=float) * (self.open_us - self.closed_us)).astype(
+            np.int64
+        )
 
     def fraction_of(self, pulse: ArrayLike) -> np.ndarray:
         return (np.asarray(pulse, dtype=float) - self.closed_us) / (self.open_us - self.closed_us)
@@ -150,8 +152,13 @@ class Calibration:
     def angles(self, arm: int, pulses: Mapping[int, int]) -> tuple[np.ndarray, float | None]:
         """Joint angles (rad; NaN where a pulse is missing) and finger gap (m or None) that pulses hold `arm` at."""
         cal, channels = self.arms[arm], self.channels[arm]
-        q = np.array([servo.angle_of(pulses[ch]) if pulses.get(ch) else math.nan
-                      for servo, ch in zip(cal.joints, channels, strict=False)], dtype=float)
+        q = np.array(
+            [
+                servo.angle_of(pulses[ch]) if pulses.get(ch) else math.nan
+                for servo, ch in zip(cal.joints, channels, strict=False)
+            ],
+            dtype=float,
+        )
         grip = pulses.get(channels[len(JOINTS)])
         gap = float(cal.gripper.fraction_of(grip) * self.gripper_opening) if grip else None
         return q, gap
@@ -164,19 +171,23 @@ class Calibration:
         limits = {}
         for cal, channels in zip(self.arms, self.channels, strict=True):
             for servo, channel in zip(cal.joints, channels, strict=False):
-                limits[channel] = ChannelLimits(servo.pulse_min_us, servo.pulse_max_us,
-                                                abs(servo.us_per_rad) * joint_speed)
+                limits[channel] = ChannelLimits(
+                    servo.pulse_min_us, servo.pulse_max_us, abs(servo.us_per_rad) * joint_speed
+                )
             g = cal.gripper
-            limits[channels[len(JOINTS)]] = ChannelLimits(g.pulse_min_us, g.pulse_max_us,
-                                                          abs(g.open_us - g.closed_us) / GRIPPER_STROKE_TIME)
+            limits[channels[len(JOINTS)]] = ChannelLimits(
+                g.pulse_min_us, g.pulse_max_us, abs(g.open_us - g.closed_us) / GRIPPER_STROKE_TIME
+            )
         return limits
 
-    def _check(self, arm: int, servo_name: str, servo: JointCalibration | GripperCalibration, pulse: int,
-               what: str) -> None:
+    def _check(
+        self, arm: int, servo_name: str, servo: JointCalibration | GripperCalibration, pulse: int, what: str
+    ) -> None:
         if not servo.pulse_min_us <= pulse <= servo.pulse_max_us:
             raise PulseLimitError(
                 f"{ARMS[arm]} {servo_name}: {what} needs a pulse of {pulse} us, outside its calibrated limits "
-                f"{servo.pulse_min_us}..{servo.pulse_max_us} us ({self.source}); the move was not sent")
+                f"{servo.pulse_min_us}..{servo.pulse_max_us} us ({self.source}); the move was not sent"
+            )
 
 
 # -- loading and writing --------------------------------------------------------------------------
@@ -188,9 +199,12 @@ def load_calibration(cell: CellConfig, path: str | Path | None = None) -> Calibr
     raw = read_toml(path, "servo calibration")
     parsed = parse_table(raw, CalibrationFile, path)
     _check_file(parsed, path, cell)
-    return Calibration(arms=(parsed.left, parsed.right),
-                       channels=(cell.servos.channels.left, cell.servos.channels.right),
-                       gripper_opening=cell.arm.gripper_opening, source=str(path))
+    return Calibration(
+        arms=(parsed.left, parsed.right),
+        channels=(cell.servos.channels.left, cell.servos.channels.right),
+        gripper_opening=cell.arm.gripper_opening,
+        source=str(path),
+    )
 
 
 def _check_file(c: CalibrationFile, path: Path, cell: CellConfig) -> None:
@@ -204,21 +218,27 @@ def _check_file(c: CalibrationFile, path: Path, cell: CellConfig) -> None:
                 raise ConfigError(f"{where}.pulse_min_us' must be below '{arm}.{name}.pulse_max_us'")
             for key in ("pulse_min_us", "pulse_max_us"):
                 if not lo <= getattr(s, key) <= hi:
-                    raise ConfigError(f"{where}.{key}' must lie within the servos' travel {lo}..{hi} us "
-                                      f"(cell.toml [servos]), got {getattr(s, key)}")
+                    raise ConfigError(
+                        f"{where}.{key}' must lie within the servos' travel {lo}..{hi} us "
+                        f"(cell.toml [servos]), got {getattr(s, key)}"
+                    )
             if name == "gripper":
                 if abs(s.open_us - s.closed_us) < 1.0:
                     raise ConfigError(f"{where}.open_us' must differ from '{arm}.{name}.closed_us'")
                 pulses = {"closed_us": s.closed_us, "open_us": s.open_us}
             else:
                 if abs(s.us_per_rad) < 50.0:
-                    raise ConfigError(f"{where}.us_per_rad' must be at least 50 us/rad in size (a hobby servo "
-                                      f"turns about 180 deg over 2000 us: 637 us/rad), got {s.us_per_rad}")
+                    raise ConfigError(
+                        f"{where}.us_per_rad' must be at least 50 us/rad in size (a hobby servo "
+                        f"turns about 180 deg over 2000 us: 637 us/rad), got {s.us_per_rad}"
+                    )
                 pulses = {"offset_us": s.offset_us}
             for key, pulse in pulses.items():
                 if not s.pulse_min_us <= pulse <= s.pulse_max_us:
-                    raise ConfigError(f"{where}.{key}' ({pulse:g} us) must lie within its pulse limits "
-                                      f"{s.pulse_min_us}..{s.pulse_max_us} us")
+                    raise ConfigError(
+                        f"{where}.{key}' ({pulse:g} us) must lie within its pulse limits "
+                        f"{s.pulse_min_us}..{s.pulse_max_us} us"
+                    )
 
 
 def format_calibration(c: CalibrationFile, header: str) -> str:
@@ -257,7 +277,7 @@ REFERENCE_POSES: tuple[tuple[str, float, str], ...] = (
     ("gripper", 1.0, "the fingers fully open"),
 )
 
-JOG_HELP = ("  +/-: 10 us   ++/--: 50 us   +N/-N: N us   N: go to N us   Enter: accept   q: abort")
+JOG_HELP = "  +/-: 10 us   ++/--: 50 us   +N/-N: N us   N: go to N us   Enter: accept   q: abort"
 JOG_STEPS = {"+": 10, "-": -10, "++": 50, "--": -50}
 
 
@@ -265,8 +285,15 @@ class CalibrationAborted(ConfigError):
     """The user stopped the calibration; nothing was written."""
 
 
-def calibrate(driver: SSC32, cell: CellConfig, out: str | Path, *, start: Calibration | None = None,
-              ask: Callable[[str], str] = input, say: Callable[[str], None] = print) -> Calibration:
+def calibrate(
+    driver: SSC32,
+    cell: CellConfig,
+    out: str | Path,
+    *,
+    start: Calibration | None = None,
+    ask: Callable[[str], str] = input,
+    say: Callable[[str], None] = print,
+) -> Calibration:
     """Walk the user through jogging each servo of both arms to REFERENCE_POSES; write and return the map.
 
     `driver` is a connected `hardware.ssc32.SSC32` whose limits are the servos' travel
@@ -296,15 +323,25 @@ def calibrate(driver: SSC32, cell: CellConfig, out: str | Path, *, start: Calibr
     result = CalibrationFile(left=arms[0], right=arms[1])
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(format_calibration(result, f"Servo calibration of the dualarm cell, measured by "
-                                              f"`dualarm calibrate` (cell: {cell.source})."))
+    out.write_text(
+        format_calibration(
+            result, f"Servo calibration of the dualarm cell, measured by `dualarm calibrate` (cell: {cell.source})."
+        )
+    )
     say(f"Wrote {out}")
     return load_calibration(cell, out)
 
 
-def calibrate_on_port(port: str, cell: CellConfig, out: str | Path, *, start: Calibration | None = None,
-                      ask: Callable[[str], str] = input, say: Callable[[str], None] = print,
-                      **options: Any) -> Calibration:
+def calibrate_on_port(
+    port: str,
+    cell: CellConfig,
+    out: str | Path,
+    *,
+    start: Calibration | None = None,
+    ask: Callable[[str], str] = input,
+    say: Callable[[str], None] = print,
+    **options: Any,
+) -> Calibration:
     """`dualarm calibrate --port P`: calibrate the servos on the SSC-32 at `port` and write `out`.
 
     The servos keep their last pulses afterwards (the arms would fall if they went limp).
@@ -314,8 +351,15 @@ def calibrate_on_port(port: str, cell: CellConfig, out: str | Path, *, start: Ca
         return calibrate(driver, cell, out, start=start, ask=ask, say=say)
 
 
-def _jog(driver: SSC32, channel: int, pulse: int, target: str, cell: CellConfig, ask: Callable[[str], str],
-         say: Callable[[str], None]) -> int:
+def _jog(
+    driver: SSC32,
+    channel: int,
+    pulse: int,
+    target: str,
+    cell: CellConfig,
+    ask: Callable[[str], str],
+    say: Callable[[str], None],
+) -> int:
     """Jog one channel from `pulse` until the user accepts; returns the accepted pulse."""
     lo, hi = cell.servos.pulse_min_us, cell.servos.pulse_max_us
     pulse = min(max(pulse, lo), hi)
@@ -356,16 +400,25 @@ def _fit_arm(measured: dict, arm: int, cell: CellConfig) -> ArmCalibration:
     for joint in JOINTS:
         (a0, p0), (a1, p1) = measured[(arm, joint)]
         if p0 == p1:
-            raise ConfigError(f"{ARMS[arm]} {joint}: both reference poses were accepted at {p0} us; "
-                              f"the servo must turn between them")
+            raise ConfigError(
+                f"{ARMS[arm]} {joint}: both reference poses were accepted at {p0} us; the servo must turn between them"
+            )
         us_per_rad = (p1 - p0) / (a1 - a0)
         ends = [p0 + (limit - a0) * us_per_rad for limit in getattr(cell.arm.joint_limits, joint)]
         servos[joint] = JointCalibration(
-            reference=a0, offset_us=float(p0), us_per_rad=us_per_rad,
-            pulse_min_us=max(lo, math.floor(min(ends))), pulse_max_us=min(hi, math.ceil(max(ends))))
+            reference=a0,
+            offset_us=float(p0),
+            us_per_rad=us_per_rad,
+            pulse_min_us=max(lo, math.floor(min(ends))),
+            pulse_max_us=min(hi, math.ceil(max(ends))),
+        )
     (_, closed), (_, opened) = measured[(arm, "gripper")]
     if closed == opened:
         raise ConfigError(f"{ARMS[arm]} gripper: closed and open were accepted at the same pulse {closed} us")
-    servos["gripper"] = GripperCalibration(closed_us=float(closed), open_us=float(opened),
-                                           pulse_min_us=min(closed, opened), pulse_max_us=max(closed, opened))
+    servos["gripper"] = GripperCalibration(
+        closed_us=float(closed),
+        open_us=float(opened),
+        pulse_min_us=min(closed, opened),
+        pulse_max_us=max(closed, opened),
+    )
     return ArmCalibration(**servos)  # type: ignore[arg-type]  # a JointCalibration per joint, the gripper's

@@ -58,15 +58,19 @@ class RealSenseCamera(Camera):
         try:
             import pyrealsense2 as rs
         except ImportError:
-            raise CameraError("the RealSense camera needs pyrealsense2, which is not installed: "
-                              "pip install 'dualarm[camera]' (or use --camera opencv:N for another camera)") from None
+            raise CameraError(
+                "the RealSense camera needs pyrealsense2, which is not installed: "
+                "pip install 'dualarm[camera]' (or use --camera opencv:N for another camera)"
+            ) from None
         self.model = CameraModel.from_config(config)
         self._timeout_ms = int(1000 * timeout)
         try:
             devices = rs.context().query_devices()
             if len(devices) == 0:
-                raise CameraError("no RealSense camera is attached (check the USB 3 cable; "
-                                  "`rs-enumerate-devices` lists what the library sees)")
+                raise CameraError(
+                    "no RealSense camera is attached (check the USB 3 cable; "
+                    "`rs-enumerate-devices` lists what the library sees)"
+                )
             cfg = rs.config()
             if serial is not None:
                 cfg.enable_device(serial)
@@ -76,8 +80,9 @@ class RealSenseCamera(Camera):
             for _ in range(WARMUP_FRAMES):
                 self._pipeline.wait_for_frames(self._timeout_ms)
         except RuntimeError as exc:  # what pyrealsense2 raises for a busy, missing or unsupported stream
-            raise CameraError(f"the RealSense camera cannot stream {self.model.width} x {self.model.height} "
-                              f"RGB at 30 fps: {exc}") from None
+            raise CameraError(
+                f"the RealSense camera cannot stream {self.model.width} x {self.model.height} RGB at 30 fps: {exc}"
+            ) from None
 
     def read(self) -> np.ndarray:
         try:
@@ -118,9 +123,11 @@ class OpenCVCamera(Camera):
         if not ok or frame is None:
             raise CameraError(f"OpenCV device {self.device!r} gave no frame (unplugged?)")
         if frame.shape[:2] != (self.model.height, self.model.width):
-            raise CameraError(f"OpenCV device {self.device!r} gives {frame.shape[1]} x {frame.shape[0]} frames, "
-                              f"but cell.toml [camera] is {self.model.width} x {self.model.height}: the intrinsics "
-                              f"would not fit")
+            raise CameraError(
+                f"OpenCV device {self.device!r} gives {frame.shape[1]} x {frame.shape[0]} frames, "
+                f"but cell.toml [camera] is {self.model.width} x {self.model.height}: the intrinsics "
+                f"would not fit"
+            )
         return self._cv2.cvtColor(frame, self._cv2.COLOR_BGR2RGB)
 
     def close(self) -> None:

@@ -29,9 +29,18 @@ if TYPE_CHECKING:
 
 def calibration_toml(camera: CameraModel, rms: float, n: int, header: str) -> str:
     p = 1e3 * camera.position
-    return "\n".join([*(f"# {line}" for line in header.splitlines()), "",
-                      "[camera]", f"position_mm = [{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}]",
-                      f"fovy_deg = {math.degrees(camera.fovy):.4f}", f"rms_px = {rms:.4f}", f"marks = {n}", ""])
+    return "\n".join(
+        [
+            *(f"# {line}" for line in header.splitlines()),
+            "",
+            "[camera]",
+            f"position_mm = [{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}]",
+            f"fovy_deg = {math.degrees(camera.fovy):.4f}",
+            f"rms_px = {rms:.4f}",
+            f"marks = {n}",
+            "",
+        ]
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,11 +63,13 @@ def load_camera_calibration(path: str | Path, config: CellConfig) -> CameraModel
     path = Path(path)
     fit = parse_table(read_toml(path, "camera calibration"), CameraCalibrationFile, path).camera
     if fit.position_mm[2] <= 1e3 * config.block.size[2]:
-        raise ConfigError(f"{path}: 'camera.position_mm' puts the camera {fit.position_mm[2]} mm up, "
-                          "below a block's top")
+        raise ConfigError(
+            f"{path}: 'camera.position_mm' puts the camera {fit.position_mm[2]} mm up, below a block's top"
+        )
     nominal = CameraModel.from_config(config)
-    return dataclasses.replace(nominal, position=np.asarray(fit.position_mm, float) * 1e-3,
-                               fovy=math.radians(fit.fovy_deg))
+    return dataclasses.replace(
+        nominal, position=np.asarray(fit.position_mm, float) * 1e-3, fovy=math.radians(fit.fovy_deg)
+    )
 
 
 def mounted_off(config: CellConfig, offset: np.ndarray | tuple[float, ...]) -> tuple[PhysicsCell, VirtualCamera]:
@@ -72,8 +83,12 @@ def mounted_off(config: CellConfig, offset: np.ndarray | tuple[float, ...]) -> t
     return physics, VirtualCamera(physics, config)
 
 
-def calibrate_virtual(config: CellConfig, offset: np.ndarray | tuple[float, ...], n_marks: int,
-                      on_mark: Callable[[int, dict], None] | None = None) -> tuple[CameraModel, float, np.ndarray]:
+def calibrate_virtual(
+    config: CellConfig,
+    offset: np.ndarray | tuple[float, ...],
+    n_marks: int,
+    on_mark: Callable[[int, dict], None] | None = None,
+) -> tuple[CameraModel, float, np.ndarray]:
     """`calibrate` on the virtual cell with its camera `offset` off, the block put at each mark by hand:
     (fitted camera, RMS px, the marks)."""
     physics, camera = mounted_off(config, offset)

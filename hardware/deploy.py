@@ -138,8 +138,16 @@ class DeployEnv(CellEnv):
     metadata = {"render_modes": []}
     cell: RealCell
 
-    def __init__(self, config: CellConfig, arch: str, cell: RealCell, encoding: str = "raw",
-                 final_robot: str | None = None, max_steps: int | None = None, **options: Any) -> None:
+    def __init__(
+        self,
+        config: CellConfig,
+        arch: str,
+        cell: RealCell,
+        encoding: str = "raw",
+        final_robot: str | None = None,
+        max_steps: int | None = None,
+        **options: Any,
+    ) -> None:
         self.arch = arch
         core: dict[str, Any] = {"final_robot": final_robot} if arch == "a" else {}
         super().__init__(config, encoding, max_steps, **options, **core)
@@ -151,15 +159,18 @@ class DeployEnv(CellEnv):
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         obs, info = super().reset(seed=seed, options=options)
         if self.read_goal and not (self._goal_seen or self._goal_laid):  # no card, and none to fall back on
-            raise DeployError("the goal card is not in view: lay it where the block should go, inside both "
-                              "the camera's view and the arms' reach (or give the goal with --goal)")
+            raise DeployError(
+                "the goal card is not in view: lay it where the block should go, inside both "
+                "the camera's view and the arms' reach (or give the goal with --goal)"
+            )
         if not info["action_mask"].any():
             assert self._seen is not None  # the start was seen
             xy = self._seen[0]
-            raise DeployError(f"the block at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm is where no arm can pick "
-                              f"it (outside M'); put it back in the arms' reach")
+            raise DeployError(
+                f"the block at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm is where no arm can pick "
+                f"it (outside M'); put it back in the arms' reach"
+            )
         return obs, info
-
 
 
 # -- the virtual cell ------------------------------------------------------------------------------
@@ -174,8 +185,14 @@ class VirtualRig:
     rig stands in for the person at the cell: it puts the block and the goal card down, and knows where
     everything truly is (for the log and the score, never for a decision)."""
 
-    def __init__(self, config: CellConfig, calibration: Calibration | None = None, time_scale: float = 4.0,
-                 seed: int = 0, truth: Variation | CellConfig | None = None) -> None:
+    def __init__(
+        self,
+        config: CellConfig,
+        calibration: Calibration | None = None,
+        time_scale: float = 4.0,
+        seed: int = 0,
+        truth: Variation | CellConfig | None = None,
+    ) -> None:
         from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
         from dualarm_sim.randomization import Variation
         from hardware.virtual_cell import VirtualCamera, VirtualSSC32
@@ -189,8 +206,9 @@ class VirtualRig:
         self.ssc32 = VirtualSSC32(config, calibration, physics=physics, time_scale=time_scale, seed=seed)
         self.physics = self.ssc32.physics
         # The firmware thread steps the physics; the camera reads the scene under the same lock.
-        self.camera = VirtualCamera(self.physics, config, lock=self.ssc32._lock, noise=self.variation,
-                                    rng=np.random.default_rng([seed, 5]))
+        self.camera = VirtualCamera(
+            self.physics, config, lock=self.ssc32._lock, noise=self.variation, rng=np.random.default_rng([seed, 5])
+        )
         self.port = self.ssc32.port
 
     def start(self) -> VirtualRig:
@@ -244,8 +262,13 @@ class VirtualRig:
         from dualarm_sim.perception.camera_fit import calibrate, marks
         from dualarm_sim.physics.sensing import CALIBRATION_MARKS  # as the simulator calibrates its cells
 
-        fitted, _ = calibrate(self.camera, self.config, lambda k, xy: self.place_block(xy, 0.7 * k),
-                              marks(self.config, CALIBRATION_MARKS), depth=True)
+        fitted, _ = calibrate(
+            self.camera,
+            self.config,
+            lambda k, xy: self.place_block(xy, 0.7 * k),
+            marks(self.config, CALIBRATION_MARKS),
+            depth=True,
+        )
         return fitted
 
     def visible(self, xy: np.ndarray) -> bool:
@@ -256,8 +279,9 @@ class VirtualRig:
         return sees_block(self.physics, self.config, xy, self.ssc32._lock, VIEW_MARGIN_PX)
 
 
-def visible_tasks(rig: VirtualRig, arch: str, seed: int, episodes: int, goal: tuple[int, float, int | None] | None
-                  ) -> tuple[Tasks, np.ndarray | None, int]:
+def visible_tasks(
+    rig: VirtualRig, arch: str, seed: int, episodes: int, goal: tuple[int, float, int | None] | None
+) -> tuple[Tasks, np.ndarray | None, int]:
     """The first `episodes` tasks of `evaluation_tasks(seed)` whose start and goal the camera sees whole.
 
     `goal`: (index into M', yaw, final arm or None) for every task instead of the drawn goals.
@@ -285,8 +309,10 @@ def visible_tasks(rig: VirtualRig, arch: str, seed: int, episodes: int, goal: tu
             break
         n *= 2
     if len(keep) < episodes:
-        raise DeployError(f"the camera sees the block whole at too few task points of seed {seed}: "
-                          f"{len(keep)} of {n} tasks (is the goal in view?)")
+        raise DeployError(
+            f"the camera sees the block whole at too few task points of seed {seed}: "
+            f"{len(keep)} of {n} tasks (is the goal in view?)"
+        )
     kept = np.array(keep[:episodes])
     skipped = int(kept[-1]) + 1 - episodes
     return tasks[kept], (None if final_arms is None else final_arms[kept]), skipped
@@ -399,16 +425,36 @@ class Loop:
     perturb: float = 0.0
 
     def env_options(self) -> dict:
-        return {"closed_loop": self.closed_loop, "self_calibrate": self.self_calibrate,
-                "read_goal": self.read_goal, "follow_goal": self.read_goal, "perturb": self.perturb}
+        return {
+            "closed_loop": self.closed_loop,
+            "self_calibrate": self.self_calibrate,
+            "read_goal": self.read_goal,
+            "follow_goal": self.read_goal,
+            "perturb": self.perturb,
+        }
 
 
-def run_deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: str, tasks: Tasks,
-               final_arms: np.ndarray | None, *, hardware: ServoArms, camera: Camera, log: DeployLog,
-               rig: VirtualRig | None = None, predict: bool = False, settle: float = SETTLE,
-               on_episode: Callable[[], None] | None = None, notes: dict | None = None,
-               on_step: Callable | None = None, echo: Callable[[str], None] = print, loop: Loop = Loop(),
-               seed: int = 0) -> DeployResult:
+def run_deploy(
+    config: CellConfig,
+    make_policy: Callable,
+    arch: str,
+    encoding: str,
+    tasks: Tasks,
+    final_arms: np.ndarray | None,
+    *,
+    hardware: ServoArms,
+    camera: Camera,
+    log: DeployLog,
+    rig: VirtualRig | None = None,
+    predict: bool = False,
+    settle: float = SETTLE,
+    on_episode: Callable[[], None] | None = None,
+    notes: dict | None = None,
+    on_step: Callable | None = None,
+    echo: Callable[[str], None] = print,
+    loop: Loop = Loop(),
+    seed: int = 0,
+) -> DeployResult:
     """Run every task once on the cell; a fault parks the arms and raises DeployError (the log complete).
 
     `notes`: more of the run's settings for the log's start record (`skipped_tasks`: how many drawn tasks the
@@ -419,9 +465,18 @@ def run_deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: s
     envs = _envs(config, arch, cell, encoding, make_policy, loop)
     ws = envs[next(iter(envs))][0].core.ws
     result = DeployResult(log=str(log.path), skipped_tasks=int((notes or {}).get("skipped_tasks", 0)))
-    log.write("start", **(notes or {}), episodes=len(tasks), arch=arch, cell_hash=config.hash,
-              closed_loop=loop.closed_loop, self_calibrate=loop.self_calibrate, goal_from_camera=loop.read_goal,
-              perturb=loop.perturb, variation=rig.variation.changed() if rig and rig.variation else None)
+    log.write(
+        "start",
+        **(notes or {}),
+        episodes=len(tasks),
+        arch=arch,
+        cell_hash=config.hash,
+        closed_loop=loop.closed_loop,
+        self_calibrate=loop.self_calibrate,
+        goal_from_camera=loop.read_goal,
+        perturb=loop.perturb,
+        variation=rig.variation.changed() if rig and rig.variation else None,
+    )
     status, reason, park = "ok", None, None
     try:
         cell.start()
@@ -465,11 +520,12 @@ def run_deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: s
     return result
 
 
-def _envs(config: CellConfig, arch: str, cell: RealCell, encoding: str, make_policy: Callable, loop: Loop
-          ) -> dict[int | None, tuple[DeployEnv, Callable]]:
+def _envs(
+    config: CellConfig, arch: str, cell: RealCell, encoding: str, make_policy: Callable, loop: Loop
+) -> dict[int | None, tuple[DeployEnv, Callable]]:
     """The run's env and policy by final arm (architecture a: one per arm; b: one, under None), on one cell."""
     envs = {}
-    for final in ([0, 1] if arch == "a" else [None]):
+    for final in [0, 1] if arch == "a" else [None]:
         env = DeployEnv(config, arch, cell, encoding, None if final is None else ARMS[final], **loop.env_options())
         envs[final] = (env, make_policy(env))
     return envs
@@ -478,10 +534,14 @@ def _envs(config: CellConfig, arch: str, cell: RealCell, encoding: str, make_pol
 def _set_up(task: Tasks, index: int, ws: Workspace, log: DeployLog, rig: VirtualRig | None, goal_known: bool) -> None:
     """An episode's record, and on the virtual cell its block put at the task's start by hand."""
     start, theta = ws.points[int(task.start[0])], float(task.theta[0])
-    log.write("episode", index=index, goal_mm=mm(ws.points[int(task.goal[0])]) if goal_known else None,
-              goal_deg=round(math.degrees(float(task.goal_theta[0])), 2) if goal_known else None,
-              start_mm=mm(start) if rig is not None else None,
-              start_deg=round(math.degrees(theta), 2) if rig is not None else None)
+    log.write(
+        "episode",
+        index=index,
+        goal_mm=mm(ws.points[int(task.goal[0])]) if goal_known else None,
+        goal_deg=round(math.degrees(float(task.goal_theta[0])), 2) if goal_known else None,
+        start_mm=mm(start) if rig is not None else None,
+        start_deg=round(math.degrees(theta), 2) if rig is not None else None,
+    )
     if rig is not None:
         rig.place_block(start, theta)
 
@@ -504,8 +564,16 @@ def _short(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k != "results"}
 
 
-def _episode(env: DeployEnv, policy: Callable[[np.ndarray, dict], int], task: Tasks, log: DeployLog,
-             rig: VirtualRig | None, predict: bool, seed: int, on_step: Callable | None = None) -> EpisodeReport:
+def _episode(
+    env: DeployEnv,
+    policy: Callable[[np.ndarray, dict], int],
+    task: Tasks,
+    log: DeployLog,
+    rig: VirtualRig | None,
+    predict: bool,
+    seed: int,
+    on_step: Callable | None = None,
+) -> EpisodeReport:
     obs, info = env.reset(seed=seed, options={"task": task})
     if on_step is not None:
         on_step(env, None, 0.0, info)
@@ -536,19 +604,30 @@ def _episode(env: DeployEnv, policy: Callable[[np.ndarray, dict], int], task: Ta
         position = float(np.linalg.norm(xy - goal_xy))
         yaw = float(angle_error(theta, goal_theta, env.core.rules.period))
         success = final_made and yaw <= env.core.rules.tolerance and position <= ws.spacing
-    report = EpisodeReport(outcome=info["outcome"], success=bool(success), moves=int(info["moves"]),
-                           goal_mm=mm(goal_xy), goal_deg=round(math.degrees(goal_theta), 2),
-                           final_position_error_mm=None if position is None else round(1e3 * position, 2),
-                           final_yaw_error_deg=None if yaw is None else round(math.degrees(yaw), 3),
-                           judged_by=judged)
+    report = EpisodeReport(
+        outcome=info["outcome"],
+        success=bool(success),
+        moves=int(info["moves"]),
+        goal_mm=mm(goal_xy),
+        goal_deg=round(math.degrees(goal_theta), 2),
+        final_position_error_mm=None if position is None else round(1e3 * position, 2),
+        final_yaw_error_deg=None if yaw is None else round(math.degrees(yaw), 3),
+        judged_by=judged,
+    )
     log.write("result", **report.__dict__)
     return report
 
 
 @contextmanager
-def session(config: CellConfig, settings: DeploySettings, *, calibration: Calibration | None = None,
-            camera_model: CameraModel | None = None, echo: Callable[[str], None] = print,
-            **driver_options: Any) -> Iterator[tuple[ServoArms, Camera, VirtualRig | None]]:
+def session(
+    config: CellConfig,
+    settings: DeploySettings,
+    *,
+    calibration: Calibration | None = None,
+    camera_model: CameraModel | None = None,
+    echo: Callable[[str], None] = print,
+    **driver_options: Any,
+) -> Iterator[tuple[ServoArms, Camera, VirtualRig | None]]:
     """(hardware, camera, rig) for a run: the real port and camera, or the virtual rig; dry: nothing sent.
 
     `camera_model`: the camera vision measures through (`dualarm calibrate-camera`); default cell.toml's,
@@ -559,8 +638,9 @@ def session(config: CellConfig, settings: DeploySettings, *, calibration: Calibr
 
     calibration = calibration if calibration is not None else load_calibration(config)
     if settings.virtual:
-        with VirtualRig(config, calibration, time_scale=settings.time_scale, seed=settings.seed,
-                        truth=settings.truth()) as rig:
+        with VirtualRig(
+            config, calibration, time_scale=settings.time_scale, seed=settings.seed, truth=settings.truth()
+        ) as rig:
             if camera_model is not None:
                 rig.camera.model = camera_model
             elif rig.differs:
@@ -576,17 +656,34 @@ def session(config: CellConfig, settings: DeploySettings, *, calibration: Calibr
         yield _cell(config, settings.port, calibration, settings.dry, echo, driver_options), camera, None
 
 
-def _cell(config: CellConfig, port: str, calibration: Calibration | None, dry: bool, echo: Callable[[str], None],
-          driver_options: dict) -> ServoArms:
+def _cell(
+    config: CellConfig,
+    port: str,
+    calibration: Calibration | None,
+    dry: bool,
+    echo: Callable[[str], None],
+    driver_options: dict,
+) -> ServoArms:
     hardware = ServoArms(config, port, calibration, **driver_options)
     return dry_run(hardware, echo) if dry else hardware
 
 
-def deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: str, settings: DeploySettings, *,
-           calibration: Calibration | None = None, camera_model: CameraModel | None = None,
-           echo: Callable[[str], None] = print, on_episode: Callable[[], None] | None = None,
-           on_record: Callable[[dict], None] | None = None, on_step: Callable | None = None,
-           notes: dict | None = None, **driver_options: Any) -> dict:
+def deploy(
+    config: CellConfig,
+    make_policy: Callable,
+    arch: str,
+    encoding: str,
+    settings: DeploySettings,
+    *,
+    calibration: Calibration | None = None,
+    camera_model: CameraModel | None = None,
+    echo: Callable[[str], None] = print,
+    on_episode: Callable[[], None] | None = None,
+    on_record: Callable[[dict], None] | None = None,
+    on_step: Callable | None = None,
+    notes: dict | None = None,
+    **driver_options: Any,
+) -> dict:
     """`dualarm deploy`: the whole run; its summary (the JSON keys), or DeployError after a fault.
 
     With no `settings.goal`, the goal card's (on the virtual cell laid at the goals of `evaluation_tasks(seed)`,
@@ -601,35 +698,70 @@ def deploy(config: CellConfig, make_policy: Callable, arch: str, encoding: str, 
     s = settings
     ws = workspace_for(config)
     goal_spec = None if s.goal is None else (int(s.goal[0]), float(s.goal[1]), final_arm_of(ws, arch, int(s.goal[0])))
-    path = Path(s.log_path) if s.log_path is not None else Path("deploy_logs") / time.strftime(
-        "deploy-%Y%m%d-%H%M%S.jsonl", time.gmtime())
+    path = (
+        Path(s.log_path)
+        if s.log_path is not None
+        else Path("deploy_logs") / time.strftime("deploy-%Y%m%d-%H%M%S.jsonl", time.gmtime())
+    )
     log = DeployLog(path, on_record)
     try:
-        with session(config, s, calibration=calibration, camera_model=camera_model, echo=echo,
-                     **driver_options) as (hardware, camera, rig):
+        with session(config, s, calibration=calibration, camera_model=camera_model, echo=echo, **driver_options) as (
+            hardware,
+            camera,
+            rig,
+        ):
             skipped = 0
             if rig is not None:
                 tasks, final_arms, skipped = visible_tasks(rig, arch, s.seed, s.episodes, goal_spec)
             else:
                 tasks, final_arms = evaluation_tasks(ws, arch, s.seed, s.episodes)
                 if goal_spec is not None:
-                    tasks = Tasks(tasks.start, tasks.theta, np.full(s.episodes, goal_spec[0]),
-                                  np.full(s.episodes, goal_spec[1]))
+                    tasks = Tasks(
+                        tasks.start, tasks.theta, np.full(s.episodes, goal_spec[0]), np.full(s.episodes, goal_spec[1])
+                    )
                     final_arms = None if goal_spec[2] is None else np.full(s.episodes, goal_spec[2])
-            result = run_deploy(config, make_policy, arch, encoding, tasks, final_arms, hardware=hardware,
-                                camera=camera, log=log, rig=rig, predict=s.dry, on_episode=on_episode,
-                                on_step=on_step, echo=echo, loop=s.loop, seed=s.seed,
-                                notes={**(notes or {}), "mode": s.mode, "seed": s.seed, "skipped_tasks": skipped,
-                                       "preset": s.preset,
-                                       "camera_calibrated": rig is not None and rig.differs and camera_model is None})
+            result = run_deploy(
+                config,
+                make_policy,
+                arch,
+                encoding,
+                tasks,
+                final_arms,
+                hardware=hardware,
+                camera=camera,
+                log=log,
+                rig=rig,
+                predict=s.dry,
+                on_episode=on_episode,
+                on_step=on_step,
+                echo=echo,
+                loop=s.loop,
+                seed=s.seed,
+                notes={
+                    **(notes or {}),
+                    "mode": s.mode,
+                    "seed": s.seed,
+                    "skipped_tasks": skipped,
+                    "preset": s.preset,
+                    "camera_calibrated": rig is not None and rig.differs and camera_model is None,
+                },
+            )
     except (HardwareError, VisionError) as exc:  # before the loop began: opening the camera or the rig
         if not log.closed:
             log.write("end", status="error", reason=str(exc), park="no move was sent", message=str(exc))
             log.close()
         raise DeployError(f"deploy could not start: {exc}; nothing was sent; log: {path}") from None
-    return {**result.summary(), "mode": s.mode, "arch": arch, "seed": s.seed, "preset": s.preset,
-            "closed_loop": s.closed_loop, "self_calibrate": s.self_calibrate, "goal_from_camera": s.goal is None,
-            "variation": None if rig is None or rig.variation is None else rig.variation.changed()}
+    return {
+        **result.summary(),
+        "mode": s.mode,
+        "arch": arch,
+        "seed": s.seed,
+        "preset": s.preset,
+        "closed_loop": s.closed_loop,
+        "self_calibrate": s.self_calibrate,
+        "goal_from_camera": s.goal is None,
+        "variation": None if rig is None or rig.variation is None else rig.variation.changed(),
+    }
 
 
 def _true_cell(preset: str, seed: int) -> Variation:
@@ -644,7 +776,9 @@ def final_arm_of(ws: Workspace, arch: str, goal: int) -> int | None:
     if arch != "a":
         return None
     if ws.reach[0, goal] == ws.reach[1, goal]:
-        raise UnreachableError("architecture a needs a goal that only one arm reaches (in M' - M'_m); "
-                               f"({1e3 * ws.points[goal][0]:.0f}, {1e3 * ws.points[goal][1]:.0f}) mm is in the "
-                               f"mutual space")
+        raise UnreachableError(
+            "architecture a needs a goal that only one arm reaches (in M' - M'_m); "
+            f"({1e3 * ws.points[goal][0]:.0f}, {1e3 * ws.points[goal][1]:.0f}) mm is in the "
+            f"mutual space"
+        )
     return 0 if ws.reach[0, goal] else 1

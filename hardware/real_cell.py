@@ -66,8 +66,13 @@ class Observer:
     (`perception.eye.Eye.block`: the mean of the frames it is found in); each pose (or failure) logged, with
     the simulation's truth when known."""
 
-    def __init__(self, eye: Eye, log: DeployLog, truth: Callable[[], tuple[np.ndarray, float]] | None = None,
-                 average: int = OBSERVATION_FRAMES):
+    def __init__(
+        self,
+        eye: Eye,
+        log: DeployLog,
+        truth: Callable[[], tuple[np.ndarray, float]] | None = None,
+        average: int = OBSERVATION_FRAMES,
+    ):
         if average < 1:
             raise ValueError(f"an observation averages at least one frame, got {average}")
         self.eye, self.log, self.truth, self.average = eye, log, truth, average
@@ -82,20 +87,41 @@ class Observer:
         except VisionError as exc:
             pose, failure = None, exc
         truth = self.truth() if self.truth is not None else None
-        extra = {} if truth is None else {"truth": {"x_mm": round(1e3 * float(truth[0][0]), 3),
-                                                    "y_mm": round(1e3 * float(truth[0][1]), 3),
-                                                    "yaw_deg": round(math.degrees(truth[1]), 3)}}
+        extra = (
+            {}
+            if truth is None
+            else {
+                "truth": {
+                    "x_mm": round(1e3 * float(truth[0][0]), 3),
+                    "y_mm": round(1e3 * float(truth[0][1]), 3),
+                    "yaw_deg": round(math.degrees(truth[1]), 3),
+                }
+            }
+        )
         if pose is None:
-            self.log.write("observe", what=what, ok=False, error=str(failure),
-                           frame=self._save(getattr(failure, "frame", None)), **extra)
+            self.log.write(
+                "observe",
+                what=what,
+                ok=False,
+                error=str(failure),
+                frame=self._save(getattr(failure, "frame", None)),
+                **extra,
+            )
             raise failure
         if truth is not None:
             position = float(np.linalg.norm(pose.xy - truth[0]))
             yaw = float(angle_error(pose.yaw, truth[1], 2 * math.pi))
             self.errors.append((position, yaw))
             extra["error"] = {"position_mm": round(1e3 * position, 3), "yaw_deg": round(math.degrees(yaw), 3)}
-        self.log.write("observe", what=what, ok=True, frames=self.average - refused, failed_frames=refused,
-                       **pose.as_dict(), **extra)
+        self.log.write(
+            "observe",
+            what=what,
+            ok=True,
+            frames=self.average - refused,
+            failed_frames=refused,
+            **pose.as_dict(),
+            **extra,
+        )
         return pose
 
     def _save(self, frame: np.ndarray | None) -> str | None:
@@ -146,8 +172,7 @@ class CameraSenses:
         extra = {}
         if self.hand is not None:
             extra["error_mm"] = round(1e3 * float(np.linalg.norm(xyz - self.hand.grasp_truth(arm))), 3)
-        self.log.write("sighting", arm=ARMS[arm], ok=True, xyz_mm=mm(xyz), yaw_deg=round(math.degrees(yaw), 2),
-                       **extra)
+        self.log.write("sighting", arm=ARMS[arm], ok=True, xyz_mm=mm(xyz), yaw_deg=round(math.degrees(yaw), 2), **extra)
         return xyz
 
     def goal(self) -> tuple[np.ndarray, float] | None:
@@ -169,9 +194,16 @@ class RealCell(Cell):
 
     senses: CameraSenses
 
-    def __init__(self, arms: ServoArms, senses: CameraSenses, log: DeployLog,
-                 pause: Callable[[float], None] = time.sleep, settle: float = SETTLE,
-                 echo: Callable[[str], None] = print, hand: Hand | None = None) -> None:
+    def __init__(
+        self,
+        arms: ServoArms,
+        senses: CameraSenses,
+        log: DeployLog,
+        pause: Callable[[float], None] = time.sleep,
+        settle: float = SETTLE,
+        echo: Callable[[str], None] = print,
+        hand: Hand | None = None,
+    ) -> None:
         self.arms, self.config, self.senses, self.log = arms, arms.config, senses, log
         self.pause, self.settle, self.echo, self.hand = pause, settle, echo, hand
         self._gap: list[float | None] = [None, None]  # the finger gap each arm was last sent
@@ -211,8 +243,14 @@ class RealCell(Cell):
         self.pause(seconds)
 
     def pick_and_place(self, arm: int, pick_xy: np.ndarray, place_xy: np.ndarray) -> Move:
-        self.log.write("move", arm=ARMS[arm], pick_mm=mm(pick_xy), place_mm=mm(place_xy),
-                       guided=self.guide is not None, hand_eye=self.hand_eye is not None)
+        self.log.write(
+            "move",
+            arm=ARMS[arm],
+            pick_mm=mm(pick_xy),
+            place_mm=mm(place_xy),
+            guided=self.guide is not None,
+            hand_eye=self.hand_eye is not None,
+        )
         move = super().pick_and_place(arm, pick_xy, place_xy)
         if move.looks:
             self.log.write("guided", arm=ARMS[arm], corrections=move.looks)
@@ -221,10 +259,19 @@ class RealCell(Cell):
     def calibrate_hand_eye(self, n: int, rng: np.random.Generator) -> list[HandEye]:
         self.log.write("hand-eye", points=n, status="started")
         models = super().calibrate_hand_eye(n, rng)
-        self.log.write("hand-eye", points=n, status="fitted",
-                       fitted=[{"arm": ARMS[a], "base_shift_mm": mm(m.shift),
-                                "servo_zero_deg": [round(math.degrees(float(v)), 3) for v in m.params[2:]]}
-                               for a, m in enumerate(models)])
+        self.log.write(
+            "hand-eye",
+            points=n,
+            status="fitted",
+            fitted=[
+                {
+                    "arm": ARMS[a],
+                    "base_shift_mm": mm(m.shift),
+                    "servo_zero_deg": [round(math.degrees(float(v)), 3) for v in m.params[2:]],
+                }
+                for a, m in enumerate(models)
+            ],
+        )
         return models
 
     def place_block(self, xy: np.ndarray, yaw: float) -> None:
@@ -257,8 +304,9 @@ class RealCell(Cell):
             else:  # a servo without pulses: its first one moves it at its own speed (SSC32.home)
                 move = self.arms.home(arm, self.park_pose(arm), opened)
                 self._gap[arm], self._sent = opened, True
-                self.log.write("command", kind="home", arm=ARMS[arm], segment="park", command=move.command.strip(),
-                               time_ms=None)
+                self.log.write(
+                    "command", kind="home", arm=ARMS[arm], segment="park", command=move.command.strip(), time_ms=None
+                )
         self.arms.wait()
         self.pause(self.settle)
 
@@ -266,8 +314,9 @@ class RealCell(Cell):
         move = self.arms.write(arm, q, gap)
         self._gap[arm] = gap
         self._sent = True
-        self.log.write("command", kind="move", arm=ARMS[arm], segment=what, command=move.command.strip(),
-                       time_ms=move.time_ms)
+        self.log.write(
+            "command", kind="move", arm=ARMS[arm], segment=what, command=move.command.strip(), time_ms=move.time_ms
+        )
         return move
 
     def park_after_fault(self) -> str:
@@ -302,11 +351,15 @@ class RealCell(Cell):
             except KeyboardInterrupt:  # past PARK_TIMEOUT_S: deferred_interrupts lets a Ctrl-C through
                 return self._stop()
             self._in_move = self._plan = None
-            holding = [ARMS[a] for a, g in enumerate(self._gap) if g is not None and g < 0.5 *
-                       self.config.arm.gripper_opening]
+            holding = [
+                ARMS[a] for a, g in enumerate(self._gap) if g is not None and g < 0.5 * self.config.arm.gripper_opening
+            ]
             self.log.write("park", parked=True, confirmed=confirmed, holding=holding)
-        return ("the arms were parked" + ("" if confirmed else " (the controller did not confirm the end of the moves)")
-                + "".join(f"; the {arm} arm still holds the block, its gripper closed" for arm in holding))
+        return (
+            "the arms were parked"
+            + ("" if confirmed else " (the controller did not confirm the end of the moves)")
+            + "".join(f"; the {arm} arm still holds the block, its gripper closed" for arm in holding)
+        )
 
     def _park_steps(self) -> list[tuple[int, np.ndarray, str]]:
         """(arm, joint targets, what) of the park after a fault: an arm caught in a move first rises to the

@@ -22,8 +22,15 @@ from hardware.ssc32 import SSC32, GroupMove, SSC32Config
 class ServoArms:
     """connect / home / write / wait / read / disconnect for the two arms of `config`."""
 
-    def __init__(self, config: CellConfig, port: str, calibration: Calibration | None = None, *,
-                 joint_speed: float | None = None, **options: Any) -> None:
+    def __init__(
+        self,
+        config: CellConfig,
+        port: str,
+        calibration: Calibration | None = None,
+        *,
+        joint_speed: float | None = None,
+        **options: Any,
+    ) -> None:
         self.config = config
         self.calibration = calibration if calibration is not None else load_calibration(config)
         # The simulated servos' speed by default: the real cell then moves as the one the policy was checked in.
@@ -47,8 +54,9 @@ class ServoArms:
         """The first pulses after power-up: each servo turns at its own speed (see SSC32.home)."""
         return self.driver.home(self.calibration.pulses(arm, q, gap))
 
-    def write(self, arm: int, q: ArrayLike | None = None, gap: float | None = None,
-              time_ms: int | None = None) -> GroupMove:
+    def write(
+        self, arm: int, q: ArrayLike | None = None, gap: float | None = None, time_ms: int | None = None
+    ) -> GroupMove:
         """Move `arm` to joint angles q (rad) and/or finger gap (m) in one group move, within every limit."""
         return self.driver.move(self.calibration.pulses(arm, q, gap), time_ms)
 

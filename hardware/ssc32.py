@@ -110,8 +110,9 @@ class SSC32Config:
         """Every servo of the cell over its whole travel (cell.toml [servos]), before it is calibrated."""
         s = cell.servos
         speed = (s.pulse_max_us - s.pulse_min_us) / s.travel * cell.physics.servo.speed
-        limits = {ch: ChannelLimits(s.pulse_min_us, s.pulse_max_us, speed)
-                  for ch in (*s.channels.left, *s.channels.right)}
+        limits = {
+            ch: ChannelLimits(s.pulse_min_us, s.pulse_max_us, speed) for ch in (*s.channels.left, *s.channels.right)
+        }
         return cls(port=port, limits=limits, **options)
 
 
@@ -144,13 +145,16 @@ def parse_pulses(reply: bytes, channels: Iterable[int]) -> dict[int, int]:
     if len(reply) < len(channels):
         raise NoReplyError(f"incomplete reply to QP (pulse widths): {len(reply)} of {len(channels)} bytes")
     if len(reply) > len(channels):
-        raise GarbledReplyError(f"garbled reply to QP (pulse widths): {len(reply)} bytes for "
-                                f"{len(channels)} channels: {reply!r}")
+        raise GarbledReplyError(
+            f"garbled reply to QP (pulse widths): {len(reply)} bytes for {len(channels)} channels: {reply!r}"
+        )
     pulses = {}
     for channel, byte in zip(channels, reply, strict=True):
         if byte != 0 and not QP_MIN_BYTE <= byte <= QP_MAX_BYTE:
-            raise GarbledReplyError(f"garbled reply to QP: byte {byte} for channel {channel} is no pulse width "
-                                    f"({QP_RESOLUTION_US * byte} us; the SSC-32 sends 0 or 500..2500 us)")
+            raise GarbledReplyError(
+                f"garbled reply to QP: byte {byte} for channel {channel} is no pulse width "
+                f"({QP_RESOLUTION_US * byte} us; the SSC-32 sends 0 or 500..2500 us)"
+            )
         pulses[channel] = QP_RESOLUTION_US * byte
     return pulses
 
@@ -180,8 +184,9 @@ class SSC32:
             if not 0 <= channel <= 31:
                 raise LimitError(f"SSC-32 channel {channel} does not exist (0..31)")
             if not 0 < lim.pulse_min_us < lim.pulse_max_us:
-                raise LimitError(f"channel {channel}: pulse limits {lim.pulse_min_us}..{lim.pulse_max_us} us "
-                                 f"are not a range")
+                raise LimitError(
+                    f"channel {channel}: pulse limits {lim.pulse_min_us}..{lim.pulse_max_us} us are not a range"
+                )
             if not lim.max_speed_us_s >= 1.0:
                 raise LimitError(f"channel {channel}: speed limit {lim.max_speed_us_s} us/s is below 1 us/s")
         self.config = config
@@ -204,21 +209,27 @@ class SSC32:
             return
         port = self.config.port
         try:
-            self._port = self._serial_factory(port=port, baudrate=self.config.baudrate,
-                                              timeout=self.config.reply_timeout,
-                                              write_timeout=self.config.write_timeout, exclusive=True)
+            self._port = self._serial_factory(
+                port=port,
+                baudrate=self.config.baudrate,
+                timeout=self.config.reply_timeout,
+                write_timeout=self.config.write_timeout,
+                exclusive=True,
+            )
         except _LINK_ERRORS as exc:
             raise _open_error(port, exc) from None
         try:
             self._firmware = self.version()
             if "SSC" not in self._firmware.upper():
                 raise HardwareError(f"{port}: the device answered VER with {self._firmware!r}: not an SSC-32")
-            self._positions = {ch: (p, QP_RESOLUTION_US)
-                               for ch, p in self.query_pulses(sorted(self.config.limits)).items() if p}
+            self._positions = {
+                ch: (p, QP_RESOLUTION_US) for ch, p in self.query_pulses(sorted(self.config.limits)).items() if p
+            }
         except NoReplyError as exc:
             self._close()
-            raise NoReplyError(f"{exc}; is an SSC-32 on {port}, powered, and set to "
-                               f"{self.config.baudrate} baud?") from None
+            raise NoReplyError(
+                f"{exc}; is an SSC-32 on {port}, powered, and set to {self.config.baudrate} baud?"
+            ) from None
         except HardwareError:
             self._close()
             raise
@@ -261,24 +272,28 @@ class SSC32:
         that allows. Raises PulseLimitError / SpeedLimitError / LimitError before anything is sent.
         """
         targets = self._checked(pulses)
-        if time_ms is not None and (isinstance(time_ms, bool) or not isinstance(time_ms, int)
-                                    or not 0 <= time_ms <= MAX_TIME_MS):
+        if time_ms is not None and (
+            isinstance(time_ms, bool) or not isinstance(time_ms, int) or not 0 <= time_ms <= MAX_TIME_MS
+        ):
             raise LimitError(f"move time {time_ms!r} ms must be an integer in 0..{MAX_TIME_MS}")
         needed = 0.0
         for channel, pulse in targets.items():
             known = self._positions.get(channel)
             if known is None:
-                raise SpeedLimitError(f"channel {channel}: its servo is off, so its position is unknown and its "
-                                      f"first pulse cannot be rate-limited; send it with home() first")
+                raise SpeedLimitError(
+                    f"channel {channel}: its servo is off, so its position is unknown and its "
+                    f"first pulse cannot be rate-limited; send it with home() first"
+                )
             start, slack = known
             needed = max(needed, (abs(pulse - start) + slack) / self.config.limits[channel].max_speed_us_s)
         needed_ms = math.ceil(1000.0 * needed - 1e-9)
         if needed_ms > MAX_TIME_MS:
-            raise SpeedLimitError(f"the move needs {needed_ms} ms at the servos' speed limits, more than the "
-                                  f"SSC-32's {MAX_TIME_MS} ms; split it")
+            raise SpeedLimitError(
+                f"the move needs {needed_ms} ms at the servos' speed limits, more than the "
+                f"SSC-32's {MAX_TIME_MS} ms; split it"
+            )
         duration = max(needed_ms, time_ms or 0)
-        command = "".join(f"#{ch}P{p}S{math.floor(self.config.limits[ch].max_speed_us_s)}"
-                          for ch, p in targets.items())
+        command = "".join(f"#{ch}P{p}S{math.floor(self.config.limits[ch].max_speed_us_s)}" for ch, p in targets.items())
         return self._send(targets, duration, (command + f"T{duration}").encode("ascii") + CR)
 
     def home(self, pulses: Mapping[int, int]) -> GroupMove:
@@ -310,14 +325,18 @@ class SSC32:
             pulse = pulses[channel]
             lim = self.config.limits.get(channel)
             if lim is None:
-                raise LimitError(f"channel {channel} is not a servo of this cell "
-                                 f"(channels: {', '.join(map(str, sorted(self.config.limits)))})")
+                raise LimitError(
+                    f"channel {channel} is not a servo of this cell "
+                    f"(channels: {', '.join(map(str, sorted(self.config.limits)))})"
+                )
             if isinstance(pulse, bool) or not hasattr(pulse, "__index__"):
                 raise PulseLimitError(f"channel {channel}: pulse {pulse!r} is not an integer number of us")
             pulse = int(pulse)
             if not lim.pulse_min_us <= pulse <= lim.pulse_max_us:
-                raise PulseLimitError(f"channel {channel}: pulse {pulse} us is outside its calibrated limits "
-                                      f"{lim.pulse_min_us}..{lim.pulse_max_us} us; the move was not sent")
+                raise PulseLimitError(
+                    f"channel {channel}: pulse {pulse} us is outside its calibrated limits "
+                    f"{lim.pulse_min_us}..{lim.pulse_max_us} us; the move was not sent"
+                )
             targets[channel] = pulse
         return targets
 
@@ -340,8 +359,10 @@ class SSC32:
         deadline = now + timeout if timeout is not None else max(self._move_end, now) + self.config.move_margin
         while self.is_moving():
             if time.monotonic() > deadline:
-                raise MoveTimeoutError(f"{self.config.port}: the SSC-32 still reports the move in progress "
-                                       f"{time.monotonic() - now:.1f} s after waiting began")
+                raise MoveTimeoutError(
+                    f"{self.config.port}: the SSC-32 still reports the move in progress "
+                    f"{time.monotonic() - now:.1f} s after waiting began"
+                )
             time.sleep(self.config.poll_interval)
 
     def query_pulses(self, channels: Iterable[int]) -> dict[int, int]:
@@ -353,13 +374,13 @@ class SSC32:
         if not channels:
             return {}
         command = " ".join(f"QP{ch}" for ch in channels).encode("ascii") + CR
-        return self._query(command, lambda port: port.read(len(channels)),
-                           lambda reply: parse_pulses(reply, channels), "QP")
+        return self._query(
+            command, lambda port: port.read(len(channels)), lambda reply: parse_pulses(reply, channels), "QP"
+        )
 
     def version(self) -> str:
         """The firmware version string (VER)."""
-        return self._query(b"VER" + CR, lambda port: port.read_until(CR, MAX_VERSION_LENGTH),
-                           parse_version, "VER")
+        return self._query(b"VER" + CR, lambda port: port.read_until(CR, MAX_VERSION_LENGTH), parse_version, "VER")
 
     # -- the wire --------------------------------------------------------------------------------
 
@@ -375,8 +396,10 @@ class SSC32:
             port.flush()
         except _LINK_ERRORS as exc:
             self._close()
-            raise PortLostError(f"{self.config.port}: lost the SSC-32 while sending {what} ({exc}); check the "
-                                f"USB cable and the controller's power") from None
+            raise PortLostError(
+                f"{self.config.port}: lost the SSC-32 while sending {what} ({exc}); check the "
+                f"USB cable and the controller's power"
+            ) from None
 
     def _query(self, command: bytes, read: Callable[[Any], bytes], parse: Callable[[bytes], T], name: str) -> T:
         last: ReplyError | None = None
@@ -393,8 +416,10 @@ class SSC32:
                 reply = read(port)
             except _LINK_ERRORS as exc:
                 self._close()
-                raise PortLostError(f"{self.config.port}: lost the SSC-32 while waiting for its reply to {name} "
-                                    f"({exc}); check the USB cable and the controller's power") from None
+                raise PortLostError(
+                    f"{self.config.port}: lost the SSC-32 while waiting for its reply to {name} "
+                    f"({exc}); check the USB cable and the controller's power"
+                ) from None
             try:
                 return parse(reply)
             except ReplyError as exc:
@@ -406,10 +431,14 @@ class SSC32:
 def _open_error(port: str, exc: Exception) -> PortError:
     code = getattr(exc, "errno", None)
     if code in (errno.ENOENT, errno.ENODEV, errno.ENXIO, errno.ENOTDIR):
-        return PortNotFoundError(f"{port}: no such serial port (is the SSC-32 plugged in? "
-                                 f"ls /dev/ttyUSB* /dev/ttyACM* lists the candidates)")
+        return PortNotFoundError(
+            f"{port}: no such serial port (is the SSC-32 plugged in? ls /dev/ttyUSB* /dev/ttyACM* lists the candidates)"
+        )
     if code in (errno.EBUSY, errno.EAGAIN, errno.EACCES, errno.EPERM):
-        why = ("you may not open it (add yourself to the 'dialout' group)" if code in (errno.EACCES, errno.EPERM)
-               else "another program holds it (close any serial terminal or other dualarm run)")
+        why = (
+            "you may not open it (add yourself to the 'dialout' group)"
+            if code in (errno.EACCES, errno.EPERM)
+            else "another program holds it (close any serial terminal or other dualarm run)"
+        )
         return PortBusyError(f"{port}: the serial port is busy: {why}")
     return PortError(f"{port}: cannot open the serial port: {exc}")

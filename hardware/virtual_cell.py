@@ -87,10 +87,17 @@ class _ArmRamp:
 class VirtualSSC32:
     """An SSC-32 on a pty whose servos are the physics cell's. Use `port` as the driver's port."""
 
-    def __init__(self, config: CellConfig, calibration: Calibration | None = None, *,
-                 physics: PhysicsCell | None = None, block_xy: np.ndarray | tuple[float, float] = PARK_BLOCK_XY,
-                 block_yaw: float = 0.0,
-                 time_scale: float = 1.0, seed: int = 0) -> None:
+    def __init__(
+        self,
+        config: CellConfig,
+        calibration: Calibration | None = None,
+        *,
+        physics: PhysicsCell | None = None,
+        block_xy: np.ndarray | tuple[float, float] = PARK_BLOCK_XY,
+        block_yaw: float = 0.0,
+        time_scale: float = 1.0,
+        seed: int = 0,
+    ) -> None:
         self.config = config
         self.calibration = calibration if calibration is not None else load_calibration(config)
         self.physics = physics if physics is not None else PhysicsCell(config)
@@ -98,9 +105,11 @@ class VirtualSSC32:
         self.time_scale = float(time_scale)
         self._rng = np.random.default_rng(seed)
         self._channels = [_Channel() for _ in range(32)]
-        self._arm_of = {ch: (arm, i) for arm, chs in enumerate((config.servos.channels.left,
-                                                                 config.servos.channels.right))
-                        for i, ch in enumerate(chs)}
+        self._arm_of = {
+            ch: (arm, i)
+            for arm, chs in enumerate((config.servos.channels.left, config.servos.channels.right))
+            for i, ch in enumerate(chs)
+        }
         self._ramps: dict[int, _ArmRamp] = {}
         self._move_end = 0.0  # sim time the last group move ends
         self._faults: dict[str, float] = {}  # fault -> replies (or moves) it still affects
@@ -313,14 +322,18 @@ class VirtualSSC32:
             servos.motor = self._motor_now(arm, ramp, t)  # a new move takes over from where the last one is
         # A channel without pulses holds the setpoint it has (see the module docstring).
         held = np.rint(servos.pulse_mid + (servos.motor - servos.offset - servos.mid) * servos.us_per_rad)
-        pulses = np.array([self._channels[ch].target or held[i] for i, ch in enumerate(channels[:len(JOINTS)])],
-                          dtype=np.int64)
+        pulses = np.array(
+            [self._channels[ch].target or held[i] for i, ch in enumerate(channels[: len(JOINTS)])], dtype=np.int64
+        )
         joints = servos.command_pulses(pulses, duration, self._rng)
         gap0 = float(self.physics.data.ctrl[cell.gripper_actuator[arm]])
         grip = self._channels[channels[len(JOINTS)]].target
         opening = self.config.arm.gripper_opening
-        gap1 = gap0 if grip == 0 else float(np.clip(
-            self.calibration.arms[arm].gripper.fraction_of(grip), 0.0, 1.0) * opening)
+        gap1 = (
+            gap0
+            if grip == 0
+            else float(np.clip(self.calibration.arms[arm].gripper.fraction_of(grip), 0.0, 1.0) * opening)
+        )
         gap_time = max(duration, abs(gap1 - gap0) / opening * GRIPPER_STROKE_TIME)
         self._ramps[arm] = _ArmRamp(t0=t, joints=joints, gap0=gap0, gap1=gap1, gap_time=gap_time)
 

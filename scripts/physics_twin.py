@@ -47,8 +47,12 @@ def main() -> None:
 
     outcomes, moves = [], []
     for k, e in enumerate(episodes):
-        task = Tasks(np.array([near(e["start_mm"])]), np.array([math.radians(e["start_deg"])]),
-                     np.array([near(e["goal_mm"])]), np.array([math.radians(e["goal_deg"])]))
+        task = Tasks(
+            np.array([near(e["start_mm"])]),
+            np.array([math.radians(e["start_deg"])]),
+            np.array([near(e["goal_mm"])]),
+            np.array([math.radians(e["goal_deg"])]),
+        )
         obs, info = env.reset(seed=k, options={"task": task})
         done = False
         while not done:
@@ -56,8 +60,15 @@ def main() -> None:
             done = terminated or truncated
         outcomes.append(info["outcome"])
         moves.append(info["moves"])
-    print(json.dumps({"episodes": len(outcomes), "success_rate": outcomes.count("cr") / len(outcomes),
-                      "mean_moves": float(np.mean(moves))}))
+    print(
+        json.dumps(
+            {
+                "episodes": len(outcomes),
+                "success_rate": outcomes.count("cr") / len(outcomes),
+                "mean_moves": float(np.mean(moves)),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

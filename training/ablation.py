@@ -46,10 +46,18 @@ def run(config: str, assignments: Sequence[str], arm: str = "left", seed: int = 
     train_network(hp, load_config(), seed, torch.device("cpu"), history, arm if hp.arch == "a" else None)
     last = history.rows[-1]
     best = max(history.rows, key=lambda r: r["greedy_success"])
-    return {"config": hp.name, "changes": list(assignments), "network": arm if hp.arch == "a" else "policy",
-            "seed": seed, "check_tasks": CHECK_TASKS, "success": last["greedy_success"],
-            "mean_moves": last["greedy_moves"], "best_success": best["greedy_success"], "best_at_step": best["step"],
-            "wall_s": round(history.wall_s(), 1)}
+    return {
+        "config": hp.name,
+        "changes": list(assignments),
+        "network": arm if hp.arch == "a" else "policy",
+        "seed": seed,
+        "check_tasks": CHECK_TASKS,
+        "success": last["greedy_success"],
+        "mean_moves": last["greedy_moves"],
+        "best_success": best["greedy_success"],
+        "best_at_step": best["step"],
+        "wall_s": round(history.wall_s(), 1),
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -16,12 +16,18 @@ from dualarm_sim.envs.handover import HandoverBEnv
 
 # The configs of the shipped checkpoints (checkpoints/<name>: the config that made it), whose training rates
 # `bench` reports; finetune_robust trains in the stochastic mode on the closed-loop noise profile.
-SHIPPED_CONFIGS = {"arch_a": "improved_a", "arch_b": "improved_b", "arch_b_randomized": "finetune_robust",
-                   "paper_a": "paper_a", "paper_b": "paper_b"}
+SHIPPED_CONFIGS = {
+    "arch_a": "improved_a",
+    "arch_b": "improved_b",
+    "arch_b_randomized": "finetune_robust",
+    "paper_a": "paper_a",
+    "paper_b": "paper_b",
+}
 
 
-def train_steps_per_s(config: ConfigSource = None, name: str = "improved_b", steps: int = 4_000,
-                      repeats: int = 3) -> float:
+def train_steps_per_s(
+    config: ConfigSource = None, name: str = "improved_b", steps: int = 4_000, repeats: int = 3
+) -> float:
     """Env steps per second of config `name`'s task stage on the CPU, updates included, median of `repeats`
     short runs; each is timed from its first update to its end, so setting up and the replay's warm-up are
     not in it. Architecture a: one final arm's network (the two train one after the other)."""
@@ -33,8 +39,9 @@ def train_steps_per_s(config: ConfigSource = None, name: str = "improved_b", ste
 
     hp = load_hyperparams(name)
     # The task stage alone, past learning_starts: steady-state training.
-    hp = dataclasses.replace(hp.with_steps(steps + hp.learning_starts, refine_steps=0),
-                             pretrain_head_steps=0, pretrain_full_steps=0)
+    hp = dataclasses.replace(
+        hp.with_steps(steps + hp.learning_starts, refine_steps=0), pretrain_head_steps=0, pretrain_full_steps=0
+    )
     noise = load_noise_profile(CLOSED_LOOP_PROFILE) if name == "finetune_robust" else None
     cell = resolve_config(config)  # a CellConfig too, as the other benchmarks take
     rates = []
@@ -45,8 +52,9 @@ def train_steps_per_s(config: ConfigSource = None, name: str = "improved_b", ste
             if done > hp.learning_starts + hp.num_envs:  # updates have begun
                 marks.append((done, time.perf_counter()))
 
-        train_network(hp, cell, 0, torch.device("cpu"), History(), "left" if hp.arch == "a" else None,
-                      progress, noise=noise)
+        train_network(
+            hp, cell, 0, torch.device("cpu"), History(), "left" if hp.arch == "a" else None, progress, noise=noise
+        )
         (s0, t0), (s1, t1) = marks[0], marks[-1]
         rates.append((s1 - s0) / (t1 - t0))
     return float(np.median(rates))

@@ -36,8 +36,10 @@ def binned(values: list[float] | list[int], window: int = WINDOW) -> tuple[np.nd
 # Other learners on the same task (architecture b, the `relative` encoding, the same 1000 tasks), as measured for
 # issue 19 on the loaded 2-core machine: (label, [(wall s, success)]). Their wall times are 100k-step multiples
 # at the measured rates: stable-baselines3's DQN 306 s, sb3-contrib's MaskablePPO 268 s per 100k env steps.
-PEERS = (("SB3 DQN (standard settings)", ((306.0, 0.09), (612.0, 0.49))),
-         ("sb3-contrib MaskablePPO", ((268.0, 0.32), (804.0, 0.98))))
+PEERS = (
+    ("SB3 DQN (standard settings)", ((306.0, 0.09), (612.0, 0.49))),
+    ("sb3-contrib MaskablePPO", ((268.0, 0.32), (804.0, 0.98))),
+)
 
 
 def read_log(path: Path) -> dict[str, list[tuple[float, float]]]:
@@ -50,8 +52,9 @@ def read_log(path: Path) -> dict[str, list[tuple[float, float]]]:
     return curves
 
 
-def success_axis(ax: plt.Axes, curves: Sequence[tuple[str, Sequence[tuple[float, float]]]],
-                 peers: bool = False) -> None:
+def success_axis(
+    ax: plt.Axes, curves: Sequence[tuple[str, Sequence[tuple[float, float]]]], peers: bool = False
+) -> None:
     """Greedy success against wall time (minutes) on `ax`: one line per (label, points)."""
     for label, points in curves:
         if points:
@@ -72,8 +75,11 @@ def success_axis(ax: plt.Axes, curves: Sequence[tuple[str, Sequence[tuple[float,
 def learning_curve(logs: Sequence[Path], path: Path, title: str, peers: bool = True) -> Path:
     """Greedy success against wall time of the runs of `logs` (their log.csv), PNG."""
     fig, ax = plt.subplots(figsize=(6.5, 4), dpi=110)
-    curves = [(f"{Path(log).parent.name} ({name})" if name != "policy" else Path(log).parent.name, points)
-              for log in logs for name, points in read_log(Path(log)).items()]
+    curves = [
+        (f"{Path(log).parent.name} ({name})" if name != "policy" else Path(log).parent.name, points)
+        for log in logs
+        for name, points in read_log(Path(log)).items()
+    ]
     success_axis(ax, curves, peers)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
@@ -86,8 +92,10 @@ def training_curves(history: History, path: Path, title: str) -> Path:
     """Return (Fig. 7a) and episode length in moves (Fig. 7b) per 500 episodes, stages marked; beside them
     the greedy success on the fixed check tasks against wall time, where the run logged it."""
     fig, axes = plt.subplots(1, 3, figsize=(16, 4), dpi=110)
-    for ax, values, label in ((axes[0], history.returns, "episode return"),
-                              (axes[1], history.moves, "episode length [moves]")):
+    for ax, values, label in (
+        (axes[0], history.returns, "episode return"),
+        (axes[1], history.moves, "episode length [moves]"),
+    ):
         x, mean, std = binned(values)
         ax.plot(x, mean, color="#3b6fb6", lw=1.5, label="mean per 500 episodes")
         ax.fill_between(x, mean - std, mean + std, color="#3b6fb6", alpha=0.25, label="± 1 std")
@@ -114,9 +122,10 @@ def training_curves(history: History, path: Path, title: str) -> Path:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m training.curves",
-                                     description="learning curves (greedy success against wall time) of training "
-                                                 "runs, from their log.csv")
+    parser = argparse.ArgumentParser(
+        prog="python -m training.curves",
+        description="learning curves (greedy success against wall time) of training runs, from their log.csv",
+    )
     parser.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="a run's log.csv")
     parser.add_argument("--out", type=Path, default=Path("learning_curve.png"), help="PNG to write")
     parser.add_argument("--title", default="greedy success on 500 fixed tasks against wall time")

@@ -43,8 +43,14 @@ def _adam(params: Iterable[torch.nn.Parameter], lr: float, device: torch.device)
 
 
 class Agent:
-    def __init__(self, hp: HyperParams, n_obs: int, n_actions: int, device: torch.device,
-                 box: tuple[np.ndarray, np.ndarray] | None = None):
+    def __init__(
+        self,
+        hp: HyperParams,
+        n_obs: int,
+        n_actions: int,
+        device: torch.device,
+        box: tuple[np.ndarray, np.ndarray] | None = None,
+    ):
         """`box`: the observation space's (low, high), for a config that scales its inputs."""
         self.hp, self.device, self.n_actions = hp, device, n_actions
         self.q = build_network(hp, n_obs, n_actions, box).to(device)
@@ -69,8 +75,9 @@ class Agent:
         self.optimizer = _adam(params, self.hp.learning_rate, self.device)
 
     @torch.no_grad()
-    def act(self, obs: np.ndarray, mask: np.ndarray, eps: float, rng: np.random.Generator,
-            allowed: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, obs: np.ndarray, mask: np.ndarray, eps: float, rng: np.random.Generator, allowed: np.ndarray | None = None
+    ) -> np.ndarray:
         """Epsilon-greedy actions for a batch. `mask` (feasible) is honoured only with masking on;
         `allowed` limits the choice regardless (the final head's pretraining)."""
         n = len(obs)

@@ -38,8 +38,9 @@ class Step(NamedTuple):
     draw: Draw | None = None  # and the step's own (placement, and the measurement of next_obs)
 
 
-def n_step_transitions(rewards: np.ndarray, terminated_last: bool, n: int,
-                       gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def n_step_transitions(
+    rewards: np.ndarray, terminated_last: bool, n: int, gamma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For one episode of length L: (returns, index of the bootstrap state, discounts), each (L,).
 
     The bootstrap state of step t is the state after step min(t+n, L) - 1; its
@@ -49,7 +50,7 @@ def n_step_transitions(rewards: np.ndarray, terminated_last: bool, n: int,
     t = np.arange(length)
     end = np.minimum(t + n, length)  # exclusive
     powers = gamma ** np.arange(n)
-    returns = np.array([np.dot(rewards[i:end[i]], powers[:end[i] - i]) for i in range(length)], np.float32)
+    returns = np.array([np.dot(rewards[i : end[i]], powers[: end[i] - i]) for i in range(length)], np.float32)
     discount = (gamma ** (end - t)).astype(np.float32)
     if terminated_last:
         discount[end == length] = 0.0
@@ -59,9 +60,19 @@ def n_step_transitions(rewards: np.ndarray, terminated_last: bool, n: int,
 class EpisodeCollector:
     """Per-task episode memory for a batched env, flushed to the replay when an episode ends."""
 
-    def __init__(self, core: HandoverCore, num_envs: int, replay: ReplayBuffer, gamma: float, n_step: int,
-                 her: float, masking: bool, seed: int, expected_final: bool = False,
-                 refused_reward: float | None = None):
+    def __init__(
+        self,
+        core: HandoverCore,
+        num_envs: int,
+        replay: ReplayBuffer,
+        gamma: float,
+        n_step: int,
+        her: float,
+        masking: bool,
+        seed: int,
+        expected_final: bool = False,
+        refused_reward: float | None = None,
+    ):
         """`expected_final`: store architecture b's final moves in the stochastic mode with the reward
         averaged over the placement noise (`HandoverCore.expected_final_reward`), not the one drawn.
         `refused_reward`: architecture a's reward for a refused request, instead of the env's."""
@@ -85,18 +96,39 @@ class EpisodeCollector:
             self._goals[i] = (int(goal[i]), float(goal_theta[i]), float(goal_rel[i]))
             self._episodes[i] = []
 
-    def record(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_obs: np.ndarray,
-               next_mask: np.ndarray, terminated: np.ndarray, truncated: np.ndarray, moved: np.ndarray, states: tuple,
-               draws: tuple[Draw | None, Draw | None] = (None, None)) -> None:
+    def record(
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_obs: np.ndarray,
+        next_mask: np.ndarray,
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+        moved: np.ndarray,
+        states: tuple,
+        draws: tuple[Draw | None, Draw | None] = (None, None),
+    ) -> None:
         """One batched step; `states` are the (pos, theta, arm, offset) arrays before it, `draws` the
         draw its observations were measured with and its own (stochastic mode)."""
         pos, theta, arm, offset = states
         seen, step_draw = draws
         for i in range(len(actions)):
-            noisy = {} if offset is None else {"offset": offset[i], "seen": _row(seen, i),
-                                               "draw": _row(step_draw, i)}
-            self._episodes[i].append(Step(obs[i], int(actions[i]), float(rewards[i]), next_obs[i], next_mask[i],
-                                          int(pos[i]), float(theta[i]), int(arm[i]), bool(moved[i]), **noisy))
+            noisy = {} if offset is None else {"offset": offset[i], "seen": _row(seen, i), "draw": _row(step_draw, i)}
+            self._episodes[i].append(
+                Step(
+                    obs[i],
+                    int(actions[i]),
+                    float(rewards[i]),
+                    next_obs[i],
+                    next_mask[i],
+                    int(pos[i]),
+                    float(theta[i]),
+                    int(arm[i]),
+                    bool(moved[i]),
+                    **noisy,
+                )
+            )
         for i in np.flatnonzero(terminated | truncated).tolist():
             self._flush(self._episodes[i], bool(terminated[i]), self._goals[i])
             if self.her > 0 and self._rng.random() < self.her:
@@ -108,11 +140,11 @@ class EpisodeCollector:
     def _flush(self, episode: list[Step], terminated: bool, goal: tuple) -> None:
         if self.expected_final and terminated:
             episode = episode[:-1] + [self._averaged(episode[-1], goal)]
-        obs, actions, rewards, next_obs, next_mask = (np.array([getattr(s, f) for s in episode])
-                                                      for f in ("obs", "action", "reward", "next_obs", "next_mask"))
+        obs, actions, rewards, next_obs, next_mask = (
+            np.array([getattr(s, f) for s in episode]) for f in ("obs", "action", "reward", "next_obs", "next_mask")
+        )
         returns, boot, discount = n_step_transitions(rewards, terminated, self.n_step, self.gamma)
-        self.replay.add(obs, actions, returns, next_obs[boot], discount,
-                        next_mask[boot] if self.masking else None)
+        self.replay.add(obs, actions, returns, next_obs[boot], discount, next_mask[boot] if self.masking else None)
 
     def _averaged(self, final: Step, goal: tuple) -> Step:
         """The episode's final move with its reward averaged over the placement noise.
@@ -122,8 +154,9 @@ class EpisodeCollector:
         The average is what Q-learning converges to anyway, so the optimum is the same."""
         goal_idx, goal_theta, _ = goal
         assert final.offset is not None  # the stochastic mode's steps carry it
-        reward = self.core.expected_final_reward(final.pos, final.theta, goal_idx, goal_theta, final.action,
-                                                 final.offset)
+        reward = self.core.expected_final_reward(
+            final.pos, final.theta, goal_idx, goal_theta, final.action, final.offset
+        )
         return final._replace(reward=float(reward))
 
     # -- hindsight ------------------------------------------------------------------------------
@@ -137,8 +170,9 @@ class EpisodeCollector:
         actions = [s.action for s in episode]
         # The state after the last step: replay the episode as it was.
         goal_idx, goal_theta, goal_rel = goal
-        last, offset = c.step(*states[-1][:3], goal_idx, goal_theta, goal_rel, actions[-1], states[-1][3],
-                              episode[-1].draw)
+        last, offset = c.step(
+            *states[-1][:3], goal_idx, goal_theta, goal_rel, actions[-1], states[-1][3], episode[-1].draw
+        )
         states.append((int(last.pos), float(last.theta), int(last.arm), offset))
         moved = [k for k, s in enumerate(episode) if s.moved]
         if c.arch == "b":
@@ -196,8 +230,18 @@ class EpisodeCollector:
             pos, theta, arm, offset = int(tr.pos), float(tr.theta), int(tr.arm), new_offset
             next_obs = c.observe(pos, theta, arm, goal_idx, goal_theta, goal_rel, offset, step_draw)
             reward = float(self.shaped(np.asarray(tr.reward), np.asarray(tr.moved), np.asarray(tr.terminated)))
-            episode.append(Step(obs, action, reward, next_obs, c.action_mask(pos, goal_idx, offset),
-                                *before, bool(tr.moved), **noisy))
+            episode.append(
+                Step(
+                    obs,
+                    action,
+                    reward,
+                    next_obs,
+                    c.action_mask(pos, goal_idx, offset),
+                    *before,
+                    bool(tr.moved),
+                    **noisy,
+                )
+            )
             if tr.terminated:
                 terminated = True
                 break

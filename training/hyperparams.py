@@ -85,8 +85,10 @@ class HyperParams:
             refine_steps = min(round(budget * self.refine_steps / (self.steps + self.refine_steps)), budget - 1)
         elif refine_steps >= budget:
             given = "--steps" if steps is not None else f"{self.name}'s steps + refine_steps"
-            raise DualarmError(f"--refine-steps {refine_steps} leaves no task stage in the budget of {budget} env "
-                               f"steps ({given}); it must be less than that")
+            raise DualarmError(
+                f"--refine-steps {refine_steps} leaves no task stage in the budget of {budget} env "
+                f"steps ({given}); it must be less than that"
+            )
         return replace(self, steps=budget - refine_steps, refine_steps=refine_steps)
 
 
@@ -97,11 +99,12 @@ def load_hyperparams(path: str | Path) -> HyperParams:
         path = CONFIG_DIR / f"{path}.toml"
     hp = parse_table(read_toml(path, "hyperparameter"), HyperParams, path)
     if hp.expected_final_reward and hp.arch != "b":
-        raise ConfigError(f"{path}: 'expected_final_reward' averages architecture b's final-move reward; "
-                          f"architecture a's final move earns 0 whatever it lands")
+        raise ConfigError(
+            f"{path}: 'expected_final_reward' averages architecture b's final-move reward; "
+            f"architecture a's final move earns 0 whatever it lands"
+        )
     if hp.refused_reward != HyperParams.refused_reward and hp.arch != "a":
-        raise ConfigError(f"{path}: 'refused_reward' is architecture a's; b's refused request costs the "
-                          f"paper's -25")
+        raise ConfigError(f"{path}: 'refused_reward' is architecture a's; b's refused request costs the paper's -25")
     if hp.network == "parallel" and hp.arch != "b":
         raise ConfigError(f"{path}: 'network = \"parallel\"' is architecture b's (Fig. 5); use 'mlp' for a")
     return hp

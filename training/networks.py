@@ -48,8 +48,9 @@ class InputBox(nn.Module):
 class QNetwork(nn.Module):
     """One stack: obs -> a Q-value per action (architecture a: 5-64-2M; b: 7-512-512-(2M+2))."""
 
-    def __init__(self, n_obs: int, n_actions: int, hidden: tuple[int, ...], activation: str,
-                 scale_inputs: bool = False):
+    def __init__(
+        self, n_obs: int, n_actions: int, hidden: tuple[int, ...], activation: str, scale_inputs: bool = False
+    ):
         super().__init__()
         self.inputs = InputBox(n_obs) if scale_inputs else None
         self.body = mlp(n_obs, hidden, n_actions, activation)
@@ -65,8 +66,9 @@ class ParallelQNetwork(nn.Module):
     shared last layer would not allow.
     """
 
-    def __init__(self, n_obs: int, n_actions: int, hidden: tuple[int, ...], activation: str,
-                 scale_inputs: bool = False):
+    def __init__(
+        self, n_obs: int, n_actions: int, hidden: tuple[int, ...], activation: str, scale_inputs: bool = False
+    ):
         super().__init__()
         self.inputs = InputBox(n_obs) if scale_inputs else None
         self.moves = mlp(n_obs, hidden, n_actions - 2, activation)
@@ -77,8 +79,9 @@ class ParallelQNetwork(nn.Module):
         return torch.cat([self.moves(x), self.finals(x)], dim=-1)
 
 
-def build_network(hp: HyperParams, n_obs: int, n_actions: int,
-                  box: tuple[np.ndarray, np.ndarray] | None = None) -> nn.Module:
+def build_network(
+    hp: HyperParams, n_obs: int, n_actions: int, box: tuple[np.ndarray, np.ndarray] | None = None
+) -> nn.Module:
     """The config's network; `box` (low, high) of the observation space sets the input scaling, where the
     config has it (a loaded checkpoint's comes with its weights)."""
     cls = ParallelQNetwork if hp.network == "parallel" else QNetwork

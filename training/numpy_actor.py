@@ -115,8 +115,10 @@ def _dense_layers(body: nn.Sequential) -> tuple[Dense, ...]:
         elif type(module) in _ACTIVATION_NAMES and layers and layers[-1].activation is None:
             layers[-1] = Dense(layers[-1].weight, layers[-1].bias, _ACTIVATION_NAMES[type(module)])
         else:
-            raise TypeError(f"no numpy forward pass for a {type(module).__name__} here (known: Linear layers, "
-                            f"each followed by one of {', '.join(ACTIVATIONS)} or by the next)")
+            raise TypeError(
+                f"no numpy forward pass for a {type(module).__name__} here (known: Linear layers, "
+                f"each followed by one of {', '.join(ACTIVATIONS)} or by the next)"
+            )
     return tuple(layers)
 
 
@@ -145,8 +147,7 @@ class GreedyActor:
     q: NumpyQNetwork
     masking: bool
     # mask bytes -> (the feasible actions, the output layers restricted to them); bounded by _MASKS_KEPT
-    _by_mask: dict[bytes, tuple[np.ndarray, tuple[Dense, ...]]] = field(default_factory=dict, init=False,
-                                                                       repr=False)
+    _by_mask: dict[bytes, tuple[np.ndarray, tuple[Dense, ...]]] = field(default_factory=dict, init=False, repr=False)
 
     def __call__(self, obs: np.ndarray, info: dict | None = None) -> int:
         if not self.masking or info is None:

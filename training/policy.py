@@ -72,8 +72,7 @@ def read_metadata(path: Path) -> tuple[dict, CheckpointInfo]:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CheckpointError(f"{path}: not a dualarm policy description (not JSON: {exc})") from None
     if not isinstance(meta, dict):
-        raise CheckpointError(f"{path}: not a dualarm policy description (a JSON {type(meta).__name__}, "
-                              "not an object)")
+        raise CheckpointError(f"{path}: not a dualarm policy description (a JSON {type(meta).__name__}, not an object)")
     names = {f.name for f in fields(CheckpointInfo)}
     try:
         info = parse_table({k: v for k, v in meta.items() if k in names}, CheckpointInfo, path)
@@ -82,8 +81,10 @@ def read_metadata(path: Path) -> tuple[dict, CheckpointInfo]:
     if info.hyperparams.arch != info.arch:
         raise CheckpointError(f"{path}: 'arch' is {info.arch} but 'hyperparams.arch' is {info.hyperparams.arch}")
     if info.networks != NETWORKS[info.arch]:
-        raise CheckpointError(f"{path}: 'networks' must be {list(NETWORKS[info.arch])} for architecture "
-                              f"{info.arch}, got {list(info.networks)}")
+        raise CheckpointError(
+            f"{path}: 'networks' must be {list(NETWORKS[info.arch])} for architecture "
+            f"{info.arch}, got {list(info.networks)}"
+        )
     return meta, info
 
 
@@ -95,8 +96,10 @@ class DQNPolicy:
         self.meta, info = read_metadata(meta_path)
         self.hp = info.hyperparams
         if info.cell_hash != config.hash:
-            raise CheckpointError(f"{path}: trained for cell {info.cell_hash}, but this cell "
-                                  f"({config.source}) is {config.hash}; retrain for this cell")
+            raise CheckpointError(
+                f"{path}: trained for cell {info.cell_hash}, but this cell "
+                f"({config.source}) is {config.hash}; retrain for this cell"
+            )
         try:
             state = torch.load(weights, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch raises many types for a damaged file
@@ -104,12 +107,13 @@ class DQNPolicy:
         networks = {}
         for name in info.networks:
             net = build_network(self.hp, info.n_obs, info.n_actions)
-            part = {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + ".")}
+            part = {k[len(name) + 1 :]: v for k, v in state.items() if k.startswith(name + ".")}
             try:
                 net.load_state_dict(part)
             except RuntimeError as exc:
-                raise CheckpointError(f"{weights}: weights do not fit the network in policy.json "
-                                      f"({' '.join(str(exc).split())})") from None
+                raise CheckpointError(
+                    f"{weights}: weights do not fit the network in policy.json ({' '.join(str(exc).split())})"
+                ) from None
             networks[name] = net
         self._use(self.hp, networks)
 
@@ -152,8 +156,9 @@ def decision_inputs(env: gym.Env) -> tuple[np.ndarray, dict]:
     return obs, {"action_mask": u.action_masks()}
 
 
-def decision_latency_us(act: Callable[[np.ndarray, dict], int], env: gym.Env,
-                        samples: int = 500, pause_s: float = 1e-3) -> float:
+def decision_latency_us(
+    act: Callable[[np.ndarray, dict], int], env: gym.Env, samples: int = 500, pause_s: float = 1e-3
+) -> float:
     """Median wall time of one decision at batch 1 on the CPU, µs: the observation's encoding and the
     action mask (`decision_inputs`), then `act(obs, info)`.
 

@@ -28,8 +28,13 @@ class ReplayBuffer:
         self._tensors = {name: torch.from_numpy(array) for name, array in self._arrays().items()}
 
     def _arrays(self) -> dict[str, np.ndarray]:
-        arrays: dict[str, np.ndarray] = {"obs": self.obs, "action": self.action, "ret": self.ret,
-                                         "next_obs": self.next_obs, "discount": self.discount}
+        arrays: dict[str, np.ndarray] = {
+            "obs": self.obs,
+            "action": self.action,
+            "ret": self.ret,
+            "next_obs": self.next_obs,
+            "discount": self.discount,
+        }
         if self.next_mask is not None:
             arrays["next_mask"] = self.next_mask
         return arrays
@@ -37,8 +42,15 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(self, obs: np.ndarray, action: np.ndarray, ret: np.ndarray, next_obs: np.ndarray, discount: np.ndarray,
-            next_mask: np.ndarray | None = None) -> None:
+    def add(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        ret: np.ndarray,
+        next_obs: np.ndarray,
+        discount: np.ndarray,
+        next_mask: np.ndarray | None = None,
+    ) -> None:
         """Append a batch of transitions, overwriting the oldest when full."""
         n = len(action)
         idx = (self._head + np.arange(n)) % self.capacity

@@ -67,8 +67,14 @@ class TrainingRun:
         return [str(self.out / f) for f in FILES]
 
     def as_dict(self) -> dict[str, Any]:
-        return {"out": str(self.out), "wall_time_s": round(self.wall_s, 1), "steps": self.steps,
-                "stages": self.stages, "evaluation": self.evaluation, "files": self.files}
+        return {
+            "out": str(self.out),
+            "wall_time_s": round(self.wall_s, 1),
+            "steps": self.steps,
+            "stages": self.stages,
+            "evaluation": self.evaluation,
+            "files": self.files,
+        }
 
 
 def hyperparams(settings: RunSettings, cell: CellConfig) -> tuple[HyperParams, DQNPolicy | None]:
@@ -82,8 +88,10 @@ def hyperparams(settings: RunSettings, cell: CellConfig) -> tuple[HyperParams, D
         return hp, None
     init = DQNPolicy(settings.init, cell)
     if (init.arch, init.encoding) != (hp.arch, hp.encoding):
-        raise DualarmError(f"--init {settings.init}: a policy for architecture {init.arch} with the "
-                           f"'{init.encoding}' encoding; {hp.name} trains {hp.arch} with '{hp.encoding}'")
+        raise DualarmError(
+            f"--init {settings.init}: a policy for architecture {init.arch} with the "
+            f"'{init.encoding}' encoding; {hp.name} trains {hp.arch} with '{hp.encoding}'"
+        )
     return dataclasses.replace(hp, pretrain_head_steps=0, pretrain_full_steps=0), init  # it is trained already
 
 
@@ -96,26 +104,39 @@ def run(settings: RunSettings, cell: CellConfig, progress: Progress = quiet) -> 
     noise = settings.noise
     with run_folder(out, replace=settings.force) as work:
         with progress(total, "training") as tick:
+
             def report(steps: int, eps: float, mean_return: float, mean_moves: float) -> None:
                 tick(steps, f"eps {eps:.3f}  return {mean_return:6.2f}  length {mean_moves:5.2f}")
 
-            networks, history, wall = run_training(hp, cell, settings.seed, device, work, report, noise,
-                                                   None if init is None else init.networks)
+            networks, history, wall = run_training(
+                hp, cell, settings.seed, device, work, report, noise, None if init is None else init.networks
+            )
         probe = _probe_env(hp, cell)
         n_obs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
 
         def save(evaluation: Any) -> None:  # None until the evaluation is done
             meta = metadata(hp, cell, settings.seed, networks, wall, n_obs, n_actions, evaluation, noise)
             if init is not None:
-                meta["init"] = {"checkpoint": str(settings.init), "commit": init.meta.get("commit"),
-                                "steps": init.meta.get("steps")}
+                meta["init"] = {
+                    "checkpoint": str(settings.init),
+                    "commit": init.meta.get("commit"),
+                    "steps": init.meta.get("steps"),
+                }
             save_checkpoint(work, networks, meta)
 
         save(None)  # the weights are on disk, in the partial folder if what follows fails
         policy = DQNPolicy.in_memory(hp, networks)
-        summary = run_tasks(policy.for_env, hp.arch, cell, EVAL_SEED, settings.eval_episodes, encoding=hp.encoding,
-                            label=f"evaluating {hp.name}", progress=progress,
-                            settings=EvalSettings(noise=noise)).summary()
+        summary = run_tasks(
+            policy.for_env,
+            hp.arch,
+            cell,
+            EVAL_SEED,
+            settings.eval_episodes,
+            encoding=hp.encoding,
+            label=f"evaluating {hp.name}",
+            progress=progress,
+            settings=EvalSettings(noise=noise),
+        ).summary()
         summary["seed"] = EVAL_SEED
         summary["noise"] = None if noise is None else noise.name  # evaluated in the env it trained in
         save(summary)

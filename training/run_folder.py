@@ -57,5 +57,7 @@ def _check_free(dest: Path, replace: bool) -> None:
     if dest.exists() and not dest.is_dir():
         raise DualarmError(f"--out {dest}: a file, not a folder")
     if not replace and dest.is_dir() and any(dest.iterdir()):
-        raise DualarmError(f"--out {dest}: holds files already (an earlier run?); add --force to replace it "
-                           f"once the new run is complete")
+        raise DualarmError(
+            f"--out {dest}: holds files already (an earlier run?); add --force to replace it "
+            f"once the new run is complete"
+        )

@@ -54,12 +54,18 @@ class Stage:
 
 
 def stages(hp: HyperParams) -> list[Stage]:
-    refine = dataclasses.replace(hp, learning_rate=hp.refine_learning_rate, eps_start=hp.refine_eps_start,
-                                 learning_starts=hp.refine_learning_starts)
-    plan = [Stage("pretrain_head", hp.pretrain_head_steps, True, True, hp),
-            Stage("pretrain_full", hp.pretrain_full_steps, True, False, hp),
-            Stage("train", hp.steps, False, False, hp),
-            Stage("refine", hp.refine_steps, False, False, refine)]
+    refine = dataclasses.replace(
+        hp,
+        learning_rate=hp.refine_learning_rate,
+        eps_start=hp.refine_eps_start,
+        learning_starts=hp.refine_learning_starts,
+    )
+    plan = [
+        Stage("pretrain_head", hp.pretrain_head_steps, True, True, hp),
+        Stage("pretrain_full", hp.pretrain_full_steps, True, False, hp),
+        Stage("train", hp.steps, False, False, hp),
+        Stage("refine", hp.refine_steps, False, False, refine),
+    ]
     return [s for s in plan if s.steps > 0]
 
 
@@ -86,22 +92,39 @@ class History:
 Progress = Callable[[int, float, float, float], None]  # steps done, epsilon, mean return, mean moves
 
 
-def train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.device, history: History,
-                  final_robot: str | None = None, progress: Progress | None = None, offset: int = 0,
-                  csv_writer: Callable[[dict], None] | None = None, noise: NoiseProfile | None = None,
-                  init: torch.nn.Module | None = None) -> Agent:
+def train_network(
+    hp: HyperParams,
+    cell: CellConfig,
+    seed: int,
+    device: torch.device,
+    history: History,
+    final_robot: str | None = None,
+    progress: Progress | None = None,
+    offset: int = 0,
+    csv_writer: Callable[[dict], None] | None = None,
+    noise: NoiseProfile | None = None,
+    init: torch.nn.Module | None = None,
+) -> Agent:
     """Train one Q-network through every stage of `hp`; with `noise`, in the kinematic env's stochastic mode.
 
     `init`: a trained network of the same shape to start from (fine-tuning)."""
     with training_threads():
-        return _train_network(hp, cell, seed, device, history, final_robot, progress, offset, csv_writer, noise,
-                              init)
+        return _train_network(hp, cell, seed, device, history, final_robot, progress, offset, csv_writer, noise, init)
 
 
-def _train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.device, history: History,
-                   final_robot: str | None, progress: Progress | None, offset: int,
-                   csv_writer: Callable[[dict], None] | None, noise: NoiseProfile | None,
-                   init: torch.nn.Module | None) -> Agent:
+def _train_network(
+    hp: HyperParams,
+    cell: CellConfig,
+    seed: int,
+    device: torch.device,
+    history: History,
+    final_robot: str | None,
+    progress: Progress | None,
+    offset: int,
+    csv_writer: Callable[[dict], None] | None,
+    noise: NoiseProfile | None,
+    init: torch.nn.Module | None,
+) -> Agent:
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     agent = None
@@ -113,9 +136,18 @@ def _train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.d
         allowed = _trainable(agent, stage.head_only, n_actions)
         agent.set_learning_rate(stage.hp.learning_rate)
         replay = ReplayBuffer(hp.buffer_size, n_obs, n_actions, hp.masking, seed + 7919 * (stage_index + 1))
-        collector = EpisodeCollector(env.core, hp.num_envs, replay, hp.gamma, hp.n_step, hp.her, hp.masking,
-                                     seed + 104729 * (stage_index + 1), hp.expected_final_reward,
-                                     hp.refused_reward if hp.refused_reward != HyperParams.refused_reward else None)
+        collector = EpisodeCollector(
+            env.core,
+            hp.num_envs,
+            replay,
+            hp.gamma,
+            hp.n_step,
+            hp.her,
+            hp.masking,
+            seed + 104729 * (stage_index + 1),
+            hp.expected_final_reward,
+            hp.refused_reward if hp.refused_reward != HyperParams.refused_reward else None,
+        )
         checks = _Checks(hp, cell, final_robot, noise)
         obs, infos = env.reset(seed=seed + 1000 * stage_index)
         collector.begin(np.ones(hp.num_envs, bool), *env.goal_arrays())
@@ -129,8 +161,18 @@ def _train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.d
             states, seen = env.state_arrays(), env.last_draw
             next_obs, rewards, terminated, truncated, infos = env.step(actions)
             rewards = collector.shaped(rewards, infos["moved"], terminated)
-            collector.record(obs, actions, rewards, infos["final_obs"], infos["final_action_mask"], terminated,
-                             truncated, infos["moved"], states, (seen, env.last_draw))
+            collector.record(
+                obs,
+                actions,
+                rewards,
+                infos["final_obs"],
+                infos["final_action_mask"],
+                terminated,
+                truncated,
+                infos["moved"],
+                states,
+                (seen, env.last_draw),
+            )
             running_return += rewards
             done = terminated | truncated
             if done.any():
@@ -147,10 +189,18 @@ def _train_network(hp: HyperParams, cell: CellConfig, seed: int, device: torch.d
                     pending_updates -= 1
             if done_steps // LOG_EVERY != (done_steps - hp.num_envs) // LOG_EVERY:
                 check_success, check_moves = checks.run(agent)
-                row = {"step": done_steps, "stage": stage.name, "policy": final_robot or "policy",
-                       "epsilon": round(eps, 5), **stats, "loss": last_loss, "updates": agent.updates,
-                       "greedy_success": check_success, "greedy_moves": check_moves,
-                       "wall_s": round(history.wall_s(), 2)}
+                row = {
+                    "step": done_steps,
+                    "stage": stage.name,
+                    "policy": final_robot or "policy",
+                    "epsilon": round(eps, 5),
+                    **stats,
+                    "loss": last_loss,
+                    "updates": agent.updates,
+                    "greedy_success": check_success,
+                    "greedy_moves": check_moves,
+                    "wall_s": round(history.wall_s(), 2),
+                }
                 history.log(row, csv_writer)
             if progress is not None:
                 progress(done_steps, eps, stats["mean_return"], stats["mean_moves"])
@@ -167,12 +217,21 @@ def _new_agent(hp: HyperParams, env: BatchedHandoverEnv, device: torch.device, i
     return agent
 
 
-def _stage_env(hp: HyperParams, cell: CellConfig, final_robot: str | None, one_step: bool,
-               noise: NoiseProfile | None) -> BatchedHandoverEnv:
+def _stage_env(
+    hp: HyperParams, cell: CellConfig, final_robot: str | None, one_step: bool, noise: NoiseProfile | None
+) -> BatchedHandoverEnv:
     """A stage's batched env: the task's, or the one-step env of pretraining (goal = start)."""
-    return BatchedHandoverEnv(hp.arch, hp.num_envs, config=cell, encoding=hp.encoding, final_robot=final_robot,
-                              max_steps=hp.max_steps, orientation_cost=hp.orientation_cost, goal_at_start=one_step,
-                              noise=noise)
+    return BatchedHandoverEnv(
+        hp.arch,
+        hp.num_envs,
+        config=cell,
+        encoding=hp.encoding,
+        final_robot=final_robot,
+        max_steps=hp.max_steps,
+        orientation_cost=hp.orientation_cost,
+        goal_at_start=one_step,
+        noise=noise,
+    )
 
 
 def _trainable(agent: Agent, head_only: bool, n_actions: int) -> np.ndarray | None:
@@ -187,8 +246,9 @@ def _trainable(agent: Agent, head_only: bool, n_actions: int) -> np.ndarray | No
     return allowed
 
 
-def _episodes_ended(done: np.ndarray, running_return: np.ndarray, infos: dict, stage: str, history: History,
-                    recent: _Recent) -> None:
+def _episodes_ended(
+    done: np.ndarray, running_return: np.ndarray, infos: dict, stage: str, history: History, recent: _Recent
+) -> None:
     """The ended episodes into the history and the recent means; their returns start again at 0."""
     for i in np.flatnonzero(done):
         history.stage.append(stage)
@@ -203,12 +263,18 @@ class _Checks:
     tasks at once in one batched env: each task's first episode counts."""
 
     def __init__(self, hp: HyperParams, cell: CellConfig, final_robot: str | None, noise: NoiseProfile | None):
-        self.env = BatchedHandoverEnv(hp.arch, CHECK_TASKS, config=cell, encoding=hp.encoding,
-                                      final_robot=final_robot, max_steps=hp.max_steps,
-                                      orientation_cost=hp.orientation_cost, noise=noise)
+        self.env = BatchedHandoverEnv(
+            hp.arch,
+            CHECK_TASKS,
+            config=cell,
+            encoding=hp.encoding,
+            final_robot=final_robot,
+            max_steps=hp.max_steps,
+            orientation_cost=hp.orientation_cost,
+            noise=noise,
+        )
         final_arm = self.env.core.final_arm
-        self.tasks = sample_tasks(self.env.core.ws, hp.arch, np.random.default_rng(CHECK_SEED), CHECK_TASKS,
-                                  final_arm)
+        self.tasks = sample_tasks(self.env.core.ws, hp.arch, np.random.default_rng(CHECK_SEED), CHECK_TASKS, final_arm)
         self.masking = hp.masking
 
     @torch.no_grad()
@@ -239,14 +305,22 @@ class _Recent:
 
     def means(self) -> dict:
         last = np.array(self.items) if self.items else np.full((1, 3), np.nan)
-        return {"mean_return": float(last[:, 0].mean()), "mean_moves": float(last[:, 1].mean()),
-                "success_rate": float(last[:, 2].mean())}
+        return {
+            "mean_return": float(last[:, 0].mean()),
+            "mean_moves": float(last[:, 1].mean()),
+            "success_rate": float(last[:, 2].mean()),
+        }
 
 
 def commit_id() -> str:
     try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True,
-                             cwd=Path(__file__).resolve().parent, timeout=5)
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).resolve().parent,
+            timeout=5,
+        )
         return out.stdout.strip() or "unknown"
     except (OSError, subprocess.TimeoutExpired):
         return "unknown"
@@ -260,9 +334,16 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def run_training(hp: HyperParams, cell: CellConfig, seed: int, device: torch.device, out: Path,
-                 progress: Progress | None = None, noise: NoiseProfile | None = None,
-                 init: dict[str, torch.nn.Module] | None = None) -> tuple[dict, History, float]:
+def run_training(
+    hp: HyperParams,
+    cell: CellConfig,
+    seed: int,
+    device: torch.device,
+    out: Path,
+    progress: Progress | None = None,
+    noise: NoiseProfile | None = None,
+    init: dict[str, torch.nn.Module] | None = None,
+) -> tuple[dict, History, float]:
     """Train every network of `hp` and write log.csv; returns (networks, history, wall seconds).
 
     `init`: trained networks by name ('left'/'right' or 'policy') to start from."""
@@ -270,8 +351,20 @@ def run_training(hp: HyperParams, cell: CellConfig, seed: int, device: torch.dev
     out.mkdir(parents=True, exist_ok=True)
     history = History()
     t0 = time.perf_counter()
-    fields = ["step", "stage", "policy", "epsilon", "mean_return", "mean_moves", "success_rate", "loss", "updates",
-              "greedy_success", "greedy_moves", "wall_s"]
+    fields = [
+        "step",
+        "stage",
+        "policy",
+        "epsilon",
+        "mean_return",
+        "mean_moves",
+        "success_rate",
+        "loss",
+        "updates",
+        "greedy_success",
+        "greedy_moves",
+        "wall_s",
+    ]
     with open(out / "log.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=fields)
         writer.writeheader()
@@ -283,17 +376,38 @@ def run_training(hp: HyperParams, cell: CellConfig, seed: int, device: torch.dev
         networks = {}
         if hp.arch == "a":
             for k, arm in enumerate(ARMS):
-                agent = train_network(hp, cell, seed + k, device, history, arm, progress,
-                                      offset=k * hp.total_steps, csv_writer=write, noise=noise, init=init.get(arm))
+                agent = train_network(
+                    hp,
+                    cell,
+                    seed + k,
+                    device,
+                    history,
+                    arm,
+                    progress,
+                    offset=k * hp.total_steps,
+                    csv_writer=write,
+                    noise=noise,
+                    init=init.get(arm),
+                )
                 networks[arm] = agent.q
         else:
-            networks["policy"] = train_network(hp, cell, seed, device, history, None, progress,
-                                               csv_writer=write, noise=noise, init=init.get("policy")).q
+            networks["policy"] = train_network(
+                hp, cell, seed, device, history, None, progress, csv_writer=write, noise=noise, init=init.get("policy")
+            ).q
     return networks, history, time.perf_counter() - t0
 
 
-def metadata(hp: HyperParams, cell: CellConfig, seed: int, networks: dict, wall: float, n_obs: int,
-             n_actions: int, evaluation: dict, noise: NoiseProfile | None = None) -> dict:
+def metadata(
+    hp: HyperParams,
+    cell: CellConfig,
+    seed: int,
+    networks: dict,
+    wall: float,
+    n_obs: int,
+    n_actions: int,
+    evaluation: dict,
+    noise: NoiseProfile | None = None,
+) -> dict:
     return {
         "arch": hp.arch,
         "hyperparams": dataclasses.asdict(hp),

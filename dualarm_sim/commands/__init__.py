@@ -38,8 +38,25 @@ from dualarm_sim.commands import eval as evaluate
 from dualarm_sim.errors import DualarmError
 
 # In the order `dualarm --help` lists them.
-COMMANDS = (workspace, plan, train, evaluate, record, compare, sweep, fit_noise, markers, fit_sensing, vision_check,
-            physics_check, bench, demo, deploy, calibrate_camera, calibrate)
+COMMANDS = (
+    workspace,
+    plan,
+    train,
+    evaluate,
+    record,
+    compare,
+    sweep,
+    fit_noise,
+    markers,
+    fit_sensing,
+    vision_check,
+    physics_check,
+    bench,
+    demo,
+    deploy,
+    calibrate_camera,
+    calibrate,
+)
 _POSE_OPTIONS = ("--start", "--goal")
 
 

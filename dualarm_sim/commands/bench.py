@@ -22,16 +22,29 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         tables.emit_json(f)
         return 0
-    tables.show(tables.figures("dualarm bench (this machine)", [
-        ("single env step, median", f"{f['env_step_us']:.1f} µs", "≤ 30 µs"),
-        ("batched env at 4096", f"{f['batched_steps_per_s'] / 1e6:.2f} M steps/s", "≥ 1 M steps/s"),
-        ("planner query p50", f"{f['planner_p50_ms']:.3f} ms", ""),
-        ("planner query p99", f"{f['planner_p99_ms']:.3f} ms", "≤ 2 ms"),
-        ("training, improved_b on CPU", f"{f['train_steps_per_s']:,.0f} env steps/s", ""),
-        ("policy decision, batch 1, CPU, encoding and mask included", f"{f['decision_latency_us']:.0f} µs",
-         "≤ 30 µs"),
-        ("policy decision, a busy loop on every core", f"{f['decision_latency_loaded_us']:.0f} µs "
-         f"({f['decision_latency_load_ratio']:.1f} x idle)", "≤ 2 x idle"),
-        ("physics pick-and-place, one core", f"{f['physics_realtime_factor']:.1f} x real time", "≥ 25 x"),
-        ("physics steps", f"{f['physics_steps_per_s']:,.0f} steps/s", "")], target="target"))
+    tables.show(
+        tables.figures(
+            "dualarm bench (this machine)",
+            [
+                ("single env step, median", f"{f['env_step_us']:.1f} µs", "≤ 30 µs"),
+                ("batched env at 4096", f"{f['batched_steps_per_s'] / 1e6:.2f} M steps/s", "≥ 1 M steps/s"),
+                ("planner query p50", f"{f['planner_p50_ms']:.3f} ms", ""),
+                ("planner query p99", f"{f['planner_p99_ms']:.3f} ms", "≤ 2 ms"),
+                ("training, improved_b on CPU", f"{f['train_steps_per_s']:,.0f} env steps/s", ""),
+                (
+                    "policy decision, batch 1, CPU, encoding and mask included",
+                    f"{f['decision_latency_us']:.0f} µs",
+                    "≤ 30 µs",
+                ),
+                (
+                    "policy decision, a busy loop on every core",
+                    f"{f['decision_latency_loaded_us']:.0f} µs ({f['decision_latency_load_ratio']:.1f} x idle)",
+                    "≤ 2 x idle",
+                ),
+                ("physics pick-and-place, one core", f"{f['physics_realtime_factor']:.1f} x real time", "≥ 25 x"),
+                ("physics steps", f"{f['physics_steps_per_s']:,.0f} steps/s", ""),
+            ],
+            target="target",
+        )
+    )
     return 0

@@ -14,8 +14,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate", help="jog each servo to reference poses and write a servo calibration file")
     flags.common(p, json_flag=False)
     p.add_argument("--port", required=True, metavar="DEV", help="the SSC-32's serial port")
-    p.add_argument("--out", type=flags.TOML_FILE, default=Path("calibration.toml"), metavar="FILE",
-                   help="the calibration file to write (default: calibration.toml)")
+    p.add_argument(
+        "--out",
+        type=flags.TOML_FILE,
+        default=Path("calibration.toml"),
+        metavar="FILE",
+        help="the calibration file to write (default: calibration.toml)",
+    )
     p.add_argument("--baud", type=arguments.baud, default=None, help="the SSC-32's baud rate (default 9600)")
     p.set_defaults(func=run)
 

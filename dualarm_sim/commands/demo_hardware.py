@@ -30,7 +30,21 @@ def deploy_virtual(config: CellConfig, policy: Any, episodes: int, seed: int, lo
     headless_rendering()
     from hardware.deploy import DeploySettings, deploy
 
-    settings = DeploySettings(virtual=True, episodes=episodes, seed=seed, log_path=log, time_scale=DEPLOY_TIME_SCALE,
-                              closed_loop=True, preset=DEPLOY_PRESET)
-    return deploy(config, policy.for_env, policy.arch, policy.encoding, settings, echo=lambda _: None,
-                  notes={"policy": "arch_b_randomized (demo)"})
+    settings = DeploySettings(
+        virtual=True,
+        episodes=episodes,
+        seed=seed,
+        log_path=log,
+        time_scale=DEPLOY_TIME_SCALE,
+        closed_loop=True,
+        preset=DEPLOY_PRESET,
+    )
+    return deploy(
+        config,
+        policy.for_env,
+        policy.arch,
+        policy.encoding,
+        settings,
+        echo=lambda _: None,
+        notes={"policy": "arch_b_randomized (demo)"},
+    )

@@ -21,40 +21,98 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     flags.policy_flags(p, episodes=1)
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--port", default=None, metavar="DEV", help="the SSC-32's serial port, e.g. /dev/ttyUSB0")
-    where.add_argument("--virtual", action="store_true",
-                       help="the virtual cell: a virtual SSC-32 on a pty and a rendered camera on the MuJoCo cell")
-    p.add_argument("--goal", type=flags.POSE, metavar="X,Y,DEG", default=None,
-                   help="goal position (mm) and yaw (deg) of every episode (default: the goal card's, followed "
-                        "when it is moved; on the virtual cell laid at random goals from --seed)")
-    p.add_argument("--closed-loop", action="store_true",
-                   help="the camera guides every move (hover over the pick and the place point, see the gripper's "
-                        "error, correct, descend), as `dualarm eval --env physics --closed-loop` does")
-    p.add_argument("--self-calibrate", type=flags.SIGHTINGS, default=0, metavar="N",
-                   help="at the start, each arm shows its gripper to the camera at N points and every move is "
-                        "aimed through the fitted hand-eye correction (default 0: off)")
+    where.add_argument(
+        "--virtual",
+        action="store_true",
+        help="the virtual cell: a virtual SSC-32 on a pty and a rendered camera on the MuJoCo cell",
+    )
+    p.add_argument(
+        "--goal",
+        type=flags.POSE,
+        metavar="X,Y,DEG",
+        default=None,
+        help="goal position (mm) and yaw (deg) of every episode (default: the goal card's, followed "
+        "when it is moved; on the virtual cell laid at random goals from --seed)",
+    )
+    p.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="the camera guides every move (hover over the pick and the place point, see the gripper's "
+        "error, correct, descend), as `dualarm eval --env physics --closed-loop` does",
+    )
+    p.add_argument(
+        "--self-calibrate",
+        type=flags.SIGHTINGS,
+        default=0,
+        metavar="N",
+        help="at the start, each arm shows its gripper to the camera at N points and every move is "
+        "aimed through the fitted hand-eye correction (default 0: off)",
+    )
     truth = p.add_mutually_exclusive_group()
-    truth.add_argument("--preset", type=flags.PRESET, default=None, metavar="PRESET",
-                       help="virtual cell: the true cell drawn from this randomization preset with --seed (servo "
-                            "calibration, geometry, camera, friction, light); the controller believes cell.toml")
-    truth.add_argument("--virtual-cell", type=flags.CELL_FILE, default=None, metavar="FILE",
-                       help="virtual cell: the true cell as a cell file (the controller believes --cell's)")
-    p.add_argument("--perturb", type=arguments.fraction, default=0.0, metavar="P",
-                   help="virtual cell: after each step, with probability P, a hand moves the block or the goal card")
+    truth.add_argument(
+        "--preset",
+        type=flags.PRESET,
+        default=None,
+        metavar="PRESET",
+        help="virtual cell: the true cell drawn from this randomization preset with --seed (servo "
+        "calibration, geometry, camera, friction, light); the controller believes cell.toml",
+    )
+    truth.add_argument(
+        "--virtual-cell",
+        type=flags.CELL_FILE,
+        default=None,
+        metavar="FILE",
+        help="virtual cell: the true cell as a cell file (the controller believes --cell's)",
+    )
+    p.add_argument(
+        "--perturb",
+        type=arguments.fraction,
+        default=0.0,
+        metavar="P",
+        help="virtual cell: after each step, with probability P, a hand moves the block or the goal card",
+    )
     p.add_argument("--dry-run", action="store_true", help="print the SSC-32 commands instead of sending them")
-    p.add_argument("--log", type=arguments.OutputFile((".jsonl",)), default=None, metavar="FILE",
-                   help="JSON-lines log of every command and pose (default: deploy_logs/deploy-<time>.jsonl)")
-    p.add_argument("--camera", default="realsense", metavar="SPEC",
-                   help="realsense[:SERIAL] or opencv:N|PATH (real cell only; default realsense)")
-    p.add_argument("--camera-calibration", type=arguments.InputFile("camera calibration"), default=None,
-                   metavar="FILE",
-                   help="the camera as `dualarm calibrate-camera` measured it (default: cell.toml [camera])")
-    p.add_argument("--calibration", type=arguments.InputFile("servo calibration"), default=None, metavar="FILE",
-                   help="servo calibration (default: hardware/calibration/nominal.toml)")
+    p.add_argument(
+        "--log",
+        type=arguments.OutputFile((".jsonl",)),
+        default=None,
+        metavar="FILE",
+        help="JSON-lines log of every command and pose (default: deploy_logs/deploy-<time>.jsonl)",
+    )
+    p.add_argument(
+        "--camera",
+        default="realsense",
+        metavar="SPEC",
+        help="realsense[:SERIAL] or opencv:N|PATH (real cell only; default realsense)",
+    )
+    p.add_argument(
+        "--camera-calibration",
+        type=arguments.InputFile("camera calibration"),
+        default=None,
+        metavar="FILE",
+        help="the camera as `dualarm calibrate-camera` measured it (default: cell.toml [camera])",
+    )
+    p.add_argument(
+        "--calibration",
+        type=arguments.InputFile("servo calibration"),
+        default=None,
+        metavar="FILE",
+        help="servo calibration (default: hardware/calibration/nominal.toml)",
+    )
     p.add_argument("--baud", type=arguments.baud, default=None, help="the SSC-32's baud rate (default 9600)")
-    p.add_argument("--time-scale", type=arguments.positive(100.0), default=4.0,
-                   help="virtual cell: simulated seconds per wall-clock second (default 4, at most 100)")
-    p.add_argument("--record", type=flags.RECORDING, default=None, metavar="PATH",
-                   help="also write a Rerun recording (.rrd) of the decisions and the observed poses")
+    p.add_argument(
+        "--time-scale",
+        type=arguments.positive(100.0),
+        default=4.0,
+        help="virtual cell: simulated seconds per wall-clock second (default 4, at most 100)",
+    )
+    p.add_argument(
+        "--record",
+        type=flags.RECORDING,
+        default=None,
+        metavar="PATH",
+        help="also write a Rerun recording (.rrd) of the decisions and the observed poses",
+    )
     p.set_defaults(func=run)
 
 
@@ -73,13 +131,25 @@ def run(args: argparse.Namespace) -> int:
     echo = (lambda line: print(line, file=sys.stderr)) if args.json else print
     options = {"baudrate": args.baud} if args.baud else {}
     # Deploy records what the loop saw and decided, step by step (the cell's frames run in the controller).
-    recording = open_recording(args.record, cell, False, f"deploy {policy.name}, seed {args.seed}") \
-        if args.record else None
+    recording = (
+        open_recording(args.record, cell, False, f"deploy {policy.name}, seed {args.seed}") if args.record else None
+    )
     try:
         with progress.for_args(args)(args.episodes, f"deploying {policy.name}") as tick:
-            summary = deploy(cell, policy.make, policy.arch, policy.encoding, settings, calibration=calibration,
-                             camera_model=camera_model, echo=echo, on_episode=tick, notes={"policy": args.policy},
-                             on_step=recording.log_step if recording else None, **options)
+            summary = deploy(
+                cell,
+                policy.make,
+                policy.arch,
+                policy.encoding,
+                settings,
+                calibration=calibration,
+                camera_model=camera_model,
+                echo=echo,
+                on_episode=tick,
+                notes={"policy": args.policy},
+                on_step=recording.log_step if recording else None,
+                **options,
+            )
     except DeployInterrupted as exc:
         print(f"dualarm: {exc}", file=sys.stderr)
         return 130
@@ -91,18 +161,29 @@ def run(args: argparse.Namespace) -> int:
         tables.emit_json(summary)
         return 0
     moves = ("guided" if args.closed_loop else "open loop") + (
-        f", hand-eye calibrated at {args.self_calibrate} points" if args.self_calibrate else "")
-    rows = [("true cell", (args.preset or args.virtual_cell or "cell.toml's") if args.virtual else "the real one"),
-            ("moves", moves), ("goal", "the goal card's" if settings.goal is None else "--goal"),
-            ("episodes", str(summary["episodes"])), ("success", f"{100 * summary['success_rate']:.1f} %"),
-            ("mean moves", f"{summary['mean_moves']:.2f}"), ("outcomes (camera)", tables.counts(summary["outcomes"]))]
+        f", hand-eye calibrated at {args.self_calibrate} points" if args.self_calibrate else ""
+    )
+    rows = [
+        ("true cell", (args.preset or args.virtual_cell or "cell.toml's") if args.virtual else "the real one"),
+        ("moves", moves),
+        ("goal", "the goal card's" if settings.goal is None else "--goal"),
+        ("episodes", str(summary["episodes"])),
+        ("success", f"{100 * summary['success_rate']:.1f} %"),
+        ("mean moves", f"{summary['mean_moves']:.2f}"),
+        ("outcomes (camera)", tables.counts(summary["outcomes"])),
+    ]
     vision = summary["vision_error"]
     if vision["position_mm_median"] is not None:
-        rows.append(("vision error, median (against the simulation)",
-                     f"{vision['position_mm_median']:.2f} mm / {vision['yaw_deg_median']:.2f} deg"))
+        rows.append(
+            (
+                "vision error, median (against the simulation)",
+                f"{vision['position_mm_median']:.2f} mm / {vision['yaw_deg_median']:.2f} deg",
+            )
+        )
     rows += [("wall time", f"{summary['wall_time_s']:.1f} s"), ("log", summary["log"])]
-    tables.show(tables.figures(f"deploy {policy.name} ({summary['mode']}), architecture {policy.arch}, "
-                               f"seed {args.seed}", rows))
+    tables.show(
+        tables.figures(f"deploy {policy.name} ({summary['mode']}), architecture {policy.arch}, seed {args.seed}", rows)
+    )
     return 0
 
 
@@ -114,8 +195,19 @@ def _settings(args: argparse.Namespace, cell: CellConfig) -> DeploySettings:
     if args.goal:
         xy, theta = flags.pose(args.goal)
         goal = (grid_point(workspace_for(cell), xy, "--goal"), theta)
-    return DeploySettings(port=args.port, virtual=args.virtual, goal=goal, episodes=args.episodes, seed=args.seed,
-                          dry=args.dry_run, log_path=args.log, camera_spec=args.camera, time_scale=args.time_scale,
-                          closed_loop=args.closed_loop, self_calibrate=args.self_calibrate, perturb=args.perturb,
-                          preset=args.preset,
-                          virtual_cell=load_config(args.virtual_cell) if args.virtual_cell else None)
+    return DeploySettings(
+        port=args.port,
+        virtual=args.virtual,
+        goal=goal,
+        episodes=args.episodes,
+        seed=args.seed,
+        dry=args.dry_run,
+        log_path=args.log,
+        camera_spec=args.camera,
+        time_scale=args.time_scale,
+        closed_loop=args.closed_loop,
+        self_calibrate=args.self_calibrate,
+        perturb=args.perturb,
+        preset=args.preset,
+        virtual_cell=load_config(args.virtual_cell) if args.virtual_cell else None,
+    )

@@ -16,13 +16,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     flags.policy_flags(p, episodes=1000)
     p.add_argument("--env", choices=("kinematic", "physics"), default="kinematic")
     p.add_argument("--out", type=arguments.output_folder, default=Path("eval_out"), help="folder for the plots")
-    p.add_argument("--record", type=flags.RECORDING, default=None, metavar="PATH",
-                   help="also write a Rerun recording (.rrd) of the policy's episodes")
-    p.add_argument("--perturb", type=arguments.fraction, default=0.0, metavar="P",
-                   help="physics: after each step, with probability P, move the block or change the goal by hand")
-    p.add_argument("--self-calibrate", type=flags.SIGHTINGS, default=0, metavar="N",
-                   help="physics: before each episode each arm shows its gripper to the camera at N points, and "
-                        "the moves are aimed through the fitted correction")
+    p.add_argument(
+        "--record",
+        type=flags.RECORDING,
+        default=None,
+        metavar="PATH",
+        help="also write a Rerun recording (.rrd) of the policy's episodes",
+    )
+    p.add_argument(
+        "--perturb",
+        type=arguments.fraction,
+        default=0.0,
+        metavar="P",
+        help="physics: after each step, with probability P, move the block or change the goal by hand",
+    )
+    p.add_argument(
+        "--self-calibrate",
+        type=flags.SIGHTINGS,
+        default=0,
+        metavar="N",
+        help="physics: before each episode each arm shows its gripper to the camera at N points, and "
+        "the moves are aimed through the fitted correction",
+    )
     flags.physics_flags(p)
     flags.scale_flags(p)
     flags.noise_flags(p)
@@ -35,12 +50,27 @@ def run(args: argparse.Namespace) -> int:
     cell = load_config(args.cell)
     policy = flags.policy(args, cell)
     physics = args.env == "physics"
-    settings = EvalSettings(args.env, flags.noise(args), perturb=args.perturb, self_calibrate=args.self_calibrate,
-                            closed_loop=args.closed_loop, sensing=args.sensing,
-                            workers=flags.workers(args) if physics else 1, ray=args.ray if physics else None)
-    report = evaluate_policy(policy, cell, args.seed, args.episodes, Path(args.out), settings,
-                             with_optimum=args.policy != "planner" or bool(args.margin), record=args.record,
-                             progress=progress.for_args(args))
+    settings = EvalSettings(
+        args.env,
+        flags.noise(args),
+        perturb=args.perturb,
+        self_calibrate=args.self_calibrate,
+        closed_loop=args.closed_loop,
+        sensing=args.sensing,
+        workers=flags.workers(args) if physics else 1,
+        ray=args.ray if physics else None,
+    )
+    report = evaluate_policy(
+        policy,
+        cell,
+        args.seed,
+        args.episodes,
+        Path(args.out),
+        settings,
+        with_optimum=args.policy != "planner" or bool(args.margin),
+        record=args.record,
+        progress=progress.for_args(args),
+    )
     if args.json:
         tables.emit_json(report.summary)
         return 0

@@ -35,51 +35,90 @@ NOISE = arguments.InputFile("noise profile", arguments.stems(ASSETS_DIR / "noise
 TRAINING_CONFIGS = ASSETS_DIR.parent / "training" / "configs"
 
 
-def common(parser: argparse.ArgumentParser, json_flag: bool = True,
-           cell_flags: tuple[str, ...] = ("--config", "--cell")) -> None:
+def common(
+    parser: argparse.ArgumentParser, json_flag: bool = True, cell_flags: tuple[str, ...] = ("--config", "--cell")
+) -> None:
     """--config/--cell PATH (another cell), and --json for a command that reports figures."""
-    parser.add_argument(*cell_flags, dest="cell", type=CELL_FILE, default=None, metavar="PATH",
-                        help="cell file (default: assets/cell.toml)")
+    parser.add_argument(
+        *cell_flags,
+        dest="cell",
+        type=CELL_FILE,
+        default=None,
+        metavar="PATH",
+        help="cell file (default: assets/cell.toml)",
+    )
     if json_flag:
         parser.add_argument("--json", action="store_true", help="print one JSON object on stdout, nothing else")
 
 
 def policy_flags(p: argparse.ArgumentParser, episodes: int) -> None:
     """What every command that runs a policy on a task set takes."""
-    p.add_argument("--policy", type=arguments.InputFile("checkpoint", ("planner", "random")), required=True,
-                   help="checkpoint folder or its policy.pt, 'planner' or 'random'")
-    p.add_argument("--margin", type=arguments.Number(0.0, 180.0, unit="deg"), default=0.0, metavar="DEG",
-                   help="with --policy planner: plan for a final yaw this far inside the orientation tolerance, "
-                        "so that a noisy last placement still lands within it (default 0: the shortest plan)")
+    p.add_argument(
+        "--policy",
+        type=arguments.InputFile("checkpoint", ("planner", "random")),
+        required=True,
+        help="checkpoint folder or its policy.pt, 'planner' or 'random'",
+    )
+    p.add_argument(
+        "--margin",
+        type=arguments.Number(0.0, 180.0, unit="deg"),
+        default=0.0,
+        metavar="DEG",
+        help="with --policy planner: plan for a final yaw this far inside the orientation tolerance, "
+        "so that a noisy last placement still lands within it (default 0: the shortest plan)",
+    )
     p.add_argument("--arch", choices=("a", "b"), default=None)
     p.add_argument("--episodes", type=EPISODES, default=episodes)
     p.add_argument("--seed", type=arguments.seed, default=0)
 
 
 def physics_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--closed-loop", action="store_true",
-                   help="physics: the camera guides every move (hover over the pick and the place point, see the "
-                        "error, correct, descend); default open loop, as the real cell runs today")
-    p.add_argument("--sensing", choices=SENSING, default="model",
-                   help="physics: how the controller senses the cell: 'rendered' runs perception on rendered "
-                        "frames of the true cell (the camera calibrated first), 'model' (default, fast) adds "
-                        "errors fitted to rendered sensing to the truth (assets/sensing/<preset>.toml)")
+    p.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="physics: the camera guides every move (hover over the pick and the place point, see the "
+        "error, correct, descend); default open loop, as the real cell runs today",
+    )
+    p.add_argument(
+        "--sensing",
+        choices=SENSING,
+        default="model",
+        help="physics: how the controller senses the cell: 'rendered' runs perception on rendered "
+        "frames of the true cell (the camera calibrated first), 'model' (default, fast) adds "
+        "errors fitted to rendered sensing to the truth (assets/sensing/<preset>.toml)",
+    )
 
 
 def noise_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--randomize", action="store_true",
-                   help="the kinematic env's stochastic mode: noisy placements and measurements")
-    p.add_argument("--noise", type=NOISE, metavar="PROFILE", default=None,
-                   help="noise profile file or name in assets/noise/ (default: wide_fitted; implies --randomize)")
+    p.add_argument(
+        "--randomize",
+        action="store_true",
+        help="the kinematic env's stochastic mode: noisy placements and measurements",
+    )
+    p.add_argument(
+        "--noise",
+        type=NOISE,
+        metavar="PROFILE",
+        default=None,
+        help="noise profile file or name in assets/noise/ (default: wide_fitted; implies --randomize)",
+    )
 
 
 def scale_flags(p: argparse.ArgumentParser) -> None:
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--workers", type=arguments.Count(1, MAX_WORKERS), default=None,
-                       help="processes for the physics runs (default: all cores)")
-    group.add_argument("--ray", default=None, metavar="ADDRESS",
-                       help="run the physics episodes as Ray tasks: 'auto' (this machine's cluster), 'local' "
-                            "(start one here) or a cluster address; needs pip install '.[cluster]'")
+    group.add_argument(
+        "--workers",
+        type=arguments.Count(1, MAX_WORKERS),
+        default=None,
+        help="processes for the physics runs (default: all cores)",
+    )
+    group.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run the physics episodes as Ray tasks: 'auto' (this machine's cluster), 'local' "
+        "(start one here) or a cluster address; needs pip install '.[cluster]'",
+    )
 
 
 def workers(args: argparse.Namespace) -> int:

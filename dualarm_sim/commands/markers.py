@@ -12,8 +12,12 @@ from dualarm_sim.config import load_config
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("markers", help="the goal card and gripper fiducials to print, at true size on an A4 sheet")
     flags.common(p)
-    p.add_argument("--out", type=arguments.OutputFile((".pdf", ".png", ".svg")), default="markers.pdf",
-                   help="the sheet (.pdf, .png or .svg; default markers.pdf)")
+    p.add_argument(
+        "--out",
+        type=arguments.OutputFile((".pdf", ".png", ".svg")),
+        default="markers.pdf",
+        help="the sheet (.pdf, .png or .svg; default markers.pdf)",
+    )
     p.set_defaults(func=run)
 
 
@@ -23,8 +27,14 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.cell)
     path = write_sheet(config, args.out)
     if args.json:
-        tables.emit_json({"cards": [{"id": i, "black_square_mm": round(1e3 * size, 2), "use": label}
-                                    for label, i, size in cards(config)], "files": [str(path)]})
+        tables.emit_json(
+            {
+                "cards": [
+                    {"id": i, "black_square_mm": round(1e3 * size, 2), "use": label} for label, i, size in cards(config)
+                ],
+                "files": [str(path)],
+            }
+        )
         return 0
     for label, i, size in cards(config):
         print(f"id {i}: {1e3 * size:.1f} mm square, {label}")

@@ -27,12 +27,18 @@ def run(args: argparse.Namespace) -> int:
         tables.emit_json(f)
         return 0
     pos, yaw = f["position_error_mm"], f["yaw_error_deg"]
-    tables.show(tables.figures(f"{args.moves} random feasible moves (seed {args.seed}): physics against the "
-                               "kinematic model", [
-        ("grasp success", f"{100 * f['grasp_success_rate']:.1f} %", "≥ 99 %"),
-        ("position error median / p95", f"{pos['median']:.2f} / {pos['p95']:.2f} mm", "median ≤ 3 mm"),
-        ("yaw error median / p95", f"{yaw['median']:.2f} / {yaw['p95']:.2f} deg", "≤ 1 / ≤ 3 deg"),
-        ("tilt of the placed block, p95", f"{f['tilt_deg']['p95']:.2f} deg", "≤ 2 deg"),
-        ("toothpick slip in the fingers, median", f"{f['grasp_slip_mm']['median']:.2f} mm", ""),
-        ("real-time factor", f"{f['realtime_factor']:.1f} x", "≥ 25 x")], target="target (nominal cell)"))
+    tables.show(
+        tables.figures(
+            f"{args.moves} random feasible moves (seed {args.seed}): physics against the kinematic model",
+            [
+                ("grasp success", f"{100 * f['grasp_success_rate']:.1f} %", "≥ 99 %"),
+                ("position error median / p95", f"{pos['median']:.2f} / {pos['p95']:.2f} mm", "median ≤ 3 mm"),
+                ("yaw error median / p95", f"{yaw['median']:.2f} / {yaw['p95']:.2f} deg", "≤ 1 / ≤ 3 deg"),
+                ("tilt of the placed block, p95", f"{f['tilt_deg']['p95']:.2f} deg", "≤ 2 deg"),
+                ("toothpick slip in the fingers, median", f"{f['grasp_slip_mm']['median']:.2f} mm", ""),
+                ("real-time factor", f"{f['realtime_factor']:.1f} x", "≥ 25 x"),
+            ],
+            target="target (nominal cell)",
+        )
+    )
     return 0

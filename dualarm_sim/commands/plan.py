@@ -30,8 +30,9 @@ def run(args: argparse.Namespace) -> int:
     if args.start or args.goal:
         if not (args.start and args.goal):
             raise DualarmError("a single query needs both --start and --goal")
-        result = planner.query(load_config(args.cell), flags.pose(args.start), flags.pose(args.goal), args.arch,
-                               args.max_moves)
+        result = planner.query(
+            load_config(args.cell), flags.pose(args.start), flags.pose(args.goal), args.arch, args.max_moves
+        )
         if args.json:
             tables.emit_json(result)
         elif not result["found"]:
@@ -39,8 +40,9 @@ def run(args: argparse.Namespace) -> int:
         else:
             tables.show(tables.plan_query(result))
         return 0
-    summary = planner.statistics(load_config(args.cell), args.arch, args.episodes, args.seed, args.max_moves,
-                                 progress.for_args(args))
+    summary = planner.statistics(
+        load_config(args.cell), args.arch, args.episodes, args.seed, args.max_moves, progress.for_args(args)
+    )
     if args.json:
         tables.emit_json(summary)
     else:

@@ -21,8 +21,13 @@ def bar(total: int, label: str, quiet: bool = False) -> Iterator[Tick]:
         with library.quiet(total, label) as tick:
             yield tick
         return
-    columns = (TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[live]}"),
-               TimeRemainingColumn())
+    columns = (
+        TextColumn(label),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[live]}"),
+        TimeRemainingColumn(),
+    )
     with Progress(*columns, console=err, transient=True) as rich_bar:
         task = rich_bar.add_task(label, total=total, live="")
 

@@ -16,12 +16,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     flags.policy_flags(p, episodes=1)
     p.add_argument("--env", choices=("physics", "kinematic"), default="physics")
     p.add_argument("--out", type=flags.RECORDING, default=Path("run.rrd"), help="the .rrd file (default: run.rrd)")
-    p.add_argument("--fps", type=arguments.positive(1000.0, "Hz"), default=30.0,
-                   help="physics frames per simulated second (default 30)")
-    p.add_argument("--camera-fps", type=arguments.Number(0.0, 100.0, unit="Hz"), default=15.0,
-                   help="top-camera images per simulated second, 0 for none (default 15)")
-    p.add_argument("--randomize", type=flags.PRESET, default=None, metavar="PRESET",
-                   help="domain-randomization preset of the physics env (none, nominal, wide or a file)")
+    p.add_argument(
+        "--fps",
+        type=arguments.positive(1000.0, "Hz"),
+        default=30.0,
+        help="physics frames per simulated second (default 30)",
+    )
+    p.add_argument(
+        "--camera-fps",
+        type=arguments.Number(0.0, 100.0, unit="Hz"),
+        default=15.0,
+        help="top-camera images per simulated second, 0 for none (default 15)",
+    )
+    p.add_argument(
+        "--randomize",
+        type=flags.PRESET,
+        default=None,
+        metavar="PRESET",
+        help="domain-randomization preset of the physics env (none, nominal, wide or a file)",
+    )
     p.set_defaults(func=run)
 
 
@@ -32,24 +45,38 @@ def run(args: argparse.Namespace) -> int:
     cell = load_config(args.cell)
     policy = flags.policy(args, cell)
     settings = EvalSettings(args.env, randomize=None if args.randomize is None else load_preset(args.randomize))
-    summary, recorded = record(policy, cell, args.seed, args.episodes, args.out, settings, args.fps, args.camera_fps,
-                               progress.for_args(args))
+    summary, recorded = record(
+        policy, cell, args.seed, args.episodes, args.out, settings, args.fps, args.camera_fps, progress.for_args(args)
+    )
     physics = args.env == "physics"
     if args.json:
-        tables.emit_json({**recorded.as_dict(), "policy": args.policy, "arch": policy.arch, "env": args.env,
-                          "seed": args.seed, "fps": args.fps if physics else None,
-                          "camera_fps": args.camera_fps if physics else None,
-                          "success_rate": summary["success_rate"], "mean_moves": summary["mean_moves"],
-                          "outcomes": summary["outcomes"]})
+        tables.emit_json(
+            {
+                **recorded.as_dict(),
+                "policy": args.policy,
+                "arch": policy.arch,
+                "env": args.env,
+                "seed": args.seed,
+                "fps": args.fps if physics else None,
+                "camera_fps": args.camera_fps if physics else None,
+                "success_rate": summary["success_rate"],
+                "mean_moves": summary["mean_moves"],
+                "outcomes": summary["outcomes"],
+            }
+        )
         return 0
     rows = [("success", f"{100 * summary['success_rate']:.1f} %"), ("decisions", str(recorded.steps))]
     if physics:
-        rows += [("simulated time", f"{recorded.sim_time_s:.1f} s"),
-                 (f"physics frames ({args.fps:g} Hz) / camera images ({args.camera_fps:g} Hz)",
-                  f"{recorded.frames} / {recorded.images}")]
-    rows += [("wall time", f"{recorded.wall_time_s:.1f} s"),
-             ("file", f"{recorded.path} ({recorded.size_mb:.1f} MB)")]
-    tables.show(tables.figures(f"Recorded {policy.name}, arch {policy.arch}: {args.episodes} task(s), {args.env} env",
-                               rows))
+        rows += [
+            ("simulated time", f"{recorded.sim_time_s:.1f} s"),
+            (
+                f"physics frames ({args.fps:g} Hz) / camera images ({args.camera_fps:g} Hz)",
+                f"{recorded.frames} / {recorded.images}",
+            ),
+        ]
+    rows += [("wall time", f"{recorded.wall_time_s:.1f} s"), ("file", f"{recorded.path} ({recorded.size_mb:.1f} MB)")]
+    tables.show(
+        tables.figures(f"Recorded {policy.name}, arch {policy.arch}: {args.episodes} task(s), {args.env} env", rows)
+    )
     print(f"wrote {recorded.path}; watch it with: rerun {recorded.path}")
     return 0

@@ -30,14 +30,29 @@ from dualarm_sim.workspace import Workspace
 class BatchedHandoverEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
 
-    def __init__(self, arch: str, num_envs: int, config: ConfigSource = None, encoding: str = "raw",
-                 final_robot: str | int | None = None, max_steps: int | None = None,
-                 orientation_cost: float | None = None, goal_at_start: bool = False,
-                 noise: NoiseSource = None) -> None:
+    def __init__(
+        self,
+        arch: str,
+        num_envs: int,
+        config: ConfigSource = None,
+        encoding: str = "raw",
+        final_robot: str | int | None = None,
+        max_steps: int | None = None,
+        orientation_cost: float | None = None,
+        goal_at_start: bool = False,
+        noise: NoiseSource = None,
+    ) -> None:
         """`goal_at_start`: the paper's one-step pretraining env, where the goal is the start itself."""
         self.goal_at_start = goal_at_start
-        self.core = HandoverCore.build(config, arch, encoding, final_robot=final_robot, max_steps=max_steps,
-                                       orientation_cost=orientation_cost, noise=noise)
+        self.core = HandoverCore.build(
+            config,
+            arch,
+            encoding,
+            final_robot=final_robot,
+            max_steps=max_steps,
+            orientation_cost=orientation_cost,
+            noise=noise,
+        )
         self.arch = arch
         self.num_envs = int(num_envs)
         self.single_observation_space = self.core.encoder.space()
@@ -63,9 +78,14 @@ class BatchedHandoverEnv(VectorEnv):
         self._begin(np.ones(self.num_envs, dtype=bool))
         self.last_draw = self._new_draw()
         obs = self._observe()
-        return obs, self._infos(np.zeros(self.num_envs, np.int8), self._error(), self._moves.copy(),
-                                np.zeros(self.num_envs, bool), obs.copy(),
-                                self.core.action_mask(self._pos, self.tasks.goal, self._offset))
+        return obs, self._infos(
+            np.zeros(self.num_envs, np.int8),
+            self._error(),
+            self._moves.copy(),
+            np.zeros(self.num_envs, bool),
+            obs.copy(),
+            self.core.action_mask(self._pos, self.tasks.goal, self._offset),
+        )
 
     def _new_draw(self) -> noise.Draw | None:
         return noise.draw(self._rng, self.num_envs) if self.core.stochastic else None
@@ -98,8 +118,17 @@ class BatchedHandoverEnv(VectorEnv):
         c, t = self.core, self.tasks
         actions = np.asarray(actions, dtype=np.int64)
         self.last_draw = self._new_draw()
-        tr, offset = c.step(self._pos, self._theta, self._arm, t.goal, t.goal_theta, self._goal_rel, actions,
-                            self._offset, self.last_draw)
+        tr, offset = c.step(
+            self._pos,
+            self._theta,
+            self._arm,
+            t.goal,
+            t.goal_theta,
+            self._goal_rel,
+            actions,
+            self._offset,
+            self.last_draw,
+        )
         self._pos, self._theta, self._arm, self._offset = tr.pos, tr.theta, tr.arm, offset
         self._steps += 1
         self._moves += tr.moved
@@ -117,23 +146,31 @@ class BatchedHandoverEnv(VectorEnv):
             for f in ("start", "theta", "goal", "goal_theta"):
                 getattr(t, f)[done] = getattr(fresh, f)
             self._begin(done)
-            mask[done] = self.core.action_mask(self._pos[done], t.goal[done],
-                                               None if self._offset is None else self._offset[done])
+            mask[done] = self.core.action_mask(
+                self._pos[done], t.goal[done], None if self._offset is None else self._offset[done]
+            )
         infos = self._infos(outcome, error, moves, tr.moved, final_obs, mask)
         infos["final_action_mask"] = final_mask
         return self._observe(), tr.reward.astype(np.float32), terminated, truncated, infos
 
     def _observe(self) -> np.ndarray:
         t = self.tasks
-        return self.core.observe(self._pos, self._theta, self._arm, t.goal, t.goal_theta, self._goal_rel,
-                                 self._offset, self.last_draw)
+        return self.core.observe(
+            self._pos, self._theta, self._arm, t.goal, t.goal_theta, self._goal_rel, self._offset, self.last_draw
+        )
 
     def _error(self) -> np.ndarray:
-        return self.core.orientation_error(self._pos, self._theta, self.tasks.goal_theta, self._goal_rel,
-                                           self._offset)
+        return self.core.orientation_error(self._pos, self._theta, self.tasks.goal_theta, self._goal_rel, self._offset)
 
-    def _infos(self, outcome: np.ndarray, error: np.ndarray, moves: np.ndarray, moved: np.ndarray,
-               final_obs: np.ndarray, mask: np.ndarray) -> dict:
+    def _infos(
+        self,
+        outcome: np.ndarray,
+        error: np.ndarray,
+        moves: np.ndarray,
+        moved: np.ndarray,
+        final_obs: np.ndarray,
+        mask: np.ndarray,
+    ) -> dict:
         return {
             "outcome": outcome,
             "orientation_error": error,
@@ -145,8 +182,12 @@ class BatchedHandoverEnv(VectorEnv):
 
     def state_arrays(self) -> tuple:
         """Copies of the true (position index, yaw, last arm, offset or None) of every task, whatever the encoding."""
-        return self._pos.copy(), self._theta.copy(), self._arm.copy(), \
-            None if self._offset is None else self._offset.copy()
+        return (
+            self._pos.copy(),
+            self._theta.copy(),
+            self._arm.copy(),
+            None if self._offset is None else self._offset.copy(),
+        )
 
     def goal_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Copies of every task's goal (index, yaw) and architecture a's theta_g^rel."""

@@ -48,9 +48,20 @@ class CellEnv(HandoverEnv):
 
     cell: Cell
 
-    def __init__(self, config: ConfigSource = None, encoding: str = "raw", max_steps: int | None = None, *,
-                 perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False, read_goal: bool = True,
-                 follow_goal: bool = False, render_mode: str | None = None, **core_options: Any) -> None:
+    def __init__(
+        self,
+        config: ConfigSource = None,
+        encoding: str = "raw",
+        max_steps: int | None = None,
+        *,
+        perturb: float = 0.0,
+        self_calibrate: int = 0,
+        closed_loop: bool = False,
+        read_goal: bool = True,
+        follow_goal: bool = False,
+        render_mode: str | None = None,
+        **core_options: Any,
+    ) -> None:
         super().__init__(config, encoding, max_steps, render_mode=render_mode, **core_options)
         if not 0.0 <= perturb <= 1.0:
             raise ValueError(f"perturb is a probability per step, got {perturb}")
@@ -236,6 +247,5 @@ class CellEnv(HandoverEnv):
     def _info(self, outcome: int, moved: bool) -> dict:
         info = super()._info(outcome, moved)
         r = self._last if moved else None
-        info.update({"corrections": r.looks if r else 0, "block_seen": self._block_seen,
-                     "goal_seen": self._goal_seen})
+        info.update({"corrections": r.looks if r else 0, "block_seen": self._block_seen, "goal_seen": self._goal_seen})
         return info

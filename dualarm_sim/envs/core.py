@@ -61,9 +61,16 @@ class HandoverCore:
     noise: NoiseProfile | None = None  # the stochastic mode's profile
 
     @classmethod
-    def build(cls, config: ConfigSource, arch: str, encoding: str = "raw", final_robot: str | int | None = None,
-              max_steps: int | None = None, orientation_cost: float | None = None,
-              noise: NoiseProfile | str | Path | None = None) -> HandoverCore:
+    def build(
+        cls,
+        config: ConfigSource,
+        arch: str,
+        encoding: str = "raw",
+        final_robot: str | int | None = None,
+        max_steps: int | None = None,
+        orientation_cost: float | None = None,
+        noise: NoiseProfile | str | Path | None = None,
+    ) -> HandoverCore:
         if arch not in ARCHS:
             raise ValueError(f"unknown architecture {arch!r}; choose 'a' or 'b'")
         cell = resolve_config(config)
@@ -75,8 +82,15 @@ class HandoverCore:
         rules = dynamics.Rules.from_config(cell, **overrides)
         ws = workspace_for(cell)
         final_arm = arm_index(final_robot if final_robot is not None else "left") if arch == "a" else None
-        return cls(ws=ws, rules=rules, arch=arch, final_arm=final_arm, cell=cell, noise=resolve_noise(noise),
-                   encoder=Encoder(ws, arch, encoding, rules.period))
+        return cls(
+            ws=ws,
+            rules=rules,
+            arch=arch,
+            final_arm=final_arm,
+            cell=cell,
+            noise=resolve_noise(noise),
+            encoder=Encoder(ws, arch, encoding, rules.period),
+        )
 
     @property
     def n_actions(self) -> int:
@@ -97,12 +111,20 @@ class HandoverCore:
         if offset is None:
             return dynamics.at_points(self.ws, pos)
         xy = self.ws.points[pos] + offset
-        return dynamics.Site(np.stack([base_yaw(self.ws.base_xy[arm], xy) for arm in (0, 1)]),
-                             reach_map(self.cell)(xy))
+        return dynamics.Site(np.stack([base_yaw(self.ws.base_xy[arm], xy) for arm in (0, 1)]), reach_map(self.cell)(xy))
 
-    def step(self, pos: Index, theta: Value, arm: Index, goal: Index, goal_theta: Value, goal_rel: Value,
-             action: Index, offset: Any = None,
-             draw: Draw | None = None) -> tuple[dynamics.Transition, np.ndarray | None]:
+    def step(
+        self,
+        pos: Index,
+        theta: Value,
+        arm: Index,
+        goal: Index,
+        goal_theta: Value,
+        goal_rel: Value,
+        action: Index,
+        offset: Any = None,
+        draw: Draw | None = None,
+    ) -> tuple[dynamics.Transition, np.ndarray | None]:
         """One move; with a noise profile, `draw` sets where the block lands. Returns the new offset too."""
         site, yaw_error, offset_before = None, None, offset
         if self.stochastic:
@@ -112,6 +134,7 @@ class HandoverCore:
 
             def yaw_error(mover: Any, turn: Any) -> Any:  # the draw's, at this move's sigma
                 return noise.placement_std(mover, turn, drawn.tail)[1] * drawn.place_yaw
+
         tr = self.apply(pos, theta, arm, goal, goal_theta, goal_rel, action, site, yaw_error)
         if not self.stochastic:
             return tr, None
@@ -123,20 +146,32 @@ class HandoverCore:
             return tr, offset
         return self._missed(tr, missed, pos, theta, offset, offset_before)
 
-    def _missed(self, tr: dynamics.Transition, missed: np.ndarray, pos: Index, theta: Value, offset: np.ndarray,
-                offset_before: Any) -> tuple[dynamics.Transition, np.ndarray]:
+    def _missed(
+        self,
+        tr: dynamics.Transition,
+        missed: np.ndarray,
+        pos: Index,
+        theta: Value,
+        offset: np.ndarray,
+        offset_before: Any,
+    ) -> tuple[dynamics.Transition, np.ndarray]:
         """`tr` where the `missed` moves left the block where it lay: a missed final move is crwa,
         and architecture b's reward for it the worst orientation error's."""
         r = self.rules
         select = dynamics.select
         final_miss = missed & tr.terminated
         reward = tr.reward if self.arch == "a" else select(final_miss, r.missed_final_reward, tr.reward)
-        tr = tr._replace(pos=select(missed, pos, tr.pos), theta=select(missed, theta, tr.theta),
-                         reward=reward, outcome=select(final_miss, dynamics.CRWA, tr.outcome))
+        tr = tr._replace(
+            pos=select(missed, pos, tr.pos),
+            theta=select(missed, theta, tr.theta),
+            reward=reward,
+            outcome=select(final_miss, dynamics.CRWA, tr.outcome),
+        )
         return tr, np.where(np.asarray(missed)[..., None], offset_before, offset)
 
-    def expected_final_reward(self, pos: int, theta: float, goal: int, goal_theta: float, action: int,
-                              offset: np.ndarray) -> float:
+    def expected_final_reward(
+        self, pos: int, theta: float, goal: int, goal_theta: float, action: int, offset: np.ndarray
+    ) -> float:
         """Architecture b's reward for the final move `action` from this true state (one task, the
         stochastic mode), averaged over the profile's placement noise instead of drawn from it."""
         assert self.noise is not None  # the stochastic mode's
@@ -151,26 +186,38 @@ class HandoverCore:
         missed = float(self.noise.miss_probability(arm))
         return (1.0 - missed) * placed + missed * r.missed_final_reward
 
-    def move(self, pos: Index, theta: Value, goal: Index, goal_rel: Value, action: Index,
-             site: dynamics.Site | None = None) -> dynamics.Move:
+    def move(
+        self, pos: Index, theta: Value, goal: Index, goal_rel: Value, action: Index, site: dynamics.Site | None = None
+    ) -> dynamics.Move:
         """The pick-and-place an action asks for (after architecture a's rule)."""
         if self.arch == "a":
             assert self.final_arm is not None  # architecture a has one
             return dynamics.move_a(self.ws, self.rules, self.final_arm, pos, theta, goal, goal_rel, action, site)
         return dynamics.move_b(self.ws, pos, action, goal, site)
 
-    def apply(self, pos: Index, theta: Value, arm: Index, goal: Index, goal_theta: Value, goal_rel: Value,
-              action: Index, site: dynamics.Site | None = None,
-              yaw_error: dynamics.YawError | None = None) -> dynamics.Transition:
+    def apply(
+        self,
+        pos: Index,
+        theta: Value,
+        arm: Index,
+        goal: Index,
+        goal_theta: Value,
+        goal_rel: Value,
+        action: Index,
+        site: dynamics.Site | None = None,
+        yaw_error: dynamics.YawError | None = None,
+    ) -> dynamics.Transition:
         """The task's rules for one step, the block at `site` and its placement off by `yaw_error`."""
         if self.arch == "a":
             assert self.final_arm is not None
-            return dynamics.step_a(self.ws, self.rules, self.final_arm, pos, theta, arm, goal, goal_rel, action,
-                                   site, yaw_error)
+            return dynamics.step_a(
+                self.ws, self.rules, self.final_arm, pos, theta, arm, goal, goal_rel, action, site, yaw_error
+            )
         return dynamics.step_b(self.ws, self.rules, pos, theta, arm, goal, goal_theta, action, site, yaw_error)
 
-    def measure(self, pos: Index, theta: Value, offset: np.ndarray | None = None,
-                draw: Draw | None = None) -> tuple[np.ndarray, Any, dynamics.Site | None]:
+    def measure(
+        self, pos: Index, theta: Value, offset: np.ndarray | None = None, draw: Draw | None = None
+    ) -> tuple[np.ndarray, Any, dynamics.Site | None]:
         """What the camera sees: (xy, yaw, site) of the block, with the profile's sensor noise.
 
         On its grid point (offset None) the site is None, the grid's own."""
@@ -181,15 +228,28 @@ class HandoverCore:
         assert self.noise is not None and draw is not None
         sensor = self.noise.sensor
         seen = offset + sensor.position_std_mm * 1e-3 * draw.sense_xy
-        return self.ws.points[pos] + seen, wrap(theta + np.radians(sensor.yaw_std_deg) * draw.sense_yaw), \
-            self.site(pos, seen)
+        return (
+            self.ws.points[pos] + seen,
+            wrap(theta + np.radians(sensor.yaw_std_deg) * draw.sense_yaw),
+            self.site(pos, seen),
+        )
 
-    def observe(self, pos: Index, theta: Value, arm: Index, goal: Index, goal_theta: Value, goal_rel: Value,
-                offset: np.ndarray | None = None, draw: Draw | None = None) -> np.ndarray:
+    def observe(
+        self,
+        pos: Index,
+        theta: Value,
+        arm: Index,
+        goal: Index,
+        goal_theta: Value,
+        goal_rel: Value,
+        offset: np.ndarray | None = None,
+        draw: Draw | None = None,
+    ) -> np.ndarray:
         return self.encode(pos, self.measure(pos, theta, offset, draw), arm, goal, goal_theta, goal_rel)
 
-    def encode(self, pos: Index, measured: tuple, arm: Index, goal: Index, goal_theta: Value,
-               goal_rel: Value) -> np.ndarray:
+    def encode(
+        self, pos: Index, measured: tuple, arm: Index, goal: Index, goal_theta: Value, goal_rel: Value
+    ) -> np.ndarray:
         """The observation of a measurement (xy, yaw, site) of the block placed at grid point `pos`."""
         xy, seen_theta, site = measured
         if site is None and self.encoder.encoding == "relative":
@@ -198,8 +258,9 @@ class HandoverCore:
             return self.encoder.encode_a(xy, site, seen_theta, goal_rel, arm)
         return self.encoder.encode_b(xy, site, seen_theta, goal, goal_theta, arm)
 
-    def orientation_error(self, pos: Index, theta: Value, goal_theta: Value, goal_rel: Value,
-                          offset: np.ndarray | None = None) -> Any:
+    def orientation_error(
+        self, pos: Index, theta: Value, goal_theta: Value, goal_rel: Value, offset: np.ndarray | None = None
+    ) -> Any:
         """Yaw error, radians: of the block now (b), or of the final move made from here (a)."""
         if self.arch == "a":
             f = self.final_arm
@@ -207,8 +268,9 @@ class HandoverCore:
             return angle_error(theta - phi, goal_rel, self.rules.period)
         return angle_error(theta, goal_theta, self.rules.period)
 
-    def settled_outcome(self, tr: dynamics.Transition, goal: Index, offset: np.ndarray, placement_error: float,
-                        fallen: bool = False) -> int:
+    def settled_outcome(
+        self, tr: dynamics.Transition, goal: Index, offset: np.ndarray, placement_error: float, fallen: bool = False
+    ) -> int:
         """The outcome of a move a real (or simulated) cell made, from where the block settled: `nf` for a
         block on its side or, before the final move, where no arm reaches it; `crwa` for a final move that
         put it down more than one grid spacing (m, `placement_error`) from the goal; else the rules' own.

@@ -67,8 +67,10 @@ def check_render_mode(mode: str | None) -> str | None:
     if mode == "human":
         why = _no_window()
         if why:
-            raise DualarmError(f"render_mode='human' shows the cell in a window, and {why}; use "
-                               f"render_mode='rgb_array' and show or save the frames render() returns")
+            raise DualarmError(
+                f"render_mode='human' shows the cell in a window, and {why}; use "
+                f"render_mode='rgb_array' and show or save the frames render() returns"
+            )
     return mode
 
 
@@ -90,11 +92,17 @@ class HandoverEnv(gym.Env):
     metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 2}
     arch: str = ""
 
-    def __init__(self, config: ConfigSource = None, encoding: str = "raw", max_steps: int | None = None,
-                 noise: NoiseSource = None, render_mode: str | None = None, **core_options: Any) -> None:
+    def __init__(
+        self,
+        config: ConfigSource = None,
+        encoding: str = "raw",
+        max_steps: int | None = None,
+        noise: NoiseSource = None,
+        render_mode: str | None = None,
+        **core_options: Any,
+    ) -> None:
         self.render_mode = check_render_mode(render_mode)
-        self.core = HandoverCore.build(config, self.arch, encoding, max_steps=max_steps, noise=noise,
-                                       **core_options)
+        self.core = HandoverCore.build(config, self.arch, encoding, max_steps=max_steps, noise=noise, **core_options)
         self.observation_space = self.core.encoder.space()
         self.action_space = spaces.Discrete(self.core.n_actions)
         self._view: TopView | None = None  # made at the first frame
@@ -108,8 +116,15 @@ class HandoverEnv(gym.Env):
     def state(self) -> TaskState:
         """The true task state (what a planner or a recorder needs, whatever the encoding)."""
         offset = None if self._offset is None else (float(self._offset[0]), float(self._offset[1]))
-        return TaskState(int(self._pos), float(self._theta), int(self._arm), int(self._goal),
-                         float(self._goal_theta), float(self._goal_rel), offset)
+        return TaskState(
+            int(self._pos),
+            float(self._theta),
+            int(self._arm),
+            int(self._goal),
+            float(self._goal_theta),
+            float(self._goal_rel),
+            offset,
+        )
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Draw a task, or take `options["task"]` (a one-element `Tasks`)."""
@@ -191,13 +206,23 @@ class HandoverEnv(gym.Env):
     def _transition(self, action: int) -> tuple[dynamics.Transition, int, np.ndarray | None]:
         """(transition, outcome code, the block's new offset) of one step; NF ends the episode early."""
         self._draw = self._new_draw()
-        tr, offset = self.core.step(self._pos, self._theta, self._arm, self._goal, self._goal_theta,
-                                    self._goal_rel, action, self._offset, self._draw)
+        tr, offset = self.core.step(
+            self._pos,
+            self._theta,
+            self._arm,
+            self._goal,
+            self._goal_theta,
+            self._goal_rel,
+            action,
+            self._offset,
+            self._draw,
+        )
         return tr, int(tr.outcome), offset
 
     def _observe(self) -> np.ndarray:
-        return self.core.observe(self._pos, self._theta, self._arm, self._goal, self._goal_theta, self._goal_rel,
-                                 self._offset, self._draw)
+        return self.core.observe(
+            self._pos, self._theta, self._arm, self._goal, self._goal_theta, self._goal_rel, self._offset, self._draw
+        )
 
     def believed_goal(self) -> tuple[int, float, float]:
         """(goal, goal_theta, goal_rel) the controller aims at: the task's; the physics env's is what it read."""
@@ -211,8 +236,9 @@ class HandoverEnv(gym.Env):
         c = self.core
         info = {
             "outcome": dynamics.OUTCOMES[outcome],
-            "orientation_error": float(c.orientation_error(self._pos, self._theta, self._goal_theta,
-                                                           self._goal_rel, self._offset)),
+            "orientation_error": float(
+                c.orientation_error(self._pos, self._theta, self._goal_theta, self._goal_rel, self._offset)
+            ),
             "moves": self._moves,
             "moved": moved,
             "action_mask": self.action_masks(),
@@ -228,8 +254,15 @@ class HandoverAEnv(HandoverEnv):
 
     arch = "a"
 
-    def __init__(self, final_robot: str = "left", config: ConfigSource = None, encoding: str = "raw",
-                 max_steps: int | None = None, noise: NoiseSource = None, render_mode: str | None = None) -> None:
+    def __init__(
+        self,
+        final_robot: str = "left",
+        config: ConfigSource = None,
+        encoding: str = "raw",
+        max_steps: int | None = None,
+        noise: NoiseSource = None,
+        render_mode: str | None = None,
+    ) -> None:
         super().__init__(config, encoding, max_steps, noise, render_mode, final_robot=final_robot)
 
 
@@ -238,6 +271,13 @@ class HandoverBEnv(HandoverEnv):
 
     arch = "b"
 
-    def __init__(self, config: ConfigSource = None, encoding: str = "raw", max_steps: int | None = None,
-                 orientation_cost: float | None = None, noise: NoiseSource = None, render_mode: str | None = None):
+    def __init__(
+        self,
+        config: ConfigSource = None,
+        encoding: str = "raw",
+        max_steps: int | None = None,
+        orientation_cost: float | None = None,
+        noise: NoiseSource = None,
+        render_mode: str | None = None,
+    ):
         super().__init__(config, encoding, max_steps, noise, render_mode, orientation_cost=orientation_cost)

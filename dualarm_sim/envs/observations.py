@@ -60,14 +60,29 @@ class Encoder:
         object.__setattr__(self, "_centre_xy", self._centre.tolist())  # type: ignore[attr-defined]
         object.__setattr__(self, "_half_xy", self._half.tolist())  # type: ignore[attr-defined]
         # Each grid point's (phi of both arms, scaled xy, reach of both arms) as Python values, for a goal there.
-        object.__setattr__(self, "_goal_lists", list(zip(self.ws.phi.T.tolist(), self._points_xy.tolist(),  # type: ignore[attr-defined]
-                                                         self.ws.reach.T.tolist(), strict=True)))
+        object.__setattr__(
+            self,
+            "_goal_lists",
+            list(
+                zip(
+                    self.ws.phi.T.tolist(),
+                    self._points_xy.tolist(),  # type: ignore[attr-defined]
+                    self.ws.reach.T.tolist(),
+                    strict=True,
+                )
+            ),
+        )
 
     @property
     def size(self) -> int:
-        return {("a", "raw"): 5, ("b", "raw"): 7, ("a", "features"): 7, ("b", "features"): 9,
-                ("a", "relative"): 13 + 2 * TURN_BINS, ("b", "relative"): 21 + 4 * TURN_BINS}[
-            (self.arch, self.encoding)]
+        return {
+            ("a", "raw"): 5,
+            ("b", "raw"): 7,
+            ("a", "features"): 7,
+            ("b", "features"): 9,
+            ("a", "relative"): 13 + 2 * TURN_BINS,
+            ("b", "relative"): 21 + 4 * TURN_BINS,
+        }[(self.arch, self.encoding)]
 
     def space(self) -> spaces.Box:
         if self.encoding != "raw":
@@ -92,8 +107,7 @@ class Encoder:
             p = (p - self._centre) / self._half  # type: ignore[attr-defined]  # set in __post_init__, no fields
         return [p[..., 0], p[..., 1]]
 
-    def _relative(self, site: Site, theta: Value, final_rels: list,
-                  goal_reach: np.ndarray | None = None) -> list:
+    def _relative(self, site: Site, theta: Value, final_rels: list, goal_reach: np.ndarray | None = None) -> list:
         """Turns still needed for every (first arm, final arm), and the reach flags, as blocks of columns."""
         phi = np.asarray(site.phi)[:, None]  # (b1, 1, ...)
         turn = (2 * np.pi / self.period) * (np.array(final_rels) - (theta - phi))  # (b1, final, ...)
@@ -111,33 +125,52 @@ class Encoder:
         reach = [site.reach] if goal_reach is None else [site.reach, goal_reach]
         return [sin_cos.reshape(-1, *tasks), *reach, bumps.reshape(-1, *tasks)]
 
-    def encode_a(self, xy: np.ndarray, site: Site, theta: Value, goal_rel: Value,
-                 arm: Index) -> np.ndarray:
+    def encode_a(self, xy: np.ndarray, site: Site, theta: Value, goal_rel: Value, arm: Index) -> np.ndarray:
         """The block seen at xy (..., 2) with yaw theta; `site`: each arm's yaw and reach there."""
         # One task, its angles float64 (np.float64 is a float; a float32 yaw turns in float32 below).
-        if self.encoding == "relative" and np.ndim(xy) == 1 and isinstance(theta, float) \
-                and isinstance(goal_rel, float):
+        if (
+            self.encoding == "relative"
+            and np.ndim(xy) == 1
+            and isinstance(theta, float)
+            and isinstance(goal_rel, float)
+        ):
             return self._relative_one(xy, site, theta, goal_rel, None, int(arm))
         blocks = [np.array([*self._xy(xy), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]])]
         if self.encoding == "relative":
             blocks += self._relative(site, theta, [goal_rel])
         return _stack(blocks)
 
-    def encode_b(self, xy: np.ndarray, site: Site, theta: Value, goal: Index,
-                 goal_theta: Value, arm: Index) -> np.ndarray:
-        if self.encoding == "relative" and np.ndim(xy) == 1 and isinstance(theta, float) \
-                and isinstance(goal_theta, float):
+    def encode_b(
+        self, xy: np.ndarray, site: Site, theta: Value, goal: Index, goal_theta: Value, arm: Index
+    ) -> np.ndarray:
+        if (
+            self.encoding == "relative"
+            and np.ndim(xy) == 1
+            and isinstance(theta, float)
+            and isinstance(goal_theta, float)
+        ):
             return self._relative_one(xy, site, theta, goal_theta, int(goal), int(arm))
-        blocks = [np.array([*self._xy(xy), *self._angle(theta), *self._xy(self.ws.points[goal]),
-                            *self._angle(goal_theta), _ARM_CODE[arm]])]
+        blocks = [
+            np.array(
+                [
+                    *self._xy(xy),
+                    *self._angle(theta),
+                    *self._xy(self.ws.points[goal]),
+                    *self._angle(goal_theta),
+                    _ARM_CODE[arm],
+                ]
+            )
+        ]
         if self.encoding == "relative":
             phi_goal = self.ws.phi[:, goal]
-            blocks += self._relative(site, theta, [goal_theta - phi_goal[0], goal_theta - phi_goal[1]],
-                                     self.ws.reach[:, goal])
+            blocks += self._relative(
+                site, theta, [goal_theta - phi_goal[0], goal_theta - phi_goal[1]], self.ws.reach[:, goal]
+            )
         return _stack(blocks)
 
-    def _relative_one(self, xy: np.ndarray, site: Site, theta: float, goal_angle: float, goal: int | None,
-                      arm: int) -> np.ndarray:
+    def _relative_one(
+        self, xy: np.ndarray, site: Site, theta: float, goal_angle: float, goal: int | None, arm: int
+    ) -> np.ndarray:
         """One task's `relative` observation (a: goal_angle is goal_rel, goal None; b: goal_theta and
         the goal's index): `encode_a` / `encode_b` to the bit, in half the numpy calls and no numpy scalars.
 
@@ -169,9 +202,9 @@ class Encoder:
         exponent -= 1.0
         exponent *= _BUMP_KAPPA
         obs = np.zeros(len(head) + len(turns) * TURN_BINS, dtype=np.float32)
-        obs[:len(head)] = head
+        obs[: len(head)] = head
         # The bumps' far tails stay 0, as in `_relative`; float64 exp, cast to float32 as it is stored.
-        np.exp(exponent, out=obs[len(head):].reshape(exponent.shape), where=exponent >= _LOG_FLOAT32_TINY)
+        np.exp(exponent, out=obs[len(head) :].reshape(exponent.shape), where=exponent >= _LOG_FLOAT32_TINY)
         return obs
 
 

@@ -78,19 +78,42 @@ from dualarm_sim.sensing_model import SensingModel
 class HandoverPhysicsEnv(CellEnv):
     cell: PhysicsCell
 
-    def __init__(self, config: ConfigSource = None, encoding: str = "raw", max_steps: int | None = None,
-                 randomize: str | Preset | Variation | None = None, perturb: float = 0.0, self_calibrate: int = 0,
-                 closed_loop: bool = False, render_mode: str | None = None, sensing: str = "model",
-                 **core_options: Any) -> None:
-        super().__init__(config, encoding, max_steps, perturb=perturb, self_calibrate=self_calibrate,
-                         closed_loop=closed_loop, render_mode=render_mode, **core_options)
+    def __init__(
+        self,
+        config: ConfigSource = None,
+        encoding: str = "raw",
+        max_steps: int | None = None,
+        randomize: str | Preset | Variation | None = None,
+        perturb: float = 0.0,
+        self_calibrate: int = 0,
+        closed_loop: bool = False,
+        render_mode: str | None = None,
+        sensing: str = "model",
+        **core_options: Any,
+    ) -> None:
+        super().__init__(
+            config,
+            encoding,
+            max_steps,
+            perturb=perturb,
+            self_calibrate=self_calibrate,
+            closed_loop=closed_loop,
+            render_mode=render_mode,
+            **core_options,
+        )
         self.sensing = check_sensing(sensing)
         # A Variation is one drawn cell for every episode (the cell `deploy --virtual --preset` draws).
         self.fixed = randomize if isinstance(randomize, Variation) else None
-        self.preset = (randomize if isinstance(randomize, Preset) or randomize is None else
-                       load_preset(randomize) if isinstance(randomize, str) else None)
-        self.sensing_model = SensingModel.for_preset(self.preset if self.fixed is None else
-                                                     load_preset(self.fixed.preset))
+        self.preset = (
+            randomize
+            if isinstance(randomize, Preset) or randomize is None
+            else load_preset(randomize)
+            if isinstance(randomize, str)
+            else None
+        )
+        self.sensing_model = SensingModel.for_preset(
+            self.preset if self.fixed is None else load_preset(self.fixed.preset)
+        )
         self.cell = PhysicsCell(self.core.cell)
         self._pristine = self.cell.scene  # the nominal cell compiled once; variations copy its model
         self.variation: Variation | None = None
@@ -105,8 +128,9 @@ class HandoverPhysicsEnv(CellEnv):
         if self.senses is not None:
             self.senses.close()
         # Before the block is placed: rendered senses calibrate the camera with it first.
-        self.senses = self.cell.senses = senses_for(self.sensing, self.cell, self.core.cell, self.variation, seed,
-                                                    self.sensing_model)
+        self.senses = self.cell.senses = senses_for(
+            self.sensing, self.cell, self.core.cell, self.variation, seed, self.sensing_model
+        )
         self.cell.reset(self.core.ws.points[self._pos], self._theta, seed=seed)
         self.cell.hand_eye, self._sim_time = None, 0.0  # a cell set up anew calibrates anew
 
@@ -139,13 +163,15 @@ class HandoverPhysicsEnv(CellEnv):
     def _info(self, outcome: int, moved: bool) -> dict:
         info = super()._info(outcome, moved)
         r = self._last if moved and isinstance(self._last, MoveResult) else None
-        info.update({
-            "placement_error_mm": 1e3 * r.placement_error if r else 0.0,
-            "placement_yaw_error_deg": math.degrees(r.yaw_error) if r else 0.0,
-            "grasp_slip_mm": 1e3 * r.slip if r else 0.0,
-            "fell": bool(r.fallen or not r.lifted) if r else False,
-            "sim_time_s": self._sim_time,
-        })
+        info.update(
+            {
+                "placement_error_mm": 1e3 * r.placement_error if r else 0.0,
+                "placement_yaw_error_deg": math.degrees(r.yaw_error) if r else 0.0,
+                "grasp_slip_mm": 1e3 * r.slip if r else 0.0,
+                "fell": bool(r.fallen or not r.lifted) if r else False,
+                "sim_time_s": self._sim_time,
+            }
+        )
         if self.variation is not None:
             info["variation"] = self.variation.changed()
         return info
@@ -156,12 +182,31 @@ class HandoverPhysicsAEnv(HandoverPhysicsEnv):
 
     arch = "a"
 
-    def __init__(self, final_robot: str = "left", config: ConfigSource = None, encoding: str = "raw",
-                 max_steps: int | None = None, randomize: str | Preset | Variation | None = None,
-                 perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False,
-                 render_mode: str | None = None, sensing: str = "model") -> None:
-        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop, render_mode,
-                         sensing, final_robot=final_robot)
+    def __init__(
+        self,
+        final_robot: str = "left",
+        config: ConfigSource = None,
+        encoding: str = "raw",
+        max_steps: int | None = None,
+        randomize: str | Preset | Variation | None = None,
+        perturb: float = 0.0,
+        self_calibrate: int = 0,
+        closed_loop: bool = False,
+        render_mode: str | None = None,
+        sensing: str = "model",
+    ) -> None:
+        super().__init__(
+            config,
+            encoding,
+            max_steps,
+            randomize,
+            perturb,
+            self_calibrate,
+            closed_loop,
+            render_mode,
+            sensing,
+            final_robot=final_robot,
+        )
 
 
 class HandoverPhysicsBEnv(HandoverPhysicsEnv):
@@ -169,9 +214,28 @@ class HandoverPhysicsBEnv(HandoverPhysicsEnv):
 
     arch = "b"
 
-    def __init__(self, config: ConfigSource = None, encoding: str = "raw", max_steps: int | None = None,
-                 orientation_cost: float | None = None, randomize: str | Preset | Variation | None = None,
-                 perturb: float = 0.0, self_calibrate: int = 0, closed_loop: bool = False,
-                 render_mode: str | None = None, sensing: str = "model") -> None:
-        super().__init__(config, encoding, max_steps, randomize, perturb, self_calibrate, closed_loop, render_mode,
-                         sensing, orientation_cost=orientation_cost)
+    def __init__(
+        self,
+        config: ConfigSource = None,
+        encoding: str = "raw",
+        max_steps: int | None = None,
+        orientation_cost: float | None = None,
+        randomize: str | Preset | Variation | None = None,
+        perturb: float = 0.0,
+        self_calibrate: int = 0,
+        closed_loop: bool = False,
+        render_mode: str | None = None,
+        sensing: str = "model",
+    ) -> None:
+        super().__init__(
+            config,
+            encoding,
+            max_steps,
+            randomize,
+            perturb,
+            self_calibrate,
+            closed_loop,
+            render_mode,
+            sensing,
+            orientation_cost=orientation_cost,
+        )

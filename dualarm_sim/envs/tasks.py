@@ -38,8 +38,7 @@ def goal_region(ws: Workspace, arch: str, final_arm: int | None) -> np.ndarray:
     return only_region(ws, final_arm)
 
 
-def sample_tasks(ws: Workspace, arch: str, rng: np.random.Generator, n: int,
-                 final_arm: int | None = None) -> Tasks:
+def sample_tasks(ws: Workspace, arch: str, rng: np.random.Generator, n: int, final_arm: int | None = None) -> Tasks:
     """Start uniform over S (position over M', yaw over the circle); goals as the architecture needs."""
     goals = goal_region(ws, arch, final_arm)
     return Tasks(
@@ -63,6 +62,10 @@ def evaluation_tasks(ws: Workspace, arch: str, seed: int, n: int) -> tuple[Tasks
     goals = np.concatenate(regions)
     goal = goals[rng.integers(0, len(goals), n)]
     final_arm = (~ws.reach[0, goal]).astype(np.int64)  # in M'_R - M'_m: the right arm
-    tasks = Tasks(start=rng.integers(0, ws.size, n), theta=rng.uniform(-np.pi, np.pi, n),
-                  goal=goal, goal_theta=rng.uniform(-np.pi, np.pi, n))
+    tasks = Tasks(
+        start=rng.integers(0, ws.size, n),
+        theta=rng.uniform(-np.pi, np.pi, n),
+        goal=goal,
+        goal_theta=rng.uniform(-np.pi, np.pi, n),
+    )
     return tasks, final_arm

@@ -27,13 +27,23 @@ class TopView:
         self._canvas = FigureCanvasAgg(self._figure)
         ax = self._figure.add_axes((0, 0, 1, 1))
         reach = ws.reach.astype(bool)
-        for points, colour in zip((reach[0] & ~reach[1], reach[1] & ~reach[0], reach[0] & reach[1]),
-                                  _REGION_COLOURS, strict=True):
+        for points, colour in zip(
+            (reach[0] & ~reach[1], reach[1] & ~reach[0], reach[0] & reach[1]), _REGION_COLOURS, strict=True
+        ):
             ax.scatter(ws.points[points, 0], ws.points[points, 1], s=6, marker="s", linewidths=0, c=colour)
         for base in config.bases:
             ax.add_patch(Circle((base.x, base.y), config.arm.base_radius, color="0.35"))
-            ax.quiver(base.x, base.y, np.cos(base.yaw), np.sin(base.yaw), angles="xy", scale_units="xy",
-                      scale=1 / ARROW, color="k", width=0.004)
+            ax.quiver(
+                base.x,
+                base.y,
+                np.cos(base.yaw),
+                np.sin(base.yaw),
+                angles="xy",
+                scale_units="xy",
+                scale=1 / ARROW,
+                color="k",
+                width=0.004,
+            )
         pose = dict(angles="xy", scale_units="xy", scale=1 / ARROW, pivot="middle", width=0.008)
         self._block = ax.quiver(0, 0, 1, 0, color="k", label="block", **pose)
         self._goal = ax.quiver(0, 0, 1, 0, color="#1a9850", label="goal", **pose)

@@ -88,10 +88,15 @@ class BlockColours:
         """The colours of the simulated brick: assets/duplo/duplo.xml's `brick` and `marker` classes."""
         root = ET.parse(path).getroot()
         # Both classes hold a geom with an rgba in the shipped file; a broken one fails here, loudly enough.
-        rgba = {d.get("class"): d.find("geom").get("rgba") for d in root.iter("default")  # type: ignore[union-attr]
-                if d.get("class") in ("brick", "marker")}
-        brick, marker = (tuple(float(v) for v in rgba[k].split()[:3])  # type: ignore[union-attr]
-                         for k in ("brick", "marker"))
+        rgba = {
+            d.get("class"): d.find("geom").get("rgba")  # type: ignore[union-attr]
+            for d in root.iter("default")
+            if d.get("class") in ("brick", "marker")
+        }
+        brick, marker = (
+            tuple(float(v) for v in rgba[k].split()[:3])  # type: ignore[union-attr]
+            for k in ("brick", "marker")
+        )
         return cls(brick=brick, marker=marker)  # type: ignore[arg-type]  # three values each: rgb
 
 
@@ -107,9 +112,13 @@ class Detection:
     fit_rms_px: float  # the outline's distance from the fitted silhouette, RMS
 
     def as_dict(self) -> dict:
-        return {"x_mm": round(1e3 * float(self.xy[0]), 3), "y_mm": round(1e3 * float(self.xy[1]), 3),
-                "yaw_deg": round(math.degrees(self.yaw), 3), "area_px": int(self.area_px),
-                "fit_rms_px": round(float(self.fit_rms_px), 3)}
+        return {
+            "x_mm": round(1e3 * float(self.xy[0]), 3),
+            "y_mm": round(1e3 * float(self.xy[1]), 3),
+            "yaw_deg": round(math.degrees(self.yaw), 3),
+            "area_px": int(self.area_px),
+            "fit_rms_px": round(float(self.fit_rms_px), 3),
+        }
 
 
 def mean_detection(seen: list[Detection]) -> Detection:
@@ -119,11 +128,14 @@ def mean_detection(seen: list[Detection]) -> Detection:
     figures are the frames' means, the area their median."""
     if not seen:
         raise ValueError("no detections to average")
-    return Detection(xy=np.mean([d.xy for d in seen], axis=0), yaw=circular_mean([d.yaw for d in seen]),
-                     centre_px=np.mean([d.centre_px for d in seen], axis=0),
-                     marker_px=np.mean([d.marker_px for d in seen], axis=0),
-                     area_px=int(np.median([d.area_px for d in seen])),
-                     fit_rms_px=float(np.mean([d.fit_rms_px for d in seen])))
+    return Detection(
+        xy=np.mean([d.xy for d in seen], axis=0),
+        yaw=circular_mean([d.yaw for d in seen]),
+        centre_px=np.mean([d.centre_px for d in seen], axis=0),
+        marker_px=np.mean([d.marker_px for d in seen], axis=0),
+        area_px=int(np.median([d.area_px for d in seen])),
+        fit_rms_px=float(np.mean([d.fit_rms_px for d in seen])),
+    )
 
 
 def circular_mean(angles: ArrayLike) -> float:
@@ -149,8 +161,13 @@ def _hue_deg(rgb: tuple[float, float, float]) -> float:
 class BlockDetector:
     """detect(frame) -> Detection, for the cell's camera and block."""
 
-    def __init__(self, camera: CameraModel, config: CellConfig, colours: BlockColours | None = None,
-                 max_fit_rms_px: float = MAX_FIT_RMS_PX):
+    def __init__(
+        self,
+        camera: CameraModel,
+        config: CellConfig,
+        colours: BlockColours | None = None,
+        max_fit_rms_px: float = MAX_FIT_RMS_PX,
+    ):
         self.max_fit_rms_px = max_fit_rms_px
         self.camera = camera
         self.colours = colours if colours is not None else BlockColours.from_block_model()
@@ -178,8 +195,10 @@ class BlockDetector:
             return coloured & (np.abs((degrees - target + 180.0) % 360.0 - 180.0) <= tolerance)[hue]
 
         # The marker is looked for on the brick only, where the table's colour does not matter.
-        return (near(self._brick_hue, BRICK_HUE_TOLERANCE_DEG) & contrast,
-                near(self._marker_hue, MARKER_HUE_TOLERANCE_DEG))
+        return (
+            near(self._brick_hue, BRICK_HUE_TOLERANCE_DEG) & contrast,
+            near(self._marker_hue, MARKER_HUE_TOLERANCE_DEG),
+        )
 
     def _pixels(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(hue 0..255 for 0..360 deg, has a colour, differs from the table) per pixel of an RGB frame."""
@@ -188,8 +207,10 @@ class BlockDetector:
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
             raise VisionError(f"a frame must be an RGB uint8 image, got shape {frame.shape} of {frame.dtype}")
         if frame.shape[:2] != (self.camera.height, self.camera.width):
-            raise VisionError(f"the frame is {frame.shape[1]} x {frame.shape[0]}, the camera model "
-                              f"{self.camera.width} x {self.camera.height} (cell.toml [camera])")
+            raise VisionError(
+                f"the frame is {frame.shape[1]} x {frame.shape[0]}, the camera model "
+                f"{self.camera.width} x {self.camera.height} (cell.toml [camera])"
+            )
         r, g, b = frame[..., 0], frame[..., 1], frame[..., 2]
         hi, lo = cv2.max(cv2.max(r, g), b), cv2.min(cv2.min(r, g), b)
         # The table fills most of the view: whatever its colour and light, the median pixel is table.
@@ -214,23 +235,31 @@ class BlockDetector:
         order = np.argsort(-areas)
         candidates = [1 + i for i in order if areas[i] >= MIN_AREA * self._top_area]
         big = [1 + i for i in order if areas[i] > MAX_AREA * self._top_area]
-        if big and not candidates[len(big):]:
-            raise AmbiguousBlockError(f"a brick-coloured region of {areas[big[0] - 1]} px, more than a 2x2 brick "
-                                      f"(about {self._top_area:.0f} px): bricks touching, or something else red?")
+        if big and not candidates[len(big) :]:
+            raise AmbiguousBlockError(
+                f"a brick-coloured region of {areas[big[0] - 1]} px, more than a 2x2 brick "
+                f"(about {self._top_area:.0f} px): bricks touching, or something else red?"
+            )
         candidates = [c for c in candidates if c not in big]
         if not candidates:
             largest = int(areas[order[0]]) if n > 1 else 0
             if largest >= NOISE_AREA * self._top_area:
-                raise BlockNotFoundError(f"the block is not whole in the frame: the largest brick-coloured region "
-                                         f"is {largest} px of the {self._top_area:.0f} px a 2x2 brick covers "
-                                         f"(hidden by an arm, or partly outside the view?)")
-            raise BlockNotFoundError("no block in the frame: nothing of the brick's colour (is it off the table, "
-                                     "outside the view, or under an arm?)")
+                raise BlockNotFoundError(
+                    f"the block is not whole in the frame: the largest brick-coloured region "
+                    f"is {largest} px of the {self._top_area:.0f} px a 2x2 brick covers "
+                    f"(hidden by an arm, or partly outside the view?)"
+                )
+            raise BlockNotFoundError(
+                "no block in the frame: nothing of the brick's colour (is it off the table, "
+                "outside the view, or under an arm?)"
+            )
         if len(candidates) > 1:
-            where = ", ".join(f"({stats[c, 0] + stats[c, 2] / 2:.0f}, {stats[c, 1] + stats[c, 3] / 2:.0f})"
-                              for c in candidates)
-            raise AmbiguousBlockError(f"{len(candidates)} regions look like the block, at pixels {where}: "
-                                      f"take the other bricks off the table")
+            where = ", ".join(
+                f"({stats[c, 0] + stats[c, 2] / 2:.0f}, {stats[c, 1] + stats[c, 3] / 2:.0f})" for c in candidates
+            )
+            raise AmbiguousBlockError(
+                f"{len(candidates)} regions look like the block, at pixels {where}: take the other bricks off the table"
+            )
         label = candidates[0]
         x0, y0, w, h = stats[label, :4]
         if x0 == 0 or y0 == 0 or x0 + w >= self.camera.width or y0 + h >= self.camera.height:
@@ -244,9 +273,11 @@ class BlockDetector:
 
         xy, yaw90, rms = self._fit_outline(contour, filled)
         if rms > self.max_fit_rms_px:
-            raise VisionError(f"the outline does not fit a 2x2 brick (RMS {rms:.2f} px, at most "
-                              f"{self.max_fit_rms_px:g}): "
-                              f"partly hidden, tilted, or another object touching it?")
+            raise VisionError(
+                f"the outline does not fit a 2x2 brick (RMS {rms:.2f} px, at most "
+                f"{self.max_fit_rms_px:g}): "
+                f"partly hidden, tilted, or another object touching it?"
+            )
         marker_px = self._marker(hue, coloured, filled)
         yaw = self._quarter(xy, yaw90, marker_px)
         centre_px = self.camera.project(np.array([xy[0], xy[1], self.size[2]]))
@@ -283,11 +314,17 @@ class BlockDetector:
         # The silhouette's centre lies between the top and bottom faces' projections.
         xy0 = self.camera.to_plane(np.array([cu, cv]), 0.5 * self.size[2])
         yaw0 = -math.radians(angle)  # rows go down: an image angle is the negative of a world one
-        fit = least_squares(self._outline_distance, np.array([xy0[0], xy0[1], yaw0]), args=(contour,),
-                            loss="soft_l1", f_scale=0.5, x_scale=np.array([1e-3, 1e-3, 1e-2]),
-                            diff_step=np.array([1e-4, 1e-4, 1e-3]) / np.maximum(1.0, np.abs([xy0[0], xy0[1], yaw0])))
+        fit = least_squares(
+            self._outline_distance,
+            np.array([xy0[0], xy0[1], yaw0]),
+            args=(contour,),
+            loss="soft_l1",
+            f_scale=0.5,
+            x_scale=np.array([1e-3, 1e-3, 1e-2]),
+            diff_step=np.array([1e-4, 1e-4, 1e-3]) / np.maximum(1.0, np.abs([xy0[0], xy0[1], yaw0])),
+        )
         residual = self._outline_distance(fit.x, contour)
-        return fit.x[:2].copy(), float(fit.x[2]), float(np.sqrt(np.mean(residual ** 2)))
+        return fit.x[:2].copy(), float(fit.x[2]), float(np.sqrt(np.mean(residual**2)))
 
     def _marker(self, hue: np.ndarray, coloured: np.ndarray, filled: np.ndarray) -> np.ndarray:
         """The marker stud's centroid: the brick's pixels split in two by hue (2-means, from the region's median
@@ -313,8 +350,10 @@ class BlockDetector:
         found = [i for i in range(1, n) if lo <= stats[i, cv2.CC_STAT_AREA] <= hi]
         if not found:
             seen = int(stats[1:, cv2.CC_STAT_AREA].max()) if n > 1 else 0
-            raise VisionError(f"the block's marker stud is not seen ({seen} px of its colour on the block, "
-                              f"a stud is about {self._marker_area:.0f} px): its yaw cannot be told")
+            raise VisionError(
+                f"the block's marker stud is not seen ({seen} px of its colour on the block, "
+                f"a stud is about {self._marker_area:.0f} px): its yaw cannot be told"
+            )
         if len(found) > 1:
             raise AmbiguousBlockError(f"{len(found)} marker-coloured spots on the block: its yaw cannot be told")
         return centroids[found[0]] + 0.5
@@ -324,13 +363,17 @@ class BlockDetector:
         rel = self.camera.to_plane(marker_px, self._marker_z) - xy
         radius = float(np.hypot(*rel))
         if abs(radius - self._marker_radius) > MARKER_RADIUS_TOLERANCE * self._marker_radius:
-            raise VisionError(f"the marker is {1e3 * radius:.1f} mm from the block's centre, a corner stud "
-                              f"{1e3 * self._marker_radius:.1f} mm: not the block's marker?")
+            raise VisionError(
+                f"the marker is {1e3 * radius:.1f} mm from the block's centre, a corner stud "
+                f"{1e3 * self._marker_radius:.1f} mm: not the block's marker?"
+            )
         seen = math.atan2(rel[1], rel[0]) - math.pi / 4
         quarter = round(float(wrap(seen - yaw90)) / (math.pi / 2))
         yaw = float(wrap(yaw90 + quarter * math.pi / 2))
         off = abs(float(wrap(seen - yaw)))
         if off > math.radians(MARKER_ANGLE_TOLERANCE_DEG):
-            raise VisionError(f"the marker lies {math.degrees(off):.0f} deg off the outline's nearest corner: "
-                              f"the block's yaw cannot be told")
+            raise VisionError(
+                f"the marker lies {math.degrees(off):.0f} deg off the outline's nearest corner: "
+                f"the block's yaw cannot be told"
+            )
         return yaw

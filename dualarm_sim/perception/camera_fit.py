@@ -63,8 +63,9 @@ def marks(config: CellConfig, n: int, visible: Callable[[np.ndarray], bool] | No
     return points[chosen]
 
 
-def fit_camera(nominal: CameraModel, world_xy: np.ndarray, pixels: np.ndarray, height: float,
-               table_distance: float | None = None) -> tuple[CameraModel, float]:
+def fit_camera(
+    nominal: CameraModel, world_xy: np.ndarray, pixels: np.ndarray, height: float, table_distance: float | None = None
+) -> tuple[CameraModel, float]:
     """(the camera that maps the marks at `height` to their `pixels`, RMS residual in px).
 
     `table_distance`: the depth camera's distance to the table (m). With it the camera's height is
@@ -86,18 +87,32 @@ def fit_camera(nominal: CameraModel, world_xy: np.ndarray, pixels: np.ndarray, h
         fitted = dataclasses.replace(nominal, position=np.array([sx / s, sy / s, height + nominal.focal / s]))
     else:
         focal = s * (table_distance - height)
-        fitted = dataclasses.replace(nominal, position=np.array([sx / s, sy / s, table_distance]),
-                                     fovy=2.0 * math.atan(0.5 * nominal.height / focal))
-    rms = float(np.sqrt(np.mean(np.sum((fitted.project(np.column_stack([world_xy, np.full(n, height)]))
-                                        - pixels) ** 2, axis=1))))
+        fitted = dataclasses.replace(
+            nominal,
+            position=np.array([sx / s, sy / s, table_distance]),
+            fovy=2.0 * math.atan(0.5 * nominal.height / focal),
+        )
+    rms = float(
+        np.sqrt(
+            np.mean(np.sum((fitted.project(np.column_stack([world_xy, np.full(n, height)])) - pixels) ** 2, axis=1))
+        )
+    )
     if rms > MAX_RMS_PX:
-        raise CameraCalibrationError(f"the marks do not fit a level camera: {rms:.2f} px RMS (at most {MAX_RMS_PX}); "
-                                     "was the block off a mark, or is the camera tilted?")
+        raise CameraCalibrationError(
+            f"the marks do not fit a level camera: {rms:.2f} px RMS (at most {MAX_RMS_PX}); "
+            "was the block off a mark, or is the camera tilted?"
+        )
     return fitted, rms
 
 
-def calibrate(camera: Any, config: CellConfig, place: Callable[[int, np.ndarray], object], points: np.ndarray,
-              on_mark: Callable[[int, dict], None] | None = None, depth: bool = False) -> tuple[CameraModel, float]:
+def calibrate(
+    camera: Any,
+    config: CellConfig,
+    place: Callable[[int, np.ndarray], object],
+    points: np.ndarray,
+    on_mark: Callable[[int, dict], None] | None = None,
+    depth: bool = False,
+) -> tuple[CameraModel, float]:
     """Put the block at each point (`place`), detect it through the camera's present model, fit the camera.
 
     The detector's top-face centre is its pixel, in the mean of FRAMES_PER_MARK frames of the block at rest;
@@ -120,17 +135,30 @@ def calibrate(camera: Any, config: CellConfig, place: Callable[[int, np.ndarray]
         if depth_frame is not None:
             distances.append(float(np.median(depth_frame)))
         if on_mark:
-            on_mark(k, {"mark_mm": [round(1e3 * float(v), 1) for v in xy], "pixel": [round(float(v), 2)
-                                                                                   for v in detection.centre_px]})
+            on_mark(
+                k,
+                {
+                    "mark_mm": [round(1e3 * float(v), 1) for v in xy],
+                    "pixel": [round(float(v), 2) for v in detection.centre_px],
+                },
+            )
     if len(used) < MIN_MARKS:
-        raise CameraCalibrationError(f"the block was seen at {len(used)} of {len(points)} marks, at least {MIN_MARKS} "
-                                     f"are needed; {'; '.join(refused)}")
-    return fit_camera(camera.model, np.array(used), np.array(pixels), float(detector.size[2]),
-                      float(np.median(distances)) if distances else None)
+        raise CameraCalibrationError(
+            f"the block was seen at {len(used)} of {len(points)} marks, at least {MIN_MARKS} "
+            f"are needed; {'; '.join(refused)}"
+        )
+    return fit_camera(
+        camera.model,
+        np.array(used),
+        np.array(pixels),
+        float(detector.size[2]),
+        float(np.median(distances)) if distances else None,
+    )
 
 
-def still_frame(camera: Any, depth: bool = False,
-                frames: int = FRAMES_PER_MARK) -> tuple[np.ndarray, np.ndarray | None]:
+def still_frame(
+    camera: Any, depth: bool = False, frames: int = FRAMES_PER_MARK
+) -> tuple[np.ndarray, np.ndarray | None]:
     """The mean of `frames` frames (and depth frames) of a scene at rest: the sensor's noise averages out."""
     colour, distance = [], []
     for _ in range(frames):

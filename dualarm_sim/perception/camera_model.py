@@ -27,8 +27,9 @@ class CameraModel:
     @classmethod
     def from_config(cls, config: CellConfig) -> CameraModel:
         c = config.camera
-        return cls(width=int(c.width), height=int(c.height), fovy=float(c.fovy),
-                   position=np.asarray(c.position, dtype=float))
+        return cls(
+            width=int(c.width), height=int(c.height), fovy=float(c.fovy), position=np.asarray(c.position, dtype=float)
+        )
 
     @property
     def focal(self) -> float:

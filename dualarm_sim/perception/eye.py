@@ -53,8 +53,11 @@ class Eye:
     def gripper(self, arm: int, frames: int = SIGHTING_FRAMES) -> tuple[np.ndarray, float]:
         """(the arm's grasp point, xyz with z over the table, m; the gripper's yaw, rad), from its fiducial
         (the card's pose in colour and depth) and where the grasp point lies from the card."""
-        seen = self._look(frames, lambda frame, depth: card_in_space(
-            self.model, self.cards.find(frame, GRIPPER_IDS[arm]), depth), depth=True)
+        seen = self._look(
+            frames,
+            lambda frame, depth: card_in_space(self.model, self.cards.find(frame, GRIPPER_IDS[arm]), depth),
+            depth=True,
+        )
         yaw = circular_mean([y for _, y in seen])
         c, s = math.cos(yaw), math.sin(yaw)
         dx, dy, dz = self._fiducial_to_grasp
@@ -63,8 +66,11 @@ class Eye:
 
     def goal(self, frames: int = OBSERVATION_FRAMES) -> tuple[np.ndarray, float]:
         """(the goal card's centre on the table, xy m; the yaw its printed rows point along, rad)."""
-        seen = self._look(frames, lambda frame, _: card_on_table(self.model, self.cards.find(frame, GOAL_ID),
-                                                                 CARD_THICKNESS), depth=False)
+        seen = self._look(
+            frames,
+            lambda frame, _: card_on_table(self.model, self.cards.find(frame, GOAL_ID), CARD_THICKNESS),
+            depth=False,
+        )
         return np.mean([xy for xy, _ in seen], axis=0), circular_mean([y for _, y in seen])
 
     def _look(self, frames: int, measure: Callable[..., Any], depth: bool) -> list:
@@ -82,4 +88,3 @@ class Eye:
             assert failed is not None
             raise failed
         return seen
-

@@ -94,14 +94,23 @@ class MarkerDetector:
         gray = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2GRAY)
         corners, ids, rejected = self._detector.detectMarkers(gray)
         # OpenCV puts a pixel's centre at its integer coordinates; CameraModel at +0.5 (hardware/camera.py).
-        found = [c.reshape(4, 2).astype(float) + 0.5
-                 for c, i in zip(corners, [] if ids is None else ids.ravel(), strict=False) if i == marker_id]
+        found = [
+            c.reshape(4, 2).astype(float) + 0.5
+            for c, i in zip(corners, [] if ids is None else ids.ravel(), strict=False)
+            if i == marker_id
+        ]
         if len(found) > 1:
             raise MarkerError(f"marker {marker_id} is in the frame {len(found)} times: which one is meant is ambiguous")
         if not found:
             cut = any(not self._inside(c.reshape(4, 2) + 0.5) for c in rejected)
-            raise MarkerError(f"marker {marker_id} not found" + (" (a marker-like shape is cut by the image's border)"
-                                                                 if cut else " (out of view, hidden or too dark)"))
+            raise MarkerError(
+                f"marker {marker_id} not found"
+                + (
+                    " (a marker-like shape is cut by the image's border)"
+                    if cut
+                    else " (out of view, hidden or too dark)"
+                )
+            )
         if not self._inside(found[0]):
             raise MarkerError(f"marker {marker_id} touches the image's border: it may be cut, its pose is not measured")
         return Sighting(marker_id, found[0])

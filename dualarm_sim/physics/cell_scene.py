@@ -58,8 +58,7 @@ def card_material(model: mjcf.RootElement, name: str, marker_id: int) -> mjcf.El
     png = cv2.imencode(".png", bgr)[1].tobytes()
     texture = model.asset.add("texture", name=name, type="2d", file=mjcf.Asset(png, ".png"))
     # Matte paper: a little specular, like the table's.
-    return model.asset.add("material", name=name, texture=texture, texrepeat=[1, 1], texuniform=False,
-                           specular=0.05)
+    return model.asset.add("material", name=name, texture=texture, texrepeat=[1, 1], texuniform=False, specular=0.05)
 
 
 def arm_model(arm: ArmGeometry, servo: ServoModel, fiducial_size: float, fiducial_id: int) -> mjcf.RootElement:
@@ -70,9 +69,11 @@ def arm_model(arm: ArmGeometry, servo: ServoModel, fiducial_size: float, fiducia
     gripper_servo = find("geom", "gripper_servo")
     top = gripper_servo.pos[2] + model.find("default", "servo").geom.size[2]
     half = card_side(fiducial_size) / 2
-    find("geom", "fiducial").set_attributes(size=[half, half, CARD_THICKNESS / 2],
-                                            pos=[*gripper_servo.pos[:2], top + CARD_THICKNESS / 2],
-                                            material=card_material(model, "fiducial", fiducial_id))
+    find("geom", "fiducial").set_attributes(
+        size=[half, half, CARD_THICKNESS / 2],
+        pos=[*gripper_servo.pos[:2], top + CARD_THICKNESS / 2],
+        material=card_material(model, "fiducial", fiducial_id),
+    )
     find("site", "fiducial").pos = [*gripper_servo.pos[:2], top + CARD_THICKNESS]
     for joint, kp, torque in zip(JOINTS, servo.stiffness, servo.torque_limit, strict=True):
         find("actuator", joint).set_attributes(kp=kp, forcerange=[-torque, torque])
@@ -131,8 +132,11 @@ def _brick_mesh(config: CellConfig) -> trimesh.Trimesh:
         trimesh.creation.box([sx, sy, WALL], _at(0, 0, sz - WALL / 2)),
     ]
     for x, y in _stud_centres(config):
-        parts.append(trimesh.creation.cylinder(STUD_DIAMETER / 2, STUD_HEIGHT, sections=32,
-                                               transform=_at(x, y, sz + STUD_HEIGHT / 2)))
+        parts.append(
+            trimesh.creation.cylinder(
+                STUD_DIAMETER / 2, STUD_HEIGHT, sections=32, transform=_at(x, y, sz + STUD_HEIGHT / 2)
+            )
+        )
     mesh = trimesh.util.concatenate(parts)
     assert isinstance(mesh, trimesh.Trimesh)  # of Trimesh parts
     return mesh
@@ -176,8 +180,12 @@ def block_inertia(config: CellConfig) -> BlockInertia:
 
 def _toothpick_mesh(config: CellConfig) -> trimesh.Trimesh:
     b = config.block
-    return trimesh.creation.cylinder(b.toothpick_diameter / 2, b.toothpick_length, sections=24,
-                                     transform=_at(0, 0, b.size[2] + b.toothpick_length / 2))
+    return trimesh.creation.cylinder(
+        b.toothpick_diameter / 2,
+        b.toothpick_length,
+        sections=24,
+        transform=_at(0, 0, b.size[2] + b.toothpick_length / 2),
+    )
 
 
 def block_model(config: CellConfig) -> mjcf.RootElement:
@@ -195,8 +203,13 @@ def block_model(config: CellConfig) -> mjcf.RootElement:
     model.worldbody.add("geom", name="brick", dclass="brick", mesh=mesh)
     x, y = _stud_centres(config)[0]
     # A cap 0.2 mm proud of the stud, so the renderer shows it instead of the stud.
-    model.worldbody.add("geom", name="marker", dclass="marker", size=[STUD_DIAMETER / 2 + 2e-4, STUD_HEIGHT / 2 + 1e-4],
-                        pos=[x, y, b.size[2] + STUD_HEIGHT / 2])
+    model.worldbody.add(
+        "geom",
+        name="marker",
+        dclass="marker",
+        size=[STUD_DIAMETER / 2 + 2e-4, STUD_HEIGHT / 2 + 1e-4],
+        pos=[x, y, b.size[2] + STUD_HEIGHT / 2],
+    )
     model.worldbody.add("site", name="marker", dclass="block", pos=[x, y, b.size[2] + STUD_HEIGHT])
     pick = model.find("geom", "toothpick")
     pick.size = [b.toothpick_diameter / 2]
@@ -219,22 +232,54 @@ def build_cell(config: CellConfig, timestep: float | None = None) -> mjcf.RootEl
 
     root.visual.headlight.ambient = [0.35, 0.35, 0.35]
     root.visual.headlight.diffuse = [0.4, 0.4, 0.4]
-    root.asset.add("texture", name="skybox", type="skybox", builtin="gradient", rgb1=[0.85, 0.88, 0.92],
-                   rgb2=[0.4, 0.45, 0.5], width=64, height=64)
+    root.asset.add(
+        "texture",
+        name="skybox",
+        type="skybox",
+        builtin="gradient",
+        rgb1=[0.85, 0.88, 0.92],
+        rgb2=[0.4, 0.45, 0.5],
+        width=64,
+        height=64,
+    )
     table = root.asset.add("material", name="table", rgba=[0.82, 0.8, 0.76, 1], specular=0.05)
-    root.worldbody.add("light", name="top_light", pos=[0, 0, 1.5], dir=[0, 0, -1], directional=True,
-                       diffuse=[0.6, 0.6, 0.6], castshadow=False)
+    root.worldbody.add(
+        "light",
+        name="top_light",
+        pos=[0, 0, 1.5],
+        dir=[0, 0, -1],
+        directional=True,
+        diffuse=[0.6, 0.6, 0.6],
+        castshadow=False,
+    )
     # The table top is the plane z = 0 (collisions treat a plane as unbounded; size is for drawing).
-    root.worldbody.add("geom", name="table", type="plane", size=[0.45, 0.3, 0.01], material=table,
-                       contype=_WORLD_BIT, conaffinity=_WORLD_BIT | _ARM_BITS[0] | _ARM_BITS[1])
+    root.worldbody.add(
+        "geom",
+        name="table",
+        type="plane",
+        size=[0.45, 0.3, 0.01],
+        material=table,
+        contype=_WORLD_BIT,
+        conaffinity=_WORLD_BIT | _ARM_BITS[0] | _ARM_BITS[1],
+    )
 
     side = card_side(config.markers.goal_size)
     # A mocap body: the task lays the card where it wants it (PhysicsCell.place_goal); its geom's white
     # rgba multiplies the texture, as the arms' class `card` does, so a randomized tint shows on it.
     goal = root.worldbody.add("body", name="goal", mocap=True, pos=GOAL_STOWED)
-    goal.add("geom", name="goal_card", type="box", size=[side / 2, side / 2, CARD_THICKNESS / 2],
-             pos=[0, 0, CARD_THICKNESS / 2], material=card_material(root, "goal_card", GOAL_ID),
-             rgba=[1, 1, 1, 1], group=2, contype=0, conaffinity=0, density=0)
+    goal.add(
+        "geom",
+        name="goal_card",
+        type="box",
+        size=[side / 2, side / 2, CARD_THICKNESS / 2],
+        pos=[0, 0, CARD_THICKNESS / 2],
+        material=card_material(root, "goal_card", GOAL_ID),
+        rgba=[1, 1, 1, 1],
+        group=2,
+        contype=0,
+        conaffinity=0,
+        density=0,
+    )
     goal.add("site", name="goal_card", pos=[0, 0, CARD_THICKNESS], group=4, size=[0.003])
 
     for index, name in enumerate(ARMS):
@@ -253,8 +298,12 @@ def build_cell(config: CellConfig, timestep: float | None = None) -> mjcf.RootEl
     frame.add("freejoint", name="block")
     inertia = block_inertia(config)
     i = inertia.inertia
-    frame.add("inertial", pos=inertia.com, mass=inertia.mass,
-              fullinertia=[i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]])
+    frame.add(
+        "inertial",
+        pos=inertia.com,
+        mass=inertia.mass,
+        fullinertia=[i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]],
+    )
 
     cam = config.camera
     # Looking straight down (a MuJoCo camera looks along its -z): image right = world +x, image up = +y.
@@ -303,8 +352,9 @@ def compile_cell(config: CellConfig, timestep: float | None = None) -> CellScene
 
     joints = ids(mujoco.mjtObj.mjOBJ_JOINT, JOINTS)
     fingers = ids(mujoco.mjtObj.mjOBJ_JOINT, ("finger1", "finger2"))
-    site_names = [f"{arm}/{s}" for arm in ARMS for s in SITES] + [f"block/{s}" for s in
-                                                                  ("block", "toothpick_grasp", "marker")]
+    site_names = [f"{arm}/{s}" for arm in ARMS for s in SITES] + [
+        f"block/{s}" for s in ("block", "toothpick_grasp", "marker")
+    ]
     site_names.append("goal_card")
     free = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "block/block")
     goal = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "goal")

@@ -60,8 +60,9 @@ def check_move(cell: PhysicsCell, arm: int, pick: np.ndarray, place: np.ndarray,
     return CheckedMove(result, time.perf_counter() - t0)
 
 
-def physics_check(config: CellConfig, n_moves: int, seed: int,
-                  on_move: Callable[[CheckedMove], None] | None = None) -> dict:
+def physics_check(
+    config: CellConfig, n_moves: int, seed: int, on_move: Callable[[CheckedMove], None] | None = None
+) -> dict:
     """Run n random feasible moves; the figures of the issue's targets (mm, degrees)."""
     cell = PhysicsCell(config)
     spacing = config.task.grid_spacing

@@ -39,8 +39,14 @@ class TopCamera:
         self._renderer: mujoco.Renderer | None = None
         self._model: mujoco.MjModel | None = None
 
-    def frames(self, model: mujoco.MjModel, data: mujoco.MjData, camera: int, depth: bool = False,
-               lock: threading.Lock | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    def frames(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        camera: int,
+        depth: bool = False,
+        lock: threading.Lock | None = None,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """The colour frame, (height, width, 3) uint8, and with `depth` the aligned depth frame, (height, width)
         metres along the optical axis (else None). `lock` is held while the scene is read from `data`, when
         another thread steps it (the virtual SSC-32)."""
@@ -87,8 +93,14 @@ class CellCamera:
     camera.* parameters every frame gets (`camera_noise`), drawn from `rng`.
     """
 
-    def __init__(self, physics: PhysicsCell, config: CellConfig | None = None, lock: threading.Lock | None = None,
-                 noise: Variation | None = None, rng: np.random.Generator | None = None) -> None:
+    def __init__(
+        self,
+        physics: PhysicsCell,
+        config: CellConfig | None = None,
+        lock: threading.Lock | None = None,
+        noise: Variation | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> None:
         self.physics = physics
         self.model = CameraModel.from_config(config if config is not None else physics.config)
         self._lock = lock
@@ -114,8 +126,9 @@ class CellCamera:
         self.close()
 
 
-def sees_block(physics: PhysicsCell, config: CellConfig, xy: np.ndarray, lock: threading.Lock | None = None,
-               margin: float = 0.0) -> bool:
+def sees_block(
+    physics: PhysicsCell, config: CellConfig, xy: np.ndarray, lock: threading.Lock | None = None, margin: float = 0.0
+) -> bool:
     """Whether `config`'s camera sees a block at xy whole, `margin` px inside the image, no arm of
     `physics` (in its present pose) in the way."""
     camera = CameraModel.from_config(config)
@@ -148,8 +161,9 @@ def unobstructed(physics: PhysicsCell, eye: np.ndarray, points: np.ndarray, body
     return True
 
 
-def camera_noise(frame: np.ndarray, depth: np.ndarray | None, v: Variation, rng: np.random.Generator
-                 ) -> tuple[np.ndarray, np.ndarray | None]:
+def camera_noise(
+    frame: np.ndarray, depth: np.ndarray | None, v: Variation, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray | None]:
     """A rendered frame (and depth frame) as the variation `v`'s camera takes it: exposure, defocus, sensor
     noise on the colours, noise on the depth. A render is exact; a camera is not, and perception must
     hold on what a camera gives."""
@@ -175,7 +189,10 @@ def _normals(shape: tuple, rng: np.random.Generator) -> np.ndarray:
     frames start apart), which is what a sensor's noise is; drawing a frame's worth afresh would cost
     ten times as much as the rest of the frame's noise."""
     n = int(np.prod(shape))
-    table = _NORMALS if 2 * n <= len(_NORMALS) else np.random.default_rng(rng.integers(2**32)).standard_normal(
-        4 * n, dtype=np.float32)
+    table = (
+        _NORMALS
+        if 2 * n <= len(_NORMALS)
+        else np.random.default_rng(rng.integers(2**32)).standard_normal(4 * n, dtype=np.float32)
+    )
     start = int(rng.integers(len(table) - n))
-    return table[start:start + n].reshape(shape)
+    return table[start : start + n].reshape(shape)

@@ -88,10 +88,20 @@ def write_scene(config: CellConfig, out_dir: Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     parser = arguments.Parser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=arguments.output_folder, default=SCENE_DIR, metavar="DIR",
-                        help="folder to write scene.xml and its assets into (default: assets/scene)")
-    parser.add_argument("--cell", type=arguments.InputFile("cell"), default=None, metavar="PATH",
-                        help="cell file (default: assets/cell.toml)")
+    parser.add_argument(
+        "--out",
+        type=arguments.output_folder,
+        default=SCENE_DIR,
+        metavar="DIR",
+        help="folder to write scene.xml and its assets into (default: assets/scene)",
+    )
+    parser.add_argument(
+        "--cell",
+        type=arguments.InputFile("cell"),
+        default=None,
+        metavar="PATH",
+        help="cell file (default: assets/cell.toml)",
+    )
     args = parser.parse_args(argv)
     try:
         config = load_config(args.cell)

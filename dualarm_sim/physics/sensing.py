@@ -127,8 +127,9 @@ class RenderedSenses(SimulatedSenses):
 
     renders = True
 
-    def __init__(self, cell: PhysicsCell, camera: CellCamera, config: CellConfig,
-                 camera_model: CameraModel | None = None) -> None:
+    def __init__(
+        self, cell: PhysicsCell, camera: CellCamera, config: CellConfig, camera_model: CameraModel | None = None
+    ) -> None:
         super().__init__(cell)
         self.camera = camera
         self.eye = Eye(camera, config, camera_model)
@@ -207,8 +208,14 @@ def calibrated_camera(cell: PhysicsCell, config: CellConfig, camera: CellCamera,
     return fitted
 
 
-def senses_for(sensing: str, cell: PhysicsCell, config: CellConfig, variation: Variation | None, seed: int,
-               model: SensingModel | None = None) -> SimulatedSenses:
+def senses_for(
+    sensing: str,
+    cell: PhysicsCell,
+    config: CellConfig,
+    variation: Variation | None,
+    seed: int,
+    model: SensingModel | None = None,
+) -> SimulatedSenses:
     """The senses of one episode's cell. `rendered` calibrates the camera first (moving the block: call it
     before placing the episode's block); `model` draws the cell's biases from `model`."""
     check_sensing(sensing)

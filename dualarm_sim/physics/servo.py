@@ -83,8 +83,9 @@ class ArmServos:
         """Send joint targets q; returns the setpoint ramp the joints will follow."""
         return self.command_pulses(self.pulse_of(q), 0.0, rng)
 
-    def command_pulses(self, pulses: ArrayLike, min_duration: float = 0.0,
-                       rng: np.random.Generator | None = None) -> ServoMove:
+    def command_pulses(
+        self, pulses: ArrayLike, min_duration: float = 0.0, rng: np.random.Generator | None = None
+    ) -> ServoMove:
         """Send SSC-32 pulses (us) as a timed group move: the ramp takes at least `min_duration` s.
 
         The path a pulse takes from the controller, for the virtual SSC-32 (hardware.virtual_cell),

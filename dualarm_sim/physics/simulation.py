@@ -142,7 +142,7 @@ class PhysicsCell(Cell):
         d = self.data
         table_z = self.model.geom_pos[self._table, 2]
         d.qpos[self._block] = [xy[0], xy[1], table_z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-        d.qvel[self.scene.block_dof:self.scene.block_dof + 6] = 0.0
+        d.qvel[self.scene.block_dof : self.scene.block_dof + 6] = 0.0
         mujoco.mj_forward(self.model, d)
 
     def goal_pose(self) -> tuple[np.ndarray, float]:
@@ -171,8 +171,12 @@ class PhysicsCell(Cell):
         w, x, y, z = q[3:]
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         up = 1 - 2 * (x * x + y * y)  # the block's z axis, its world z component
-        return BlockPose(xy=q[:2].copy(), yaw=yaw, tilt=math.acos(min(1.0, max(-1.0, up))),
-                         height=float(q[2] - self.model.geom_pos[self._table, 2]))
+        return BlockPose(
+            xy=q[:2].copy(),
+            yaw=yaw,
+            tilt=math.acos(min(1.0, max(-1.0, up))),
+            height=float(q[2] - self.model.geom_pos[self._table, 2]),
+        )
 
     @property
     def time(self) -> float:
@@ -228,9 +232,17 @@ class PhysicsCell(Cell):
         after = self.block_pose()
         slip = 0.0 if carry.grip is None or carry.release is None else float(carry.release - carry.grip)
         fallen = after.tilt > FALLEN_TILT or not self._on_table(after)
-        return MoveResult(**{f.name: getattr(move, f.name) for f in dataclasses.fields(move)},
-                          before=before, after=after, slip=slip, lifted=carry.lifted, fallen=bool(fallen),
-                          sim_time=self.time - t0, grasp_height=carry.grasp_height, timestep=self.model.opt.timestep)
+        return MoveResult(
+            **{f.name: getattr(move, f.name) for f in dataclasses.fields(move)},
+            before=before,
+            after=after,
+            slip=slip,
+            lifted=carry.lifted,
+            fallen=bool(fallen),
+            sim_time=self.time - t0,
+            grasp_height=carry.grasp_height,
+            timestep=self.model.opt.timestep,
+        )
 
     def go(self, arm: int, segment: moves.Segment, label: str) -> None:
         self._segment(arm, segment, label)
@@ -326,9 +338,11 @@ class PhysicsCell(Cell):
         reset = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
         bad = reset or not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all())
         if bad or np.abs(d.qvel).max() > MAX_SPEED:
-            raise PhysicsError(f"physics went unstable during the move ({label}) at t = {d.time:.3f} s: "
-                               f"{'NaN state' if bad else f'velocity {np.abs(d.qvel).max():.0f} (m|rad)/s'}; "
-                               f"try a smaller [physics] timestep")
+            raise PhysicsError(
+                f"physics went unstable during the move ({label}) at t = {d.time:.3f} s: "
+                f"{'NaN state' if bad else f'velocity {np.abs(d.qvel).max():.0f} (m|rad)/s'}; "
+                f"try a smaller [physics] timestep"
+            )
 
     def _toothpick_in_hand(self, arm: int) -> float:
         """Height of the block's bottom below the grasp site: it grows when the toothpick slides down."""
@@ -350,8 +364,9 @@ def randomized_cell(config: CellConfig, v: Variation, pristine: CellScene | None
     if v.recompose or pristine is None:
         cell = PhysicsCell(config, truth=truth)
     else:
-        cell = PhysicsCell(config, scene=dataclasses.replace(pristine, model=copy.deepcopy(pristine.model)),
-                           truth=truth)
+        cell = PhysicsCell(
+            config, scene=dataclasses.replace(pristine, model=copy.deepcopy(pristine.model)), truth=truth
+        )
     apply_to_model(cell.model, cell.data, cell.scene, v)
     cell.release_delay = v.first("contact.release_delay_s")
     return cell

@@ -39,7 +39,7 @@ def test_nominal_calibration_gives_the_simulated_servos_pulses_for_every_joint_a
         qs[:4] = limits.T.tolist() + [limits.mean(axis=1).tolist()] * 2  # the ends and the middle too
         for q in qs:
             pulses = calibration.pulses(arm, q)
-            assert [pulses[ch] for ch in channels[:len(JOINTS)]] == servos.pulse_of(q).tolist()
+            assert [pulses[ch] for ch in channels[: len(JOINTS)]] == servos.pulse_of(q).tolist()
 
 
 def test_nominal_calibration_refuses_what_the_simulated_servos_would_clip(cell):
@@ -80,21 +80,27 @@ def _edited(tmp_path, table: str, key: str, line: str | None):
     return path
 
 
-@pytest.mark.parametrize("table, key, line, message", [
-    ("left.elbow", "offset_us", None, r"missing field 'left.elbow.offset_us'"),
-    ("right.base", "us_per_rad", 'us_per_rad = "fast"', r"'right.base.us_per_rad' must be a number"),
-    ("right.shoulder", "pulse_min_us", "pulse_min_us = 500.5", r"'right.shoulder.pulse_min_us' must be an integer"),
-    ("left.wrist_roll", "pulse_max_us", "pulse_max_us = 400", r"'left.wrist_roll.pulse_min_us' must be below"),
-    ("left.base", "pulse_max_us", "pulse_max_us = 2600",
-     r"'left.base.pulse_max_us' must lie within the servos' travel"),
-    ("right.elbow", "offset_us", "offset_us = 2700.0", r"'right.elbow.offset_us' \(2700 us\) must lie within"),
-    ("left.shoulder", "us_per_rad", "us_per_rad = 3.0", r"'left.shoulder.us_per_rad' must be at least 50"),
-    ("right.gripper", "open_us", "open_us = 2000.0", r"'right.gripper.open_us' must differ"),
-    ("left.base", "reference_deg", "reference_deg = 200.0", r"'left.base.reference_deg' must be <= 180 deg"),
-    ("left.base", "offset_us", "offset_us = 1500.0\nchannel = 3", r"\[left.base\] unknown key 'channel'"),
-])
-def test_a_bad_calibration_file_is_an_error_naming_the_file_and_the_field(cell, tmp_path, table, key, line,
-                                                                           message):
+@pytest.mark.parametrize(
+    "table, key, line, message",
+    [
+        ("left.elbow", "offset_us", None, r"missing field 'left.elbow.offset_us'"),
+        ("right.base", "us_per_rad", 'us_per_rad = "fast"', r"'right.base.us_per_rad' must be a number"),
+        ("right.shoulder", "pulse_min_us", "pulse_min_us = 500.5", r"'right.shoulder.pulse_min_us' must be an integer"),
+        ("left.wrist_roll", "pulse_max_us", "pulse_max_us = 400", r"'left.wrist_roll.pulse_min_us' must be below"),
+        (
+            "left.base",
+            "pulse_max_us",
+            "pulse_max_us = 2600",
+            r"'left.base.pulse_max_us' must lie within the servos' travel",
+        ),
+        ("right.elbow", "offset_us", "offset_us = 2700.0", r"'right.elbow.offset_us' \(2700 us\) must lie within"),
+        ("left.shoulder", "us_per_rad", "us_per_rad = 3.0", r"'left.shoulder.us_per_rad' must be at least 50"),
+        ("right.gripper", "open_us", "open_us = 2000.0", r"'right.gripper.open_us' must differ"),
+        ("left.base", "reference_deg", "reference_deg = 200.0", r"'left.base.reference_deg' must be <= 180 deg"),
+        ("left.base", "offset_us", "offset_us = 1500.0\nchannel = 3", r"\[left.base\] unknown key 'channel'"),
+    ],
+)
+def test_a_bad_calibration_file_is_an_error_naming_the_file_and_the_field(cell, tmp_path, table, key, line, message):
     path = _edited(tmp_path, table, key, line)
     with pytest.raises(ConfigError, match=rf"^{re.escape(str(path))}: .*{message}"):
         load_calibration(cell, path)
@@ -117,8 +123,11 @@ def _real_cell(cell):
         for k, joint in enumerate(JOINTS):
             s = getattr(cal, joint)
             sign = -1.0 if (arm, joint) == (1, "elbow") else 1.0
-            servos[joint] = dataclasses.replace(s, offset_us=s.offset_us + (-1) ** k * 7.0 * (k + 1) + 5.0 * arm,
-                                                us_per_rad=sign * s.us_per_rad * (1.0 - 0.02 * (k + 1)))
+            servos[joint] = dataclasses.replace(
+                s,
+                offset_us=s.offset_us + (-1) ** k * 7.0 * (k + 1) + 5.0 * arm,
+                us_per_rad=sign * s.us_per_rad * (1.0 - 0.02 * (k + 1)),
+            )
         servos["gripper"] = dataclasses.replace(cal.gripper, closed_us=1930.0 + arm, open_us=1080.0)
         arms.append(type(cal)(**servos))
     return dataclasses.replace(nominal, arms=tuple(arms))
@@ -183,8 +192,7 @@ def test_calibrate_measures_the_map_of_the_servos_it_jogs_and_writes_a_loadable_
 def test_calibrate_on_a_port_stops_without_writing_when_the_user_quits(cell, scripted, tmp_path):
     out = tmp_path / "measured.toml"
     with pytest.raises(CalibrationAborted):
-        calibrate_on_port(scripted.port, cell, out, ask=lambda prompt: "q", say=lambda text: None,
-                          reply_timeout=0.05)
+        calibrate_on_port(scripted.port, cell, out, ask=lambda prompt: "q", say=lambda text: None, reply_timeout=0.05)
     assert not out.exists()
     assert scripted.lines()[:2] == [b"VER", b"QP0 QP1 QP2 QP3 QP4 QP5 QP16 QP17 QP18 QP19 QP20 QP21"]
     assert scripted.lines()[2] == b"#0P1500"  # the left base homed to the nominal guess of its first pose

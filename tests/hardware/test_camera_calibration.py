@@ -61,12 +61,16 @@ def test_marks_that_no_level_camera_explains_are_refused(cell):
         fit_camera(nominal, points[:3], pixels[:3], cell.block.size[2])
 
 
-@pytest.mark.parametrize("text, message", [
-    ("[camera]\nfovy_deg = 42.0\n", "missing field 'camera.position_mm'"),
-    ("[camera]\nposition_mm = [0, 0, 600]\nfovy_deg = 400\n", "'camera.fovy_deg' must be <= 120"),
-    ("[camera]\nposition_mm = [0, nan, 600]\nfovy_deg = 42\n", r"'camera.position_mm\[1\]' must be finite"),
-    ("[camera]\nposition_mm = [0, 0]\nfovy_deg = 42\n", "'camera.position_mm' must have 3 entries"),
-    ("fovy_deg = 42\n", "unknown key 'fovy_deg'")])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[camera]\nfovy_deg = 42.0\n", "missing field 'camera.position_mm'"),
+        ("[camera]\nposition_mm = [0, 0, 600]\nfovy_deg = 400\n", "'camera.fovy_deg' must be <= 120"),
+        ("[camera]\nposition_mm = [0, nan, 600]\nfovy_deg = 42\n", r"'camera.position_mm\[1\]' must be finite"),
+        ("[camera]\nposition_mm = [0, 0]\nfovy_deg = 42\n", "'camera.position_mm' must have 3 entries"),
+        ("fovy_deg = 42\n", "unknown key 'fovy_deg'"),
+    ],
+)
 def test_a_bad_camera_calibration_file_names_what_is_wrong(cell, tmp_path, text, message):
     path = tmp_path / "camera.toml"
     path.write_text(text)
@@ -80,8 +84,12 @@ def test_calibrate_camera_on_the_virtual_cell_reports_the_mount_offset(tmp_path)
     import sys
 
     run = [sys.executable, "-m", "dualarm_sim.cli", "calibrate-camera", "--virtual"]
-    proc = subprocess.run([*run, "--camera-offset", "12,-8,15", "--marks", "6", "--out", "cam.toml", "--json"],
-                          capture_output=True, text=True, cwd=tmp_path)
+    proc = subprocess.run(
+        [*run, "--camera-offset", "12,-8,15", "--marks", "6", "--out", "cam.toml", "--json"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert np.allclose(out["shift_from_cell_mm"], [12, -8, 15], atol=[1, 1, 3]) and len(out["marks"]) == 6

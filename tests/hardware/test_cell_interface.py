@@ -40,8 +40,9 @@ def _real(cell, tmp_path):
     """The real backend, unmodified, on the virtual cell's pty and rendered camera."""
     with VirtualRig(cell, time_scale=TIME_SCALE) as rig:
         log = DeployLog(tmp_path / "cell.jsonl")
-        real = RealCell(ServoArms(cell, rig.port), CameraSenses(Eye(rig.camera, cell), log, hand=rig), log,
-                        rig.pause, hand=rig)
+        real = RealCell(
+            ServoArms(cell, rig.port), CameraSenses(Eye(rig.camera, cell), log, hand=rig), log, rig.pause, hand=rig
+        )
         real.start()
         real.place_block(PICK, 0.3)
         yield real
@@ -91,14 +92,29 @@ def _off_by_three_degrees(cell, path):
 
 
 def _deploy(capsys, *flags):
-    code = cli.main(["deploy", "--policy", "planner", "--virtual", "--episodes", "1", "--seed", "0", "--json",
-                     "--time-scale", str(TIME_SCALE), *flags])
+    code = cli.main(
+        [
+            "deploy",
+            "--policy",
+            "planner",
+            "--virtual",
+            "--episodes",
+            "1",
+            "--seed",
+            "0",
+            "--json",
+            "--time-scale",
+            str(TIME_SCALE),
+            *flags,
+        ]
+    )
     assert code == 0
     return json.loads(capsys.readouterr().out)
 
 
 def test_a_virtual_cell_three_degrees_off_defeats_the_open_loop_and_the_camera_guided_deploy_succeeds(
-        cell, tmp_path, capsys):
+    cell, tmp_path, capsys
+):
     off = str(_off_by_three_degrees(cell, tmp_path / "off.toml"))
     log = str(tmp_path / "d.jsonl")
     open_loop = _deploy(capsys, "--virtual-cell", off, "--log", log)
@@ -115,8 +131,9 @@ def test_the_virtual_cell_is_the_drawn_variation_and_the_same_seed_draws_the_sam
     with VirtualRig(cell, truth=drawn) as rig:
         truth = rig.physics.truth
         assert rig.differs and rig.physics.config is cell  # the controller still believes cell.toml
-        offsets = np.concatenate([truth.physics.servo.calibration_offset.left,
-                                  truth.physics.servo.calibration_offset.right])
+        offsets = np.concatenate(
+            [truth.physics.servo.calibration_offset.left, truth.physics.servo.calibration_offset.right]
+        )
         assert np.allclose(np.degrees(offsets), drawn["servo.calibration_offset_deg"])
         moved = np.array([truth.bases[0].x - cell.bases[0].x, truth.bases[0].y - cell.bases[0].y])
         assert np.allclose(1e3 * moved, drawn["geometry.base_offset_mm"][:2], atol=1e-9)

@@ -54,8 +54,25 @@ def captured_rigs(monkeypatch):
 
 def test_a_virtual_deploy_of_the_planner_through_the_pty_reaches_both_goals(tmp_path, capsys, captured_rigs, cell):
     log = tmp_path / "deploy.jsonl"
-    code = cli.main(["deploy", "--policy", "planner", "--virtual", "--episodes", "2", "--seed", "0", "--json",
-                     "--log", str(log), "--time-scale", str(TIME_SCALE), "--record", str(tmp_path / "deploy.rrd")])
+    code = cli.main(
+        [
+            "deploy",
+            "--policy",
+            "planner",
+            "--virtual",
+            "--episodes",
+            "2",
+            "--seed",
+            "0",
+            "--json",
+            "--log",
+            str(log),
+            "--time-scale",
+            str(TIME_SCALE),
+            "--record",
+            str(tmp_path / "deploy.rrd"),
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 0
     summary = json.loads(out)  # one JSON object and nothing else on stdout
@@ -69,7 +86,7 @@ def test_a_virtual_deploy_of_the_planner_through_the_pty_reaches_both_goals(tmp_
     records = _records(log)
     assert records[0]["event"] == "start" and records[-1]["event"] == "end" and records[-1]["status"] == "ok"
     # Every command logged is what the controller received through the pty, in order.
-    (rig, received), = captured_rigs
+    ((rig, received),) = captured_rigs
     logged = [r["command"] for r in records if r["event"] == "command"]
     assert logged == received and len(logged) > 4
     # Closed loop: one observation per move and one at each start, each against the truth.
@@ -83,22 +100,39 @@ def test_a_virtual_deploy_of_the_planner_through_the_pty_reaches_both_goals(tmp_
         park = calibration.pulses(arm, moves.park_pose(cell, arm), cell.arm.gripper_opening)
         assert all(rig.ssc32.pulse(ch) == p for ch, p in park.items())
     # --record: the decisions and observed poses, a file Rerun accepts.
-    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "deploy.rrd")],
-                            capture_output=True, text=True)
+    verify = subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "deploy.rrd")], capture_output=True, text=True
+    )
     assert verify.returncode == 0, verify.stderr
 
 
 def test_a_dry_run_prints_the_commands_and_sends_none(tmp_path, capsys, captured_rigs, cell):
     log = tmp_path / "dry.jsonl"
-    code = cli.main(["deploy", "--policy", "planner", "--virtual", "--dry-run", "--goal", "-140,110,45",
-                     "--seed", "1", "--json", "--log", str(log), "--time-scale", str(TIME_SCALE)])
+    code = cli.main(
+        [
+            "deploy",
+            "--policy",
+            "planner",
+            "--virtual",
+            "--dry-run",
+            "--goal",
+            "-140,110,45",
+            "--seed",
+            "1",
+            "--json",
+            "--log",
+            str(log),
+            "--time-scale",
+            str(TIME_SCALE),
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 0
     summary = json.loads(captured.out)
     printed = [line for line in captured.err.splitlines() if line.startswith("#")]
     logged = [r["command"] for r in _records(log) if r["event"] == "command"]
     assert printed == logged and len(printed) >= 2 + 13  # home both arms, then at least one move
-    (_, received), = captured_rigs
+    ((_, received),) = captured_rigs
     assert received == []  # the virtual controller got no move at all
     assert summary["mode"] == "virtual dry-run" and summary["results"][0]["judged_by"].startswith("kinematic")
 
@@ -111,14 +145,28 @@ def _fault_run(cell, tmp_path, trigger, loop: Loop | None = None):
         log = DeployLog(log_path, on_record=lambda record: trigger(record, rig))
         with pytest.raises(DeployError) as caught:
             try:
-                run_deploy(cell, PlannerPolicy, "b", "raw", tasks, final_arms, hardware=hardware, camera=camera,
-                           log=log, rig=rig, loop=loop or Loop())
+                run_deploy(
+                    cell,
+                    PlannerPolicy,
+                    "b",
+                    "raw",
+                    tasks,
+                    final_arms,
+                    hardware=hardware,
+                    camera=camera,
+                    log=log,
+                    rig=rig,
+                    loop=loop or Loop(),
+                )
             except KeyboardInterrupt:  # one that got out would stop the whole test session: fail this test
                 pytest.fail("a Ctrl-C got out of the deploy loop")
         rig.pause(1.0)  # the park's last move has time to end
-        state = {"running": rig.ssc32.running, "received": _sent_moves(rig.ssc32),
-                 "pulses": {ch: rig.ssc32.pulse(ch) for ch in range(32)},
-                 "joints": [rig.ssc32.joint_angles(arm) for arm in (0, 1)]}
+        state = {
+            "running": rig.ssc32.running,
+            "received": _sent_moves(rig.ssc32),
+            "pulses": {ch: rig.ssc32.pulse(ch) for ch in range(32)},
+            "joints": [rig.ssc32.joint_angles(arm) for arm in (0, 1)],
+        }
     return caught.value, _records(log_path), state
 
 
@@ -163,7 +211,7 @@ def test_a_reply_fault_mid_move_stops_the_run_and_parks_the_arms(cell, tmp_path,
     errors = [r for r in records if r["event"] == "error"]
     assert len(errors) == 1 and message in errors[0]["message"]
     # The caught arm rose straight up above the pick point before it parked.
-    after = [r["segment"] for r in records[records.index(errors[0]):] if r["event"] == "command"]
+    after = [r["segment"] for r in records[records.index(errors[0]) :] if r["event"] == "command"]
     assert after[0] == "rise above the pick point" and after[1:] == ["park", "park"]
     assert state["running"]
     _assert_parked(cell, state)
@@ -182,28 +230,31 @@ def _at_event(event: str, n: int, action):
     return trigger
 
 
-@pytest.mark.parametrize("during, loop, trigger", [
-    # The 3rd command holds the left gripper over its first hand-eye calibration point.
-    ("hand-eye calibration", Loop(self_calibrate=3), _at_command(3, lambda rig: rig.ssc32.inject("garble"))),
-    # The first sighting of a guided move: the gripper hovers over the pick point, about to be corrected.
-    ("a guided move", Loop(closed_loop=True), _at_event("sighting", 1, lambda rig: rig.ssc32.inject("no_reply")))])
+@pytest.mark.parametrize(
+    "during, loop, trigger",
+    [
+        # The 3rd command holds the left gripper over its first hand-eye calibration point.
+        ("hand-eye calibration", Loop(self_calibrate=3), _at_command(3, lambda rig: rig.ssc32.inject("garble"))),
+        # The first sighting of a guided move: the gripper hovers over the pick point, about to be corrected.
+        ("a guided move", Loop(closed_loop=True), _at_event("sighting", 1, lambda rig: rig.ssc32.inject("no_reply"))),
+    ],
+)
 def test_a_reply_fault_during_calibration_or_a_guided_move_parks_the_arms(cell, tmp_path, during, loop, trigger):
     error, records, state = _fault_run(cell, tmp_path, trigger, loop)
     assert "the arms were parked" in str(error) and "log:" in str(error), during
-    events = [r["event"] for r in records[:[r["event"] for r in records].index("error")]]
+    events = [r["event"] for r in records[: [r["event"] for r in records].index("error")]]
     if loop.self_calibrate:  # the fault came while the arm was held for the camera, before any fit
         assert "hand-eye" in events and not any(r.get("status") == "fitted" for r in records)
     else:  # ... while the camera guided the first move, before it ended
         assert "sighting" in events and events.count("move") == 1
-        assert "observe" not in events[events.index("move"):]  # the move had not ended
+        assert "observe" not in events[events.index("move") :]  # the move had not ended
     _assert_log_complete(records, state["received"])
     assert [r for r in records if r["event"] == "park"][-1]["parked"] is True
     _assert_parked(cell, state)
 
 
 def test_the_port_closing_mid_move_stops_the_run_and_says_the_arms_are_not_parked(cell, tmp_path):
-    error, records, state = _fault_run(cell, tmp_path,
-                                       _at_command(4, lambda rig: rig.ssc32.inject("close_mid_move")))
+    error, records, state = _fault_run(cell, tmp_path, _at_command(4, lambda rig: rig.ssc32.inject("close_mid_move")))
     assert "lost the SSC-32" in str(error) and "NOT parked" in str(error)
     _assert_log_complete(records, state["received"])
     park = [r for r in records if r["event"] == "park"]
@@ -291,8 +342,9 @@ def test_a_ctrl_c_during_the_parking_at_the_end_of_a_run_waits_for_the_park(cell
     with session(cell, VIRTUAL) as (hardware, camera, rig):
         tasks, final_arms, _ = visible_tasks(rig, "b", 0, 1, None)
         log = DeployLog(tmp_path / "end.jsonl", on_record=lambda record: ctrl_c_in_the_last_park(record, rig))
-        result = run_deploy(cell, PlannerPolicy, "b", "raw", tasks, final_arms, hardware=hardware, camera=camera,
-                            log=log, rig=rig)
+        result = run_deploy(
+            cell, PlannerPolicy, "b", "raw", tasks, final_arms, hardware=hardware, camera=camera, log=log, rig=rig
+        )
     records = _records(tmp_path / "end.jsonl")
     assert pressed[-1] == "SIGINT" and len(result.episodes) == 1
     assert [r["event"] for r in records[-5:]] == ["command", "interrupt", "command", "park", "end"]
@@ -322,8 +374,17 @@ def test_a_missing_serial_port_stops_the_run_before_anything_is_sent(cell, tmp_p
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 1)
     log = DeployLog(tmp_path / "x.jsonl")
     with pytest.raises(DeployError, match=r"no such serial port.*no move was sent"):
-        run_deploy(cell, PlannerPolicy, "b", "raw", tasks, None, hardware=ServoArms(cell, str(tmp_path / "tty9")),
-                   camera=VirtualCamera(PhysicsCell(cell)), log=log)
+        run_deploy(
+            cell,
+            PlannerPolicy,
+            "b",
+            "raw",
+            tasks,
+            None,
+            hardware=ServoArms(cell, str(tmp_path / "tty9")),
+            camera=VirtualCamera(PhysicsCell(cell)),
+            log=log,
+        )
     records = _records(tmp_path / "x.jsonl")
     assert [r["event"] for r in records] == ["start", "error", "park", "end"]
 
@@ -334,14 +395,18 @@ def test_deploy_needs_a_port_or_the_virtual_cell(capsys):
     assert err.count("\n") == 1 and "one of the arguments --port --virtual is required" in err
 
 
-@pytest.mark.parametrize("settings, message", [
-    ({}, "exactly one of a serial port and the virtual cell"),
-    ({"port": "/dev/ttyUSB0", "virtual": True}, "exactly one of a serial port and the virtual cell"),
-    ({"port": "/dev/ttyUSB0", "preset": "wide"}, "they need --virtual"),
-    ({"virtual": True, "preset": "wide", "virtual_cell": "cell"}, "either as a preset"),
-    ({"virtual": True, "self_calibrate": -1}, "--self-calibrate is a number of points per arm, got -1"),
-    ({"virtual": True, "perturb": 1.5}, "--perturb is a probability per step, got 1.5"),
-    ({"port": "/dev/ttyUSB0", "perturb": 0.2}, "--perturb needs the virtual cell")])
+@pytest.mark.parametrize(
+    "settings, message",
+    [
+        ({}, "exactly one of a serial port and the virtual cell"),
+        ({"port": "/dev/ttyUSB0", "virtual": True}, "exactly one of a serial port and the virtual cell"),
+        ({"port": "/dev/ttyUSB0", "preset": "wide"}, "they need --virtual"),
+        ({"virtual": True, "preset": "wide", "virtual_cell": "cell"}, "either as a preset"),
+        ({"virtual": True, "self_calibrate": -1}, "--self-calibrate is a number of points per arm, got -1"),
+        ({"virtual": True, "perturb": 1.5}, "--perturb is a probability per step, got 1.5"),
+        ({"port": "/dev/ttyUSB0", "perturb": 0.2}, "--perturb needs the virtual cell"),
+    ],
+)
 def test_deploy_settings_refuse_a_run_that_cannot_be(cell, settings, message):
     if settings.get("virtual_cell") == "cell":
         settings = {**settings, "virtual_cell": cell}
@@ -350,14 +415,26 @@ def test_deploy_settings_refuse_a_run_that_cannot_be(cell, settings, message):
 
 
 def test_a_missing_camera_is_one_line_and_exit_code_2(tmp_path, capsys):
-    code = cli.main(["deploy", "--policy", "planner", "--port", str(tmp_path / "ttyUSB9"), "--camera", "opencv:"
-                     + str(tmp_path / "video9"), "--log", str(tmp_path / "x.jsonl")])
+    code = cli.main(
+        [
+            "deploy",
+            "--policy",
+            "planner",
+            "--port",
+            str(tmp_path / "ttyUSB9"),
+            "--camera",
+            "opencv:" + str(tmp_path / "video9"),
+            "--log",
+            str(tmp_path / "x.jsonl"),
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "deploy could not start" in err and "no camera" in err
 
 
-def test_dualarm_calibrate_jogs_the_virtual_servos_and_writes_a_calibration_deploy_can_use(cell, tmp_path,
-                                                                                           monkeypatch, capsys):
+def test_dualarm_calibrate_jogs_the_virtual_servos_and_writes_a_calibration_deploy_can_use(
+    cell, tmp_path, monkeypatch, capsys
+):
     from hardware.calibration import load_calibration
     from hardware.virtual_cell import VirtualSSC32
 

@@ -56,10 +56,30 @@ def _still_frames(cell, folder: Path) -> str:
 def test_a_dry_run_on_a_serial_port_runs_without_mujoco_or_dm_control(cell, tmp_path, scripted):
     camera = _still_frames(cell, tmp_path)
     log = tmp_path / "dry.jsonl"
-    proc = subprocess.run([sys.executable, "-c", WITHOUT_SIMULATOR, "deploy", "--policy",
-                           str(ROOT / "checkpoints" / "arch_b"), "--port", scripted.port, "--dry-run", "--camera",
-                           camera, "--goal", GOAL, "--json", "--log", str(log)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            WITHOUT_SIMULATOR,
+            "deploy",
+            "--policy",
+            str(ROOT / "checkpoints" / "arch_b"),
+            "--port",
+            scripted.port,
+            "--dry-run",
+            "--camera",
+            camera,
+            "--goal",
+            GOAL,
+            "--json",
+            "--log",
+            str(log),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     records = [json.loads(line) for line in log.read_text().splitlines()]

@@ -67,8 +67,12 @@ def test_move_time_is_lengthened_so_no_servo_exceeds_its_speed_limit(scripted):
     assert driver.move({0: 1500, 1: 1600}, time_ms=100).time_ms == 500  # now it starts where we sent it
     assert driver.move({0: 1600}, time_ms=900).time_ms == 900  # a slower move is left as asked
     assert driver.move({0: 1600}).time_ms == 0
-    assert sent_after_connect(scripted, driver) == [b"#0P2500S2000T505", b"#0P1500S2000#1P1600S2000T500",
-                                                     b"#0P1600S2000T900", b"#0P1600S2000T0"]
+    assert sent_after_connect(scripted, driver) == [
+        b"#0P2500S2000T505",
+        b"#0P1500S2000#1P1600S2000T500",
+        b"#0P1600S2000T900",
+        b"#0P1600S2000T0",
+    ]
 
 
 def test_home_sends_bare_pulses_and_servos_off_sends_pulse_zero(scripted):
@@ -103,16 +107,19 @@ def test_wait_polls_until_the_move_is_over(scripted):
 # -- the safety limits ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("pulses, error", [
-    ({0: 2501}, PulseLimitError),
-    ({0: 499}, PulseLimitError),
-    ({0: 0}, PulseLimitError),  # P0 turns a servo off: only servos_off sends it
-    ({0: 1500, 1: 3000}, PulseLimitError),  # one bad target stops the whole move
-    ({0: 1500.0}, PulseLimitError),
-    ({0: True}, PulseLimitError),
-    ({7: 1500}, LimitError),
-    ({}, LimitError),
-])
+@pytest.mark.parametrize(
+    "pulses, error",
+    [
+        ({0: 2501}, PulseLimitError),
+        ({0: 499}, PulseLimitError),
+        ({0: 0}, PulseLimitError),  # P0 turns a servo off: only servos_off sends it
+        ({0: 1500, 1: 3000}, PulseLimitError),  # one bad target stops the whole move
+        ({0: 1500.0}, PulseLimitError),
+        ({0: True}, PulseLimitError),
+        ({7: 1500}, LimitError),
+        ({}, LimitError),
+    ],
+)
 def test_a_move_the_limits_refuse_raises_and_sends_nothing(scripted, pulses, error):
     scripted.pulses = {0: 1500, 1: 1500, 2: 1500}
     driver = connected(scripted)
@@ -164,10 +171,17 @@ def cell_on_a_pty(cell):
 
 
 @settings(max_examples=150, deadline=None)
-@given(targets=st.lists(st.tuples(
-    st.sampled_from((0, 1)),
-    st.lists(st.one_of(st.floats(-1.3 * math.pi, 1.3 * math.pi), st.just(math.nan)), min_size=5, max_size=5),
-    st.one_of(st.none(), st.floats(-0.01, 0.045))), min_size=1, max_size=8))
+@given(
+    targets=st.lists(
+        st.tuples(
+            st.sampled_from((0, 1)),
+            st.lists(st.one_of(st.floats(-1.3 * math.pi, 1.3 * math.pi), st.just(math.nan)), min_size=5, max_size=5),
+            st.one_of(st.none(), st.floats(-0.01, 0.045)),
+        ),
+        min_size=1,
+        max_size=8,
+    )
+)
 def test_no_byte_sent_for_any_joint_targets_carries_a_pulse_outside_the_calibrated_limits(cell_on_a_pty, targets):
     peer, driver, calibration = cell_on_a_pty
     driver.is_moving()
@@ -182,9 +196,11 @@ def test_no_byte_sent_for_any_joint_targets_carries_a_pulse_outside_the_calibrat
     driver.is_moving()
     moves = peer.lines()[:-1]
     assert len(moves) == sent
-    bounds = {channel: (getattr(arm, name).pulse_min_us, getattr(arm, name).pulse_max_us)
-              for arm, channels in zip(calibration.arms, calibration.channels, strict=True)
-              for name, channel in zip(SERVOS, channels, strict=True)}  # straight from the file
+    bounds = {
+        channel: (getattr(arm, name).pulse_min_us, getattr(arm, name).pulse_max_us)
+        for arm, channels in zip(calibration.arms, calibration.channels, strict=True)
+        for name, channel in zip(SERVOS, channels, strict=True)
+    }  # straight from the file
     for line in moves:
         pulses = re.findall(rb"#(\d+)P(\d+)", line)
         assert pulses

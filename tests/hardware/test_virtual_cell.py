@@ -37,8 +37,9 @@ def rig(deadband_cell):
     """The virtual SSC-32 and a driver connected to it, both arms' servos homed to their park pulses."""
     calibration = load_calibration(deadband_cell)
     with VirtualSSC32(deadband_cell, calibration) as virtual:
-        driver = SSC32(SSC32Config.for_cell(virtual.port, calibration, deadband_cell.physics.servo.speed,
-                                            reply_timeout=0.05))
+        driver = SSC32(
+            SSC32Config.for_cell(virtual.port, calibration, deadband_cell.physics.servo.speed, reply_timeout=0.05)
+        )
         driver.connect()
         assert all(driver.position(ch) is None for ch in driver.config.limits)  # powered up: no pulses
         for arm in (0, 1):
@@ -80,7 +81,7 @@ def test_virtual_ssc32_moves_each_simulated_servo_to_the_commanded_pulse_within_
     targets = _move_arm(driver, calibration, arm, q, gap=0.012)
     _settle(virtual)
     # The servos' motors stop where the deadband lets them: short, on the side they came from.
-    commanded = np.array([targets[ch] for ch in cell.servos.channels.left[:len(JOINTS)]], dtype=float)
+    commanded = np.array([targets[ch] for ch in cell.servos.channels.left[: len(JOINTS)]], dtype=float)
     reached = virtual.servo_pulses(arm)
     error = reached - commanded
     assert np.all(np.abs(error) <= DEADBAND_US / 2 + 1e-9), error

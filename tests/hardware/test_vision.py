@@ -34,9 +34,14 @@ pytestmark = [pytest.mark.physics, pytest.mark.render]
 
 TARGET_POSITION_MM, TARGET_YAW_DEG = 2.0, 1.5  # medians the deploy loop needs
 # Near the view's centre, at its edges and corners (the side faces in sight), every quarter of yaw.
-POSES = [((0.0, 0.0), 0.0), ((0.03, -0.02), math.radians(91.0)), ((-0.19, 0.15), math.radians(-135.0)),
-         ((0.18, -0.17), math.radians(179.0)), ((0.12, 0.19), math.radians(33.0)),
-         ((-0.05, -0.19), math.radians(-62.0))]
+POSES = [
+    ((0.0, 0.0), 0.0),
+    ((0.03, -0.02), math.radians(91.0)),
+    ((-0.19, 0.15), math.radians(-135.0)),
+    ((0.18, -0.17), math.radians(179.0)),
+    ((0.12, 0.19), math.radians(33.0)),
+    ((-0.05, -0.19), math.radians(-62.0)),
+]
 
 
 @pytest.fixture(scope="module")
@@ -50,8 +55,10 @@ def scene(cell):
 def _errors(detector, camera, physics) -> tuple[float, float]:
     seen = detector.detect(camera.read())
     truth = physics.block_pose()
-    return (1e3 * float(np.linalg.norm(seen.xy - truth.xy)),
-            math.degrees(float(angle_error(seen.yaw, truth.yaw, 2 * math.pi))))
+    return (
+        1e3 * float(np.linalg.norm(seen.xy - truth.xy)),
+        math.degrees(float(angle_error(seen.yaw, truth.yaw, 2 * math.pi))),
+    )
 
 
 def test_the_camera_model_projects_points_where_the_renderer_draws_them(scene, cell):
@@ -87,8 +94,13 @@ def test_vision_holds_under_the_wide_presets_light_and_colours(cell):
     errors = []
     for xy, yaw in POSES:
         drawn = wide.draw(rng)
-        v = Variation("wide appearance", {k: x if k.startswith("appearance.") else (PARAMETERS[k].nominal,) *
-                                          PARAMETERS[k].count for k, x in drawn.values.items()})
+        v = Variation(
+            "wide appearance",
+            {
+                k: x if k.startswith("appearance.") else (PARAMETERS[k].nominal,) * PARAMETERS[k].count
+                for k, x in drawn.values.items()
+            },
+        )
         physics.model = copy.deepcopy(pristine)
         apply_to_model(physics.model, physics.data, physics.scene, v)
         physics.data = mujoco.MjData(physics.model)
@@ -127,8 +139,9 @@ def test_an_observation_averages_its_frames_and_outlasts_a_frame_without_the_blo
     d, a = 0.002, math.radians(3.0)
     camera = _ShakyCamera(physics, [(d, 0, a), (-d, 0, -a), None, (0, d, a), (0, -d, -a)])
     log = DeployLog(tmp_path / "log.jsonl")
-    observer = Observer(Eye(camera, cell), log, truth=lambda: (physics.block_pose().xy, physics.block_pose().yaw),
-                        average=5)
+    observer = Observer(
+        Eye(camera, cell), log, truth=lambda: (physics.block_pose().xy, physics.block_pose().yaw), average=5
+    )
     seen = observer("start")
     truth = physics.block_pose()
     # Each frame is 2 mm and 3 deg off; their mean is within the vision's own error of the truth.
@@ -188,8 +201,8 @@ def test_two_bricks_in_view_are_ambiguous(scene):
     physics.reset((0.05, 0.05), 0.2)
     frame = camera.read()
     u, v = (int(c) for c in detector.camera.project([0.05, 0.05, 0.0]))
-    patch = frame[v - 30:v + 30, u - 30:u + 30].copy()
-    frame[v + 60:v + 120, u - 150:u - 90] = patch  # a second brick beside the first
+    patch = frame[v - 30 : v + 30, u - 30 : u + 30].copy()
+    frame[v + 60 : v + 120, u - 150 : u - 90] = patch  # a second brick beside the first
     with pytest.raises(AmbiguousBlockError, match="2 regions look like the block"):
         detector.detect(frame)
 

@@ -69,8 +69,25 @@ def test_bench_json_has_the_documented_keys(tmp_path):
 
 @pytest.mark.physics
 def test_compare_reports_the_four_envs_and_records_the_randomized_physics(tmp_path):
-    proc = dualarm("compare", "--policy", "planner", "--episodes", "3", "--seed", "2", "--workers", "2", "--json",
-                   "--perturb", "0.5", "--out", "cmp", "--record", "wide.rrd", cwd=tmp_path)
+    proc = dualarm(
+        "compare",
+        "--policy",
+        "planner",
+        "--episodes",
+        "3",
+        "--seed",
+        "2",
+        "--workers",
+        "2",
+        "--json",
+        "--perturb",
+        "0.5",
+        "--out",
+        "cmp",
+        "--record",
+        "wide.rrd",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     for env in ("kinematic", "kinematic_randomized", "physics_nominal", "physics_wide", "physics_perturbed"):
@@ -81,14 +98,33 @@ def test_compare_reports_the_four_envs_and_records_the_randomized_physics(tmp_pa
     assert out["physics_perturbed"]["success_rate"] == 1.0
     assert out["physics_perturbed"]["mean_moves"] > out["physics_nominal"]["mean_moves"]
     assert (tmp_path / "cmp" / "compare.png").stat().st_size > 10_000
-    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "wide.rrd")],
-                            capture_output=True, text=True)
+    verify = subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "wide.rrd")], capture_output=True, text=True
+    )
     assert verify.returncode == 0, verify.stderr
 
 
 def test_sweep_shows_success_falling_with_the_servo_calibration_error(tmp_path):
-    proc = dualarm("sweep", "--policy", "planner", "--param", "servo.calibration_offset_deg", "--values", "0", "3",
-                   "--episodes", "2", "--seed", "0", "--workers", "2", "--json", "--out", "sw", cwd=tmp_path)
+    proc = dualarm(
+        "sweep",
+        "--policy",
+        "planner",
+        "--param",
+        "servo.calibration_offset_deg",
+        "--values",
+        "0",
+        "3",
+        "--episodes",
+        "2",
+        "--seed",
+        "0",
+        "--workers",
+        "2",
+        "--json",
+        "--out",
+        "sw",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert [p["value"] for p in out["points"]] == [0.0, 3.0] and out["unit"] == "deg"
@@ -97,11 +133,15 @@ def test_sweep_shows_success_falling_with_the_servo_calibration_error(tmp_path):
     assert (tmp_path / "sw" / "sweep.png").stat().st_size > 10_000
 
 
-@pytest.mark.parametrize("param, value, message", [("servo.nonesuch", "1", "unknown parameter 'servo.nonesuch'"),
-                                                   ("contact.finger_friction", "-1", "outside what is physical")])
+@pytest.mark.parametrize(
+    "param, value, message",
+    [
+        ("servo.nonesuch", "1", "unknown parameter 'servo.nonesuch'"),
+        ("contact.finger_friction", "-1", "outside what is physical"),
+    ],
+)
 def test_sweep_of_a_bad_parameter_or_value_is_a_one_line_error(tmp_path, param, value, message):
-    proc = dualarm("sweep", "--policy", "planner", "--param", param, "--values", value, "--episodes", "1",
-                   cwd=tmp_path)
+    proc = dualarm("sweep", "--policy", "planner", "--param", param, "--values", value, "--episodes", "1", cwd=tmp_path)
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
 
 
@@ -110,8 +150,10 @@ def test_closed_loop_in_the_kinematic_env_is_a_one_line_error(tmp_path):
     assert proc.returncode == 2 and "--env physics" in proc.stderr and "Traceback" not in proc.stderr
 
 
-@pytest.mark.parametrize("policy, margin, message", [("random", "2", "--margin is the planner's"),
-                                                     ("planner", "5", "inside the cell's orientation tolerance")])
+@pytest.mark.parametrize(
+    "policy, margin, message",
+    [("random", "2", "--margin is the planner's"), ("planner", "5", "inside the cell's orientation tolerance")],
+)
 def test_a_margin_for_another_policy_or_past_the_tolerance_is_a_one_line_error(tmp_path, policy, margin, message):
     proc = dualarm("eval", "--policy", policy, "--margin", margin, "--episodes", "2", cwd=tmp_path)
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
@@ -124,8 +166,22 @@ def test_compare_with_a_bad_preset_is_a_one_line_error(tmp_path):
 
 @pytest.mark.physics
 def test_demo_on_tiny_counts_measures_and_writes_what_it_says(tmp_path):
-    proc = dualarm("demo", "--episodes", "20", "--physics-moves", "2", "--physics-episodes", "1",
-                   "--compare-episodes", "1", "--vision-poses", "2", "--out", "d", cwd=tmp_path)
+    proc = dualarm(
+        "demo",
+        "--episodes",
+        "20",
+        "--physics-moves",
+        "2",
+        "--physics-episodes",
+        "1",
+        "--compare-episodes",
+        "1",
+        "--vision-poses",
+        "2",
+        "--out",
+        "d",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads((tmp_path / "d" / "demo.json").read_text())
     assert out["workspace"]["mutual"] > 0 and all(s["success_rate"] == 1.0 for s in out["planner"])

@@ -28,41 +28,75 @@ SEED_MAX = 2**32 - 1
 
 # option -> kind; (command, option) -> kind where one command's option means something else.
 SPEC = {
-    "--episodes": ("count", 1, MAX_EPISODES), "--eval-episodes": ("count", 1, MAX_EPISODES),
-    "--physics-moves": ("count", 1, MAX_EPISODES), "--physics-episodes": ("count", 1, MAX_EPISODES),
-    "--compare-episodes": ("count", 1, MAX_EPISODES), "--vision-poses": ("count", 1, MAX_EPISODES),
+    "--episodes": ("count", 1, MAX_EPISODES),
+    "--eval-episodes": ("count", 1, MAX_EPISODES),
+    "--physics-moves": ("count", 1, MAX_EPISODES),
+    "--physics-episodes": ("count", 1, MAX_EPISODES),
+    "--compare-episodes": ("count", 1, MAX_EPISODES),
+    "--vision-poses": ("count", 1, MAX_EPISODES),
     "--moves": ("count", 1, MAX_EPISODES),
-    "--seed": ("count", 0, SEED_MAX), "--max-moves": ("count", 1, 7), "--marks": ("count", 4, 100),
-    "--self-calibrate": ("count", 0, 100), "--workers": ("count", 1, 256), "--steps": ("count", 1, 10**9),
-    "--refine-steps": ("count", 0, 10**9), "--poses": ("count", 1, MAX_EPISODES),
-    "--perturb": ("number", 0.0, 1.0), "--margin": ("number", 0.0, 180.0), "--fps": ("positive", 1000.0),
-    "--camera-fps": ("number", 0.0, 100.0), "--time-scale": ("positive", 100.0), "--values": ("number", -math.inf,
-                                                                                                 math.inf),
-    "--start": ("numbers", 3), "--goal": ("numbers", 3), "--camera-offset": ("numbers", 3), "--baud": ("baud",),
-    "--record": ("file", ".rrd"), "--log": ("file", ".jsonl"), "--out": ("folder",),
-    "--config": ("input",), "--cell": ("input",), "--init": ("input",), "--policy": ("input",),
-    "--noise": ("input",), "--preset": ("input",), "--randomize": ("input",), "--calibration": ("input",),
-    "--camera-calibration": ("input",), "--virtual-cell": ("input",),
+    "--seed": ("count", 0, SEED_MAX),
+    "--max-moves": ("count", 1, 7),
+    "--marks": ("count", 4, 100),
+    "--self-calibrate": ("count", 0, 100),
+    "--workers": ("count", 1, 256),
+    "--steps": ("count", 1, 10**9),
+    "--refine-steps": ("count", 0, 10**9),
+    "--poses": ("count", 1, MAX_EPISODES),
+    "--perturb": ("number", 0.0, 1.0),
+    "--margin": ("number", 0.0, 180.0),
+    "--fps": ("positive", 1000.0),
+    "--camera-fps": ("number", 0.0, 100.0),
+    "--time-scale": ("positive", 100.0),
+    "--values": ("number", -math.inf, math.inf),
+    "--start": ("numbers", 3),
+    "--goal": ("numbers", 3),
+    "--camera-offset": ("numbers", 3),
+    "--baud": ("baud",),
+    "--record": ("file", ".rrd"),
+    "--log": ("file", ".jsonl"),
+    "--out": ("folder",),
+    "--config": ("input",),
+    "--cell": ("input",),
+    "--init": ("input",),
+    "--policy": ("input",),
+    "--noise": ("input",),
+    "--preset": ("input",),
+    "--randomize": ("input",),
+    "--calibration": ("input",),
+    "--camera-calibration": ("input",),
+    "--virtual-cell": ("input",),
 }
 SPEC_BY_COMMAND = {
-    ("workspace", "--out"): ("file", ".png", ".pdf", ".svg"), ("record", "--out"): ("file", ".rrd"),
-    ("fit-noise", "--out"): ("file", ".toml"), ("calibrate-camera", "--out"): ("file", ".toml"),
-    ("calibrate", "--out"): ("file", ".toml"), ("vision-check", "--out"): ("file", ".png", ".pdf", ".svg"),
-    ("fit-noise", "--moves"): ("count", 20, MAX_EPISODES), ("fit-sensing", "--out"): ("file", ".toml"),
-    ("fit-sensing", "--episodes"): ("count", 10, MAX_EPISODES), ("markers", "--out"): ("file", ".pdf", ".png", ".svg"),
+    ("workspace", "--out"): ("file", ".png", ".pdf", ".svg"),
+    ("record", "--out"): ("file", ".rrd"),
+    ("fit-noise", "--out"): ("file", ".toml"),
+    ("calibrate-camera", "--out"): ("file", ".toml"),
+    ("calibrate", "--out"): ("file", ".toml"),
+    ("vision-check", "--out"): ("file", ".png", ".pdf", ".svg"),
+    ("fit-noise", "--moves"): ("count", 20, MAX_EPISODES),
+    ("fit-sensing", "--out"): ("file", ".toml"),
+    ("fit-sensing", "--episodes"): ("count", 10, MAX_EPISODES),
+    ("markers", "--out"): ("file", ".pdf", ".png", ".svg"),
 }
 # Checked when the command opens them (each has its own one-line test): a device, a cluster, a name.
-AT_RUN_TIME = {"--port": "a serial device (tests/hardware/test_deploy.py)",
-               "--camera": "a camera device (tests/hardware/test_deploy.py)",
-               "--ray": "a cluster address (dualarm_sim/cluster.py)",
-               "--param": "a randomization parameter (tests/sim/test_cli.py)"}
+AT_RUN_TIME = {
+    "--port": "a serial device (tests/hardware/test_deploy.py)",
+    "--camera": "a camera device (tests/hardware/test_deploy.py)",
+    "--ray": "a cluster address (dualarm_sim/cluster.py)",
+    "--param": "a randomization parameter (tests/sim/test_cli.py)",
+}
 
 
 def _options() -> list[tuple[str, argparse.Action]]:
     parser = build_parser()
     commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
-    return [(name, action) for name, sub in commands.items() for action in sub._actions
-            if action.option_strings and action.nargs != 0 and action.option_strings[0] != "--help"]
+    return [
+        (name, action)
+        for name, sub in commands.items()
+        for action in sub._actions
+        if action.option_strings and action.nargs != 0 and action.option_strings[0] != "--help"
+    ]
 
 
 def _kind(command: str, action: argparse.Action):
@@ -76,8 +110,11 @@ OPTIONS = [(c, a.option_strings[0], _kind(c, a)) for c, a in _options() if a.opt
 
 
 def test_the_spec_covers_every_option_of_every_subcommand():
-    unknown = [f"{c} {a.option_strings[0]}" for c, a in _options()
-               if _kind(c, a) is None and a.option_strings[0] not in AT_RUN_TIME]
+    unknown = [
+        f"{c} {a.option_strings[0]}"
+        for c, a in _options()
+        if _kind(c, a) is None and a.option_strings[0] not in AT_RUN_TIME
+    ]
     assert not unknown, f"say in SPEC what these options take: {unknown}"
 
 
@@ -109,9 +146,12 @@ def _wrong(kind: tuple, places: Path) -> st.SearchStrategy[str]:
     name = kind[0]
     if name == "count":
         lo, hi = kind[1], kind[2]
-        return st.one_of(st.integers(max_value=lo - 1).map(str), st.integers(min_value=hi + 1).map(str),
-                         st.floats(allow_nan=False, allow_infinity=False).filter(lambda v: v != int(v)).map(repr),
-                         _not(int))
+        return st.one_of(
+            st.integers(max_value=lo - 1).map(str),
+            st.integers(min_value=hi + 1).map(str),
+            st.floats(allow_nan=False, allow_infinity=False).filter(lambda v: v != int(v)).map(repr),
+            _not(int),
+        )
     if name in ("number", "positive"):
         lo, hi = (0.0, kind[1]) if name == "positive" else (kind[1], kind[2])
         below = st.floats(max_value=lo, exclude_max=name != "positive", allow_nan=False, allow_infinity=False)
@@ -123,18 +163,23 @@ def _wrong(kind: tuple, places: Path) -> st.SearchStrategy[str]:
     if name == "numbers":
         n = kind[1]
         finite = st.floats(allow_nan=False, allow_infinity=False).map(repr)
-        return st.one_of(st.lists(finite, max_size=6).filter(lambda v: len(v) != n).map(",".join),
-                         st.lists(finite, min_size=n - 1, max_size=n - 1).map(lambda v: ",".join([*v, "nan"])),
-                         st.sampled_from(["x,y,z", "", "1,,2"]))
+        return st.one_of(
+            st.lists(finite, max_size=6).filter(lambda v: len(v) != n).map(",".join),
+            st.lists(finite, min_size=n - 1, max_size=n - 1).map(lambda v: ",".join([*v, "nan"])),
+            st.sampled_from(["x,y,z", "", "1,,2"]),
+        )
     if name == "baud":
         return st.one_of(st.integers().filter(lambda v: v not in (2400, 9600, 38400, 115200)).map(str), _not(int))
     if name == "file":
         suffixes = kind[1:]
         wrong_suffix = st.sampled_from([".txt", ".jpg", "", ".rrd", ".png", ".toml"]).filter(
-            lambda s: s not in suffixes)
-        return st.one_of(wrong_suffix.map(lambda s: str(places / f"out{s}")),
-                         st.sampled_from(suffixes).map(lambda s: str(places / f"folder{s}")),
-                         st.sampled_from(suffixes).map(lambda s: str(places / "file.txt" / f"out{s}")))
+            lambda s: s not in suffixes
+        )
+        return st.one_of(
+            wrong_suffix.map(lambda s: str(places / f"out{s}")),
+            st.sampled_from(suffixes).map(lambda s: str(places / f"folder{s}")),
+            st.sampled_from(suffixes).map(lambda s: str(places / "file.txt" / f"out{s}")),
+        )
     if name == "folder":
         return st.sampled_from([str(places / "file.txt"), str(places / "file.txt" / "sub")])
     if name == "input":
@@ -175,18 +220,26 @@ def test_a_wrong_value_for_any_option_is_one_line_naming_it(places, data):
 CHECKPOINT = ASSETS_DIR.parent / "checkpoints" / "arch_b"
 FILES = {  # kind -> (a valid file, the command that reads it first, with the file at {F} and outputs at {T})
     "cell": (DEFAULT_CELL_PATH, ["workspace", "--config", "{F}", "--out", "{T}/w.png"]),
-    "hyperparameter": (ASSETS_DIR.parent / "training" / "configs" / "improved_b.toml",
-                       ["train", "--arch", "b", "--config", "{F}", "--out", "{T}/run", "--eval-episodes", "1"]),
-    "noise profile": (ASSETS_DIR / "noise" / "wide_fitted.toml",
-                      ["eval", "--policy", "planner", "--noise", "{F}", "--episodes", "1", "--out", "{T}/e"]),
-    "randomization preset": (ASSETS_DIR / "randomization" / "wide.toml",
-                             ["compare", "--policy", "planner", "--preset", "{F}", "--episodes", "1",
-                              "--out", "{T}/c"]),
-    "servo calibration": (ASSETS_DIR.parent / "hardware" / "calibration" / "nominal.toml",
-                          ["deploy", "--virtual", "--policy", "planner", "--calibration", "{F}",
-                           "--log", "{T}/d.jsonl"]),
-    "camera calibration": (None, ["deploy", "--virtual", "--policy", "planner", "--camera-calibration", "{F}",
-                                  "--log", "{T}/d.jsonl"]),
+    "hyperparameter": (
+        ASSETS_DIR.parent / "training" / "configs" / "improved_b.toml",
+        ["train", "--arch", "b", "--config", "{F}", "--out", "{T}/run", "--eval-episodes", "1"],
+    ),
+    "noise profile": (
+        ASSETS_DIR / "noise" / "wide_fitted.toml",
+        ["eval", "--policy", "planner", "--noise", "{F}", "--episodes", "1", "--out", "{T}/e"],
+    ),
+    "randomization preset": (
+        ASSETS_DIR / "randomization" / "wide.toml",
+        ["compare", "--policy", "planner", "--preset", "{F}", "--episodes", "1", "--out", "{T}/c"],
+    ),
+    "servo calibration": (
+        ASSETS_DIR.parent / "hardware" / "calibration" / "nominal.toml",
+        ["deploy", "--virtual", "--policy", "planner", "--calibration", "{F}", "--log", "{T}/d.jsonl"],
+    ),
+    "camera calibration": (
+        None,
+        ["deploy", "--virtual", "--policy", "planner", "--camera-calibration", "{F}", "--log", "{T}/d.jsonl"],
+    ),
 }
 CAMERA_TOML = "[camera]\nposition_mm = [0.0, 0.0, 600.0]\nfovy_deg = 42.0\nrms_px = 0.1\nmarks = 9\n"
 _ASSIGNMENT = re.compile(r"^(\s*[A-Za-z_][\w-]*\s*=\s*)(.+)$")
@@ -214,10 +267,10 @@ def broken_toml(draw, text: str, drop_keys: bool) -> str:
         return draw(_TEXT) + "\n= not toml\n"
     i = draw(st.sampled_from(keyed))
     if how == "drop":
-        return "\n".join(lines[:i] + lines[i + 1:]) + "\n"
+        return "\n".join(lines[:i] + lines[i + 1 :]) + "\n"
     head, value = _ASSIGNMENT.match(lines[i]).groups()
     wrong = draw(st.sampled_from(_wrong_literals(value)))
-    return "\n".join(lines[:i] + [head + wrong] + lines[i + 1:]) + "\n"
+    return "\n".join(lines[:i] + [head + wrong] + lines[i + 1 :]) + "\n"
 
 
 # Kinds whose every key is required: dropping one is an error too (elsewhere a default fills it in).
@@ -240,8 +293,20 @@ def test_a_broken_file_of_any_kind_is_one_line_naming_it(tmp_path_factory, data)
 @st.composite
 def broken_metadata(draw, meta: dict) -> dict:
     """policy.json without one of the fields loading relies on, or with it of the wrong type."""
-    key = draw(st.sampled_from(["arch", "cell_hash", "networks", "n_obs", "n_actions", "hyperparams",
-                                "hyperparams.hidden", "hyperparams.arch"]))
+    key = draw(
+        st.sampled_from(
+            [
+                "arch",
+                "cell_hash",
+                "networks",
+                "n_obs",
+                "n_actions",
+                "hyperparams",
+                "hyperparams.hidden",
+                "hyperparams.arch",
+            ]
+        )
+    )
     # Only the top-level fields are all required: a hyperparameter left out takes its default.
     wrong = draw(st.sampled_from(["x", 5, -1, [], {}, True] + ([] if "." in key else [None])))
     meta = json.loads(json.dumps(meta))

@@ -51,7 +51,8 @@ def test_a_base_servo_three_degrees_off_places_within_three_mm_when_the_camera_g
 
 @pytest.mark.parametrize("offset", [-4.0, 4.0])
 def test_shoulder_and_elbow_four_degrees_off_miss_open_loop_and_grasp_at_the_right_height_guided(
-        cell, pristine, offset):
+    cell, pristine, offset
+):
     """A top camera alone cannot see the height; the depth camera's sighting puts the fingers back on it."""
     off = _miscalibrated(cell, pristine, (0, offset, offset, 0, 0))
     open_loop = check_move(off, 0, PICK, PLACE, 0.0).result

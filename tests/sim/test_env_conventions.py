@@ -29,9 +29,11 @@ def one_task(start, theta, goal, goal_theta) -> Tasks:
 
 def test_importing_the_package_alone_registers_every_env_with_the_cells_step_cap(cell):
     # A fresh interpreter: this one has imported the env modules, and MuJoCo, already.
-    probe = ("import json, sys, gymnasium, dualarm_sim; "
-             f"print(json.dumps([{{i: gymnasium.spec(i).max_episode_steps for i in {IDS!r}}}, "
-             "[m for m in ('torch', 'serial', 'mujoco') if m in sys.modules]]))")
+    probe = (
+        "import json, sys, gymnasium, dualarm_sim; "
+        f"print(json.dumps([{{i: gymnasium.spec(i).max_episode_steps for i in {IDS!r}}}, "
+        "[m for m in ('torch', 'serial', 'mujoco') if m in sys.modules]]))"
+    )
     out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     caps, heavy = json.loads(out)
     assert caps == dict.fromkeys(IDS, cell.task.max_steps)
@@ -52,9 +54,10 @@ def test_a_made_env_ends_a_futile_episode_once_at_its_own_cap_as_nf(env_id):
     assert info["outcome"] == "nf"
 
 
-@pytest.mark.parametrize("env_id, kwargs", [("dualarm/HandoverA-v0", {}),
-                                            ("dualarm/HandoverB-v0", {}),
-                                            ("dualarm/HandoverB-v0", {"noise": "nominal"})])
+@pytest.mark.parametrize(
+    "env_id, kwargs",
+    [("dualarm/HandoverA-v0", {}), ("dualarm/HandoverB-v0", {}), ("dualarm/HandoverB-v0", {"noise": "nominal"})],
+)
 def test_action_masks_and_is_success_agree_with_info_on_every_step_through_the_wrappers(env_id, kwargs):
     env = gym.make(env_id, **kwargs)
     masks = env.get_wrapper_attr("action_masks")  # what sb3-contrib calls on a wrapped env
@@ -150,8 +153,9 @@ def one_torch_thread():
     torch.set_num_threads(threads)
 
 
-def test_the_docs_maskable_ppo_example_learns_taking_only_actions_the_mask_allows(tmp_path, monkeypatch,
-                                                                                  one_torch_thread):
+def test_the_docs_maskable_ppo_example_learns_taking_only_actions_the_mask_allows(
+    tmp_path, monkeypatch, one_torch_thread
+):
     code = re.search(r"```python\n(.*?)```", (ROOT / "docs" / "rl.md").read_text(), re.S).group(1)
     monkeypatch.chdir(tmp_path)
     scope: dict = {}

@@ -15,13 +15,16 @@ def one_task(start, theta, goal, goal_theta) -> Tasks:
     return Tasks(np.array([start]), np.array([theta]), np.array([goal]), np.array([goal_theta]))
 
 
-@pytest.mark.parametrize("env_id, kwargs", [
-    ("dualarm/HandoverA-v0", {"final_robot": "left"}),
-    ("dualarm/HandoverA-v0", {"final_robot": "right", "encoding": "features"}),
-    ("dualarm/HandoverB-v0", {}),
-    ("dualarm/HandoverB-v0", {"encoding": "features"}),
-    ("dualarm/HandoverB-v0", {"encoding": "relative"}),
-])
+@pytest.mark.parametrize(
+    "env_id, kwargs",
+    [
+        ("dualarm/HandoverA-v0", {"final_robot": "left"}),
+        ("dualarm/HandoverA-v0", {"final_robot": "right", "encoding": "features"}),
+        ("dualarm/HandoverB-v0", {}),
+        ("dualarm/HandoverB-v0", {"encoding": "features"}),
+        ("dualarm/HandoverB-v0", {"encoding": "relative"}),
+    ],
+)
 def test_registered_envs_pass_the_gymnasium_checker(env_id, kwargs):
     env = gym.make(env_id, **kwargs)
     # Its render check would make every declared mode, "human" too, which needs a display
@@ -152,13 +155,15 @@ def test_a_goals_lie_only_in_the_final_arms_exclusive_space():
             assert ws.reach[arm, g] and not ws.reach[1 - arm, g]
 
 
-@pytest.mark.parametrize("arch, encoding", [("a", "raw"), ("b", "raw"), ("b", "features"), ("a", "relative"),
-                                            ("b", "relative")])
+@pytest.mark.parametrize(
+    "arch, encoding", [("a", "raw"), ("b", "raw"), ("b", "features"), ("a", "relative"), ("b", "relative")]
+)
 def test_single_and_batched_envs_agree_transition_by_transition(arch, encoding):
     n = 48
     batched = BatchedHandoverEnv(arch, n, encoding=encoding, final_robot="right")
-    singles = [HandoverAEnv("right", encoding=encoding) if arch == "a" else HandoverBEnv(encoding=encoding)
-               for _ in range(n)]
+    singles = [
+        HandoverAEnv("right", encoding=encoding) if arch == "a" else HandoverBEnv(encoding=encoding) for _ in range(n)
+    ]
     obs, infos = batched.reset(seed=11)
     for i, env in enumerate(singles):
         o, info = env.reset(options={"task": batched.tasks[i]})
@@ -205,5 +210,5 @@ def test_relative_encoding_carries_the_turn_still_needed():
     obs, _ = env.reset(options={"task": one_task(s, wrap(goal_rel - needed + ws.phi[0, s]), g, 0.7)})
     sin_l, cos_l = obs[7], obs[8]  # after x, y, theta (2), theta_g^rel (2), b
     assert (sin_l, cos_l) == pytest.approx((math.sin(needed), math.cos(needed)), abs=1e-5)
-    bumps_left = obs[13:13 + TURN_BINS]
+    bumps_left = obs[13 : 13 + TURN_BINS]
     assert np.argmax(bumps_left) == round(needed / (2 * math.pi) * TURN_BINS) % TURN_BINS

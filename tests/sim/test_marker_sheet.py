@@ -15,8 +15,10 @@ def _square_sides_mm(png: np.ndarray, dpi: int) -> dict[int, float]:
     gray = cv2.cvtColor(png[..., :3], cv2.COLOR_RGB2GRAY)
     detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(DICTIONARY), cv2.aruco.DetectorParameters())
     corners, ids, _ = detector.detectMarkers(gray)
-    return {int(i): float(np.mean(np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1))) * MM_PER_INCH / dpi
-            for q, i in zip((c.reshape(4, 2) for c in corners), [] if ids is None else ids.ravel(), strict=False)}
+    return {
+        int(i): float(np.mean(np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1))) * MM_PER_INCH / dpi
+        for q, i in zip((c.reshape(4, 2) for c in corners), [] if ids is None else ids.ravel(), strict=False)
+    }
 
 
 def test_the_sheet_prints_each_card_at_its_true_size(cell, tmp_path):

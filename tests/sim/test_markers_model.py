@@ -24,8 +24,12 @@ from dualarm_sim.randomization import PARAMETERS, Variation, apply_to_model
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 
 # Near the view's centre and out towards its corners, at yaws of every quadrant.
-GOALS = [((0.0, 0.0), 0.0), ((0.05, -0.06), math.radians(30.0)), ((-0.15, 0.12), math.radians(-100.0)),
-         ((0.17, 0.10), math.radians(175.0))]
+GOALS = [
+    ((0.0, 0.0), 0.0),
+    ((0.05, -0.06), math.radians(30.0)),
+    ((-0.15, 0.12), math.radians(-100.0)),
+    ((0.17, 0.10), math.radians(175.0)),
+]
 HOLDS = ((-0.06, 0.03), (0.07, 0.06))  # where each arm holds its gripper over the table, at approach height
 
 
@@ -58,8 +62,11 @@ def _seen_yaw(corners: np.ndarray) -> float:
 
 def _hold_over_the_table(physics: PhysicsCell, config) -> None:
     for arm, xy in enumerate(HOLDS):
-        physics.hold(arm, moves.grasp_pose(config, arm, xy, config.task.grasp_height + config.task.approach_height),
-                     "holding over the table")
+        physics.hold(
+            arm,
+            moves.grasp_pose(config, arm, xy, config.task.grasp_height + config.task.approach_height),
+            "holding over the table",
+        )
 
 
 def test_the_goal_card_is_seen_where_it_was_laid_with_its_yaw(scene, cell):
@@ -141,10 +148,14 @@ def test_a_tinted_print_still_reads_and_shows_its_tint(scene, cell):
     pinhole = CameraModel.from_config(cell)
     size, cell_side = cell.markers.goal_size, cell.markers.goal_size / MARKER_CELLS
     # The middles of the quiet zone above the square and of the black border left of its centre.
-    points = {"white": [0.0, (size + cell_side) / 2, CARD_THICKNESS], "black": [(cell_side - size) / 2, 0.0,
-                                                                                CARD_THICKNESS]}
-    yellowed = Variation("yellowed paper", {**{k: (p.nominal,) * p.count for k, p in PARAMETERS.items()},
-                                            "appearance.card_rgb": (0.0, -0.1, -0.4)})
+    points = {
+        "white": [0.0, (size + cell_side) / 2, CARD_THICKNESS],
+        "black": [(cell_side - size) / 2, 0.0, CARD_THICKNESS],
+    }
+    yellowed = Variation(
+        "yellowed paper",
+        {**{k: (p.nominal,) * p.count for k, p in PARAMETERS.items()}, "appearance.card_rgb": (0.0, -0.1, -0.4)},
+    )
     pristine, colours = physics.model, []
     try:
         for v in (None, yellowed):
@@ -156,8 +167,12 @@ def test_a_tinted_print_still_reads_and_shows_its_tint(scene, cell):
             physics.place_goal((0.0, 0.0), 0.0)
             image = _frame(physics, camera)
             assert GOAL_ID in _markers(image)
-            colours.append({name: image[int(uv[1]), int(uv[0])].astype(int)
-                            for name, uv in zip(points, pinhole.project(np.array(list(points.values()))), strict=True)})
+            colours.append(
+                {
+                    name: image[int(uv[1]), int(uv[0])].astype(int)
+                    for name, uv in zip(points, pinhole.project(np.array(list(points.values()))), strict=True)
+                }
+            )
     finally:
         physics.model, physics.data = pristine, mujoco.MjData(pristine)
     plain, tinted = colours

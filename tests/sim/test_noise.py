@@ -40,8 +40,10 @@ def run(env, seed, policy_seed=0, steps=12):
 @pytest.mark.parametrize("env_class", [HandoverAEnv, HandoverBEnv])
 def test_zero_noise_profile_reproduces_the_deterministic_env(env_class):
     for seed in range(10):
-        exact, noisy = run(env_class(encoding="relative"), seed), run(env_class(encoding="relative",
-                                                                                noise=profile()), seed)
+        exact, noisy = (
+            run(env_class(encoding="relative"), seed),
+            run(env_class(encoding="relative", noise=profile()), seed),
+        )
         assert len(exact) == len(noisy)
         for (o1, r1, out1, s1), (o2, r2, out2, s2) in zip(exact, noisy, strict=True):
             assert np.allclose(o1, o2, atol=1e-6) and r1 == r2 and out1 == out2
@@ -143,8 +145,9 @@ def test_a_missed_move_leaves_the_block_where_it_lay_as_often_as_the_profile_say
 def test_a_final_moves_averaged_reward_is_the_mean_of_the_rewards_the_env_draws_for_it(residual_deg):
     """Of a final move commanded `residual_deg` off the goal yaw, under turn-dependent noise, a tail and misses."""
     arm_noise = Placement(1.5, 2.0, 0.02, 0.05, yaw_tail_probability=0.1, yaw_tail_std_deg=8.0)
-    core = HandoverCore.build(None, "b", noise=NoiseProfile(PlacementPerArm(arm_noise, arm_noise), Sensor()),
-                              orientation_cost=60.0)
+    core = HandoverCore.build(
+        None, "b", noise=NoiseProfile(PlacementPerArm(arm_noise, arm_noise), Sensor()), orientation_cost=60.0
+    )
     ws, m = core.ws, len(core.ws.mutual)
     pos, goal, arm = int(ws.mutual[0]), int(ws.mutual[m // 2]), 1
     offset = np.array([1e-3, -2e-3])
@@ -153,8 +156,17 @@ def test_a_final_moves_averaged_reward_is_the_mean_of_the_rewards_the_env_draws_
     theta = float(wrap(goal_theta - turn + np.radians(residual_deg)))  # the move lands residual_deg off
     expected = core.expected_final_reward(pos, theta, goal, goal_theta, 2 * m + arm, offset)
     n = 200_000
-    tr, _ = core.step(np.full(n, pos), np.full(n, theta), np.full(n, -1), np.full(n, goal), np.full(n, goal_theta),
-                      np.zeros(n), np.full(n, 2 * m + arm), np.tile(offset, (n, 1)), draw(np.random.default_rng(0), n))
+    tr, _ = core.step(
+        np.full(n, pos),
+        np.full(n, theta),
+        np.full(n, -1),
+        np.full(n, goal),
+        np.full(n, goal_theta),
+        np.zeros(n),
+        np.full(n, 2 * m + arm),
+        np.tile(offset, (n, 1)),
+        draw(np.random.default_rng(0), n),
+    )
     assert tr.moved.all() and expected == pytest.approx(tr.reward.mean(), abs=4 * tr.reward.std() / np.sqrt(n))
     assert expected != core.expected_final_reward(pos, theta + np.radians(2.0), goal, goal_theta, 2 * m + arm, offset)
 

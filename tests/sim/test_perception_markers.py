@@ -69,7 +69,7 @@ def test_a_gripper_two_millimetres_off_is_seen_two_millimetres_off():
 def test_a_hidden_goal_card_is_refused():
     frame = _frame([(GOAL_ID, (0.05, 0.02), 0.4, 0.0, GOAL_SIZE)])
     centre = CAMERA.project([0.05, 0.02, 0.0]).astype(int)
-    frame[centre[1] - 40:centre[1] + 40, centre[0]:centre[0] + 40] = 30  # an arm across half of it
+    frame[centre[1] - 40 : centre[1] + 40, centre[0] : centre[0] + 40] = 30  # an arm across half of it
     with pytest.raises(MarkerError, match="not found"):
         MarkerDetector(CAMERA).find(frame, GOAL_ID)
 

@@ -73,6 +73,7 @@ def test_pulses_are_quantised_to_one_microsecond(cell):
 
 def test_deadband_stops_the_servo_short_by_half_of_it_in_physics(cell):
     """Base joint (no gravity load about z): the reached angle moves by deadband/2 towards where it came from."""
+
     def reached(config):
         sim = PhysicsCell(config)
         sim.reset(np.array([0.1, 0.25]), 0.0)

@@ -66,7 +66,8 @@ def test_cell_compiles_from_cell_toml_with_both_arms_the_block_and_the_top_camer
             jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{ARMS[index]}/{joint}")
             assert tuple(m.jnt_range[jid]) == pytest.approx(getattr(cell.arm.joint_limits, joint))
             assert tuple(m.actuator_ctrlrange[cell_model.joint_actuators[index, j]]) == pytest.approx(
-                getattr(cell.arm.joint_limits, joint))
+                getattr(cell.arm.joint_limits, joint)
+            )
         assert m.actuator_ctrlrange[cell_model.gripper_actuator[index], 1] == pytest.approx(cell.arm.gripper_opening)
     assert m.cam_fovy[cell_model.camera] == pytest.approx(math.degrees(cell.camera.fovy))
     assert m.cam_pos[cell_model.camera] == pytest.approx(cell.camera.position)
@@ -113,8 +114,9 @@ def test_level_gripper_yaw_is_the_azimuth_seen_from_the_base(cell, cell_model):
     rng = np.random.default_rng(2)
     for index in range(2):
         arm = Arm.from_config(cell, index)
-        points = np.column_stack([rng.uniform(-0.25, 0.25, 200), rng.uniform(-0.25, 0.25, 200),
-                                  np.full(200, cell.task.grasp_height)])
+        points = np.column_stack(
+            [rng.uniform(-0.25, 0.25, 200), rng.uniform(-0.25, 0.25, 200), np.full(200, cell.task.grasp_height)]
+        )
         points = points[grasp_feasible(cell, index, points)][:30]
         assert len(points) == 30
         for p, q in zip(points, inverse(arm, points).q, strict=True):
@@ -142,8 +144,9 @@ class GraspRun:
     other_contacts: int  # contacts of the block with anything but the pads (table, palm, ...)
 
 
-def _grasp_lift_turn(config, cell_model, friction_scale: float = 1.0, lift: float = 0.030,
-                     turn: float = math.radians(60)) -> GraspRun:
+def _grasp_lift_turn(
+    config, cell_model, friction_scale: float = 1.0, lift: float = 0.030, turn: float = math.radians(60)
+) -> GraspRun:
     """Drive the left arm by its position actuators only: settle open, close on the toothpick, lift, turn."""
     model = copy.deepcopy(cell_model.model)
     for geom in (*cell_model.finger_geoms[0], cell_model.toothpick_geom):
@@ -151,8 +154,7 @@ def _grasp_lift_turn(config, cell_model, friction_scale: float = 1.0, lift: floa
     data = mujoco.MjData(model)
     arm = Arm.from_config(config, 0)
     pose = config.bases.left
-    start = np.array([pose.x + 0.15 * math.cos(pose.yaw), pose.y + 0.15 * math.sin(pose.yaw),
-                      config.task.grasp_height])
+    start = np.array([pose.x + 0.15 * math.cos(pose.yaw), pose.y + 0.15 * math.sin(pose.yaw), config.task.grasp_height])
     above = start + [0, 0, lift]
     assert grasp_feasible(config, 0, np.stack([start, above])).all()
     q_start, q_above = inverse(arm, start).q, inverse(arm, above).q
@@ -179,7 +181,7 @@ def _grasp_lift_turn(config, cell_model, friction_scale: float = 1.0, lift: floa
     axes = _axes(data, cell_model.site(0, "grasp"))
     yaw = math.atan2(axes[1, 0], axes[0, 0]) + 0.3  # any yaw: the block need not line up with the hand
     data.qpos[block] = [grasp[0], grasp[1], 0, math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
-    data.qvel[cell_model.block_dof:cell_model.block_dof + 6] = 0
+    data.qvel[cell_model.block_dof : cell_model.block_dof + 6] = 0
     run(0.1)
     data.ctrl[gripper[0]] = 0.0
     run(0.5)
@@ -190,13 +192,17 @@ def _grasp_lift_turn(config, cell_model, friction_scale: float = 1.0, lift: floa
     run(1.0, lambda s: q_above + s * turn * np.eye(5)[0])
     run(0.5)
     pads = {int(g) for g in cell_model.finger_geoms[0]}
-    pairs = [{int(c.geom1), int(c.geom2)} for c in data.contact[:data.ncon]]
+    pairs = [{int(c.geom1), int(c.geom2)} for c in data.contact[: data.ncon]]
     on_block = [p for p in pairs if p & {cell_model.toothpick_geom, cell_model.block_geom}]
     held = [p for p in on_block if p & pads and cell_model.toothpick_geom in p]
-    return GraspRun(lift=float(z_lifted - z0), block_turn=float(wrap(_yaw(data.qpos[block][3:]) - yaw0)),
-                    base_turn=float(data.qpos[cell_model.joint_qpos[0, 0]] - base0),
-                    final_height=float(data.qpos[block][2]), pad_contacts=len(held),
-                    other_contacts=len(on_block) - len(held))
+    return GraspRun(
+        lift=float(z_lifted - z0),
+        block_turn=float(wrap(_yaw(data.qpos[block][3:]) - yaw0)),
+        base_turn=float(data.qpos[cell_model.joint_qpos[0, 0]] - base0),
+        final_height=float(data.qpos[block][2]),
+        pad_contacts=len(held),
+        other_contacts=len(on_block) - len(held),
+    )
 
 
 def test_contact_grasp_lifts_the_block_and_turns_it_with_the_base(cell, cell_model):

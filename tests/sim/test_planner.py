@@ -18,8 +18,9 @@ def _expand(ws, rules, step, pos, theta, arm, goal, goal_x):
     n_move = 2 * len(ws.mutual)
     actions = np.tile(np.arange(n_move), len(pos))
     rep = lambda v: np.repeat(v, n_move)  # noqa: E731
-    tr = step(ws, rules, rep(pos), rep(theta), rep(arm), np.full(len(actions), goal), np.full(len(actions), goal_x),
-              actions)
+    tr = step(
+        ws, rules, rep(pos), rep(theta), rep(arm), np.full(len(actions), goal), np.full(len(actions), goal_x), actions
+    )
     keep = tr.moved & ~tr.terminated
     return tr.pos[keep], tr.theta[keep], tr.arm[keep]
 
@@ -157,8 +158,10 @@ def test_a_planner_with_a_margin_keeps_its_final_yaw_inside_it_and_succeeds_more
     arm = Placement(position_std_mm=1.0, yaw_std_deg=2.0)
     noise = NoiseProfile(PlacementPerArm(arm, arm), Sensor(0.5, 0.5), "test")
     tasks, finals = evaluation_tasks(workspace_for(cell), "b", seed=3, n=300)
-    rates = [evaluate(factory, "b", tasks, finals, cell, EvalSettings(noise=noise), seed=3).summary()["success_rate"]
-             for factory in (PlannerPolicy, functools.partial(PlannerPolicy, margin=margin))]
+    rates = [
+        evaluate(factory, "b", tasks, finals, cell, EvalSettings(noise=noise), seed=3).summary()["success_rate"]
+        for factory in (PlannerPolicy, functools.partial(PlannerPolicy, margin=margin))
+    ]
     assert rates[1] > rates[0] + 0.03, rates
     with pytest.raises(ValueError, match="margin must lie in"):
         PlannerPolicy(env, margin=tol)

@@ -133,8 +133,9 @@ def test_an_observation_averages_the_cameras_frames_of_the_settled_block(cell):
     """Unfitted, the sensing model takes the preset's sensing noise as one frame's; the policy sees the mean of
     OBSERVATION_FRAMES of them."""
     per_frame = 4.0  # mm and deg
-    env = HandoverPhysicsBEnv(config=cell, randomize=variation(sensing__position_noise_mm=per_frame,
-                                                               sensing__yaw_noise_deg=per_frame))
+    env = HandoverPhysicsBEnv(
+        config=cell, randomize=variation(sensing__position_noise_mm=per_frame, sensing__yaw_noise_deg=per_frame)
+    )
     xy_err, yaw_err = [], []
     for seed in range(60):
         env.reset(seed=seed)
@@ -177,8 +178,11 @@ def _synthetic(profile: NoiseProfile, n: int, seed: int) -> MoveErrors:
 
 
 def test_the_fitted_profile_reproduces_a_known_synthetic_noise():
-    truth = NoiseProfile(PlacementPerArm(Placement(2.0, 1.0, 0.03, 0.05, 0.05, 10.0),
-                                         Placement(4.0, 0.5, 0.08, 0.2, 0.03, 14.0)), Sensor(0.0, 0.0), "truth")
+    truth = NoiseProfile(
+        PlacementPerArm(Placement(2.0, 1.0, 0.03, 0.05, 0.05, 10.0), Placement(4.0, 0.5, 0.08, 0.2, 0.03, 14.0)),
+        Sensor(0.0, 0.0),
+        "truth",
+    )
     fitted = fit_profile(_synthetic(truth, 6000, 0), load_preset("none"), "fitted")
     for side in ("left", "right"):
         t, f = getattr(truth.placement, side), getattr(fitted.placement, side)
@@ -217,12 +221,14 @@ def test_ray_gives_the_same_episodes_as_the_local_pool(cell):
     local = evaluate_parallel(PlannerPolicy, "b", tasks, None, cell, dataclasses.replace(physics, workers=2), seed=3)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        on_ray = evaluate_parallel(PlannerPolicy, "b", tasks, None, cell, dataclasses.replace(physics, ray="auto"),
-                                   seed=3)
+        on_ray = evaluate_parallel(
+            PlannerPolicy, "b", tasks, None, cell, dataclasses.replace(physics, ray="auto"), seed=3
+        )
     finally:
         ray.shutdown()
-    assert [(e.outcome, e.moves, e.orientation_error) for e in on_ray.episodes] == \
-        [(e.outcome, e.moves, e.orientation_error) for e in local.episodes]
+    assert [(e.outcome, e.moves, e.orientation_error) for e in on_ray.episodes] == [
+        (e.outcome, e.moves, e.orientation_error) for e in local.episodes
+    ]
 
 
 @pytest.mark.physics
@@ -239,6 +245,7 @@ def test_a_move_that_diverges_is_retried_at_smaller_steps_and_else_counts_as_uns
         def blow_up(data):
             if self.model.opt.timestep == cell.physics.timestep and data.time - start > 1.0:
                 data.qvel[:] = 1e6
+
         self.on_step = blow_up
         try:
             return move(self, *args)

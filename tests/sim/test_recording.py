@@ -30,7 +30,6 @@ TASK_SEED = 1  # architecture b, seed 1: a two-move task, the block ends clear o
 PHYSICS = EvalSettings("physics")
 
 
-
 class Rrd:
     """An .rrd file read back: static components per entity, and temporal rows per entity and timeline."""
 
@@ -79,8 +78,9 @@ def _record_physics(path: Path, cell, rate=(FPS, CAMERA_FPS)):
     if rate is None:  # the same episode, nothing recorded
         return evaluate(factory, "b", tasks, final_arms, cell, PHYSICS, seed=TASK_SEED), envs[0], None
     recording = Recording(path, cell, physics=True, fps=rate[0], camera_fps=rate[1])
-    result = evaluate(recording.watch(factory), "b", tasks, final_arms, cell, PHYSICS, seed=TASK_SEED,
-                      on_step=recording.log_step)
+    result = evaluate(
+        recording.watch(factory), "b", tasks, final_arms, cell, PHYSICS, seed=TASK_SEED, on_step=recording.log_step
+    )
     return result, envs[0], recording.close()
 
 
@@ -92,7 +92,7 @@ def physics_run(cell, tmp_path_factory):
 
 
 def _block_pose(env) -> tuple[np.ndarray, np.ndarray]:
-    q = env.unwrapped.cell.data.qpos[env.unwrapped.cell.scene.block_qpos:][:7]
+    q = env.unwrapped.cell.data.qpos[env.unwrapped.cell.scene.block_qpos :][:7]
     return q[:3].copy(), q[[4, 5, 6, 3]].copy()  # position, quaternion x y z w
 
 
@@ -107,27 +107,31 @@ def _same_rotation(a, b, atol=1e-5) -> bool:
 @pytest.mark.render
 def test_physics_recording_holds_the_cell_geoms_bases_and_the_three_spaces(cell, physics_run):
     _, _, _, rrd = physics_run
-    for entity, component in [("/world/table", "Boxes3D:half_sizes"),
-                              ("/world/block/brick", "Mesh3D:vertex_positions"),
-                              ("/world/block/marker", "Cylinders3D:radii"),
-                              ("/world/block/toothpick", "Cylinders3D:radii"),
-                              ("/world/left/base_link/base_housing", "Cylinders3D:radii"),
-                              ("/world/right/base_link/turntable/humerus/forearm/forearm_tube", "Cylinders3D:radii"),
-                              ("/world/left/base_link/turntable/humerus/forearm/hand/gripper/finger1/finger1_pad",
-                               "Boxes3D:half_sizes"),
-                              ("/world/bases/left", "Arrows3D:vectors"), ("/world/bases/right", "Arrows3D:vectors"),
-                              ("/world/camera", "Pinhole:image_from_camera")]:
+    for entity, component in [
+        ("/world/table", "Boxes3D:half_sizes"),
+        ("/world/block/brick", "Mesh3D:vertex_positions"),
+        ("/world/block/marker", "Cylinders3D:radii"),
+        ("/world/block/toothpick", "Cylinders3D:radii"),
+        ("/world/left/base_link/base_housing", "Cylinders3D:radii"),
+        ("/world/right/base_link/turntable/humerus/forearm/forearm_tube", "Cylinders3D:radii"),
+        ("/world/left/base_link/turntable/humerus/forearm/hand/gripper/finger1/finger1_pad", "Boxes3D:half_sizes"),
+        ("/world/bases/left", "Arrows3D:vectors"),
+        ("/world/bases/right", "Arrows3D:vectors"),
+        ("/world/camera", "Pinhole:image_from_camera"),
+    ]:
         assert component in rrd.static[entity], (entity, sorted(rrd.static[entity]))
     assert "/world/left/base_link/turntable/humerus/humerus_hull" not in rrd.static  # collision hulls stay out
     ws = workspace_for(cell)
     left, right = ws.reach
-    for name, count, colour in (("left_only", (left & ~right).sum(), LEFT_COLOUR),
-                                ("right_only", (right & ~left).sum(), RIGHT_COLOUR),
-                                ("mutual", len(ws.mutual), MUTUAL_COLOUR)):
+    for name, count, colour in (
+        ("left_only", (left & ~right).sum(), LEFT_COLOUR),
+        ("right_only", (right & ~left).sum(), RIGHT_COLOUR),
+        ("mutual", len(ws.mutual), MUTUAL_COLOUR),
+    ):
         points = rrd.static[f"/world/workspace/{name}"]
         assert len(points["Points3D:positions"]) == count
         rgba = points["Points3D:colors"][0]
-        assert [(rgba >> s) & 0xFF for s in (24, 16, 8)] == [int(colour[i:i + 2], 16) for i in (1, 3, 5)]
+        assert [(rgba >> s) & 0xFF for s in (24, 16, 8)] == [int(colour[i : i + 2], 16) for i in (1, 3, 5)]
 
 
 @pytest.mark.physics
@@ -199,8 +203,9 @@ def test_logged_geoms_sit_where_mujoco_puts_them_at_the_last_frame(physics_run):
         if key is None or name == "table":
             continue
         position, rotation = world_pose(f"/{paths[model.geom_bodyid[g]]}")
-        np.testing.assert_allclose(position + rotation.apply(shape[key][0]), data.geom_xpos[g], atol=2e-5,
-                                   err_msg=entity)
+        np.testing.assert_allclose(
+            position + rotation.apply(shape[key][0]), data.geom_xpos[g], atol=2e-5, err_msg=entity
+        )
         checked += 1
     assert checked >= 40  # every box and cylinder of both arms and the block
 
@@ -224,7 +229,7 @@ def test_camera_image_shows_the_block_colour_at_its_projected_pixel(cell, physic
         u = width / 2 + focal * (point[0] - camera[0]) / depth
         v = height / 2 - focal * (point[1] - camera[1]) / depth
         i, j = int(v), int(u)
-        return np.median(image[i - 1:i + 2, j - 1:j + 2].reshape(-1, 3), axis=0)
+        return np.median(image[i - 1 : i + 2, j - 1 : j + 2].reshape(-1, 3), axis=0)
 
     def red(rgb) -> bool:
         return rgb[0] > 100 and rgb[0] > 2 * rgb[1] and rgb[0] > 2 * rgb[2]
@@ -326,37 +331,86 @@ def _dualarm(*args, cwd):
 
 
 def test_record_cli_writes_a_recording_rerun_verifies(tmp_path):
-    proc = _dualarm("record", "--policy", "planner", "--env", "kinematic", "--episodes", "3", "--seed", "2",
-                    "--out", "k.rrd", "--json", cwd=tmp_path)
+    proc = _dualarm(
+        "record",
+        "--policy",
+        "planner",
+        "--env",
+        "kinematic",
+        "--episodes",
+        "3",
+        "--seed",
+        "2",
+        "--out",
+        "k.rrd",
+        "--json",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out["episodes"] == 3 and out["env"] == "kinematic" and out["success_rate"] == 1.0
-    assert out["out"] == "k.rrd" and out["size_mb"] == pytest.approx((tmp_path / "k.rrd").stat().st_size / 1e6,
-                                                                       abs=1e-3)
+    assert out["out"] == "k.rrd" and out["size_mb"] == pytest.approx(
+        (tmp_path / "k.rrd").stat().st_size / 1e6, abs=1e-3
+    )
     if RERUN.exists():
         verify = subprocess.run([str(RERUN), "rrd", "verify", "k.rrd"], capture_output=True, text=True, cwd=tmp_path)
         assert verify.returncode == 0, verify.stderr
 
 
 def test_eval_records_only_when_asked(tmp_path, capsys):
-    assert main(["eval", "--policy", "planner", "--episodes", "4", "--seed", "1", "--out", str(tmp_path / "plain"),
-                 "--json"]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--policy",
+                "planner",
+                "--episodes",
+                "4",
+                "--seed",
+                "1",
+                "--out",
+                str(tmp_path / "plain"),
+                "--json",
+            ]
+        )
+        == 0
+    )
     assert "recording" not in json.loads(capsys.readouterr().out) and not list(tmp_path.rglob("*.rrd"))
     path = tmp_path / "eval.rrd"
-    assert main(["eval", "--policy", "planner", "--episodes", "4", "--seed", "1", "--out", str(tmp_path / "rec"),
-                 "--record", str(path), "--json"]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--policy",
+                "planner",
+                "--episodes",
+                "4",
+                "--seed",
+                "1",
+                "--out",
+                str(tmp_path / "rec"),
+                "--record",
+                str(path),
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["recording"]["episodes"] == 4 and str(path) in out["files"]
     rrd = Rrd(path)
     assert len(rrd.series("/log/outcomes", "TextLog:text", "step")[0]) == 4  # the policy's runs, not the optimum's
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--out", "run.mp4"], "argument --out: must be a .rrd file"),
-    (["--camera-fps", "-1"], "argument --camera-fps: must lie in [0, 100] Hz"),
-    (["--fps", "0"], "argument --fps: must lie in (0, 1000] Hz"),
-    (["--episodes", "0"], "argument --episodes: must be a whole number in [1,"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--out", "run.mp4"], "argument --out: must be a .rrd file"),
+        (["--camera-fps", "-1"], "argument --camera-fps: must lie in [0, 100] Hz"),
+        (["--fps", "0"], "argument --fps: must lie in (0, 1000] Hz"),
+        (["--episodes", "0"], "argument --episodes: must be a whole number in [1,"),
+    ],
+)
 def test_record_mistakes_are_one_line_errors(tmp_path, capsys, argv, message):
     base = ["record", "--policy", "planner", "--env", "kinematic", "--out", str(tmp_path / "run.rrd")]
     assert main([*base, *argv]) == 2

@@ -66,8 +66,10 @@ def _differences(folder, committed=SCENE_DIR) -> list[str]:
 
 def test_committed_scene_loads_with_mujoco_alone():
     # No project code and no dm_control on the way: what the viewer or `simulate` would do.
-    probe = ("import sys; sys.modules['dm_control'] = sys.modules['dualarm_sim'] = None; import mujoco; "
-             f"m = mujoco.MjModel.from_xml_path({str(COMMITTED)!r}); print(m.nbody, m.nkey)")
+    probe = (
+        "import sys; sys.modules['dm_control'] = sys.modules['dualarm_sim'] = None; import mujoco; "
+        f"m = mujoco.MjModel.from_xml_path({str(COMMITTED)!r}); print(m.nbody, m.nkey)"
+    )
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=SCENE_DIR)
     assert done.returncode == 0, done.stderr
     assert int(done.stdout.split()[1]) == 1
@@ -110,6 +112,7 @@ def test_scene_arms_have_cell_tomls_link_lengths(cell, scene):
     a = cell.arm
     parked = _parked(scene)
     for arm, name in enumerate(ARMS):
+
         def span(start: str, end: str, name: str = name) -> float:
             ends = (_site(scene, parked, f"{name}/{site}") for site in (start, end))
             return float(np.linalg.norm(np.subtract(*ends)))

@@ -106,8 +106,11 @@ def test_the_fit_recovers_a_models_bias_spread_and_refusals():
 def test_a_sensing_model_file_reads_back_and_a_broken_one_is_a_clear_error(tmp_path):
     from dualarm_sim.errors import ConfigError
 
-    model = SensingModel(preset="wide", fitted_by="dualarm fit-sensing --preset wide",
-                         gripper=ErrorModel(refused=0.05, mean=(0.1, 0.2, 0.3), within_std=(1.0, 1.0, 0.5), looks=9))
+    model = SensingModel(
+        preset="wide",
+        fitted_by="dualarm fit-sensing --preset wide",
+        gripper=ErrorModel(refused=0.05, mean=(0.1, 0.2, 0.3), within_std=(1.0, 1.0, 0.5), looks=9),
+    )
     path = tmp_path / "wide.toml"
     save_sensing_model(model, path)
     again = load_sensing_model(path)
@@ -162,10 +165,18 @@ def test_a_policys_success_agrees_under_rendered_and_model_sensing(cell):
 
     policy = DQNPolicy("checkpoints/arch_b_randomized", cell)
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 30)
-    success = {mode: evaluate_parallel(policy.for_env, "b", tasks, None, cell,
-                                       EvalSettings("physics", randomize=load_preset("wide"), closed_loop=True,
-                                                    sensing=mode, workers=2),
-                                       policy.encoding).summary()["success_rate"] for mode in ("rendered", "model")}
+    success = {
+        mode: evaluate_parallel(
+            policy.for_env,
+            "b",
+            tasks,
+            None,
+            cell,
+            EvalSettings("physics", randomize=load_preset("wide"), closed_loop=True, sensing=mode, workers=2),
+            policy.encoding,
+        ).summary()["success_rate"]
+        for mode in ("rendered", "model")
+    }
     assert abs(success["rendered"] - success["model"]) <= 0.15, success
     assert success["rendered"] >= 0.75, success
 
@@ -201,7 +212,8 @@ def test_rendered_sensing_runs_in_worker_processes_after_this_process_rendered(c
     with CellCamera(physics) as camera:
         camera.read()
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 2)
-    run = evaluate_parallel(PlannerPolicy, "b", tasks, None, cell, EvalSettings("physics", sensing="rendered",
-                                                                                 workers=2))
+    run = evaluate_parallel(
+        PlannerPolicy, "b", tasks, None, cell, EvalSettings("physics", sensing="rendered", workers=2)
+    )
     assert [e.outcome for e in run.episodes] == ["cr", "cr"]
     assert all(e.sensing["block"]["errors"][0] is not None for e in run.episodes)  # seen in rendered frames

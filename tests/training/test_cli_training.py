@@ -15,15 +15,33 @@ CHECKPOINTS = ASSETS_DIR.parent / "checkpoints"
 
 
 def dualarm(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "dualarm_sim.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    return subprocess.run(
+        [sys.executable, "-m", "dualarm_sim.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "tiny"
-    proc = dualarm("train", "--arch", "a", "--steps", "600", "--refine-steps", "0", "--eval-episodes", "20",
-                   "--out", str(out), "--json", cwd=out.parent)
+    proc = dualarm(
+        "train",
+        "--arch",
+        "a",
+        "--steps",
+        "600",
+        "--refine-steps",
+        "0",
+        "--eval-episodes",
+        "20",
+        "--out",
+        str(out),
+        "--json",
+        cwd=out.parent,
+    )
     assert proc.returncode == 0, proc.stderr
     return out, json.loads(proc.stdout)
 
@@ -46,8 +64,21 @@ def contents(folder):
 def test_training_into_a_folder_that_holds_a_run_is_refused_and_leaves_it_as_it_was(trained, tmp_path):
     out, _ = trained
     before = contents(out)
-    proc = dualarm("train", "--arch", "a", "--steps", "600", "--refine-steps", "0", "--eval-episodes", "20",
-                   "--out", str(out), "--json", cwd=tmp_path)
+    proc = dualarm(
+        "train",
+        "--arch",
+        "a",
+        "--steps",
+        "600",
+        "--refine-steps",
+        "0",
+        "--eval-episodes",
+        "20",
+        "--out",
+        str(out),
+        "--json",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "--force" in proc.stderr
     assert contents(out) == before
 
@@ -56,16 +87,31 @@ def test_train_force_replaces_the_old_run_with_the_new_one_and_splits_steps_as_t
     out = tmp_path / "run"
     shutil.copytree(trained[0], out)
     (out / "notes.txt").write_text("of the old run")
-    proc = dualarm("train", "--arch", "a", "--steps", "800", "--seed", "3", "--eval-episodes", "5", "--out",
-                   str(out), "--force", "--json", cwd=tmp_path)
+    proc = dualarm(
+        "train",
+        "--arch",
+        "a",
+        "--steps",
+        "800",
+        "--seed",
+        "3",
+        "--eval-episodes",
+        "5",
+        "--out",
+        str(out),
+        "--force",
+        "--json",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["stages"] == {"train": 514, "refine": 286}  # improved_a's 45,000 : 25,000
     assert json.loads((out / "policy.json").read_text())["seed"] == 3 and not (out / "notes.txt").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no partial or old folder left beside it
 
 
-def test_a_run_stopped_midway_leaves_the_old_run_untouched_and_keeps_its_partial_folder(trained, tmp_path,
-                                                                                         monkeypatch, capsys):
+def test_a_run_stopped_midway_leaves_the_old_run_untouched_and_keeps_its_partial_folder(
+    trained, tmp_path, monkeypatch, capsys
+):
     from dualarm_sim import cli
     from dualarm_sim.commands import progress
 
@@ -80,11 +126,30 @@ def test_a_run_stopped_midway_leaves_the_old_run_untouched_and_keeps_its_partial
         def tick(completed=None, live=""):
             if completed is not None and completed >= 320:
                 raise KeyboardInterrupt  # Ctrl-C halfway through the first network
+
         yield tick
 
     monkeypatch.setattr(progress, "bar", interrupted)
-    assert cli.main(["train", "--arch", "a", "--steps", "600", "--refine-steps", "0", "--eval-episodes", "2",
-                     "--out", str(out), "--force", "--json"]) == 130
+    assert (
+        cli.main(
+            [
+                "train",
+                "--arch",
+                "a",
+                "--steps",
+                "600",
+                "--refine-steps",
+                "0",
+                "--eval-episodes",
+                "2",
+                "--out",
+                str(out),
+                "--force",
+                "--json",
+            ]
+        )
+        == 130
+    )
     assert contents(out) == before
     (partial,) = tmp_path.glob(".run.*.partial")
     assert (partial / "log.csv").is_file() and str(partial) in capsys.readouterr().err
@@ -92,8 +157,19 @@ def test_a_run_stopped_midway_leaves_the_old_run_untouched_and_keeps_its_partial
 
 def test_eval_of_a_checkpoint_reports_the_documented_keys(trained, tmp_path):
     out, _ = trained
-    proc = dualarm("eval", "--policy", str(out / "policy.pt"), "--episodes", "15", "--seed", "4", "--json",
-                   "--out", str(tmp_path), cwd=tmp_path)
+    proc = dualarm(
+        "eval",
+        "--policy",
+        str(out / "policy.pt"),
+        "--episodes",
+        "15",
+        "--seed",
+        "4",
+        "--json",
+        "--out",
+        str(tmp_path),
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout)
     assert res["episodes"] == 15 and set(res["outcomes"]) == {"cr", "crwa", "wr", "nf"}
@@ -103,10 +179,36 @@ def test_eval_of_a_checkpoint_reports_the_documented_keys(trained, tmp_path):
 
 
 def test_eval_uses_the_same_tasks_for_every_policy(tmp_path):
-    planner = json.loads(dualarm("eval", "--policy", "planner", "--episodes", "30", "--seed", "9", "--json",
-                                 "--out", str(tmp_path), cwd=tmp_path).stdout)
-    random = json.loads(dualarm("eval", "--policy", "random", "--episodes", "30", "--seed", "9", "--json",
-                                "--out", str(tmp_path), cwd=tmp_path).stdout)
+    planner = json.loads(
+        dualarm(
+            "eval",
+            "--policy",
+            "planner",
+            "--episodes",
+            "30",
+            "--seed",
+            "9",
+            "--json",
+            "--out",
+            str(tmp_path),
+            cwd=tmp_path,
+        ).stdout
+    )
+    random = json.loads(
+        dualarm(
+            "eval",
+            "--policy",
+            "random",
+            "--episodes",
+            "30",
+            "--seed",
+            "9",
+            "--json",
+            "--out",
+            str(tmp_path),
+            cwd=tmp_path,
+        ).stdout
+    )
     assert planner["success_rate"] == 1.0
     assert random["planner_mean_moves"] == planner["mean_moves"]  # the optimum on the same tasks
     assert random["success_rate"] < 0.5
@@ -114,16 +216,46 @@ def test_eval_uses_the_same_tasks_for_every_policy(tmp_path):
 
 def test_train_and_eval_randomize_run_the_stochastic_mode_and_say_so(tmp_path):
     out = tmp_path / "noisy"
-    proc = dualarm("train", "--arch", "b", "--randomize", "--steps", "400", "--refine-steps", "0",
-                   "--eval-episodes", "10", "--out", str(out), "--json", cwd=tmp_path)
+    proc = dualarm(
+        "train",
+        "--arch",
+        "b",
+        "--randomize",
+        "--steps",
+        "400",
+        "--refine-steps",
+        "0",
+        "--eval-episodes",
+        "10",
+        "--out",
+        str(out),
+        "--json",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     meta = json.loads((out / "policy.json").read_text())
     assert meta["noise"]["name"] == "wide_fitted" and meta["noise"]["placement"]["left"]["position_std_mm"] > 0
     assert meta["evaluation"]["noise"] == "wide_fitted"
-    runs = [dualarm("eval", "--policy", "planner", "--episodes", "40", "--seed", "2", "--randomize", "--json",
-                    "--out", str(tmp_path), cwd=tmp_path) for _ in range(2)]
-    exact = dualarm("eval", "--policy", "planner", "--episodes", "40", "--seed", "2", "--json", "--out",
-                    str(tmp_path), cwd=tmp_path)
+    runs = [
+        dualarm(
+            "eval",
+            "--policy",
+            "planner",
+            "--episodes",
+            "40",
+            "--seed",
+            "2",
+            "--randomize",
+            "--json",
+            "--out",
+            str(tmp_path),
+            cwd=tmp_path,
+        )
+        for _ in range(2)
+    ]
+    exact = dualarm(
+        "eval", "--policy", "planner", "--episodes", "40", "--seed", "2", "--json", "--out", str(tmp_path), cwd=tmp_path
+    )
     noisy, again, plain = (json.loads(p.stdout) for p in (*runs, exact))
     assert noisy["noise"] == "wide_fitted" and plain["noise"] is None
     assert noisy["orientation_error_deg"] == again["orientation_error_deg"]  # the seed fixes the noise too
@@ -131,8 +263,18 @@ def test_train_and_eval_randomize_run_the_stochastic_mode_and_say_so(tmp_path):
 
 
 def test_a_bad_noise_profile_is_a_one_line_error(tmp_path):
-    proc = dualarm("eval", "--policy", "planner", "--episodes", "5", "--noise", str(tmp_path / "none.toml"),
-                   "--out", str(tmp_path), cwd=tmp_path)
+    proc = dualarm(
+        "eval",
+        "--policy",
+        "planner",
+        "--episodes",
+        "5",
+        "--noise",
+        str(tmp_path / "none.toml"),
+        "--out",
+        str(tmp_path),
+        cwd=tmp_path,
+    )
     assert proc.returncode == 2 and "none.toml" in proc.stderr and "Traceback" not in proc.stderr
 
 
@@ -146,8 +288,19 @@ def test_eval_of_a_missing_checkpoint_is_a_one_line_error(tmp_path):
 
 def test_shipped_arch_b_policy_keeps_its_recorded_success_on_unseen_tasks(tmp_path):
     recorded = json.loads((CHECKPOINTS / "arch_b" / "policy.json").read_text())["evaluation"]["success_rate"]
-    proc = dualarm("eval", "--policy", str(CHECKPOINTS / "arch_b"), "--episodes", "300", "--seed", "31337",
-                   "--json", "--out", str(tmp_path), cwd=tmp_path)
+    proc = dualarm(
+        "eval",
+        "--policy",
+        str(CHECKPOINTS / "arch_b"),
+        "--episodes",
+        "300",
+        "--seed",
+        "31337",
+        "--json",
+        "--out",
+        str(tmp_path),
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     assert abs(json.loads(proc.stdout)["success_rate"] - recorded) <= 0.02
 
@@ -158,8 +311,23 @@ def test_train_init_starts_from_the_checkpoints_weights_and_refuses_another_arch
     out, _ = trained
     # 16 steps, fewer than learning_starts, and no refining stage: no update happens, so the weights
     # are the checkpoint's.
-    proc = dualarm("train", "--arch", "a", "--init", str(out), "--steps", "16", "--refine-steps", "0",
-                   "--eval-episodes", "2", "--out", "tuned", "--json", cwd=tmp_path)
+    proc = dualarm(
+        "train",
+        "--arch",
+        "a",
+        "--init",
+        str(out),
+        "--steps",
+        "16",
+        "--refine-steps",
+        "0",
+        "--eval-episodes",
+        "2",
+        "--out",
+        "tuned",
+        "--json",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     before = torch.load(out / "policy.pt", weights_only=True)
     after = torch.load(tmp_path / "tuned" / "policy.pt", weights_only=True)

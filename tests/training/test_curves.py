@@ -13,8 +13,11 @@ def test_curves_bin_500_episodes_and_report_their_spread():
 
 def test_training_curves_are_written_as_png(tmp_path):
     rng = np.random.default_rng(0)
-    h = History(stage=["pretrain_head"] * 600 + ["train"] * 1400, returns=list(rng.normal(size=2000)),
-                moves=list(rng.integers(1, 26, 2000)))
+    h = History(
+        stage=["pretrain_head"] * 600 + ["train"] * 1400,
+        returns=list(rng.normal(size=2000)),
+        moves=list(rng.integers(1, 26, 2000)),
+    )
     path = training_curves(h, tmp_path / "curves.png", "test")
     assert path.read_bytes()[:4] == b"\x89PNG" and path.stat().st_size > 20_000
 
@@ -25,8 +28,10 @@ def test_the_learning_curve_command_draws_greedy_success_against_wall_time_from_
     run = tmp_path / "run"
     run.mkdir()
     rows = ["step,stage,policy,greedy_success,greedy_moves,wall_s"] + [
-        f"{10_000 * (i + 1)},train,{arm},{0.1 * i:.2f},4.0,{12.5 * (i + 1)}" for arm in ("left", "right")
-        for i in range(8)]
+        f"{10_000 * (i + 1)},train,{arm},{0.1 * i:.2f},4.0,{12.5 * (i + 1)}"
+        for arm in ("left", "right")
+        for i in range(8)
+    ]
     (run / "log.csv").write_text("\n".join(rows) + "\n")
     curves = read_log(run / "log.csv")
     assert sorted(curves) == ["left", "right"] and curves["left"][2] == (37.5, 0.2)

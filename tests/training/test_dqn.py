@@ -13,8 +13,9 @@ from training.hyperparams import HyperParams, load_hyperparams
 
 
 def tiny(**changes) -> HyperParams:
-    base = HyperParams(arch="b", hidden=(32,), activation="relu", batch_size=32, target_update=50,
-                       learning_rate=1e-2, gamma=0.9)
+    base = HyperParams(
+        arch="b", hidden=(32,), activation="relu", batch_size=32, target_update=50, learning_rate=1e-2, gamma=0.9
+    )
     return dataclasses.replace(base, **changes)
 
 
@@ -24,8 +25,13 @@ def test_loss_bootstraps_from_the_target_network_not_the_online_one():
     with torch.no_grad():  # make the two networks disagree
         for p in agent.target.parameters():
             p.add_(torch.randn_like(p))
-    batch = {"obs": torch.randn(8, 3), "action": torch.randint(0, 4, (8,)), "ret": torch.randn(8),
-             "next_obs": torch.randn(8, 3), "discount": torch.full((8,), 0.9)}
+    batch = {
+        "obs": torch.randn(8, 3),
+        "action": torch.randint(0, 4, (8,)),
+        "ret": torch.randn(8),
+        "next_obs": torch.randn(8, 3),
+        "discount": torch.full((8,), 0.9),
+    }
     q = agent.q(batch["obs"]).gather(1, batch["action"][:, None]).squeeze(1)
     expected = ((batch["ret"] + 0.9 * agent.target(batch["next_obs"]).max(1).values - q) ** 2).mean()
     wrong = ((batch["ret"] + 0.9 * agent.q(batch["next_obs"]).max(1).values - q) ** 2).mean()
@@ -40,8 +46,14 @@ def test_double_dqn_and_masking_change_the_target_as_documented():
         for p in agent.target.parameters():
             p.add_(torch.randn_like(p))
     next_mask = torch.tensor([[True, False, True, False]] * 8)
-    batch = {"obs": torch.randn(8, 3), "action": torch.zeros(8, dtype=torch.long), "ret": torch.zeros(8),
-             "next_obs": torch.randn(8, 3), "discount": torch.ones(8), "next_mask": next_mask}
+    batch = {
+        "obs": torch.randn(8, 3),
+        "action": torch.zeros(8, dtype=torch.long),
+        "ret": torch.zeros(8),
+        "next_obs": torch.randn(8, 3),
+        "discount": torch.ones(8),
+        "next_mask": next_mask,
+    }
     online = agent.q(batch["next_obs"]).masked_fill(~next_mask, -torch.inf)
     best = online.argmax(1, keepdim=True)
     value = agent.target(batch["next_obs"]).gather(1, best).squeeze(1)
@@ -77,13 +89,18 @@ def test_agent_learns_a_small_chain_to_its_known_optimum():
     a = torch.tensor([0, 1] * (n - 1))
     s_next = torch.where(a == 1, s + 1, torch.clamp(s - 1, min=0))
     done = s_next == n - 1
-    batch = {"obs": eye[s], "action": a, "ret": -torch.ones(len(s)), "next_obs": eye[s_next],
-             "discount": torch.where(done, 0.0, gamma)}
+    batch = {
+        "obs": eye[s],
+        "action": a,
+        "ret": -torch.ones(len(s)),
+        "next_obs": eye[s_next],
+        "discount": torch.where(done, 0.0, gamma),
+    }
     for _ in range(1500):
         agent.update(batch)
     # Q*(s, right) = -(1 - gamma^k) / (1 - gamma) with k = steps left to the end.
     k = (n - 1 - torch.arange(n - 1)).float()
-    q_right = -(1 - gamma ** k) / (1 - gamma)
+    q_right = -(1 - gamma**k) / (1 - gamma)
     q = agent.q(eye[: n - 1]).detach()
     assert torch.allclose(q[:, 1], q_right, atol=0.05)
     assert (q.argmax(1) == 1).all()

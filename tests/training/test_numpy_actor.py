@@ -158,9 +158,18 @@ def test_a_network_that_scales_its_inputs_decides_in_numpy_as_in_torch_and_keeps
     obs, masks = env_observations(hp, 300, seed=2)
     assert_same_decisions(net, False, obs, masks)
     nets = {"policy": net}
-    save_checkpoint(tmp_path, nets, {"arch": "b", "hyperparams": dataclasses.asdict(hp), "cell_hash": cell.hash,
-                                     "networks": ["policy"], "n_obs": core.encoder.size,
-                                     "n_actions": core.n_actions})
+    save_checkpoint(
+        tmp_path,
+        nets,
+        {
+            "arch": "b",
+            "hyperparams": dataclasses.asdict(hp),
+            "cell_hash": cell.hash,
+            "networks": ["policy"],
+            "n_obs": core.encoder.size,
+            "n_actions": core.n_actions,
+        },
+    )
     loaded = DQNPolicy(tmp_path, cell).networks["policy"]
     assert torch.equal(loaded.inputs.centre, net.inputs.centre) and torch.equal(loaded.inputs.radius, net.inputs.radius)
     assert_same_decisions(loaded, False, obs, masks)
@@ -195,11 +204,9 @@ def test_a_float32_yaw_is_encoded_as_a_batch_of_float32_yaws():
     core = HandoverCore.build(None, "b", "relative")
     theta = np.array([0.3, -2.0, 4.0], dtype=np.float32)
     pos, goal = np.array([3, 40, 77]), np.array([10, 5, 120])
-    batch = core.encode(pos, (core.ws.points[pos], theta, None), np.array([0, 1, -1]), goal, np.zeros(3),
-                        np.zeros(3))
+    batch = core.encode(pos, (core.ws.points[pos], theta, None), np.array([0, 1, -1]), goal, np.zeros(3), np.zeros(3))
     for i in range(3):
-        one = core.encode(int(pos[i]), (core.ws.points[pos[i]], theta[i], None), [0, 1, -1][i], int(goal[i]),
-                          0.0, 0.0)
+        one = core.encode(int(pos[i]), (core.ws.points[pos[i]], theta[i], None), [0, 1, -1][i], int(goal[i]), 0.0, 0.0)
         assert one.tobytes() == batch[i].tobytes()
 
 

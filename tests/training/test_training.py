@@ -28,8 +28,16 @@ def test_hindsight_episodes_end_in_success_and_replay_identically_in_the_env(arc
     core = HandoverCore.build(None, arch, "raw", final_robot="right")
     env = HandoverAEnv("right") if arch == "a" else HandoverBEnv()
     ws, m = core.ws, len(core.ws.mutual)
-    collector = EpisodeCollector(core, 1, ReplayBuffer(100, core.encoder.size, core.n_actions, True, 0),
-                                 gamma=1.0, n_step=1, her=1.0, masking=True, seed=0)
+    collector = EpisodeCollector(
+        core,
+        1,
+        ReplayBuffer(100, core.encoder.size, core.n_actions, True, 0),
+        gamma=1.0,
+        n_step=1,
+        her=1.0,
+        masking=True,
+        seed=0,
+    )
     rng = np.random.default_rng(3)
     checked = 0
     for seed in range(30):
@@ -40,8 +48,9 @@ def test_hindsight_episodes_end_in_success_and_replay_identically_in_the_env(arc
             action = int(rng.choice(np.flatnonzero(info["action_mask"][: 2 * m])))
             before = env.state
             nxt, r, te, tr, info = env.step(action)
-            episode.append(Step(obs, action, r, nxt, info["action_mask"], before.pos, before.theta, before.arm,
-                                info["moved"]))
+            episode.append(
+                Step(obs, action, r, nxt, info["action_mask"], before.pos, before.theta, before.arm, info["moved"])
+            )
             obs, done = nxt, te or tr
         relabelled = collector.hindsight(episode, goal)
         if relabelled is None:
@@ -70,8 +79,16 @@ def test_hindsight_in_the_stochastic_mode_aims_where_the_move_was_sent_and_meets
     n = 64
     env = BatchedHandoverEnv("b", n, encoding="relative", noise=wobbly)
     rules, m = env.core.rules, len(env.workspace.mutual)
-    collector = EpisodeCollector(env.core, n, ReplayBuffer(1000, env.core.encoder.size, env.core.n_actions, True, 0),
-                                 gamma=1.0, n_step=1, her=0.0, masking=True, seed=0)
+    collector = EpisodeCollector(
+        env.core,
+        n,
+        ReplayBuffer(1000, env.core.encoder.size, env.core.n_actions, True, 0),
+        gamma=1.0,
+        n_step=1,
+        her=0.0,
+        masking=True,
+        seed=0,
+    )
     _collect(env, collector, 6, lambda row, rng: rng.choice(np.flatnonzero(row[: 2 * m])))
     hits = misses = 0
     for i, episode in enumerate(collector._episodes):
@@ -101,14 +118,25 @@ def _collect(env: BatchedHandoverEnv, collector: EpisodeCollector, steps: int, c
         actions = np.array([choose(row, rng) for row in infos["action_mask"]])
         states, seen = env.state_arrays(), env.last_draw
         obs, rewards, terminated, truncated, infos = env.step(actions)
-        collector.record(obs, actions, rewards, infos["final_obs"], infos["final_action_mask"], terminated,
-                         truncated, infos["moved"], states, (seen, env.last_draw))
+        collector.record(
+            obs,
+            actions,
+            rewards,
+            infos["final_obs"],
+            infos["final_action_mask"],
+            terminated,
+            truncated,
+            infos["moved"],
+            states,
+            (seen, env.last_draw),
+        )
         collector.begin(terminated | truncated, *env.goal_arrays())
 
 
 def _short_run(cell, seed):
-    hp = dataclasses.replace(load_hyperparams("improved_a"), steps=1_200, refine_steps=0, learning_starts=200,
-                             num_envs=8)
+    hp = dataclasses.replace(
+        load_hyperparams("improved_a"), steps=1_200, refine_steps=0, learning_starts=200, num_envs=8
+    )
     history = History()
     agent = train_network(hp, cell, seed, torch.device("cpu"), history, "left")
     return hp, agent, history
@@ -130,8 +158,9 @@ def checkpoint(tmp_path_factory, cell):
     out = tmp_path_factory.mktemp("ckpt")
     nets = {"left": agent.q, "right": agent.q}
     env = HandoverAEnv(encoding=hp.encoding)
-    save_checkpoint(out, nets, metadata(hp, cell, 1, nets, 1.0, env.observation_space.shape[0],
-                                        int(env.action_space.n), {}))
+    save_checkpoint(
+        out, nets, metadata(hp, cell, 1, nets, 1.0, env.observation_space.shape[0], int(env.action_space.n), {})
+    )
     return out, agent
 
 
@@ -165,8 +194,11 @@ def test_a_policy_decides_without_torch_and_leaves_its_threads(checkpoint, cell)
 
 @pytest.mark.parametrize("arch, noise", [("a", None), ("b", None), ("b", "wide_closed_loop")])
 def test_a_timed_decision_starts_from_the_observation_and_mask_the_env_gave(arch, noise):
-    env = HandoverAEnv("right", encoding="relative", noise=noise) if arch == "a" else \
-        HandoverBEnv(encoding="relative", noise=noise)
+    env = (
+        HandoverAEnv("right", encoding="relative", noise=noise)
+        if arch == "a"
+        else HandoverBEnv(encoding="relative", noise=noise)
+    )
     rng = np.random.default_rng(0)
     obs, info = env.reset(seed=0)
     for _ in range(60):
@@ -199,14 +231,24 @@ def test_truncated_checkpoint_is_a_clear_error(checkpoint, tmp_path, cell):
 
 
 def test_a_refining_stage_follows_the_task_stage_with_its_own_step_size_and_exploration(cell):
-    hp = dataclasses.replace(load_hyperparams("improved_a"), steps=800, learning_starts=200, num_envs=8,
-                             refine_steps=800, refine_learning_rate=2e-4, refine_eps_start=0.05,
-                             refine_learning_starts=300)
+    hp = dataclasses.replace(
+        load_hyperparams("improved_a"),
+        steps=800,
+        learning_starts=200,
+        num_envs=8,
+        refine_steps=800,
+        refine_learning_rate=2e-4,
+        refine_eps_start=0.05,
+        refine_learning_starts=300,
+    )
     history = History()
     agent = train_network(hp, cell, 0, torch.device("cpu"), history, "left")
     stages = history.stage  # of every episode, in order
-    assert "train" in stages and "refine" in stages and stages.index("refine") > len(stages) - 1 - \
-        stages[::-1].index("train")
+    assert (
+        "train" in stages
+        and "refine" in stages
+        and stages.index("refine") > len(stages) - 1 - stages[::-1].index("train")
+    )
     assert [g["lr"] for g in agent.optimizer.param_groups] == [2e-4]
     plan = {s.name: s for s in training_stages(hp)}
     assert plan["refine"].hp.eps_start == 0.05 and plan["train"].hp.eps_start == hp.eps_start
@@ -219,13 +261,14 @@ def test_the_replay_holds_final_moves_with_drawn_or_averaged_rewards_as_configur
     n = 64
     env = BatchedHandoverEnv("b", n, encoding="relative", noise=wobbly, orientation_cost=60.0)
     replay = ReplayBuffer(10_000, env.core.encoder.size, env.core.n_actions, True, 0)
-    collector = EpisodeCollector(env.core, n, replay, gamma=1.0, n_step=1, her=1.0, masking=True, seed=0,
-                                 expected_final=expected_final)
+    collector = EpisodeCollector(
+        env.core, n, replay, gamma=1.0, n_step=1, her=1.0, masking=True, seed=0, expected_final=expected_final
+    )
     m = len(env.workspace.mutual)
 
     def hand_over_or_final(row, rng):  # a hand-over, or (half the time where one is feasible) a final move
-        if row[2 * m:].any() and rng.random() < 0.5:
-            return rng.choice(np.flatnonzero(row[2 * m:]) + 2 * m)
+        if row[2 * m :].any() and rng.random() < 0.5:
+            return rng.choice(np.flatnonzero(row[2 * m :]) + 2 * m)
         return rng.choice(np.flatnonzero(row[: 2 * m]))
 
     _collect(env, collector, 12, hand_over_or_final)
@@ -245,8 +288,9 @@ def test_an_averaged_final_reward_for_architecture_a_is_a_config_error_saying_wh
 def test_a_refused_request_earns_the_configured_reward_in_the_replay_architecture_a_only(tmp_path):
     core = HandoverCore.build(None, "a", "raw", final_robot="left")
     replay = ReplayBuffer(1000, core.encoder.size, core.n_actions, False, 0)
-    collector = EpisodeCollector(core, 4, replay, gamma=1.0, n_step=1, her=0.0, masking=False, seed=0,
-                                 refused_reward=-25.0)
+    collector = EpisodeCollector(
+        core, 4, replay, gamma=1.0, n_step=1, her=0.0, masking=False, seed=0, refused_reward=-25.0
+    )
     env = BatchedHandoverEnv("a", 4, final_robot="left")
     obs, infos = env.reset(seed=0)
     collector.begin(np.ones(4, bool), *env.goal_arrays())
@@ -260,16 +304,26 @@ def test_a_refused_request_earns_the_configured_reward_in_the_replay_architectur
         stays = ~infos["moved"] & ~terminated
         assert np.all(shaped[stays] == -25.0) and np.all(shaped[~stays] == rewards[~stays])
         refused, moved = refused + stays.sum(), moved + (~stays).sum()
-        collector.record(obs, actions, shaped, infos["final_obs"], infos["final_action_mask"], terminated,
-                         truncated, infos["moved"], states)
+        collector.record(
+            obs,
+            actions,
+            shaped,
+            infos["final_obs"],
+            infos["final_action_mask"],
+            terminated,
+            truncated,
+            infos["moved"],
+            states,
+        )
         collector.begin(terminated | truncated, *env.goal_arrays())
         obs = nxt
     assert refused > 0 and moved > 100
-    assert set(np.unique(replay.ret[:len(replay)])) <= {-25.0, -1.0, 0.0}
-    assert (replay.ret[:len(replay)] == -25.0).sum() > 0
+    assert set(np.unique(replay.ret[: len(replay)])) <= {-25.0, -1.0, 0.0}
+    assert (replay.ret[: len(replay)] == -25.0).sum() > 0
     b = HandoverCore.build(None, "b", "raw")
-    b_collector = EpisodeCollector(b, 1, ReplayBuffer(10, b.encoder.size, b.n_actions, False, 0), 1.0, 1, 0.0,
-                                   False, 0, refused_reward=-5.0)
+    b_collector = EpisodeCollector(
+        b, 1, ReplayBuffer(10, b.encoder.size, b.n_actions, False, 0), 1.0, 1, 0.0, False, 0, refused_reward=-5.0
+    )
     rewards = np.array([-25.0], np.float32)
     assert b_collector.shaped(rewards, np.array([False]), np.array([False]))[0] == -25.0  # b keeps the paper's
     path = tmp_path / "b.toml"
@@ -284,8 +338,9 @@ def test_the_log_checks_the_greedy_policy_on_fixed_tasks_as_an_evaluation_of_it_
 
     hp = dataclasses.replace(load_hyperparams("improved_b"), hidden=(32,))
     checks = _Checks(hp, cell, None, None)
-    agent = Agent(hp, checks.env.single_observation_space.shape[0], checks.env.single_action_space.n,
-                  torch.device("cpu"))
+    agent = Agent(
+        hp, checks.env.single_observation_space.shape[0], checks.env.single_action_space.n, torch.device("cpu")
+    )
     success, moves = checks.run(agent)
     assert checks.run(agent) == (success, moves)  # the same tasks each time
     tasks = sample_tasks(checks.env.core.ws, "b", np.random.default_rng(CHECK_SEED), CHECK_TASKS)
@@ -304,8 +359,15 @@ def test_the_log_checks_the_greedy_policy_on_fixed_tasks_as_an_evaluation_of_it_
 
 
 def test_every_log_row_holds_the_greedy_success_and_the_wall_time_so_far(cell):
-    hp = dataclasses.replace(load_hyperparams("improved_a"), steps=20_000, refine_steps=0, learning_starts=200,
-                             num_envs=32, env_steps_per_update=32, hidden=(32,))
+    hp = dataclasses.replace(
+        load_hyperparams("improved_a"),
+        steps=20_000,
+        refine_steps=0,
+        learning_starts=200,
+        num_envs=32,
+        env_steps_per_update=32,
+        hidden=(32,),
+    )
     history = History()
     train_network(hp, cell, 0, torch.device("cpu"), history, "left")
     rows = history.rows
