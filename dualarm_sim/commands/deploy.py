@@ -6,12 +6,14 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
-from dualarm_sim import arguments
-from dualarm_sim.commands import flags, progress, tables
+from dualarm_sim.commands import deploy_flags, flags, progress, tables
 from dualarm_sim.config import CellConfig, load_config
 from dualarm_sim.physics import headless_rendering
 
 if TYPE_CHECKING:
+    from rich.table import Table
+
+    from dualarm_sim.policies import Choice
     from hardware.deploy import DeploySettings
 
 
@@ -19,93 +21,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("deploy", help="run a policy closed loop on the real cell (--port) or the virtual one")
     flags.common(p)
     flags.policy_flags(p, episodes=1)
-    where = p.add_mutually_exclusive_group(required=True)
-    where.add_argument("--port", default=None, metavar="DEV", help="the SSC-32's serial port, e.g. /dev/ttyUSB0")
-    where.add_argument(
-        "--virtual",
-        action="store_true",
-        help="the virtual cell: a virtual SSC-32 on a pty and a rendered camera on the MuJoCo cell",
-    )
-    p.add_argument(
-        "--goal",
-        type=flags.POSE,
-        metavar="X,Y,DEG",
-        default=None,
-        help="goal position (mm) and yaw (deg) of every episode (default: the goal card's, followed "
-        "when it is moved; on the virtual cell laid at random goals from --seed)",
-    )
-    p.add_argument(
-        "--closed-loop",
-        action="store_true",
-        help="the camera guides every move (hover over the pick and the place point, see the gripper's "
-        "error, correct, descend), as `dualarm eval --env physics --closed-loop` does",
-    )
-    p.add_argument(
-        "--self-calibrate",
-        type=flags.SIGHTINGS,
-        default=0,
-        metavar="N",
-        help="at the start, each arm shows its gripper to the camera at N points and every move is "
-        "aimed through the fitted hand-eye correction (default 0: off)",
-    )
-    truth = p.add_mutually_exclusive_group()
-    truth.add_argument(
-        "--preset",
-        type=flags.PRESET,
-        default=None,
-        metavar="PRESET",
-        help="virtual cell: the true cell drawn from this randomization preset with --seed (servo "
-        "calibration, geometry, camera, friction, light); the controller believes cell.toml",
-    )
-    truth.add_argument(
-        "--virtual-cell",
-        type=flags.CELL_FILE,
-        default=None,
-        metavar="FILE",
-        help="virtual cell: the true cell as a cell file (the controller believes --cell's)",
-    )
-    p.add_argument(
-        "--perturb",
-        type=arguments.fraction,
-        default=0.0,
-        metavar="P",
-        help="virtual cell: after each step, with probability P, a hand moves the block or the goal card",
-    )
-    p.add_argument("--dry-run", action="store_true", help="print the SSC-32 commands instead of sending them")
-    p.add_argument(
-        "--log",
-        type=arguments.OutputFile((".jsonl",)),
-        default=None,
-        metavar="FILE",
-        help="JSON-lines log of every command and pose (default: deploy_logs/deploy-<time>.jsonl)",
-    )
-    p.add_argument(
-        "--camera",
-        default="realsense",
-        metavar="SPEC",
-        help="realsense[:SERIAL] or opencv:N|PATH (real cell only; default realsense)",
-    )
-    p.add_argument(
-        "--camera-calibration",
-        type=arguments.InputFile("camera calibration"),
-        default=None,
-        metavar="FILE",
-        help="the camera as `dualarm calibrate-camera` measured it (default: cell.toml [camera])",
-    )
-    p.add_argument(
-        "--calibration",
-        type=arguments.InputFile("servo calibration"),
-        default=None,
-        metavar="FILE",
-        help="servo calibration (default: hardware/calibration/nominal.toml)",
-    )
-    p.add_argument("--baud", type=arguments.baud, default=None, help="the SSC-32's baud rate (default 9600)")
-    p.add_argument(
-        "--time-scale",
-        type=arguments.positive(100.0),
-        default=4.0,
-        help="virtual cell: simulated seconds per wall-clock second (default 4, at most 100)",
-    )
+    deploy_flags.where(p)
+    deploy_flags.task(p)
+    deploy_flags.truth(p)
+    deploy_flags.connection(p)
     p.add_argument(
         "--record",
         type=flags.RECORDING,
@@ -160,6 +79,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         tables.emit_json(summary)
         return 0
+    tables.show(_report(args, policy, settings, summary))
+    return 0
+
+
+def _report(args: argparse.Namespace, policy: Choice, settings: DeploySettings, summary: dict) -> Table:
+    """The run's figures: what ran (the true cell, how it moved, whose goal) and what the camera judged."""
     moves = ("guided" if args.closed_loop else "open loop") + (
         f", hand-eye calibrated at {args.self_calibrate} points" if args.self_calibrate else ""
     )
@@ -181,10 +106,9 @@ def run(args: argparse.Namespace) -> int:
             )
         )
     rows += [("wall time", f"{summary['wall_time_s']:.1f} s"), ("log", summary["log"])]
-    tables.show(
-        tables.figures(f"deploy {policy.name} ({summary['mode']}), architecture {policy.arch}, seed {args.seed}", rows)
+    return tables.figures(
+        f"deploy {policy.name} ({summary['mode']}), architecture {policy.arch}, seed {args.seed}", rows
     )
-    return 0
 
 
 def _settings(args: argparse.Namespace, cell: CellConfig) -> DeploySettings:

@@ -1,0 +1,111 @@
+"""`dualarm deploy`'s own flags, in groups, each added in the order `dualarm deploy --help` lists them."""
+
+from __future__ import annotations
+
+import argparse
+
+from dualarm_sim import arguments
+from dualarm_sim.commands import flags
+
+
+def where(p: argparse.ArgumentParser) -> None:
+    """Where the run goes: the real cell's serial port or the virtual cell, exactly one of them."""
+    group = p.add_mutually_exclusive_group(required=True)
+    group.add_argument("--port", default=None, metavar="DEV", help="the SSC-32's serial port, e.g. /dev/ttyUSB0")
+    group.add_argument(
+        "--virtual",
+        action="store_true",
+        help="the virtual cell: a virtual SSC-32 on a pty and a rendered camera on the MuJoCo cell",
+    )
+
+
+def task(p: argparse.ArgumentParser) -> None:
+    """What every episode aims at, and how the loop moves and aims."""
+    p.add_argument(
+        "--goal",
+        type=flags.POSE,
+        metavar="X,Y,DEG",
+        default=None,
+        help="goal position (mm) and yaw (deg) of every episode (default: the goal card's, followed "
+        "when it is moved; on the virtual cell laid at random goals from --seed)",
+    )
+    p.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="the camera guides every move (hover over the pick and the place point, see the gripper's "
+        "error, correct, descend), as `dualarm eval --env physics --closed-loop` does",
+    )
+    p.add_argument(
+        "--self-calibrate",
+        type=flags.SIGHTINGS,
+        default=0,
+        metavar="N",
+        help="at the start, each arm shows its gripper to the camera at N points and every move is "
+        "aimed through the fitted hand-eye correction (default 0: off)",
+    )
+
+
+def truth(p: argparse.ArgumentParser) -> None:
+    """The virtual cell as it really is (a preset's draw or a cell file), and the hand that disturbs it."""
+    group = p.add_mutually_exclusive_group()
+    group.add_argument(
+        "--preset",
+        type=flags.PRESET,
+        default=None,
+        metavar="PRESET",
+        help="virtual cell: the true cell drawn from this randomization preset with --seed (servo "
+        "calibration, geometry, camera, friction, light); the controller believes cell.toml",
+    )
+    group.add_argument(
+        "--virtual-cell",
+        type=flags.CELL_FILE,
+        default=None,
+        metavar="FILE",
+        help="virtual cell: the true cell as a cell file (the controller believes --cell's)",
+    )
+    p.add_argument(
+        "--perturb",
+        type=arguments.fraction,
+        default=0.0,
+        metavar="P",
+        help="virtual cell: after each step, with probability P, a hand moves the block or the goal card",
+    )
+
+
+def connection(p: argparse.ArgumentParser) -> None:
+    """How the controller talks to the cell (its camera, calibration files, serial line and clock) and logs it."""
+    p.add_argument("--dry-run", action="store_true", help="print the SSC-32 commands instead of sending them")
+    p.add_argument(
+        "--log",
+        type=arguments.OutputFile((".jsonl",)),
+        default=None,
+        metavar="FILE",
+        help="JSON-lines log of every command and pose (default: deploy_logs/deploy-<time>.jsonl)",
+    )
+    p.add_argument(
+        "--camera",
+        default="realsense",
+        metavar="SPEC",
+        help="realsense[:SERIAL] or opencv:N|PATH (real cell only; default realsense)",
+    )
+    p.add_argument(
+        "--camera-calibration",
+        type=arguments.InputFile("camera calibration"),
+        default=None,
+        metavar="FILE",
+        help="the camera as `dualarm calibrate-camera` measured it (default: cell.toml [camera])",
+    )
+    p.add_argument(
+        "--calibration",
+        type=arguments.InputFile("servo calibration"),
+        default=None,
+        metavar="FILE",
+        help="servo calibration (default: hardware/calibration/nominal.toml)",
+    )
+    p.add_argument("--baud", type=arguments.baud, default=None, help="the SSC-32's baud rate (default 9600)")
+    p.add_argument(
+        "--time-scale",
+        type=arguments.positive(100.0),
+        default=4.0,
+        help="virtual cell: simulated seconds per wall-clock second (default 4, at most 100)",
+    )
