@@ -7,10 +7,8 @@ import functools
 from pathlib import Path
 from typing import Any
 
-from rich.table import Table
-
 from dualarm_sim import arguments
-from dualarm_sim.commands import demo_hardware, flags, progress, tables
+from dualarm_sim.commands import demo_hardware, demo_summary, flags, progress, tables
 from dualarm_sim.config import CellConfig, load_config
 
 
@@ -53,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         functools.partial(show_part, settings),
         demo_hardware.deploy_virtual,
     )
-    tables.show(summary(results, settings))
+    tables.show(demo_summary.table(results, settings))
     return 0
 
 
@@ -121,73 +119,3 @@ def show_part(s: Any, part: str, figures: Any) -> None:
             f"[bold]Deploy[/] on a virtual wide cell, camera-guided: {100 * figures['success_rate']:.0f} % of "
             f"{figures['episodes']} tasks, {figures['wall_time_s']:.0f} s"
         )
-
-
-def summary(results: dict, s: Any) -> Table:
-    """`dualarm demo`'s closing table: what was measured and written."""
-    sizes, planner, policy, physics = (
-        results["workspace"],
-        results["planner"],
-        results["arch_b_policy"],
-        results["physics"],
-    )
-    table = Table(title="dualarm demo: what was measured and written")
-    table.add_column("item")
-    table.add_column("value", justify="right")
-    table.add_row("|M'_m| (paper 177)", str(sizes["mutual"]))
-    for p in planner:
-        table.add_row(f"planner success, arch {p['arch']} ({p['episodes']} tasks)", f"{100 * p['success_rate']:.1f} %")
-        table.add_row(f"planner mean moves, arch {p['arch']}", f"{p['mean_moves']:.2f}")
-        table.add_row(f"planner p99 latency, arch {p['arch']}", f"{p['latency_ms']['p99']:.3f} ms")
-    if policy:
-        table.add_row(
-            f"shipped arch_b DQN success ({policy['episodes']} tasks)", f"{100 * policy['success_rate']:.1f} %"
-        )
-        table.add_row(
-            "shipped arch_b DQN mean moves (planner)", f"{policy['mean_moves']:.2f} ({planner[1]['mean_moves']:.2f})"
-        )
-    check = physics["check"]
-    table.add_row(
-        f"physics: grasp success ({check['moves']} random moves)", f"{100 * check['grasp_success_rate']:.1f} %"
-    )
-    table.add_row(
-        "physics: position / yaw error, median",
-        f"{check['position_error_mm']['median']:.2f} mm / {check['yaw_error_deg']['median']:.2f} deg",
-    )
-    table.add_row("physics: real-time factor", f"{check['realtime_factor']:.1f} x")
-    for name, run in physics["episodes"].items():
-        table.add_row(f"physics: {name} success ({run['episodes']} tasks)", f"{100 * run['success_rate']:.1f} %")
-    for name, envs in results["compare"].items():
-        table.add_row(
-            f"compare: {name} success, kinematic / physics wide / perturbed ({s.compare_episodes} tasks)",
-            " / ".join(
-                f"{100 * envs[k]['success_rate']:.0f} %" for k in ("kinematic", "physics_wide", "physics_perturbed")
-            ),
-        )
-    camera = results["camera"]
-    if camera:
-        table.add_row(
-            "camera calibration: mount offset found (set)",
-            f"{', '.join(f'{v:+.1f}' for v in camera['found_mm'])} mm "
-            f"({', '.join(f'{v:+.0f}' for v in camera['offset_mm'])})",
-        )
-    for name in ("block", "gripper", "goal"):
-        pos = results["vision"][name]["position_mm"]
-        table.add_row(
-            f"vision-check: {name} position error, median ({s.vision_poses} wide scenes)",
-            "-" if pos is None else f"{pos['median']:.2f} mm",
-        )
-    for mode, run in results["sensing"].items():
-        table.add_row(
-            f"sensing {mode}: arch_b_randomized, physics wide, closed loop ({run['episodes']} tasks)",
-            f"{100 * run['success_rate']:.0f} %, {run['wall_s_per_move']:.2f} s per move",
-        )
-    if results["deploy"]:
-        d = results["deploy"]
-        table.add_row(
-            f"deploy --virtual --preset wide --closed-loop: arch_b_randomized ({d['episodes']} tasks)",
-            f"{100 * d['success_rate']:.0f} %, {d['mean_moves']:.2f} moves",
-        )
-    for f in results["files"]:
-        table.add_row("file", f)
-    return table
