@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from dualarm_sim import arguments
-from dualarm_sim.commands import flags, progress, tables
+from dualarm_sim.commands import evaluation_tables, flags, progress, tables
 from dualarm_sim.config import load_config
 
 KEPT = (
@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         )
         return 0
     tables.show(
-        tables.comparison(
+        evaluation_tables.comparison(
             f"{policy.name} on {args.episodes} tasks (seed {args.seed}): kinematic vs physics{loop}",
             {policy.name: results},
             policy.arch,
@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
             args.perturb,
         )
     )
-    for line in tables.unstable_lines(results):
+    for line in evaluation_tables.unstable_lines(results):
         print(line)
     print(f"wrote {files[0]}")
     return 0

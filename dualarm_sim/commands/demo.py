@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from dualarm_sim import arguments
-from dualarm_sim.commands import demo_hardware, demo_summary, flags, progress, tables
+from dualarm_sim.commands import demo_hardware, demo_summary, evaluation_tables, flags, progress, tables
 from dualarm_sim.config import CellConfig, load_config
 
 
@@ -74,18 +74,18 @@ def show_part(s: Any, part: str, figures: Any) -> None:
             f"M'_m {figures['mutual']} (paper {tables.PAPER_MUTUAL}), M' {figures['union']}"
         )
     elif part == "planner":
-        out.print(tables.plan_statistics(figures))
+        out.print(evaluation_tables.plan_statistics(figures))
     elif part == "arch_b_policy" and figures is None:
         out.print("[yellow]no shipped policy checkpoints/arch_b; skipping its evaluation[/]")
     elif part == "arch_b_policy":
-        out.print(tables.evaluation("shipped arch_b (DQN)", figures[0], figures[1], "b"))
+        out.print(evaluation_tables.evaluation("shipped arch_b (DQN)", figures[0], figures[1], "b"))
     elif part == "physics":
         for name, run_ in figures.items():
-            out.print(tables.evaluation(name, run_, figures["planner"] if name != "planner" else None, "b"))
+            out.print(evaluation_tables.evaluation(name, run_, figures["planner"] if name != "planner" else None, "b"))
     elif part == "compare":
         loop = " --closed-loop" if figures["closed_loop"] else ""
         out.print(
-            tables.comparison(
+            evaluation_tables.comparison(
                 f"dualarm compare{loop} on {s.compare_episodes} tasks (seed {s.seed})",
                 figures["runs"],
                 "b",

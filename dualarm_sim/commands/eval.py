@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from dualarm_sim import arguments
-from dualarm_sim.commands import flags, progress, tables
+from dualarm_sim.commands import evaluation_tables, flags, progress, tables
 from dualarm_sim.config import load_config
 
 
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         tables.emit_json(report.summary)
         return 0
-    tables.show(tables.evaluation(policy.name, report.summary, report.optimum, policy.arch))
+    tables.show(evaluation_tables.evaluation(policy.name, report.summary, report.optimum, policy.arch))
     for f in report.plots:
         print(f"wrote {f}")
     return 0

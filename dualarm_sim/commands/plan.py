@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from dualarm_sim import arguments
-from dualarm_sim.commands import flags, progress, tables
+from dualarm_sim.commands import evaluation_tables, flags, progress, tables
 from dualarm_sim.config import load_config
 from dualarm_sim.errors import DualarmError
 
@@ -36,9 +36,9 @@ def run(args: argparse.Namespace) -> int:
         if args.json:
             tables.emit_json(result)
         elif not result["found"]:
-            print(tables.plan_query(result))
+            print(evaluation_tables.plan_query(result))
         else:
-            tables.show(tables.plan_query(result))
+            tables.show(evaluation_tables.plan_query(result))
         return 0
     summary = planner.statistics(
         load_config(args.cell), args.arch, args.episodes, args.seed, args.max_moves, progress.for_args(args)
@@ -46,5 +46,5 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         tables.emit_json(summary)
     else:
-        tables.show(tables.plan_statistics([summary]))
+        tables.show(evaluation_tables.plan_statistics([summary]))
     return 0

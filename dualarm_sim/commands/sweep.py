@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from dualarm_sim import arguments
-from dualarm_sim.commands import flags, progress, tables
+from dualarm_sim.commands import evaluation_tables, flags, progress, tables
 from dualarm_sim.config import load_config
 
 
@@ -76,14 +76,14 @@ def run(args: argparse.Namespace) -> int:
         )
         return 0
     tables.show(
-        tables.sweep(
+        evaluation_tables.sweep(
             f"{policy.name} across {args.param} ({args.episodes} tasks each, seed {args.seed}, "
             f"preset '{base.name}' otherwise)",
             unit,
             points,
         )
     )
-    for line in tables.unstable_lines({f"{args.param} = {p['value']:g}": p for p in points}):
+    for line in evaluation_tables.unstable_lines({f"{args.param} = {p['value']:g}": p for p in points}):
         print(line)
     print(f"wrote {plot}")
     return 0
