@@ -32,7 +32,6 @@ TOML_FILE = arguments.OutputFile((".toml",))
 CELL_FILE = arguments.InputFile("cell")
 PRESET = arguments.InputFile("randomization preset", arguments.stems(ASSETS_DIR / "randomization"))
 NOISE = arguments.InputFile("noise profile", arguments.stems(ASSETS_DIR / "noise"))
-TRAINING_CONFIGS = ASSETS_DIR.parent / "training" / "configs"
 
 
 def common(

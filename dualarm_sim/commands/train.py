@@ -6,7 +6,10 @@ import argparse
 
 from dualarm_sim import arguments
 from dualarm_sim.commands import flags, progress, tables
-from dualarm_sim.config import load_config
+from dualarm_sim.config import ASSETS_DIR, load_config
+
+# The names --config takes, read off the folder: the training package itself is imported only when a run starts.
+TRAINING_CONFIGS = ASSETS_DIR.parent / "training" / "configs"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -15,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--arch", choices=("a", "b"), required=True)
     p.add_argument(
         "--config",
-        type=arguments.InputFile("hyperparameter", arguments.stems(flags.TRAINING_CONFIGS)),
+        type=arguments.InputFile("hyperparameter", arguments.stems(TRAINING_CONFIGS)),
         default=None,
         metavar="FILE",
         help="hyperparameter file or name in training/configs/ (default: improved_<arch>)",
