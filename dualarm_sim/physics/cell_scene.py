@@ -221,6 +221,23 @@ def block_model(config: CellConfig) -> mjcf.RootElement:
 def build_cell(config: CellConfig, timestep: float | None = None) -> mjcf.RootElement:
     """The whole cell as one MJCF model: table, lights, top camera, both arms and the free block."""
     root = mjcf.RootElement(model="dualarm_cell")
+    _set_options(root, config, timestep)
+    _add_room(root)
+    _add_goal_card(root, config)
+    _add_arms(root, config)
+    _add_block(root, config)
+    cam = config.camera
+    # Looking straight down (a MuJoCo camera looks along its -z): image right = world +x, image up = +y.
+    # MuJoCo takes the vertical fov and square pixels, so a width x height image spans
+    # 2 atan(tan(fovy/2) width/height) across: 54.2 deg for 640 x 480 at 42 deg. The D435's
+    # 69 x 42 deg is its 16:9 field (tan 34.5 / tan 21 = 1.79); a 4:3 mode that crops the
+    # sensor's sides sees the same 54 deg across, which is why cell.toml gives fovy alone.
+    root.worldbody.add("camera", name="top", pos=cam.position, fovy=math.degrees(cam.fovy))
+    return root
+
+
+def _set_options(root: mjcf.RootElement, config: CellConfig, timestep: float | None) -> None:
+    """The compiler's units, the solver and its friction model, and the headlight."""
     root.compiler.angle = "radian"
     # Elliptic cones with a high impratio and noslip iterations make the friction of a
     # two-pad grasp nearly hard: without them the held toothpick creeps down the pads.
@@ -232,6 +249,10 @@ def build_cell(config: CellConfig, timestep: float | None = None) -> mjcf.RootEl
 
     root.visual.headlight.ambient = [0.35, 0.35, 0.35]
     root.visual.headlight.diffuse = [0.4, 0.4, 0.4]
+
+
+def _add_room(root: mjcf.RootElement) -> None:
+    """The sky, the top light and the table."""
     root.asset.add(
         "texture",
         name="skybox",
@@ -263,6 +284,9 @@ def build_cell(config: CellConfig, timestep: float | None = None) -> mjcf.RootEl
         conaffinity=_WORLD_BIT | _ARM_BITS[0] | _ARM_BITS[1],
     )
 
+
+def _add_goal_card(root: mjcf.RootElement, config: CellConfig) -> None:
+    """The goal card, stowed under the table until a task lays it."""
     side = card_side(config.markers.goal_size)
     # A mocap body: the task lays the card where it wants it (PhysicsCell.place_goal); its geom's white
     # rgba multiplies the texture, as the arms' class `card` does, so a randomized tint shows on it.
@@ -282,6 +306,9 @@ def build_cell(config: CellConfig, timestep: float | None = None) -> mjcf.RootEl
     )
     goal.add("site", name="goal_card", pos=[0, 0, CARD_THICKNESS], group=4, size=[0.003])
 
+
+def _add_arms(root: mjcf.RootElement, config: CellConfig) -> None:
+    """Both arms on their mounts, each colliding with the world and the other arm, not with itself."""
     for index, name in enumerate(ARMS):
         arm = arm_model(config.arm, config.physics.servo, config.markers.gripper_size, GRIPPER_IDS[index])
         arm.model = name
@@ -293,6 +320,9 @@ def build_cell(config: CellConfig, timestep: float | None = None) -> mjcf.RootEl
         mount = root.worldbody.add("site", name=f"{name}_mount", pos=[pose.x, pose.y, 0], euler=[0, 0, pose.yaw])
         mount.attach(arm)
 
+
+def _add_block(root: mjcf.RootElement, config: CellConfig) -> None:
+    """The free block, its inertia the brick's and the toothpick's together (`block_inertia`)."""
     block = block_model(config)
     frame = root.worldbody.attach(block)
     frame.add("freejoint", name="block")
@@ -304,15 +334,6 @@ def build_cell(config: CellConfig, timestep: float | None = None) -> mjcf.RootEl
         mass=inertia.mass,
         fullinertia=[i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]],
     )
-
-    cam = config.camera
-    # Looking straight down (a MuJoCo camera looks along its -z): image right = world +x, image up = +y.
-    # MuJoCo takes the vertical fov and square pixels, so a width x height image spans
-    # 2 atan(tan(fovy/2) width/height) across: 54.2 deg for 640 x 480 at 42 deg. The D435's
-    # 69 x 42 deg is its 16:9 field (tan 34.5 / tan 21 = 1.79); a 4:3 mode that crops the
-    # sensor's sides sees the same 54 deg across, which is why cell.toml gives fovy alone.
-    root.worldbody.add("camera", name="top", pos=cam.position, fovy=math.degrees(cam.fovy))
-    return root
 
 
 @dataclass(frozen=True, eq=False)
