@@ -26,6 +26,8 @@ from dualarm_sim.progress import Progress, quiet
 from dualarm_sim.threads import use_inference_threads
 
 if TYPE_CHECKING:
+    import concurrent.futures
+
     from dualarm_sim.config import CellConfig
     from dualarm_sim.noise import NoiseProfile
     from dualarm_sim.policies import Choice
@@ -164,52 +166,61 @@ def evaluate(
     result = Evaluation()
     for i in range(len(tasks)):
         which = int(final_arms[i]) if final_arms is not None else 0
-        env, policy = envs[which], policies[which]
         episode_seed = int(np.random.SeedSequence([seed, first_episode + i]).generate_state(1)[0])
-        started = time.perf_counter()
-        obs, info = env.reset(seed=episode_seed, options={"task": tasks[i]})
-        if on_step:
-            on_step(env, None, 0.0, info)
-        steps, done = 0, False
-        try:
-            while not done:
-                t0 = time.perf_counter()
-                action = policy(obs, info)
-                result.decision_seconds.append(time.perf_counter() - t0)
-                obs, reward, terminated, truncated, info = env.step(action)
-                if on_step:
-                    on_step(env, action, reward, info)
-                steps += 1
-                done = terminated or truncated
-        except PhysicsError:
-            if settings.randomize is None:
-                raise  # the nominal cell must be stable: that is a bug to see, not a statistic
-            # A variation at the edge of its ranges can make MuJoCo diverge; it is reported, not hidden.
-            result.episodes.append(
-                Episode(
-                    "nf",
-                    info["moves"],
-                    steps,
-                    np.pi,
-                    unstable=True,
-                    wall_s=time.perf_counter() - started,
-                    sensing=_looks(env),
-                )
-            )
-        else:
-            result.episodes.append(
-                Episode(
-                    info["outcome"],
-                    info["moves"],
-                    steps,
-                    info["orientation_error"],
-                    wall_s=time.perf_counter() - started,
-                    sensing=_looks(env),
-                )
-            )
+        result.episodes.append(
+            _episode(envs[which], policies[which], tasks[i], episode_seed, settings, result.decision_seconds, on_step)
+        )
         if on_episode:
             on_episode()
     return result
+
+
+def _episode(
+    env: HandoverEnv,
+    policy: Policy,
+    task: Tasks,
+    seed: int,
+    settings: EvalSettings,
+    decision_seconds: list[float],
+    on_step: Callable[[HandoverEnv, int | None, float, dict], None] | None,
+) -> Episode:
+    """One task played to its end in `env`, each decision's time added to `decision_seconds`."""
+    started = time.perf_counter()
+    obs, info = env.reset(seed=seed, options={"task": task})
+    if on_step:
+        on_step(env, None, 0.0, info)
+    steps, done = 0, False
+    try:
+        while not done:
+            t0 = time.perf_counter()
+            action = policy(obs, info)
+            decision_seconds.append(time.perf_counter() - t0)
+            obs, reward, terminated, truncated, info = env.step(action)
+            if on_step:
+                on_step(env, action, reward, info)
+            steps += 1
+            done = terminated or truncated
+    except PhysicsError:
+        if settings.randomize is None:
+            raise  # the nominal cell must be stable: that is a bug to see, not a statistic
+        # A variation at the edge of its ranges can make MuJoCo diverge; it is reported, not hidden.
+        return Episode(
+            "nf",
+            info["moves"],
+            steps,
+            np.pi,
+            unstable=True,
+            wall_s=time.perf_counter() - started,
+            sensing=_looks(env),
+        )
+    return Episode(
+        info["outcome"],
+        info["moves"],
+        steps,
+        info["orientation_error"],
+        wall_s=time.perf_counter() - started,
+        sensing=_looks(env),
+    )
 
 
 def _looks(env: HandoverEnv) -> dict | None:
@@ -291,8 +302,30 @@ def evaluate_parallel(
         from dualarm_sim import cluster
 
         workers = cluster.connect(ray)
+    jobs = _chunks(make_policy, arch, tasks, final_arms, config, settings, encoding, seed, workers)
+    merged = Evaluation()
+    if ray is not None:
+        _merge(merged, cluster.ray_map(_evaluate_chunk, jobs), on_episode)
+        return merged
+    with _process_pool(workers, arch, config, encoding, settings) as pool:
+        _merge(merged, pool.map(_evaluate_chunk, jobs), on_episode)
+    return merged
+
+
+def _chunks(
+    make_policy: PolicyFactory,
+    arch: str,
+    tasks: Tasks,
+    final_arms: np.ndarray | None,
+    config: CellConfig | str | Path | None,
+    settings: EvalSettings,
+    encoding: str,
+    seed: int,
+    workers: int,
+) -> list[tuple]:
+    """`_evaluate_chunk`'s jobs: the tasks in consecutive chunks, each with where it starts in the task set."""
     bounds = np.linspace(0, len(tasks), min(workers, len(tasks)) * 4 + 1).astype(int)  # small chunks: progress
-    jobs = [
+    return [
         (
             make_policy,
             arch,
@@ -307,19 +340,22 @@ def evaluate_parallel(
         for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
         if hi > lo
     ]
-    merged = Evaluation()
 
-    def merge(parts: Iterable[Evaluation]) -> None:
-        for part in parts:
-            merged.episodes.extend(part.episodes)
-            merged.decision_seconds.extend(part.decision_seconds)
-            if on_episode:
-                for _ in part.episodes:
-                    on_episode()
 
-    if ray is not None:
-        merge(cluster.ray_map(_evaluate_chunk, jobs))
-        return merged
+def _merge(merged: Evaluation, parts: Iterable[Evaluation], on_episode: Callable[[], None] | None) -> None:
+    """The chunks' evaluations added to `merged` in order, as each one arrives (one tick per episode)."""
+    for part in parts:
+        merged.episodes.extend(part.episodes)
+        merged.decision_seconds.extend(part.decision_seconds)
+        if on_episode:
+            for _ in part.episodes:
+                on_episode()
+
+
+def _process_pool(
+    workers: int, arch: str, config: CellConfig | str | Path | None, encoding: str, settings: EvalSettings
+) -> concurrent.futures.ProcessPoolExecutor:
+    """`workers` processes on this machine: forked with this process's envs, or where they render, fresh ones."""
     import concurrent.futures
     import multiprocessing
 
@@ -331,9 +367,7 @@ def evaluate_parallel(
         # Built here, once: the forked workers start with them (and the reach maps).
         _worker_envs(arch, config, encoding, settings)
         context = multiprocessing.get_context("fork")
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
-        merge(pool.map(_evaluate_chunk, jobs))
-    return merged
+    return concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
 
 
 # -- task sets: where and how they are played -----------------------------------------------------
@@ -470,7 +504,6 @@ def evaluate_policy(
     """A policy on a fixed task set, the planner on the same tasks (`with_optimum`), the moves and outcome
     plots in `out`; `record`: a Rerun recording of the policy's episodes."""
     from dualarm_sim.planner import PlannerPolicy
-    from dualarm_sim.plots import moves_boxplot, outcome_bars
 
     world = settings.describe()
     recording = open_recording(record, config, settings.physics, f"eval {policy.name}, seed {seed}") if record else None
@@ -505,30 +538,10 @@ def evaluate_policy(
     summaries = {k: r.summary() for k, r in runs.items()}
     summary, optimum = summaries[policy.name], summaries.get("planner (optimum)")
     summary["decision_latency_us"] = float(np.median(runs[policy.name].decision_seconds) * 1e6)  # batch 1, CPU
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    plots = [
-        moves_boxplot(
-            {k: [e.moves for e in r.episodes] for k, r in runs.items()},
-            out / "eval_moves.png",
-            f"Moves per episode, architecture {policy.arch}",
-        ),
-        outcome_bars(
-            {k: v["outcomes"] for k, v in summaries.items()},
-            out / "eval_outcomes.png",
-            f"Outcomes, architecture {policy.arch}",
-        ),
-    ]
+    plots = _plots(runs, summaries, Path(out), policy.arch)
     summary.update(
         {
-            "arch": policy.arch,
-            "policy": policy.spec,
-            "seed": seed,
-            "env": settings.env,
-            "perturb": settings.perturb,
-            "closed_loop": settings.closed_loop,
-            "sensing": settings.sensing,
-            "noise": None if settings.noise is None else settings.noise.name,
+            **_what_ran(policy, seed, settings),
             "planner_mean_moves": (optimum or summary)["mean_moves"],
             "files": [str(f) for f in plots],
         }
@@ -537,6 +550,39 @@ def evaluate_policy(
         summary["recording"] = recorded.as_dict()
         summary["files"].append(str(recorded.path))
     return Report(summary, optimum, plots)
+
+
+def _plots(runs: dict[str, Evaluation], summaries: dict[str, dict], out: Path, arch: str) -> list[Path]:
+    """The moves per episode and the outcomes of every run, side by side, as two pictures in `out`."""
+    from dualarm_sim.plots import moves_boxplot, outcome_bars
+
+    out.mkdir(parents=True, exist_ok=True)
+    return [
+        moves_boxplot(
+            {k: [e.moves for e in r.episodes] for k, r in runs.items()},
+            out / "eval_moves.png",
+            f"Moves per episode, architecture {arch}",
+        ),
+        outcome_bars(
+            {k: v["outcomes"] for k, v in summaries.items()},
+            out / "eval_outcomes.png",
+            f"Outcomes, architecture {arch}",
+        ),
+    ]
+
+
+def _what_ran(policy: Choice, seed: int, settings: EvalSettings) -> dict:
+    """An evaluation's summary fields that say which policy ran, on which tasks, and where."""
+    return {
+        "arch": policy.arch,
+        "policy": policy.spec,
+        "seed": seed,
+        "env": settings.env,
+        "perturb": settings.perturb,
+        "closed_loop": settings.closed_loop,
+        "sensing": settings.sensing,
+        "noise": None if settings.noise is None else settings.noise.name,
+    }
 
 
 def record(
