@@ -289,8 +289,16 @@ class Recording:
         )
 
     def _log_cell(self) -> None:
-        rec, model, config = self.rec, self.scene.model, self.config
-        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        """What does not move, once: the cell's bodies and shapes, its layout, the camera and the plots' styles."""
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._log_bodies()
+        self._log_layout()
+        self._log_camera()
+        self._log_series_styles()
+
+    def _log_bodies(self) -> None:
+        """The bodies that do not move, each at its offset from its parent, and the shapes of the visible geoms."""
+        rec, model = self.rec, self.scene.model
         moving = set(self._moving.tolist())
         for b in range(1, model.nbody):
             if b not in moving:  # fixed to its parent: the MJCF's own offset, once
@@ -309,7 +317,10 @@ class Recording:
                 name = model.geom(g).name.split("/")[-1] or f"geom{g}"
                 rec.log(f"{self._paths[model.geom_bodyid[g]]}/{name}", shape, static=True)
 
-        for arm, pose in enumerate(config.bases):
+    def _log_layout(self) -> None:
+        """The arms' bases, facing their way, and the manipulation spaces on the table."""
+        rec = self.rec
+        for arm, pose in enumerate(self.config.bases):
             facing = 0.06 * np.array([math.cos(pose.yaw), math.sin(pose.yaw), 0.0])
             rec.log(
                 f"world/bases/{ARMS[arm]}",
@@ -332,8 +343,10 @@ class Recording:
                 static=True,
             )
 
-        cam = self.scene.camera
-        width, height = config.camera.width, config.camera.height
+    def _log_camera(self) -> None:
+        """The top camera's pose and its pinhole, as MuJoCo renders it."""
+        rec, model, cam = self.rec, self.scene.model, self.scene.camera
+        width, height = self.config.camera.width, self.config.camera.height
         focal = (height / 2) / math.tan(math.radians(model.cam_fovy[cam]) / 2)  # MuJoCo: fovy, square pixels
         rec.log(
             "world/camera",
@@ -351,6 +364,10 @@ class Recording:
             ),
             static=True,
         )
+
+    def _log_series_styles(self) -> None:
+        """How the plots draw their series: the step figures as points, the grippers' gaps as lines."""
+        rec = self.rec
         rec.log(
             "plots/step/orientation_error_deg", rr.SeriesPoints(names="yaw error (deg)", marker_sizes=4), static=True
         )
