@@ -224,6 +224,29 @@ class BlockDetector:
         import cv2
 
         hue, coloured, contrast = self._pixels(frame)
+        region = self._block_region(hue, coloured, contrast)
+        contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        contour = max(contours, key=len)[:, 0, :].astype(float) + 0.5  # pixel centres
+        filled = np.zeros_like(region)
+        cv2.drawContours(filled, [max(contours, key=len)], -1, 1, thickness=cv2.FILLED)
+        area = int(filled.sum())
+
+        xy, yaw90, rms = self._fit_outline(contour, filled)
+        if rms > self.max_fit_rms_px:
+            raise VisionError(
+                f"the outline does not fit a 2x2 brick (RMS {rms:.2f} px, at most "
+                f"{self.max_fit_rms_px:g}): "
+                f"partly hidden, tilted, or another object touching it?"
+            )
+        marker_px = self._marker(hue, coloured, filled)
+        yaw = self._quarter(xy, yaw90, marker_px)
+        centre_px = self.camera.project(np.array([xy[0], xy[1], self.size[2]]))
+        return Detection(xy=xy, yaw=yaw, centre_px=centre_px, marker_px=marker_px, area_px=area, fit_rms_px=rms)
+
+    def _block_region(self, hue: np.ndarray, coloured: np.ndarray, contrast: np.ndarray) -> np.ndarray:
+        """The block's one region (uint8 mask): the brick's colour of a 2x2 brick's size, whole in the view."""
+        import cv2
+
         brick, marker = self._masks(hue, coloured, contrast)
         # A bright light turns the lit faces towards the marker's hue: the region is the brick's colour and the
         # marker's, off the table.
@@ -231,6 +254,17 @@ class BlockDetector:
         # The marker cuts a hole in the brick's region, which closing and filling its outline mend.
         region = cv2.morphologyEx(brick.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
         n, labels, stats, _ = cv2.connectedComponentsWithStats(region, connectivity=8)
+        label = self._block_label(n, stats)
+        x0, y0, w, h = stats[label, :4]
+        if x0 == 0 or y0 == 0 or x0 + w >= self.camera.width or y0 + h >= self.camera.height:
+            raise BlockNotFoundError("the block lies at the edge of the camera's view (its outline is cut)")
+        return (labels == label).astype(np.uint8)
+
+    def _block_label(self, n: int, stats: np.ndarray) -> int:
+        """Which of the `n` labelled regions (`stats`: OpenCV's, label 0 the background) is the block: the one
+        of a 2x2 brick's size; none, or more than one, is an error that says what was seen."""
+        import cv2
+
         areas = stats[1:, cv2.CC_STAT_AREA]
         order = np.argsort(-areas)
         candidates = [1 + i for i in order if areas[i] >= MIN_AREA * self._top_area]
@@ -260,28 +294,7 @@ class BlockDetector:
             raise AmbiguousBlockError(
                 f"{len(candidates)} regions look like the block, at pixels {where}: take the other bricks off the table"
             )
-        label = candidates[0]
-        x0, y0, w, h = stats[label, :4]
-        if x0 == 0 or y0 == 0 or x0 + w >= self.camera.width or y0 + h >= self.camera.height:
-            raise BlockNotFoundError("the block lies at the edge of the camera's view (its outline is cut)")
-        region = (labels == label).astype(np.uint8)
-        contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        contour = max(contours, key=len)[:, 0, :].astype(float) + 0.5  # pixel centres
-        filled = np.zeros_like(region)
-        cv2.drawContours(filled, [max(contours, key=len)], -1, 1, thickness=cv2.FILLED)
-        area = int(filled.sum())
-
-        xy, yaw90, rms = self._fit_outline(contour, filled)
-        if rms > self.max_fit_rms_px:
-            raise VisionError(
-                f"the outline does not fit a 2x2 brick (RMS {rms:.2f} px, at most "
-                f"{self.max_fit_rms_px:g}): "
-                f"partly hidden, tilted, or another object touching it?"
-            )
-        marker_px = self._marker(hue, coloured, filled)
-        yaw = self._quarter(xy, yaw90, marker_px)
-        centre_px = self.camera.project(np.array([xy[0], xy[1], self.size[2]]))
-        return Detection(xy=xy, yaw=yaw, centre_px=centre_px, marker_px=marker_px, area_px=area, fit_rms_px=rms)
+        return int(candidates[0])
 
     # -- geometry ------------------------------------------------------------------------------------
 
