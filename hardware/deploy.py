@@ -463,30 +463,13 @@ def run_deploy(
     senses = CameraSenses(Eye(camera, config), log, hand=rig, predict=predict)
     cell = RealCell(hardware, senses, log, rig.pause if rig is not None else time.sleep, settle, echo, hand=rig)
     envs = _envs(config, arch, cell, encoding, make_policy, loop)
-    ws = envs[next(iter(envs))][0].core.ws
     result = DeployResult(log=str(log.path), skipped_tasks=int((notes or {}).get("skipped_tasks", 0)))
-    log.write(
-        "start",
-        **(notes or {}),
-        episodes=len(tasks),
-        arch=arch,
-        cell_hash=config.hash,
-        closed_loop=loop.closed_loop,
-        self_calibrate=loop.self_calibrate,
-        goal_from_camera=loop.read_goal,
-        perturb=loop.perturb,
-        variation=rig.variation.changed() if rig and rig.variation else None,
-    )
+    _log_start(log, config, arch, len(tasks), loop, rig, notes)
     status, reason, park = "ok", None, None
     try:
         cell.start()
-        for i in range(len(tasks)):
-            final = int(final_arms[i]) if final_arms is not None else None
-            if loop.read_goal and rig is None and arch == "a":
-                final = _final_arm_seen(cell, ws)
-            env, policy = envs[final]
-            _set_up(tasks[i], i, ws, log, rig, goal_known=not loop.read_goal or rig is not None)
-            result.episodes.append(_episode(env, policy, tasks[i], log, rig, predict, seed + i, on_step))
+        for report in _episodes(cell, envs, arch, tasks, final_arms, rig, loop, predict, seed, on_step):
+            result.episodes.append(report)
             if on_episode is not None:
                 on_episode()
         park = cell.finish()
@@ -503,21 +486,71 @@ def run_deploy(
         park = "the arms were NOT parked: an unexpected error (check them before powering the servos again)"
         raise
     finally:
-        result.vision_errors, result.observations = senses.observer.errors, senses.observer.observations
-        result.wall_time_s = time.monotonic() - t0
-        message = None if status == "ok" else f"{reason}; {park}"
-        log.write("end", status=status, reason=reason, park=park, message=message, summary=_short(result.summary()))
-        if status != "ok":
-            try:
-                hardware.disconnect()
-            except HardwareError:
-                pass
-        log.close()
+        message = _end(result, cell, t0, status, reason, park)
     if status == "interrupted":
         raise DeployInterrupted(f"{message}; log: {log.path}")
     if status == "error":
         raise DeployError(f"deploy stopped: {message}; log: {log.path}")
     return result
+
+
+def _log_start(
+    log: DeployLog, config: CellConfig, arch: str, episodes: int, loop: Loop, rig: VirtualRig | None, notes: dict | None
+) -> None:
+    """The log's start record: the run's settings, the caller's `notes` first, and the virtual cell's variation."""
+    log.write(
+        "start",
+        **(notes or {}),
+        episodes=episodes,
+        arch=arch,
+        cell_hash=config.hash,
+        closed_loop=loop.closed_loop,
+        self_calibrate=loop.self_calibrate,
+        goal_from_camera=loop.read_goal,
+        perturb=loop.perturb,
+        variation=rig.variation.changed() if rig and rig.variation else None,
+    )
+
+
+def _episodes(
+    cell: RealCell,
+    envs: dict[int | None, tuple[DeployEnv, Callable]],
+    arch: str,
+    tasks: Tasks,
+    final_arms: np.ndarray | None,
+    rig: VirtualRig | None,
+    loop: Loop,
+    predict: bool,
+    seed: int,
+    on_step: Callable | None,
+) -> Iterator[EpisodeReport]:
+    """Every task played once, in order, each in the env of its final arm, its report yielded as it ends."""
+    ws = envs[next(iter(envs))][0].core.ws
+    for i in range(len(tasks)):
+        final = int(final_arms[i]) if final_arms is not None else None
+        if loop.read_goal and rig is None and arch == "a":
+            final = _final_arm_seen(cell, ws)
+        env, policy = envs[final]
+        _set_up(tasks[i], i, ws, cell.log, rig, goal_known=not loop.read_goal or rig is not None)
+        yield _episode(env, policy, tasks[i], cell.log, rig, predict, seed + i, on_step)
+
+
+def _end(
+    result: DeployResult, cell: RealCell, t0: float, status: str, reason: str | None, park: str | None
+) -> str | None:
+    """The run's end, however it came: the result's last figures, the log's end record, the port let go after a
+    fault, the log closed. Returns what stopped the run and how the park went (None when it finished)."""
+    result.vision_errors, result.observations = cell.senses.observer.errors, cell.senses.observer.observations
+    result.wall_time_s = time.monotonic() - t0
+    message = None if status == "ok" else f"{reason}; {park}"
+    cell.log.write("end", status=status, reason=reason, park=park, message=message, summary=_short(result.summary()))
+    if status != "ok":
+        try:
+            cell.arms.disconnect()
+        except HardwareError:
+            pass
+    cell.log.close()
+    return message
 
 
 def _envs(
@@ -695,31 +728,14 @@ def deploy(
     """
     from dualarm_sim.workspace import workspace_for
 
-    s = settings
     ws = workspace_for(config)
-    goal_spec = None if s.goal is None else (int(s.goal[0]), float(s.goal[1]), final_arm_of(ws, arch, int(s.goal[0])))
-    path = (
-        Path(s.log_path)
-        if s.log_path is not None
-        else Path("deploy_logs") / time.strftime("deploy-%Y%m%d-%H%M%S.jsonl", time.gmtime())
-    )
+    goal = None if settings.goal is None else _goal_spec(ws, arch, settings.goal)
+    path = _log_path(settings.log_path)
     log = DeployLog(path, on_record)
+    opened = session(config, settings, calibration=calibration, camera_model=camera_model, echo=echo, **driver_options)
     try:
-        with session(config, s, calibration=calibration, camera_model=camera_model, echo=echo, **driver_options) as (
-            hardware,
-            camera,
-            rig,
-        ):
-            skipped = 0
-            if rig is not None:
-                tasks, final_arms, skipped = visible_tasks(rig, arch, s.seed, s.episodes, goal_spec)
-            else:
-                tasks, final_arms = evaluation_tasks(ws, arch, s.seed, s.episodes)
-                if goal_spec is not None:
-                    tasks = Tasks(
-                        tasks.start, tasks.theta, np.full(s.episodes, goal_spec[0]), np.full(s.episodes, goal_spec[1])
-                    )
-                    final_arms = None if goal_spec[2] is None else np.full(s.episodes, goal_spec[2])
+        with opened as (hardware, camera, rig):
+            tasks, final_arms, skipped = _tasks(ws, arch, settings, goal, rig)
             result = run_deploy(
                 config,
                 make_policy,
@@ -731,35 +747,77 @@ def deploy(
                 camera=camera,
                 log=log,
                 rig=rig,
-                predict=s.dry,
+                predict=settings.dry,
                 on_episode=on_episode,
                 on_step=on_step,
                 echo=echo,
-                loop=s.loop,
-                seed=s.seed,
-                notes={
-                    **(notes or {}),
-                    "mode": s.mode,
-                    "seed": s.seed,
-                    "skipped_tasks": skipped,
-                    "preset": s.preset,
-                    "camera_calibrated": rig is not None and rig.differs and camera_model is None,
-                },
+                loop=settings.loop,
+                seed=settings.seed,
+                notes=_start_notes(notes, settings, skipped, rig, camera_model),
             )
     except (HardwareError, VisionError) as exc:  # before the loop began: opening the camera or the rig
         if not log.closed:
             log.write("end", status="error", reason=str(exc), park="no move was sent", message=str(exc))
             log.close()
         raise DeployError(f"deploy could not start: {exc}; nothing was sent; log: {path}") from None
+    return {**result.summary(), **_run_summary(settings, arch, rig)}
+
+
+def _goal_spec(ws: Workspace, arch: str, goal: tuple[int, float]) -> tuple[int, float, int | None]:
+    """A typed goal as every task's: (index into M', yaw, the final arm architecture a needs for it)."""
+    return int(goal[0]), float(goal[1]), final_arm_of(ws, arch, int(goal[0]))
+
+
+def _log_path(path: str | Path | None) -> Path:
+    """The log's file: the one asked for, or a new one in deploy_logs/ named for the time (UTC)."""
+    if path is not None:
+        return Path(path)
+    return Path("deploy_logs") / time.strftime("deploy-%Y%m%d-%H%M%S.jsonl", time.gmtime())
+
+
+def _tasks(
+    ws: Workspace,
+    arch: str,
+    settings: DeploySettings,
+    goal: tuple[int, float, int | None] | None,
+    rig: VirtualRig | None,
+) -> tuple[Tasks, np.ndarray | None, int]:
+    """The run's tasks, their final arms (architecture a) and how many drawn tasks were passed over: on the
+    virtual cell those the camera sees whole, on the real one the first drawn; `goal` for every task if given."""
+    if rig is not None:
+        return visible_tasks(rig, arch, settings.seed, settings.episodes, goal)
+    n = settings.episodes
+    tasks, final_arms = evaluation_tasks(ws, arch, settings.seed, n)
+    if goal is not None:
+        tasks = Tasks(tasks.start, tasks.theta, np.full(n, goal[0]), np.full(n, goal[1]))
+        final_arms = None if goal[2] is None else np.full(n, goal[2])
+    return tasks, final_arms, 0
+
+
+def _start_notes(
+    notes: dict | None, settings: DeploySettings, skipped: int, rig: VirtualRig | None, camera_model: CameraModel | None
+) -> dict:
+    """The caller's notes for the log's start record, with what `deploy` chose: mode, tasks, truth, camera."""
     return {
-        **result.summary(),
-        "mode": s.mode,
+        **(notes or {}),
+        "mode": settings.mode,
+        "seed": settings.seed,
+        "skipped_tasks": skipped,
+        "preset": settings.preset,
+        "camera_calibrated": rig is not None and rig.differs and camera_model is None,
+    }
+
+
+def _run_summary(settings: DeploySettings, arch: str, rig: VirtualRig | None) -> dict:
+    """The summary's fields that say how the run was set up (after the result's own figures)."""
+    return {
+        "mode": settings.mode,
         "arch": arch,
-        "seed": s.seed,
-        "preset": s.preset,
-        "closed_loop": s.closed_loop,
-        "self_calibrate": s.self_calibrate,
-        "goal_from_camera": s.goal is None,
+        "seed": settings.seed,
+        "preset": settings.preset,
+        "closed_loop": settings.closed_loop,
+        "self_calibrate": settings.self_calibrate,
+        "goal_from_camera": settings.goal is None,
         "variation": None if rig is None or rig.variation is None else rig.variation.changed(),
     }
 
