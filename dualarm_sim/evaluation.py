@@ -539,13 +539,9 @@ def evaluate_policy(
     summary, optimum = summaries[policy.name], summaries.get("planner (optimum)")
     summary["decision_latency_us"] = float(np.median(runs[policy.name].decision_seconds) * 1e6)  # batch 1, CPU
     plots = _plots(runs, summaries, Path(out), policy.arch)
-    summary.update(
-        {
-            **_what_ran(policy, seed, settings),
-            "planner_mean_moves": (optimum or summary)["mean_moves"],
-            "files": [str(f) for f in plots],
-        }
-    )
+    summary.update(_what_ran(policy, seed, settings))
+    summary["planner_mean_moves"] = (optimum or summary)["mean_moves"]
+    summary["files"] = [str(f) for f in plots]
     if recorded:
         summary["recording"] = recorded.as_dict()
         summary["files"].append(str(recorded.path))
