@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from dualarm_sim import dynamics
-from dualarm_sim.config import ARMS, CellConfig
+from dualarm_sim.config import CellConfig
 from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.tasks import sample_tasks
 from dualarm_sim.errors import DualarmError
@@ -373,27 +373,25 @@ def run_training(
             writer.writerow(row)
             fh.flush()  # a run stopped early keeps its log
 
-        networks = {}
         if hp.arch == "a":
-            for k, arm in enumerate(ARMS):
-                agent = train_network(
+            from training.arms import train_arms  # here: arms builds on this module's train_network
+
+            networks = train_arms(hp, cell, seed, device, history, progress, write, noise, init)
+        else:
+            networks = {
+                "policy": train_network(
                     hp,
                     cell,
-                    seed + k,
+                    seed,
                     device,
                     history,
-                    arm,
+                    None,
                     progress,
-                    offset=k * hp.total_steps,
                     csv_writer=write,
                     noise=noise,
-                    init=init.get(arm),
-                )
-                networks[arm] = agent.q
-        else:
-            networks["policy"] = train_network(
-                hp, cell, seed, device, history, None, progress, csv_writer=write, noise=noise, init=init.get("policy")
-            ).q
+                    init=init.get("policy"),
+                ).q
+            }
     return networks, history, time.perf_counter() - t0
 
 

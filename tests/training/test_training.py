@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from dualarm_sim.config import load_config
+from dualarm_sim.config import ARMS, load_config
 from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
 from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import ConfigError
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
+from training.arms import side_by_side, train_arms
 from training.dqn import Agent
 from training.episodes import EpisodeCollector, Step
 from training.hyperparams import load_hyperparams
@@ -374,3 +375,34 @@ def test_every_log_row_holds_the_greedy_success_and_the_wall_time_so_far(cell):
     assert [r["step"] for r in rows] == [10_016, 20_000]
     assert all(0.0 <= r["greedy_success"] <= 1.0 and 1 <= r["greedy_moves"] <= hp.max_steps for r in rows)
     assert 0 < rows[0]["wall_s"] < rows[1]["wall_s"]
+
+
+def test_the_two_arms_train_side_by_side_to_the_networks_they_reach_one_after_the_other(cell):
+    cpu = torch.device("cpu")
+    if not side_by_side(cpu):
+        pytest.skip("one core: the arms train one after the other")
+    hp = dataclasses.replace(
+        load_hyperparams("improved_a"),
+        steps=10_000,
+        refine_steps=0,
+        learning_starts=200,
+        num_envs=16,
+        env_steps_per_update=16,
+        hidden=(32,),
+    )
+    history, written, ticks = History(), [], []
+    networks = train_arms(hp, cell, 3, cpu, history, lambda done, *_: ticks.append(done), written.append, None, {})
+    alone = History()
+    for k, arm in enumerate(ARMS):
+        agent = train_network(hp, cell, 3 + k, cpu, alone, arm, offset=k * hp.total_steps)
+        for p1, p2 in zip(networks[arm].parameters(), agent.q.parameters(), strict=True):
+            assert torch.equal(p1, p2)
+    assert history.returns == alone.returns and history.moves == alone.moves
+
+    def without_time(rows):
+        return sorted(({k: v for k, v in r.items() if k != "wall_s"} for r in rows), key=lambda r: r["step"])
+
+    # Every row reached log.csv's writer as it was made, and the history keeps them.
+    assert without_time(written) == without_time(history.rows) == without_time(alone.rows)
+    assert [r["step"] for r in without_time(written)] == [10_000, 20_000]
+    assert ticks == sorted(ticks) and ticks[-1] == 2 * hp.total_steps
