@@ -67,7 +67,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--arm", choices=("left", "right"), default="left", help="architecture a's final arm")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_intermixed_args(argv)  # changes before or after --arm
-    print(json.dumps(run(args.config, args.changes, args.arm, args.seed)))
+    try:
+        print(json.dumps(run(args.config, args.changes, args.arm, args.seed)))
+    except DualarmError as exc:  # a bad config name or assignment: said, not a traceback
+        parser.exit(2, f"{parser.prog}: error: {exc}\n")
     return 0
 
 

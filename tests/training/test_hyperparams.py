@@ -59,3 +59,13 @@ def test_an_ablation_changes_the_fields_it_names_and_checks_them_as_a_config_fil
         changed(hp, ["gamma=2"])
     with pytest.raises(ConfigError, match="no_such_field"):
         changed(hp, ["no_such_field=1"])
+
+
+def test_a_bad_ablation_is_a_one_line_error_naming_it(capsys):
+    from training.ablation import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["paper_a", "encoding=relative"])  # an unquoted TOML string
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert "'encoding=relative': the value is not TOML" in err and "Traceback" not in err
