@@ -131,23 +131,10 @@ def _train_network(
     done_steps = offset
     for stage_index, stage in enumerate(stages(hp)):
         env = _stage_env(hp, cell, final_robot, stage.one_step_env, noise)
-        n_obs, n_actions = env.single_observation_space.shape[0], env.single_action_space.n
         agent = agent if agent is not None else _new_agent(hp, env, device, init)
-        allowed = _trainable(agent, stage.head_only, n_actions)
+        allowed = _trainable(agent, stage.head_only, env.single_action_space.n)
         agent.set_learning_rate(stage.hp.learning_rate)
-        replay = ReplayBuffer(hp.buffer_size, n_obs, n_actions, hp.masking, seed + 7919 * (stage_index + 1))
-        collector = EpisodeCollector(
-            env.core,
-            hp.num_envs,
-            replay,
-            hp.gamma,
-            hp.n_step,
-            hp.her,
-            hp.masking,
-            seed + 104729 * (stage_index + 1),
-            hp.expected_final_reward,
-            hp.refused_reward if hp.refused_reward != HyperParams.refused_reward else None,
-        )
+        replay, collector = _stage_replay(hp, env, seed, stage_index)
         checks = _Checks(hp, cell, final_robot, noise)
         obs, infos = env.reset(seed=seed + 1000 * stage_index)
         collector.begin(np.ones(hp.num_envs, bool), *env.goal_arrays())
@@ -157,21 +144,8 @@ def _train_network(
         stats = recent.means()
         while stage_steps < stage.steps:
             eps = epsilon(stage.hp, stage_steps, stage.steps)
-            actions = agent.act(obs, infos["action_mask"], eps, rng, allowed)
-            states, seen = env.state_arrays(), env.last_draw
-            next_obs, rewards, terminated, truncated, infos = env.step(actions)
-            rewards = collector.shaped(rewards, infos["moved"], terminated)
-            collector.record(
-                obs,
-                actions,
-                rewards,
-                infos["final_obs"],
-                infos["final_action_mask"],
-                terminated,
-                truncated,
-                infos["moved"],
-                states,
-                (seen, env.last_draw),
+            next_obs, rewards, terminated, truncated, infos = _act_and_record(
+                env, agent, collector, obs, infos, eps, rng, allowed
             )
             running_return += rewards
             done = terminated | truncated
@@ -188,24 +162,90 @@ def _train_network(
                     last_loss = agent.update(replay.sample(hp.batch_size, device))
                     pending_updates -= 1
             if done_steps // LOG_EVERY != (done_steps - hp.num_envs) // LOG_EVERY:
-                check_success, check_moves = checks.run(agent)
-                row = {
-                    "step": done_steps,
-                    "stage": stage.name,
-                    "policy": final_robot or "policy",
-                    "epsilon": round(eps, 5),
-                    **stats,
-                    "loss": last_loss,
-                    "updates": agent.updates,
-                    "greedy_success": check_success,
-                    "greedy_moves": check_moves,
-                    "wall_s": round(history.wall_s(), 2),
-                }
+                row = _log_row(done_steps, stage.name, final_robot, eps, stats, last_loss, agent, checks, history)
                 history.log(row, csv_writer)
             if progress is not None:
                 progress(done_steps, eps, stats["mean_return"], stats["mean_moves"])
     assert agent is not None  # made in the first stage
     return agent
+
+
+def _stage_replay(
+    hp: HyperParams, env: BatchedHandoverEnv, seed: int, stage_index: int
+) -> tuple[ReplayBuffer, EpisodeCollector]:
+    """A stage's fresh replay, and the collector that turns its env's steps into transitions there."""
+    n_obs, n_actions = env.single_observation_space.shape[0], env.single_action_space.n
+    replay = ReplayBuffer(hp.buffer_size, n_obs, n_actions, hp.masking, seed + 7919 * (stage_index + 1))
+    collector = EpisodeCollector(
+        env.core,
+        hp.num_envs,
+        replay,
+        hp.gamma,
+        hp.n_step,
+        hp.her,
+        hp.masking,
+        seed + 104729 * (stage_index + 1),
+        hp.expected_final_reward,
+        hp.refused_reward if hp.refused_reward != HyperParams.refused_reward else None,
+    )
+    return replay, collector
+
+
+def _act_and_record(
+    env: BatchedHandoverEnv,
+    agent: Agent,
+    collector: EpisodeCollector,
+    obs: np.ndarray,
+    infos: dict,
+    eps: float,
+    rng: np.random.Generator,
+    allowed: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+    """One epsilon-greedy step of every env, its transitions recorded; the step's results, rewards shaped."""
+    actions = agent.act(obs, infos["action_mask"], eps, rng, allowed)
+    states, seen = env.state_arrays(), env.last_draw
+    next_obs, rewards, terminated, truncated, infos = env.step(actions)
+    rewards = collector.shaped(rewards, infos["moved"], terminated)
+    collector.record(
+        obs,
+        actions,
+        rewards,
+        infos["final_obs"],
+        infos["final_action_mask"],
+        terminated,
+        truncated,
+        infos["moved"],
+        states,
+        (seen, env.last_draw),
+    )
+    return next_obs, rewards, terminated, truncated, infos
+
+
+def _log_row(
+    step: int,
+    stage: str,
+    final_robot: str | None,
+    eps: float,
+    stats: dict,
+    loss: float,
+    agent: Agent,
+    checks: _Checks,
+    history: History,
+) -> dict:
+    """log.csv's row at `step`: the recent episodes, the learner, and the greedy policy on the check tasks."""
+    check_success, check_moves = checks.run(agent)
+    return {
+        "step": step,
+        "stage": stage,
+        "policy": final_robot or "policy",
+        "epsilon": round(eps, 5),
+        **stats,
+        "loss": loss,
+        "updates": agent.updates,
+        "greedy_success": check_success,
+        "greedy_moves": check_moves,
+        "wall_s": round(history.wall_s(), 2),
+    }
 
 
 def _new_agent(hp: HyperParams, env: BatchedHandoverEnv, device: torch.device, init: torch.nn.Module | None) -> Agent:
