@@ -2,7 +2,8 @@
 learning curve: greedy success on a fixed task set against wall time.
 
 `python -m training.curves RUN/log.csv [...] --out learning_curve.png` draws the learning curves of
-finished (or running) training runs from their log.csv, with the peers' figures of issue 19 beside them.
+finished (or running) training runs from their log.csv, with the peers' figures of issue 19 beside them;
+with `--fig7`, the paper's Fig. 7a/b for those runs side by side (their return and episode length).
 """
 
 from __future__ import annotations
@@ -88,6 +89,37 @@ def learning_curve(logs: Sequence[Path], path: Path, title: str, peers: bool = T
     return path
 
 
+def fig7(logs: Sequence[Path], path: Path, title: str) -> Path:
+    """The paper's Fig. 7a/b for several runs (e.g. with and without pretraining), from their log.csv: the mean
+    return and episode length in moves over the last 500 episodes at each row, against env steps, with the
+    stages of each run marked where they change. (log.csv keeps the means alone: a run's own curves.png has
+    the spread.)"""
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), dpi=110)
+    for log in logs:
+        with open(log, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        steps = np.array([int(r["step"]) for r in rows])
+        label = Path(log).parent.name
+        for ax, key in zip(axes, ("mean_return", "mean_moves"), strict=True):
+            (line,) = ax.plot(steps / 1e3, [float(r[key]) for r in rows], lw=1.5, label=label)
+            for i in range(1, len(rows)):
+                if rows[i]["stage"] != rows[i - 1]["stage"]:
+                    ax.axvline(steps[i - 1] / 1e3, color=line.get_color(), ls="--", lw=0.7, alpha=0.6)
+    for ax, ylabel in zip(
+        axes, ("return, mean of 500 episodes (Fig. 7a)", "episode length [moves] (Fig. 7b)"), strict=True
+    ):
+        ax.set_xlabel("env steps [thousands]")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[1].axhline(25, color="#c8463d", lw=0.8, ls=":")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def training_curves(history: History, path: Path, title: str) -> Path:
     """Return (Fig. 7a) and episode length in moves (Fig. 7b) per 500 episodes, stages marked; beside them
     the greedy success on the fixed check tasks against wall time, where the run logged it."""
@@ -130,8 +162,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("learning_curve.png"), help="PNG to write")
     parser.add_argument("--title", default="greedy success on 500 fixed tasks against wall time")
     parser.add_argument("--no-peers", action="store_true", help="leave out the peers' figures")
+    parser.add_argument("--fig7", action="store_true", help="draw the paper's Fig. 7a/b for the runs instead")
     args = parser.parse_args(argv)
-    print(learning_curve(args.logs, args.out, args.title, peers=not args.no_peers))
+    missing = [str(log) for log in args.logs if not log.is_file()]
+    if missing:
+        parser.error(f"no such log: {', '.join(missing)}")
+    if args.fig7:
+        print(fig7(args.logs, args.out, "return and episode length during training (the paper's Fig. 7a/b)"))
+    else:
+        print(learning_curve(args.logs, args.out, args.title, peers=not args.no_peers))
     return 0
 
 
