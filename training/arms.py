@@ -4,7 +4,8 @@ the cores.
 The two never share anything (each its env, replay, seed and agent), and each trains on one torch thread
 (`threads.training_threads`), so on two cores the pair takes the time of one: `improved_a` 134 s one after the
 other, 70 s side by side on an idle 2-core machine. A worker reports through a queue: each CSV row as it is made
-(the parent writes log.csv as rows come, so a run stopped early keeps its log) and its progress. The networks are
+(the parent writes log.csv as rows come, so a run stopped early keeps its log), its progress, and at the end its
+network or its error; the parent stops both workers when either fails, or when it does itself. The networks are
 the same to the bit as when trained one after the other (a test holds them to it): same seeds, one thread each.
 
 On a GPU, or with one core, the arms train one after the other in this process.
@@ -14,14 +15,15 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import pickle
 import queue
 from collections.abc import Callable
-from concurrent import futures
 from typing import Any
 
 import torch
 
 from dualarm_sim.config import ARMS, CellConfig
+from dualarm_sim.errors import DualarmError
 from dualarm_sim.noise import NoiseProfile
 from training.hyperparams import HyperParams
 from training.train import History, Progress, train_network
@@ -54,23 +56,27 @@ def train_arms(
     # first update (seen under pytest). A spawned worker imports the caller's __main__ again, so a script
     # that trains architecture a keeps its work under `if __name__ == "__main__":`, as for any spawned pool.
     context = mp.get_context("spawn")
-    with context.Manager() as manager, futures.ProcessPoolExecutor(len(ARMS), mp_context=context) as pool:
-        reports = manager.Queue()
-        running = [
-            pool.submit(
-                _train_one, hp, cell, seed + k, arm, k * hp.total_steps, noise, init.get(arm), history.started, reports
-            )
-            for k, arm in enumerate(ARMS)
-        ]
-        done_by_arm = dict.fromkeys(ARMS, 0)
-        while True:
-            finished, _ = futures.wait(running, timeout=_POLL_S, return_when=futures.FIRST_EXCEPTION)
-            _relay(reports, csv_writer, history, progress, done_by_arm, hp.total_steps)
-            if len(finished) == len(running) or any(f.exception() is not None for f in finished):
-                break
-        results = [f.result() for f in running]  # the first worker's error, raised here
+    reports = context.Queue()
+    workers = [
+        context.Process(
+            target=_train_one,
+            args=(hp, cell, seed + k, arm, k * hp.total_steps, noise, init.get(arm), history.started, reports),
+            name=f"train-{arm}",
+        )
+        for k, arm in enumerate(ARMS)
+    ]
+    try:
+        for worker in workers:
+            worker.start()
+        results = _relay(reports, workers, csv_writer, history, progress, hp.total_steps)
+    finally:  # a worker's error, Ctrl-C or the parent's own failure: neither worker trains on for nothing
+        for worker in workers:
+            if worker.is_alive():
+                worker.terminate()
+            worker.join()
     networks = {}
-    for arm, (net, arm_history) in zip(ARMS, results, strict=True):
+    for arm in ARMS:
+        net, arm_history = results[arm]
         networks[arm] = net
         history.stage += arm_history.stage
         history.returns += arm_history.returns
@@ -85,24 +91,39 @@ def side_by_side(device: torch.device) -> bool:
 
 def _relay(
     reports: Any,
+    workers: list[Any],
     csv_writer: Callable[[dict], None],
     history: History,
     progress: Progress | None,
-    done_by_arm: dict[str, int],
     arm_steps: int,
-) -> None:
-    """Everything the workers have reported so far: rows into the log, progress as both arms' steps done."""
-    while True:
+) -> dict[str, tuple[torch.nn.Module, History]]:
+    """What the workers report, until both have sent their network: rows into the log as they come, progress as
+    both arms' steps done; a worker's error is raised here, and one that dies without a word is a DualarmError."""
+    results: dict[str, tuple[torch.nn.Module, History]] = {}
+    done_by_arm = dict.fromkeys(ARMS, 0)
+    while len(results) < len(ARMS):
         try:
-            kind, arm, payload = reports.get_nowait()
+            kind, arm, payload = reports.get(timeout=_POLL_S)
         except queue.Empty:
-            return
+            dead = [w for w in workers if w.exitcode is not None and w.name.removeprefix("train-") not in results]
+            if dead:
+                raise DualarmError(
+                    f"the training process of the {dead[0].name.removeprefix('train-')} arm's network stopped "
+                    f"(exit code {dead[0].exitcode}) before it was done"
+                ) from None
+            continue
         if kind == "row":
             history.log(payload, csv_writer)
-        elif progress is not None:
+        elif kind == "progress":
             done, *figures = payload
             done_by_arm[arm] = done - ARMS.index(arm) * arm_steps  # each worker counts from its arm's offset
-            progress(sum(done_by_arm.values()), *figures)
+            if progress is not None:
+                progress(sum(done_by_arm.values()), *figures)
+        elif kind == "error":
+            raise payload
+        else:
+            results[arm] = pickle.loads(payload)
+    return results
 
 
 def _train_one(
@@ -115,8 +136,9 @@ def _train_one(
     init: torch.nn.Module | None,
     started: float,
     reports: Any,
-) -> tuple[torch.nn.Module, History]:
-    """One arm's network, in a worker process; its rows and progress go to `reports`."""
+) -> None:
+    """One arm's network, in a worker process: its rows, progress, and the network with its history (or its
+    error) go to `reports`."""
     history = History(started=started)  # perf_counter is the system's monotonic clock: the parent's wall_s
 
     def row(r: dict) -> None:
@@ -127,6 +149,12 @@ def _train_one(
         if done // _PROGRESS_EVERY != (done - hp.num_envs) // _PROGRESS_EVERY or done >= offset + hp.total_steps:
             reports.put(("progress", arm, (done, eps, mean_return, mean_moves)))
 
-    agent = train_network(hp, cell, seed, torch.device("cpu"), history, arm, tick, offset, row, noise, init)
+    try:
+        agent = train_network(hp, cell, seed, torch.device("cpu"), history, arm, tick, offset, row, noise, init)
+    except Exception as exc:  # raised again in the parent, which says whose it was
+        reports.put(("error", arm, exc))
+        return
     history.rows.clear()  # the parent logged each as it came
-    return agent.q, history
+    # Pickled here, whole: the queue's own pickler would share the tensors' memory through a descriptor that
+    # dies with this process, which ends as soon as the put is flushed.
+    reports.put(("done", arm, pickle.dumps((agent.q, history))))

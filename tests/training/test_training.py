@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import multiprocessing
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
 from dualarm_sim.envs.tasks import Tasks
-from dualarm_sim.errors import ConfigError
+from dualarm_sim.errors import ConfigError, DualarmError
 from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from training.arms import side_by_side, train_arms
 from training.dqn import Agent
@@ -406,3 +407,16 @@ def test_the_two_arms_train_side_by_side_to_the_networks_they_reach_one_after_th
     assert without_time(written) == without_time(history.rows) == without_time(alone.rows)
     assert [r["step"] for r in without_time(written)] == [10_000, 20_000]
     assert ticks == sorted(ticks) and ticks[-1] == 2 * hp.total_steps
+
+
+def test_one_arms_failure_side_by_side_is_the_runs_error_and_stops_the_other_arm(cell):
+    cpu = torch.device("cpu")
+    if not side_by_side(cpu):
+        pytest.skip("one core: the arms train one after the other")
+    hp = dataclasses.replace(
+        load_hyperparams("improved_a"), steps=300_000, refine_steps=0, learning_starts=200, hidden=(32,)
+    )
+    # The right arm's starting weights do not fit: its worker fails at once, the left one would train for minutes.
+    with pytest.raises(DualarmError, match="initial weights do not fit"):
+        train_arms(hp, cell, 0, cpu, History(), None, lambda row: None, None, {"right": torch.nn.Linear(3, 3)})
+    assert not multiprocessing.active_children()
