@@ -21,6 +21,7 @@ from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.physics import headless_rendering
 from dualarm_sim.policies import resolve
+from dualarm_sim.randomization import Variation
 from dualarm_sim.workspace import workspace_for
 from hardware.deploy import DeploySettings
 from training.policy import DQNPolicy
@@ -39,6 +40,7 @@ def main() -> None:
     episodes = [r for r in map(json.loads, open(args.log, encoding="utf-8")) if r["event"] == "episode"]
     choice = resolve(args.policy, cell, load_checkpoint=DQNPolicy)
     truth = DeploySettings(virtual=True, preset=args.preset, seed=args.seed).truth() if args.preset else None
+    assert truth is None or isinstance(truth, Variation)  # a preset draws a Variation, never a CellConfig
     env = HandoverPhysicsBEnv(encoding=choice.encoding, randomize=truth, sensing="rendered", closed_loop=True)
     act = choice.make(env)
 
