@@ -57,20 +57,19 @@ def train_arms(
     # that trains architecture a keeps its work under `if __name__ == "__main__":`, as for any spawned pool.
     context = mp.get_context("spawn")
     reports = context.Queue()
-    workers = [
-        context.Process(
+    workers = {
+        arm: context.Process(
             target=_train_one,
             args=(hp, cell, seed + k, arm, k * hp.total_steps, noise, init.get(arm), history.started, reports),
-            name=f"train-{arm}",
         )
         for k, arm in enumerate(ARMS)
-    ]
+    }
     try:
-        for worker in workers:
+        for worker in workers.values():
             worker.start()
-        results = _relay(reports, workers, csv_writer, history, progress, hp.total_steps)
+        results = _relay(reports, workers, csv_writer, history, progress)
     finally:  # a worker's error, Ctrl-C or the parent's own failure: neither worker trains on for nothing
-        for worker in workers:
+        for worker in workers.values():
             if worker.is_alive():
                 worker.terminate()
             worker.join()
@@ -91,11 +90,10 @@ def side_by_side(device: torch.device) -> bool:
 
 def _relay(
     reports: Any,
-    workers: list[Any],
+    workers: dict[str, Any],
     csv_writer: Callable[[dict], None],
     history: History,
     progress: Progress | None,
-    arm_steps: int,
 ) -> dict[str, tuple[torch.nn.Module, History]]:
     """What the workers report, until both have sent their network: rows into the log as they come, progress as
     both arms' steps done; a worker's error is raised here, and one that dies without a word is a DualarmError."""
@@ -105,18 +103,17 @@ def _relay(
         try:
             kind, arm, payload = reports.get(timeout=_POLL_S)
         except queue.Empty:
-            dead = [w for w in workers if w.exitcode is not None and w.name.removeprefix("train-") not in results]
-            if dead:
-                raise DualarmError(
-                    f"the training process of the {dead[0].name.removeprefix('train-')} arm's network stopped "
-                    f"(exit code {dead[0].exitcode}) before it was done"
-                ) from None
+            for arm, worker in workers.items():
+                if worker.exitcode is not None and arm not in results:
+                    raise DualarmError(
+                        f"the training process of the {arm} arm's network stopped (exit code {worker.exitcode}) "
+                        "before it was done"
+                    ) from None
             continue
         if kind == "row":
             history.log(payload, csv_writer)
         elif kind == "progress":
-            done, *figures = payload
-            done_by_arm[arm] = done - ARMS.index(arm) * arm_steps  # each worker counts from its arm's offset
+            done_by_arm[arm], *figures = payload
             if progress is not None:
                 progress(sum(done_by_arm.values()), *figures)
         elif kind == "error":
@@ -145,13 +142,14 @@ def _train_one(
         reports.put(("row", arm, r))
 
     def tick(done: int, eps: float, mean_return: float, mean_moves: float) -> None:
-        # A put is a round trip to the manager: one each _PROGRESS_EVERY steps, and the last.
+        # Each put is pickled and piped to the parent: one each _PROGRESS_EVERY steps, and the last. The steps
+        # are this arm's own (`done` counts from its offset in the log), so the parent adds the two.
         if done // _PROGRESS_EVERY != (done - hp.num_envs) // _PROGRESS_EVERY or done >= offset + hp.total_steps:
-            reports.put(("progress", arm, (done, eps, mean_return, mean_moves)))
+            reports.put(("progress", arm, (done - offset, eps, mean_return, mean_moves)))
 
     try:
         agent = train_network(hp, cell, seed, torch.device("cpu"), history, arm, tick, offset, row, noise, init)
-    except Exception as exc:  # raised again in the parent, which says whose it was
+    except Exception as exc:  # raised again in the parent
         reports.put(("error", arm, exc))
         return
     history.rows.clear()  # the parent logged each as it came

@@ -46,11 +46,16 @@ PEERS = (
 def read_log(path: Path) -> dict[str, list[tuple[float, float]]]:
     """(wall s, greedy success) of each network's rows in a run's log.csv, by network ('policy', 'left', ...)."""
     curves: dict[str, list[tuple[float, float]]] = {}
-    with open(path, newline="") as fh:
-        for row in csv.DictReader(fh):
-            if row.get("greedy_success") not in (None, "") and row.get("wall_s") not in (None, ""):
-                curves.setdefault(row["policy"], []).append((float(row["wall_s"]), float(row["greedy_success"])))
+    for row in log_rows(path):
+        if row.get("greedy_success") not in (None, "") and row.get("wall_s") not in (None, ""):
+            curves.setdefault(row["policy"], []).append((float(row["wall_s"]), float(row["greedy_success"])))
     return curves
+
+
+def log_rows(path: Path) -> list[dict[str, str]]:
+    """A run's log.csv, row by row (older logs lack the later columns)."""
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
 
 
 def success_axis(
@@ -96,8 +101,7 @@ def fig7(logs: Sequence[Path], path: Path, title: str) -> Path:
     the spread.)"""
     fig, axes = plt.subplots(1, 2, figsize=(12, 4), dpi=110)
     for log in logs:
-        with open(log, newline="") as fh:
-            rows = list(csv.DictReader(fh))
+        rows = log_rows(Path(log))
         steps = np.array([int(r["step"]) for r in rows])
         label = Path(log).parent.name
         for ax, key in zip(axes, ("mean_return", "mean_moves"), strict=True):
