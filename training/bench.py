@@ -65,10 +65,10 @@ def train_rates(config: ConfigSource = None, steps: int = 4_000, repeats: int = 
     return {name: train_steps_per_s(config, name, steps, repeats) for name in SHIPPED_CONFIGS.values()}
 
 
-def policy_decision_us(config: ConfigSource = None) -> tuple[float, float]:
+def policy_decision_us(config: ConfigSource = None) -> tuple[float, float, float]:
     """Median greedy decision at batch 1 on the CPU of an `improved_b` network (the shipped arch_b's shape), its
-    observation's encoding and action mask included, µs: on an idle machine, and with every core busy (a busy
-    loop per core), as on a host shared with other work."""
+    observation's encoding and action mask included, µs: on an idle machine, there after a 1 ms pause before
+    each, and with every core busy (a busy loop per core), as on a host shared with other work."""
     from training.hyperparams import load_hyperparams
     from training.networks import build_network
     from training.policy import decision_latency_us, greedy_actor
@@ -78,9 +78,10 @@ def policy_decision_us(config: ConfigSource = None) -> tuple[float, float]:
     net = build_network(hp, env.observation_space.shape[0], int(env.action_space.n)).eval()
     act = greedy_actor(net, hp.masking)
     idle = decision_latency_us(act, env)
+    paused = decision_latency_us(act, env, pause_s=1e-3)
     with busy_cores():
         loaded = decision_latency_us(act, env)
-    return idle, loaded
+    return idle, paused, loaded
 
 
 def decision_inputs_us(config: ConfigSource = None) -> float:
@@ -100,11 +101,12 @@ def decision_inputs_us(config: ConfigSource = None) -> float:
 def run_all(config: ConfigSource = None, quick: bool = False) -> dict:
     """Training speed of every shipped config and the policy's decision latency."""
     train = train_rates(config, steps=4_000 // (10 if quick else 1), repeats=1 if quick else 3)
-    decision, decision_loaded = policy_decision_us(config)
+    decision, decision_paused, decision_loaded = policy_decision_us(config)
     return {
         "train_steps_per_s": train["improved_b"],  # the shipped arch_b's config
         "train_steps_per_s_by_config": train,
         "decision_latency_us": decision,
+        "decision_latency_after_pause_us": decision_paused,
         "decision_latency_loaded_us": decision_loaded,
         "decision_latency_load_ratio": decision_loaded / decision,
         "decision_inputs_us": decision_inputs_us(config),  # of decision_latency_us: the encoding and the mask

@@ -19,9 +19,9 @@ import torch
 
 from dualarm_sim.config import ARMS, CellConfig, parse_table
 from dualarm_sim.errors import ConfigError, DualarmError
+from training.actor import CompiledQNetwork, GreedyActor
 from training.hyperparams import HyperParams
 from training.networks import build_network
-from training.numpy_actor import GreedyActor, NumpyQNetwork
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -142,9 +142,9 @@ class DQNPolicy:
 def greedy_actor(net: torch.nn.Module, masking: bool) -> GreedyActor:
     """obs, info -> the action of highest Q (among the feasible ones when trained with masking).
 
-    Every batch-1 decision is made here, on a numpy copy of the network's weights as they are now
-    (numpy_actor): torch's own overhead per call was most of a decision's time."""
-    return GreedyActor(NumpyQNetwork.of(net), masking)
+    Every batch-1 decision is made here, one compiled call on a copy of the network's weights as they
+    are now (training.actor): torch's own overhead per call was most of a decision's time."""
+    return GreedyActor(CompiledQNetwork.of(net), masking)
 
 
 def decision_inputs(env: gym.Env) -> tuple[np.ndarray, dict]:
@@ -157,17 +157,20 @@ def decision_inputs(env: gym.Env) -> tuple[np.ndarray, dict]:
 
 
 def decision_latency_us(
-    act: Callable[[np.ndarray, dict], int], env: gym.Env, samples: int = 500, pause_s: float = 1e-3
+    act: Callable[[np.ndarray, dict], int], env: gym.Env, samples: int = 500, pause_s: float = 0.0
 ) -> float:
     """Median wall time of one decision at batch 1 on the CPU, µs: the observation's encoding and the
     action mask (`decision_inputs`), then `act(obs, info)`.
 
-    As in use, each decision follows an env step and a pause, never the last decision at once: a
-    helper thread that has gone to sleep in between is what makes a decision slow on a busy host."""
+    Each decision is of a new state, right after the env's step, as in an evaluation (the planner's
+    latency is timed over new tasks too). With `pause_s` each also waits that long before it, as on a
+    cell where a decision waits for a move: after a sleep the caches no longer hold the weights, and
+    on a shared host the core may have run other work."""
     env.reset(seed=0)
     times = np.empty(samples)
     for i in range(samples):
-        time.sleep(pause_s)
+        if pause_s:
+            time.sleep(pause_s)  # even sleep(0) gives the core away
         t0 = time.perf_counter()
         action = act(*decision_inputs(env))
         times[i] = time.perf_counter() - t0

@@ -36,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
                     f"{f['decision_latency_us']:.0f} µs",
                     "≤ 30 µs",
                 ),
+                ("the same, each after a 1 ms pause", f"{f['decision_latency_after_pause_us']:.0f} µs", ""),
                 (
                     "policy decision, a busy loop on every core",
                     f"{f['decision_latency_loaded_us']:.0f} µs ({f['decision_latency_load_ratio']:.1f} x idle)",

@@ -19,12 +19,13 @@ before any move. Positions in metres, angles in radians.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 from gymnasium import spaces
 
+from dualarm_sim.envs import relative_encoding
 from dualarm_sim.workspace import Workspace
 
 if TYPE_CHECKING:
@@ -33,10 +34,14 @@ if TYPE_CHECKING:
 ENCODINGS = ("raw", "features", "relative")
 _ARM_CODE = np.array([-1.0, 1.0, 0.0], dtype=np.float32)  # indexed by arm, NO_ARM (-1) -> 0
 _ARM_CODE_FLOATS = _ARM_CODE.tolist()  # the same, as Python floats
-TURN_BINS = 72
-_BUMP_KAPPA = 400.0  # von Mises concentration: a bump about 3 degrees wide (1/sqrt(kappa) rad)
-_BUMP_CENTRES = np.linspace(0, 2 * np.pi, TURN_BINS, endpoint=False)
-_LOG_FLOAT32_TINY = float(np.log(np.finfo(np.float32).tiny))  # exp of less is below the least normal float32
+_SIZES = {
+    ("a", "raw"): 5,
+    ("b", "raw"): 7,
+    ("a", "features"): 7,
+    ("b", "features"): 9,
+    ("a", "relative"): relative_encoding.size("a"),
+    ("b", "relative"): relative_encoding.size("b"),
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,42 +52,30 @@ class Encoder:
     arch: str
     encoding: str
     period: float
+    # Set in __post_init__: the box positions are scaled by, and what the compiled `relative` rows read.
+    _centre: np.ndarray = field(init=False, repr=False)
+    _half: np.ndarray = field(init=False, repr=False)
+    _box: np.ndarray = field(init=False, repr=False)  # centre x, centre y, half x, half y
+    _tables: tuple[np.ndarray, np.ndarray, np.ndarray] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.encoding not in ENCODINGS:
             raise ValueError(f"unknown observation encoding {self.encoding!r}; choose one of {ENCODINGS}")
-        pts = self.ws.points
+        ws = self.ws
+        pts = ws.points
         lo, hi = pts.min(0), pts.max(0)
         object.__setattr__(self, "_centre", (lo + hi) / 2)
         object.__setattr__(self, "_half", np.maximum((hi - lo) / 2, self.ws.spacing))
-        # Each grid point as `_xy` scales it (the same operations, so the same bits): a goal's, looked up.
-        object.__setattr__(self, "_points_xy", (pts - self._centre) / self._half)  # type: ignore[attr-defined]
-        object.__setattr__(self, "_centre_xy", self._centre.tolist())  # type: ignore[attr-defined]
-        object.__setattr__(self, "_half_xy", self._half.tolist())  # type: ignore[attr-defined]
-        # Each grid point's (phi of both arms, scaled xy, reach of both arms) as Python values, for a goal there.
-        object.__setattr__(
-            self,
-            "_goal_lists",
-            list(
-                zip(
-                    self.ws.phi.T.tolist(),
-                    self._points_xy.tolist(),  # type: ignore[attr-defined]
-                    self.ws.reach.T.tolist(),
-                    strict=True,
-                )
-            ),
-        )
+        # Each grid point's xy as `_xy` scales it (the same operations, so the same bits), arms' yaws and
+        # reach: a goal's, looked up.
+        box = np.concatenate([self._centre, self._half])
+        object.__setattr__(self, "_box", np.ascontiguousarray(box, dtype=np.float64))
+        points_xy = np.ascontiguousarray((pts - self._centre) / self._half)
+        object.__setattr__(self, "_tables", (points_xy, np.ascontiguousarray(ws.phi), np.ascontiguousarray(ws.reach)))
 
     @property
     def size(self) -> int:
-        return {
-            ("a", "raw"): 5,
-            ("b", "raw"): 7,
-            ("a", "features"): 7,
-            ("b", "features"): 9,
-            ("a", "relative"): 13 + 2 * TURN_BINS,
-            ("b", "relative"): 21 + 4 * TURN_BINS,
-        }[(self.arch, self.encoding)]
+        return _SIZES[(self.arch, self.encoding)]
 
     def space(self) -> spaces.Box:
         if self.encoding != "raw":
@@ -104,112 +97,84 @@ class Encoder:
 
     def _xy(self, p: np.ndarray) -> list:
         if self.encoding != "raw":
-            p = (p - self._centre) / self._half  # type: ignore[attr-defined]  # set in __post_init__, no fields
+            p = (p - self._centre) / self._half
         return [p[..., 0], p[..., 1]]
-
-    def _relative(self, site: Site, theta: Value, final_rels: list, goal_reach: np.ndarray | None = None) -> list:
-        """Turns still needed for every (first arm, final arm), and the reach flags, as blocks of columns."""
-        phi = np.asarray(site.phi)[:, None]  # (b1, 1, ...)
-        turn = (2 * np.pi / self.period) * (np.array(final_rels) - (theta - phi))  # (b1, final, ...)
-        turn = turn.reshape(-1, *turn.shape[2:])  # b1 the outer loop
-        tasks = turn.shape[1:]
-        sin_cos = np.empty((len(turn), 2, *tasks))  # each turn's sin beside its cos, as the columns go
-        np.sin(turn, out=sin_cos[:, 0])
-        np.cos(turn, out=sin_cos[:, 1])
-        centres = _BUMP_CENTRES.reshape(-1, *(1,) * len(tasks))
-        exponent = _BUMP_KAPPA * (np.cos(turn[:, None] - centres) - 1.0)
-        # A bump's far tail is left 0, not a float32 subnormal: one carries nothing, and every multiply
-        # by one is some 100 times slower on x86 (a decision's forward pass took five times as long).
-        bumps = np.zeros(exponent.shape)
-        np.exp(exponent, out=bumps, where=exponent >= _LOG_FLOAT32_TINY)
-        reach = [site.reach] if goal_reach is None else [site.reach, goal_reach]
-        return [sin_cos.reshape(-1, *tasks), *reach, bumps.reshape(-1, *tasks)]
 
     def encode_a(self, xy: np.ndarray, site: Site, theta: Value, goal_rel: Value, arm: Index) -> np.ndarray:
         """The block seen at xy (..., 2) with yaw theta; `site`: each arm's yaw and reach there."""
-        # One task, its angles float64 (np.float64 is a float; a float32 yaw turns in float32 below).
-        if (
-            self.encoding == "relative"
-            and np.ndim(xy) == 1
-            and isinstance(theta, float)
-            and isinstance(goal_rel, float)
-        ):
-            return self._relative_one(xy, site, theta, goal_rel, None, int(arm))
-        blocks = [np.array([*self._xy(xy), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]])]
         if self.encoding == "relative":
-            blocks += self._relative(site, theta, [goal_rel])
-        return _stack(blocks)
+            return self._relative(xy, site, theta, goal_rel, None, arm)
+        return _stack([np.array([*self._xy(xy), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]])])
 
     def encode_b(
         self, xy: np.ndarray, site: Site, theta: Value, goal: Index, goal_theta: Value, arm: Index
     ) -> np.ndarray:
-        if (
-            self.encoding == "relative"
-            and np.ndim(xy) == 1
-            and isinstance(theta, float)
-            and isinstance(goal_theta, float)
-        ):
-            return self._relative_one(xy, site, theta, goal_theta, int(goal), int(arm))
-        blocks = [
-            np.array(
-                [
-                    *self._xy(xy),
-                    *self._angle(theta),
-                    *self._xy(self.ws.points[goal]),
-                    *self._angle(goal_theta),
-                    _ARM_CODE[arm],
-                ]
-            )
-        ]
         if self.encoding == "relative":
-            phi_goal = self.ws.phi[:, goal]
-            blocks += self._relative(
-                site, theta, [goal_theta - phi_goal[0], goal_theta - phi_goal[1]], self.ws.reach[:, goal]
-            )
-        return _stack(blocks)
+            return self._relative(xy, site, theta, goal_theta, goal, arm)
+        return _stack(
+            [
+                np.array(
+                    [
+                        *self._xy(xy),
+                        *self._angle(theta),
+                        *self._xy(self.ws.points[goal]),
+                        *self._angle(goal_theta),
+                        _ARM_CODE[arm],
+                    ]
+                )
+            ]
+        )
 
-    def _relative_one(
-        self, xy: np.ndarray, site: Site, theta: float, goal_angle: float, goal: int | None, arm: int
+    def _relative(
+        self, xy: np.ndarray, site: Site, theta: Value, goal_angle: Value, goal: Index | None, arm: Index
     ) -> np.ndarray:
-        """One task's `relative` observation (a: goal_angle is goal_rel, goal None; b: goal_theta and
-        the goal's index): `encode_a` / `encode_b` to the bit, in half the numpy calls and no numpy scalars.
-
-        A decision at batch 1 encodes one task, where numpy's fixed cost per call (about a microsecond)
-        was most of the time. The head's few values are Python floats, made by the same float64
-        operations as in the batched path (math's sin and cos are numpy's to the bit here; a test
-        holds them to it), and written into the observation at once in its column order; numpy is left
-        the bumps, architecture b's 288 cosines and exponentials, which must stay numpy's to keep the bits."""
+        """`relative` observations (..., d) through the compiled rows (relative_encoding); goal None for
+        architecture a, whose goal_angle is the target relative yaw, b's is the goal's yaw."""
         k = 2 * math.pi / float(self.period)
-        theta, goal_angle = float(theta), float(goal_angle)  # np.float64 arithmetic is several times slower
-        phi = site.phi.tolist()
-        reach = site.reach.tolist()
-        (x, y), (cx, cy), (hx, hy) = xy.tolist(), self._centre_xy, self._half_xy  # type: ignore[attr-defined]
-        x, y = (x - cx) / hx, (y - cy) / hy
-        if goal is None:  # a: the turn for each first arm b1 to the one final arm
-            turns = [k * (goal_angle - (theta - p)) for p in phi]
-            head = [x, y, *_sin_cos(k * theta), *_sin_cos(k * goal_angle), _ARM_CODE_FLOATS[arm]]
-        else:  # b: for each (first arm b1, final arm), b1 the outer loop
-            goal_phi, goal_xy, goal_reach = self._goal_lists[goal]  # type: ignore[attr-defined]
-            final_rels = [goal_angle - p for p in goal_phi]
-            turns = [k * (rel - (theta - p)) for p in phi for rel in final_rels]
-            head = [x, y, *_sin_cos(k * theta), *goal_xy, *_sin_cos(k * goal_angle), _ARM_CODE_FLOATS[arm]]
-            reach += goal_reach
-        for turn in turns:
-            head += _sin_cos(turn)
-        head += reach
-        exponent = np.subtract.outer(np.array(turns), _BUMP_CENTRES)
-        np.cos(exponent, out=exponent)
-        exponent -= 1.0
-        exponent *= _BUMP_KAPPA
-        obs = np.zeros(len(head) + len(turns) * TURN_BINS, dtype=np.float32)
-        obs[: len(head)] = head
-        # The bumps' far tails stay 0, as in `_relative`; float64 exp, cast to float32 as it is stored.
-        np.exp(exponent, out=obs[len(head) :].reshape(exponent.shape), where=exponent >= _LOG_FLOAT32_TINY)
-        return obs
+        tables = self._tables
+        one_task = np.ndim(xy) == 1 and np.isscalar(theta) and np.isscalar(goal_angle) and np.isscalar(arm)
+        if one_task:
+            # One task, a decision's: its values passed as they are, no arrays made.
+            goal_index = -1 if goal is None else int(goal)
+            code = _ARM_CODE_FLOATS[int(arm)]
+            return relative_encoding.one(
+                xy,
+                self._box,
+                float(theta),
+                float(goal_angle),
+                goal_index,
+                site.phi,
+                site.reach,
+                code,
+                tables,
+                k,
+                self.size,
+            )
+        shape = np.broadcast_shapes(
+            np.shape(xy)[:-1], np.shape(theta), np.shape(goal_angle), np.shape(arm), np.shape(site.phi)[1:]
+        )
+        shape = np.broadcast_shapes(shape, () if goal is None else np.shape(goal))
+        n = math.prod(shape)
 
+        def tasks(values: object, dtype: type, lead: tuple[int, ...] = ()) -> np.ndarray:
+            flat: np.ndarray = np.broadcast_to(np.asarray(values, dtype=dtype), (*lead, *shape)).reshape(*lead, n)
+            return np.ascontiguousarray(flat)
 
-def _sin_cos(angle: float) -> tuple[float, float]:
-    return math.sin(angle), math.cos(angle)
+        scaled = (np.asarray(xy) - self._centre) / self._half
+        out = np.zeros((n, self.size), dtype=np.float32)
+        relative_encoding.many(
+            out,
+            np.ascontiguousarray(np.broadcast_to(scaled, (*shape, 2)).reshape(n, 2)),
+            tasks(theta, np.float64),
+            tasks(goal_angle, np.float64),
+            tasks(-1 if goal is None else goal, np.int64),
+            tasks(site.phi, np.float64, (2,)),
+            tasks(site.reach, np.float64, (2,)),
+            tasks(_ARM_CODE[np.asarray(arm)], np.float64),
+            tables,
+            k,
+        )
+        return out.reshape(*shape, self.size)
 
 
 def _stack(blocks: list) -> np.ndarray:

@@ -200,7 +200,7 @@ def test_same_seed_gives_the_same_tasks():
 
 
 def test_relative_encoding_carries_the_turn_still_needed():
-    from dualarm_sim.envs.observations import TURN_BINS
+    from dualarm_sim.envs.relative_encoding import TURN_BINS
 
     env = HandoverAEnv(final_robot="left", encoding="relative")
     ws = env.workspace

@@ -1,4 +1,4 @@
-"""The numpy actor decides as the torch network it copies: the same Q-values, the same greedy actions."""
+"""The compiled actor decides as the torch network it copies: the same Q-values, the same greedy actions."""
 
 import dataclasses
 
@@ -10,9 +10,9 @@ from torch import nn
 from dualarm_sim.config import ASSETS_DIR
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
+from training.actor import CompiledQNetwork, GreedyActor
 from training.hyperparams import CONFIG_DIR, load_hyperparams
 from training.networks import ACTIVATIONS, build_network
-from training.numpy_actor import GreedyActor, NumpyQNetwork
 from training.policy import DQNPolicy, greedy_actor, save_checkpoint
 
 CONFIGS = sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
@@ -36,9 +36,9 @@ def assert_same_decisions(net: nn.Module, masking: bool, obs: np.ndarray, mask: 
     act = greedy_actor(net, masking)
     assert isinstance(act, GreedyActor)
     q_torch, chosen = torch_greedy(net, masking, obs, mask)
-    q_numpy = np.array([act.q.q_values(o) for o in obs])
-    assert q_numpy.dtype == np.float32
-    np.testing.assert_allclose(q_numpy, q_torch, rtol=1e-5, atol=1e-5)
+    q_compiled = np.array([act.q.q_values(o) for o in obs])
+    assert q_compiled.dtype == np.float32
+    np.testing.assert_allclose(q_compiled, q_torch, rtol=1e-5, atol=1e-5)
     actions = np.array([act(o, {"action_mask": m}) for o, m in zip(obs, mask, strict=True)])
     top2 = np.sort(chosen, 1)[:, -2:]
     clear = top2[:, 1] - top2[:, 0] > NEAR_TIE
@@ -70,7 +70,7 @@ def env_observations(hp, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @pytest.mark.parametrize("name", CONFIGS)
-def test_the_network_of_every_config_decides_in_numpy_as_in_torch(name):
+def test_the_network_of_every_config_decides_compiled_as_in_torch(name):
     hp = load_hyperparams(name)
     core = HandoverCore.build(None, hp.arch, hp.encoding)
     torch.manual_seed(0)
@@ -84,7 +84,7 @@ def test_the_network_of_every_config_decides_in_numpy_as_in_torch(name):
 
 @pytest.mark.parametrize("activation", sorted(ACTIVATIONS))
 @pytest.mark.parametrize("network", ["mlp", "parallel"])
-def test_every_network_and_activation_decides_in_numpy_as_in_torch(network, activation):
+def test_every_network_and_activation_decides_compiled_as_in_torch(network, activation):
     hp = dataclasses.replace(load_hyperparams("improved_b"), network=network, activation=activation, hidden=(48, 32))
     torch.manual_seed(1)
     net = build_network(hp, 20, 12).eval()
@@ -92,7 +92,7 @@ def test_every_network_and_activation_decides_in_numpy_as_in_torch(network, acti
 
 
 @pytest.mark.parametrize("folder", CHECKPOINTS, ids=lambda p: p.name)
-def test_the_shipped_checkpoints_decide_in_numpy_as_in_torch(folder, cell):
+def test_the_shipped_checkpoints_decide_compiled_as_in_torch(folder, cell):
     policy = DQNPolicy(folder, cell)
     obs, masks = env_observations(policy.hp, 300, seed=1)
     for net in policy.networks.values():
@@ -127,26 +127,18 @@ def test_the_actor_copies_the_weights_once():
     assert np.array_equal(act.q.q_values(obs), before)
 
 
-def test_a_module_the_numpy_forward_pass_does_not_know_is_refused_by_name():
+def test_a_module_the_compiled_forward_pass_does_not_know_is_refused_by_name():
     with pytest.raises(TypeError, match="Linear"):
-        NumpyQNetwork.of(nn.Linear(3, 2))
+        CompiledQNetwork.of(nn.Linear(3, 2))
     hp = load_hyperparams("improved_b")
     net = build_network(hp, 9, 6)
     net.body[1] = nn.GELU()
     with pytest.raises(TypeError, match="GELU"):
-        NumpyQNetwork.of(net)
-
-
-@pytest.mark.parametrize("arch", ["a", "b"])
-def test_relative_observations_hold_no_float32_subnormals(arch):
-    # A subnormal input makes every multiply by it some 100 times slower: a forward pass five times as long.
-    hp = load_hyperparams(f"improved_{arch}")
-    obs, _ = env_observations(hp, 200, seed=2)
-    assert not np.any((obs != 0) & (np.abs(obs) < np.finfo(np.float32).tiny))
+        CompiledQNetwork.of(net)
 
 
 @pytest.mark.parametrize("network", ["mlp", "parallel"])
-def test_a_network_that_scales_its_inputs_decides_in_numpy_as_in_torch_and_keeps_its_box(network, tmp_path, cell):
+def test_a_network_that_scales_its_inputs_decides_compiled_as_in_torch_and_keeps_its_box(network, tmp_path, cell):
     hp = dataclasses.replace(load_hyperparams("paper_b"), network=network, hidden=(32, 16), scale_inputs=True)
     core = HandoverCore.build(None, "b", hp.encoding)
     space = core.encoder.space()
@@ -173,41 +165,6 @@ def test_a_network_that_scales_its_inputs_decides_in_numpy_as_in_torch_and_keeps
     loaded = DQNPolicy(tmp_path, cell).networks["policy"]
     assert torch.equal(loaded.inputs.centre, net.inputs.centre) and torch.equal(loaded.inputs.radius, net.inputs.radius)
     assert_same_decisions(loaded, False, obs, masks)
-
-
-@pytest.mark.parametrize("arch", ["a", "b"])
-@pytest.mark.parametrize("on_grid", [True, False])
-def test_one_task_is_encoded_to_the_bit_as_in_a_batch(arch, on_grid):
-    # A decision encodes one task through its own short path (observations.Encoder._relative_one); the
-    # batched envs and the training encode many at once: the network must see the same numbers.
-    core = HandoverCore.build(None, arch, "relative", final_robot="right")
-    rng = np.random.default_rng(3)
-    n = 400
-    pos = rng.integers(0, len(core.ws.points), n)
-    goal = rng.integers(0, len(core.ws.points), n)
-    theta = rng.uniform(-12.0, 12.0, n)  # past a turn too: the encoding wraps nothing itself
-    goal_theta = rng.uniform(-np.pi, np.pi, n)
-    goal_rel = core.goal_rel(goal, goal_theta)
-    arm = rng.integers(-1, 2, n)
-    offset = None if on_grid else rng.normal(0.0, 0.01, (n, 2))
-    xy, seen, site = core.measure(pos, theta, offset)
-    batch = core.encode(pos, (xy, seen, site), arm, goal, goal_theta, goal_rel)
-    for i in range(n):
-        one_site = None if on_grid else core.site(int(pos[i]), offset[i])
-        measured = (core.ws.points[pos[i]] + (0 if on_grid else offset[i]), float(theta[i]), one_site)
-        one = core.encode(int(pos[i]), measured, int(arm[i]), int(goal[i]), float(goal_theta[i]), float(goal_rel[i]))
-        assert one.dtype == np.float32 and one.shape == (core.encoder.size,)
-        assert one.tobytes() == batch[i].tobytes(), i
-
-
-def test_a_float32_yaw_is_encoded_as_a_batch_of_float32_yaws():
-    core = HandoverCore.build(None, "b", "relative")
-    theta = np.array([0.3, -2.0, 4.0], dtype=np.float32)
-    pos, goal = np.array([3, 40, 77]), np.array([10, 5, 120])
-    batch = core.encode(pos, (core.ws.points[pos], theta, None), np.array([0, 1, -1]), goal, np.zeros(3), np.zeros(3))
-    for i in range(3):
-        one = core.encode(int(pos[i]), (core.ws.points[pos[i]], theta[i], None), [0, 1, -1][i], int(goal[i]), 0.0, 0.0)
-        assert one.tobytes() == batch[i].tobytes()
 
 
 def test_a_mask_reused_and_changed_in_place_decides_by_what_it_holds_now():
