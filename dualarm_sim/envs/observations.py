@@ -157,7 +157,10 @@ class Encoder:
         n = math.prod(shape)
 
         def tasks(values: object, dtype: type, lead: tuple[int, ...] = ()) -> np.ndarray:
-            flat: np.ndarray = np.broadcast_to(np.asarray(values, dtype=dtype), (*lead, *shape)).reshape(*lead, n)
+            a = np.asarray(values, dtype=dtype)
+            if lead:  # a site's (2, ...): its task axes line up with the tasks' last ones, as in numpy
+                a = a.reshape(*lead, *(1,) * (len(shape) + len(lead) - a.ndim), *a.shape[len(lead) :])
+            flat: np.ndarray = np.broadcast_to(a, (*lead, *shape)).reshape(*lead, n)
             return np.ascontiguousarray(flat)
 
         scaled = (np.asarray(xy) - self._centre) / self._half

@@ -95,3 +95,14 @@ def test_a_float32_yaw_is_encoded_as_a_batch_of_float32_yaws():
     for i in range(3):
         one = core.encode(int(pos[i]), (core.ws.points[pos[i]], theta[i], None), [0, 1, -1][i], int(goal[i]), 0.0, 0.0)
         assert one.tobytes() == batch[i].tobytes()
+
+
+def test_one_site_broadcasts_against_a_batch_of_goals():
+    core = HandoverCore.build(None, "b", "relative")
+    pos, goals = 40, np.array([5, 77, 120, 300])
+    theta, goal_theta, arm = 0.4, np.array([0.1, -1.0, 2.0, 3.0]), 1
+    batch = core.encode(pos, (core.ws.points[pos], theta, None), arm, goals, goal_theta, 0.0)
+    assert batch.shape == (4, core.encoder.size)
+    for i, goal in enumerate(goals):
+        one = core.encode(pos, (core.ws.points[pos], theta, None), arm, int(goal), float(goal_theta[i]), 0.0)
+        assert one.tobytes() == batch[i].tobytes()
