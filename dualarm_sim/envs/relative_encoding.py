@@ -33,7 +33,7 @@ def size(arch: str) -> int:
 
 
 @njit(cache=True)
-def fill_row(
+def _fill_row(
     out: np.ndarray,
     x: float,
     y: float,
@@ -110,7 +110,7 @@ def one(
     """One task's observation (d,); xy unscaled, box = (centre x, centre y, half x, half y) of the scaling."""
     out = np.zeros(d, np.float32)
     x, y = (xy[0] - box[0]) / box[2], (xy[1] - box[1]) / box[3]
-    fill_row(out, x, y, theta, goal_angle, goal, phi[0], phi[1], reach[0], reach[1], arm_code, tables, k)
+    _fill_row(out, x, y, theta, goal_angle, goal, phi[0], phi[1], reach[0], reach[1], arm_code, tables, k)
     return out
 
 
@@ -129,7 +129,7 @@ def many(
 ) -> None:
     """n tasks' observations into `out` (n, d) of zeros; xy (n, 2) scaled, phi and reach (2, n), the rest (n,)."""
     for i in range(len(theta)):
-        fill_row(
+        _fill_row(
             out[i], xy[i, 0], xy[i, 1], theta[i], goal_angle[i], goal[i], phi[0, i], phi[1, i],
             reach[0, i], reach[1, i], arm_code[i], tables, k,
         )  # fmt: skip
