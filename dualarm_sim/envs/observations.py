@@ -157,7 +157,7 @@ class Encoder:
         n = math.prod(shape)
 
         def tasks(values: object, dtype: type, lead: tuple[int, ...] = ()) -> np.ndarray:
-            a = np.asarray(values, dtype=dtype)
+            a: np.ndarray = np.asarray(values, dtype=dtype)
             if lead:  # a site's (2, ...): its task axes line up with the tasks' last ones, as in numpy
                 a = a.reshape(*lead, *(1,) * (len(shape) + len(lead) - a.ndim), *a.shape[len(lead) :])
             flat: np.ndarray = np.broadcast_to(a, (*lead, *shape)).reshape(*lead, n)
