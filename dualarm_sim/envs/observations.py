@@ -66,10 +66,10 @@ class Encoder:
         lo, hi = pts.min(0), pts.max(0)
         object.__setattr__(self, "_centre", (lo + hi) / 2)
         object.__setattr__(self, "_half", np.maximum((hi - lo) / 2, self.ws.spacing))
-        # Each grid point's xy as `_xy` scales it (the same operations, so the same bits), arms' yaws and
-        # reach: a goal's, looked up.
         box = np.concatenate([self._centre, self._half])
         object.__setattr__(self, "_box", np.ascontiguousarray(box, dtype=np.float64))
+        # Each grid point's xy as `_xy` scales it (the same operations, so the same bits), arms' yaws and
+        # reach: a goal's, looked up.
         points_xy = np.ascontiguousarray((pts - self._centre) / self._half)
         object.__setattr__(self, "_tables", (points_xy, np.ascontiguousarray(ws.phi), np.ascontiguousarray(ws.reach)))
 
