@@ -7,7 +7,7 @@ pass, the mask and the argmax are one call of a numba-compiled loop.
 
 The loop also skips what is zero. Each layer adds up the weight rows of its nonzero inputs, so it
 reads only those rows of its weights, stored input-major. Of arch_b's inputs, three in four are the
-bumps' zero tails; ReLU leaves about four in five of its hidden units at 0. The sums run in another
+bumps' zero tails; ReLU leaves 60 % and 74 % of its two hidden layers' units at 0. The sums run in another
 order than torch's, so a Q-value can differ from torch's in its last bits, and where two actions are
 that close either may be chosen (the tests hold both to that).
 """
