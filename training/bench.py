@@ -67,7 +67,7 @@ def train_rates(config: ConfigSource = None, steps: int = 4_000, repeats: int = 
 
 def policy_decision_us(config: ConfigSource = None) -> tuple[float, float, float]:
     """Median greedy decision at batch 1 on the CPU of an `improved_b` network (the shipped arch_b's shape), its
-    observation's encoding and action mask included, µs: on an idle machine, there after a 1 ms pause before
+    observation's encoding and action mask included, µs: on an idle machine, the same with a 1 ms pause before
     each, and with every core busy (a busy loop per core), as on a host shared with other work."""
     from training.hyperparams import load_hyperparams
     from training.networks import build_network
