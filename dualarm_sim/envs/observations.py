@@ -55,8 +55,7 @@ class Encoder:
     # Set in __post_init__: the box positions are scaled by, and what the compiled `relative` rows read.
     _centre: np.ndarray = field(init=False, repr=False)
     _half: np.ndarray = field(init=False, repr=False)
-    _box: np.ndarray = field(init=False, repr=False)  # centre x, centre y, half x, half y
-    _tables: tuple[np.ndarray, np.ndarray, np.ndarray] = field(init=False, repr=False)
+    _tables: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.encoding not in ENCODINGS:
@@ -66,12 +65,12 @@ class Encoder:
         lo, hi = pts.min(0), pts.max(0)
         object.__setattr__(self, "_centre", (lo + hi) / 2)
         object.__setattr__(self, "_half", np.maximum((hi - lo) / 2, self.ws.spacing))
-        box = np.concatenate([self._centre, self._half])
-        object.__setattr__(self, "_box", np.ascontiguousarray(box, dtype=np.float64))
-        # Each grid point's xy as `_xy` scales it (the same operations, so the same bits), arms' yaws and
-        # reach: a goal's, looked up.
+        # The scaling as one array, then each grid point's xy as `_xy` scales it (the same operations, so the
+        # same bits), arms' yaws and reach: a goal's, looked up.
+        box = np.ascontiguousarray(np.concatenate([self._centre, self._half]), dtype=np.float64)
         points_xy = np.ascontiguousarray((pts - self._centre) / self._half)
-        object.__setattr__(self, "_tables", (points_xy, np.ascontiguousarray(ws.phi), np.ascontiguousarray(ws.reach)))
+        tables = (box, points_xy, np.ascontiguousarray(ws.phi), np.ascontiguousarray(ws.reach))
+        object.__setattr__(self, "_tables", tables)
 
     @property
     def size(self) -> int:
@@ -104,26 +103,15 @@ class Encoder:
         """The block seen at xy (..., 2) with yaw theta; `site`: each arm's yaw and reach there."""
         if self.encoding == "relative":
             return self._relative(xy, site, theta, goal_rel, None, arm)
-        return _stack([np.array([*self._xy(xy), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]])])
+        return _stack(np.array([*self._xy(xy), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]]))
 
     def encode_b(
         self, xy: np.ndarray, site: Site, theta: Value, goal: Index, goal_theta: Value, arm: Index
     ) -> np.ndarray:
         if self.encoding == "relative":
             return self._relative(xy, site, theta, goal_theta, goal, arm)
-        return _stack(
-            [
-                np.array(
-                    [
-                        *self._xy(xy),
-                        *self._angle(theta),
-                        *self._xy(self.ws.points[goal]),
-                        *self._angle(goal_theta),
-                        _ARM_CODE[arm],
-                    ]
-                )
-            ]
-        )
+        columns = [*self._xy(xy), *self._angle(theta), *self._xy(self.ws.points[goal]), *self._angle(goal_theta)]
+        return _stack(np.array([*columns, _ARM_CODE[arm]]))
 
     def _relative(
         self, xy: np.ndarray, site: Site, theta: Value, goal_angle: Value, goal: Index | None, arm: Index
@@ -139,7 +127,6 @@ class Encoder:
             code = _ARM_CODE_FLOATS[int(arm)]
             return relative_encoding.one(
                 xy,
-                self._box,
                 float(theta),
                 float(goal_angle),
                 goal_index,
@@ -163,11 +150,10 @@ class Encoder:
             flat: np.ndarray = np.broadcast_to(a, (*lead, *shape)).reshape(*lead, n)
             return np.ascontiguousarray(flat)
 
-        scaled = (np.asarray(xy) - self._centre) / self._half
         out = np.zeros((n, self.size), dtype=np.float32)
         relative_encoding.many(
             out,
-            np.ascontiguousarray(np.broadcast_to(scaled, (*shape, 2)).reshape(n, 2)),
+            np.ascontiguousarray(np.broadcast_to(np.asarray(xy, dtype=np.float64), (*shape, 2)).reshape(n, 2)),
             tasks(theta, np.float64),
             tasks(goal_angle, np.float64),
             tasks(-1 if goal is None else goal, np.int64),
@@ -180,7 +166,7 @@ class Encoder:
         return out.reshape(*shape, self.size)
 
 
-def _stack(blocks: list) -> np.ndarray:
-    """Blocks of columns, each (k, ...), -> float32 observations (..., d); one task's is (d,) as it comes."""
-    obs = np.concatenate(blocks, dtype=np.float32)
+def _stack(columns: np.ndarray) -> np.ndarray:
+    """Columns (d, ...) -> float32 observations (..., d); one task's is (d,) as it comes."""
+    obs = columns.astype(np.float32)
     return obs if obs.ndim == 1 else np.ascontiguousarray(np.moveaxis(obs, 0, -1))

@@ -45,15 +45,16 @@ def _fill_row(
     reach0: float,
     reach1: float,
     arm_code: float,
-    tables: tuple[np.ndarray, np.ndarray, np.ndarray],
+    tables: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     k: float,
 ) -> None:
-    """One task's row into `out` (zeros where the bumps go). (x, y): the block's scaled position; goal -1
+    """One task's row into `out` (zeros where the bumps go). (x, y): where the block is seen; goal -1
     (architecture a: goal_angle is the target relative yaw) or the goal's grid point (b: goal_angle is its
-    yaw); phi and reach: each arm's gripper yaw at the block and whether it picks there; `tables`: each
-    grid point's scaled xy, arms' yaws and reach, for the goal."""
-    points_xy, points_phi, points_reach = tables
-    out[0], out[1] = x, y
+    yaw); phi and reach: each arm's gripper yaw at the block and whether it picks there; `tables`: the
+    positions' scaling (centre x, centre y, half x, half y), and each grid point's scaled xy, arms' yaws and
+    reach, for the goal."""
+    box, points_xy, points_phi, points_reach = tables
+    out[0], out[1] = (x - box[0]) / box[2], (y - box[1]) / box[3]
     out[2], out[3] = math.sin(k * theta), math.cos(k * theta)
     col = 4
     if goal >= 0:
@@ -96,21 +97,19 @@ def _bumps(out: np.ndarray, start: int, turn: float) -> None:
 @njit(cache=True)
 def one(
     xy: np.ndarray,
-    box: np.ndarray,
     theta: float,
     goal_angle: float,
     goal: int,
     phi: np.ndarray,
     reach: np.ndarray,
     arm_code: float,
-    tables: tuple[np.ndarray, np.ndarray, np.ndarray],
+    tables: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     k: float,
     d: int,
 ) -> np.ndarray:
-    """One task's observation (d,); xy unscaled, box = (centre x, centre y, half x, half y) of the scaling."""
+    """One task's observation (d,)."""
     out = np.zeros(d, np.float32)
-    x, y = (xy[0] - box[0]) / box[2], (xy[1] - box[1]) / box[3]
-    _fill_row(out, x, y, theta, goal_angle, goal, phi[0], phi[1], reach[0], reach[1], arm_code, tables, k)
+    _fill_row(out, xy[0], xy[1], theta, goal_angle, goal, phi[0], phi[1], reach[0], reach[1], arm_code, tables, k)
     return out
 
 
@@ -124,10 +123,10 @@ def many(
     phi: np.ndarray,
     reach: np.ndarray,
     arm_code: np.ndarray,
-    tables: tuple[np.ndarray, np.ndarray, np.ndarray],
+    tables: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     k: float,
 ) -> None:
-    """n tasks' observations into `out` (n, d) of zeros; xy (n, 2) scaled, phi and reach (2, n), the rest (n,)."""
+    """n tasks' observations into `out` (n, d) of zeros; xy (n, 2), phi and reach (2, n), the rest (n,)."""
     for i in range(len(theta)):
         _fill_row(
             out[i], xy[i, 0], xy[i, 1], theta[i], goal_angle[i], goal[i], phi[0, i], phi[1, i],

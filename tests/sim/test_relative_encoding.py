@@ -1,4 +1,4 @@
-"""The `relative` encoding's compiled rows: the encoding's definition to the bit, one task as a batch, no subnormals."""
+"""The `relative` encoding's compiled rows: the encoding's definition to the bit, one task as a batch."""
 
 import math
 
@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from dualarm_sim.envs.core import HandoverCore
-from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
 from dualarm_sim.envs.relative_encoding import _BUMP_CENTRES, _BUMP_KAPPA, TURN_BINS
 
 TINY = np.finfo(np.float32).tiny
@@ -14,9 +13,8 @@ TINY = np.finfo(np.float32).tiny
 
 def defined_bumps(turn: np.ndarray) -> np.ndarray:
     """Each turn's ring of TURN_BINS von Mises bumps, every bin computed, those below float32's least normal at 0."""
-    exponent = _BUMP_KAPPA * (np.cos(turn[:, None] - _BUMP_CENTRES) - 1.0)
-    bumps = np.where(np.exp(exponent) >= TINY, np.exp(exponent), 0.0)
-    return bumps.astype(np.float32)
+    bumps = np.exp(_BUMP_KAPPA * (np.cos(turn[:, None] - _BUMP_CENTRES) - 1.0))
+    return np.where(bumps >= TINY, bumps, 0.0).astype(np.float32)
 
 
 @pytest.mark.parametrize("arch", ["a", "b"])
@@ -44,22 +42,6 @@ def test_the_bumps_computed_near_each_turn_are_every_bin_of_the_definition(arch)
     for i, turn in enumerate(turns):
         assert bumps[:, i].tobytes() == defined_bumps(turn).tobytes()
         assert np.array_equal(obs[:, 7 + 2 * i if arch == "a" else 9 + 2 * i], np.sin(turn).astype(np.float32))
-
-
-@pytest.mark.parametrize("arch", ["a", "b"])
-def test_relative_observations_hold_no_float32_subnormals(arch):
-    # A subnormal input makes every multiply by it some 100 times slower: a forward pass five times as long.
-    env = HandoverAEnv("left", encoding="relative") if arch == "a" else HandoverBEnv(encoding="relative")
-    rng = np.random.default_rng(2)
-    obs, info = env.reset(seed=2)
-    seen = []
-    while len(seen) < 200:
-        seen.append(obs)
-        obs, _, terminated, truncated, info = env.step(int(rng.choice(np.flatnonzero(info["action_mask"]))))
-        if terminated or truncated:
-            obs, info = env.reset()
-    seen_obs = np.array(seen)
-    assert not np.any((seen_obs != 0) & (np.abs(seen_obs) < TINY))
 
 
 @pytest.mark.parametrize("arch", ["a", "b"])

@@ -137,6 +137,14 @@ def test_a_module_the_compiled_forward_pass_does_not_know_is_refused_by_name():
         CompiledQNetwork.of(net)
 
 
+@pytest.mark.parametrize("arch", ["a", "b"])
+def test_relative_observations_hold_no_float32_subnormals(arch):
+    # A subnormal input makes every multiply by it some 100 times slower: a forward pass five times as long.
+    hp = load_hyperparams(f"improved_{arch}")
+    obs, _ = env_observations(hp, 200, seed=2)
+    assert not np.any((obs != 0) & (np.abs(obs) < np.finfo(np.float32).tiny))
+
+
 @pytest.mark.parametrize("network", ["mlp", "parallel"])
 def test_a_network_that_scales_its_inputs_decides_compiled_as_in_torch_and_keeps_its_box(network, tmp_path, cell):
     hp = dataclasses.replace(load_hyperparams("paper_b"), network=network, hidden=(32, 16), scale_inputs=True)
