@@ -1,8 +1,9 @@
 """Frames of the table from above: a RealSense D435 or any OpenCV capture device (the virtual cell's
 rendered camera is `hardware.virtual_cell.VirtualCamera`).
 
-Every camera gives `read() -> (height, width, 3) uint8 RGB` and `close()`, and
-carries the `CameraModel` vision measures through: the pinhole of cell.toml
+Every camera gives `read() -> (height, width, 3) uint8 RGB`, `read_with_depth() -> (RGB, depth in metres
+along the optical axis aligned to the colour frame, or None for a camera without depth)`, `has_depth` and
+`close()`, and carries the `CameraModel` vision measures through: the pinhole of cell.toml
 [camera] (vertical field of view, width, height; square pixels, the principal
 point at the image centre) placed at `camera.position`, looking straight
 down with image right = world +x and image up = world +y (the MuJoCo cell's
@@ -37,9 +38,13 @@ class Camera:
     """A source of RGB frames; `model` is what vision measures with."""
 
     model: CameraModel
+    has_depth: bool = False  # whether read_with_depth gives a depth frame (the gripper sighting needs one)
 
     def read(self) -> np.ndarray:
         raise NotImplementedError
+
+    def read_with_depth(self) -> tuple[np.ndarray, np.ndarray | None]:
+        return self.read(), None
 
     def close(self) -> None:
         pass

@@ -93,6 +93,8 @@ class CellCamera:
     camera.* parameters every frame gets (`camera_noise`), drawn from `rng`.
     """
 
+    has_depth = True
+
     def __init__(
         self,
         physics: PhysicsCell,
