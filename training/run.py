@@ -28,6 +28,11 @@ from training.train import metadata, pick_device, run_training, stages, total_en
 
 EVAL_SEED = 12_345  # the evaluation tasks written into policy.json; no training run draws from it
 FILES = ("policy.pt", "policy.json", "log.csv", "curves.png")
+# The robust recipe's second stage: the plain policy fine-tuned in the stochastic mode (docs/results.md §4).
+# Trained on the noise from scratch, improved_b learnt a policy worse than the plain one on that very noise
+# (52-53 % against 57 % on wide_fitted, and 76-80 % of noise-free tasks): it never sees the exact moves
+# that the plain policy masters first, and with the default miss cost a margin is not worth a move.
+ROBUST_FINETUNE = {"a": "finetune_robust_a", "b": "finetune_robust"}
 
 
 @dataclass(frozen=True)
@@ -61,10 +66,11 @@ class TrainingRun:
     steps: int
     stages: dict[str, int]
     evaluation: dict
+    plain: TrainingRun | None = None  # the robust recipe's first stage, a run of its own
 
     @property
     def files(self) -> list[str]:
-        return [str(self.out / f) for f in FILES]
+        return [str(self.out / f) for f in FILES] + ([] if self.plain is None else self.plain.files)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -74,6 +80,9 @@ class TrainingRun:
             "stages": self.stages,
             "evaluation": self.evaluation,
             "files": self.files,
+            **(
+                {} if self.plain is None else {"plain": {k: v for k, v in self.plain.as_dict().items() if k != "files"}}
+            ),
         }
 
 
@@ -95,8 +104,35 @@ def hyperparams(settings: RunSettings, cell: CellConfig) -> tuple[HyperParams, D
     return dataclasses.replace(hp, pretrain_head_steps=0, pretrain_full_steps=0), init  # it is trained already
 
 
+def robust(settings: RunSettings) -> bool:
+    """Whether `settings` ask for the robust recipe: a stochastic mode, and neither a config nor a start given."""
+    return settings.noise is not None and settings.hyperparams is None and settings.init is None
+
+
 def run(settings: RunSettings, cell: CellConfig, progress: Progress = quiet) -> TrainingRun:
-    """Train, save, evaluate on the EVAL_SEED tasks, save with the evaluation, plot the curves."""
+    """Train, save, evaluate on the EVAL_SEED tasks, save with the evaluation, plot the curves.
+
+    The robust recipe (`robust`): first the plain policy (improved_<arch>, noise-free, into OUT-plain), then
+    that policy fine-tuned on the noise (ROBUST_FINETUNE, into OUT); `steps` and `refine_steps` are the
+    fine-tuning's."""
+    if not robust(settings):
+        return _run(settings, cell, progress)
+    arch = settings.arch
+    out = Path(settings.out or f"runs/robust_{arch}-seed{settings.seed}")
+    plain_out = out.with_name(f"{out.name}-plain")
+    plain = _run(
+        dataclasses.replace(settings, noise=None, out=plain_out, steps=None, refine_steps=None), cell, progress
+    )
+    tuned = _run(
+        dataclasses.replace(settings, hyperparams=ROBUST_FINETUNE[arch], init=plain_out, out=out), cell, progress
+    )
+    by_stage = {**{f"plain {name}": steps for name, steps in plain.stages.items()}, **tuned.stages}
+    return dataclasses.replace(
+        tuned, wall_s=plain.wall_s + tuned.wall_s, steps=plain.steps + tuned.steps, stages=by_stage, plain=plain
+    )
+
+
+def _run(settings: RunSettings, cell: CellConfig, progress: Progress) -> TrainingRun:
     hp, init = hyperparams(settings, cell)
     device = pick_device(settings.device)
     out = Path(settings.out or f"runs/{hp.name}-seed{settings.seed}")

@@ -88,7 +88,7 @@ def physics_flags(p: argparse.ArgumentParser) -> None:
     )
 
 
-def noise_flags(p: argparse.ArgumentParser) -> None:
+def noise_flags(p: argparse.ArgumentParser, default: str = "wide_fitted") -> None:
     p.add_argument(
         "--randomize",
         action="store_true",
@@ -99,7 +99,7 @@ def noise_flags(p: argparse.ArgumentParser) -> None:
         type=NOISE,
         metavar="PROFILE",
         default=None,
-        help="noise profile file or name in assets/noise/ (default: wide_fitted; implies --randomize)",
+        help=f"noise profile file or name in assets/noise/ (default: {default}; implies --randomize)",
     )
 
 

@@ -8,6 +8,9 @@ from dualarm_sim import arguments
 from dualarm_sim.commands import flags, progress, tables
 from dualarm_sim.config import ASSETS_DIR, load_config
 
+# The noise profile a deploy mode's policy trains on (fitted to the `wide` physics cell in that mode, assets/noise/).
+DEPLOY_NOISE = {"closed-loop": "wide_closed_loop", "open-loop": "wide_fitted"}
+
 # The names --config takes, read off the folder: the training package itself is imported only when a run starts.
 TRAINING_CONFIGS = ASSETS_DIR.parent / "training" / "configs"
 
@@ -63,15 +66,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="CKPT",
         help="start from this checkpoint's weights (fine-tuning; pretraining stages are skipped)",
     )
-    flags.noise_flags(p)
+    flags.noise_flags(p, default="--deploy's")
+    p.add_argument(
+        "--deploy",
+        choices=tuple(DEPLOY_NOISE),
+        default="closed-loop",
+        help="with --randomize: how the policy will be deployed, and so the noise it trains on: 'closed-loop' "
+        "(default; the camera-guided moves, noise profile wide_closed_loop) or 'open-loop' (wide_fitted); "
+        "--noise names another profile (e.g. one `fit-noise` fitted to an identified cell). Without --config "
+        "and --init, --randomize trains the plain policy first (into OUT-plain), then fine-tunes it on the "
+        "noise (finetune_robust)",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from dualarm_sim.noise import load_noise_profile
     from training.run import RunSettings
     from training.run import run as train
 
-    noise = flags.noise(args)
+    randomized = args.randomize or args.noise is not None
+    noise = load_noise_profile(args.noise or DEPLOY_NOISE[args.deploy]) if randomized else None
     settings = RunSettings(
         args.arch,
         args.config,
@@ -101,6 +116,16 @@ def run(args: argparse.Namespace) -> int:
                 "  ".join(f"{name} {steps:,}" for name, steps in done.stages.items()),
             ),
             ("outcomes", tables.counts(summary["outcomes"])),
+            *(
+                ()
+                if done.plain is None
+                else [
+                    (
+                        f"the plain stage ({done.plain.hp.name}, noise-free), in {done.plain.wall_s / 60:.1f} min",
+                        f"{100 * done.plain.evaluation['success_rate']:.1f} % of noise-free tasks",
+                    )
+                ]
+            ),
             *(("file", f) for f in done.files),
         ],
     )
