@@ -14,7 +14,10 @@ the SSC-32 through `Calibration.pulses` and nothing else.
 `nominal.toml` (beside this module's calibration folder) is the map the
 simulated servos use (`dualarm_sim.physics.servo.ArmServos.pulse_of` of the
 nominal cell). `calibrate` measures a real cell's map by having the user jog
-each servo to reference poses, and writes it in the same format.
+each servo to reference poses, and writes it in the same format. A file records
+the hash of the cell it was made for (`cell_hash`, `CellConfig.hash`), which
+`dualarm doctor` checks: a map measured for other links, limits or channels is
+another cell's.
 """
 
 from __future__ import annotations
@@ -109,10 +112,11 @@ class ArmCalibration:
 
 @dataclass(frozen=True)
 class CalibrationFile:
-    """What a calibration file holds: one table per arm, one sub-table per servo."""
+    """What a calibration file holds: one table per arm, one sub-table per servo, and the cell's hash."""
 
     left: ArmCalibration = _table()
     right: ArmCalibration = _table()
+    cell_hash: str = ""  # CellConfig.hash of the cell it was made for ("": not recorded)
 
 
 @dataclass(frozen=True)
@@ -123,6 +127,7 @@ class Calibration:
     channels: tuple[tuple[int, ...], tuple[int, ...]]  # per arm, SERVOS order (cell.toml [servos.channels])
     gripper_opening: float  # m, the finger gap at `open_us`
     source: str = field(default="<built-in>", compare=False)
+    cell_hash: str = field(default="", compare=False)  # the file's: the cell it was made for ("": not recorded)
 
     def pulses(self, arm: int, q: ArrayLike | None = None, gap: float | None = None) -> dict[int, int]:
         """SSC-32 channel -> pulse for joint angles q (5, rad) and/or a finger gap (m) of `arm`.
@@ -204,6 +209,7 @@ def load_calibration(cell: CellConfig, path: str | Path | None = None) -> Calibr
         channels=(cell.servos.channels.left, cell.servos.channels.right),
         gripper_opening=cell.arm.gripper_opening,
         source=str(path),
+        cell_hash=parsed.cell_hash,
     )
 
 
@@ -244,6 +250,8 @@ def _check_file(c: CalibrationFile, path: Path, cell: CellConfig) -> None:
 def format_calibration(c: CalibrationFile, header: str) -> str:
     """The TOML text of a calibration file (the loader reads it back to the same values)."""
     lines = [f"# {line}".rstrip() for line in header.splitlines()]
+    if c.cell_hash:
+        lines += ["", f"cell_hash = {c.cell_hash!r}"]
     for arm in ARMS:
         for name in SERVOS:
             s = getattr(getattr(c, arm), name)
@@ -320,7 +328,7 @@ def calibrate(
             pulse = _jog(driver, channel, guess, target, cell, ask, say)
             measured.setdefault((arm, name), []).append((value, pulse))
     arms = tuple(_fit_arm(measured, arm, cell) for arm in range(len(ARMS)))
-    result = CalibrationFile(left=arms[0], right=arms[1])
+    result = CalibrationFile(left=arms[0], right=arms[1], cell_hash=cell.hash)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(

@@ -27,12 +27,14 @@ if TYPE_CHECKING:
     from hardware.virtual_cell import VirtualCamera
 
 
-def calibration_toml(camera: CameraModel, rms: float, n: int, header: str) -> str:
+def calibration_toml(camera: CameraModel, rms: float, n: int, header: str, cell_hash: str = "") -> str:
+    """The file's text; `cell_hash`: the cell it was made for (`CellConfig.hash`, which `dualarm doctor` checks)."""
     p = 1e3 * camera.position
     return "\n".join(
         [
             *(f"# {line}" for line in header.splitlines()),
             "",
+            *([f"cell_hash = {cell_hash!r}", ""] if cell_hash else []),
             "[camera]",
             f"position_mm = [{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}]",
             f"fovy_deg = {math.degrees(camera.fovy):.4f}",
@@ -56,12 +58,19 @@ class CameraFit:
 @dataclasses.dataclass(frozen=True)
 class CameraCalibrationFile:
     camera: CameraFit = dataclasses.field(metadata={"table": True})
+    cell_hash: str = ""  # CellConfig.hash of the cell it was made for ("": not recorded)
+
+
+def read_camera_calibration(path: str | Path) -> CameraCalibrationFile:
+    """A `calibrate-camera` file as written, every field checked; ConfigError naming what is wrong."""
+    path = Path(path)
+    return parse_table(read_toml(path, "camera calibration"), CameraCalibrationFile, path)
 
 
 def load_camera_calibration(path: str | Path, config: CellConfig) -> CameraModel:
     """The camera of a `calibrate-camera` file (image size from cell.toml); ConfigError naming what is wrong."""
     path = Path(path)
-    fit = parse_table(read_toml(path, "camera calibration"), CameraCalibrationFile, path).camera
+    fit = read_camera_calibration(path).camera
     if fit.position_mm[2] <= 1e3 * config.block.size[2]:
         raise ConfigError(
             f"{path}: 'camera.position_mm' puts the camera {fit.position_mm[2]} mm up, below a block's top"

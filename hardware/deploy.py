@@ -192,6 +192,7 @@ class VirtualRig:
         time_scale: float = 4.0,
         seed: int = 0,
         truth: Variation | CellConfig | None = None,
+        baudrate: int | None = None,  # the virtual board's, the only rate it reads (None: any)
     ) -> None:
         from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
         from dualarm_sim.randomization import Variation
@@ -203,7 +204,9 @@ class VirtualRig:
             physics = randomized_cell(config, self.variation)
         else:
             physics = PhysicsCell(config, truth=truth if isinstance(truth, CellConfig) else None)
-        self.ssc32 = VirtualSSC32(config, calibration, physics=physics, time_scale=time_scale, seed=seed)
+        self.ssc32 = VirtualSSC32(
+            config, calibration, physics=physics, time_scale=time_scale, seed=seed, baudrate=baudrate
+        )
         self.physics = self.ssc32.physics
         # The firmware thread steps the physics; the camera reads the scene under the same lock.
         self.camera = VirtualCamera(

@@ -15,14 +15,21 @@ seconds per second); the firmware's state (Q, QP) is taken at the simulated
 time, so a slow machine makes moves last longer, never end early. The
 setpoints change once per 20 ms servo frame, as the SSC-32's pulses do.
 
+Baud rate: a board given `baudrate` reads the line only when the driver's side of the pty is set to
+it (the pty carries the driver's termios speed); bytes sent at another rate are lost, as a real
+SSC-32's UART reads framing errors and garbage then, and nothing is answered. Without `baudrate`
+the line's rate is not looked at.
+
 What the virtual cell does not model: a servo without pulses goes limp on the
 real cell, here it holds its last setpoint (the arms start parked, their
-servos off); baud rate and line noise; commands other than the group move,
+servos off); line noise; commands other than the group move,
 Q, QP and VER (they are ignored, as the firmware ignores what it cannot parse).
 
 Faults for tests (`inject`): `"garble"` replaces replies by bytes no query can
 return, `"no_reply"` swallows them, `"close_mid_move"` closes the port halfway
-through the next timed move (the cable pulled).
+through the next timed move (the cable pulled), `"stuck_channel"` (with its
+`channel`) leaves that channel's output as it was through the next moves, so
+QP reports the pulse it had, not the one sent (a dead output).
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ import math
 import os
 import re
 import select
+import termios
 import threading
 import time
 import tty
@@ -47,7 +55,7 @@ from hardware.camera import Camera
 
 FRAME = 0.020  # s: the SSC-32 sends each servo a pulse every 20 ms
 VERSION = b"SSC32-V2.50USB"  # what an SSC-32U answers to VER
-FAULTS = ("garble", "no_reply", "close_mid_move")
+FAULTS = ("garble", "no_reply", "close_mid_move", "stuck_channel")
 PARK_BLOCK_XY = (0.0, 0.06)  # where the block stands by default: in the mutual space, clear of the parked arms
 
 _TOKEN = re.compile(rb"VER|QP\d{1,3}|Q|#\d{1,3}|P\d{1,5}|S\d{1,5}|T\d{1,5}")
@@ -97,8 +105,12 @@ class VirtualSSC32:
         block_yaw: float = 0.0,
         time_scale: float = 1.0,
         seed: int = 0,
+        baudrate: int | None = None,
     ) -> None:
         self.config = config
+        # The termios speed the driver's side must be set to for the board to read it (None: any).
+        self.baudrate = baudrate
+        self._speed = None if baudrate is None else getattr(termios, f"B{baudrate}")
         self.calibration = calibration if calibration is not None else load_calibration(config)
         self.physics = physics if physics is not None else PhysicsCell(config)
         self.physics.reset(block_xy, block_yaw, seed=seed)
@@ -113,10 +125,12 @@ class VirtualSSC32:
         self._ramps: dict[int, _ArmRamp] = {}
         self._move_end = 0.0  # sim time the last group move ends
         self._faults: dict[str, float] = {}  # fault -> replies (or moves) it still affects
+        self._stuck: int | None = None  # the channel "stuck_channel" holds
         self._close_at: float | None = None
         self.raw = bytearray()  # every byte the driver sent
         self.lines: list[bytes] = []  # ... as command lines
         self.ignored: list[bytes] = []  # lines the firmware could not parse (and ignored)
+        self.misread = bytearray()  # bytes sent at another baud rate than the board's (lost)
         self.error: BaseException | None = None  # what stopped the thread, if not stop()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -160,12 +174,17 @@ class VirtualSSC32:
         self._thread.join(timeout)
         return not self._thread.is_alive()
 
-    def inject(self, fault: str, count: int | None = None) -> None:
-        """Arm a fault for the next `count` replies (None: until cleared); close_mid_move: the next timed move."""
+    def inject(self, fault: str, count: int | None = None, channel: int | None = None) -> None:
+        """Arm a fault for the next `count` replies (None: until cleared); close_mid_move: the next timed move;
+        stuck_channel: `channel` through the next `count` moves that send it a pulse."""
         if fault not in FAULTS:
             raise ValueError(f"unknown fault {fault!r} (one of {', '.join(FAULTS)})")
+        if (fault == "stuck_channel") != (channel is not None and 0 <= channel <= 31):
+            raise ValueError(f"the fault {fault!r} takes a channel 0..31 only if it is stuck_channel, got {channel!r}")
         with self._lock:
             self._faults[fault] = math.inf if count is None else count
+            if channel is not None:
+                self._stuck = channel
 
     def clear_faults(self) -> None:
         with self._lock:
@@ -222,6 +241,9 @@ class VirtualSSC32:
                 except OSError:
                     return  # the slave side is gone for good
                 self.raw += data
+                if self._speed is not None and termios.tcgetattr(master)[5] != self._speed:
+                    self.misread += data  # the UART at another rate than the line's: framing errors, no command
+                    continue
                 buffer += data
                 while b"\r" in buffer:
                     line, buffer = buffer.split(b"\r", 1)
@@ -297,6 +319,9 @@ class VirtualSSC32:
 
     def _move(self, servos: list[list], time_ms: int | None) -> None:
         """Run a group move as the firmware does, then hand each arm's new pulses to its servo model."""
+        if self._faults.get("stuck_channel", 0) > 0 and any(ch == self._stuck for ch, _, _ in servos):
+            self._faults["stuck_channel"] -= 1
+            servos = [s for s in servos if s[0] != self._stuck]  # its output keeps the pulse it had
         t = self.physics.time
         duration = (time_ms or 0) / 1000.0
         for channel, pulse, speed in servos:

@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         f"--camera-calibration {args.out}"
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(calibration_toml(fitted, rms, n, header))
+    args.out.write_text(calibration_toml(fitted, rms, n, header, cell.hash))
     load_camera_calibration(args.out, cell)  # what was written reads back
     shift = 1e3 * (fitted.position - np.asarray(cell.camera.position))
     result: dict[str, Any] = {

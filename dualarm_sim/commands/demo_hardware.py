@@ -21,7 +21,7 @@ def calibrate_camera(config: CellConfig, offset: np.ndarray, path: Path, header:
     from hardware.camera_calibration import calibrate_virtual, calibration_toml
 
     fitted, rms, points = calibrate_virtual(config, offset, CAMERA_MARKS)
-    path.write_text(calibration_toml(fitted, rms, len(points), header))
+    path.write_text(calibration_toml(fitted, rms, len(points), header, config.hash))
     return np.asarray(fitted.position), rms, len(points)
 
 
