@@ -8,9 +8,9 @@ from dualarm_sim import arguments
 from dualarm_sim.commands import flags
 
 
-def where(p: argparse.ArgumentParser) -> None:
-    """Where the run goes: the real cell's serial port or the virtual cell, exactly one of them."""
-    group = p.add_mutually_exclusive_group(required=True)
+def where(p: argparse.ArgumentParser, required: bool = True) -> None:
+    """Where the run goes: the real cell's serial port or the virtual cell, one of them (`required`: exactly one)."""
+    group = p.add_mutually_exclusive_group(required=required)
     group.add_argument("--port", default=None, metavar="DEV", help="the SSC-32's serial port, e.g. /dev/ttyUSB0")
     group.add_argument(
         "--virtual",
@@ -47,6 +47,18 @@ def task(p: argparse.ArgumentParser) -> None:
 
 def truth(p: argparse.ArgumentParser) -> None:
     """The virtual cell as it really is (a preset's draw or a cell file), and the hand that disturbs it."""
+    true_cell(p)
+    p.add_argument(
+        "--perturb",
+        type=arguments.fraction,
+        default=0.0,
+        metavar="P",
+        help="virtual cell: after each step, with probability P, a hand moves the block or the goal card",
+    )
+
+
+def true_cell(p: argparse.ArgumentParser) -> None:
+    """The virtual cell as it really is: a preset's draw or a cell file."""
     group = p.add_mutually_exclusive_group()
     group.add_argument(
         "--preset",
@@ -63,13 +75,6 @@ def truth(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="virtual cell: the true cell as a cell file (the controller believes --cell's)",
     )
-    p.add_argument(
-        "--perturb",
-        type=arguments.fraction,
-        default=0.0,
-        metavar="P",
-        help="virtual cell: after each step, with probability P, a hand moves the block or the goal card",
-    )
 
 
 def connection(p: argparse.ArgumentParser) -> None:
@@ -82,9 +87,15 @@ def connection(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="JSON-lines log of every command and pose (default: deploy_logs/deploy-<time>.jsonl)",
     )
+    devices(p)
+    clock(p)
+
+
+def devices(p: argparse.ArgumentParser, camera: str | None = "realsense") -> None:
+    """The cell's camera, its calibration files and the SSC-32's baud rate; `camera`: --camera's default."""
     p.add_argument(
         "--camera",
-        default="realsense",
+        default=camera,
         metavar="SPEC",
         help="realsense[:SERIAL] or opencv:N|PATH (real cell only; default realsense)",
     )
@@ -103,6 +114,10 @@ def connection(p: argparse.ArgumentParser) -> None:
         help="servo calibration (default: hardware/calibration/nominal.toml)",
     )
     p.add_argument("--baud", type=arguments.baud, default=None, help="the SSC-32's baud rate (default 9600)")
+
+
+def clock(p: argparse.ArgumentParser) -> None:
+    """The virtual cell's clock."""
     p.add_argument(
         "--time-scale",
         type=arguments.positive(100.0),
