@@ -286,11 +286,12 @@ def check_channels(arms: ServoArms, arm: int, pause: Callable[[float], None] = t
     every channel NUDGE_US off its pulse and back, each move within the driver's limits and waited for."""
     name, driver = f"{ARMS[arm]} arm channels", arms.driver
     channels = arms.calibration.channels[arm]
+    names = {ch: f"{ARMS[arm]} {servo}" for ch, servo in zip(channels, SERVOS, strict=True)}
     try:
         if any(driver.position(ch) is None for ch in channels):  # as deploy's start: the park pose's pulses
             sent = arms.home(arm, moves.park_pose(arms.config, arm), arms.config.arm.gripper_opening).pulses
             pause(SETTLE)
-            wrong = _misreported(driver, sent)
+            wrong = _misreported(driver, sent, names)
             if wrong:
                 return failed(name, wrong, _CHANNEL_FIX)
         start = {ch: driver.position(ch) or 0 for ch in channels}
@@ -301,13 +302,13 @@ def check_channels(arms: ServoArms, arm: int, pause: Callable[[float], None] = t
         for targets in (nudged, start):
             driver.move(targets)
             driver.wait()
-            wrong = _misreported(driver, targets)
+            wrong = _misreported(driver, targets, names)
             if wrong:
                 return failed(name, wrong, _CHANNEL_FIX)
     except HardwareError as exc:
         return failed(name, str(exc), "check the SSC-32's line (cable, baud) and power, then run doctor again")
-    shown = ", ".join(f"{ch} ({servo})" for ch, servo in zip(channels, SERVOS, strict=True))
-    return passed(name, f"channels {shown} each took a pulse and reported it back ({NUDGE_US} us off and back)")
+    shown = ", ".join(map(str, channels))
+    return passed(name, f"channels {shown} ({SERVOS[0]} .. {SERVOS[-1]}): each took a pulse and reported it back")
 
 
 _CHANNEL_FIX = (
@@ -317,11 +318,11 @@ _CHANNEL_FIX = (
 )
 
 
-def _misreported(driver: SSC32, sent: dict[int, int]) -> str:
+def _misreported(driver: SSC32, sent: dict[int, int], names: dict[int, str]) -> str:
     """What QP reports for channels it does not report as `sent` ('' when every one does)."""
     reported = driver.query_pulses(sorted(sent))
     return "; ".join(
-        f"channel {ch} was sent {sent[ch]} us and reports {reported[ch] or 'no pulse'}"
+        f"channel {ch} ({names[ch]}) was sent {sent[ch]} us and reports {reported[ch] or 'no pulse'}"
         + (" us" if reported[ch] else "")
         for ch in sorted(sent)
         if abs(reported[ch] - sent[ch]) >= QP_RESOLUTION_US  # QP reads in 10 us steps

@@ -23,6 +23,7 @@ from dualarm_sim.commands import (
     compare,
     demo,
     deploy,
+    doctor,
     fit_noise,
     fit_sensing,
     markers,
@@ -56,6 +57,7 @@ COMMANDS = (
     deploy,
     calibrate_camera,
     calibrate,
+    doctor,
 )
 _POSE_OPTIONS = ("--start", "--goal")
 

@@ -1,0 +1,276 @@
+"""`dualarm doctor`: on the virtual cell every check passes, and each check fails, with its fix, when its part is
+broken: no port, a wrong baud rate, a channel that reports another pulse, no camera, colour without depth, a
+card not in view, a calibration made for another cell. One virtual cell (the real driver on a pty, the rendered
+camera) serves every test that needs one; each test puts back what it broke."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from dualarm_sim.cli import main
+from dualarm_sim.perception.camera_model import CameraModel
+from dualarm_sim.perception.eye import Eye
+from hardware.calibration import CalibrationFile, format_calibration, load_calibration
+from hardware.camera import Camera
+from hardware.camera_calibration import calibration_toml
+from hardware.deploy import VIRTUAL_REPLY_TIMEOUT_S
+from hardware.doctor import (
+    CHECKS,
+    FAIL,
+    PASS,
+    SKIP,
+    VIRTUAL_GOAL,
+    DoctorSettings,
+    check_camera,
+    check_camera_calibration,
+    check_channels,
+    check_goal_card,
+    check_gripper_card,
+    check_intrinsics,
+    check_port,
+    check_servo_calibration,
+    check_ssc32,
+    virtual_rig,
+)
+from hardware.servo_arms import ServoArms
+
+pytestmark = [pytest.mark.physics, pytest.mark.render]
+
+OPTIONS = {"reply_timeout": VIRTUAL_REPLY_TIMEOUT_S}  # the virtual board is a thread of this loaded process
+OTHER_CELL = "0123456789abcdef"
+
+
+@pytest.fixture(scope="module")
+def rig(cell):
+    """The virtual cell doctor checks: its SSC-32 set to 9600 baud, the goal card laid in view."""
+    with virtual_rig(cell, DoctorSettings(virtual=True, time_scale=8.0)) as rig:
+        yield rig
+    assert rig.ssc32.error is None
+
+
+@pytest.fixture
+def arms(rig, cell):
+    """The arms on the virtual board, connected; the board's faults cleared afterwards."""
+    arms = ServoArms(cell, rig.port, **OPTIONS)
+    arms.connect()
+    yield arms
+    rig.ssc32.clear_faults()
+    arms.disconnect()
+
+
+class ColourOnly(Camera):
+    """The virtual camera's colour frames and no depth: a webcam (`--camera opencv:N`) over the same table."""
+
+    has_depth = False
+
+    def __init__(self, camera: Camera) -> None:
+        self.model, self._camera = camera.model, camera
+
+    def read(self) -> np.ndarray:
+        return self._camera.read()
+
+
+class Covered(Camera):
+    """The virtual camera with its lens covered: black colour frames, and depth of the cover 2 cm away."""
+
+    has_depth = True
+
+    def __init__(self, camera: Camera) -> None:
+        self.model, self._camera = camera.model, camera
+
+    def read_with_depth(self) -> tuple[np.ndarray, np.ndarray]:
+        rgb, depth = self._camera.read_with_depth()
+        assert depth is not None
+        return np.zeros_like(rgb), np.full_like(depth, 0.02)
+
+    def read(self) -> np.ndarray:
+        return self.read_with_depth()[0]
+
+
+# -- the serial line -------------------------------------------------------------------------------
+
+
+def test_no_serial_port_fails_and_says_to_plug_it_in_or_name_it(tmp_path):
+    missing = str(tmp_path / "ttyUSB0")
+    check, port = check_port(missing, [{"device": "/dev/ttyS0", "description": "n/a", "usb": False}])
+    assert (check.status, port) == (FAIL, None)
+    assert missing in check.found and "/dev/ttyS0" in check.found and "--port" in check.fix
+    check, port = check_port(None, [{"device": "/dev/ttyS0", "description": "n/a", "usb": False}])
+    assert check.status == FAIL and "no USB serial port" in check.found and "plug in" in check.fix
+    two = [{"device": f"/dev/ttyUSB{i}", "description": "FT232R", "usb": True} for i in (0, 1)]
+    check, port = check_port(None, two)
+    assert check.status == FAIL and "/dev/ttyUSB0, /dev/ttyUSB1" in check.found and "--port" in check.fix
+    check, port = check_port(None, two[:1])
+    assert (check.status, port) == (PASS, "/dev/ttyUSB0")
+    ssc32 = check_ssc32(missing, 9600)
+    assert ssc32.status == FAIL and "no such serial port" in ssc32.found and "--port" in ssc32.fix
+
+
+def test_the_ssc32_answers_at_its_baud_rate_and_a_wrong_one_fails_naming_the_right_one(rig):
+    assert rig.ssc32.baudrate == 9600
+    right = check_ssc32(rig.port, 9600, **OPTIONS)
+    assert right.status == PASS and "SSC32-V2.50USB at 9600 baud" in right.found
+    misread = len(rig.ssc32.misread)
+    wrong = check_ssc32(rig.port, 115200, **OPTIONS, retries=0)
+    assert wrong.status == FAIL
+    assert "no answer at 115200 baud" in wrong.found and "answers at 9600 baud" in wrong.found
+    assert "--baud 9600" in wrong.fix
+    assert len(rig.ssc32.misread) > misread  # the board got bytes at 115200 and could read none of them
+
+
+def test_every_channel_of_both_arms_takes_a_pulse_and_reports_it_back(rig, arms):
+    for arm in (0, 1):
+        check = check_channels(arms, arm, rig.pause)
+        assert check.status == PASS, check
+    # the arms were left where they were found: the pulses read back are the ones they had
+    back = arms.driver.query_pulses(sorted(arms.driver.config.limits))
+    assert all(abs(back[ch] - arms.driver.position(ch)) < 10 for ch in back)
+
+
+def test_a_channel_that_reports_another_pulse_fails_naming_it(rig, arms, cell):
+    stuck = cell.servos.channels.right[2]  # the right elbow
+    rig.ssc32.inject("stuck_channel", channel=stuck)
+    left, right = check_channels(arms, 0, rig.pause), check_channels(arms, 1, rig.pause)
+    assert left.status == PASS
+    assert right.status == FAIL and f"channel {stuck} (right elbow) was sent" in right.found
+    assert "reports" in right.found and "cell.toml [servos.channels]" in right.fix
+    assert right.found.count("channel ") == 1  # the five others took theirs
+
+
+# -- the camera ------------------------------------------------------------------------------------
+
+
+def test_the_virtual_camera_streams_colour_and_depth_at_the_cells_resolution(rig, cell):
+    check = check_camera(rig.camera, cell)
+    assert check.status == PASS and "colour and depth 640 x 480" in check.found
+
+
+def test_a_camera_without_depth_fails_and_says_to_use_a_depth_camera(rig, cell):
+    check = check_camera(ColourOnly(rig.camera), cell)
+    assert check.status == FAIL and "no depth" in check.found and "--camera realsense" in check.fix
+    assert check_goal_card(Eye(ColourOnly(rig.camera), cell)).status == PASS  # the goal card needs colour only
+
+
+def test_no_camera_fails_the_camera_and_skips_what_needs_it(tmp_path, capsys):
+    code = main(["doctor", "--port", str(tmp_path / "ttyUSB0"), "--camera", f"opencv:{tmp_path / 'video0'}", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == 1 and not report["ok"]
+    status = {c["name"]: c for c in report["checks"]}
+    assert status["serial port"]["status"] == FAIL and status["SSC-32"]["status"] == SKIP
+    assert status["camera"]["status"] == FAIL and "no camera at OpenCV device" in status["camera"]["found"]
+    assert all(status[name]["status"] == SKIP for name in ("camera intrinsics", "goal card", "left gripper card"))
+    # on the real cell the nominal files are not a measurement of it
+    assert status["servo calibration"]["status"] == FAIL and "dualarm calibrate" in status["servo calibration"]["fix"]
+    assert status["camera calibration"]["status"] == FAIL
+
+
+def test_intrinsics_off_cell_tomls_fail_with_the_field_to_write(cell):
+    nominal = CameraModel.from_config(cell)
+    assert check_intrinsics(nominal, cell, calibrated=False).status == PASS
+    wider = dataclasses.replace(nominal, fovy=nominal.fovy * 1.03)
+    check = check_intrinsics(wider, cell, calibrated=False)
+    assert check.status == FAIL and "%" in check.found
+    assert f"fovy_deg = {math.degrees(wider.fovy):.2f}" in check.fix
+
+
+# -- the cards -------------------------------------------------------------------------------------
+
+
+def test_a_goal_card_out_of_view_fails_and_says_to_lay_it_in_view(rig, cell):
+    eye = Eye(rig.camera, cell)
+    assert check_goal_card(eye).status == PASS
+    try:
+        rig.place_goal(np.array([0.0, 0.6]), 0.0)  # off the table's seen part
+        check = check_goal_card(eye)
+    finally:
+        rig.place_goal(np.array(VIRTUAL_GOAL[0]), VIRTUAL_GOAL[1])
+    assert check.status == FAIL and "not in view" in check.found and "lay the goal card" in check.fix
+
+
+def test_a_gripper_card_the_camera_cannot_see_fails_and_the_arm_parks_again(rig, arms, cell):
+    assert check_gripper_card(Eye(rig.camera, cell), arms, 0, rig.pause).status == PASS
+    check = check_gripper_card(Eye(Covered(rig.camera), cell), arms, 1, rig.pause)
+    assert check.status == FAIL and "not seen" in check.found and "right gripper's card" in check.fix
+    parked = arms.calibration.pulses(1, _park(cell, 1), cell.arm.gripper_opening)
+    assert arms.driver.query_pulses(sorted(parked)) == {ch: 10 * (p // 10) for ch, p in parked.items()}
+
+
+def _park(cell, arm):
+    from dualarm_sim.moves import park_pose
+
+    return park_pose(cell, arm)
+
+
+# -- the calibration files -------------------------------------------------------------------------
+
+
+def test_a_servo_calibration_for_another_cell_fails_and_says_to_measure_this_one(cell, tmp_path):
+    nominal = load_calibration(cell)
+    check, calibration = check_servo_calibration(cell, None, nominal_is_true=True)
+    assert check.status == PASS and calibration is not None
+    check, _ = check_servo_calibration(cell, None, nominal_is_true=False)
+    assert check.status == FAIL and "not measured on this cell" in check.found
+    cases = {
+        "other.toml": (OTHER_CELL, f"made for cell {OTHER_CELL}"),
+        "unmarked.toml": ("", "records no cell hash"),
+    }
+    for name, (recorded, found) in cases.items():
+        path = tmp_path / name
+        path.write_text(format_calibration(CalibrationFile(*nominal.arms, cell_hash=recorded), "test"))
+        check, calibration = check_servo_calibration(cell, path, nominal_is_true=False)
+        assert check.status == FAIL and found in check.found and "dualarm calibrate" in check.fix
+        assert calibration is None  # the arms are not moved through another cell's limits
+    check, _ = check_servo_calibration(cell, tmp_path / "missing.toml", nominal_is_true=False)
+    assert check.status == FAIL and "not found" in check.found
+    mine = tmp_path / "mine.toml"
+    mine.write_text(format_calibration(CalibrationFile(*nominal.arms, cell_hash=cell.hash), "test"))
+    check, calibration = check_servo_calibration(cell, mine, nominal_is_true=False)
+    assert check.status == PASS and calibration is not None and calibration.cell_hash == cell.hash
+
+
+def test_a_camera_calibration_for_another_cell_fails_and_says_to_measure_this_one(cell, tmp_path):
+    model = CameraModel.from_config(cell)
+    assert check_camera_calibration(cell, None, nominal_is_true=True)[0].status == PASS
+    assert check_camera_calibration(cell, None, nominal_is_true=False)[0].status == FAIL
+    other, mine = tmp_path / "other.toml", tmp_path / "mine.toml"
+    other.write_text(calibration_toml(model, 0.1, 9, "test", OTHER_CELL))
+    mine.write_text(calibration_toml(model, 0.1, 9, "test", cell.hash))
+    check, fitted = check_camera_calibration(cell, other, nominal_is_true=False)
+    assert check.status == FAIL and f"made for cell {OTHER_CELL}" in check.found and fitted is None
+    assert "dualarm calibrate-camera" in check.fix
+    check, fitted = check_camera_calibration(cell, mine, nominal_is_true=False)
+    assert check.status == PASS and fitted is not None
+
+
+# -- the command -----------------------------------------------------------------------------------
+
+
+def test_doctor_on_the_virtual_cell_passes_every_check_and_exits_0(capsys):
+    code = main(["doctor", "--virtual", "--time-scale", "8", "--json"])
+    out = capsys.readouterr().out
+    report = json.loads(out)
+    assert code == 0, out
+    assert set(report) == {"ok", "virtual", "ports", "cameras", "checks", "failed"}
+    assert report["ok"] and report["virtual"] and report["failed"] == []
+    assert [c["name"] for c in report["checks"]] == list(CHECKS)
+    assert all(c["status"] == PASS and c["found"] and not c["fix"] for c in report["checks"])
+    assert any("virtual SSC-32" in p["description"] for p in report["ports"])
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--virtual", "--camera", "realsense"], "--camera names the real cell's camera"),
+        (["--preset", "wide"], "they need --virtual"),
+        (["--virtual", "--port", "/dev/ttyUSB0"], "not allowed with argument"),
+    ],
+)
+def test_doctor_refuses_flags_that_contradict_each_other_with_one_line_and_exit_2(argv, message, capsys):
+    assert main(["doctor", *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
