@@ -251,7 +251,7 @@ def format_calibration(c: CalibrationFile, header: str) -> str:
     """The TOML text of a calibration file (the loader reads it back to the same values)."""
     lines = [f"# {line}".rstrip() for line in header.splitlines()]
     if c.cell_hash:
-        lines += ["", f"cell_hash = {c.cell_hash!r}"]
+        lines += ["", f'cell_hash = "{c.cell_hash}"']
     for arm in ARMS:
         for name in SERVOS:
             s = getattr(getattr(c, arm), name)

@@ -34,7 +34,7 @@ def calibration_toml(camera: CameraModel, rms: float, n: int, header: str, cell_
         [
             *(f"# {line}" for line in header.splitlines()),
             "",
-            *([f"cell_hash = {cell_hash!r}", ""] if cell_hash else []),
+            *([f'cell_hash = "{cell_hash}"', ""] if cell_hash else []),
             "[camera]",
             f"position_mm = [{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}]",
             f"fovy_deg = {math.degrees(camera.fovy):.4f}",

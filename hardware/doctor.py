@@ -45,7 +45,7 @@ from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.eye import Eye
 from hardware.calibration import SERVOS, Calibration, load_calibration
-from hardware.camera import Camera, open_camera
+from hardware.camera import Camera, CameraError, open_camera
 from hardware.camera_calibration import load_camera_calibration, read_camera_calibration
 from hardware.errors import HardwareError, PortBusyError, PortNotFoundError, PulseLimitError, ReplyError
 from hardware.real_cell import SETTLE
@@ -114,7 +114,8 @@ def failed(name: str, found: str, fix: str) -> Check:
 
 
 def skipped(name: str, needs: str) -> Check:
-    return Check(name, SKIP, f"not checked: it needs {needs}", f"fix {needs} first")
+    """A check not made: the part it needs failed (that line says the fix)."""
+    return Check(name, SKIP, f"not checked: it needs {needs}")
 
 
 @dataclass
@@ -332,13 +333,16 @@ def _misreported(driver: SSC32, sent: dict[int, int], names: dict[int, str]) -> 
 # -- the camera ------------------------------------------------------------------------------------
 
 
+_CAMERA_FIX = "check the camera's USB cable (a D435 wants a USB 3 port), then run doctor again"
+
+
 def check_camera(camera: Camera, cell: CellConfig) -> Check:
     """Colour and depth frames at cell.toml's resolution, the depth aligned to the colour and mostly measured."""
     name, (w, h) = "camera", (cell.camera.width, cell.camera.height)
     try:
         rgb, depth = camera.read_with_depth()
     except HardwareError as exc:
-        return failed(name, str(exc), "check the camera's USB cable (a D435 wants USB 3), then run doctor again")
+        return failed(name, str(exc), _CAMERA_FIX)
     if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
         return failed(
             name,
@@ -456,6 +460,8 @@ def check_goal_card(eye: Eye) -> Check:
     name = "goal card"
     try:
         xy, yaw = eye.goal()
+    except CameraError as exc:
+        return failed(name, str(exc), _CAMERA_FIX)
     except VisionError as exc:
         return failed(
             name,
@@ -483,6 +489,8 @@ def check_gripper_card(eye: Eye, arms: ServoArms, arm: int, pause: Callable[[flo
                 name,
                 f"grasp point seen at ({_mm(seen)}) mm, held over ({_mm(xy)}) mm",
             )
+        except CameraError as exc:
+            check = failed(name, str(exc), _CAMERA_FIX)
         except VisionError as exc:
             check = failed(
                 name,

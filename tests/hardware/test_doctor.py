@@ -8,15 +8,20 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
+from PIL import Image
+from test_real_path_imports import ROOT, WITHOUT_SIMULATOR
 
 from dualarm_sim.cli import main
 from dualarm_sim.perception.camera_model import CameraModel
-from dualarm_sim.perception.eye import Eye
+from dualarm_sim.perception.eye import OBSERVATION_FRAMES, Eye
 from hardware.calibration import CalibrationFile, format_calibration, load_calibration
-from hardware.camera import Camera
+from hardware.camera import STALE_FRAMES, Camera, open_camera
 from hardware.camera_calibration import calibration_toml
 from hardware.deploy import VIRTUAL_REPLY_TIMEOUT_S
 from hardware.doctor import (
@@ -53,6 +58,18 @@ def rig(cell):
     assert rig.ssc32.error is None
 
 
+@pytest.fixture(scope="module")
+def webcam(rig, tmp_path_factory):
+    """`--camera opencv:PATH` of an image sequence of the virtual cell as it lies (the goal card laid, the arms
+    parked): a colour camera without depth, through the real OpenCV driver. Its spec."""
+    folder = tmp_path_factory.mktemp("webcam")
+    Image.fromarray(rig.camera.read()).save(folder / "frame00.png")
+    # the camera check's read and the goal card's look, each read skipping STALE_FRAMES
+    for i in range(1, (STALE_FRAMES + 1) * (1 + OBSERVATION_FRAMES)):
+        os.link(folder / "frame00.png", folder / f"frame{i:02d}.png")
+    return f"opencv:{folder / 'frame%02d.png'}"
+
+
 @pytest.fixture
 def arms(rig, cell):
     """The arms on the virtual board, connected; the board's faults cleared afterwards."""
@@ -61,18 +78,6 @@ def arms(rig, cell):
     yield arms
     rig.ssc32.clear_faults()
     arms.disconnect()
-
-
-class ColourOnly(Camera):
-    """The virtual camera's colour frames and no depth: a webcam (`--camera opencv:N`) over the same table."""
-
-    has_depth = False
-
-    def __init__(self, camera: Camera) -> None:
-        self.model, self._camera = camera.model, camera
-
-    def read(self) -> np.ndarray:
-        return self._camera.read()
 
 
 class Covered(Camera):
@@ -150,10 +155,31 @@ def test_the_virtual_camera_streams_colour_and_depth_at_the_cells_resolution(rig
     assert check.status == PASS and "colour and depth 640 x 480" in check.found
 
 
-def test_a_camera_without_depth_fails_and_says_to_use_a_depth_camera(rig, cell):
-    check = check_camera(ColourOnly(rig.camera), cell)
-    assert check.status == FAIL and "no depth" in check.found and "--camera realsense" in check.fix
-    assert check_goal_card(Eye(ColourOnly(rig.camera), cell)).status == PASS  # the goal card needs colour only
+def test_a_camera_without_depth_fails_and_says_to_use_a_depth_camera(webcam, cell):
+    with open_camera(webcam, cell) as camera:
+        check = check_camera(camera, cell)
+        assert check.status == FAIL and "no depth (OpenCVCamera)" in check.found and "--camera realsense" in check.fix
+        assert check_goal_card(Eye(camera, cell)).status == PASS  # the goal card needs colour only
+
+
+def test_doctor_on_a_serial_port_runs_without_mujoco_and_fails_what_the_cell_lacks(webcam, scripted):
+    """The real path (`--port`, an OpenCV camera) in an interpreter without the simulator, against a board that
+    answers VER but takes no pulse (QP reads 0), and a colour camera."""
+    proc = subprocess.run(
+        [sys.executable, "-c", WITHOUT_SIMULATOR, "doctor", "--port", scripted.port, "--camera", webcam, "--json"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 1, proc.stderr
+    status = {c["name"]: c for c in json.loads(proc.stdout)["checks"]}
+    assert status["serial port"]["status"] == PASS and status["SSC-32"]["status"] == PASS
+    assert status["left arm channels"]["status"] == FAIL and "reports no pulse" in status["left arm channels"]["found"]
+    assert status["camera"]["status"] == FAIL and "no depth" in status["camera"]["found"]
+    assert status["goal card"]["status"] == PASS
+    assert status["left gripper card"]["status"] == SKIP
+    assert proc.stderr.startswith("dualarm doctor: the arms will move")
 
 
 def test_no_camera_fails_the_camera_and_skips_what_needs_it(tmp_path, capsys):
