@@ -79,6 +79,8 @@ def _render(report: Report) -> list[Table | str]:
         table.add_column(name)
     for check in report.checks:
         table.add_row(STATUS[check.status], check.name, escape(check.found), escape(check.fix))
-    failed = sum(not c.passed for c in report.checks)
-    verdict = "[green]every check passed[/]" if report.ok else f"[bold red]{failed} of {len(report.checks)} failed[/]"
+    failed, skipped = (sum(c.status == status for c in report.checks) for status in ("fail", "skip"))
+    verdict = "[green]every check passed[/]" if report.ok else f"[bold red]{failed} failed[/]"
+    if skipped:
+        verdict += f", {skipped} not checked (each needs a part that failed)"
     return [escape(f"serial ports: {ports}"), escape(f"cameras: {cameras}"), table, verdict]
