@@ -6,9 +6,9 @@ devices that open), then check each part the way deploy will use it:
 
 - the serial port exists, and an SSC-32 answers VER on it at the baud rate (when it does not, the other
   rates the board can be set to are tried, so the fix can name the one it answers at);
-- each channel of both arms takes a pulse and reports it back (QP): a servo that is off gets the park
-  pose's pulse (as deploy's start homes it), then every channel is moved NUDGE_US off its pulse and back,
-  through the driver's limits (the servo calibration's pulse range and speed limit);
+- each channel of both arms takes a pulse and reports it back (QP): the arm goes to the park pose as
+  deploy's start brings it (homed where a servo is off), then every channel is moved NUDGE_US off its
+  pulse and back, through the driver's limits (the servo calibration's pulse range and speed limit);
 - the camera streams colour and depth at cell.toml's resolution, and the intrinsics it measures with
   (`camera.model`: the device's own where the driver reads them) against cell.toml's pinhole;
 - the goal card and each gripper card are seen (`perception.eye.Eye`), each arm holding its gripper,
@@ -283,16 +283,15 @@ def _firmware(port: str, baudrate: int, **options: Any) -> str:
 
 
 def check_channels(arms: ServoArms, arm: int, pause: Callable[[float], None] = time.sleep) -> Check:
-    """Each channel of `arm` takes a pulse and reports it back (QP): off servos homed to the park pose, then
-    every channel NUDGE_US off its pulse and back, each move within the driver's limits and waited for."""
+    """Each channel of `arm` takes a pulse and reports it back (QP): the arm parked (`park`; homed pulses read
+    back), then every channel NUDGE_US off its pulse and back, each move within the driver's limits."""
     name, driver = f"{ARMS[arm]} arm channels", arms.driver
     channels = arms.calibration.channels[arm]
     names = {ch: f"{ARMS[arm]} {servo}" for ch, servo in zip(channels, SERVOS, strict=True)}
     try:
-        if any(driver.position(ch) is None for ch in channels):  # as deploy's start: the park pose's pulses
-            sent = arms.home(arm, moves.park_pose(arms.config, arm), arms.config.arm.gripper_opening).pulses
-            pause(SETTLE)
-            wrong = _misreported(driver, sent, names)
+        homed = park(arms, arm, pause)
+        if homed is not None:
+            wrong = _misreported(driver, homed, names)
             if wrong:
                 return failed(name, wrong, _CHANNEL_FIX)
         start = {ch: driver.position(ch) or 0 for ch in channels}
@@ -310,6 +309,19 @@ def check_channels(arms: ServoArms, arm: int, pause: Callable[[float], None] = t
         return failed(name, str(exc), "check the SSC-32's line (cable, baud) and power, then run doctor again")
     shown = ", ".join(map(str, channels))
     return passed(name, f"channels {shown} ({SERVOS[0]} .. {SERVOS[-1]}): each took a pulse and reported it back")
+
+
+def park(arms: ServoArms, arm: int, pause: Callable[[float], None] = time.sleep) -> dict[int, int] | None:
+    """`arm` to the park pose, gripper open, as deploy's start brings it: within the speed limits, or, where a
+    servo is off (its position unknown), homed at the servos' own speed; the pulses homed (None: moved)."""
+    q, opened = moves.park_pose(arms.config, arm), arms.config.arm.gripper_opening
+    if all(arms.driver.position(ch) is not None for ch in arms.calibration.channels[arm]):
+        arms.write(arm, q, opened)
+        arms.wait()
+        return None
+    sent = arms.home(arm, q, opened).pulses
+    pause(SETTLE)  # the SSC-32 reports a home done at once; the servos take their own time
+    return sent
 
 
 _CHANNEL_FIX = (
@@ -476,12 +488,11 @@ def check_gripper_card(eye: Eye, arms: ServoArms, arm: int, pause: Callable[[flo
     """The arm's gripper card is seen with the gripper held up to the camera (`show_pose`), the arm parked
     before and after."""
     name, cell = f"{ARMS[arm]} gripper card", arms.config
-    opened, park = cell.arm.gripper_opening, moves.park_pose(cell, arm)
     try:
         xy, q = show_pose(cell, arms.calibration, arm)
-        for target in (park, q):
-            arms.write(arm, target, opened)
-            arms.wait()
+        park(arms, arm, pause)
+        arms.write(arm, q, cell.arm.gripper_opening)
+        arms.wait()
         pause(SETTLE)
         try:
             seen, _ = eye.gripper(arm)
@@ -498,8 +509,7 @@ def check_gripper_card(eye: Eye, arms: ServoArms, arm: int, pause: Callable[[flo
                 f"stick the {ARMS[arm]} gripper's card (ArUco id {1 + arm}, `dualarm markers`) flat on its servo's "
                 f"top, facing up, and light the table",
             )
-        arms.write(arm, park, opened)
-        arms.wait()
+        park(arms, arm, pause)
         return check
     except HardwareError as exc:
         return failed(name, str(exc), "check the SSC-32's line and power, then run doctor again")

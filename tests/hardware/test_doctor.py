@@ -128,13 +128,14 @@ def test_the_ssc32_answers_at_its_baud_rate_and_a_wrong_one_fails_naming_the_rig
     assert len(rig.ssc32.misread) > misread  # the board got bytes at 115200 and could read none of them
 
 
-def test_every_channel_of_both_arms_takes_a_pulse_and_reports_it_back(rig, arms):
+def test_every_channel_of_both_arms_takes_a_pulse_and_reports_it_back(rig, arms, cell):
     for arm in (0, 1):
         check = check_channels(arms, arm, rig.pause)
         assert check.status == PASS, check
-    # the arms were left where they were found: the pulses read back are the ones they had
-    back = arms.driver.query_pulses(sorted(arms.driver.config.limits))
-    assert all(abs(back[ch] - arms.driver.position(ch)) < 10 for ch in back)
+    # both arms are left parked: the pulses read back are the park pose's
+    for arm in (0, 1):
+        parked = arms.calibration.pulses(arm, _park(cell, arm), cell.arm.gripper_opening)
+        assert arms.driver.query_pulses(sorted(parked)) == {ch: 10 * (p // 10) for ch, p in parked.items()}
 
 
 def test_a_channel_that_reports_another_pulse_fails_naming_it(rig, arms, cell):
@@ -180,6 +181,31 @@ def test_doctor_on_a_serial_port_runs_without_mujoco_and_fails_what_the_cell_lac
     assert status["goal card"]["status"] == PASS
     assert status["left gripper card"]["status"] == SKIP
     assert proc.stderr.startswith("dualarm doctor: the arms will move")
+
+
+class Altered(Camera):
+    """The virtual camera's frames changed by `alter(rgb, depth)`: another mode, a depth stream gone blank."""
+
+    has_depth = True
+
+    def __init__(self, camera: Camera, alter) -> None:
+        self.model, self._camera, self._alter = camera.model, camera, alter
+
+    def read_with_depth(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._alter(*self._camera.read_with_depth())
+
+
+@pytest.mark.parametrize(
+    "alter, found, fix",
+    [
+        (lambda rgb, depth: (rgb[::2, ::2], depth[::2, ::2]), "colour frames of 320 x 240", "width and height"),
+        (lambda rgb, depth: (rgb, depth[::2, ::2]), "depth frames of 320 x 240", "rs.align"),
+        (lambda rgb, depth: (rgb, np.full_like(depth, np.nan)), "depth at 0 %", "IR emitter"),
+    ],
+)
+def test_a_camera_in_another_mode_or_without_depth_readings_fails_with_its_fix(rig, cell, alter, found, fix):
+    check = check_camera(Altered(rig.camera, alter), cell)
+    assert check.status == FAIL and found in check.found and fix in check.fix
 
 
 def test_no_camera_fails_the_camera_and_skips_what_needs_it(tmp_path, capsys):
