@@ -11,6 +11,7 @@ import math
 import os
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -228,6 +229,12 @@ def test_intrinsics_off_cell_tomls_fail_with_the_field_to_write(cell):
     check = check_intrinsics(wider, cell, calibrated=False)
     assert check.status == FAIL and "%" in check.found
     assert f"fovy_deg = {math.degrees(wider.fovy):.2f}" in check.fix
+    # a lens off the image centre (as a D435's colour stream reports its own): a camera calibration takes it in
+    off = SimpleNamespace(focal=nominal.focal, fovy=nominal.fovy, centre=nominal.centre + np.array([5.0, -1.0]))
+    check = check_intrinsics(off, cell, calibrated=False)
+    assert check.status == FAIL and "(+5.0, -1.0) px off the image centre" in check.found
+    assert "dualarm calibrate-camera" in check.fix
+    assert check_intrinsics(off, cell, calibrated=True).status == PASS
 
 
 # -- the cards -------------------------------------------------------------------------------------
