@@ -167,6 +167,7 @@ def test_calibrate_measures_the_map_of_the_servos_it_jogs_and_writes_a_loadable_
     with SSC32(config) as driver:
         result = calibrate(driver, cell, out, ask=User(truth), say=said.append)
     assert load_calibration(cell, out) == result
+    assert result.cell_hash == cell.hash  # the file names the cell it measured (what `dualarm doctor` checks)
     rng = np.random.default_rng(3)
     limits = np.array(cell.arm.joint_limits.as_rows())
     for arm in range(len(ARMS)):

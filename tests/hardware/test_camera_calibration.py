@@ -93,7 +93,10 @@ def test_calibrate_camera_on_the_virtual_cell_reports_the_mount_offset(tmp_path)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert np.allclose(out["shift_from_cell_mm"], [12, -8, 15], atol=[1, 1, 3]) and len(out["marks"]) == 6
-    assert (tmp_path / "cam.toml").is_file()
+    from dualarm_sim.config import load_config
+    from hardware.camera_calibration import read_camera_calibration
+
+    assert read_camera_calibration(tmp_path / "cam.toml").cell_hash == load_config().hash  # doctor checks it
     bad = subprocess.run([*run, "--camera-offset", "12,-8"], capture_output=True, text=True, cwd=tmp_path)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     assert "argument --camera-offset: must be X,Y,Z" in bad.stderr
