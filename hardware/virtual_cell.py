@@ -179,8 +179,10 @@ class VirtualSSC32:
         stuck_channel: `channel` through the next `count` moves that send it a pulse."""
         if fault not in FAULTS:
             raise ValueError(f"unknown fault {fault!r} (one of {', '.join(FAULTS)})")
-        if (fault == "stuck_channel") != (channel is not None and 0 <= channel <= 31):
-            raise ValueError(f"the fault {fault!r} takes a channel 0..31 only if it is stuck_channel, got {channel!r}")
+        if fault == "stuck_channel" and not (channel is not None and 0 <= channel <= 31):
+            raise ValueError(f"stuck_channel needs the channel (0..31) it holds, got {channel!r}")
+        if fault != "stuck_channel" and channel is not None:
+            raise ValueError(f"only stuck_channel takes a channel, not {fault!r}")
         with self._lock:
             self._faults[fault] = math.inf if count is None else count
             if channel is not None:
