@@ -47,7 +47,14 @@ from dualarm_sim.perception.eye import Eye
 from hardware.calibration import SERVOS, Calibration, load_calibration
 from hardware.camera import Camera, CameraError, open_camera
 from hardware.camera_calibration import load_camera_calibration, read_camera_calibration
-from hardware.errors import HardwareError, PortBusyError, PortNotFoundError, PulseLimitError, ReplyError
+from hardware.errors import (
+    HardwareError,
+    NoReplyError,
+    PortBusyError,
+    PortNotFoundError,
+    PulseLimitError,
+    ReplyError,
+)
 from hardware.real_cell import SETTLE
 from hardware.servo_arms import ServoArms
 from hardware.ssc32 import QP_RESOLUTION_US, SSC32, SSC32Config
@@ -199,7 +206,8 @@ def cameras() -> list[dict]:
     import cv2
 
     if sys.platform.startswith("linux"):
-        indices = sorted(int(p[len("/dev/video") :]) for p in glob.glob("/dev/video*") if p[10:].isdigit())
+        nodes = (p.removeprefix("/dev/video") for p in glob.glob("/dev/video*"))
+        indices = sorted(int(n) for n in nodes if n.isdigit())
     else:
         indices = list(range(10))
     for index in indices:
@@ -219,9 +227,8 @@ def check_port(port: str | None, ports: list[dict]) -> tuple[Check, str | None]:
     if port is None:
         usb = [p for p in ports if p["usb"]]
         if len(usb) == 1:
-            return passed(name, f"{usb[0]['device']} ({usb[0]['description']}), the one USB serial port"), usb[0][
-                "device"
-            ]
+            only = usb[0]
+            return passed(name, f"{only['device']} ({only['description']}), the one USB serial port"), only["device"]
         if not usb:
             return failed(
                 name,
@@ -254,7 +261,8 @@ def check_ssc32(port: str, baudrate: int, **options: Any) -> Check:
     except PortBusyError as exc:
         return failed(name, str(exc), "close the program that holds the port, or join the 'dialout' group")
     except ReplyError as exc:
-        heard = exc
+        heard = "no answer" if isinstance(exc, NoReplyError) else "a garbled answer"
+        reply = exc
     except HardwareError as exc:  # it answered, but as another device, or the port failed
         return failed(name, str(exc), "give --port the SSC-32's port")
     for other in SSC32_BAUD_RATES:
@@ -266,12 +274,12 @@ def check_ssc32(port: str, baudrate: int, **options: Any) -> Check:
             continue
         return failed(
             name,
-            f"no answer at {baudrate} baud; {firmware} answers at {other} baud",
+            f"{heard} at {baudrate} baud; {firmware} answers at {other} baud",
             f"give --baud {other}, or set the board to {baudrate} baud (its baud button; SSC-32U user guide, 'Baud')",
         )
     return failed(
         name,
-        f"{heard}; no answer at any of {', '.join(map(str, SSC32_BAUD_RATES))} baud",
+        f"{reply}; no answer at any of {', '.join(map(str, SSC32_BAUD_RATES))} baud",
         "power the SSC-32's logic (its LED lights), check the USB cable, and that --port is the SSC-32's",
     )
 
