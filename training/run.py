@@ -113,8 +113,7 @@ def run(settings: RunSettings, cell: CellConfig, progress: Progress = quiet) -> 
     """Train, save, evaluate on the EVAL_SEED tasks, save with the evaluation, plot the curves.
 
     The robust recipe (`robust`): first the plain policy (improved_<arch>, noise-free, into OUT-plain), then
-    that policy fine-tuned on the noise (ROBUST_FINETUNE, into OUT); `steps` and `refine_steps` are the
-    fine-tuning's."""
+    that policy fine-tuned on the noise (ROBUST_FINETUNE, into OUT); `steps` and `refine_steps` budget each stage."""
     if not robust(settings):
         return _run(settings, cell, progress)
     arch = settings.arch

@@ -1,0 +1,95 @@
+"""`dualarm train --randomize`: the robust recipe, and that what it makes beats plain training on its own noise."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from dualarm_sim.config import ASSETS_DIR
+from dualarm_sim.evaluation import EvalSettings, run_tasks
+from dualarm_sim.noise import load_noise_profile
+
+CHECKPOINTS = ASSETS_DIR.parent / "checkpoints"
+HELD_OUT = 4242  # a task seed no training run or shipped figure drew from
+
+
+def dualarm(*args, cwd):
+    return subprocess.run(
+        [sys.executable, "-m", "dualarm_sim.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+
+
+def success(checkpoint, cell, noise, episodes=1000):
+    from training.policy import DQNPolicy
+
+    policy = DQNPolicy(checkpoint, cell)
+    settings = EvalSettings(noise=None if noise is None else load_noise_profile(noise))
+    return run_tasks(policy.for_env, "b", cell, HELD_OUT, episodes, settings, encoding=policy.encoding).summary()[
+        "success_rate"
+    ]
+
+
+def test_train_randomize_fine_tunes_its_own_plain_policy_on_the_deploy_modes_noise(tmp_path):
+    proc = dualarm(
+        "train",
+        "--arch",
+        "b",
+        "--randomize",
+        "--deploy",
+        "open-loop",
+        "--steps",
+        "64",
+        "--refine-steps",
+        "0",
+        "--eval-episodes",
+        "2",
+        "--out",
+        "rob",
+        "--json",
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    plain = json.loads((tmp_path / "rob-plain" / "policy.json").read_text())
+    tuned = json.loads((tmp_path / "rob" / "policy.json").read_text())
+    assert plain["noise"] is None and plain["hyperparams"]["name"] == "improved_b"
+    assert tuned["noise"]["name"] == "wide_fitted" and tuned["hyperparams"]["name"] == "finetune_robust"
+    assert tuned["init"]["checkpoint"] == "rob-plain"
+    report = json.loads(proc.stdout)
+    assert report["plain"]["out"] == "rob-plain" and report["steps"] == 128
+
+
+def test_train_deploy_mode_picks_the_noise_the_policy_will_meet():
+    from dualarm_sim.commands import build_parser
+    from dualarm_sim.commands.train import DEPLOY_NOISE
+
+    parser = build_parser()
+    assert parser.parse_args(["train", "--arch", "b", "--randomize"]).deploy == "closed-loop"
+    assert DEPLOY_NOISE == {"closed-loop": "wide_closed_loop", "open-loop": "wide_fitted"}
+    assert parser.parse_args(["train", "--arch", "b", "--randomize", "--deploy", "open-loop"]).deploy == "open-loop"
+
+
+def test_the_shipped_robust_policy_beats_plain_training_on_its_own_noise_and_keeps_the_clean_cell(cell):
+    # arch_b_randomized is what `dualarm train --arch b --randomize` makes (its policy.json's noise: the
+    # camera-guided profile); arch_b is the plain policy. Measured on 1000 held-out tasks: about 5.5 points
+    # apart on that noise; a randomized run no better than plain training fails here.
+    robust, plain = CHECKPOINTS / "arch_b_randomized", CHECKPOINTS / "arch_b"
+    noise = json.loads((robust / "policy.json").read_text())["noise"]["name"]
+    assert success(robust, cell, noise) >= success(plain, cell, noise) + 0.03
+    assert success(robust, cell, None, episodes=500) >= 0.99
+
+
+@pytest.mark.slow
+def test_the_recipe_beats_plain_training_on_its_noise_for_a_fresh_seed(tmp_path, cell):
+    proc = dualarm("train", "--arch", "b", "--randomize", "--seed", "7", "--out", "rob", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (
+        success(tmp_path / "rob", cell, "wide_closed_loop")
+        >= success(CHECKPOINTS / "arch_b", cell, "wide_closed_loop") + 0.03
+    )
+    assert success(tmp_path / "rob", cell, None) >= 0.99
