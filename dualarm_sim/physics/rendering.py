@@ -2,7 +2,12 @@
 
 One renderer setup for every user of the images (the virtual camera of deploy, recordings, rendered
 sensing): no multisampling, shadows, reflections or skybox. A software (Mesa) render is about 2.5x
-faster without multisampling, and a third faster again without the rest, none of which a camera shows.
+faster without multisampling, and a third faster again without the rest, none of which a camera shows;
+without the shadow map (4096² texels, unused with shadows off) a renderer starts in 30 ms, not 0.7 s.
+
+A scene at rest is rendered once: a camera's frames of a still cell differ by the sensor's noise alone
+(`camera_noise`), so the frames of a look (perception averages several) and of a calibration mark
+reuse one render, each with its own noise drawn, which is what rendering each anew gives, pixel for pixel.
 """
 
 from __future__ import annotations
@@ -38,6 +43,10 @@ class TopCamera:
         self.width, self.height = width, height
         self._renderer: mujoco.Renderer | None = None
         self._model: mujoco.MjModel | None = None
+        self._shown = b""  # `_scene_key` of the scene rendered last
+        self._colour: np.ndarray | None = None
+        self._depth: np.ndarray | None = None
+        self.renders = 0  # the scenes rendered (a frame of a scene seen before is not one)
 
     def frames(
         self,
@@ -51,25 +60,36 @@ class TopCamera:
         metres along the optical axis (else None). `lock` is held while the scene is read from `data`, when
         another thread steps it (the virtual SSC-32)."""
         with lock if lock is not None else nullcontext():
-            renderer = self._scene(model, data, camera)
-        colour = renderer.render().copy()
+            shown = _scene_key(model, data, camera)
+            if self._renderer is None or self._model is not model or shown != self._shown:
+                self._scene(model, data, camera)
+                self._shown, self._colour, self._depth = shown, None, None
+        renderer = self._renderer
+        assert renderer is not None  # made by _scene
+        if self._colour is None:
+            self._colour = renderer.render().copy()
+            self.renders += 1
         if not depth:
-            return colour, None
-        renderer.enable_depth_rendering()
-        try:
-            return colour, renderer.render().copy()
-        finally:
-            renderer.disable_depth_rendering()
+            return self._colour.copy(), None
+        if self._depth is None:
+            renderer.enable_depth_rendering()
+            try:
+                self._depth = renderer.render().copy()
+            finally:
+                renderer.disable_depth_rendering()
+        return self._colour.copy(), self._depth.copy()
 
     def _scene(self, model: mujoco.MjModel, data: mujoco.MjData, camera: int) -> mujoco.Renderer:
         if self._renderer is None or self._model is not model:
             self.close()
             quality = model.vis.quality
-            samples, quality.offsamples = quality.offsamples, 0  # the context reads it once, at creation
+            # The context reads both once, at creation.
+            samples, quality.offsamples = quality.offsamples, 0
+            shadows, quality.shadowsize = quality.shadowsize, 0
             try:
                 self._renderer = mujoco.Renderer(model, self.height, self.width)
             finally:
-                quality.offsamples = samples
+                quality.offsamples, quality.shadowsize = samples, shadows
             self._model = model
         self._renderer.update_scene(data, camera=camera)
         for flag in _OFF:
@@ -81,6 +101,15 @@ class TopCamera:
             self._renderer.close()
             self._renderer = None
             self._model = None
+            self._shown, self._colour, self._depth = b"", None, None
+
+
+def _scene_key(model: mujoco.MjModel, data: mujoco.MjData, camera: int) -> bytes:
+    """What a frame of `camera` shows, as bytes: where every drawn thing and light is, and its colour."""
+    shown = (data.geom_xpos, data.geom_xmat, data.site_xpos, data.site_xmat, data.cam_xpos, data.cam_xmat)
+    lit = (data.light_xpos, data.light_xdir, model.light_diffuse, model.light_ambient, model.light_specular)
+    looks = (model.geom_rgba, model.geom_size, model.mat_rgba, model.site_rgba, model.site_size)
+    return camera.to_bytes(4, "little") + b"".join(a.tobytes() for a in (*shown, *lit, *looks))
 
 
 class CellCamera:
@@ -107,6 +136,7 @@ class CellCamera:
         self.model = CameraModel.from_config(config if config is not None else physics.config)
         self._lock = lock
         self._top = TopCamera(self.model.width, self.model.height)
+        self._exposed: tuple[int, np.ndarray] | None = None  # (renders, the last scene's frame through the lens)
         self.noise, self.rng = noise, rng if rng is not None else np.random.default_rng()  # a Variation's camera
 
     def read(self) -> np.ndarray:
@@ -116,7 +146,11 @@ class CellCamera:
         """The colour frame and the aligned depth frame (m along the optical axis), as a D435 gives both."""
         p = self.physics
         frame, depth_frame = self._top.frames(p.model, p.data, p.scene.camera, depth=depth, lock=self._lock)
-        return (frame, depth_frame) if self.noise is None else camera_noise(frame, depth_frame, self.noise, self.rng)
+        if self.noise is None:
+            return frame, depth_frame
+        if self._exposed is None or self._exposed[0] != self._top.renders:  # the lens's part: the same each frame
+            self._exposed = (self._top.renders, exposed(frame, self.noise))
+        return sensor_noise(self._exposed[1], depth_frame, self.noise, self.rng)
 
     def close(self) -> None:
         self._top.close()
@@ -169,17 +203,30 @@ def camera_noise(
     """A rendered frame (and depth frame) as the variation `v`'s camera takes it: exposure, defocus, sensor
     noise on the colours, noise on the depth. A render is exact; a camera is not, and perception must
     hold on what a camera gives."""
+    return sensor_noise(exposed(frame, v), depth, v, rng)
+
+
+def exposed(frame: np.ndarray, v: Variation) -> np.ndarray:
+    """A rendered frame through `v`'s lens: its exposure and defocus (float32), the same for every frame of a
+    still scene."""
     import cv2
 
     image = frame.astype(np.float32) * np.float32(v.first("camera.exposure_scale"))
     blur = v.first("camera.blur_px")
-    if blur > 0:
-        image = cv2.GaussianBlur(image, (0, 0), blur)
-    image += _normals(image.shape, rng) * np.float32(v.first("camera.pixel_noise"))
-    noisy = np.clip(np.rint(image), 0, 255).astype(np.uint8)
+    return cv2.GaussianBlur(image, (0, 0), blur) if blur > 0 else image
+
+
+def sensor_noise(
+    image: np.ndarray, depth: np.ndarray | None, v: Variation, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """One frame's sensor noise on an `exposed` image (left as it is) and on the depth frame, drawn from `rng`."""
+    noisy = _normals(image.shape, rng) * np.float32(v.first("camera.pixel_noise"))
+    noisy += image
+    np.rint(noisy, out=noisy)
+    frame = np.clip(noisy, 0, 255, out=noisy).astype(np.uint8)
     if depth is None:
-        return noisy, None
-    return noisy, depth + _normals(depth.shape, rng) * np.float32(1e-3 * v.first("camera.depth_noise_mm"))
+        return frame, None
+    return frame, depth + _normals(depth.shape, rng) * np.float32(1e-3 * v.first("camera.depth_noise_mm"))
 
 
 _NORMALS = np.random.default_rng(20261216).standard_normal(4 * 640 * 480 * 3, dtype=np.float32)  # 15 MB
