@@ -160,11 +160,17 @@ def still_frame(
     camera: Any, depth: bool = False, frames: int = FRAMES_PER_MARK
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """The mean of `frames` frames (and depth frames) of a scene at rest: the sensor's noise averages out."""
-    colour, distance = [], []
-    for _ in range(frames):
+    colour: np.ndarray | None = None
+    distance: np.ndarray | None = None
+    for _ in range(frames):  # summed in order as they come: np.mean's sum (its types too), without the stack
         frame, depth_frame = camera.read_with_depth() if depth else (camera.read(), None)
-        colour.append(frame.astype(np.float32))
+        colour = frame.astype(np.float32) if colour is None else np.add(colour, frame, out=colour)
         if depth_frame is not None:
-            distance.append(depth_frame)
-    mean = np.clip(np.rint(np.mean(colour, axis=0)), 0, 255).astype(np.uint8)
-    return mean, np.mean(distance, axis=0) if distance else None
+            distance = (
+                depth_frame.astype(np.result_type(depth_frame, np.float32))
+                if distance is None
+                else np.add(distance, depth_frame, out=distance)
+            )
+    assert colour is not None  # frames >= 1
+    mean = np.clip(np.rint(colour / np.float32(frames)), 0, 255).astype(np.uint8)
+    return mean, None if distance is None else distance / np.float32(frames)

@@ -37,12 +37,12 @@ class TopCamera:
     """RGB and depth frames of a cell's `top` camera at width x height pixels.
 
     The renderer belongs to the thread that made it (a GL context does) and to one compiled model; a
-    recomposed cell (a randomized one) gets a new renderer at its first frame."""
+    recomposed cell (a randomized one) gets a new renderer at its first frame, in the thread's one GL
+    context of this size (the first renderer in a context costs 0.8 s in Mesa, a later one 20 ms)."""
 
     def __init__(self, width: int, height: int):
         self.width, self.height = width, height
-        self._renderer: mujoco.Renderer | None = None
-        self._model: mujoco.MjModel | None = None
+        self._renderer: _Renderer | None = None
         self._shown = b""  # `_scene_key` of the scene rendered last
         self._colour: np.ndarray | None = None
         self._depth: np.ndarray | None = None
@@ -61,47 +61,96 @@ class TopCamera:
         another thread steps it (the virtual SSC-32)."""
         with lock if lock is not None else nullcontext():
             shown = _scene_key(model, data, camera)
-            if self._renderer is None or self._model is not model or shown != self._shown:
-                self._scene(model, data, camera)
+            if self._renderer is None or self._renderer.model is not model or shown != self._shown:
+                if self._renderer is None or self._renderer.model is not model:
+                    self.close()
+                    self._renderer = _Renderer(model, self.width, self.height)
+                self._renderer.update(data, camera)
                 self._shown, self._colour, self._depth = shown, None, None
         renderer = self._renderer
-        assert renderer is not None  # made by _scene
         if self._colour is None:
-            self._colour = renderer.render().copy()
+            self._colour = renderer.render(depth=False)
             self.renders += 1
         if not depth:
             return self._colour.copy(), None
         if self._depth is None:
-            renderer.enable_depth_rendering()
-            try:
-                self._depth = renderer.render().copy()
-            finally:
-                renderer.disable_depth_rendering()
+            self._depth = renderer.render(depth=True)
         return self._colour.copy(), self._depth.copy()
-
-    def _scene(self, model: mujoco.MjModel, data: mujoco.MjData, camera: int) -> mujoco.Renderer:
-        if self._renderer is None or self._model is not model:
-            self.close()
-            quality = model.vis.quality
-            # The context reads both once, at creation.
-            samples, quality.offsamples = quality.offsamples, 0
-            shadows, quality.shadowsize = quality.shadowsize, 0
-            try:
-                self._renderer = mujoco.Renderer(model, self.height, self.width)
-            finally:
-                quality.offsamples, quality.shadowsize = samples, shadows
-            self._model = model
-        self._renderer.update_scene(data, camera=camera)
-        for flag in _OFF:
-            self._renderer.scene.flags[flag] = False
-        return self._renderer
 
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-            self._model = None
             self._shown, self._colour, self._depth = b"", None, None
+
+
+_GL = threading.local()  # this thread's GL contexts, one per frame size: kept for the thread's life
+
+
+class _Renderer:
+    """`mujoco.Renderer`'s colour and depth frames, in the thread's shared GL context of this size (made
+    once), without multisampling or a shadow map (the context reads both once, at creation)."""
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int) -> None:
+        contexts: dict = _GL.__dict__.setdefault("contexts", {})
+        if (width, height) not in contexts:
+            contexts[width, height] = mujoco.GLContext(width, height)
+        self._gl = contexts[width, height]
+        self._gl.make_current()
+        self.model = model
+        self.scene = mujoco.MjvScene(model, maxgeom=1000)  # this cell draws about 80
+        self._option, self._camera = mujoco.MjvOption(), mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        quality = model.vis.quality
+        samples, shadows = quality.offsamples, quality.shadowsize
+        quality.offsamples, quality.shadowsize = 0, 0
+        try:
+            self._context: mujoco.MjrContext | None = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        finally:
+            quality.offsamples, quality.shadowsize = samples, shadows
+        self._context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._size = (height, width)
+
+    def update(self, data: mujoco.MjData, camera: int) -> None:
+        self._camera.fixedcamid = camera
+        mujoco.mjv_updateScene(
+            self.model, data, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL.value, self.scene
+        )
+        for flag in _OFF:
+            self.scene.flags[flag] = False
+
+    def render(self, depth: bool) -> np.ndarray:
+        """The colour frame, or the depth frame (m along the optical axis) as mujoco.Renderer computes it."""
+        assert self._context is not None  # not closed
+        self._gl.make_current()
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)  # this cell's buffer
+        flags = self.scene.flags.copy()
+        try:
+            if depth:  # as mujoco.Renderer's depth mode draws it
+                self.scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+                self.scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+            mujoco.mjr_render(self._rect, self.scene, self._context)
+        finally:
+            np.copyto(self.scene.flags, flags)
+        if not depth:
+            colour = np.empty((*self._size, 3), np.uint8)
+            mujoco.mjr_readPixels(colour, None, self._rect, self._context)
+            return np.flipud(colour).copy()  # GL's rows run upwards
+        buffer = np.empty(self._size, np.float32)
+        mujoco.mjr_readPixels(None, buffer, self._rect, self._context)
+        # The depth buffer's [0, 1] to metres, in mujoco.Renderer's arithmetic (its types, its order).
+        extent = self.model.stat.extent
+        far, near = np.float32(self.model.vis.map.zfar * extent), np.float32(self.model.vis.map.znear * extent)
+        c = np.float32(-0.5) * (-(far + near) / (far - near)) - np.float32(0.5)
+        d = np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near))
+        return np.flipud((d / (buffer.astype(np.float64) + c)).astype(np.float32)).copy()
+
+    def close(self) -> None:
+        if self._context is not None:
+            self._gl.make_current()
+            self._context.free()
+            self._context = None
 
 
 def _scene_key(model: mujoco.MjModel, data: mujoco.MjData, camera: int) -> bytes:

@@ -18,6 +18,7 @@ fit-sensing` fits the model to and evaluations report. Outside the image nothing
 
 from __future__ import annotations
 
+import functools
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -199,13 +200,19 @@ def calibrated_camera(cell: PhysicsCell, config: CellConfig, camera: CellCamera,
         _CALIBRATIONS.move_to_end(key)
         return _CALIBRATIONS[key]
     cell.reset((0.0, 0.0), 0.0)
-    points = marks(config, CALIBRATION_MARKS)
+    points = _calibration_marks(config)
     fitted, _ = calibrate(camera, config, lambda k, xy: cell.place_block(xy, 0.7 * k), points, depth=True)
     if key is not None:
         _CALIBRATIONS[key] = fitted
         while len(_CALIBRATIONS) > _MAX_CALIBRATIONS:
             _CALIBRATIONS.popitem(last=False)
     return fitted
+
+
+@functools.lru_cache(maxsize=8)
+def _calibration_marks(config: CellConfig) -> np.ndarray:
+    """Where calibration puts the block down: the same for every cell believing `config` (60 ms to find)."""
+    return marks(config, CALIBRATION_MARKS)
 
 
 def senses_for(
