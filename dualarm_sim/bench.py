@@ -105,6 +105,48 @@ def physics_speed(config: ConfigSource = None, moves: int = 5, seed: int = 0) ->
     return float(np.median(rtf)), float(np.median(rate))
 
 
+def sensing_speed(config: ConfigSource = None, preset: str = "wide", episodes: int = 4, seed: int = 0) -> dict:
+    """Wall and CPU seconds per move of the planner's episodes in `preset`'s physics cells, closed loop, with
+    rendered sensing (each new cell's camera calibration included) and with the model fitted to it, on the
+    same tasks in this process (one core; the renderer's own threads count in the CPU time)."""
+    from dualarm_sim.evaluation import EvalSettings, run_tasks
+    from dualarm_sim.planner import PlannerPolicy
+    from dualarm_sim.randomization import load_preset
+
+    cell, cells = resolve_config(config), load_preset(preset)
+    out: dict = {}
+    for sensing in ("model", "rendered"):
+        settings = EvalSettings("physics", randomize=cells, closed_loop=True, sensing=sensing)
+        wall, cpu = time.perf_counter(), time.process_time()
+        run = run_tasks(PlannerPolicy, "b", cell, seed, episodes, settings)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        moves = max(1, sum(e.moves for e in run.episodes))
+        out[f"sensing_{sensing}_move_s"], out[f"sensing_{sensing}_move_cpu_s"] = wall / moves, cpu / moves
+    out["sensing_rendered_to_model"] = out["sensing_rendered_move_s"] / out["sensing_model_move_s"]
+    out["sensing_rendered_to_model_cpu"] = out["sensing_rendered_move_cpu_s"] / out["sensing_model_move_cpu_s"]
+    return out
+
+
+def camera_calibration_s(config: ConfigSource = None, preset: str = "wide", cells: int = 5, seed: int = 0) -> float:
+    """Median wall time of one randomized cell's camera calibration (`physics.sensing.calibrated_camera`), s."""
+    from dualarm_sim.physics.rendering import CellCamera
+    from dualarm_sim.physics.sensing import calibrated_camera
+    from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
+    from dualarm_sim.randomization import load_preset
+
+    config = resolve_config(config)
+    pristine, draws = PhysicsCell(config).scene, load_preset(preset)
+    times = []
+    for k in range(cells):
+        variation = draws.draw(np.random.default_rng([seed, k]))
+        cell = randomized_cell(config, variation, pristine)
+        with CellCamera(cell, config, noise=variation, rng=np.random.default_rng([seed, k, 5])) as camera:
+            t0 = time.perf_counter()
+            calibrated_camera(cell, config, camera)  # no key: calibrated here, never taken from a cache
+            times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
 def run_all(config: ConfigSource = None, quick: bool = False) -> dict:
     """The simulator's figures (the env, the planner, physics); training's are `training.bench.run_all`'s."""
     scale = 10 if quick else 1
@@ -117,4 +159,6 @@ def run_all(config: ConfigSource = None, quick: bool = False) -> dict:
         "planner_p99_ms": p99,
         "physics_realtime_factor": rtf,
         "physics_steps_per_s": physics_rate,
+        **sensing_speed(config, episodes=1 if quick else 4),
+        "camera_calibration_s": camera_calibration_s(config, cells=2 if quick else 5),
     }

@@ -363,6 +363,9 @@ def _process_pool(
         # A forked child of a process that has rendered (an EGL context) hangs at its first frame: workers that
         # render start from a clean server process instead, and build their envs themselves.
         context: multiprocessing.context.BaseContext = multiprocessing.get_context("forkserver")
+        # The server (it never renders) imports the simulator once, for this run's pools and later ones: each
+        # worker forks from it with MuJoCo, OpenCV and SciPy loaded, not importing them anew (2-3 s of a core).
+        multiprocessing.set_forkserver_preload(["dualarm_sim.envs.physics", "dualarm_sim.evaluation"])
     else:
         # Built here, once: the forked workers start with them (and the reach maps).
         _worker_envs(arch, config, encoding, settings)

@@ -44,6 +44,22 @@ def run(args: argparse.Namespace) -> int:
                 ),
                 ("physics pick-and-place, one core", f"{f['physics_realtime_factor']:.1f} x real time", "≥ 25 x"),
                 ("physics steps", f"{f['physics_steps_per_s']:,.0f} steps/s", ""),
+                (
+                    "a wide cell's move, closed loop, model sensing",
+                    f"{f['sensing_model_move_s']:.2f} s ({f['sensing_model_move_cpu_s']:.2f} s CPU)",
+                    "",
+                ),
+                (
+                    "the same, rendered sensing (calibration included)",
+                    f"{f['sensing_rendered_move_s']:.2f} s ({f['sensing_rendered_move_cpu_s']:.2f} s CPU)",
+                    "",
+                ),
+                (
+                    "rendered / model, per move",
+                    f"{f['sensing_rendered_to_model']:.1f} x ({f['sensing_rendered_to_model_cpu']:.1f} x in CPU time)",
+                    "≤ 2 x",
+                ),
+                ("a wide cell's camera calibration", f"{f['camera_calibration_s']:.2f} s", "≤ 0.5 s"),
             ],
             target="target",
         )

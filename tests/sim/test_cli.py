@@ -61,6 +61,7 @@ def test_bench_json_has_the_documented_keys(tmp_path):
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert set(out) >= {"env_step_us", "batched_steps_per_s", "planner_p50_ms", "planner_p99_ms"}
+    assert set(out) >= {"sensing_rendered_to_model", "sensing_rendered_to_model_cpu", "camera_calibration_s"}
     # Every figure is a positive number; a figure per config is a table of them.
     figures = [v for v in out.values() if not isinstance(v, dict)]
     figures += [x for v in out.values() if isinstance(v, dict) for x in v.values()]
