@@ -70,9 +70,10 @@ def vision_check(
     errors = {"block": Errors(), "gripper": Errors(), "goal": Errors()}
     rng = np.random.default_rng(seed)
     ws = workspace_for(config)
+    pristine = PhysicsCell(config).scene  # compiled once: a variation that keeps the MJCF copies its model
     for first in range(0, poses, POSES_PER_CELL):
         variation = preset.draw(np.random.default_rng([seed, first]))
-        cell = randomized_cell(config, variation)
+        cell = randomized_cell(config, variation, pristine)
         with CellCamera(cell, config, noise=variation, rng=np.random.default_rng([seed, first, 1])) as camera:
             believed = calibrated_camera(cell, config, camera)
             blocks, cards = BlockDetector(believed, config), MarkerDetector(believed)
