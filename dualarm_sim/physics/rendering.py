@@ -68,13 +68,14 @@ class TopCamera:
                 self._renderer.update(data, camera)
                 self._shown, self._colour, self._depth = shown, None, None
         renderer = self._renderer
-        if self._colour is None:
-            self._colour = renderer.render(depth=False)
-            self.renders += 1
+        if self._colour is None or (depth and self._depth is None):
+            fresh = self._colour is None
+            self._colour, distance = renderer.render(depth)
+            self._depth = distance if depth else None
+            self.renders += fresh
         if not depth:
             return self._colour.copy(), None
-        if self._depth is None:
-            self._depth = renderer.render(depth=True)
+        assert self._depth is not None  # rendered above
         return self._colour.copy(), self._depth.copy()
 
     def close(self) -> None:
@@ -111,6 +112,9 @@ class _Renderer:
             quality.offsamples, quality.shadowsize = samples, shadows
         self._context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
         self._size = (height, width)
+        drawn = np.asarray(self._option.geomgroup, bool)[np.clip(model.geom_group, 0, 5)]
+        alpha = np.where(model.geom_matid >= 0, model.mat_rgba[model.geom_matid, 3], model.geom_rgba[:, 3])
+        self._opaque = bool(np.all(alpha[drawn] >= 1.0))
 
     def update(self, data: mujoco.MjData, camera: int) -> None:
         self._camera.fixedcamid = camera
@@ -120,31 +124,37 @@ class _Renderer:
         for flag in _OFF:
             self.scene.flags[flag] = False
 
-    def render(self, depth: bool) -> np.ndarray:
-        """The colour frame, or the depth frame (m along the optical axis) as mujoco.Renderer computes it."""
+    def render(self, depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """The colour frame and with `depth` the depth frame (m along the optical axis), as mujoco.Renderer
+        gives them. Where every drawn geom is opaque the colour pass's depth buffer is the depth pass's (that
+        pass only recolours them for segmentation), and one pass gives both."""
         assert self._context is not None  # not closed
         self._gl.make_current()
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)  # this cell's buffer
-        flags = self.scene.flags.copy()
-        try:
-            if depth:  # as mujoco.Renderer's depth mode draws it
-                self.scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
-                self.scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
-            mujoco.mjr_render(self._rect, self.scene, self._context)
-        finally:
-            np.copyto(self.scene.flags, flags)
+        mujoco.mjr_render(self._rect, self.scene, self._context)
+        colour = np.empty((*self._size, 3), np.uint8)
         if not depth:
-            colour = np.empty((*self._size, 3), np.uint8)
             mujoco.mjr_readPixels(colour, None, self._rect, self._context)
-            return np.flipud(colour).copy()  # GL's rows run upwards
+            return np.flipud(colour).copy(), None  # GL's rows run upwards
         buffer = np.empty(self._size, np.float32)
-        mujoco.mjr_readPixels(None, buffer, self._rect, self._context)
+        if self._opaque:
+            mujoco.mjr_readPixels(colour, buffer, self._rect, self._context)
+        else:
+            mujoco.mjr_readPixels(colour, None, self._rect, self._context)
+            flags = self.scene.flags.copy()
+            self.scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True  # as mujoco.Renderer's depth mode draws
+            self.scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+            try:
+                mujoco.mjr_render(self._rect, self.scene, self._context)
+            finally:
+                np.copyto(self.scene.flags, flags)
+            mujoco.mjr_readPixels(None, buffer, self._rect, self._context)
         # The depth buffer's [0, 1] to metres, in mujoco.Renderer's arithmetic (its types, its order).
         extent = self.model.stat.extent
         far, near = np.float32(self.model.vis.map.zfar * extent), np.float32(self.model.vis.map.znear * extent)
         c = np.float32(-0.5) * (-(far + near) / (far - near)) - np.float32(0.5)
         d = np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near))
-        return np.flipud((d / (buffer.astype(np.float64) + c)).astype(np.float32)).copy()
+        return np.flipud(colour).copy(), np.flipud((d / (buffer.astype(np.float64) + c)).astype(np.float32)).copy()
 
     def close(self) -> None:
         if self._context is not None:
