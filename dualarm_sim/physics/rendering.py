@@ -2,7 +2,12 @@
 
 One renderer setup for every user of the images (the virtual camera of deploy, recordings, rendered
 sensing): no multisampling, shadows, reflections or skybox. A software (Mesa) render is about 2.5x
-faster without multisampling, and a third faster again without the rest, none of which a camera shows.
+faster without multisampling, and a third faster again without the rest, none of which a camera shows;
+without the shadow map (4096² texels, unused with shadows off) a renderer starts in 30 ms, not 0.7 s.
+
+A scene at rest is rendered once: a camera's frames of a still cell differ by the sensor's noise alone
+(`camera_noise`), so the frames of a look (perception averages several) and of a calibration mark
+reuse one render, each with its own noise drawn, which is what rendering each anew gives, pixel for pixel.
 """
 
 from __future__ import annotations
@@ -32,12 +37,16 @@ class TopCamera:
     """RGB and depth frames of a cell's `top` camera at width x height pixels.
 
     The renderer belongs to the thread that made it (a GL context does) and to one compiled model; a
-    recomposed cell (a randomized one) gets a new renderer at its first frame."""
+    recomposed cell (a randomized one) gets a new renderer at its first frame, in the thread's one GL
+    context of this size (the first renderer in a context costs 0.8 s in Mesa, a later one 20 ms)."""
 
     def __init__(self, width: int, height: int):
         self.width, self.height = width, height
-        self._renderer: mujoco.Renderer | None = None
-        self._model: mujoco.MjModel | None = None
+        self._renderer: _Renderer | None = None
+        self._shown = b""  # `_scene_key` of the scene rendered last
+        self._colour: np.ndarray | None = None
+        self._depth: np.ndarray | None = None
+        self.renders = 0  # the scenes rendered (a frame of a scene seen before is not one)
 
     def frames(
         self,
@@ -51,36 +60,115 @@ class TopCamera:
         metres along the optical axis (else None). `lock` is held while the scene is read from `data`, when
         another thread steps it (the virtual SSC-32)."""
         with lock if lock is not None else nullcontext():
-            renderer = self._scene(model, data, camera)
-        colour = renderer.render().copy()
+            shown = _scene_key(model, data, camera)
+            if self._renderer is None or self._renderer.model is not model or shown != self._shown:
+                if self._renderer is None or self._renderer.model is not model:
+                    self.close()
+                    self._renderer = _Renderer(model, self.width, self.height)
+                self._renderer.update(data, camera)
+                self._shown, self._colour, self._depth = shown, None, None
+        renderer = self._renderer
+        if self._colour is None or (depth and self._depth is None):
+            fresh = self._colour is None
+            self._colour, distance = renderer.render(depth)
+            self._depth = distance if depth else None
+            self.renders += fresh
         if not depth:
-            return colour, None
-        renderer.enable_depth_rendering()
-        try:
-            return colour, renderer.render().copy()
-        finally:
-            renderer.disable_depth_rendering()
-
-    def _scene(self, model: mujoco.MjModel, data: mujoco.MjData, camera: int) -> mujoco.Renderer:
-        if self._renderer is None or self._model is not model:
-            self.close()
-            quality = model.vis.quality
-            samples, quality.offsamples = quality.offsamples, 0  # the context reads it once, at creation
-            try:
-                self._renderer = mujoco.Renderer(model, self.height, self.width)
-            finally:
-                quality.offsamples = samples
-            self._model = model
-        self._renderer.update_scene(data, camera=camera)
-        for flag in _OFF:
-            self._renderer.scene.flags[flag] = False
-        return self._renderer
+            return self._colour.copy(), None
+        assert self._depth is not None  # rendered above
+        return self._colour.copy(), self._depth.copy()
 
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-            self._model = None
+            self._shown, self._colour, self._depth = b"", None, None
+
+
+_GL = threading.local()  # this thread's GL contexts, one per frame size: kept for the thread's life
+
+
+class _Renderer:
+    """`mujoco.Renderer`'s colour and depth frames, in the thread's shared GL context of this size (made
+    once), without multisampling or a shadow map (the context reads both once, at creation)."""
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int) -> None:
+        contexts: dict = _GL.__dict__.setdefault("contexts", {})
+        if (width, height) not in contexts:
+            contexts[width, height] = mujoco.GLContext(width, height)
+        self._gl = contexts[width, height]
+        self._gl.make_current()
+        self.model = model
+        self.scene = mujoco.MjvScene(model, maxgeom=1000)  # this cell draws about 80
+        self._option, self._camera = mujoco.MjvOption(), mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        quality = model.vis.quality
+        samples, shadows = quality.offsamples, quality.shadowsize
+        quality.offsamples, quality.shadowsize = 0, 0
+        try:
+            self._context: mujoco.MjrContext | None = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        finally:
+            quality.offsamples, quality.shadowsize = samples, shadows
+        self._context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._size = (height, width)
+        drawn = np.asarray(self._option.geomgroup, bool)[np.clip(model.geom_group, 0, 5)]
+        alpha = np.where(model.geom_matid >= 0, model.mat_rgba[model.geom_matid, 3], model.geom_rgba[:, 3])
+        self._opaque = bool(np.all(alpha[drawn] >= 1.0))
+
+    def update(self, data: mujoco.MjData, camera: int) -> None:
+        self._camera.fixedcamid = camera
+        mujoco.mjv_updateScene(
+            self.model, data, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL.value, self.scene
+        )
+        for flag in _OFF:
+            self.scene.flags[flag] = False
+
+    def render(self, depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """The colour frame and with `depth` the depth frame (m along the optical axis), as mujoco.Renderer
+        gives them. Where every drawn geom is opaque the colour pass's depth buffer is the depth pass's (that
+        pass only recolours them for segmentation), and one pass gives both."""
+        assert self._context is not None  # not closed
+        self._gl.make_current()
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)  # this cell's buffer
+        mujoco.mjr_render(self._rect, self.scene, self._context)
+        colour = np.empty((*self._size, 3), np.uint8)
+        if not depth:
+            mujoco.mjr_readPixels(colour, None, self._rect, self._context)
+            return np.flipud(colour).copy(), None  # GL's rows run upwards
+        buffer = np.empty(self._size, np.float32)
+        if self._opaque:
+            mujoco.mjr_readPixels(colour, buffer, self._rect, self._context)
+        else:
+            mujoco.mjr_readPixels(colour, None, self._rect, self._context)
+            flags = self.scene.flags.copy()
+            self.scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True  # as mujoco.Renderer's depth mode draws
+            self.scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+            try:
+                mujoco.mjr_render(self._rect, self.scene, self._context)
+            finally:
+                np.copyto(self.scene.flags, flags)
+            mujoco.mjr_readPixels(None, buffer, self._rect, self._context)
+        # The depth buffer's [0, 1] to metres, in mujoco.Renderer's arithmetic (its types, its order).
+        extent = self.model.stat.extent
+        far, near = np.float32(self.model.vis.map.zfar * extent), np.float32(self.model.vis.map.znear * extent)
+        c = np.float32(-0.5) * (-(far + near) / (far - near)) - np.float32(0.5)
+        d = np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near))
+        return np.flipud(colour).copy(), np.flipud((d / (buffer.astype(np.float64) + c)).astype(np.float32)).copy()
+
+    def close(self) -> None:
+        if self._context is not None:
+            self._gl.make_current()
+            self._context.free()
+            self._context = None
+
+
+def _scene_key(model: mujoco.MjModel, data: mujoco.MjData, camera: int) -> bytes:
+    """What a frame of `camera` shows, as bytes: where every drawn thing and light is, and its colour."""
+    shown = (data.geom_xpos, data.geom_xmat, data.site_xpos, data.site_xmat, data.cam_xpos, data.cam_xmat)
+    lit = (data.light_xpos, data.light_xdir, model.light_diffuse, model.light_ambient, model.light_specular)
+    looks = (model.geom_rgba, model.geom_size, model.mat_rgba, model.site_rgba, model.site_size)
+    return camera.to_bytes(4, "little") + b"".join(a.tobytes() for a in (*shown, *lit, *looks))
 
 
 class CellCamera:
@@ -107,6 +195,7 @@ class CellCamera:
         self.model = CameraModel.from_config(config if config is not None else physics.config)
         self._lock = lock
         self._top = TopCamera(self.model.width, self.model.height)
+        self._exposed: tuple[int, np.ndarray] | None = None  # (renders, the last scene's frame through the lens)
         self.noise, self.rng = noise, rng if rng is not None else np.random.default_rng()  # a Variation's camera
 
     def read(self) -> np.ndarray:
@@ -116,7 +205,11 @@ class CellCamera:
         """The colour frame and the aligned depth frame (m along the optical axis), as a D435 gives both."""
         p = self.physics
         frame, depth_frame = self._top.frames(p.model, p.data, p.scene.camera, depth=depth, lock=self._lock)
-        return (frame, depth_frame) if self.noise is None else camera_noise(frame, depth_frame, self.noise, self.rng)
+        if self.noise is None:
+            return frame, depth_frame
+        if self._exposed is None or self._exposed[0] != self._top.renders:  # the lens's part: the same each frame
+            self._exposed = (self._top.renders, exposed(frame, self.noise))
+        return sensor_noise(self._exposed[1], depth_frame, self.noise, self.rng)
 
     def close(self) -> None:
         self._top.close()
@@ -169,17 +262,30 @@ def camera_noise(
     """A rendered frame (and depth frame) as the variation `v`'s camera takes it: exposure, defocus, sensor
     noise on the colours, noise on the depth. A render is exact; a camera is not, and perception must
     hold on what a camera gives."""
+    return sensor_noise(exposed(frame, v), depth, v, rng)
+
+
+def exposed(frame: np.ndarray, v: Variation) -> np.ndarray:
+    """A rendered frame through `v`'s lens: its exposure and defocus (float32), the same for every frame of a
+    still scene."""
     import cv2
 
     image = frame.astype(np.float32) * np.float32(v.first("camera.exposure_scale"))
     blur = v.first("camera.blur_px")
-    if blur > 0:
-        image = cv2.GaussianBlur(image, (0, 0), blur)
-    image += _normals(image.shape, rng) * np.float32(v.first("camera.pixel_noise"))
-    noisy = np.clip(np.rint(image), 0, 255).astype(np.uint8)
+    return cv2.GaussianBlur(image, (0, 0), blur) if blur > 0 else image
+
+
+def sensor_noise(
+    image: np.ndarray, depth: np.ndarray | None, v: Variation, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """One frame's sensor noise on an `exposed` image (left as it is) and on the depth frame, drawn from `rng`."""
+    noisy = _normals(image.shape, rng) * np.float32(v.first("camera.pixel_noise"))
+    noisy += image
+    np.rint(noisy, out=noisy)
+    frame = np.clip(noisy, 0, 255, out=noisy).astype(np.uint8)
     if depth is None:
-        return noisy, None
-    return noisy, depth + _normals(depth.shape, rng) * np.float32(1e-3 * v.first("camera.depth_noise_mm"))
+        return frame, None
+    return frame, depth + _normals(depth.shape, rng) * np.float32(1e-3 * v.first("camera.depth_noise_mm"))
 
 
 _NORMALS = np.random.default_rng(20261216).standard_normal(4 * 640 * 480 * 3, dtype=np.float32)  # 15 MB
