@@ -22,6 +22,7 @@ from dualarm_sim.dynamics import OUTCOMES
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
 from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import DualarmError, PhysicsError
+from dualarm_sim.perception.block import VisionError
 from dualarm_sim.progress import Progress, quiet
 from dualarm_sim.threads import use_inference_threads
 
@@ -45,6 +46,9 @@ class Episode:
     steps: int
     orientation_error: float  # radians, at the end
     unstable: bool = False  # a randomized cell's physics diverged: the episode counts as nf
+    # The camera did not see the block, or the goal card at the start: the real cell's run stops there
+    # (a VisionError, the arms parked); the episode counts as nf.
+    vision_fault: bool = False
     # Wall time of the episode (its decisions, moves and sensing): the machine's, not the episode's.
     wall_s: float = field(default=0.0, compare=False)
     sensing: dict | None = None  # the physics env's looks, per sense: {"errors": [...], "in_view": [...]}
@@ -77,7 +81,11 @@ class Evaluation:
             "wall_s_per_move": float(
                 sum(e.wall_s for e in self.episodes) / max(1, sum(e.moves for e in self.episodes))
             ),
-            **({"sensing": sensing_summary(self.episodes)} if any(e.sensing for e in self.episodes) else {}),
+            **(
+                {"sensing": sensing_summary(self.episodes), "vision_faults": sum(e.vision_fault for e in self.episodes)}
+                if any(e.sensing for e in self.episodes)
+                else {}
+            ),
         }
 
 
@@ -186,11 +194,12 @@ def _episode(
 ) -> Episode:
     """One task played to its end in `env`, each decision's time added to `decision_seconds`."""
     started = time.perf_counter()
-    obs, info = env.reset(seed=seed, options={"task": task})
-    if on_step:
-        on_step(env, None, 0.0, info)
     steps, done = 0, False
+    info: dict = {"moves": 0}  # until the reset's
     try:
+        obs, info = env.reset(seed=seed, options={"task": task})
+        if on_step:
+            on_step(env, None, 0.0, info)
         while not done:
             t0 = time.perf_counter()
             action = policy(obs, info)
@@ -210,6 +219,16 @@ def _episode(
             steps,
             np.pi,
             unstable=True,
+            wall_s=time.perf_counter() - started,
+            sensing=_looks(env),
+        )
+    except VisionError:  # the block, or the goal card at the start, not seen: where the real cell's run stops
+        return Episode(
+            "nf",
+            info["moves"],
+            steps,
+            np.pi,
+            vision_fault=True,
             wall_s=time.perf_counter() - started,
             sensing=_looks(env),
         )

@@ -49,7 +49,7 @@ import numpy as np
 
 from dualarm_sim import dynamics
 from dualarm_sim.config import ARMS, CellConfig
-from dualarm_sim.envs.cell_env import CellEnv
+from dualarm_sim.envs.cell_env import GOAL_NOT_SEEN, CellEnv
 from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
 from dualarm_sim.errors import DualarmError, UnreachableError
 from dualarm_sim.kinematics import angle_error
@@ -157,12 +157,7 @@ class DeployEnv(CellEnv):
         self.cell.senses.episode()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        obs, info = super().reset(seed=seed, options=options)
-        if self.read_goal and not (self._goal_seen or self._goal_laid):  # no card, and none to fall back on
-            raise DeployError(
-                "the goal card is not in view: lay it where the block should go, inside both "
-                "the camera's view and the arms' reach (or give the goal with --goal)"
-            )
+        obs, info = super().reset(seed=seed, options=options)  # a goal card not in view: CellEnv's VisionError
         if not info["action_mask"].any():
             assert self._seen is not None  # the start was seen
             xy = self._seen[0]
@@ -399,6 +394,8 @@ class DeploySettings:
             raise DeployError(f"--perturb is a probability per step, got {self.perturb}")
         if self.perturb and not self.virtual:
             raise DeployError("--perturb needs the virtual cell: on the real cell a person moves the block themselves")
+        if self.perturb and self.dry:
+            raise DeployError("--perturb moves the block by hand; a dry run looks at it at each episode's start only")
 
     @property
     def loop(self) -> Loop:
@@ -524,14 +521,17 @@ def _episodes(
     seed: int,
     on_step: Callable | None,
 ) -> Iterator[EpisodeReport]:
-    """Every task played once, in order, each in the env of its final arm, its report yielded as it ends."""
+    """Every task played once, in order, each in the env of its final arm, its report yielded as it ends.
+
+    Architecture a's final arm, where the goal card is read, is the card's as the camera sees it (on the
+    virtual cell too, once the rig has laid it): never the task's."""
     ws = envs[next(iter(envs))][0].core.ws
     for i in range(len(tasks)):
+        _set_up(tasks[i], i, ws, cell.log, rig, goal_known=not loop.read_goal or rig is not None)
         final = int(final_arms[i]) if final_arms is not None else None
-        if loop.read_goal and rig is None and arch == "a":
+        if loop.read_goal and arch == "a":
             final = _final_arm_seen(cell, ws)
         env, policy = envs[final]
-        _set_up(tasks[i], i, ws, cell.log, rig, goal_known=not loop.read_goal or rig is not None)
         yield _episode(env, policy, tasks[i], cell.log, rig, predict, seed + i, on_step)
 
 
@@ -565,7 +565,8 @@ def _envs(
 
 
 def _set_up(task: Tasks, index: int, ws: Workspace, log: DeployLog, rig: VirtualRig | None, goal_known: bool) -> None:
-    """An episode's record, and on the virtual cell its block put at the task's start by hand."""
+    """An episode's record, and on the virtual cell its block put at the task's start and the goal card at its
+    goal by hand."""
     start, theta = ws.points[int(task.start[0])], float(task.theta[0])
     log.write(
         "episode",
@@ -577,13 +578,14 @@ def _set_up(task: Tasks, index: int, ws: Workspace, log: DeployLog, rig: Virtual
     )
     if rig is not None:
         rig.place_block(start, theta)
+        rig.place_goal(ws.points[int(task.goal[0])], float(task.goal_theta[0]))
 
 
 def _final_arm_seen(cell: RealCell, ws: Workspace) -> int:
     """Architecture a's final arm for the goal card as it lies (read before the episode: it picks the env)."""
     seen = cell.senses.goal()
     if seen is None:
-        raise DeployError("the goal card is not in view: lay it where the block should go (or give --goal)")
+        raise DeployError(GOAL_NOT_SEEN)
     goal = ws.nearest(seen[0])
     try:
         final = final_arm_of(ws, "a", goal)

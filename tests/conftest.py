@@ -45,3 +45,20 @@ def coarse_cell(tmp_path_factory):
     """The nominal arms on a 30 mm grid: |M'_m| small enough for brute-force search."""
     path = write_cell(tmp_path_factory.mktemp("coarse"), grid_spacing="grid_spacing = 0.030")
     return load_config(path)
+
+
+OUT_OF_VIEW = (0.6, 0.5)  # m: on the table's plane, beyond the camera's image
+
+
+@pytest.fixture
+def hide(monkeypatch):
+    """hide("card") or hide("block"): from then on a person lays the goal card, or puts the block down,
+    outside the camera's view, wherever a task or a hand says it goes (any MuJoCo cell, the virtual one's too)."""
+    from dualarm_sim.physics.simulation import PhysicsCell
+
+    def hide_(what: str) -> None:
+        name = {"card": "place_goal", "block": "place_block"}[what]
+        put = getattr(PhysicsCell, name)
+        monkeypatch.setattr(PhysicsCell, name, lambda self, xy, yaw=0.0: put(self, OUT_OF_VIEW, 0.0))
+
+    return hide_

@@ -16,6 +16,7 @@ KEPT = (
     "orientation_error_deg",
     "outcomes",
     "unstable_episodes",
+    "vision_faults",
     "wall_s_per_move",
     "sensing",
 )

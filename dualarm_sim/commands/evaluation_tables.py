@@ -22,10 +22,16 @@ def result_cells(r: dict) -> tuple[str, str, str, str]:
 
 
 def unstable_lines(results: dict) -> list[str]:
+    """A line for each run with episodes stopped by the cell, not the policy (counted as nf)."""
     return [
         f"{name}: {r['unstable_episodes']} episode(s) of a randomized cell diverged in MuJoCo (counted as nf)"
         for name, r in results.items()
         if r.get("unstable_episodes")
+    ] + [
+        f"{name}: {r['vision_faults']} episode(s) stopped by a vision fault: the camera did not see the block "
+        f"or the goal card, where the real cell's run stops (counted as nf)"
+        for name, r in results.items()
+        if r.get("vision_faults")
     ]
 
 

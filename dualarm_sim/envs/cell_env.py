@@ -3,13 +3,16 @@ decision on what the cell's camera sees. The one env of the physics evaluation a
 
 A step that asks for a feasible move makes it on the cell (`Cell.pick_and_place`: open loop, or guided by
 the camera with `closed_loop`); the policy then observes the block where the camera sees it (the pick is
-made there too). A look that finds nothing leaves where the controller expects the block: where its last
-move put it, turned by the kinematic model (a dry run sees only each episode's start); a block the
-controller did not put where it lies (the start, a person's hand) is placed on the grid point nearest where
-it was seen. The goal is the goal card's: on a simulated cell the card is laid at the task's goal and read;
-on the real cell it lies where a person put it (`read_goal`), and `follow_goal` reads it again before every
-decision, so a goal moved between steps is followed. With `read_goal` off, or a card not seen, the goal
-is the task's (a user's --goal).
+made there too). A block the camera does not see is a `VisionError`, on every cell (the real cell's run
+stops and parks; an evaluation counts the episode a vision fault); only a dry run, which looks at each
+episode's start alone, takes where the controller's last move put it, turned by the kinematic model. A
+block seen where the controller did not put it (the start, a miss, a person's hand: more than one grid
+spacing from where its move put it) is placed on the grid point nearest where it was seen, moved by no
+arm. The goal is the goal card's: on a simulated cell the card is laid at the task's goal and read; on
+the real cell it lies where a person put it (`read_goal`), and `follow_goal` reads it again before every
+decision, so a goal moved between steps is followed. A card not seen at the start is a `VisionError` (as
+deploy refuses it on the real cell); one not seen later leaves the goal last read. With `read_goal` off
+the goal is the task's (a user's --goal).
 
 Where the cell knows the truth (MuJoCo's, `Cell.true_block`), the task state follows the block as it truly
 lies and the truth scores the episode; nothing decides on it. On the real cell the state is what the
@@ -19,8 +22,9 @@ camera saw.
 points (`Cell.calibrate_hand_eye`) and aims every move through the fitted correction.
 
 `perturb=P`: after each step, with probability P, a person moves the block to another point of M' (any
-yaw) or moves the goal card (`info["perturbed"]`), and the policy carries on from what it then sees; on
-the real cell a person does it themselves, so P must stay 0 there.
+yaw) or moves the goal card (`info["perturbed"]`; the block only, where the goal is typed), and the policy
+carries on from what it then sees: the controller is told nothing, so it reads the card before every
+decision (`follow_goal`); on the real cell a person does it themselves, so P must stay 0 there.
 
 `info` adds `corrections` (the guide's, in the move), `block_seen` and `goal_seen`.
 """
@@ -39,8 +43,13 @@ from dualarm_sim.envs.handover import HandoverEnv
 from dualarm_sim.envs.tasks import goal_region
 from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import angle_error, wrap
+from dualarm_sim.perception.block import VisionError
 
 Pose = tuple[np.ndarray, float]
+GOAL_NOT_SEEN = (
+    "the goal card is not in view: lay it where the block should go, inside both the camera's view and the "
+    "arms' reach (or give the goal with --goal)"
+)
 
 
 class CellEnv(HandoverEnv):
@@ -68,11 +77,13 @@ class CellEnv(HandoverEnv):
         if self_calibrate < 0:
             raise ValueError(f"self_calibrate is a number of points per arm, got {self_calibrate}")
         self.perturb, self.self_calibrate, self.closed_loop = perturb, int(self_calibrate), bool(closed_loop)
-        self.read_goal, self.follow_goal = bool(read_goal), bool(follow_goal)
+        # A person may move the card at any step: only a look before every decision finds it.
+        self.read_goal, self.follow_goal = bool(read_goal), bool(follow_goal) or self.perturb > 0
         self._last: Move | None = None
         self._look: Pose | None = None  # the block as the transition saw it, for the observation that follows
         self._looked = False
         self._goal_laid = False  # whether the cell lays the goal card itself (a simulated cell)
+        self._belief: tuple[int, float, float] | None = None  # the goal as the controller knows it
 
     # -- the episode -------------------------------------------------------------------------------
 
@@ -92,9 +103,24 @@ class CellEnv(HandoverEnv):
         self._last, self._block_seen, self._looked = None, False, False
         self._seen: tuple[np.ndarray, float, dynamics.Site] | None = None  # (xy, yaw, site) last seen
         self._expected: Pose | None = None
+        self._belief = None
         self._read_goal(place=True)
 
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        try:
+            return super().reset(seed=seed, options=options)
+        except VisionError:
+            self._done = True  # the episode stopped where the camera failed: reset again
+            raise
+
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        try:
+            return self._step(action)
+        except VisionError:
+            self._done = True
+            raise
+
+    def _step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
         obs, reward, terminated, truncated, info = super().step(action)
         if terminated or truncated:
             return obs, reward, terminated, truncated, info
@@ -106,36 +132,43 @@ class CellEnv(HandoverEnv):
         return obs, reward, terminated, truncated, info
 
     def _perturb(self) -> str:
-        """A person moves the block to another point of M' (any yaw), or the goal card: the controller must
-        carry on from what it sees (the paper's claim for a time-invariant policy)."""
+        """A person moves the block to another point of M' (any yaw), or the goal card (where it is read): the
+        controller is told nothing, and carries on from what it then sees (the paper's claim for a
+        time-invariant policy). The task state follows the truth, the controller's grid point kept."""
         ws, rng = self.core.ws, self.np_random
-        if rng.random() < 0.5:
-            self._pos, yaw = int(rng.integers(ws.size)), float(rng.uniform(-math.pi, math.pi))
-            self.cell.place_block(ws.points[self._pos], yaw)
+        if rng.random() < 0.5 or not self.read_goal:  # a typed goal has no card to move
+            point, yaw = int(rng.integers(ws.size)), float(rng.uniform(-math.pi, math.pi))
+            self.cell.place_block(ws.points[point], yaw)
             self.cell.still(self.core.cell.physics.settle_time, "perturbation: block moved by hand")
             truth = self.cell.true_block()
             if truth is not None:
                 self._offset, self._theta = truth[0] - ws.points[self._pos], truth[1]
-            self._arm, self._expected = dynamics.NO_ARM, None  # it knows only what it then sees
             return "block"
         goals = goal_region(ws, self.arch, self.core.final_arm)
         self._goal, self._goal_theta = int(goals[rng.integers(len(goals))]), float(rng.uniform(-math.pi, math.pi))
         self._goal_rel = self.core.goal_rel(self._goal, self._goal_theta)
-        self._read_goal(place=True)
+        self.cell.place_goal(ws.points[self._goal], self._goal_theta)
         return "goal"
 
     def _read_goal(self, place: bool) -> None:
         """The goal the controller reads off the goal card (laid at the task's goal where the cell lays it
-        itself, `place`); a card it does not see, or `read_goal` off, leaves the task's goal. On a cell where
-        a person lays the card, what is read is the goal."""
+        itself, `place`); `read_goal` off, the task's goal (a user's --goal). A card not seen leaves the goal
+        last read, and is a VisionError before any was (deploy's refusal on the real cell): never the task's.
+        On a cell where a person lays the card, what is read is the goal."""
         ws = self.core.ws
         laid = self.cell.place_goal(ws.points[self._goal], self._goal_theta) if place else self._goal_laid
+        self._goal_laid, self._goal_fresh = laid, True
         seen = self._senses().goal() if self.read_goal else None
-        goal, theta = (self._goal, self._goal_theta) if seen is None else (ws.nearest(seen[0]), float(seen[1]))
-        self._belief = (int(goal), float(theta), self.core.goal_rel(goal, theta))
-        if seen is not None and not laid:
-            self._goal, self._goal_theta, self._goal_rel = self._belief
-        self._goal_seen, self._goal_laid, self._goal_fresh = seen is not None, laid, True
+        self._goal_seen = seen is not None
+        if not self.read_goal:
+            self._belief = (int(self._goal), float(self._goal_theta), float(self._goal_rel))
+        elif seen is not None:
+            goal, theta = ws.nearest(seen[0]), float(seen[1])
+            self._belief = (int(goal), theta, self.core.goal_rel(goal, theta))
+            if not laid:
+                self._goal, self._goal_theta, self._goal_rel = self._belief
+        elif self._belief is None:
+            raise VisionError(GOAL_NOT_SEEN)
 
     def _senses(self) -> Any:
         assert self.cell.senses is not None  # a cell the env drives has senses
@@ -148,36 +181,39 @@ class CellEnv(HandoverEnv):
         return self._seen
 
     def believed_goal(self) -> tuple[int, float, float]:
-        """The goal the controller read off the goal card (the typed one where it saw no card)."""
+        """The goal the controller read off the goal card (the typed one where it reads none)."""
+        assert self._belief is not None  # every reset reads it, or stops
         return self._belief
 
     def action_masks(self) -> np.ndarray:
         """The moves the controller can ask for: from where it saw the block, to the goal it read."""
         assert self._seen is not None  # every reset and step observes before it reports
         xy = self._seen[0]
-        return self.core.action_mask(self._pos, self._belief[0], xy - self.core.ws.points[self._pos]).copy()
+        return self.core.action_mask(self._pos, self.believed_goal()[0], xy - self.core.ws.points[self._pos]).copy()
 
     def _observe(self) -> np.ndarray:
-        # One look per state (the transition's, when it looked). A look that finds nothing leaves where the
-        # controller expects the block: where its last move put it, or at the start where the task says it
-        # was put; else the last pose seen.
+        # One look per state (the transition's, when it looked); a block not seen is the senses' VisionError.
+        # Only a dry run makes no look (None) past the start: the block is where its last move put it, or,
+        # where nothing moved, where it was last seen.
         if self.follow_goal and not self._goal_fresh:  # a person may have moved the card since
             self._read_goal(place=False)
         self._goal_fresh = False
         seen = self._look if self._looked else self._senses().block()
         self._looked, self._look = False, None
         self._block_seen = seen is not None
-        if seen is None and self._expected is not None:
+        if seen is None:
             seen = self._expected
-        elif seen is None and self._seen is None:
-            seen = (self.core.ws.points[self._pos], float(self.task.theta[0]))
+        elif self._expected is not None and np.linalg.norm(seen[0] - self._expected[0]) > self.core.ws.spacing:
+            # Not where its move put it (a miss, a person's hand): it learns so by looking, and no arm of its
+            # own put it there.
+            self._expected, self._arm = None, dynamics.NO_ARM
         if seen is not None:
             xy, yaw = seen
             if self._expected is None:  # not where a move of the controller put it: it knows what it sees
                 self._anchor(xy, yaw)
             self._seen = (xy, yaw, self.core.site(self._pos, xy - self.core.ws.points[self._pos]))
-        goal, theta, rel = self._belief
-        assert self._seen is not None  # seen now, or kept from an earlier look, or the task's start
+        goal, theta, rel = self.believed_goal()
+        assert self._seen is not None  # seen now, or kept from an earlier look (a dry run)
         return self.core.encode(self._pos, self._seen, self._arm, goal, theta, rel)
 
     def _anchor(self, xy: np.ndarray, yaw: float) -> None:
@@ -197,7 +233,7 @@ class CellEnv(HandoverEnv):
         c, ws = self.core, self.core.ws
         assert self._seen is not None  # set by the first observation
         xy, yaw, site = self._seen  # the controller decides on what it saw
-        goal, goal_theta, goal_rel = self._belief
+        goal, goal_theta, goal_rel = self.believed_goal()
         move = c.move(self._pos, yaw, goal, goal_rel, action, site)
         result = None
         if move.feasible:

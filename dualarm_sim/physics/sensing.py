@@ -13,11 +13,15 @@ truth only scores what it saw.
 
 Both log each look's error against the truth (`errors`, per sense: (3,) SI vectors, None for a refused
 look) and whether the true camera had the object inside its image (`in_view`), which `dualarm
-fit-sensing` fits the model to and evaluations report. Outside the image nothing is seen, by either.
+fit-sensing` fits the model to and evaluations report. Outside the image nothing is seen, by either. As on
+the real cell, a block not seen is a `VisionError` (the episode stops); a gripper or goal card not seen is None.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -41,7 +45,7 @@ if TYPE_CHECKING:
 T = TypeVar("T")
 
 CALIBRATION_MARKS = 9
-_CALIBRATIONS: OrderedDict = OrderedDict()  # (cell key) -> the fitted camera: a cell is calibrated once
+_CALIBRATIONS: OrderedDict = OrderedDict()  # calibration_key -> the fitted camera: a cell is calibrated once
 _MAX_CALIBRATIONS = 512
 
 
@@ -62,12 +66,19 @@ class SimulatedSenses:
         self.in_view: dict[str, list[bool]] = {sense: [] for sense in SENSES}
         self._truth_camera = CameraModel.from_config(cell.truth)  # where the camera really is, and its lens
 
-    def block(self) -> tuple[np.ndarray, float] | None:
-        """The block at rest on the table: (xy m, yaw rad), or None when it is not seen."""
+    def block(self) -> tuple[np.ndarray, float]:
+        """The block at rest on the table: (xy m, yaw rad). A block not seen is a `VisionError`, as on the real
+        cell (`hardware.real_cell.CameraSenses`: the run stops)."""
         truth = self.cell.block_pose()
         inside = block_in_view(self._truth_camera, self.cell.truth.block.size, truth.xy)
-        seen = self._block() if inside or self.renders else None
-        self._log("block", None if seen is None else (*seen[0], seen[1]), (*truth.xy, truth.yaw), inside, yaw=True)
+        try:
+            if not (inside or self.renders):
+                raise VisionError("no block in the frame: it lies outside the camera's image")
+            seen = self._block()
+        except VisionError:
+            self._log("block", None, (*truth.xy, truth.yaw), inside, yaw=True)
+            raise
+        self._log("block", (*seen[0], seen[1]), (*truth.xy, truth.yaw), inside, yaw=True)
         return seen
 
     def gripper(self, arm: int) -> np.ndarray | None:
@@ -111,7 +122,7 @@ class SimulatedSenses:
             error[2] = float(wrap(error[2]))
         self.errors[sense].append(error)
 
-    def _block(self) -> tuple[np.ndarray, float] | None:
+    def _block(self) -> tuple[np.ndarray, float]:
         raise NotImplementedError
 
     def _gripper(self, arm: int) -> np.ndarray | None:
@@ -138,9 +149,9 @@ class RenderedSenses(SimulatedSenses):
     def rng(self) -> np.random.Generator:
         return self.camera.rng
 
-    def _block(self) -> tuple[np.ndarray, float] | None:
-        seen = _unless_refused(self.eye.block)
-        return None if seen is None else (seen[0].xy, seen[0].yaw)
+    def _block(self) -> tuple[np.ndarray, float]:
+        seen, _ = self.eye.block()
+        return seen.xy, seen.yaw
 
     def _gripper(self, arm: int) -> np.ndarray | None:
         seen = _unless_refused(self.eye.gripper, arm)
@@ -177,9 +188,11 @@ class ModelSenses(SimulatedSenses):
     def _error(self, sense: str) -> np.ndarray | None:
         return self.model[sense].look(sense, self._bias[sense], self._rng)
 
-    def _block(self) -> tuple[np.ndarray, float] | None:
+    def _block(self) -> tuple[np.ndarray, float]:
         error, truth = self._error("block"), self.cell.block_pose()
-        return None if error is None else (truth.xy + error[:2], float(wrap(truth.yaw + error[2])))
+        if error is None:
+            raise VisionError("no block found: the look was refused (at the sensing model's rate)")
+        return truth.xy + error[:2], float(wrap(truth.yaw + error[2]))
 
     def _gripper(self, arm: int) -> np.ndarray | None:
         error = self._error("gripper")
@@ -193,7 +206,7 @@ class ModelSenses(SimulatedSenses):
 def calibrated_camera(cell: PhysicsCell, config: CellConfig, camera: CellCamera, key: Hashable = None) -> CameraModel:
     """The camera model the cell's calibration finds, as a user finds it (`perception.camera_fit.calibrate`):
     the block put down at marks in the nominal camera's view, the depth camera's distance to the table.
-    The block is left at the last mark. `key` (a cell's identity, e.g. its variation's seed): a cell
+    The block is left at the last mark. `key` (`calibration_key`: all the calibration depends on): a cell
     calibrated before is not calibrated again."""
     if key is not None and key in _CALIBRATIONS:
         _CALIBRATIONS.move_to_end(key)
@@ -206,6 +219,28 @@ def calibrated_camera(cell: PhysicsCell, config: CellConfig, camera: CellCamera,
         while len(_CALIBRATIONS) > _MAX_CALIBRATIONS:
             _CALIBRATIONS.popitem(last=False)
     return fitted
+
+
+def calibration_key(cell: PhysicsCell, config: CellConfig, variation: Variation | None, seed: int) -> str:
+    """Everything a camera calibration of `cell` depends on, whole, so a cached one is only ever the same
+    cell's: the cell the controller believes (the marks it puts the block at), the true cell's every field
+    (where its camera hangs, its lens, its servo offsets: `CellConfig.hash` leaves those out on purpose),
+    the variation's every drawn value (light, colours, the camera's noise) and, where that noise makes the
+    frames the seed's (a variation), the seed of the calibration's frames."""
+    payload = [
+        _content(config),
+        _content(cell.truth),
+        None if variation is None else sorted((k, [float(x) for x in v]) for k, v in variation.values.items()),
+        None if variation is None else int(seed),
+    ]
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _content(config: CellConfig) -> dict:
+    """A cell's every number (not the file it was read from)."""
+    payload = dataclasses.asdict(config)
+    payload.pop("source")
+    return payload
 
 
 def senses_for(
@@ -222,7 +257,6 @@ def senses_for(
     if sensing == "model":
         return ModelSenses(cell, model if model is not None else SensingModel(), np.random.default_rng([seed, 3]))
     camera = CellCamera(cell, config, noise=variation, rng=np.random.default_rng([seed, 5]))
-    key = (config.hash, None if variation is None else variation.preset, seed if variation is not None else None)
-    believed = calibrated_camera(cell, config, camera, key)
+    believed = calibrated_camera(cell, config, camera, calibration_key(cell, config, variation, seed))
     camera.rng = np.random.default_rng([seed, 4])  # the episode's frames: the same, calibrated now or before
     return RenderedSenses(cell, camera, config, believed)

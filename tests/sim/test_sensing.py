@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,8 +10,9 @@ import pytest
 
 from dualarm_sim import moves
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
+from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.eye import Eye
-from dualarm_sim.physics.sensing import ModelSenses, RenderedSenses, senses_for
+from dualarm_sim.physics.sensing import ModelSenses, RenderedSenses, calibration_key, senses_for
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
 from dualarm_sim.randomization import load_preset
 from dualarm_sim.sensing_model import ErrorModel, SensingModel, fit, load_sensing_model, sample, save_sensing_model
@@ -89,7 +91,61 @@ def test_a_model_senses_nothing_outside_the_true_cameras_image(cell):
     physics.reset((0.0, 0.1), 0.0)
     assert senses.block() is not None
     physics.place_block((0.0, 0.45), 0.0)  # on the table, beyond the image's edge
-    assert senses.block() is None and senses.in_view["block"] == [True, False]
+    with pytest.raises(VisionError, match="outside the camera's image"):  # as the real cell's senses: a fault
+        senses.block()
+    assert senses.errors["block"][1] is None and senses.in_view["block"] == [True, False]
+
+
+def _moved_camera(cell, dx):
+    return dataclasses.replace(
+        cell,
+        camera=dataclasses.replace(cell.camera, position=(cell.camera.position[0] + dx, *cell.camera.position[1:])),
+    )
+
+
+def _servo_off(cell, degrees):
+    servo = cell.physics.servo
+    offsets = dataclasses.replace(servo.calibration_offset, left=(math.radians(degrees), 0.0, 0.0, 0.0, 0.0))
+    return dataclasses.replace(
+        cell, physics=dataclasses.replace(cell.physics, servo=dataclasses.replace(servo, calibration_offset=offsets))
+    )
+
+
+def test_a_cached_camera_calibration_is_only_ever_the_same_true_cells(cell):
+    """A true cell whose camera hangs 2 cm off is calibrated for itself, not handed the nominal cell's
+    calibration from the cache; the same cell (another object of the same content) is calibrated once."""
+
+    def calibration(truth):
+        senses = senses_for("rendered", PhysicsCell(cell, truth=truth), cell, None, 0)
+        senses.close()
+        return senses.eye.model
+
+    nominal = calibration(cell)
+    moved = calibration(_moved_camera(cell, 0.02))
+    assert moved is not nominal and abs(moved.position[0] - nominal.position[0] - 0.02) < 0.005  # found it moved
+    assert calibration(dataclasses.replace(cell)) is nominal
+
+
+def test_the_calibration_key_names_the_whole_true_cell(cell):
+    """[camera] and the servo offsets, which the cell hash leaves out, each make another cell to calibrate."""
+    nominal = PhysicsCell(cell)
+    key = calibration_key(nominal, cell, None, 0)
+    for truth in (_moved_camera(cell, 0.001), _servo_off(cell, 0.5)):
+        assert truth.hash == cell.hash  # the kinematic hash cannot tell them apart
+        assert calibration_key(PhysicsCell(cell, scene=nominal.scene, truth=truth), cell, None, 0) != key
+    assert (
+        calibration_key(PhysicsCell(cell, scene=nominal.scene, truth=dataclasses.replace(cell)), cell, None, 0) == key
+    )
+
+
+def test_the_calibration_key_names_the_variation_not_the_move_index(cell):
+    """`fit-noise` draws move k's cell from (seed, k): two seeds' cells of move k are two cells."""
+    wide = load_preset("wide")
+    keys = set()
+    for seed in (1, 2):
+        v = wide.draw(np.random.default_rng([seed, 0]))
+        keys.add(calibration_key(randomized_cell(cell, v), cell, v, 0))
+    assert len(keys) == 2
 
 
 def test_the_fit_recovers_a_models_bias_spread_and_refusals():
