@@ -28,7 +28,8 @@ Virtual mode (`VirtualRig`): a `VirtualSSC32` on a pty and a `VirtualCamera` on 
 true cell is the controller's own, a randomization variation (`--preset P --seed S`) or a cell file
 (`--virtual-cell`); the controller believes cell.toml and its calibration files, and the rig calibrates
 its camera first, lays the goal card at each task's goal and puts the block at its start, as a person
-would. Tasks are `evaluation_tasks(seed)`, less those whose start or goal the camera does not see whole.
+would. Tasks are `evaluation_tasks(seed)`, less those whose start or goal the camera does not see whole, or
+whose goal card the block at the start would cover.
 
 An episode succeeds when its final move leaves the block within the orientation tolerance of the goal yaw
 and within one grid spacing of the goal point (by the simulation's truth in virtual mode, by the camera on
@@ -273,11 +274,28 @@ class VirtualRig:
 
         return sees_block(self.physics, self.config, xy, self.ssc32._lock, VIEW_MARGIN_PX)
 
+    def sees_card(self, xy: np.ndarray, yaw: float, block: tuple[np.ndarray, float]) -> bool:
+        """Whether the camera sees the goal card laid at (xy, yaw) whole with the block put down at `block`
+        (moved there): a person does not lay the card where the block covers it."""
+        from dualarm_sim.perception.markers import card_side
+        from dualarm_sim.physics.rendering import visible
+
+        # A grid over the card's face, border to border, not its corners alone: the block is smaller than it.
+        u = np.linspace(-0.5, 0.5, 7) * card_side(self.config.markers.goal_size)
+        local = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)
+        c, s = math.cos(yaw), math.sin(yaw)
+        face = np.asarray(xy, float) + local @ np.array([[c, s], [-s, c]])
+        with self.ssc32._lock:
+            self.physics.place_block(*block)
+            points = np.column_stack([face, np.full(len(face), self.physics.goal_height())])
+            return visible(self.physics, points, self.physics.scene.goal_body)
+
 
 def visible_tasks(
     rig: VirtualRig, arch: str, seed: int, episodes: int, goal: tuple[int, float, int | None] | None
 ) -> tuple[Tasks, np.ndarray | None, int]:
-    """The first `episodes` tasks of `evaluation_tasks(seed)` whose start and goal the camera sees whole.
+    """The first `episodes` tasks of `evaluation_tasks(seed)` whose start and goal the camera sees whole, the
+    goal card, where it is read, not covered by the block at the start.
 
     `goal`: (index into M', yaw, final arm or None) for every task instead of the drawn goals.
     Returns the tasks, their final arms (architecture a) and how many drawn tasks were passed over.
@@ -292,6 +310,12 @@ def visible_tasks(
             seen[i] = rig.visible(ws.points[i])
         return seen[i]
 
+    def card_seen(tasks: Tasks, i: int) -> bool:  # a typed goal reads no card
+        start, theta = ws.points[int(tasks.start[i])], float(tasks.theta[i])
+        return goal is not None or rig.sees_card(
+            ws.points[int(tasks.goal[i])], float(tasks.goal_theta[i]), (start, theta)
+        )
+
     n = max(4, 2 * episodes)
     while True:
         tasks, final_arms = evaluation_tasks(ws, arch, seed, n)
@@ -299,7 +323,7 @@ def visible_tasks(
             index, yaw, final = goal
             tasks = Tasks(tasks.start, tasks.theta, np.full(n, index), np.full(n, yaw))
             final_arms = None if final is None else np.full(n, final)
-        keep = [i for i in range(n) if ok(int(tasks.start[i])) and ok(int(tasks.goal[i]))]
+        keep = [i for i in range(n) if ok(int(tasks.start[i])) and ok(int(tasks.goal[i])) and card_seen(tasks, i)]
         if len(keep) >= episodes or n > 64 * episodes:
             break
         n *= 2
