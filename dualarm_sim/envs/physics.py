@@ -24,9 +24,10 @@ perception library on the frames, after calibrating the camera as a user
 does (once per cell); `sensing="model"` (the default, fast) adds to the truth
 the errors of a model fitted to the rendered path (`sensing_model`, from
 assets/sensing/<preset>.toml). The pick is made where the block was seen.
-A look that finds nothing leaves the last one's pose (`info["block_seen"]`);
-a goal card not seen leaves the goal as the task typed it. The truth only
-scores: a final move succeeds when the block lies at the true goal's pose.
+A block not seen, or a goal card not seen at the start, is a `VisionError`,
+as on the real cell (an evaluation counts a vision fault); a card missed later
+leaves the goal last read. The truth only scores: a final move succeeds when
+the block lies at the true goal's pose.
 
 Beyond the rules, physics can drop the block: a block lying on its side, or,
 before the final move, where no arm reaches it, ends the episode (`nf`); a

@@ -173,7 +173,7 @@ def test_the_closed_loop_carries_on_when_the_block_or_the_goal_is_moved_by_hand(
                 if info["perturbed"] == "goal":
                     assert after.goal != before.goal or after.goal_theta != before.goal_theta
                 else:
-                    assert after.arm == -1  # moved by hand: no arm put it there
+                    assert after.arm == -1  # seen far from where its move put it: moved by no arm
                 assert env.observation_space.contains(obs)
         assert info["outcome"] == "cr", (seed, info)
     assert seen == {"block", "goal"}
