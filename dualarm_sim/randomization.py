@@ -112,7 +112,7 @@ PARAMETERS: dict[str, Parameter] = {
             0,
             1,
             1,
-            "chance that an observation is lost and the last one is seen again",
+            "chance that a look finds nothing: a vision fault, as on the real cell (the sensing model's refusals)",
         ),
         # appearance (rendered images only)
         _p("appearance.light_offset_m", "appearance", "m", 0.0, -2, 2, 3, "top light position offset"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import math
@@ -260,6 +261,11 @@ def test_a_randomized_env_is_recorded_through_its_recomposed_cells(cell, tmp_pat
     from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 
     env = HandoverPhysicsBEnv(config=cell, randomize="nominal")  # a new PhysicsCell every reset
+    # Every look finds what it looks at: a refused one (the preset's drop rate) would stop an episode early.
+    model = env.sensing_model
+    env.sensing_model = dataclasses.replace(
+        model, block=dataclasses.replace(model.block, refused=0.0), goal=dataclasses.replace(model.goal, refused=0.0)
+    )
     recording = Recording(tmp_path / "r.rrd", cell, physics=True, camera_fps=1.0)
     policy = recording.watch(PlannerPolicy)(env)
     first_cell = env.cell
