@@ -28,7 +28,8 @@ Virtual mode (`VirtualRig`): a `VirtualSSC32` on a pty and a `VirtualCamera` on 
 true cell is the controller's own, a randomization variation (`--preset P --seed S`) or a cell file
 (`--virtual-cell`); the controller believes cell.toml and its calibration files, and the rig calibrates
 its camera first, lays the goal card at each task's goal and puts the block at its start, as a person
-would. Tasks are `evaluation_tasks(seed)`, less those whose start or goal the camera does not see whole.
+would. Tasks are `evaluation_tasks(seed)`, less those whose start or goal the camera does not see whole, or
+whose goal card the block at the start would cover.
 
 An episode succeeds when its final move leaves the block within the orientation tolerance of the goal yaw
 and within one grid spacing of the goal point (by the simulation's truth in virtual mode, by the camera on
@@ -49,7 +50,7 @@ import numpy as np
 
 from dualarm_sim import dynamics
 from dualarm_sim.config import ARMS, CellConfig
-from dualarm_sim.envs.cell_env import CellEnv
+from dualarm_sim.envs.cell_env import GOAL_NOT_SEEN, CellEnv
 from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
 from dualarm_sim.errors import DualarmError, UnreachableError
 from dualarm_sim.kinematics import angle_error
@@ -157,12 +158,7 @@ class DeployEnv(CellEnv):
         self.cell.senses.episode()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        obs, info = super().reset(seed=seed, options=options)
-        if self.read_goal and not (self._goal_seen or self._goal_laid):  # no card, and none to fall back on
-            raise DeployError(
-                "the goal card is not in view: lay it where the block should go, inside both "
-                "the camera's view and the arms' reach (or give the goal with --goal)"
-            )
+        obs, info = super().reset(seed=seed, options=options)  # a goal card not in view: CellEnv's VisionError
         if not info["action_mask"].any():
             assert self._seen is not None  # the start was seen
             xy = self._seen[0]
@@ -281,11 +277,28 @@ class VirtualRig:
 
         return sees_block(self.physics, self.config, xy, self.ssc32._lock, VIEW_MARGIN_PX)
 
+    def sees_card(self, xy: np.ndarray, yaw: float, block: tuple[np.ndarray, float]) -> bool:
+        """Whether the camera sees the goal card laid at (xy, yaw) whole with the block put down at `block`
+        (moved there): a person does not lay the card where the block covers it."""
+        from dualarm_sim.perception.markers import card_side
+        from dualarm_sim.physics.rendering import visible
+
+        # A grid over the card's face, border to border, not its corners alone: the block is smaller than it.
+        u = np.linspace(-0.5, 0.5, 7) * card_side(self.config.markers.goal_size)
+        local = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)
+        c, s = math.cos(yaw), math.sin(yaw)
+        face = np.asarray(xy, float) + local @ np.array([[c, s], [-s, c]])
+        with self.ssc32._lock:
+            self.physics.place_block(*block)
+            points = np.column_stack([face, np.full(len(face), self.physics.goal_height())])
+            return visible(self.physics, points, self.physics.scene.goal_body)
+
 
 def visible_tasks(
     rig: VirtualRig, arch: str, seed: int, episodes: int, goal: tuple[int, float, int | None] | None
 ) -> tuple[Tasks, np.ndarray | None, int]:
-    """The first `episodes` tasks of `evaluation_tasks(seed)` whose start and goal the camera sees whole.
+    """The first `episodes` tasks of `evaluation_tasks(seed)` whose start and goal the camera sees whole, the
+    goal card, where it is read, not covered by the block at the start.
 
     `goal`: (index into M', yaw, final arm or None) for every task instead of the drawn goals.
     Returns the tasks, their final arms (architecture a) and how many drawn tasks were passed over.
@@ -300,6 +313,12 @@ def visible_tasks(
             seen[i] = rig.visible(ws.points[i])
         return seen[i]
 
+    def card_seen(tasks: Tasks, i: int) -> bool:  # a typed goal reads no card
+        start, theta = ws.points[int(tasks.start[i])], float(tasks.theta[i])
+        return goal is not None or rig.sees_card(
+            ws.points[int(tasks.goal[i])], float(tasks.goal_theta[i]), (start, theta)
+        )
+
     n = max(4, 2 * episodes)
     while True:
         tasks, final_arms = evaluation_tasks(ws, arch, seed, n)
@@ -307,7 +326,7 @@ def visible_tasks(
             index, yaw, final = goal
             tasks = Tasks(tasks.start, tasks.theta, np.full(n, index), np.full(n, yaw))
             final_arms = None if final is None else np.full(n, final)
-        keep = [i for i in range(n) if ok(int(tasks.start[i])) and ok(int(tasks.goal[i]))]
+        keep = [i for i in range(n) if ok(int(tasks.start[i])) and ok(int(tasks.goal[i])) and card_seen(tasks, i)]
         if len(keep) >= episodes or n > 64 * episodes:
             break
         n *= 2
@@ -402,6 +421,8 @@ class DeploySettings:
             raise DeployError(f"--perturb is a probability per step, got {self.perturb}")
         if self.perturb and not self.virtual:
             raise DeployError("--perturb needs the virtual cell: on the real cell a person moves the block themselves")
+        if self.perturb and self.dry:
+            raise DeployError("--perturb moves the block by hand; a dry run looks at it at each episode's start only")
 
     @property
     def loop(self) -> Loop:
@@ -527,14 +548,17 @@ def _episodes(
     seed: int,
     on_step: Callable | None,
 ) -> Iterator[EpisodeReport]:
-    """Every task played once, in order, each in the env of its final arm, its report yielded as it ends."""
+    """Every task played once, in order, each in the env of its final arm, its report yielded as it ends.
+
+    Architecture a's final arm, where the goal card is read, is the card's as the camera sees it (on the
+    virtual cell too, once the rig has laid it): never the task's."""
     ws = envs[next(iter(envs))][0].core.ws
     for i in range(len(tasks)):
+        _set_up(tasks[i], i, ws, cell.log, rig, goal_known=not loop.read_goal or rig is not None)
         final = int(final_arms[i]) if final_arms is not None else None
-        if loop.read_goal and rig is None and arch == "a":
+        if loop.read_goal and arch == "a":
             final = _final_arm_seen(cell, ws)
         env, policy = envs[final]
-        _set_up(tasks[i], i, ws, cell.log, rig, goal_known=not loop.read_goal or rig is not None)
         yield _episode(env, policy, tasks[i], cell.log, rig, predict, seed + i, on_step)
 
 
@@ -568,7 +592,8 @@ def _envs(
 
 
 def _set_up(task: Tasks, index: int, ws: Workspace, log: DeployLog, rig: VirtualRig | None, goal_known: bool) -> None:
-    """An episode's record, and on the virtual cell its block put at the task's start by hand."""
+    """An episode's record, and on the virtual cell its block put at the task's start and the goal card at its
+    goal by hand."""
     start, theta = ws.points[int(task.start[0])], float(task.theta[0])
     log.write(
         "episode",
@@ -580,13 +605,14 @@ def _set_up(task: Tasks, index: int, ws: Workspace, log: DeployLog, rig: Virtual
     )
     if rig is not None:
         rig.place_block(start, theta)
+        rig.place_goal(ws.points[int(task.goal[0])], float(task.goal_theta[0]))
 
 
 def _final_arm_seen(cell: RealCell, ws: Workspace) -> int:
     """Architecture a's final arm for the goal card as it lies (read before the episode: it picks the env)."""
     seen = cell.senses.goal()
     if seen is None:
-        raise DeployError("the goal card is not in view: lay it where the block should go (or give --goal)")
+        raise DeployError(GOAL_NOT_SEEN)
     goal = ws.nearest(seen[0])
     try:
         final = final_arm_of(ws, "a", goal)
