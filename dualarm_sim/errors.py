@@ -19,3 +19,11 @@ class RefusedMoveError(DualarmError):
 
 class PhysicsError(DualarmError):
     """The physics simulation went unstable."""
+
+
+class ActionError(DualarmError, ValueError):
+    """An action outside the env's action space."""
+
+
+class ResetNeededError(DualarmError, RuntimeError):
+    """An env asked to step, or for its mask, with no episode running: reset() first."""

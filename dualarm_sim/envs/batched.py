@@ -4,7 +4,8 @@ The same `HandoverCore` as the single env, on arrays. Finished tasks are
 reset in the same step (Gymnasium's SAME_STEP autoreset): the returned
 observation is the new task's first one, and `infos["final_obs"]` holds the
 observation each task ended with (equal to the returned one for tasks that
-go on). `infos` holds arrays: `outcome` (codes into `dynamics.OUTCOMES`),
+go on); a task no action can leave (stochastic mode: the block landed where no arm
+reaches it) ends as `nf`, as in the single env. `infos` holds arrays: `outcome` (codes into `dynamics.OUTCOMES`),
 `orientation_error` and `moves` (for finished tasks: of the episode that just
 ended), `moved`, `action_mask` (N, n_actions) of the returned states, and
 `final_action_mask` of the states each task ended the step in.
@@ -133,12 +134,12 @@ class BatchedHandoverEnv(VectorEnv):
         self._steps += 1
         self._moves += tr.moved
         terminated = tr.terminated
-        truncated = ~terminated & (self._steps >= c.rules.max_steps)
+        final_mask = c.action_mask(self._pos, t.goal, self._offset)
+        truncated = ~terminated & (self._steps >= c.rules.max_steps) | c.stranded(terminated, final_mask)
         outcome = np.where(truncated, dynamics.NF, tr.outcome).astype(np.int8)
         final_obs = self._observe()
         error = self._error()
         moves = self._moves.copy()
-        final_mask = self.core.action_mask(self._pos, t.goal, self._offset)
         mask = final_mask.copy()
         done = terminated | truncated
         if done.any():

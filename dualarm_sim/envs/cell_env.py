@@ -153,6 +153,7 @@ class CellEnv(HandoverEnv):
 
     def action_masks(self) -> np.ndarray:
         """The moves the controller can ask for: from where it saw the block, to the goal it read."""
+        self._require_episode("action_masks()")
         assert self._seen is not None  # every reset and step observes before it reports
         xy = self._seen[0]
         return self.core.action_mask(self._pos, self._belief[0], xy - self.core.ws.points[self._pos]).copy()

@@ -275,11 +275,17 @@ class HandoverCore:
         block on its side or, before the final move, where no arm reaches it; `crwa` for a final move that
         put it down more than one grid spacing (m, `placement_error`) from the goal; else the rules' own.
         A goal at the edge of M' is reached even when the block lies a millimetre past any arm's reach."""
-        if fallen or not (tr.terminated or self.action_mask(int(tr.pos), goal, offset).any()):
+        if fallen or self.stranded(tr.terminated, self.action_mask(int(tr.pos), goal, offset)):
             return dynamics.NF
         if tr.terminated and int(tr.outcome) == dynamics.CR and placement_error > self.ws.spacing:
             return dynamics.CRWA
         return int(tr.outcome)
+
+    @staticmethod
+    def stranded(terminated: Any, mask: np.ndarray) -> Any:
+        """Running states no action leaves, from their masks: the block lies (off the grid, in the stochastic
+        mode) where no arm reaches it. Every env ends them as `nf`, the physics env's outcome for them."""
+        return ~np.asarray(terminated, bool) & ~np.asarray(mask).any(axis=-1)
 
     def action_mask(self, pos: Index, goal: Index, offset: np.ndarray | None = None) -> np.ndarray:
         site = None if offset is None else self.site(pos, offset)

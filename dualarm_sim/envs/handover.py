@@ -16,7 +16,9 @@ Every step is one move (or a refused request that moves nothing). `info`:
 `noise=PROFILE` (a `NoiseProfile`, a file, or a name in assets/noise/) turns
 on the stochastic mode: placements land off the grid point with a yaw error,
 the next pick is where the block really lies, and the observation is a noisy
-measurement; `info` then adds `block_xy` (m), the block's true position.
+measurement; `info` then adds `block_xy` (m), the block's true position. A block
+that lands where no arm reaches it ends the episode (`nf`, truncated), as the
+physics env ends it.
 
 The Gymnasium conventions other libraries look for: `info["is_success"]`
 (the episode ended with the block at the goal pose: outcome cr), the
@@ -40,7 +42,7 @@ from gymnasium import spaces
 from dualarm_sim import dynamics, noise
 from dualarm_sim.envs.core import ConfigSource, HandoverCore, NoiseSource
 from dualarm_sim.envs.tasks import sample_tasks
-from dualarm_sim.errors import DualarmError
+from dualarm_sim.errors import ActionError, DualarmError, ResetNeededError
 from dualarm_sim.workspace import Workspace
 
 if TYPE_CHECKING:
@@ -107,6 +109,7 @@ class HandoverEnv(gym.Env):
         self.action_space = spaces.Discrete(self.core.n_actions)
         self._view: TopView | None = None  # made at the first frame
         self._window: Window | None = None
+        self._done: bool | None = None  # None before the first reset
 
     @property
     def workspace(self) -> Workspace:
@@ -154,15 +157,15 @@ class HandoverEnv(gym.Env):
         return noise.draw(self.np_random) if self.core.stochastic else None
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self._require_episode("step()")
         if self._done:
-            raise RuntimeError("step() called on a finished episode; call reset() first")
-        c = self.core
-        tr, outcome, self._offset = self._transition(int(action))
+            raise ResetNeededError("step() called on a finished episode; call reset() first")
+        tr, outcome, self._offset = self._transition(self._checked(action))
         self._pos, self._theta, self._arm = tr.pos, tr.theta, int(tr.arm)
         self._steps += 1
         self._moves += bool(tr.moved)
         terminated = bool(tr.terminated)
-        truncated = not terminated and (self._steps >= c.rules.max_steps or outcome == dynamics.NF)
+        truncated = not terminated and (self._steps >= self.step_cap or outcome == dynamics.NF)
         outcome = dynamics.NF if truncated else outcome
         self._done = terminated or truncated
         obs, info = self._observe(), self._info(outcome, bool(tr.moved))
@@ -170,8 +173,30 @@ class HandoverEnv(gym.Env):
             self.render()
         return obs, float(tr.reward), terminated, truncated, info
 
+    @property
+    def step_cap(self) -> int:
+        """The step an episode ends at (outcome nf): the cell's cap, or the spec's time limit if it is shorter,
+        so an episode `gym.make(..., max_episode_steps=N)` cuts still says how it ended."""
+        cap = self.core.rules.max_steps
+        limit = self.spec.max_episode_steps if self.spec is not None else None
+        return cap if limit is None else min(cap, int(limit))
+
+    def _checked(self, action: Any) -> int:
+        """`action` as an index, once the action space contains it (an int, a numpy integer, a 0-d array)."""
+        if not self.action_space.contains(action):
+            raise ActionError(
+                f"action {action!r} is not in {type(self).__name__}'s action space: "
+                f"one integer in [0, {self.action_space.n - 1}]"
+            )
+        return int(action)
+
+    def _require_episode(self, what: str) -> None:
+        if self._done is None:
+            raise ResetNeededError(f"{what} called before reset(); call reset() first")
+
     def action_masks(self) -> np.ndarray:
         """Which actions are feasible now (`info["action_mask"]`): the method sb3-contrib's masking calls."""
+        self._require_episode("action_masks()")
         return self.core.action_mask(self._pos, self._goal, self._offset).copy()
 
     def render(self) -> np.ndarray | None:
@@ -217,7 +242,8 @@ class HandoverEnv(gym.Env):
             self._offset,
             self._draw,
         )
-        return tr, int(tr.outcome), offset
+        stranded = self.core.stranded(tr.terminated, self.core.action_mask(tr.pos, self._goal, offset))
+        return tr, dynamics.NF if stranded else int(tr.outcome), offset
 
     def _observe(self) -> np.ndarray:
         return self.core.observe(

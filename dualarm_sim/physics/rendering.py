@@ -82,6 +82,11 @@ class TopCamera:
             self._renderer = None
             self._model = None
 
+    def __getstate__(self) -> dict:
+        # A GL context belongs to its process and thread and cannot be pickled: a copy (an env sent to a
+        # subprocess) makes its own at its first frame.
+        return {**self.__dict__, "_renderer": None, "_model": None}
+
 
 class CellCamera:
     """A physics cell's `top` camera with the pinhole the controller believes (`model`, cell.toml's by default):
