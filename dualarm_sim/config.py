@@ -24,7 +24,17 @@ if typing.TYPE_CHECKING:
 
 T = typing.TypeVar("T", bound="DataclassInstance")
 
-ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
+
+def data_dir(name: str) -> Path:
+    """The distribution's data folder `name` (assets, checkpoints): inside the package where a wheel put it
+    (setup.py maps the tree's folders there), else beside the package, in the checkout (an editable install)."""
+    package = Path(__file__).resolve().parent
+    installed = package / name
+    return installed if installed.is_dir() else package.parent / name
+
+
+ASSETS_DIR = data_dir("assets")
+CHECKPOINTS_DIR = data_dir("checkpoints")  # the shipped policies
 DEFAULT_CELL_PATH = ASSETS_DIR / "cell.toml"
 
 ARMS = ("left", "right")

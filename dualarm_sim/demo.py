@@ -23,13 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from dualarm_sim.config import ASSETS_DIR, CellConfig
+from dualarm_sim.config import CHECKPOINTS_DIR, CellConfig
 from dualarm_sim.evaluation import CompareSettings, EvalSettings, compare, run_tasks
 from dualarm_sim.planner import DEFAULT_MAX_MOVES, PlannerPolicy, statistics
 from dualarm_sim.policies import TrainedPolicy, trained
 from dualarm_sim.progress import Progress, quiet
 
-CHECKPOINTS = ASSETS_DIR.parent / "checkpoints"  # the shipped policies
+CHECKPOINTS = CHECKPOINTS_DIR
 SHIPPED = ("arch_b", "arch_b_randomized")  # the policies the demo runs, when this checkout has them
 DEMO_PERTURB = 0.3  # the closed-loop check: a hand moves the block or the goal after 30 % of the steps
 DEMO_CAMERA_OFFSET_MM = (12.0, -8.0, 15.0)

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from dualarm_sim.config import CHECKPOINTS_DIR
 from dualarm_sim.errors import DualarmError
 
 if TYPE_CHECKING:
@@ -89,10 +90,21 @@ def resolve(
         return Choice(RandomPolicy(seed), "raw", arch or "b", spec, spec)
     if load_checkpoint is None:
         raise DualarmError(f"{spec}: a checkpoint needs a loader (training.policy.DQNPolicy)")
-    policy = load_checkpoint(Path(spec), config)
+    policy = load_checkpoint(checkpoint_path(spec), config)
     if arch is not None and arch != policy.arch:
         raise DualarmError(f"--arch {arch}: the policy {spec} is architecture {policy.arch}")
     return trained(policy, Path(spec).name if Path(spec).suffix != ".pt" else Path(spec).parent.name, spec)
+
+
+def checkpoint_path(spec: str) -> Path:
+    """`spec` as a path; `checkpoints/NAME`, where no such folder is here, is the shipped policy NAME
+    (config.CHECKPOINTS_DIR: inside an installed package), so the docs' commands run from any folder."""
+    path = Path(spec)
+    if not path.exists() and path.parts[:1] == ("checkpoints",):
+        shipped = CHECKPOINTS_DIR.joinpath(*path.parts[1:])
+        if shipped.exists():
+            return shipped
+    return path
 
 
 def trained(policy: TrainedPolicy, name: str, spec: str | None = None) -> Choice:

@@ -8,12 +8,14 @@ from __future__ import annotations
 import argparse
 import math
 import os
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from dualarm_sim import arguments
 from dualarm_sim.config import ASSETS_DIR, CellConfig
+from dualarm_sim.policies import checkpoint_path
 from dualarm_sim.sensing_model import SENSING
 
 if TYPE_CHECKING:
@@ -32,6 +34,17 @@ TOML_FILE = arguments.OutputFile((".toml",))
 CELL_FILE = arguments.InputFile("cell")
 PRESET = arguments.InputFile("randomization preset", arguments.stems(ASSETS_DIR / "randomization"))
 NOISE = arguments.InputFile("noise profile", arguments.stems(ASSETS_DIR / "noise"))
+
+
+class CheckpointFile(arguments.InputFile):
+    """--policy: a checkpoint's path, or a built-in name; `checkpoints/NAME` finds a shipped policy from any
+    folder once the package is installed (`policies.checkpoint_path`)."""
+
+    def __call__(self, text: str) -> str | Path:
+        return super().__call__(text if text in self.names else str(checkpoint_path(text)))
+
+
+POLICY = CheckpointFile("checkpoint", ("planner", "random"))
 
 
 def common(
@@ -54,7 +67,7 @@ def policy_flags(p: argparse.ArgumentParser, episodes: int) -> None:
     """What every command that runs a policy on a task set takes."""
     p.add_argument(
         "--policy",
-        type=arguments.InputFile("checkpoint", ("planner", "random")),
+        type=POLICY,
         required=True,
         help="checkpoint folder or its policy.pt, 'planner' or 'random'",
     )

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
+from pathlib import Path
 
 from dualarm_sim import arguments
 from dualarm_sim.commands import flags, progress, tables
-from dualarm_sim.config import ASSETS_DIR, load_config
+from dualarm_sim.config import load_config
 
-# The names --config takes, read off the folder: the training package itself is imported only when a run starts.
-TRAINING_CONFIGS = ASSETS_DIR.parent / "training" / "configs"
+# The names --config takes, read off the folder (training.hyperparams.CONFIG_DIR): the training package is
+# found here, and imported only when a run starts.
+_training = importlib.util.find_spec("training")
+assert _training is not None and _training.origin is not None  # one distribution with dualarm_sim
+TRAINING_CONFIGS = Path(_training.origin).parent / "configs"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -142,21 +142,19 @@ def test_physics_envs_render_the_top_camera_with_the_goal_card_at_the_goal_pose(
 
 
 @pytest.fixture
-def one_torch_thread():
-    """PPO's small updates on one torch thread: on a busy 2-core host a second thread only waits
-    (the example took 22 s there on two threads, 8 s on one; dualarm_sim/threads.py)."""
+def torch_threads():
+    """The process's torch threads put back after a test that sets them (the docs' example does)."""
     import torch
 
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
 
 
-def test_the_docs_maskable_ppo_example_learns_taking_only_actions_the_mask_allows(
-    tmp_path, monkeypatch, one_torch_thread
-):
+def test_the_docs_maskable_ppo_example_learns_taking_only_actions_the_mask_allows(tmp_path, monkeypatch, torch_threads):
     code = re.search(r"```python\n(.*?)```", (ROOT / "docs" / "rl.md").read_text(), re.S).group(1)
+    # As written: the example sets torch's threads itself (on 2 cores, the default's took over 120 s).
+    assert "torch.set_num_threads(1)" in code
     monkeypatch.chdir(tmp_path)
     scope: dict = {}
     exec(compile(code, "docs/rl.md", "exec"), scope)
