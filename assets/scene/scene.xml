@@ -6,6 +6,11 @@
   then load keyframe 'park' (Simulation, Load key): at qpos0 every joint is at its zero, both
   arms stretched out towards each other, and the servos, holding ctrl 0, drive them there.
   The asset files are named by a hash of their content: the brick's mesh, the ArUco cards' textures.
+  Names: the simulator's, each scope written with '-' (PyMJCF reads no '/' in a name): its left/grasp
+  is left-grasp here, block/marker block-marker.
+  A scene that composes this file (MjSpec.attach) keeps its own solver options, not these, and the
+  toothpick grasp slips without them: set in the composed scene
+    <option integrator="implicitfast" cone="elliptic" impratio="10" noslip_iterations="3"/>
 -->
 <mujoco model="dualarm_cell">
   <compiler autolimits="true" angle="radian"/>
@@ -14,154 +19,153 @@
     <headlight ambient="0.35 0.35 0.35" diffuse="0.4 0.4 0.4"/>
   </visual>
   <default>
-    <default class="/"/>
-    <default class="left/">
-      <default class="left/al5a">
+    <default class="left">
+      <default class="left-al5a">
         <joint type="hinge" axis="0 -1 0" armature="0.0036" damping="0.02" frictionloss="0.005"/>
         <site group="4" size="0.003" rgba="1 0.5 0 1"/>
         <position forcerange="-0.001 0.001" kp="1" dampratio="1"/>
-        <default class="left/visual">
+        <default class="left-visual">
           <geom type="box" contype="0" conaffinity="0" group="2" density="0"/>
-          <default class="left/servo">
+          <default class="left-servo">
             <geom size="0.0203 0.0099 0.0183" mass="0.0455" rgba="0.1 0.1 0.1 1"/>
           </default>
-          <default class="left/mini_servo">
+          <default class="left-mini_servo">
             <geom size="0.0163 0.0084 0.0155" mass="0.031" rgba="0.1 0.1 0.1 1"/>
           </default>
-          <default class="left/bracket">
+          <default class="left-bracket">
             <geom mass="0.005" rgba="0.25 0.25 0.28 1"/>
           </default>
-          <default class="left/housing">
+          <default class="left-housing">
             <geom type="cylinder" mass="0.075" rgba="0.12 0.12 0.12 1"/>
           </default>
-          <default class="left/card">
+          <default class="left-card">
             <geom rgba="1 1 1 1"/>
           </default>
         </default>
-        <default class="left/collision">
+        <default class="left-collision">
           <geom type="capsule" contype="2" conaffinity="5" group="3" density="0" rgba="0.6 0.6 0.9 0.3"/>
         </default>
-        <default class="left/finger">
+        <default class="left-finger">
           <joint type="slide" axis="0 1 0" armature="1" damping="1" frictionloss="0.01"/>
           <geom type="box" contype="2" conaffinity="5" condim="6" group="2" priority="1" size="0.008 0.002 0.006" friction="1 0.01 0.001" mass="0.004" solref="0.004 1" solimp="0.95 0.99 0.0005" rgba="0.7 0.7 0.72 1"/>
           <position forcerange="-4 4" kp="2000" dampratio="1"/>
         </default>
       </default>
     </default>
-    <default class="right/">
-      <default class="right/al5a">
+    <default class="right">
+      <default class="right-al5a">
         <joint type="hinge" axis="0 -1 0" armature="0.0036" damping="0.02" frictionloss="0.005"/>
         <site group="4" size="0.003" rgba="1 0.5 0 1"/>
         <position forcerange="-0.001 0.001" kp="1" dampratio="1"/>
-        <default class="right/visual">
+        <default class="right-visual">
           <geom type="box" contype="0" conaffinity="0" group="2" density="0"/>
-          <default class="right/servo">
+          <default class="right-servo">
             <geom size="0.0203 0.0099 0.0183" mass="0.0455" rgba="0.1 0.1 0.1 1"/>
           </default>
-          <default class="right/mini_servo">
+          <default class="right-mini_servo">
             <geom size="0.0163 0.0084 0.0155" mass="0.031" rgba="0.1 0.1 0.1 1"/>
           </default>
-          <default class="right/bracket">
+          <default class="right-bracket">
             <geom mass="0.005" rgba="0.25 0.25 0.28 1"/>
           </default>
-          <default class="right/housing">
+          <default class="right-housing">
             <geom type="cylinder" mass="0.075" rgba="0.12 0.12 0.12 1"/>
           </default>
-          <default class="right/card">
+          <default class="right-card">
             <geom rgba="1 1 1 1"/>
           </default>
         </default>
-        <default class="right/collision">
+        <default class="right-collision">
           <geom type="capsule" contype="4" conaffinity="3" group="3" density="0" rgba="0.6 0.6 0.9 0.3"/>
         </default>
-        <default class="right/finger">
+        <default class="right-finger">
           <joint type="slide" axis="0 1 0" armature="1" damping="1" frictionloss="0.01"/>
           <geom type="box" contype="4" conaffinity="3" condim="6" group="2" priority="1" size="0.008 0.002 0.006" friction="1 0.01 0.001" mass="0.004" solref="0.004 1" solimp="0.95 0.99 0.0005" rgba="0.7 0.7 0.72 1"/>
           <position forcerange="-4 4" kp="2000" dampratio="1"/>
         </default>
       </default>
     </default>
-    <default class="block/">
-      <default class="block/block">
+    <default class="block">
+      <default class="block-block">
         <site group="4" size="0.002" rgba="0 1 1 1"/>
-        <default class="block/brick">
+        <default class="block-brick">
           <geom type="mesh" contype="1" conaffinity="7" condim="3" friction="0.8 0.005 0.0001" density="0" rgba="0.8 0.08 0.06 1"/>
         </default>
-        <default class="block/marker">
+        <default class="block-marker">
           <geom type="cylinder" contype="0" conaffinity="0" group="2" density="0" rgba="1 0.85 0.1 1"/>
         </default>
-        <default class="block/toothpick">
+        <default class="block-toothpick">
           <geom type="cylinder" contype="1" conaffinity="7" condim="6" priority="1" friction="1 0.01 0.001" density="0" solref="0.004 1" solimp="0.95 0.99 0.0005" rgba="0.85 0.72 0.5 1"/>
         </default>
       </default>
     </default>
   </default>
   <asset>
-    <texture name="skybox" class="/" type="skybox" builtin="gradient" rgb1="0.85 0.88 0.92" rgb2="0.4 0.45 0.5" width="64" height="64"/>
-    <material name="table" class="/" specular="0.05" rgba="0.82 0.8 0.76 1"/>
-    <texture name="goal_card" class="/" type="2d" file="a674851724c0607bf8176a29289a9866f215a869.png"/>
-    <material name="goal_card" class="/" texture="goal_card" texrepeat="1 1" texuniform="false" specular="0.05"/>
-    <texture name="left/fiducial" class="left/" type="2d" file="8f419f81a02fdac2e6d7d560811d3c5c8ed6528c.png"/>
-    <material name="left/fiducial" class="left/" texture="left/fiducial" texrepeat="1 1" texuniform="false" specular="0.05"/>
-    <texture name="right/fiducial" class="right/" type="2d" file="f2c9df73df7249e2f8a241fccc0ebe9d8cc113c0.png"/>
-    <material name="right/fiducial" class="right/" texture="right/fiducial" texrepeat="1 1" texuniform="false" specular="0.05"/>
-    <mesh name="block/brick" class="block/" file="f38775afaed7e0640665c7025f7be9b27e876168.stl"/>
+    <texture name="skybox" type="skybox" builtin="gradient" rgb1="0.85 0.88 0.92" rgb2="0.4 0.45 0.5" width="64" height="64"/>
+    <material name="table" specular="0.05" rgba="0.82 0.8 0.76 1"/>
+    <texture name="goal_card" type="2d" file="a674851724c0607bf8176a29289a9866f215a869.png"/>
+    <material name="goal_card" texture="goal_card" texrepeat="1 1" texuniform="false" specular="0.05"/>
+    <texture name="left-fiducial" class="left" type="2d" file="8f419f81a02fdac2e6d7d560811d3c5c8ed6528c.png"/>
+    <material name="left-fiducial" class="left" texture="left-fiducial" texrepeat="1 1" texuniform="false" specular="0.05"/>
+    <texture name="right-fiducial" class="right" type="2d" file="f2c9df73df7249e2f8a241fccc0ebe9d8cc113c0.png"/>
+    <material name="right-fiducial" class="right" texture="right-fiducial" texrepeat="1 1" texuniform="false" specular="0.05"/>
+    <mesh name="block-brick" class="block" file="f38775afaed7e0640665c7025f7be9b27e876168.stl"/>
   </asset>
   <worldbody>
-    <light name="top_light" class="/" directional="true" castshadow="false" pos="0 0 1.5" dir="0 0 -1" diffuse="0.6 0.6 0.6"/>
-    <geom name="table" class="/" type="plane" contype="1" conaffinity="7" size="0.45 0.3 0.01" material="table"/>
+    <light name="top_light" directional="true" castshadow="false" pos="0 0 1.5" dir="0 0 -1" diffuse="0.6 0.6 0.6"/>
+    <geom name="table" type="plane" contype="1" conaffinity="7" size="0.45 0.3 0.01" material="table"/>
     <body name="goal" pos="0 0 -0.05" mocap="true">
-      <geom name="goal_card" class="/" type="box" contype="0" conaffinity="0" group="2" size="0.0266666666667 0.0266666666667 0.00025" material="goal_card" density="0" pos="0 0 0.00025" rgba="1 1 1 1"/>
-      <site name="goal_card" class="/" group="4" pos="0 0 0.0005" size="0.003"/>
+      <geom name="goal_card" type="box" contype="0" conaffinity="0" group="2" size="0.0266666666667 0.0266666666667 0.00025" material="goal_card" density="0" pos="0 0 0.00025" rgba="1 1 1 1"/>
+      <site name="goal_card" group="4" pos="0 0 0.0005" size="0.003"/>
     </body>
-    <site name="left_mount" class="/" pos="-0.21 0 0" euler="0 0 0"/>
-    <body pos="-0.21 0 0" euler="0 0 0" name="left/">
-      <body name="left/base_link" childclass="left/al5a">
-        <site name="left/base"/>
-        <geom name="left/base_housing" class="left/housing" size="0.045" fromto="0 0 0 0 0 0.0405"/>
-        <geom name="left/base_servo" class="left/servo" pos="0 0 0.0222"/>
-        <geom name="left/base_column" class="left/collision" type="cylinder" size="0.045" fromto="0 0 0 0 0 0.0405"/>
-        <body name="left/turntable" pos="0 0 0.07">
-          <joint name="left/base" axis="0 0 1" range="-1.57079632679 1.57079632679"/>
-          <geom name="left/turntable_plate" class="left/bracket" type="cylinder" size="0.035 0.0015" mass="0.012" pos="0 0 -0.028"/>
-          <geom name="left/shoulder_bracket_l" class="left/bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 0.0215 -0.014"/>
-          <geom name="left/shoulder_bracket_r" class="left/bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 -0.0215 -0.014"/>
-          <body name="left/humerus" pos="0 0 0">
-            <joint name="left/shoulder" range="0 3.14159265359"/>
-            <site name="left/shoulder"/>
-            <geom name="left/shoulder_servo" class="left/servo" euler="1.5707963 0 0"/>
-            <geom name="left/humerus_plate_l" class="left/bracket" size="0.008 0.001" mass="0.006" fromto="0 0.0215 0 0.095 0.0215 0"/>
-            <geom name="left/humerus_plate_r" class="left/bracket" size="0.008 0.001" mass="0.006" fromto="0 -0.0215 0 0.095 -0.0215 0"/>
-            <geom name="left/humerus_hull" class="left/collision" size="0.012" fromto="0 0 0 0.095 0 0"/>
-            <body name="left/forearm" pos="0.095 0 0">
-              <joint name="left/elbow" range="-3.14159265359 0"/>
-              <site name="left/elbow"/>
-              <geom name="left/elbow_servo" class="left/servo" euler="1.5707963 0 0"/>
-              <geom name="left/forearm_tube" class="left/bracket" type="cylinder" size="0.006" mass="0.01" fromto="0 0 0 0.108 0 0"/>
-              <geom name="left/forearm_hull" class="left/collision" size="0.012" fromto="0 0 0 0.108 0 0"/>
-              <body name="left/hand" pos="0.108 0 0">
-                <joint name="left/wrist_pitch" range="-1.57079632679 1.57079632679"/>
-                <site name="left/wrist"/>
-                <geom name="left/wrist_servo" class="left/servo" pos="-0.01 0 0" euler="1.5707963 0 0"/>
-                <geom name="left/wrist_bracket" class="left/bracket" size="0.01 0.012 0.001" pos="0.012 0 -0.011"/>
-                <geom name="left/wrist_roll_servo" class="left/mini_servo" pos="0.026 0 0" euler="0 1.5707963 0"/>
-                <body name="left/gripper" pos="0.06 0 0">
-                  <joint name="left/wrist_roll" axis="1 0 0" range="-1.57079632679 1.57079632679"/>
-                  <site name="left/grasp"/>
-                  <geom name="left/palm" class="left/bracket" size="0.003 0.018 0.01" mass="0.012" pos="-0.015 0 0"/>
-                  <geom name="left/gripper_servo" class="left/servo" pos="-0.024 0 0.0283"/>
-                  <geom name="left/fiducial" class="left/card" size="0.016 0.016 0.00025" material="left/fiducial" pos="-0.024 0 0.04685"/>
-                  <site name="left/fiducial" pos="-0.024 0 0.0471"/>
-                  <geom name="left/palm_hull" class="left/collision" type="box" size="0.003 0.018 0.01" pos="-0.015 0 0"/>
-                  <body name="left/finger1">
-                    <joint name="left/finger1" class="left/finger" range="0 0.016"/>
-                    <geom name="left/finger1_pad" class="left/finger" pos="0 0.002 0"/>
-                    <geom name="left/finger1_plate" class="left/bracket" size="0.003 0.0015 0.006" mass="0.002" pos="-0.011 0.0035 0"/>
+    <site name="left_mount" pos="-0.21 0 0" euler="0 0 0"/>
+    <body pos="-0.21 0 0" euler="0 0 0" name="left">
+      <body name="left-base_link" childclass="left-al5a">
+        <site name="left-base"/>
+        <geom name="left-base_housing" class="left-housing" size="0.045" fromto="0 0 0 0 0 0.0405"/>
+        <geom name="left-base_servo" class="left-servo" pos="0 0 0.0222"/>
+        <geom name="left-base_column" class="left-collision" type="cylinder" size="0.045" fromto="0 0 0 0 0 0.0405"/>
+        <body name="left-turntable" pos="0 0 0.07">
+          <joint name="left-base" axis="0 0 1" range="-1.57079632679 1.57079632679"/>
+          <geom name="left-turntable_plate" class="left-bracket" type="cylinder" size="0.035 0.0015" mass="0.012" pos="0 0 -0.028"/>
+          <geom name="left-shoulder_bracket_l" class="left-bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 0.0215 -0.014"/>
+          <geom name="left-shoulder_bracket_r" class="left-bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 -0.0215 -0.014"/>
+          <body name="left-humerus" pos="0 0 0">
+            <joint name="left-shoulder" range="0 3.14159265359"/>
+            <site name="left-shoulder"/>
+            <geom name="left-shoulder_servo" class="left-servo" euler="1.5707963 0 0"/>
+            <geom name="left-humerus_plate_l" class="left-bracket" size="0.008 0.001" mass="0.006" fromto="0 0.0215 0 0.095 0.0215 0"/>
+            <geom name="left-humerus_plate_r" class="left-bracket" size="0.008 0.001" mass="0.006" fromto="0 -0.0215 0 0.095 -0.0215 0"/>
+            <geom name="left-humerus_hull" class="left-collision" size="0.012" fromto="0 0 0 0.095 0 0"/>
+            <body name="left-forearm" pos="0.095 0 0">
+              <joint name="left-elbow" range="-3.14159265359 0"/>
+              <site name="left-elbow"/>
+              <geom name="left-elbow_servo" class="left-servo" euler="1.5707963 0 0"/>
+              <geom name="left-forearm_tube" class="left-bracket" type="cylinder" size="0.006" mass="0.01" fromto="0 0 0 0.108 0 0"/>
+              <geom name="left-forearm_hull" class="left-collision" size="0.012" fromto="0 0 0 0.108 0 0"/>
+              <body name="left-hand" pos="0.108 0 0">
+                <joint name="left-wrist_pitch" range="-1.57079632679 1.57079632679"/>
+                <site name="left-wrist"/>
+                <geom name="left-wrist_servo" class="left-servo" pos="-0.01 0 0" euler="1.5707963 0 0"/>
+                <geom name="left-wrist_bracket" class="left-bracket" size="0.01 0.012 0.001" pos="0.012 0 -0.011"/>
+                <geom name="left-wrist_roll_servo" class="left-mini_servo" pos="0.026 0 0" euler="0 1.5707963 0"/>
+                <body name="left-gripper" pos="0.06 0 0">
+                  <joint name="left-wrist_roll" axis="1 0 0" range="-1.57079632679 1.57079632679"/>
+                  <site name="left-grasp"/>
+                  <geom name="left-palm" class="left-bracket" size="0.003 0.018 0.01" mass="0.012" pos="-0.015 0 0"/>
+                  <geom name="left-gripper_servo" class="left-servo" pos="-0.024 0 0.0283"/>
+                  <geom name="left-fiducial" class="left-card" size="0.016 0.016 0.00025" material="left-fiducial" pos="-0.024 0 0.04685"/>
+                  <site name="left-fiducial" pos="-0.024 0 0.0471"/>
+                  <geom name="left-palm_hull" class="left-collision" type="box" size="0.003 0.018 0.01" pos="-0.015 0 0"/>
+                  <body name="left-finger1">
+                    <joint name="left-finger1" class="left-finger" range="0 0.016"/>
+                    <geom name="left-finger1_pad" class="left-finger" pos="0 0.002 0"/>
+                    <geom name="left-finger1_plate" class="left-bracket" size="0.003 0.0015 0.006" mass="0.002" pos="-0.011 0.0035 0"/>
                   </body>
-                  <body name="left/finger2">
-                    <joint name="left/finger2" class="left/finger" axis="0 -1 0" range="0 0.016"/>
-                    <geom name="left/finger2_pad" class="left/finger" pos="0 -0.002 0"/>
-                    <geom name="left/finger2_plate" class="left/bracket" size="0.003 0.0015 0.006" mass="0.002" pos="-0.011 -0.0035 0"/>
+                  <body name="left-finger2">
+                    <joint name="left-finger2" class="left-finger" axis="0 -1 0" range="0 0.016"/>
+                    <geom name="left-finger2_pad" class="left-finger" pos="0 -0.002 0"/>
+                    <geom name="left-finger2_plate" class="left-bracket" size="0.003 0.0015 0.006" mass="0.002" pos="-0.011 -0.0035 0"/>
                   </body>
                 </body>
               </body>
@@ -170,54 +174,54 @@
         </body>
       </body>
     </body>
-    <site name="right_mount" class="/" pos="0.21 0 0" euler="0 0 3.14159265359"/>
-    <body pos="0.21 0 0" euler="0 0 3.14159265359" name="right/">
-      <body name="right/base_link" childclass="right/al5a">
-        <site name="right/base"/>
-        <geom name="right/base_housing" class="right/housing" size="0.045" fromto="0 0 0 0 0 0.0405"/>
-        <geom name="right/base_servo" class="right/servo" pos="0 0 0.0222"/>
-        <geom name="right/base_column" class="right/collision" type="cylinder" size="0.045" fromto="0 0 0 0 0 0.0405"/>
-        <body name="right/turntable" pos="0 0 0.07">
-          <joint name="right/base" axis="0 0 1" range="-1.57079632679 1.57079632679"/>
-          <geom name="right/turntable_plate" class="right/bracket" type="cylinder" size="0.035 0.0015" mass="0.012" pos="0 0 -0.028"/>
-          <geom name="right/shoulder_bracket_l" class="right/bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 0.0215 -0.014"/>
-          <geom name="right/shoulder_bracket_r" class="right/bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 -0.0215 -0.014"/>
-          <body name="right/humerus" pos="0 0 0">
-            <joint name="right/shoulder" range="0 3.14159265359"/>
-            <site name="right/shoulder"/>
-            <geom name="right/shoulder_servo" class="right/servo" euler="1.5707963 0 0"/>
-            <geom name="right/humerus_plate_l" class="right/bracket" size="0.008 0.001" mass="0.006" fromto="0 0.0215 0 0.095 0.0215 0"/>
-            <geom name="right/humerus_plate_r" class="right/bracket" size="0.008 0.001" mass="0.006" fromto="0 -0.0215 0 0.095 -0.0215 0"/>
-            <geom name="right/humerus_hull" class="right/collision" size="0.012" fromto="0 0 0 0.095 0 0"/>
-            <body name="right/forearm" pos="0.095 0 0">
-              <joint name="right/elbow" range="-3.14159265359 0"/>
-              <site name="right/elbow"/>
-              <geom name="right/elbow_servo" class="right/servo" euler="1.5707963 0 0"/>
-              <geom name="right/forearm_tube" class="right/bracket" type="cylinder" size="0.006" mass="0.01" fromto="0 0 0 0.108 0 0"/>
-              <geom name="right/forearm_hull" class="right/collision" size="0.012" fromto="0 0 0 0.108 0 0"/>
-              <body name="right/hand" pos="0.108 0 0">
-                <joint name="right/wrist_pitch" range="-1.57079632679 1.57079632679"/>
-                <site name="right/wrist"/>
-                <geom name="right/wrist_servo" class="right/servo" pos="-0.01 0 0" euler="1.5707963 0 0"/>
-                <geom name="right/wrist_bracket" class="right/bracket" size="0.01 0.012 0.001" pos="0.012 0 -0.011"/>
-                <geom name="right/wrist_roll_servo" class="right/mini_servo" pos="0.026 0 0" euler="0 1.5707963 0"/>
-                <body name="right/gripper" pos="0.06 0 0">
-                  <joint name="right/wrist_roll" axis="1 0 0" range="-1.57079632679 1.57079632679"/>
-                  <site name="right/grasp"/>
-                  <geom name="right/palm" class="right/bracket" size="0.003 0.018 0.01" mass="0.012" pos="-0.015 0 0"/>
-                  <geom name="right/gripper_servo" class="right/servo" pos="-0.024 0 0.0283"/>
-                  <geom name="right/fiducial" class="right/card" size="0.016 0.016 0.00025" material="right/fiducial" pos="-0.024 0 0.04685"/>
-                  <site name="right/fiducial" pos="-0.024 0 0.0471"/>
-                  <geom name="right/palm_hull" class="right/collision" type="box" size="0.003 0.018 0.01" pos="-0.015 0 0"/>
-                  <body name="right/finger1">
-                    <joint name="right/finger1" class="right/finger" range="0 0.016"/>
-                    <geom name="right/finger1_pad" class="right/finger" pos="0 0.002 0"/>
-                    <geom name="right/finger1_plate" class="right/bracket" size="0.003 0.0015 0.006" mass="0.002" pos="-0.011 0.0035 0"/>
+    <site name="right_mount" pos="0.21 0 0" euler="0 0 3.14159265359"/>
+    <body pos="0.21 0 0" euler="0 0 3.14159265359" name="right">
+      <body name="right-base_link" childclass="right-al5a">
+        <site name="right-base"/>
+        <geom name="right-base_housing" class="right-housing" size="0.045" fromto="0 0 0 0 0 0.0405"/>
+        <geom name="right-base_servo" class="right-servo" pos="0 0 0.0222"/>
+        <geom name="right-base_column" class="right-collision" type="cylinder" size="0.045" fromto="0 0 0 0 0 0.0405"/>
+        <body name="right-turntable" pos="0 0 0.07">
+          <joint name="right-base" axis="0 0 1" range="-1.57079632679 1.57079632679"/>
+          <geom name="right-turntable_plate" class="right-bracket" type="cylinder" size="0.035 0.0015" mass="0.012" pos="0 0 -0.028"/>
+          <geom name="right-shoulder_bracket_l" class="right-bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 0.0215 -0.014"/>
+          <geom name="right-shoulder_bracket_r" class="right-bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 -0.0215 -0.014"/>
+          <body name="right-humerus" pos="0 0 0">
+            <joint name="right-shoulder" range="0 3.14159265359"/>
+            <site name="right-shoulder"/>
+            <geom name="right-shoulder_servo" class="right-servo" euler="1.5707963 0 0"/>
+            <geom name="right-humerus_plate_l" class="right-bracket" size="0.008 0.001" mass="0.006" fromto="0 0.0215 0 0.095 0.0215 0"/>
+            <geom name="right-humerus_plate_r" class="right-bracket" size="0.008 0.001" mass="0.006" fromto="0 -0.0215 0 0.095 -0.0215 0"/>
+            <geom name="right-humerus_hull" class="right-collision" size="0.012" fromto="0 0 0 0.095 0 0"/>
+            <body name="right-forearm" pos="0.095 0 0">
+              <joint name="right-elbow" range="-3.14159265359 0"/>
+              <site name="right-elbow"/>
+              <geom name="right-elbow_servo" class="right-servo" euler="1.5707963 0 0"/>
+              <geom name="right-forearm_tube" class="right-bracket" type="cylinder" size="0.006" mass="0.01" fromto="0 0 0 0.108 0 0"/>
+              <geom name="right-forearm_hull" class="right-collision" size="0.012" fromto="0 0 0 0.108 0 0"/>
+              <body name="right-hand" pos="0.108 0 0">
+                <joint name="right-wrist_pitch" range="-1.57079632679 1.57079632679"/>
+                <site name="right-wrist"/>
+                <geom name="right-wrist_servo" class="right-servo" pos="-0.01 0 0" euler="1.5707963 0 0"/>
+                <geom name="right-wrist_bracket" class="right-bracket" size="0.01 0.012 0.001" pos="0.012 0 -0.011"/>
+                <geom name="right-wrist_roll_servo" class="right-mini_servo" pos="0.026 0 0" euler="0 1.5707963 0"/>
+                <body name="right-gripper" pos="0.06 0 0">
+                  <joint name="right-wrist_roll" axis="1 0 0" range="-1.57079632679 1.57079632679"/>
+                  <site name="right-grasp"/>
+                  <geom name="right-palm" class="right-bracket" size="0.003 0.018 0.01" mass="0.012" pos="-0.015 0 0"/>
+                  <geom name="right-gripper_servo" class="right-servo" pos="-0.024 0 0.0283"/>
+                  <geom name="right-fiducial" class="right-card" size="0.016 0.016 0.00025" material="right-fiducial" pos="-0.024 0 0.04685"/>
+                  <site name="right-fiducial" pos="-0.024 0 0.0471"/>
+                  <geom name="right-palm_hull" class="right-collision" type="box" size="0.003 0.018 0.01" pos="-0.015 0 0"/>
+                  <body name="right-finger1">
+                    <joint name="right-finger1" class="right-finger" range="0 0.016"/>
+                    <geom name="right-finger1_pad" class="right-finger" pos="0 0.002 0"/>
+                    <geom name="right-finger1_plate" class="right-bracket" size="0.003 0.0015 0.006" mass="0.002" pos="-0.011 0.0035 0"/>
                   </body>
-                  <body name="right/finger2">
-                    <joint name="right/finger2" class="right/finger" axis="0 -1 0" range="0 0.016"/>
-                    <geom name="right/finger2_pad" class="right/finger" pos="0 -0.002 0"/>
-                    <geom name="right/finger2_plate" class="right/bracket" size="0.003 0.0015 0.006" mass="0.002" pos="-0.011 -0.0035 0"/>
+                  <body name="right-finger2">
+                    <joint name="right-finger2" class="right-finger" axis="0 -1 0" range="0 0.016"/>
+                    <geom name="right-finger2_pad" class="right-finger" pos="0 -0.002 0"/>
+                    <geom name="right-finger2_plate" class="right-bracket" size="0.003 0.0015 0.006" mass="0.002" pos="-0.011 -0.0035 0"/>
                   </body>
                 </body>
               </body>
@@ -226,45 +230,45 @@
         </body>
       </body>
     </body>
-    <body name="block/">
-      <freejoint name="block/block/"/>
+    <body name="block">
+      <freejoint name="block-block"/>
       <inertial pos="-2.58174329516e-18 1.74900365699e-19 0.0139503620052" mass="0.00705590491374" fullinertia="1.17030537673e-06 1.17030537673e-06 1.65506140455e-06 1.20819251411e-22 -1.7352953716e-23 6.42382352071e-24"/>
-      <site name="block/block" class="block/block"/>
-      <geom name="block/toothpick" class="block/toothpick" size="0.001" fromto="0 0 0.0192 0 0 0.0492"/>
-      <site name="block/toothpick_grasp" class="block/block" pos="0 0 0.04"/>
-      <geom name="block/brick" class="block/brick" mesh="block/brick"/>
-      <geom name="block/marker" class="block/marker" size="0.0049 0.00235" pos="0.00795 0.00795 0.02145"/>
-      <site name="block/marker" class="block/block" pos="0.00795 0.00795 0.0237"/>
+      <site name="block-block" class="block-block"/>
+      <geom name="block-toothpick" class="block-toothpick" size="0.001" fromto="0 0 0.0192 0 0 0.0492"/>
+      <site name="block-toothpick_grasp" class="block-block" pos="0 0 0.04"/>
+      <geom name="block-brick" class="block-brick" mesh="block-brick"/>
+      <geom name="block-marker" class="block-marker" size="0.0049 0.00235" pos="0.00795 0.00795 0.02145"/>
+      <site name="block-marker" class="block-block" pos="0.00795 0.00795 0.0237"/>
     </body>
-    <camera name="top" class="/" fovy="42" pos="0 0 0.75"/>
+    <camera name="top" fovy="42" pos="0 0 0.75"/>
   </worldbody>
   <tendon>
-    <fixed name="left/gap" class="left/">
-      <joint joint="left/finger1" coef="1"/>
-      <joint joint="left/finger2" coef="1"/>
+    <fixed name="left-gap" class="left">
+      <joint joint="left-finger1" coef="1"/>
+      <joint joint="left-finger2" coef="1"/>
     </fixed>
-    <fixed name="right/gap" class="right/">
-      <joint joint="right/finger1" coef="1"/>
-      <joint joint="right/finger2" coef="1"/>
+    <fixed name="right-gap" class="right">
+      <joint joint="right-finger1" coef="1"/>
+      <joint joint="right-finger2" coef="1"/>
     </fixed>
   </tendon>
   <equality>
-    <joint name="left//unnamed_equality_0" class="left/" solref="0.004 1" joint1="left/finger1" joint2="left/finger2" polycoef="0 1 0 0 0"/>
-    <joint name="right//unnamed_equality_0" class="right/" solref="0.004 1" joint1="right/finger1" joint2="right/finger2" polycoef="0 1 0 0 0"/>
+    <joint name="left-unnamed_equality_0" class="left" solref="0.004 1" joint1="left-finger1" joint2="left-finger2" polycoef="0 1 0 0 0"/>
+    <joint name="right-unnamed_equality_0" class="right" solref="0.004 1" joint1="right-finger1" joint2="right-finger2" polycoef="0 1 0 0 0"/>
   </equality>
   <actuator>
-    <position name="left/base" class="left/al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left/base" kp="10"/>
-    <position name="left/shoulder" class="left/al5a" ctrlrange="0 3.14159265359" forcerange="-0.94 0.94" joint="left/shoulder" kp="23.5"/>
-    <position name="left/elbow" class="left/al5a" ctrlrange="-3.14159265359 0" forcerange="-0.94 0.94" joint="left/elbow" kp="23.5"/>
-    <position name="left/wrist_pitch" class="left/al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left/wrist_pitch" kp="10"/>
-    <position name="left/wrist_roll" class="left/al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left/wrist_roll" kp="10"/>
-    <position name="left/gripper" class="left/finger" ctrlrange="0 0.032" tendon="left/gap"/>
-    <position name="right/base" class="right/al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right/base" kp="10"/>
-    <position name="right/shoulder" class="right/al5a" ctrlrange="0 3.14159265359" forcerange="-0.94 0.94" joint="right/shoulder" kp="23.5"/>
-    <position name="right/elbow" class="right/al5a" ctrlrange="-3.14159265359 0" forcerange="-0.94 0.94" joint="right/elbow" kp="23.5"/>
-    <position name="right/wrist_pitch" class="right/al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right/wrist_pitch" kp="10"/>
-    <position name="right/wrist_roll" class="right/al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right/wrist_roll" kp="10"/>
-    <position name="right/gripper" class="right/finger" ctrlrange="0 0.032" tendon="right/gap"/>
+    <position name="left-base" class="left-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left-base" kp="10"/>
+    <position name="left-shoulder" class="left-al5a" ctrlrange="0 3.14159265359" forcerange="-0.94 0.94" joint="left-shoulder" kp="23.5"/>
+    <position name="left-elbow" class="left-al5a" ctrlrange="-3.14159265359 0" forcerange="-0.94 0.94" joint="left-elbow" kp="23.5"/>
+    <position name="left-wrist_pitch" class="left-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left-wrist_pitch" kp="10"/>
+    <position name="left-wrist_roll" class="left-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left-wrist_roll" kp="10"/>
+    <position name="left-gripper" class="left-finger" ctrlrange="0 0.032" tendon="left-gap"/>
+    <position name="right-base" class="right-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right-base" kp="10"/>
+    <position name="right-shoulder" class="right-al5a" ctrlrange="0 3.14159265359" forcerange="-0.94 0.94" joint="right-shoulder" kp="23.5"/>
+    <position name="right-elbow" class="right-al5a" ctrlrange="-3.14159265359 0" forcerange="-0.94 0.94" joint="right-elbow" kp="23.5"/>
+    <position name="right-wrist_pitch" class="right-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right-wrist_pitch" kp="10"/>
+    <position name="right-wrist_roll" class="right-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right-wrist_roll" kp="10"/>
+    <position name="right-gripper" class="right-finger" ctrlrange="0 0.032" tendon="right-gap"/>
   </actuator>
   <keyframe>
     <key name="park" qpos="-1.57079632679 1.57079632679 -1.57079632679 0 0 0.016 0.016 1.57079632679 1.57079632679 -1.57079632679 0 0 0.016 0.016 0 0 0 1 0 0 0" ctrl="-1.57079632679 1.57079632679 -1.57079632679 0 0 0.032 1.57079632679 1.57079632679 -1.57079632679 0 0 0.032"/>

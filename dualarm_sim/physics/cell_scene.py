@@ -46,6 +46,10 @@ CARD_TEXEL_PX = 16  # texture pixels per marker cell: finer than the camera sees
 # planes) and every image without a goal stay as they were before the card existed.
 GOAL_STOWED = (0.0, 0.0, -0.05)
 
+# The solver the grasp needs (_set_options says why); scene.xml's header repeats them for a scene that composes
+# the file, since MjSpec.attach keeps the parent's <option>, not the attached model's.
+SOLVER_OPTIONS = {"integrator": "implicitfast", "cone": "elliptic", "impratio": 10, "noslip_iterations": 3}
+
 # Contact bits: the arms touch the table, the block and each other, never themselves.
 _WORLD_BIT = 1
 _ARM_BITS = (2, 4)
@@ -242,10 +246,7 @@ def _set_options(root: mjcf.RootElement, config: CellConfig, timestep: float | N
     # Elliptic cones with a high impratio and noslip iterations make the friction of a
     # two-pad grasp nearly hard: without them the held toothpick creeps down the pads.
     root.option.timestep = config.physics.timestep if timestep is None else timestep
-    root.option.integrator = "implicitfast"
-    root.option.cone = "elliptic"
-    root.option.impratio = 10
-    root.option.noslip_iterations = 3
+    root.option.set_attributes(**SOLVER_OPTIONS)
 
     root.visual.headlight.ambient = [0.35, 0.35, 0.35]
     root.visual.headlight.diffuse = [0.4, 0.4, 0.4]

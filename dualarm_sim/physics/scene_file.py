@@ -22,7 +22,7 @@ from dualarm_sim import arguments
 from dualarm_sim.config import ARMS, ASSETS_DIR, CellConfig, load_config
 from dualarm_sim.errors import DualarmError
 from dualarm_sim.moves import park_pose
-from dualarm_sim.physics.cell_scene import build_cell, compile_cell
+from dualarm_sim.physics.cell_scene import SOLVER_OPTIONS, build_cell, compile_cell
 
 PROG = "python -m dualarm_sim.physics.scene_file"
 SCENE_DIR = ASSETS_DIR / "scene"
@@ -33,6 +33,24 @@ PARK_KEY = "park"
 PRECISION = 12
 # PyMJCF names an in-memory asset (the brick's mesh, the cards' textures) by the SHA-1 of its bytes.
 HASHED_ASSET = re.compile(r"[0-9a-f]{40}\.\w+")
+# The composition's names are PyMJCF's scoped ones (left/grasp); PyMJCF refuses a '/' in a name it reads, so
+# the file writes the scope with SCOPE instead (left-grasp), a character no part's own names hold.
+SCOPE = "-"
+_SCOPED = re.compile(r'(?<= )(?!file=)([a-z0-9_]+)="([^"]*/[^"]*)"')
+_ROOT_CLASS = re.compile(r'\s*<default class="/"/>| class="/"')
+
+
+def file_name(name: str) -> str:
+    """A name of the composed cell (`cell_scene`'s, e.g. `left/grasp`, `block/`) as scene.xml writes it."""
+    return SCOPE.join(part for part in name.split("/") if part)
+
+
+def portable(xml: str) -> str:
+    """The exported XML with names PyMJCF reads back: every scoped name and reference by `file_name`, and the
+    root model's class, PyMJCF's empty `/`, left out (its elements take MuJoCo's top default, as they did)."""
+    xml = _ROOT_CLASS.sub("", xml)
+    assert 'class="/"' not in xml, "the root model has defaults of its own: give them a class"
+    return _SCOPED.sub(lambda m: f'{m[1]}="{" ".join(file_name(n) for n in m[2].split(" "))}"', xml)
 
 
 def scene_model(config: CellConfig) -> mjcf.RootElement:
@@ -57,6 +75,7 @@ def header(config: CellConfig) -> str:
     source = Path(config.source)
     if source.is_relative_to(ASSETS_DIR.parent):
         source = source.relative_to(ASSETS_DIR.parent)
+    options = " ".join(f'{key}="{value}"' for key, value in SOLVER_OPTIONS.items())
     # No double hyphen below: XML ends a comment there (hence no viewer command line with its --mjcf).
     return (
         "<!--\n"
@@ -67,6 +86,11 @@ def header(config: CellConfig) -> str:
         f"  then load keyframe '{PARK_KEY}' (Simulation, Load key): at qpos0 every joint is at its zero, both\n"
         "  arms stretched out towards each other, and the servos, holding ctrl 0, drive them there.\n"
         "  The asset files are named by a hash of their content: the brick's mesh, the ArUco cards' textures.\n"
+        f"  Names: the simulator's, each scope written with '{SCOPE}' (PyMJCF reads no '/' in a name): its left/grasp\n"
+        f"  is left{SCOPE}grasp here, block/marker block{SCOPE}marker.\n"
+        "  A scene that composes this file (MjSpec.attach) keeps its own solver options, not these, and the\n"
+        "  toothpick grasp slips without them: set in the composed scene\n"
+        f"    <option {options}/>\n"
         "-->\n"
     )
 
@@ -82,7 +106,7 @@ def write_scene(config: CellConfig, out_dir: Path) -> Path:
             old.unlink()
     mjcf.export_with_assets(root, str(out_dir), SCENE_XML, precision=PRECISION)
     path = out_dir / SCENE_XML
-    path.write_text(header(config) + path.read_text())
+    path.write_text(header(config) + portable(path.read_text()))
     return path
 
 

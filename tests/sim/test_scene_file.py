@@ -13,7 +13,7 @@ import pytest
 from dualarm_sim.config import ARMS, load_config
 from dualarm_sim.moves import park_pose
 from dualarm_sim.physics.cell_scene import compile_cell
-from dualarm_sim.physics.scene_file import HASHED_ASSET, PARK_KEY, SCENE_DIR, SCENE_XML, main
+from dualarm_sim.physics.scene_file import HASHED_ASSET, PARK_KEY, SCENE_DIR, SCENE_XML, file_name, main
 
 pytestmark = pytest.mark.physics
 
@@ -38,7 +38,8 @@ def _parked(model: mujoco.MjModel) -> mujoco.MjData:
 
 
 def _site(model: mujoco.MjModel, data: mujoco.MjData, name: str) -> np.ndarray:
-    return data.site_xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)]
+    """The site the simulator names `name` (left/grasp), found by the name the file gives it."""
+    return data.site_xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, file_name(name))]
 
 
 def _masked(xml: str) -> str:
@@ -79,7 +80,7 @@ def test_committed_scene_has_the_compiled_cells_parts(scene, cell_model):
     m = cell_model.model
     for count in ("nbody", "ngeom", "njnt", "nu", "nq", "nsite", "ncam", "nmesh", "ntex", "neq", "ntendon"):
         assert getattr(scene, count) == getattr(m, count), count
-    assert [scene.body(i).name for i in range(scene.nbody)] == [m.body(i).name for i in range(m.nbody)]
+    assert [scene.body(i).name for i in range(scene.nbody)] == [file_name(m.body(i).name) for i in range(m.nbody)]
     np.testing.assert_allclose(scene.body_mass, m.body_mass, rtol=1e-9)
     np.testing.assert_allclose(scene.actuator_gainprm, m.actuator_gainprm, rtol=1e-9)
 
@@ -104,7 +105,7 @@ def test_park_keyframe_stands_the_block_on_the_table(scene):
     parked = _parked(scene)
     bottom = _site(scene, parked, "block/block")
     assert bottom[2] == pytest.approx(0.0, abs=1e-9)
-    block = mujoco.mj_name2id(scene, mujoco.mjtObj.mjOBJ_BODY, "block/")
+    block = mujoco.mj_name2id(scene, mujoco.mjtObj.mjOBJ_BODY, file_name("block/"))
     np.testing.assert_allclose(parked.xmat[block].reshape(3, 3)[:, 2], [0, 0, 1], atol=1e-9)
 
 
