@@ -3,8 +3,9 @@
     python -m dualarm_sim.physics.scene_file
   The dualarm cell composed from assets/cell.toml (config hash 1b7020d779f1e2aa), standalone.
   Open it in MuJoCo's viewer (simulate scene.xml, or python -m mujoco.viewer with its mjcf option),
-  then load keyframe 'park' (Simulation, Load key): at qpos0 every joint is at its zero, both
-  arms stretched out towards each other, and the servos, holding ctrl 0, drive them there.
+  The model's default state (qpos0) is both arms parked, out of each other's way. MuJoCo starts every
+  control at 0, every joint's zero to a position servo (the arms stretched out into each other):
+  load keyframe 'park' (Simulation, Load key) for the controls that hold the park pose.
   The asset files are named by a hash of their content: the brick's mesh, the ArUco cards' textures.
   Names: the simulator's, each scope written with '-' (PyMJCF reads no '/' in a name): its left/grasp
   is left-grasp here, block/marker block-marker.
@@ -125,32 +126,32 @@
         <geom name="left-base_housing" class="left-housing" size="0.045" fromto="0 0 0 0 0 0.0405"/>
         <geom name="left-base_servo" class="left-servo" pos="0 0 0.0222"/>
         <geom name="left-base_column" class="left-collision" type="cylinder" size="0.045" fromto="0 0 0 0 0 0.0405"/>
-        <body name="left-turntable" pos="0 0 0.07">
-          <joint name="left-base" axis="0 0 1" range="-1.57079632679 1.57079632679"/>
+        <body name="left-turntable" pos="0 0 0.07" quat="0.707106781187 -0 -0 -0.707106781187">
+          <joint name="left-base" axis="0 0 1" range="-1.57079632679 1.57079632679" ref="-1.57079632679"/>
           <geom name="left-turntable_plate" class="left-bracket" type="cylinder" size="0.035 0.0015" mass="0.012" pos="0 0 -0.028"/>
           <geom name="left-shoulder_bracket_l" class="left-bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 0.0215 -0.014"/>
           <geom name="left-shoulder_bracket_r" class="left-bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 -0.0215 -0.014"/>
-          <body name="left-humerus" pos="0 0 0">
-            <joint name="left-shoulder" range="0 3.14159265359"/>
+          <body name="left-humerus" pos="0 0 0" quat="0.707106781187 0 -0.707106781187 0">
+            <joint name="left-shoulder" range="0 3.14159265359" ref="1.57079632679"/>
             <site name="left-shoulder"/>
             <geom name="left-shoulder_servo" class="left-servo" euler="1.5707963 0 0"/>
             <geom name="left-humerus_plate_l" class="left-bracket" size="0.008 0.001" mass="0.006" fromto="0 0.0215 0 0.095 0.0215 0"/>
             <geom name="left-humerus_plate_r" class="left-bracket" size="0.008 0.001" mass="0.006" fromto="0 -0.0215 0 0.095 -0.0215 0"/>
             <geom name="left-humerus_hull" class="left-collision" size="0.012" fromto="0 0 0 0.095 0 0"/>
-            <body name="left-forearm" pos="0.095 0 0">
-              <joint name="left-elbow" range="-3.14159265359 0"/>
+            <body name="left-forearm" pos="0.095 0 0" quat="0.707106781187 -0 0.707106781187 -0">
+              <joint name="left-elbow" range="-3.14159265359 0" ref="-1.57079632679"/>
               <site name="left-elbow"/>
               <geom name="left-elbow_servo" class="left-servo" euler="1.5707963 0 0"/>
               <geom name="left-forearm_tube" class="left-bracket" type="cylinder" size="0.006" mass="0.01" fromto="0 0 0 0.108 0 0"/>
               <geom name="left-forearm_hull" class="left-collision" size="0.012" fromto="0 0 0 0.108 0 0"/>
-              <body name="left-hand" pos="0.108 0 0">
-                <joint name="left-wrist_pitch" range="-1.57079632679 1.57079632679"/>
+              <body name="left-hand" pos="0.108 0 0" quat="1 0 -0 0">
+                <joint name="left-wrist_pitch" range="-1.57079632679 1.57079632679" ref="0"/>
                 <site name="left-wrist"/>
                 <geom name="left-wrist_servo" class="left-servo" pos="-0.01 0 0" euler="1.5707963 0 0"/>
                 <geom name="left-wrist_bracket" class="left-bracket" size="0.01 0.012 0.001" pos="0.012 0 -0.011"/>
                 <geom name="left-wrist_roll_servo" class="left-mini_servo" pos="0.026 0 0" euler="0 1.5707963 0"/>
-                <body name="left-gripper" pos="0.06 0 0">
-                  <joint name="left-wrist_roll" axis="1 0 0" range="-1.57079632679 1.57079632679"/>
+                <body name="left-gripper" pos="0.06 0 0" quat="1 0 0 0">
+                  <joint name="left-wrist_roll" axis="1 0 0" range="-1.57079632679 1.57079632679" ref="0"/>
                   <site name="left-grasp"/>
                   <geom name="left-palm" class="left-bracket" size="0.003 0.018 0.01" mass="0.012" pos="-0.015 0 0"/>
                   <geom name="left-gripper_servo" class="left-servo" pos="-0.024 0 0.0283"/>
@@ -181,32 +182,32 @@
         <geom name="right-base_housing" class="right-housing" size="0.045" fromto="0 0 0 0 0 0.0405"/>
         <geom name="right-base_servo" class="right-servo" pos="0 0 0.0222"/>
         <geom name="right-base_column" class="right-collision" type="cylinder" size="0.045" fromto="0 0 0 0 0 0.0405"/>
-        <body name="right-turntable" pos="0 0 0.07">
-          <joint name="right-base" axis="0 0 1" range="-1.57079632679 1.57079632679"/>
+        <body name="right-turntable" pos="0 0 0.07" quat="0.707106781187 0 0 0.707106781187">
+          <joint name="right-base" axis="0 0 1" range="-1.57079632679 1.57079632679" ref="1.57079632679"/>
           <geom name="right-turntable_plate" class="right-bracket" type="cylinder" size="0.035 0.0015" mass="0.012" pos="0 0 -0.028"/>
           <geom name="right-shoulder_bracket_l" class="right-bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 0.0215 -0.014"/>
           <geom name="right-shoulder_bracket_r" class="right-bracket" size="0.012 0.001 0.014" mass="0.003" pos="0 -0.0215 -0.014"/>
-          <body name="right-humerus" pos="0 0 0">
-            <joint name="right-shoulder" range="0 3.14159265359"/>
+          <body name="right-humerus" pos="0 0 0" quat="0.707106781187 0 -0.707106781187 0">
+            <joint name="right-shoulder" range="0 3.14159265359" ref="1.57079632679"/>
             <site name="right-shoulder"/>
             <geom name="right-shoulder_servo" class="right-servo" euler="1.5707963 0 0"/>
             <geom name="right-humerus_plate_l" class="right-bracket" size="0.008 0.001" mass="0.006" fromto="0 0.0215 0 0.095 0.0215 0"/>
             <geom name="right-humerus_plate_r" class="right-bracket" size="0.008 0.001" mass="0.006" fromto="0 -0.0215 0 0.095 -0.0215 0"/>
             <geom name="right-humerus_hull" class="right-collision" size="0.012" fromto="0 0 0 0.095 0 0"/>
-            <body name="right-forearm" pos="0.095 0 0">
-              <joint name="right-elbow" range="-3.14159265359 0"/>
+            <body name="right-forearm" pos="0.095 0 0" quat="0.707106781187 -0 0.707106781187 -0">
+              <joint name="right-elbow" range="-3.14159265359 0" ref="-1.57079632679"/>
               <site name="right-elbow"/>
               <geom name="right-elbow_servo" class="right-servo" euler="1.5707963 0 0"/>
               <geom name="right-forearm_tube" class="right-bracket" type="cylinder" size="0.006" mass="0.01" fromto="0 0 0 0.108 0 0"/>
               <geom name="right-forearm_hull" class="right-collision" size="0.012" fromto="0 0 0 0.108 0 0"/>
-              <body name="right-hand" pos="0.108 0 0">
-                <joint name="right-wrist_pitch" range="-1.57079632679 1.57079632679"/>
+              <body name="right-hand" pos="0.108 0 0" quat="1 0 -0 0">
+                <joint name="right-wrist_pitch" range="-1.57079632679 1.57079632679" ref="0"/>
                 <site name="right-wrist"/>
                 <geom name="right-wrist_servo" class="right-servo" pos="-0.01 0 0" euler="1.5707963 0 0"/>
                 <geom name="right-wrist_bracket" class="right-bracket" size="0.01 0.012 0.001" pos="0.012 0 -0.011"/>
                 <geom name="right-wrist_roll_servo" class="right-mini_servo" pos="0.026 0 0" euler="0 1.5707963 0"/>
-                <body name="right-gripper" pos="0.06 0 0">
-                  <joint name="right-wrist_roll" axis="1 0 0" range="-1.57079632679 1.57079632679"/>
+                <body name="right-gripper" pos="0.06 0 0" quat="1 0 0 0">
+                  <joint name="right-wrist_roll" axis="1 0 0" range="-1.57079632679 1.57079632679" ref="0"/>
                   <site name="right-grasp"/>
                   <geom name="right-palm" class="right-bracket" size="0.003 0.018 0.01" mass="0.012" pos="-0.015 0 0"/>
                   <geom name="right-gripper_servo" class="right-servo" pos="-0.024 0 0.0283"/>
@@ -257,18 +258,18 @@
     <joint name="right-unnamed_equality_0" class="right" solref="0.004 1" joint1="right-finger1" joint2="right-finger2" polycoef="0 1 0 0 0"/>
   </equality>
   <actuator>
-    <position name="left-base" class="left-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left-base" kp="10"/>
-    <position name="left-shoulder" class="left-al5a" ctrlrange="0 3.14159265359" forcerange="-0.94 0.94" joint="left-shoulder" kp="23.5"/>
-    <position name="left-elbow" class="left-al5a" ctrlrange="-3.14159265359 0" forcerange="-0.94 0.94" joint="left-elbow" kp="23.5"/>
-    <position name="left-wrist_pitch" class="left-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left-wrist_pitch" kp="10"/>
-    <position name="left-wrist_roll" class="left-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left-wrist_roll" kp="10"/>
-    <position name="left-gripper" class="left-finger" ctrlrange="0 0.032" tendon="left-gap"/>
-    <position name="right-base" class="right-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right-base" kp="10"/>
-    <position name="right-shoulder" class="right-al5a" ctrlrange="0 3.14159265359" forcerange="-0.94 0.94" joint="right-shoulder" kp="23.5"/>
-    <position name="right-elbow" class="right-al5a" ctrlrange="-3.14159265359 0" forcerange="-0.94 0.94" joint="right-elbow" kp="23.5"/>
-    <position name="right-wrist_pitch" class="right-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right-wrist_pitch" kp="10"/>
-    <position name="right-wrist_roll" class="right-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right-wrist_roll" kp="10"/>
-    <position name="right-gripper" class="right-finger" ctrlrange="0 0.032" tendon="right-gap"/>
+    <position name="left-base" class="left-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left-base" kp="10" kv="0.693021665428"/>
+    <position name="left-shoulder" class="left-al5a" ctrlrange="0 3.14159265359" forcerange="-0.94 0.94" joint="left-shoulder" kp="23.5" kv="0.899114415514"/>
+    <position name="left-elbow" class="left-al5a" ctrlrange="-3.14159265359 0" forcerange="-0.94 0.94" joint="left-elbow" kp="23.5" kv="0.652392948393"/>
+    <position name="left-wrist_pitch" class="left-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left-wrist_pitch" kp="10" kv="0.386552963076"/>
+    <position name="left-wrist_roll" class="left-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="left-wrist_roll" kp="10" kv="0.381422076402"/>
+    <position name="left-gripper" class="left-finger" ctrlrange="0 0.032" tendon="left-gap" kv="63.4350061086"/>
+    <position name="right-base" class="right-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right-base" kp="10" kv="0.693021665428"/>
+    <position name="right-shoulder" class="right-al5a" ctrlrange="0 3.14159265359" forcerange="-0.94 0.94" joint="right-shoulder" kp="23.5" kv="0.899114415514"/>
+    <position name="right-elbow" class="right-al5a" ctrlrange="-3.14159265359 0" forcerange="-0.94 0.94" joint="right-elbow" kp="23.5" kv="0.652392948393"/>
+    <position name="right-wrist_pitch" class="right-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right-wrist_pitch" kp="10" kv="0.386552963076"/>
+    <position name="right-wrist_roll" class="right-al5a" ctrlrange="-1.57079632679 1.57079632679" forcerange="-0.4 0.4" joint="right-wrist_roll" kp="10" kv="0.381422076402"/>
+    <position name="right-gripper" class="right-finger" ctrlrange="0 0.032" tendon="right-gap" kv="63.4350061086"/>
   </actuator>
   <keyframe>
     <key name="park" qpos="-1.57079632679 1.57079632679 -1.57079632679 0 0 0.016 0.016 1.57079632679 1.57079632679 -1.57079632679 0 0 0.016 0.016 0 0 0 1 0 0 0" ctrl="-1.57079632679 1.57079632679 -1.57079632679 0 0 0.032 1.57079632679 1.57079632679 -1.57079632679 0 0 0.032"/>

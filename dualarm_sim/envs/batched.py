@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike
 from dualarm_sim import dynamics, noise
 from dualarm_sim.envs.core import ConfigSource, HandoverCore, NoiseSource
 from dualarm_sim.envs.tasks import Tasks, sample_tasks
+from dualarm_sim.errors import ActionError
 from dualarm_sim.workspace import Workspace
 
 
@@ -117,7 +118,19 @@ class BatchedHandoverEnv(VectorEnv):
 
     def step(self, actions: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         c, t = self.core, self.tasks
-        actions = np.asarray(actions, dtype=np.int64)
+        actions = np.asarray(actions)
+        n = self.single_action_space.n
+        if (
+            actions.shape != (self.num_envs,)
+            or actions.dtype.kind not in "iu"
+            or not (0 <= actions).all()
+            or (actions >= n).any()
+        ):
+            raise ActionError(
+                f"actions must be {self.num_envs} integers in [0, {n - 1}], one an env; got "
+                f"{np.array2string(actions, threshold=8)} ({actions.dtype}, shape {actions.shape})"
+            )
+        actions = actions.astype(np.int64, copy=False)
         self.last_draw = self._new_draw()
         tr, offset = c.step(
             self._pos,

@@ -165,21 +165,13 @@ class HandoverEnv(gym.Env):
         self._steps += 1
         self._moves += bool(tr.moved)
         terminated = bool(tr.terminated)
-        truncated = not terminated and (self._steps >= self.step_cap or outcome == dynamics.NF)
+        truncated = not terminated and (self._steps >= self.core.rules.max_steps or outcome == dynamics.NF)
         outcome = dynamics.NF if truncated else outcome
         self._done = terminated or truncated
         obs, info = self._observe(), self._info(outcome, bool(tr.moved))
         if self.render_mode == "human":
             self.render()
         return obs, float(tr.reward), terminated, truncated, info
-
-    @property
-    def step_cap(self) -> int:
-        """The step an episode ends at (outcome nf): the cell's cap, or the spec's time limit if it is shorter,
-        so an episode `gym.make(..., max_episode_steps=N)` cuts still says how it ended."""
-        cap = self.core.rules.max_steps
-        limit = self.spec.max_episode_steps if self.spec is not None else None
-        return cap if limit is None else min(cap, int(limit))
 
     def _checked(self, action: Any) -> int:
         """`action` as an index, once the action space contains it (an int, a numpy integer, a 0-d array)."""

@@ -32,6 +32,7 @@ from dm_control import mjcf
 
 from dualarm_sim.config import ARMS, ASSETS_DIR, JOINTS, ArmGeometry, CellConfig, ServoModel
 from dualarm_sim.duplo import STUD_DIAMETER, STUD_HEIGHT, WALL
+from dualarm_sim.moves import park_pose
 from dualarm_sim.perception.markers import CARD_THICKNESS, GOAL_ID, GRIPPER_IDS, card_image, card_side
 
 ARM_XML = ASSETS_DIR / "al5a" / "al5a.xml"
@@ -65,9 +66,13 @@ def card_material(model: mjcf.RootElement, name: str, marker_id: int) -> mjcf.El
     return model.asset.add("material", name=name, texture=texture, texrepeat=[1, 1], texuniform=False, specular=0.05)
 
 
-def arm_model(arm: ArmGeometry, servo: ServoModel, fiducial_size: float, fiducial_id: int) -> mjcf.RootElement:
+def arm_model(
+    arm: ArmGeometry, servo: ServoModel, fiducial_size: float, fiducial_id: int, rest: np.ndarray | None = None
+) -> mjcf.RootElement:
     """One AL5A from al5a.xml, its cell.toml dimensions, ranges and servo strengths filled in, and its
-    gripper's fiducial card (marker `fiducial_id`, black square `fiducial_size` m) on the servo's top."""
+    gripper's fiducial card (marker `fiducial_id`, black square `fiducial_size` m) on the servo's top.
+
+    `rest`: the joint angles (JOINTS order) of the model's default state, qpos0 (None: every joint's zero)."""
     model = mjcf.from_path(str(ARM_XML))
     find = model.find
     gripper_servo = find("geom", "gripper_servo")
@@ -114,10 +119,36 @@ def arm_model(arm: ArmGeometry, servo: ServoModel, fiducial_size: float, fiducia
         limits = getattr(arm.joint_limits, joint)
         find("joint", joint).range = limits
         find("actuator", joint).ctrlrange = limits
+    if rest is not None:
+        _hold_damping(model)
+        _rest_at(model, rest)
     for finger in ("finger1", "finger2"):
         find("joint", finger).range = [0.0, arm.gripper_opening / 2]
     find("actuator", "gripper").ctrlrange = [0.0, arm.gripper_opening]
     return model
+
+
+def _hold_damping(model: mjcf.RootElement) -> None:
+    """Each servo's damping as `dampratio` gives it with the arm at every joint's zero, written as its `kv`:
+    MuJoCo reads a dampratio at qpos0, so a model parked at qpos0 (`_rest_at`) keeps the servos the cell
+    was identified with. The arm alone gives it: its joints' inertia is its own, whatever else is in the cell."""
+    compiled = mujoco.MjModel.from_xml_string(model.to_xml_string(), model.get_assets())
+    for actuator in model.find_all("actuator"):
+        kv = -compiled.actuator(actuator.name).biasprm[2]  # biasprm = (0, -kp, -kv) for a position servo
+        actuator.set_attributes(kv=kv, dampratio=None)
+
+
+def _rest_at(model: mjcf.RootElement, rest: np.ndarray) -> None:
+    """qpos0 at the joint angles `rest`, every angle meaning what it did: each joint's body is drawn turned
+    by its angle about the joint's axis (at the body's origin) and the joint's `ref` says that pose is that
+    angle, so MjData starts there and qpos q poses the arm as before."""
+    hinge = model.find("default", "al5a").joint  # the arm's class: its joints' axis unless they name one
+    for joint, angle in zip(JOINTS, rest, strict=True):
+        element = model.find("joint", joint)
+        axis = element.axis if element.axis is not None else hinge.axis
+        half = angle / 2
+        element.parent.quat = [math.cos(half), *(math.sin(half) * np.asarray(axis, float))]
+        element.ref = angle
 
 
 def _brick_mesh(config: CellConfig) -> trimesh.Trimesh:
@@ -311,7 +342,10 @@ def _add_goal_card(root: mjcf.RootElement, config: CellConfig) -> None:
 def _add_arms(root: mjcf.RootElement, config: CellConfig) -> None:
     """Both arms on their mounts, each colliding with the world and the other arm, not with itself."""
     for index, name in enumerate(ARMS):
-        arm = arm_model(config.arm, config.physics.servo, config.markers.gripper_size, GRIPPER_IDS[index])
+        # qpos0 parked: a model's default state out of collision (at every joint's zero the arms reach into
+        # each other), the state MuJoCo computes the servos' damping and the constraint weights at.
+        rest = park_pose(config, index)
+        arm = arm_model(config.arm, config.physics.servo, config.markers.gripper_size, GRIPPER_IDS[index], rest)
         arm.model = name
         own, other = _ARM_BITS[index], _ARM_BITS[1 - index]
         for dclass in ("collision", "finger"):

@@ -63,9 +63,8 @@ def scene_model(config: CellConfig) -> mjcf.RootElement:
         qpos[cell.joint_qpos[arm]] = ctrl[cell.joint_actuators[arm]] = park_pose(config, arm)
         qpos[cell.finger_qpos[arm]] = config.arm.gripper_opening / 2
         ctrl[cell.gripper_actuator[arm]] = config.arm.gripper_opening
-    # qpos0 stays every joint's zero (both arms stretched out towards each other): a joint `ref` at the
-    # park angle would move it, but qpos0 is where MuJoCo computes the servos' damping (dampratio) and
-    # the constraint weights, so the file would no longer simulate the project's cell.
+    # qpos0 is parked already (cell_scene._rest_at); the keyframe adds the open grippers and the controls
+    # that hold the pose, since MuJoCo starts every ctrl at 0, every joint's zero to a position servo.
     root.keyframe.add("key", name=PARK_KEY, qpos=qpos, ctrl=ctrl)
     return root
 
@@ -83,8 +82,9 @@ def header(config: CellConfig) -> str:
         f"    {PROG}\n"
         f"  The dualarm cell composed from {source} (config hash {config.hash}), standalone.\n"
         "  Open it in MuJoCo's viewer (simulate scene.xml, or python -m mujoco.viewer with its mjcf option),\n"
-        f"  then load keyframe '{PARK_KEY}' (Simulation, Load key): at qpos0 every joint is at its zero, both\n"
-        "  arms stretched out towards each other, and the servos, holding ctrl 0, drive them there.\n"
+        "  The model's default state (qpos0) is both arms parked, out of each other's way. MuJoCo starts every\n"
+        "  control at 0, every joint's zero to a position servo (the arms stretched out into each other):\n"
+        f"  load keyframe '{PARK_KEY}' (Simulation, Load key) for the controls that hold the park pose.\n"
         "  The asset files are named by a hash of their content: the brick's mesh, the ArUco cards' textures.\n"
         f"  Names: the simulator's, each scope written with '{SCOPE}' (PyMJCF reads no '/' in a name): its left/grasp\n"
         f"  is left{SCOPE}grasp here, block/marker block{SCOPE}marker.\n"
