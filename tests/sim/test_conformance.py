@@ -94,10 +94,10 @@ print(json.dumps(out))
 @pytest.mark.parametrize(
     "mode, ids",
     [
-        ("sync", KINEMATIC_IDS),
+        pytest.param("sync", IDS, marks=pytest.mark.physics),
         ("async", KINEMATIC_IDS),
-        pytest.param("sync", IDS[2:], marks=pytest.mark.physics),
-        pytest.param("async", IDS[2:], marks=pytest.mark.physics),
+        # Two processes that each compile the cell and simulate a move: most of a minute on a busy 2-core host.
+        pytest.param("async", IDS[2:], marks=[pytest.mark.physics, pytest.mark.slow]),
     ],
 )
 def test_make_vec_makes_the_envs_from_a_fresh_interpreter_by_their_module_qualified_ids(mode, ids):
@@ -339,11 +339,14 @@ def test_the_package_works_installed_from_its_wheel_in_a_fresh_virtualenv(tmp_pa
     # The dependencies: this environment's site-packages, added after the venv's own (no .pth run there, so
     # no editable install of the checkout comes with them).
     Path(site, "dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-    subprocess.run([python, "-m", "pip", "install", "--no-deps", "-q", str(wheel)], check=True, timeout=300)
+    # No PYTHONPATH: the checkout must not be found. --ignore-installed: the editable install among the
+    # dependencies is another environment's, which pip would take for this one's.
+    env = {"PATH": f"{venv / 'bin'}:/usr/bin:/bin", "HOME": str(tmp_path), "MUJOCO_GL": "egl"}
+    install = [python, "-m", "pip", "install", "--no-deps", "--ignore-installed", "-q", str(wheel)]
+    subprocess.run(install, check=True, env=env, timeout=300)
 
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    env = {"PATH": f"{venv / 'bin'}:/usr/bin:/bin", "HOME": str(tmp_path), "MUJOCO_GL": "egl"}
 
     def run(*argv: str) -> dict:
         done = subprocess.run(argv, cwd=elsewhere, env=env, capture_output=True, text=True, timeout=600)
