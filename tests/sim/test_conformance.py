@@ -222,8 +222,9 @@ def test_the_batched_env_ends_a_block_no_arm_reaches_as_nf(arch, noise):
 @pytest.mark.physics
 @pytest.mark.parametrize("env_id", IDS[2:])
 def test_random_rollouts_in_physics_never_leave_a_running_episode_without_a_feasible_action(env_id):
-    _, outcomes = _single_env_rollouts(gym.make(env_id).unwrapped, 3, seed=5)
-    assert sum(outcomes.values()) == 3
+    env = gym.make(env_id, max_steps=6, max_episode_steps=6)  # six moves an episode: seconds of physics each
+    _, outcomes = _single_env_rollouts(env, 4, seed=5)
+    assert sum(outcomes.values()) == 4
 
 
 # -- pickling -----------------------------------------------------------------------------------------
