@@ -61,7 +61,9 @@ def test_every_id_passes_gymnasiums_and_sb3s_checkers_and_renders_rgb_arrays(env
         env.reset(seed=0)
         frame = env_render_passive_checker(env.unwrapped)
         sb3_check_env(env.unwrapped, warn=True, skip_render_check=True)
-    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    camera = env.unwrapped.core.cell.camera  # the physics envs' frame is the top camera's
+    assert frame.shape == ((camera.height, camera.width, 3) if "Physics" in env_id else (480, 640, 3))
+    assert frame.dtype == np.uint8
     env.close()
 
 

@@ -97,14 +97,6 @@ def test_human_rendering_without_a_display_is_refused_at_construction_saying_why
         gym.make("dualarm/HandoverB-v0", render_mode="human")
 
 
-@pytest.mark.parametrize("env_id", KINEMATIC_IDS)
-def test_rgb_array_rendering_passes_the_gymnasium_render_checker(env_id):
-    env = gym.make(env_id, render_mode="rgb_array")
-    env.reset(seed=0)
-    frame = env_render_passive_checker(env.unwrapped)
-    assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8
-
-
 def _mean_column(frame: np.ndarray, rgb) -> float:
     """Where, across the picture, the pixels of one arrow's colour lie on average."""
     near = np.all(np.abs(frame.astype(int) - rgb) < 40, axis=-1)
