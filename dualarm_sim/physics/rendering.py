@@ -170,6 +170,11 @@ def _scene_key(model: mujoco.MjModel, data: mujoco.MjData, camera: int) -> bytes
     looks = (model.geom_rgba, model.geom_size, model.mat_rgba, model.site_rgba, model.site_size)
     return camera.to_bytes(4, "little") + b"".join(a.tobytes() for a in (*shown, *lit, *looks))
 
+    def __getstate__(self) -> dict:
+        # A GL context belongs to its process and thread and cannot be pickled: a copy (an env sent to a
+        # subprocess) makes its own at its first frame.
+        return {**self.__dict__, "_renderer": None, "_model": None}
+
 
 class CellCamera:
     """A physics cell's `top` camera with the pinhole the controller believes (`model`, cell.toml's by default):
