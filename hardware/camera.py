@@ -1,24 +1,28 @@
-"""Frames of the table from above: a RealSense D435 or any OpenCV capture device (the virtual cell's
-rendered camera is `hardware.virtual_cell.VirtualCamera`).
+"""Frames of the table from above: a RealSense D435 (live, or a recording of one), or any OpenCV capture
+device (the virtual cell's rendered camera is `hardware.virtual_cell.VirtualCamera`; the same frames
+through librealsense, a software D435, `hardware.software_d435`).
 
 Every camera gives `read() -> (height, width, 3) uint8 RGB`, `read_with_depth() -> (RGB, depth in metres
 along the optical axis aligned to the colour frame, or None for a camera without depth)`, `has_depth` and
-`close()`, and carries the `CameraModel` vision measures through: the pinhole of cell.toml
-[camera] (vertical field of view, width, height; square pixels, the principal
-point at the image centre) placed at `camera.position`, looking straight
+`close()`, and carries the `CameraModel` vision measures through: the lens the RealSense reports, or
+else the pinhole of cell.toml [camera] (vertical field of view, width, height; square pixels, the
+principal point at the image centre), placed at `camera.position`, looking straight
 down with image right = world +x and image up = world +y (the MuJoCo cell's
 `top` camera, `dualarm_sim.physics.cell_scene.build_cell`).
 
 Pixel coordinates are continuous: pixel (column i, row j) covers
 [i, i + 1) x [j, j + 1), so its centre is (i + 0.5, j + 0.5).
 
-pyrealsense2 is optional (`pip install 'dualarm[camera]'`); without it, or
-without a camera on the USB bus, `RealSenseCamera` is a clear `CameraError`.
+pyrealsense2 is the `camera` extra (`make` installs it; it needs the system's libusb-1.0); without it,
+or without a camera on the USB bus, `RealSenseCamera` is a clear `CameraError`. An OpenCV camera has
+no depth: what needs a gripper sighting (`deploy --closed-loop`, `--self-calibrate`) refuses it at start.
 """
 
 from __future__ import annotations
 
-from typing import Self
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Self
 
 import numpy as np
 
@@ -26,8 +30,12 @@ from dualarm_sim.config import CellConfig
 from dualarm_sim.perception.camera_model import CameraModel
 from hardware.errors import HardwareError
 
-WARMUP_FRAMES = 5  # a RealSense's auto exposure settles over its first frames
+WARMUP_FRAMES = 30  # a RealSense's auto exposure and white balance settle over its first second
 STALE_FRAMES = 2  # frames a capture device may hold from before the arms moved
+FPS = 30
+# A tenth of a millimetre per depth unit (the D435's default is 1 mm): a table camera sees less than the
+# 6.5 m this leaves a 16-bit frame, and a 1 mm unit would round the gripper card's height by up to 0.5 mm.
+DEPTH_UNIT_M = 1e-4
 
 
 class CameraError(HardwareError):
@@ -57,54 +65,160 @@ class Camera:
 
 
 class RealSenseCamera(Camera):
-    """The colour stream of an Intel RealSense (a D435 above the table) through pyrealsense2."""
+    """Colour and depth of an Intel RealSense (a D435 above the table) through librealsense's pipeline: the
+    depth aligned to the colour frame (`rs.align`), in metres by the depth sensor's own scale, vision
+    measuring through the lens the colour stream reports (its intrinsics and distortion) at cell.toml's
+    camera position. On a live camera, auto exposure and white balance are locked after the warm-up, so
+    that the frames of one look agree.
 
-    def __init__(self, config: CellConfig, serial: str | None = None, timeout: float = 2.0):
-        try:
-            import pyrealsense2 as rs
-        except ImportError:
-            raise CameraError(
-                "the RealSense camera needs pyrealsense2, which is not installed: "
-                "pip install 'dualarm[camera]' (or use --camera opencv:N for another camera)"
-            ) from None
-        self.model = CameraModel.from_config(config)
+    Where the frames come from: the camera on the USB bus (`serial`, or the first one), a recording
+    (`bag`: a file `record_to` wrote, played frame by frame), or a `device` already made, such as a
+    software device (`hardware.software_d435`) whose `feed()` pushes the next frame pair before each wait.
+    `record_to`: also write every frame the pipeline streams to that file (.db3, rosbag2)."""
+
+    has_depth = True
+
+    def __init__(
+        self,
+        config: CellConfig,
+        serial: str | None = None,
+        timeout: float = 2.0,
+        *,
+        bag: str | Path | None = None,
+        device: Any = None,
+        feed: Callable[[], None] | None = None,
+        record_to: str | Path | None = None,
+    ):
+        rs = _pyrealsense2()
+        self._rs, self._feed, self._bag = rs, feed, bag
         self._timeout_ms = int(1000 * timeout)
-        try:
-            devices = rs.context().query_devices()
-            if len(devices) == 0:
-                raise CameraError(
-                    "no RealSense camera is attached (check the USB 3 cable; "
-                    "`rs-enumerate-devices` lists what the library sees)"
-                )
-            cfg = rs.config()
-            if serial is not None:
-                cfg.enable_device(serial)
-            cfg.enable_stream(rs.stream.color, self.model.width, self.model.height, rs.format.rgb8, 30)
-            self._pipeline = rs.pipeline()
-            self._pipeline.start(cfg)
-            for _ in range(WARMUP_FRAMES):
-                self._pipeline.wait_for_frames(self._timeout_ms)
-        except RuntimeError as exc:  # what pyrealsense2 raises for a busy, missing or unsupported stream
+        live = bag is None and device is None
+        # A live camera streams on: frames queued before the arms stopped are dropped. A recording or a software
+        # device gives each frame when asked, and a live camera's auto exposure needs its first second.
+        self._stale, warmup = (STALE_FRAMES, WARMUP_FRAMES) if live else (0, 0)
+        width, height = int(config.camera.width), int(config.camera.height)
+        what = f"{width} x {height} colour and depth at {FPS} fps"
+        if live and len(rs.context().query_devices()) == 0:
             raise CameraError(
-                f"the RealSense camera cannot stream {self.model.width} x {self.model.height} RGB at 30 fps: {exc}"
-            ) from None
+                "no RealSense camera is attached (check the USB 3 cable; "
+                "`rs-enumerate-devices` lists what the library sees)"
+            )
+        try:
+            cfg = rs.config()
+            self._pipeline = rs.pipeline()
+            if bag is not None:
+                if not Path(bag).is_file():
+                    raise CameraError(f"--camera bag:{bag}: no such recording")
+                cfg.enable_device_from_file(str(bag), False)  # played once, not looped
+            elif device is not None:
+                self._pipeline.set_device(device)
+            elif serial is not None:
+                cfg.enable_device(serial)
+            if record_to is not None:
+                cfg.enable_record_to_file(str(record_to))
+            cfg.enable_stream(rs.stream.color, width, height, rs.format.rgb8, FPS)
+            cfg.enable_stream(rs.stream.depth, width, height, rs.format.z16, FPS)
+            profile = self._pipeline.start(cfg)
+        except RuntimeError as exc:  # what pyrealsense2 raises for a busy, missing or unsupported stream
+            source = f"the recording {bag}" if bag is not None else "the RealSense camera"
+            raise CameraError(f"{source} cannot stream {what}: {exc}") from None
+        try:
+            opened = profile.get_device()
+            if bag is not None:
+                opened.as_playback().set_real_time(False)  # every recorded frame, none dropped for being late
+            colour, depth = (_sensor_of(opened, s) for s in (rs.stream.color, rs.stream.depth))
+            _set_if_writable(depth, rs.option.depth_units, DEPTH_UNIT_M)
+            # m per unit of the z16 frame; a recorder's sensors keep the depth sensor's option, not its class
+            self.depth_scale = float(
+                depth.as_depth_sensor().get_depth_scale()
+                if depth.is_depth_sensor()
+                else depth.get_option(rs.option.depth_units)
+            )
+            self.model = _colour_model(rs, profile, config)
+            self._align = rs.align(rs.stream.color)
+            for _ in range(warmup):
+                self._pipeline.wait_for_frames(self._timeout_ms)
+            for option in (rs.option.enable_auto_exposure, rs.option.enable_auto_white_balance):
+                _set_if_writable(colour, option, 0.0)  # locked where the warm-up left them
+        except (RuntimeError, CameraError) as exc:
+            self.close()
+            raise exc if isinstance(exc, CameraError) else CameraError(f"the RealSense camera: {exc}") from None
 
     def read(self) -> np.ndarray:
+        return self.read_with_depth()[0]
+
+    def read_with_depth(self) -> tuple[np.ndarray, np.ndarray]:
+        """The colour frame and the depth frame aligned to it (m along the optical axis; NaN: no depth there)."""
         try:
-            for _ in range(STALE_FRAMES):
-                self._pipeline.wait_for_frames(self._timeout_ms)
-            frame = self._pipeline.wait_for_frames(self._timeout_ms).get_color_frame()
-            if not frame:
-                raise CameraError("the RealSense camera sent a frame set without a colour frame")
-            return np.asanyarray(frame.get_data()).copy()
+            for _ in range(self._stale + 1):
+                if self._feed is not None:
+                    self._feed()
+                frames = self._pipeline.wait_for_frames(self._timeout_ms)
+            aligned = self._align.process(frames)
+            colour, depth = aligned.get_color_frame(), aligned.get_depth_frame()
         except RuntimeError as exc:
+            if self._bag is not None:
+                raise CameraError(f"the recording {self._bag} has no more frames ({exc})") from None
             raise CameraError(f"no frame from the RealSense camera within {self._timeout_ms} ms: {exc}") from None
+        if not colour or not depth:
+            raise CameraError("the RealSense camera sent a frame set without a colour or a depth frame")
+        metres = np.asanyarray(depth.get_data()).astype(np.float32) * np.float32(self.depth_scale)
+        metres[metres == 0] = np.nan  # librealsense's 0: no depth measured at that pixel
+        return np.asanyarray(colour.get_data()).copy(), metres
 
     def close(self) -> None:
         try:
             self._pipeline.stop()
-        except RuntimeError:
+        except (RuntimeError, AttributeError):  # never started, or already stopped
             pass
+
+
+def _pyrealsense2() -> Any:
+    try:
+        import pyrealsense2 as rs
+    except ImportError as exc:
+        raise CameraError(
+            "the RealSense camera needs pyrealsense2, which is not installed: "
+            "pip install 'dualarm[camera]' (or use --camera opencv:N for another camera)"
+            + (f"; it needs the system's libusb-1.0 too ({exc})" if "libusb" in str(exc) else "")
+        ) from None
+    return rs
+
+
+def _sensor_of(device: Any, stream: Any) -> Any:
+    """The device's sensor that streams `stream` (a software device's sensors have no colour/depth class)."""
+    for sensor in device.query_sensors():
+        if any(p.stream_type() == stream for p in sensor.get_stream_profiles()):
+            return sensor
+    raise CameraError(f"the RealSense device has no {stream} sensor")
+
+
+def _set_if_writable(sensor: Any, option: Any, value: float) -> None:
+    if sensor.supports(option) and not sensor.is_option_read_only(option):
+        sensor.set_option(option, value)
+
+
+def _colour_model(rs: Any, profile: Any, config: CellConfig) -> CameraModel:
+    """The camera model of the colour stream's own intrinsics, at cell.toml's camera position."""
+    i = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
+    coeffs = tuple(float(k) for k in i.coeffs)
+    if any(coeffs) and i.model not in (rs.distortion.brown_conrady, rs.distortion.none):
+        # The model applies OpenCV's Brown-Conrady; another model's coefficients would be misread.
+        raise CameraError(
+            f"the colour stream reports {i.model} distortion {coeffs}, which the camera model does not apply: "
+            "calibrate the lens (cv2.calibrateCamera on a chessboard at cell.toml's resolution) and write it "
+            "to the camera with Intel's calibration tools as Brown-Conrady"
+        )
+    return CameraModel.from_intrinsics(
+        i.width,
+        i.height,
+        i.fx,
+        i.fy,
+        i.ppx,
+        i.ppy,
+        coeffs if i.model == rs.distortion.brown_conrady else (),
+        np.asarray(config.camera.position, dtype=float),
+    )
 
 
 class OpenCVCamera(Camera):
@@ -139,11 +253,18 @@ class OpenCVCamera(Camera):
         self._capture.release()
 
 
-def open_camera(spec: str, config: CellConfig) -> Camera:
-    """--camera: 'realsense', 'realsense:SERIAL', 'opencv:N' (a device index) or 'opencv:PATH'."""
+CAMERA_SPECS = "'realsense', 'realsense:SERIAL', 'bag:FILE' (a RealSense recording), 'opencv:N' or 'opencv:PATH'"
+
+
+def open_camera(spec: str, config: CellConfig, record_to: str | Path | None = None) -> Camera:
+    """--camera: one of CAMERA_SPECS; `record_to`: a RealSense camera also writes what it streams there."""
     kind, _, arg = spec.partition(":")
+    if record_to is not None and kind != "realsense":
+        raise CameraError(f"--camera {spec!r}: only a RealSense camera records its frames (--camera-record)")
     if kind == "realsense":
-        return RealSenseCamera(config, serial=arg or None)
+        return RealSenseCamera(config, serial=arg or None, record_to=record_to)
+    if kind == "bag" and arg:
+        return RealSenseCamera(config, bag=arg)
     if kind == "opencv":
         return OpenCVCamera(config, int(arg) if arg.isdigit() else (arg or 0))
-    raise CameraError(f"--camera {spec!r}: expected 'realsense', 'realsense:SERIAL', 'opencv:N' or 'opencv:PATH'")
+    raise CameraError(f"--camera {spec!r}: expected {CAMERA_SPECS}")

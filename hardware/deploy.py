@@ -256,20 +256,29 @@ class VirtualRig:
         with self.ssc32._lock:
             self.physics.place_goal(xy, yaw)
 
-    def calibrate_camera(self) -> CameraModel:
-        """The camera calibrated as a user calibrates it (`dualarm calibrate-camera`): the block put at marks
-        in the camera's view by hand, its depth frames for the distance to the table."""
+    def calibrate_camera(self, camera: Camera | None = None) -> CameraModel:
+        """The camera (default: the rendered one) calibrated as a user calibrates it (`dualarm
+        calibrate-camera`): the block put at marks in the camera's view by hand, its depth frames for the
+        distance to the table."""
         from dualarm_sim.perception.camera_fit import calibrate, marks
         from dualarm_sim.physics.sensing import CALIBRATION_MARKS  # as the simulator calibrates its cells
 
         fitted, _ = calibrate(
-            self.camera,
+            camera if camera is not None else self.camera,
             self.config,
             lambda k, xy: self.place_block(xy, 0.7 * k),
             marks(self.config, CALIBRATION_MARKS),
             depth=True,
         )
         return fitted
+
+    def software_realsense(self, record_to: str | Path | None = None) -> Camera:
+        """The RealSense driver on a software D435 streaming the rendered camera's frames, its lens the
+        true cell's (as a real D435 reports its own); `record_to`: a .db3 recording of them too."""
+        from hardware.software_d435 import software_realsense
+
+        lens = CameraModel.from_config(self.physics.truth)
+        return software_realsense(self.config, self.camera.read_with_depth, lens, record_to)
 
     def visible(self, xy: np.ndarray) -> bool:
         """Whether the camera sees a block at xy whole: inside the image and not under a parked arm."""
@@ -378,7 +387,10 @@ class DeploySettings:
     seed: int = 0
     dry: bool = False
     log_path: str | Path | None = None  # None: deploy_logs/deploy-<time>.jsonl
-    camera_spec: str = "realsense"  # the real cell's camera: realsense[:SERIAL] or opencv:N|PATH
+    # The camera: on the real cell realsense[:SERIAL] (None: the first RealSense), bag:FILE or opencv:N|PATH; on
+    # the virtual cell None (the rendered camera) or realsense (its frames through a software D435).
+    camera_spec: str | None = None
+    camera_record: str | Path | None = None  # a RealSense camera's frames also written to this .db3
     time_scale: float = 4.0  # the virtual cell's simulated seconds per wall-clock second
     closed_loop: bool = False
     self_calibrate: int = 0
@@ -399,6 +411,13 @@ class DeploySettings:
             raise DeployError(f"--perturb is a probability per step, got {self.perturb}")
         if self.perturb and not self.virtual:
             raise DeployError("--perturb needs the virtual cell: on the real cell a person moves the block themselves")
+        if self.virtual and self.camera_spec not in (None, "realsense"):
+            raise DeployError(
+                f"--camera {self.camera_spec} with --virtual: the virtual cell renders its own frames; "
+                "--camera realsense streams them through librealsense's software D435, nothing else is used"
+            )
+        if self.virtual and self.camera_record is not None and self.camera_spec is None:
+            raise DeployError("--camera-record with --virtual records the software D435: add --camera realsense")
 
     @property
     def loop(self) -> Loop:
@@ -423,6 +442,11 @@ class Loop:
     self_calibrate: int = 0
     read_goal: bool = False
     perturb: float = 0.0
+
+    @property
+    def sights_grippers(self) -> bool:
+        """Whether the loop measures a gripper through its card (which needs the camera's depth)."""
+        return self.closed_loop or self.self_calibrate > 0
 
     def env_options(self) -> dict:
         return {
@@ -667,24 +691,32 @@ def session(
     except on a virtual cell that is not the controller's own (`settings.truth()`), whose camera is
     calibrated first as a user calibrates a real one."""
     from hardware.calibration import load_calibration
-    from hardware.camera import open_camera
+    from hardware.camera import CameraError, open_camera
 
     calibration = calibration if calibration is not None else load_calibration(config)
     if settings.virtual:
-        with VirtualRig(
-            config, calibration, time_scale=settings.time_scale, seed=settings.seed, truth=settings.truth()
-        ) as rig:
+        with (
+            VirtualRig(
+                config, calibration, time_scale=settings.time_scale, seed=settings.seed, truth=settings.truth()
+            ) as rig,
+            rig.camera if settings.camera_spec is None else rig.software_realsense(settings.camera_record) as camera,
+        ):
             if camera_model is not None:
-                rig.camera.model = camera_model
+                camera.model = camera.model.mounted_as(camera_model)
             elif rig.differs:
-                rig.camera.model = rig.calibrate_camera()
+                camera.model = rig.calibrate_camera(camera)
             # The virtual controller is a thread of this process: on a loaded host it answers late, not never.
             options = {"reply_timeout": VIRTUAL_REPLY_TIMEOUT_S, **driver_options}
-            yield _cell(config, rig.port, calibration, settings.dry, echo, options), rig.camera, rig
+            yield _cell(config, rig.port, calibration, settings.dry, echo, options), camera, rig
         return
-    with open_camera(settings.camera_spec, config) as camera:
+    with open_camera(settings.camera_spec or "realsense", config, settings.camera_record) as camera:
+        if settings.loop.sights_grippers and not camera.has_depth:
+            raise CameraError(
+                f"--closed-loop and --self-calibrate sight each gripper's card in depth, and --camera "
+                f"{settings.camera_spec} gives no depth: use a RealSense (--camera realsense)"
+            )
         if camera_model is not None:
-            camera.model = camera_model
+            camera.model = camera.model.mounted_as(camera_model)
         assert settings.port is not None  # DeploySettings: a real run names its port
         yield _cell(config, settings.port, calibration, settings.dry, echo, driver_options), camera, None
 

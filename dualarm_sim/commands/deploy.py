@@ -128,6 +128,7 @@ def _settings(args: argparse.Namespace, cell: CellConfig) -> DeploySettings:
         dry=args.dry_run,
         log_path=args.log,
         camera_spec=args.camera,
+        camera_record=args.camera_record,
         time_scale=args.time_scale,
         closed_loop=args.closed_loop,
         self_calibrate=args.self_calibrate,

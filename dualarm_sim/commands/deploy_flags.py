@@ -84,9 +84,18 @@ def connection(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--camera",
-        default="realsense",
+        default=None,
         metavar="SPEC",
-        help="realsense[:SERIAL] or opencv:N|PATH (real cell only; default realsense)",
+        help="realsense[:SERIAL] (the default), bag:FILE (a recording) or opencv:N|PATH (no depth: not with "
+        "--closed-loop or --self-calibrate); with --virtual, realsense streams the rendered frames through "
+        "librealsense's software D435",
+    )
+    p.add_argument(
+        "--camera-record",
+        type=arguments.OutputFile((".db3",)),
+        default=None,
+        metavar="FILE",
+        help="also write the RealSense camera's frames to FILE (rosbag2 .db3; replay: --camera bag:FILE)",
     )
     p.add_argument(
         "--camera-calibration",

@@ -76,10 +76,12 @@ def fit_camera(
     if len(world_xy) < MIN_MARKS:
         raise CameraCalibrationError(f"{len(world_xy)} marks detected; the fit needs at least {MIN_MARKS}")
     n = len(world_xy)
+    # The lens's own distortion and aspect (a camera's reported intrinsics) are kept, and taken out first.
+    ray = nominal.rays(pixels) * nominal.focal
     a = np.zeros((2 * n, 3))
-    a[:n, 0], a[:n, 1] = world_xy[:, 0], -1.0  # u - c_u = s x - s x_c
+    a[:n, 0], a[:n, 1] = world_xy[:, 0], -1.0  # (u - c_u) / aspect = s x - s x_c
     a[n:, 0], a[n:, 2] = world_xy[:, 1], -1.0  # c_v - v = s y - s y_c
-    b = np.concatenate([pixels[:, 0] - nominal.centre[0], nominal.centre[1] - pixels[:, 1]])
+    b = np.concatenate([ray[:, 0], -ray[:, 1]])
     (s, sx, sy), *_ = np.linalg.lstsq(a, b, rcond=None)
     if s <= 0:
         raise CameraCalibrationError("the detections are mirrored or collapsed: are the marks where they should be?")
@@ -133,7 +135,7 @@ def calibrate(
         pixels.append(detection.centre_px)
         used.append(xy)
         if depth_frame is not None:
-            distances.append(float(np.median(depth_frame)))
+            distances.append(float(np.nanmedian(depth_frame)))  # NaN: no depth at that pixel
         if on_mark:
             on_mark(
                 k,

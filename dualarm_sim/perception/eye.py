@@ -80,6 +80,8 @@ class Eye:
         failed: VisionError | None = None
         for _ in range(frames):
             frame, depth_frame = self.camera.read_with_depth() if depth else (self.camera.read(), None)
+            if depth and depth_frame is None:  # deploy refuses a camera without depth at start: never here
+                raise ValueError("this camera gives no depth frame, and a gripper's sighting needs one")
             try:
                 seen.append(measure(frame, depth_frame))
             except VisionError as exc:
