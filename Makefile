@@ -10,7 +10,12 @@ $(STAMP): pyproject.toml constraints.txt Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	# torch first and pinned: the CPU build on this machine's disk, never a multi-GB CUDA build.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -c constraints.txt -e '.[test,cluster,rl]'
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[test,cluster,rl,camera]'
+	# pyrealsense2 (the camera extra) loads the system's libusb-1.0: Debian's libusb-1.0-0, got here as root.
+	@/sbin/ldconfig -p 2>/dev/null | grep -q libusb-1.0.so.0 || \
+		if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+			apt-get update -qq && apt-get install -y -qq libusb-1.0-0; \
+		else echo "make: pyrealsense2 needs libusb-1.0: sudo apt-get install libusb-1.0-0 (or your system's libusb 1.0)"; fi
 	touch $(STAMP)
 
 demo: $(STAMP)

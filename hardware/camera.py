@@ -33,6 +33,7 @@ from hardware.errors import HardwareError
 WARMUP_FRAMES = 30  # a RealSense's auto exposure and white balance settle over its first second
 STALE_FRAMES = 2  # frames a capture device may hold from before the arms moved
 FPS = 30
+PLAYBACK_WAITS = 10  # timeouts a recording's playback may take on a loaded machine before it is given up
 # A tenth of a millimetre per depth unit (the D435's default is 1 mm): a table camera sees less than the
 # 6.5 m this leaves a 16-bit frame, and a 1 mm unit would round the gripper card's height by up to 0.5 mm.
 DEPTH_UNIT_M = 1e-4
@@ -40,6 +41,10 @@ DEPTH_UNIT_M = 1e-4
 
 class CameraError(HardwareError):
     """No camera, no driver for it, or no frame from it."""
+
+
+class RecordingEndedError(CameraError):
+    """A recording (--camera bag:FILE) played to its end."""
 
 
 class Camera:
@@ -91,6 +96,7 @@ class RealSenseCamera(Camera):
     ):
         rs = _pyrealsense2()
         self._rs, self._feed, self._bag = rs, feed, bag
+        self._playback: Any = None
         self._timeout_ms = int(1000 * timeout)
         live = bag is None and device is None
         # A live camera streams on: frames queued before the arms stopped are dropped. A recording or a software
@@ -125,7 +131,8 @@ class RealSenseCamera(Camera):
         try:
             opened = profile.get_device()
             if bag is not None:
-                opened.as_playback().set_real_time(False)  # every recorded frame, none dropped for being late
+                self._playback = opened.as_playback()
+                self._playback.set_real_time(False)  # every recorded frame, none dropped for being late
             colour, depth = (_sensor_of(opened, s) for s in (rs.stream.color, rs.stream.depth))
             _set_if_writable(depth, rs.option.depth_units, DEPTH_UNIT_M)
             # m per unit of the z16 frame; a recorder's sensors keep the depth sensor's option, not its class
@@ -153,18 +160,28 @@ class RealSenseCamera(Camera):
             for _ in range(self._stale + 1):
                 if self._feed is not None:
                     self._feed()
-                frames = self._pipeline.wait_for_frames(self._timeout_ms)
+                frames = self._next_frames()
             aligned = self._align.process(frames)
             colour, depth = aligned.get_color_frame(), aligned.get_depth_frame()
         except RuntimeError as exc:
             if self._bag is not None:
-                raise CameraError(f"the recording {self._bag} has no more frames ({exc})") from None
+                raise RecordingEndedError(f"the recording {self._bag} has no more frames ({exc})") from None
             raise CameraError(f"no frame from the RealSense camera within {self._timeout_ms} ms: {exc}") from None
         if not colour or not depth:
             raise CameraError("the RealSense camera sent a frame set without a colour or a depth frame")
         metres = np.asanyarray(depth.get_data()).astype(np.float32) * np.float32(self.depth_scale)
         metres[metres == 0] = np.nan  # librealsense's 0: no depth measured at that pixel
         return np.asanyarray(colour.get_data()).copy(), metres
+
+    def _next_frames(self) -> Any:
+        """The next frame set; a recording's is late, not missing, until its playback has stopped."""
+        for _ in range(PLAYBACK_WAITS):
+            try:
+                return self._pipeline.wait_for_frames(self._timeout_ms)
+            except RuntimeError:
+                if self._playback is None or self._playback.current_status() == self._rs.playback_status.stopped:
+                    raise
+        return self._pipeline.wait_for_frames(self._timeout_ms)
 
     def close(self) -> None:
         try:

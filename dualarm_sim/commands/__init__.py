@@ -25,6 +25,7 @@ from dualarm_sim.commands import (
     deploy,
     fit_noise,
     fit_sensing,
+    look,
     markers,
     physics_check,
     plan,
@@ -56,6 +57,7 @@ COMMANDS = (
     deploy,
     calibrate_camera,
     calibrate,
+    look,
 )
 _POSE_OPTIONS = ("--start", "--goal")
 
