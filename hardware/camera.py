@@ -78,7 +78,7 @@ class RealSenseCamera(Camera):
 
     Where the frames come from: the camera on the USB bus (`serial`, or the first one), a recording
     (`bag`: a file `record_to` wrote, played frame by frame), or a `device` already made, such as a
-    software device (`hardware.software_d435`) whose `feed()` pushes the next frame pair before each wait.
+    software device (`hardware.software_d435`) whose `feed(depth)` pushes the next frame pair before each wait.
     `record_to`: also write every frame the pipeline streams to that file (.db3, rosbag2)."""
 
     has_depth = True
@@ -91,7 +91,7 @@ class RealSenseCamera(Camera):
         *,
         bag: str | Path | None = None,
         device: Any = None,
-        feed: Callable[[], None] | None = None,
+        feed: Callable[[bool], None] | None = None,
         record_to: str | Path | None = None,
     ):
         rs = _pyrealsense2()
@@ -152,24 +152,27 @@ class RealSenseCamera(Camera):
             raise exc if isinstance(exc, CameraError) else CameraError(f"the RealSense camera: {exc}") from None
 
     def read(self) -> np.ndarray:
-        return self.read_with_depth()[0]
+        return self._frames(depth=False)[0]
 
     def read_with_depth(self) -> tuple[np.ndarray, np.ndarray]:
         """The colour frame and the depth frame aligned to it (m along the optical axis; NaN: no depth there)."""
+        return self._frames(depth=True)
+
+    def _frames(self, depth: bool) -> tuple[np.ndarray, np.ndarray]:
         try:
             for _ in range(self._stale + 1):
                 if self._feed is not None:
-                    self._feed()
+                    self._feed(depth)  # a software device renders depth only where it is read
                 frames = self._next_frames()
             aligned = self._align.process(frames)
-            colour, depth = aligned.get_color_frame(), aligned.get_depth_frame()
+            colour, depth_frame = aligned.get_color_frame(), aligned.get_depth_frame()
         except RuntimeError as exc:
             if self._bag is not None:
                 raise RecordingEndedError(f"the recording {self._bag} has no more frames ({exc})") from None
             raise CameraError(f"no frame from the RealSense camera within {self._timeout_ms} ms: {exc}") from None
-        if not colour or not depth:
+        if not colour or not depth_frame:
             raise CameraError("the RealSense camera sent a frame set without a colour or a depth frame")
-        metres = np.asanyarray(depth.get_data()).astype(np.float32) * np.float32(self.depth_scale)
+        metres = np.asanyarray(depth_frame.get_data()).astype(np.float32) * np.float32(self.depth_scale)
         metres[metres == 0] = np.nan  # librealsense's 0: no depth measured at that pixel
         return np.asanyarray(colour.get_data()).copy(), metres
 

@@ -3,7 +3,7 @@ frames it is given, so that the RealSense driver (`hardware.camera.RealSenseCame
 depth scale, intrinsics) runs on frames rendered by the virtual cell as it runs on the real camera's.
 
 Each `feed()` takes one frame pair from `frames` (colour, and depth in metres along the optical axis
-aligned to it, as `dualarm_sim.physics.rendering.CellCamera.read_with_depth` renders them) and streams
+aligned to it, as `dualarm_sim.physics.rendering.CellCamera.read_with_depth(depth)` renders them) and streams
 it as a D435 does: colour RGB8 at cell.toml's resolution with the intrinsics of the lens the frames were
 rendered through; depth Z16 in units of `DEPTH_UNIT_M` from the depth sensor's own, wider lens, so that
 the driver's alignment has work to do (without it, the depth would lie at the wrong pixels). The real
@@ -29,7 +29,7 @@ from hardware.camera import DEPTH_UNIT_M, FPS, CameraError, RealSenseCamera, _py
 D435_DEPTH_FOCAL_PX_AT_480 = 383.0
 SERIAL = "software-d435"
 
-Frames = Callable[[], tuple[np.ndarray, np.ndarray | None]]
+Frames = Callable[[bool], tuple[np.ndarray, np.ndarray | None]]  # (colour, depth m or None), asked for depth or not
 
 
 class SoftwareD435:
@@ -66,21 +66,25 @@ class SoftwareD435:
         self._map_u = ((i - 0.5 * w) / fd * f * lens.aspect + cu - 0.5).astype(np.float32)
         self._map_v = ((j - 0.5 * h) / fd * f + cv - 0.5).astype(np.float32)
 
-    def feed(self) -> None:
-        """Stream the next frame pair: colour as given, depth seen through the depth sensor's lens."""
+    def feed(self, depth: bool = True) -> None:
+        """Stream the next frame pair: colour as given, depth seen through the depth sensor's lens. `depth`
+        False: the reader wants colour alone, and the depth frame is all zeros (librealsense's "no depth"),
+        which saves rendering one (half a frame's time in software rendering)."""
         rs = self._rs
-        colour, depth = self._frames()
-        if depth is None:
+        colour, metres = self._frames(depth)
+        if depth and metres is None:
             raise CameraError("the software D435's frames came without depth")
-        seen = cv2.remap(
-            np.nan_to_num(depth, nan=0.0).astype(np.float32),
-            self._map_u,
-            self._map_v,
-            cv2.INTER_NEAREST,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=0.0,
-        )
-        units = np.clip(np.rint(seen / DEPTH_UNIT_M), 0, 65535).astype(np.uint16)
+        units = np.zeros(self._map_u.shape, np.uint16)
+        if metres is not None:
+            seen = cv2.remap(
+                np.nan_to_num(metres, nan=0.0).astype(np.float32),
+                self._map_u,
+                self._map_v,
+                cv2.INTER_NEAREST,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0.0,
+            )
+            units = np.clip(np.rint(seen / DEPTH_UNIT_M), 0, 65535).astype(np.uint16)
         self._count += 1
         self._held = (np.ascontiguousarray(colour), units)  # alive while librealsense reads them
         for sensor, profile, pixels, bpp in (
