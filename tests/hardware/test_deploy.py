@@ -405,6 +405,9 @@ def test_deploy_needs_a_port_or_the_virtual_cell(capsys):
         ({"virtual": True, "self_calibrate": -1}, "--self-calibrate is a number of points per arm, got -1"),
         ({"virtual": True, "perturb": 1.5}, "--perturb is a probability per step, got 1.5"),
         ({"port": "/dev/ttyUSB0", "perturb": 0.2}, "--perturb needs the virtual cell"),
+        ({"virtual": True, "camera_spec": "bogus:1"}, "--camera bogus:1 with --virtual: the virtual cell renders"),
+        ({"virtual": True, "camera_spec": "opencv:0"}, "--camera opencv:0 with --virtual"),
+        ({"virtual": True, "camera_record": "x.db3"}, "--camera-record with --virtual records the software D435"),
     ],
 )
 def test_deploy_settings_refuse_a_run_that_cannot_be(cell, settings, message):
@@ -430,6 +433,33 @@ def test_a_missing_camera_is_one_line_and_exit_code_2(tmp_path, capsys):
     )
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "deploy could not start" in err and "no camera" in err
+
+
+@pytest.mark.parametrize("spec", ["bogus:1", "opencv:0", "bag:run.db3"])
+def test_a_real_cells_camera_with_the_virtual_cell_is_refused_not_ignored(tmp_path, capsys, spec):
+    argv = ["deploy", "--policy", "planner", "--virtual", "--camera", spec, "--log", str(tmp_path / "x.jsonl")]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--camera {spec} with --virtual" in err
+    assert not (tmp_path / "x.jsonl").exists()  # refused before the rig was built
+
+
+@pytest.mark.parametrize("flags", [["--closed-loop"], ["--self-calibrate", "4"]])
+def test_a_camera_without_depth_is_refused_at_start_by_what_sights_a_gripper(cell, scripted, tmp_path, capsys, flags):
+    """An OpenCV camera (here a video file OpenCV plays as one) has no depth: one line, exit 2, before any move."""
+    import cv2
+
+    video = tmp_path / "table.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (cell.camera.width, cell.camera.height))
+    for _ in range(5):
+        writer.write(np.full((cell.camera.height, cell.camera.width, 3), 90, np.uint8))
+    writer.release()
+    argv = ["deploy", "--policy", "planner", "--port", scripted.port, "--camera", f"opencv:{video}", *flags]
+    assert cli.main([*argv, "--log", str(tmp_path / "x.jsonl")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "deploy could not start" in err and "nothing was sent" in err
+    assert f"--camera opencv:{video} gives no depth" in err
+    assert bytes(scripted.raw) == b""  # the port was never opened: no byte reached the controller
 
 
 def test_dualarm_calibrate_jogs_the_virtual_servos_and_writes_a_calibration_deploy_can_use(
