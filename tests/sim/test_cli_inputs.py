@@ -125,7 +125,7 @@ def places(tmp_path_factory):
     """An existing file, and existing folders named like files of every kind the CLI writes."""
     root = tmp_path_factory.mktemp("places")
     (root / "file.txt").write_text("not a folder")
-    for suffix in (".png", ".pdf", ".svg", ".rrd", ".jsonl", ".toml"):
+    for suffix in (".png", ".pdf", ".svg", ".rrd", ".jsonl", ".toml", ".db3"):
         (root / f"folder{suffix}").mkdir()
     return root
 
