@@ -387,7 +387,7 @@ class DeploySettings:
     seed: int = 0
     dry: bool = False
     log_path: str | Path | None = None  # None: deploy_logs/deploy-<time>.jsonl
-    # The camera: on the real cell realsense[:SERIAL] (None: the first RealSense), bag:FILE or opencv:N|PATH; on
+    # The camera: on the real cell realsense[:SERIAL] (None: the first RealSense) or opencv:N|PATH; on
     # the virtual cell None (the rendered camera) or realsense (its frames through a software D435).
     camera_spec: str | None = None
     camera_record: str | Path | None = None  # a RealSense camera's frames also written to this .db3
@@ -415,6 +415,11 @@ class DeploySettings:
             raise DeployError(
                 f"--camera {self.camera_spec} with --virtual: the virtual cell renders its own frames; "
                 "--camera realsense streams them through librealsense's software D435, nothing else is used"
+            )
+        if self.camera_spec is not None and self.camera_spec.startswith("bag:"):
+            raise DeployError(
+                f"--camera {self.camera_spec} replays a recording, which cannot follow the arms: deploy needs a "
+                "live camera (`dualarm look --camera bag:FILE` measures a recording)"
             )
         if self.virtual and self.camera_record is not None and self.camera_spec is None:
             raise DeployError("--camera-record with --virtual records the software D435: add --camera realsense")

@@ -86,9 +86,9 @@ def connection(p: argparse.ArgumentParser) -> None:
         "--camera",
         default=None,
         metavar="SPEC",
-        help="realsense[:SERIAL] (the default), bag:FILE (a recording) or opencv:N|PATH (no depth: not with "
-        "--closed-loop or --self-calibrate); with --virtual, realsense streams the rendered frames through "
-        "librealsense's software D435",
+        help="realsense[:SERIAL] (the default) or opencv:N|PATH (no depth: not with --closed-loop or "
+        "--self-calibrate); with --virtual, realsense streams the rendered frames through librealsense's "
+        "software D435",
     )
     p.add_argument(
         "--camera-record",

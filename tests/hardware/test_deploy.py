@@ -408,6 +408,7 @@ def test_deploy_needs_a_port_or_the_virtual_cell(capsys):
         ({"virtual": True, "camera_spec": "bogus:1"}, "--camera bogus:1 with --virtual: the virtual cell renders"),
         ({"virtual": True, "camera_spec": "opencv:0"}, "--camera opencv:0 with --virtual"),
         ({"virtual": True, "camera_record": "x.db3"}, "--camera-record with --virtual records the software D435"),
+        ({"port": "/dev/ttyUSB0", "camera_spec": "bag:x.db3"}, "replays a recording, which cannot follow the arms"),
     ],
 )
 def test_deploy_settings_refuse_a_run_that_cannot_be(cell, settings, message):
