@@ -99,7 +99,8 @@ def test_a_recording_replays_through_the_pipeline_to_the_same_poses(cell, scene,
     assert main(["look", "--camera", f"bag:{path}", "--json"]) == 0
     looked = json.loads(capsys.readouterr().out)
     assert looked["frames"] == 8  # the live session's: 2 frames for each of its four looks
-    assert looked["seen"] == {"block": 8, "goal": 8, "left": 8, "right": 8}
+    # The block's and the goal's looks read colour alone (the software D435 streamed no depth with them).
+    assert looked["seen"] == {"block": 8, "goal": 8, "left": 4, "right": 4}
     left = looked["looks"][4]["left"]
     assert np.linalg.norm(np.array([left["x_mm"], left["y_mm"], left["z_mm"]]) - 1e3 * live[2][0]) < 0.5
 
