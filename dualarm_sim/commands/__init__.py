@@ -26,6 +26,7 @@ from dualarm_sim.commands import (
     doctor,
     fit_noise,
     fit_sensing,
+    look,
     markers,
     physics_check,
     plan,
@@ -58,6 +59,7 @@ COMMANDS = (
     calibrate_camera,
     calibrate,
     doctor,
+    look,
 )
 _POSE_OPTIONS = ("--start", "--goal")
 

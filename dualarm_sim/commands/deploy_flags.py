@@ -91,13 +91,22 @@ def connection(p: argparse.ArgumentParser) -> None:
     clock(p)
 
 
-def devices(p: argparse.ArgumentParser, camera: str | None = "realsense") -> None:
-    """The cell's camera, its calibration files and the SSC-32's baud rate; `camera`: --camera's default."""
+def devices(p: argparse.ArgumentParser) -> None:
+    """The cell's camera, its calibration files and the SSC-32's baud rate."""
     p.add_argument(
         "--camera",
-        default=camera,
+        default=None,
         metavar="SPEC",
-        help="realsense[:SERIAL] or opencv:N|PATH (real cell only; default realsense)",
+        help="realsense[:SERIAL] (the default) or opencv:N|PATH (no depth: not with --closed-loop or "
+        "--self-calibrate); with --virtual, realsense streams the rendered frames through librealsense's "
+        "software D435",
+    )
+    p.add_argument(
+        "--camera-record",
+        type=arguments.OutputFile((".db3",)),
+        default=None,
+        metavar="FILE",
+        help="also write the RealSense camera's frames to FILE (rosbag2 .db3; replay: --camera bag:FILE)",
     )
     p.add_argument(
         "--camera-calibration",

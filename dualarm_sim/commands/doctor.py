@@ -30,7 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     flags.common(p)
     deploy_flags.where(p, required=False)
     deploy_flags.true_cell(p)
-    deploy_flags.devices(p, camera=None)
+    deploy_flags.devices(p)
     deploy_flags.clock(p)
     p.add_argument("--seed", type=arguments.seed, default=0, help="virtual cell: the seed of its draw and noise")
     p.set_defaults(func=run)

@@ -43,6 +43,7 @@ SPEC = {
     "--steps": ("count", 1, 10**9),
     "--refine-steps": ("count", 0, 10**9),
     "--poses": ("count", 1, MAX_EPISODES),
+    "--frames": ("count", 1, 100_000),
     "--perturb": ("number", 0.0, 1.0),
     "--margin": ("number", 0.0, 180.0),
     "--fps": ("positive", 1000.0),
@@ -55,6 +56,7 @@ SPEC = {
     "--baud": ("baud",),
     "--record": ("file", ".rrd"),
     "--log": ("file", ".jsonl"),
+    "--camera-record": ("file", ".db3"),
     "--out": ("folder",),
     "--config": ("input",),
     "--cell": ("input",),
@@ -123,7 +125,7 @@ def places(tmp_path_factory):
     """An existing file, and existing folders named like files of every kind the CLI writes."""
     root = tmp_path_factory.mktemp("places")
     (root / "file.txt").write_text("not a folder")
-    for suffix in (".png", ".pdf", ".svg", ".rrd", ".jsonl", ".toml"):
+    for suffix in (".png", ".pdf", ".svg", ".rrd", ".jsonl", ".toml", ".db3"):
         (root / f"folder{suffix}").mkdir()
     return root
 
