@@ -465,9 +465,16 @@ def run_tasks(
 
 
 def open_recording(
-    path: Path, config: CellConfig, physics: bool, name: str, fps: float | None = None, camera_fps: float | None = None
+    path: Path,
+    config: CellConfig,
+    physics: bool,
+    name: str,
+    fps: float | None = None,
+    camera_fps: float | None = None,
+    looks: bool = False,
 ) -> Recording:
-    """A Rerun recording of the episodes a task set runs (the default frame rates unless given)."""
+    """A Rerun recording of the episodes a task set runs (the default frame rates unless given; `looks`: the
+    controller looks at rendered frames, which the recording draws with what perception found)."""
     from dualarm_sim.recording import DEFAULT_CAMERA_FPS, DEFAULT_FPS, Recording
 
     return Recording(
@@ -477,6 +484,7 @@ def open_recording(
         fps=DEFAULT_FPS if fps is None else fps,
         camera_fps=DEFAULT_CAMERA_FPS if camera_fps is None else camera_fps,
         name=name,
+        looks=looks,
     )
 
 
@@ -506,7 +514,17 @@ def evaluate_policy(
     from dualarm_sim.planner import PlannerPolicy
 
     world = settings.describe()
-    recording = open_recording(record, config, settings.physics, f"eval {policy.name}, seed {seed}") if record else None
+    recording = (
+        open_recording(
+            record,
+            config,
+            settings.physics,
+            f"eval {policy.name}, seed {seed}",
+            looks=settings.physics and settings.sensing == "rendered",
+        )
+        if record
+        else None
+    )
     try:
         runs = {
             policy.name: run_tasks(
@@ -594,7 +612,13 @@ def record(
 ) -> tuple[dict, RecordingSummary]:
     """A policy's episodes, headless, into a Rerun .rrd file: (the evaluation's summary, the recording's)."""
     recording = open_recording(
-        path, config, settings.physics, f"{policy.name}, seed {seed}, {settings.env}", fps, camera_fps
+        path,
+        config,
+        settings.physics,
+        f"{policy.name}, seed {seed},{settings.describe()}",
+        fps,
+        camera_fps,
+        looks=settings.physics and settings.sensing == "rendered",
     )
     try:
         result = run_tasks(

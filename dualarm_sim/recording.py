@@ -16,14 +16,17 @@ Entities (metres, z up):
 - `world/goal/{outline,yaw}`, `world/camera` (pinhole), `world/camera/image` (JPEG).
 - `plots/gripper_mm/{left,right}` (finger gap), `plots/block/{yaw_deg,height_mm}`,
   `plots/step/{orientation_error_deg,reward}`; `log/decisions`, `log/outcomes`.
+- what the controller saw and believed (`overlays`, the drawing `dualarm deploy --record` shares): in a
+  physics env every step's `world/belief/block` beside the true `world/block`, and with rendered sensing
+  (`looks`) every look's frame with what perception found on it (`seen/...`, `log/looks`).
 
 Timelines: `sim_time` (physics only; episodes follow each other) carries the
 frames at `fps`, the camera images at `camera_fps` and, at the times they
 happened, every step's entries; `step` counts every reset and every decision of
 the recording. The kinematic env has no physics frames: its block pose is
 logged per step, the arms parked. A randomized physics env makes a new cell
-inside each reset: that episode's frames start once it has settled, and the
-static geometry stays the nominal cell's.
+inside each reset: that episode's frames (and looks) start once it has settled,
+and the static geometry stays the nominal cell's.
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from dualarm_sim import moves  # noqa: E402
+from dualarm_sim import moves, overlays  # noqa: E402
 from dualarm_sim.config import ARMS, CellConfig  # noqa: E402
 from dualarm_sim.errors import DualarmError  # noqa: E402
 from dualarm_sim.physics.cell_scene import compile_cell  # noqa: E402
@@ -59,14 +62,13 @@ if TYPE_CHECKING:
     from numpy.typing import ArrayLike
 
     from dualarm_sim.envs.handover import HandoverEnv, TaskState
+    from dualarm_sim.perception.eye import Look
     from dualarm_sim.physics.simulation import PhysicsCell
 
 DEFAULT_FPS = 30.0  # physics frames per simulated second
 DEFAULT_CAMERA_FPS = 15.0
-JPEG_QUALITY = 85  # a 640 x 480 top view is about 15 kB
 VISIBLE_GROUPS = (0, 1, 2)  # what MuJoCo's own viewer shows; group 3 holds the collision hulls
 EPISODE_GAP = 0.5  # s of sim_time between two episodes, so a seek lands in one of them
-OUTCOME_TEXT = {"cr": "correct", "crwa": "correct robot, wrong angle", "wr": "wrong robot", "nf": "no final move"}
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,7 @@ class RecordingSummary:
     steps: int  # decisions
     frames: int  # physics frames on sim_time
     images: int  # camera images
+    looks: int  # the controller's looks, drawn with what perception found
     sim_time_s: float  # simulated time of all episodes
     wall_time_s: float
     size_mb: float
@@ -87,6 +90,7 @@ class RecordingSummary:
             "steps": self.steps,
             "frames": self.frames,
             "images": self.images,
+            "looks": self.looks,
             "sim_time_s": round(self.sim_time_s, 3),
             "wall_time_s": round(self.wall_time_s, 2),
             "size_mb": round(self.size_mb, 3),
@@ -221,6 +225,7 @@ class Recording:
         fps: float = DEFAULT_FPS,
         camera_fps: float = DEFAULT_CAMERA_FPS,
         name: str = "dualarm",
+        looks: bool = False,
     ) -> None:
         if fps <= 0:
             raise DualarmError(f"the physics frame rate must be positive, got {fps:g}")
@@ -231,6 +236,7 @@ class Recording:
             raise DualarmError(f"a Rerun recording is an .rrd file, got {self.path}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.config, self.physics, self.fps, self.camera_fps = config, physics, float(fps), float(camera_fps)
+        self.looks = looks  # the controller looks at rendered frames: they get a view of their own
         self.scene = compile_cell(config)
         self.ws = workspace_for(config)
         model = self.scene.model
@@ -259,30 +265,45 @@ class Recording:
         self._step = -1
         self._episode = 0
         self._before: tuple[Any, float] | None = None  # (state, sim_time) the next decision starts from
-        self.frames = self.images = self.steps = 0
+        self.frames = self.images = self.steps = self.seen = 0
         self.sim_time = 0.0
         self._summary: RecordingSummary | None = None
 
     # -- static ----------------------------------------------------------------------------------
 
     def _blueprint(self) -> rrb.Blueprint:
-        panels = [
-            rrb.TimeSeriesView(name="per step", origin="/plots/step"),
-            rrb.TextLogView(name="decisions and outcomes", origin="/log"),
-        ]
-        if self.physics:
-            panels = [
-                rrb.Spatial2DView(name="top camera", origin="/world/camera"),
-                rrb.TimeSeriesView(name="gripper opening (mm)", origin="/plots/gripper_mm"),
+        """The cell and its plots on the left; on the right the camera's images, each view as wide as the
+        window's half and bounded by the image, so the frame fills it, and the log under them."""
+        plots = [rrb.TimeSeriesView(name="per step", origin="/plots/step")]
+        log = rrb.TextLogView(name="decisions and outcomes", origin="/log")
+        if not self.physics:
+            right: list = [log]
+        else:
+            width, height = self.config.camera.width, self.config.camera.height
+            plots = [
                 rrb.TimeSeriesView(name="block", origin="/plots/block"),
-                *panels,
+                rrb.TimeSeriesView(name="belief - truth", origin="/plots/belief"),
+                rrb.TimeSeriesView(name="gripper opening (mm)", origin="/plots/gripper_mm"),
+                *plots,
             ]
+            camera = rrb.Spatial2DView(
+                name="top camera",
+                origin="/world/camera",
+                contents=["+ /world/camera/image"],
+                visual_bounds=rrb.VisualBounds2D(x_range=[0.0, float(width)], y_range=[0.0, float(height)]),
+            )
+            right = [camera, overlays.seen_view(width, height), log] if self.looks else [camera, log]
+        shares = [2, 2, 1] if len(right) == 3 else [3, 1] if len(right) == 2 else [1]
         return rrb.Blueprint(
             # The camera's image stays in its own view: in the 3-D one it would hang over the cell.
             rrb.Horizontal(
-                rrb.Spatial3DView(name="cell", origin="/world", contents=["+ /world/**", "- /world/camera/image"]),
-                rrb.Vertical(*panels),
-                column_shares=[3, 2],
+                rrb.Vertical(
+                    rrb.Spatial3DView(name="cell", origin="/world", contents=["+ /world/**", "- /world/camera/**"]),
+                    rrb.Tabs(*plots),
+                    row_shares=[3, 2],
+                ),
+                rrb.Vertical(*right, row_shares=shares),
+                column_shares=[1, 1],
             ),
             rrb.TimePanel(timeline="sim_time" if self.physics else "step"),
             collapse_panels=True,
@@ -374,6 +395,7 @@ class Recording:
         rec.log("plots/step/reward", rr.SeriesPoints(names="reward", marker_sizes=4), static=True)
         for name in ARMS:
             rec.log(f"plots/gripper_mm/{name}", rr.SeriesLines(names=f"{name} gap"), static=True)
+        overlays.log_series_styles(rec)
 
     # -- hooks -------------------------------------------------------------------------------------
 
@@ -398,6 +420,7 @@ class Recording:
             raise ValueError("a kinematic recording was handed a physics env")
         key = id(env.unwrapped)
         cell.on_step = lambda data: self._frame(key, cell, data)
+        cell.on_look = lambda look: self._look(cell, look)
         return True
 
     def _frame(self, key: int, cell: PhysicsCell, data: mujoco.MjData) -> None:
@@ -412,6 +435,14 @@ class Recording:
         if self.camera_fps > 0 and t >= self._next_image - 1e-9:
             self._render(key, cell, data)
             self._next_image = (math.floor(t * self.camera_fps + 1e-6) + 1) / self.camera_fps
+
+    def _look(self, cell: PhysicsCell, look: Look) -> None:
+        """PhysicsCell.on_look: the look's frame and findings at the time it was made (the looks of a reset
+        belong to the episode it begins, which starts EPISODE_GAP after the last one ended)."""
+        self.rec.reset_time()
+        self.rec.set_time("sim_time", duration=self._end + EPISODE_GAP + cell.data.time)
+        overlays.log_look(self.rec, look, self.config.block.size[2])
+        self.seen += 1
 
     def _keep(self, key: int, cell: PhysicsCell) -> None:
         """The cell's state now as a frame and an image, unless the rate just took them."""
@@ -432,7 +463,7 @@ class Recording:
             camera = self._renderers[key] = TopCamera(self.config.camera.width, self.config.camera.height)
         frame, _ = camera.frames(cell.model, data, cell.scene.camera)
         jpeg = io.BytesIO()
-        Image.fromarray(frame).save(jpeg, format="JPEG", quality=JPEG_QUALITY)
+        Image.fromarray(frame).save(jpeg, format="JPEG", quality=overlays.JPEG_QUALITY)
         self._images.append((float(data.time), jpeg.getvalue()))
         self._rendered = (id(data), data.time)
 
@@ -466,6 +497,9 @@ class Recording:
             self._log_decision(env, action, now)
             rec.log("plots/step/orientation_error_deg", rr.Scalars(math.degrees(info["orientation_error"])))
             rec.log("plots/step/reward", rr.Scalars(float(reward)))
+        measured = env.measured() if cell is not None else None
+        if measured is not None:  # a cell env: the controller's belief, against the cell's truth
+            overlays.log_belief(rec, measured[:2], self.config.block.size, cell.true_block())
         if cell is None:
             xy = env.core.ws.points[state.pos] + (0.0 if state.offset is None else np.array(state.offset))
             rec.log(
@@ -479,11 +513,7 @@ class Recording:
                 self._end_episode(id(env), cell)
                 now = self._end
                 rec.set_time("sim_time", duration=now)
-            text = (
-                f"episode {self._episode}: {info['outcome']} ({OUTCOME_TEXT.get(info['outcome'], '')}) after "
-                f"{info['moves']} move(s), yaw error {math.degrees(info['orientation_error']):.2f} deg"
-            )
-            rec.log("log/outcomes", rr.TextLog(text, level="INFO" if info["outcome"] == "cr" else "WARN"))
+            overlays.log_outcome(rec, self._episode, info)
         self._before = (state, now)
 
     def _log_goal(self, state: TaskState) -> None:
@@ -525,19 +555,7 @@ class Recording:
     def _log_decision(self, env: HandoverEnv, action: int, now: float) -> None:
         assert self._before is not None  # set by the reset or step before
         state, start = self._before
-        core = env.core
-        offset = None if state.offset is None else np.array(state.offset)
-        move = core.move(state.pos, state.theta, state.goal, state.goal_rel, action, core.site(state.pos, offset))
-        arm, dst, final, feasible = int(move.arm), int(move.dst), bool(move.final), bool(move.feasible)
-        x, y = 1e3 * core.ws.points[dst]
-        what = (
-            f"places the block at the goal ({x:.0f}, {y:.0f}) mm (final)"
-            if final
-            else f"hands over at ({x:.0f}, {y:.0f}) mm"
-        )
-        text = f"episode {self._episode}, decision {action}: {ARMS[arm]} arm {what}"
-        if not feasible:
-            text += " - refused, nothing moves"
+        text, feasible = overlays.decision_text(env, state, action, self._episode)
         if self.physics:
             self.rec.set_time("sim_time", duration=start)  # shown when the move begins
         self.rec.log("log/decisions", rr.TextLog(text, level="INFO" if feasible else "WARN"))
@@ -608,6 +626,7 @@ class Recording:
                 steps=self.steps,
                 frames=self.frames,
                 images=self.images,
+                looks=self.seen,
                 sim_time_s=self.sim_time,
                 wall_time_s=time.perf_counter() - self._t0,
                 size_mb=self.path.stat().st_size / 1e6,

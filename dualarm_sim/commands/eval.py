@@ -23,21 +23,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="PATH",
         help="also write a Rerun recording (.rrd) of the policy's episodes",
     )
-    p.add_argument(
-        "--perturb",
-        type=arguments.fraction,
-        default=0.0,
-        metavar="P",
-        help="physics: after each step, with probability P, move the block or change the goal by hand",
-    )
-    p.add_argument(
-        "--self-calibrate",
-        type=flags.SIGHTINGS,
-        default=0,
-        metavar="N",
-        help="physics: before each episode each arm shows its gripper to the camera at N points, and "
-        "the moves are aimed through the fitted correction",
-    )
+    flags.episode_flags(p)
     flags.physics_flags(p)
     flags.scale_flags(p)
     flags.noise_flags(p)

@@ -71,6 +71,25 @@ def policy_flags(p: argparse.ArgumentParser, episodes: int) -> None:
     p.add_argument("--seed", type=arguments.seed, default=0)
 
 
+def episode_flags(p: argparse.ArgumentParser) -> None:
+    """What happens to the physics env's cell around its moves: a hand's perturbations, hand-eye calibration."""
+    p.add_argument(
+        "--perturb",
+        type=arguments.fraction,
+        default=0.0,
+        metavar="P",
+        help="physics: after each step, with probability P, move the block or change the goal by hand",
+    )
+    p.add_argument(
+        "--self-calibrate",
+        type=SIGHTINGS,
+        default=0,
+        metavar="N",
+        help="physics: before each episode each arm shows its gripper to the camera at N points, and "
+        "the moves are aimed through the fitted correction",
+    )
+
+
 def physics_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--closed-loop",

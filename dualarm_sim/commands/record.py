@@ -35,6 +35,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="PRESET",
         help="domain-randomization preset of the physics env (none, nominal, wide or a file)",
     )
+    flags.episode_flags(p)
+    flags.physics_flags(p)
     p.set_defaults(func=run)
 
 
@@ -44,7 +46,14 @@ def run(args: argparse.Namespace) -> int:
 
     cell = load_config(args.cell)
     policy = flags.policy(args, cell)
-    settings = EvalSettings(args.env, randomize=None if args.randomize is None else load_preset(args.randomize))
+    settings = EvalSettings(
+        args.env,
+        randomize=None if args.randomize is None else load_preset(args.randomize),
+        perturb=args.perturb,
+        self_calibrate=args.self_calibrate,
+        closed_loop=args.closed_loop,
+        sensing=args.sensing,
+    )
     summary, recorded = record(
         policy, cell, args.seed, args.episodes, args.out, settings, args.fps, args.camera_fps, progress.for_args(args)
     )
@@ -59,6 +68,10 @@ def run(args: argparse.Namespace) -> int:
                 "seed": args.seed,
                 "fps": args.fps if physics else None,
                 "camera_fps": args.camera_fps if physics else None,
+                "closed_loop": args.closed_loop,
+                "sensing": args.sensing if physics else None,
+                "self_calibrate": args.self_calibrate,
+                "perturb": args.perturb,
                 "success_rate": summary["success_rate"],
                 "mean_moves": summary["mean_moves"],
                 "outcomes": summary["outcomes"],
@@ -73,10 +86,13 @@ def run(args: argparse.Namespace) -> int:
                 f"physics frames ({args.fps:g} Hz) / camera images ({args.camera_fps:g} Hz)",
                 f"{recorded.frames} / {recorded.images}",
             ),
+            ("looks drawn with what perception found", str(recorded.looks)),
         ]
     rows += [("wall time", f"{recorded.wall_time_s:.1f} s"), ("file", f"{recorded.path} ({recorded.size_mb:.1f} MB)")]
     tables.show(
-        tables.figures(f"Recorded {policy.name}, arch {policy.arch}: {args.episodes} task(s), {args.env} env", rows)
+        tables.figures(
+            f"Recorded {policy.name}, arch {policy.arch}: {args.episodes} task(s){settings.describe()}", rows
+        )
     )
     print(f"wrote {recorded.path}; watch it with: rerun {recorded.path}")
     return 0

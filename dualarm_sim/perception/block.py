@@ -110,6 +110,8 @@ class Detection:
     marker_px: np.ndarray  # (2,) the marker's centroid in the image
     area_px: int  # the silhouette's area
     fit_rms_px: float  # the outline's distance from the fitted silhouette, RMS
+    # (k, 2) the fitted silhouette in the frame, for a person to check it on the frame; None for a mean of frames
+    outline_px: np.ndarray | None = None
 
     def as_dict(self) -> dict:
         return {
@@ -241,7 +243,15 @@ class BlockDetector:
         marker_px = self._marker(hue, coloured, filled)
         yaw = self._quarter(xy, yaw90, marker_px)
         centre_px = self.camera.project(np.array([xy[0], xy[1], self.size[2]]))
-        return Detection(xy=xy, yaw=yaw, centre_px=centre_px, marker_px=marker_px, area_px=area, fit_rms_px=rms)
+        return Detection(
+            xy=xy,
+            yaw=yaw,
+            centre_px=centre_px,
+            marker_px=marker_px,
+            area_px=area,
+            fit_rms_px=rms,
+            outline_px=self.silhouette(xy[0], xy[1], yaw),
+        )
 
     def _block_region(self, hue: np.ndarray, coloured: np.ndarray, contrast: np.ndarray) -> np.ndarray:
         """The block's one region (uint8 mask): the brick's colour of a 2x2 brick's size, whole in the view."""

@@ -29,7 +29,7 @@ from dualarm_sim.kinematics import wrap
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_fit import calibrate, marks
 from dualarm_sim.perception.camera_model import CameraModel, block_in_view
-from dualarm_sim.perception.eye import Eye
+from dualarm_sim.perception.eye import Eye, Look
 from dualarm_sim.perception.markers import card_corners, card_side
 from dualarm_sim.physics.rendering import CellCamera
 from dualarm_sim.sensing_model import SENSES, SENSING, SensingModel
@@ -132,7 +132,12 @@ class RenderedSenses(SimulatedSenses):
     ) -> None:
         super().__init__(cell)
         self.camera = camera
-        self.eye = Eye(camera, config, camera_model)
+        self.eye = Eye(camera, config, camera_model, on_look=self._show)
+
+    def _show(self, look: Look) -> None:
+        """A look, to the cell's recorder (`PhysicsCell.on_look`) if it has one."""
+        if self.cell.on_look is not None:
+            self.cell.on_look(look)
 
     @property
     def rng(self) -> np.random.Generator:

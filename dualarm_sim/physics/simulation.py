@@ -35,6 +35,7 @@ from dualarm_sim.physics.servo import ArmServos
 from dualarm_sim.randomization import Variation, apply_to_model, true_config
 
 if TYPE_CHECKING:
+    from dualarm_sim.perception.eye import Look
     from dualarm_sim.physics.sensing import SimulatedSenses
 
 MAX_SPEED = 1000.0  # m/s or rad/s: a diverging integration passes it within steps; a 7 g block flicked
@@ -110,6 +111,7 @@ class PhysicsCell(Cell):
         self.release_delay = 0.0  # s the gripper waits, closed, before it opens at the place point
         # f(data) after every mj_step, for a recorder's frames (recording.py); None: no cost
         self.on_step: Callable[[mujoco.MjData], None] | None = None
+        self.on_look: Callable[[Look], None] | None = None  # f(look) after every look of rendered senses
         self.senses: SimulatedSenses | None = None  # the rendered camera's, or the fitted model's
         self._carry: _Carry | None = None  # set while a move runs
 
