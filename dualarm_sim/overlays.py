@@ -25,7 +25,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from dualarm_sim.config import ARMS
+from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.kinematics import wrap
 from dualarm_sim.perception.block import Detection
 from dualarm_sim.perception.eye import Look
@@ -113,6 +113,17 @@ def _draw_card(rec: rr.RecordingStream, path: str, found: Sighting) -> None:
 
 def _closed(points: np.ndarray) -> np.ndarray:
     return np.vstack([points, points[:1]])
+
+
+def log_bases(rec: rr.RecordingStream, config: CellConfig) -> None:
+    """The arms' bases, each an arrow the way it faces, once."""
+    for arm, pose in enumerate(config.bases):
+        facing = 0.06 * np.array([math.cos(pose.yaw), math.sin(pose.yaw), 0.0])
+        rec.log(
+            f"world/bases/{ARMS[arm]}",
+            rr.Arrows3D(origins=[[pose.x, pose.y, 0.002]], vectors=[facing], colors=[[20, 20, 20]], radii=0.002),
+            static=True,
+        )
 
 
 def log_block(

@@ -341,13 +341,7 @@ class Recording:
     def _log_layout(self) -> None:
         """The arms' bases, facing their way, and the manipulation spaces on the table."""
         rec = self.rec
-        for arm, pose in enumerate(self.config.bases):
-            facing = 0.06 * np.array([math.cos(pose.yaw), math.sin(pose.yaw), 0.0])
-            rec.log(
-                f"world/bases/{ARMS[arm]}",
-                rr.Arrows3D(origins=[[pose.x, pose.y, 0.002]], vectors=[facing], colors=[[20, 20, 20]], radii=0.002),
-                static=True,
-            )
+        overlays.log_bases(rec, self.config)
         ws, z = self.ws, 0.0005  # the spaces are grasp-plane slices; drawn on the table under the block
         only_l, only_r = ws.reach[0] & ~ws.reach[1], ws.reach[1] & ~ws.reach[0]
         for name, members, colour in (
@@ -497,8 +491,8 @@ class Recording:
             self._log_decision(env, action, now)
             rec.log("plots/step/orientation_error_deg", rr.Scalars(math.degrees(info["orientation_error"])))
             rec.log("plots/step/reward", rr.Scalars(float(reward)))
-        measured = env.measured() if cell is not None else None
-        if measured is not None:  # a cell env: the controller's belief, against the cell's truth
+        measured = env.measured()
+        if cell is not None and measured is not None:  # a cell env: the controller's belief, against the truth
             overlays.log_belief(rec, measured[:2], self.config.block.size, cell.true_block())
         if cell is None:
             xy = env.core.ws.points[state.pos] + (0.0 if state.offset is None else np.array(state.offset))

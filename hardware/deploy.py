@@ -15,6 +15,10 @@ vision failure stop the run: an arm caught in a move first rises above the point
 both arms park, if the port still works. The `DeployError` raised says what happened and whether the
 arms were parked.
 
+`record`: a Rerun recording of the run beside the log, on its clock (`hardware.deploy_record`): every
+look's frame with what perception found drawn on it, the belief beside the truth (virtual mode), the moves
+and pulses commanded, the decisions and outcomes.
+
 The log (JSON lines, flushed per record, `hardware.deploy_log`) holds the run's settings (the virtual
 cell's drawn variation among them), every group move sent (its exact bytes), every look (block, gripper
 sighting, goal card; with the simulation's truth in virtual mode), every decision, the hand-eye fit,
@@ -55,7 +59,7 @@ from dualarm_sim.errors import DualarmError, UnreachableError
 from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel
-from dualarm_sim.perception.eye import Eye
+from dualarm_sim.perception.eye import Eye, Look
 from hardware.camera import Camera
 from hardware.deploy_log import DeployLog, mm
 from hardware.errors import HardwareError
@@ -385,6 +389,7 @@ class DeploySettings:
     perturb: float = 0.0
     preset: str | None = None
     virtual_cell: CellConfig | None = None
+    record: str | Path | None = None  # a Rerun recording (.rrd) of the run; None: none
 
     def __post_init__(self) -> None:
         if (self.port is None) == (not self.virtual):
@@ -451,6 +456,7 @@ def run_deploy(
     on_episode: Callable[[], None] | None = None,
     notes: dict | None = None,
     on_step: Callable | None = None,
+    on_look: Callable[[Look], None] | None = None,
     echo: Callable[[str], None] = print,
     loop: Loop = Loop(),
     seed: int = 0,
@@ -458,9 +464,9 @@ def run_deploy(
     """Run every task once on the cell; a fault parks the arms and raises DeployError (the log complete).
 
     `notes`: more of the run's settings for the log's start record (`skipped_tasks`: how many drawn tasks the
-    camera could not see)."""
+    camera could not see); `on_look(look)` after every look of the camera (`Eye.on_look`)."""
     t0 = time.monotonic()
-    senses = CameraSenses(Eye(camera, config), log, hand=rig, predict=predict)
+    senses = CameraSenses(Eye(camera, config, on_look=on_look), log, hand=rig, predict=predict)
     cell = RealCell(hardware, senses, log, rig.pause if rig is not None else time.sleep, settle, echo, hand=rig)
     envs = _envs(config, arch, cell, encoding, make_policy, loop)
     result = DeployResult(log=str(log.path), skipped_tasks=int((notes or {}).get("skipped_tasks", 0)))
@@ -732,6 +738,9 @@ def deploy(
     goal = None if settings.goal is None else _goal_spec(ws, arch, settings.goal)
     path = _log_path(settings.log_path)
     log = DeployLog(path, on_record)
+    recording = _recording(settings, config, log, notes)
+    if recording is not None:
+        log.on_record, on_step = _both(recording.on_record, on_record), _both(recording.on_step, on_step)
     opened = session(config, settings, calibration=calibration, camera_model=camera_model, echo=echo, **driver_options)
     try:
         with opened as (hardware, camera, rig):
@@ -750,6 +759,7 @@ def deploy(
                 predict=settings.dry,
                 on_episode=on_episode,
                 on_step=on_step,
+                on_look=None if recording is None else recording.on_look,
                 echo=echo,
                 loop=settings.loop,
                 seed=settings.seed,
@@ -760,7 +770,31 @@ def deploy(
             log.write("end", status="error", reason=str(exc), park="no move was sent", message=str(exc))
             log.close()
         raise DeployError(f"deploy could not start: {exc}; nothing was sent; log: {path}") from None
-    return {**result.summary(), **_run_summary(settings, arch, rig)}
+    finally:
+        recorded = None if recording is None else recording.close()  # a failed run's record is wanted most
+    summary = {**result.summary(), **_run_summary(settings, arch, rig)}
+    return summary if recorded is None else {**summary, "recording": recorded.as_dict()}
+
+
+def _recording(settings: DeploySettings, config: CellConfig, log: DeployLog, notes: dict | None) -> Any:
+    """The run's Rerun recording (`settings.record`), on the log's clock; None when none was asked for."""
+    if settings.record is None:
+        return None
+    from hardware.deploy_record import DeployRecording
+
+    policy = (notes or {}).get("policy", "policy")
+    return DeployRecording(settings.record, config, log, f"deploy {policy} ({settings.mode}), seed {settings.seed}")
+
+
+def _both(first: Callable, then: Callable | None) -> Callable:
+    """One hook that calls `first`, then `then` (if any), with the same arguments."""
+
+    def hook(*args: Any) -> None:
+        first(*args)
+        if then is not None:
+            then(*args)
+
+    return hook
 
 
 def _goal_spec(ws: Workspace, arch: str, goal: tuple[int, float]) -> tuple[int, float, int | None]:

@@ -22,8 +22,12 @@ class DeployLog:
         self.on_record = on_record
         self.records = 0
 
+    def elapsed(self) -> float:
+        """Seconds since the log was opened: the clock of its records' `t`."""
+        return time.monotonic() - self._t0
+
     def write(self, event: str, **fields: Any) -> dict:
-        record = {"t": round(time.monotonic() - self._t0, 4), "event": event, **fields}
+        record = {"t": round(self.elapsed(), 4), "event": event, **fields}
         self._file.write(json.dumps(record, default=_jsonable) + "\n")
         self._file.flush()
         self.records += 1

@@ -30,14 +30,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=flags.RECORDING,
         default=None,
         metavar="PATH",
-        help="also write a Rerun recording (.rrd) of the decisions and the observed poses",
+        help="also write a Rerun recording (.rrd): every look's frame with what perception found drawn on it, "
+        "the belief beside the truth (virtual), the moves, pulses, decisions and outcomes, on the log's clock",
     )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     headless_rendering()  # the virtual camera renders
-    from dualarm_sim.evaluation import open_recording
     from hardware.calibration import load_calibration
     from hardware.camera_calibration import load_camera_calibration
     from hardware.deploy import DeployInterrupted, deploy
@@ -49,10 +49,6 @@ def run(args: argparse.Namespace) -> int:
     camera_model = load_camera_calibration(args.camera_calibration, cell) if args.camera_calibration else None
     echo = (lambda line: print(line, file=sys.stderr)) if args.json else print
     options = {"baudrate": args.baud} if args.baud else {}
-    # Deploy records what the loop saw and decided, step by step (the cell's frames run in the controller).
-    recording = (
-        open_recording(args.record, cell, False, f"deploy {policy.name}, seed {args.seed}") if args.record else None
-    )
     try:
         with progress.for_args(args)(args.episodes, f"deploying {policy.name}") as tick:
             summary = deploy(
@@ -66,15 +62,11 @@ def run(args: argparse.Namespace) -> int:
                 echo=echo,
                 on_episode=tick,
                 notes={"policy": args.policy},
-                on_step=recording.log_step if recording else None,
                 **options,
             )
     except DeployInterrupted as exc:
         print(f"dualarm: {exc}", file=sys.stderr)
         return 130
-    finally:
-        if recording is not None:
-            print(f"wrote {recording.close().path}", file=sys.stderr)
     summary["policy"] = args.policy
     if args.json:
         tables.emit_json(summary)
@@ -106,6 +98,8 @@ def _report(args: argparse.Namespace, policy: Choice, settings: DeploySettings, 
             )
         )
     rows += [("wall time", f"{summary['wall_time_s']:.1f} s"), ("log", summary["log"])]
+    if "recording" in summary:
+        rows.append(("recording", f"{summary['recording']['out']} ({summary['recording']['looks']} looks)"))
     return tables.figures(
         f"deploy {policy.name} ({summary['mode']}), architecture {policy.arch}, seed {args.seed}", rows
     )
@@ -134,4 +128,5 @@ def _settings(args: argparse.Namespace, cell: CellConfig) -> DeploySettings:
         perturb=args.perturb,
         preset=args.preset,
         virtual_cell=load_config(args.virtual_cell) if args.virtual_cell else None,
+        record=args.record,
     )

@@ -91,7 +91,7 @@ class Eye:
             arm,
             frames,
             lambda frame: self.cards.find(frame, GRIPPER_IDS[arm]),
-            lambda sighting, depth: card_in_space(self.model, sighting, depth),
+            lambda sighting, depth: card_in_space(self.model, sighting, depth),  # type: ignore[arg-type]  # depth=True
             depth=True,
         )
         yaw = circular_mean([y for _, y in seen])
