@@ -52,6 +52,24 @@ def seen_view(width: int, height: int, name: str = "what the camera saw") -> rrb
     )
 
 
+def blueprint(
+    cell: rrb.Spatial3DView, cameras: list[rrb.Spatial2DView], plots: list[rrb.View], log: rrb.View, timeline: str
+) -> rrb.Blueprint:
+    """The one layout of both recordings: the cell and the camera views side by side on top, each as tall as
+    the top row (in a 1600 x 1000 window one 4:3 image fills a half's width, two a third's each), and the
+    plots (in tabs) beside the log below; the side panels closed, the time panel down to its play bar."""
+    top = [cell, *cameras]
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Horizontal(*top, column_shares=[1] * len(top)),
+            rrb.Horizontal(rrb.Tabs(*plots), log, column_shares=[1, 1]),
+            row_shares=[2, 1],
+        ),
+        rrb.TimePanel(timeline=timeline, state="collapsed"),
+        collapse_panels=True,
+    )
+
+
 def log_look(rec: rr.RecordingStream, look: Look, block_height: float) -> None:
     """One look: its frame, what perception found on it, and a line of what it measured (or why it refused)."""
     rec.log(f"{SEEN}/found", rr.Clear(recursive=True))

@@ -272,13 +272,12 @@ class Recording:
     # -- static ----------------------------------------------------------------------------------
 
     def _blueprint(self) -> rrb.Blueprint:
-        """The cell and its plots on the left; on the right the camera's images, each view as wide as the
-        window's half and bounded by the image, so the frame fills it, and the log under them."""
-        plots = [rrb.TimeSeriesView(name="per step", origin="/plots/step")]
+        """`overlays.blueprint`: the cell beside the camera's images (the top camera's and, with `looks`, the
+        controller's), each view bounded by the image so the frame fills it; plots and the log below."""
+        plots: list[rrb.View] = [rrb.TimeSeriesView(name="per step", origin="/plots/step")]
         log = rrb.TextLogView(name="decisions and outcomes", origin="/log")
-        if not self.physics:
-            right: list = [log]
-        else:
+        cameras = []
+        if self.physics:
             width, height = self.config.camera.width, self.config.camera.height
             plots = [
                 rrb.TimeSeriesView(name="block", origin="/plots/block"),
@@ -292,22 +291,10 @@ class Recording:
                 contents=["+ /world/camera/image"],
                 visual_bounds=rrb.VisualBounds2D(x_range=[0.0, float(width)], y_range=[0.0, float(height)]),
             )
-            right = [camera, overlays.seen_view(width, height), log] if self.looks else [camera, log]
-        shares = [2, 2, 1] if len(right) == 3 else [3, 1] if len(right) == 2 else [1]
-        return rrb.Blueprint(
-            # The camera's image stays in its own view: in the 3-D one it would hang over the cell.
-            rrb.Horizontal(
-                rrb.Vertical(
-                    rrb.Spatial3DView(name="cell", origin="/world", contents=["+ /world/**", "- /world/camera/**"]),
-                    rrb.Tabs(*plots),
-                    row_shares=[3, 2],
-                ),
-                rrb.Vertical(*right, row_shares=shares),
-                column_shares=[1, 1],
-            ),
-            rrb.TimePanel(timeline="sim_time" if self.physics else "step"),
-            collapse_panels=True,
-        )
+            cameras = [camera, overlays.seen_view(width, height)] if self.looks else [camera]
+        # The camera's image stays in its own view: in the 3-D one it would hang over the cell.
+        cell = rrb.Spatial3DView(name="cell", origin="/world", contents=["+ /world/**", "- /world/camera/**"])
+        return overlays.blueprint(cell, cameras, plots, log, "sim_time" if self.physics else "step")
 
     def _log_cell(self) -> None:
         """What does not move, once: the cell's bodies and shapes, its layout, the camera and the plots' styles."""
@@ -597,8 +584,11 @@ class Recording:
             self.rec.send_columns(
                 "world/camera/image",
                 indexes=[rr.TimeColumn("sim_time", duration=times)],
+                # Opaque: a 2-D view would draw an image under a pinhole half transparent.
                 columns=rr.EncodedImage.columns(
-                    blob=[b for _, b in self._images], media_type=["image/jpeg"] * len(self._images)
+                    blob=[b for _, b in self._images],
+                    media_type=["image/jpeg"] * len(self._images),
+                    opacity=[1.0] * len(self._images),
                 ),
             )
             self.images += len(self._images)

@@ -86,23 +86,13 @@ class DeployRecording:
 
     def _blueprint(self) -> rrb.Blueprint:
         camera = self.config.camera
-        plots = [rrb.TimeSeriesView(name=f"{arm} pulses (us)", origin=f"/pulses/{arm}") for arm in ARMS]
-        return rrb.Blueprint(
-            rrb.Horizontal(
-                rrb.Vertical(
-                    rrb.Spatial3DView(name="belief, truth and moves", origin="/world"),
-                    rrb.Tabs(*plots, rrb.TimeSeriesView(name="belief - truth", origin="/plots/belief")),
-                    row_shares=[3, 2],
-                ),
-                rrb.Vertical(
-                    overlays.seen_view(camera.width, camera.height),
-                    rrb.TextLogView(name="looks, decisions and outcomes", origin="/log"),
-                    row_shares=[3, 1],
-                ),
-                column_shares=[1, 1],
-            ),
-            rrb.TimePanel(timeline=TIMELINE),
-            collapse_panels=True,
+        plots: list[rrb.View] = [rrb.TimeSeriesView(name=f"{arm} pulses (us)", origin=f"/pulses/{arm}") for arm in ARMS]
+        return overlays.blueprint(
+            rrb.Spatial3DView(name="belief, truth and moves", origin="/world"),
+            [overlays.seen_view(camera.width, camera.height)],
+            [*plots, rrb.TimeSeriesView(name="belief - truth", origin="/plots/belief")],
+            rrb.TextLogView(name="looks, decisions and outcomes", origin="/log"),
+            TIMELINE,
         )
 
     def _log_static(self) -> None:
