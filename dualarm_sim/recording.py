@@ -69,6 +69,7 @@ DEFAULT_FPS = 30.0  # physics frames per simulated second
 DEFAULT_CAMERA_FPS = 15.0
 VISIBLE_GROUPS = (0, 1, 2)  # what MuJoCo's own viewer shows; group 3 holds the collision hulls
 EPISODE_GAP = 0.5  # s of sim_time between two episodes, so a seek lands in one of them
+LOOK_SPACING = 1e-3  # s of sim_time between looks of one instant (the goal's and the block's at a reset)
 
 
 @dataclass(frozen=True)
@@ -259,6 +260,7 @@ class Recording:
         self._images: list[tuple[float, bytes]] = []
         self._next_frame = self._next_image = 0.0
         self._last_t = -1.0
+        self._last_look = -math.inf
         self._captured = self._rendered = (0, -1.0)  # (data, time) of the last frame and image taken
         self._offset = 0.0  # sim_time of the current episode's t = 0
         self._end = -EPISODE_GAP  # sim_time where the last episode ended
@@ -419,9 +421,12 @@ class Recording:
 
     def _look(self, cell: PhysicsCell, look: Look) -> None:
         """PhysicsCell.on_look: the look's frame and findings at the time it was made (the looks of a reset
-        belong to the episode it begins, which starts EPISODE_GAP after the last one ended)."""
+        belong to the episode it begins, which starts EPISODE_GAP after the last one ended). A look takes no
+        simulated time: one made at the same instant as the last is shown LOOK_SPACING after it."""
+        t = max(self._end + EPISODE_GAP + cell.data.time, self._last_look + LOOK_SPACING)
+        self._last_look = t
         self.rec.reset_time()
-        self.rec.set_time("sim_time", duration=self._end + EPISODE_GAP + cell.data.time)
+        self.rec.set_time("sim_time", duration=t)
         overlays.log_look(self.rec, look, self.config.block.size[2])
         self.seen += 1
 

@@ -416,3 +416,92 @@ def test_record_mistakes_are_one_line_errors(tmp_path, capsys, argv, message):
     assert main([*base, *argv]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
+
+
+# -- what the controller saw and believed --------------------------------------------------------------
+
+
+def _jpeg(blob) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(bytes(blob))).convert("RGB"))
+
+
+@pytest.fixture(scope="module")
+def rendered_run(cell, tmp_path_factory):
+    """One episode whose controller looks at rendered frames (the looks drawn), read back."""
+    path = tmp_path_factory.mktemp("looks") / "looks.rrd"
+    tasks, final_arms = evaluation_tasks(workspace_for(cell), "b", TASK_SEED, 1)
+    recording = Recording(path, cell, physics=True, fps=FPS, camera_fps=1.0, looks=True)
+    settings = EvalSettings("physics", sensing="rendered")
+    evaluate(
+        recording.watch(PlannerPolicy), "b", tasks, final_arms, cell, settings, seed=TASK_SEED, on_step=recording.log_step
+    )
+    return recording.close(), Rrd(path)
+
+
+def _at(times: np.ndarray, values: list, t: float):
+    """The value logged at exactly time t (the look's frame and what was found in it share their time)."""
+    hits = np.flatnonzero(np.abs(times - t) < 1e-9)
+    assert len(hits) == 1, (t, times)
+    return values[hits[0]]
+
+
+@pytest.mark.physics
+@pytest.mark.render
+def test_the_looks_overlays_sit_on_the_pixels_the_detectors_find_in_the_frame_read_back(cell, rendered_run):
+    from dualarm_sim.perception.block import BlockDetector
+    from dualarm_sim.perception.camera_model import CameraModel
+    from dualarm_sim.perception.markers import GOAL_ID, MarkerDetector
+
+    summary, rrd = rendered_run
+    image_t, blobs = rrd.series("/seen/image", "EncodedImage:blob", "sim_time")
+    assert len(image_t) == summary.looks >= 3  # the start's block, the goal card, the block after each move
+    model = CameraModel.from_config(cell)
+    card_t, corners = rrd.series("/seen/found/goal/corners", "Points2D:positions", "sim_time")
+    assert len(card_t) >= 1
+    for t, logged in zip(card_t, corners, strict=True):
+        found = MarkerDetector(model).find(_jpeg(_at(image_t, blobs, t)[0]), GOAL_ID)
+        # The same four corners in the same order; a flat card's to a fraction of a pixel through the JPEG (a
+        # drawing in OpenCV's pixel convention, half a pixel off, fails).
+        assert np.abs(np.array(logged) - found.corners_px).max() < 0.25
+    outline_t, strips = rrd.series("/seen/found/block/outline", "LineStrips2D:strips", "sim_time")
+    assert len(outline_t) >= 2  # at the start and after the move
+    for t, logged in zip(outline_t, strips, strict=True):
+        found = BlockDetector(model, cell).detect(_jpeg(_at(image_t, blobs, t)[0]))
+        drawn = np.array(logged[0])
+        np.testing.assert_allclose(drawn[0], drawn[-1])  # a closed outline
+        # Each drawn vertex within a pixel of the silhouette the detector fits to the frame.
+        assert np.linalg.norm(drawn[:-1, None] - found.outline_px[None], axis=2).min(axis=1).max() < 1.0
+    _, texts = rrd.series("/log/looks", "TextLog:text", "sim_time")
+    assert len(texts) == summary.looks and texts[0][0].startswith(("block at", "goal at"))
+
+
+@pytest.mark.physics
+def test_record_closed_loop_holds_the_believed_block_beside_the_true_one(tmp_path):
+    proc = _dualarm(
+        "record",
+        "--policy",
+        "planner",
+        "--closed-loop",
+        "--episodes",
+        "1",
+        "--seed",
+        str(TASK_SEED),
+        "--camera-fps",
+        "0",
+        "--out",
+        "cl.rrd",
+        "--json",
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["closed_loop"] is True and out["sensing"] == "model"
+    rrd = Rrd(tmp_path / "cl.rrd")
+    belief_t, centres = rrd.series("/world/belief/block", "Boxes3D:centers", "sim_time")
+    assert len(belief_t) == out["steps"] + 1  # at the start and after every decision
+    truth_t, translations = rrd.series("/world/block", "Transform3D:translation", "sim_time")
+    for t, centre in zip(belief_t, centres, strict=True):
+        true_xy = np.array(translations[np.searchsorted(truth_t, t + 1e-9) - 1][0][:2])
+        assert np.linalg.norm(np.array(centre[0][:2]) - true_xy) < 0.005  # the belief is the seen block
+    off_t, off = rrd.series("/plots/belief/position_mm", "Scalars:scalars", "sim_time")
+    assert list(off_t) == list(belief_t) and all(0 <= v[0] < 5 for v in off)
