@@ -8,12 +8,14 @@ import io
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from rrd_file import Rrd
 
 from dualarm_sim import cli, moves
 from dualarm_sim.config import ARMS
@@ -27,6 +29,11 @@ pytestmark = [pytest.mark.physics, pytest.mark.render]
 
 TIME_SCALE = 8.0  # simulated seconds per second: the virtual cell runs ahead of the wall clock
 VIRTUAL = DeploySettings(virtual=True, time_scale=TIME_SCALE, seed=0)
+
+
+def _pulses(record: dict) -> list[tuple[int, str]]:
+    """(channel, pulse) of a logged group move's command: "#<channel>P<pulse>..." as the SSC-32 reads it."""
+    return [(int(ch), p) for ch, p in re.findall(r"#(\d+)P(\d+)", record["command"])]
 
 
 def _records(path) -> list[dict]:
@@ -104,6 +111,28 @@ def test_a_virtual_deploy_of_the_planner_through_the_pty_reaches_both_goals(tmp_
         [sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "deploy.rrd")], capture_output=True, text=True
     )
     assert verify.returncode == 0, verify.stderr
+    assert summary["recording"]["out"] == str(tmp_path / "deploy.rrd")
+    rrd = Rrd(tmp_path / "deploy.rrd")
+    assert all(rrd.timelines(e) == {"deploy_time"} for e in rrd.temporal_entities)  # the log's clock only
+    looks = [r for r in records if r["event"] in ("observe", "goal", "sighting")]
+    images_t, _ = rrd.series("/seen/image", "EncodedImage:blob", "deploy_time")
+    assert len(images_t) == len(looks) == summary["recording"]["looks"]  # every look's frame
+    # The block drawn where perception found it in each look, and believed beside the simulation's truth.
+    assert len(rrd.series("/seen/found/block/outline", "LineStrips2D:strips", "deploy_time")[0]) == len(observed)
+    belief_t, believed = rrd.series("/world/belief/block", "Boxes3D:centers", "deploy_time")
+    truth_t, true = rrd.series("/world/truth/block", "Boxes3D:centers", "deploy_time")
+    assert list(belief_t) == list(truth_t) == [r["t"] for r in observed]
+    for r, b, t in zip(observed, believed, true, strict=True):
+        np.testing.assert_allclose(1e3 * np.array(b[0][:2]), [r["x_mm"], r["y_mm"]], atol=1e-3)
+        np.testing.assert_allclose(1e3 * np.array(t[0][:2]), [r["truth"]["x_mm"], r["truth"]["y_mm"]], atol=1e-3)
+    # Every pulse sent, per servo, at the time its command was logged.
+    base = cell.servos.channels.left[0]
+    sent = [(r["t"], int(p)) for r in records if r["event"] == "command" for ch, p in _pulses(r) if ch == base]
+    pulses_t, pulses = rrd.series("/pulses/left/base", "Scalars:scalars", "deploy_time")
+    assert [(t, int(p[0])) for t, p in zip(pulses_t, pulses, strict=True)] == sent
+    _, decisions = rrd.series("/log/decisions", "TextLog:text", "deploy_time")
+    assert len(decisions) == n_moves and all(d[0].startswith("episode ") for d in decisions)
+    assert len(rrd.series("/log/outcomes", "TextLog:text", "deploy_time")[0]) == 2 * 2  # the env's and the truth's
 
 
 def test_a_dry_run_prints_the_commands_and_sends_none(tmp_path, capsys, captured_rigs, cell):

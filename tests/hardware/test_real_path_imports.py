@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from PIL import Image
+from rrd_file import Rrd
 
 from dualarm_sim.perception.eye import OBSERVATION_FRAMES
 from hardware.camera import STALE_FRAMES
@@ -74,6 +75,8 @@ def test_a_dry_run_on_a_serial_port_runs_without_mujoco_or_dm_control(cell, tmp_
             "--json",
             "--log",
             str(log),
+            "--record",
+            str(tmp_path / "dry.rrd"),
         ],
         cwd=ROOT,
         capture_output=True,
@@ -89,3 +92,8 @@ def test_a_dry_run_on_a_serial_port_runs_without_mujoco_or_dm_control(cell, tmp_
     start = next(r for r in records if r["event"] == "observe")
     assert start["ok"] and abs(start["x_mm"] - 1e3 * START[0]) < 2 and abs(start["y_mm"] - 1e3 * START[1]) < 2
     assert summary["mode"] == "port dry-run" and summary["results"][0]["judged_by"].startswith("kinematic")
+    # --record on the real cell's path: the look's frame with the block drawn where perception found it.
+    rrd = Rrd(tmp_path / "dry.rrd")
+    assert len(rrd.series("/seen/image", "EncodedImage:blob", "deploy_time")[0]) == summary["recording"]["looks"] == 1
+    assert len(rrd.series("/seen/found/block/outline", "LineStrips2D:strips", "deploy_time")[0]) == 1
+    assert len(rrd.series("/pulses/left/base", "Scalars:scalars", "deploy_time")[0]) >= 2

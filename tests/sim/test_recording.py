@@ -7,13 +7,12 @@ import json
 import math
 import subprocess
 import sys
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
-from rerun.chunk import RrdReader
+from rrd_file import Rrd
 from scipy.spatial.transform import Rotation
 
 from dualarm_sim.cli import main
@@ -28,43 +27,6 @@ RERUN = Path(sys.executable).parent / "rerun"
 FPS, CAMERA_FPS = 30.0, 5.0  # the camera below its default rate: the test renders a third as many images
 TASK_SEED = 1  # architecture b, seed 1: a two-move task, the block ends clear of the parked arms
 PHYSICS = EvalSettings("physics")
-
-
-class Rrd:
-    """An .rrd file read back: static components per entity, and temporal rows per entity and timeline."""
-
-    def __init__(self, path: Path):
-        self.static: dict[str, dict[str, list]] = defaultdict(dict)
-        self._rows: dict[str, list] = defaultdict(list)
-        for chunk in RrdReader(path).stream().to_chunks():
-            batch = chunk.to_record_batch()
-            if chunk.is_static:
-                for name in batch.schema.names:
-                    logged = [v for v in batch.column(name).to_pylist() if v is not None]
-                    if ":" in name and logged:
-                        self.static[chunk.entity_path][name] = logged[-1]
-            else:
-                self._rows[chunk.entity_path].append(batch)
-
-    @property
-    def temporal_entities(self) -> set[str]:
-        return set(self._rows)
-
-    def timelines(self, entity: str) -> set[str]:
-        return {n for b in self._rows[entity] for n in b.schema.names if ":" not in n and not n.startswith("rerun")}
-
-    def series(self, entity: str, component: str, timeline: str) -> tuple[np.ndarray, list]:
-        """(times, values) of one component on one timeline, in time order; durations in seconds."""
-        times, values = [], []
-        for batch in self._rows[entity]:
-            if timeline not in batch.schema.names or component not in batch.schema.names:
-                continue
-            t = batch.column(timeline).cast("int64").to_numpy()
-            times.append(t / 1e9 if str(batch.schema.field(timeline).type).startswith("duration") else t)
-            values += batch.column(component).to_pylist()
-        t = np.concatenate(times) if times else np.zeros(0)
-        order = np.argsort(t, kind="stable")
-        return t[order], [values[i] for i in order]
 
 
 def _record_physics(path: Path, cell, rate=(FPS, CAMERA_FPS)):
@@ -433,7 +395,14 @@ def rendered_run(cell, tmp_path_factory):
     recording = Recording(path, cell, physics=True, fps=FPS, camera_fps=1.0, looks=True)
     settings = EvalSettings("physics", sensing="rendered")
     evaluate(
-        recording.watch(PlannerPolicy), "b", tasks, final_arms, cell, settings, seed=TASK_SEED, on_step=recording.log_step
+        recording.watch(PlannerPolicy),
+        "b",
+        tasks,
+        final_arms,
+        cell,
+        settings,
+        seed=TASK_SEED,
+        on_step=recording.log_step,
     )
     return recording.close(), Rrd(path)
 
