@@ -88,7 +88,14 @@ class DeployRecording:
         camera = self.config.camera
         plots: list[rrb.View] = [rrb.TimeSeriesView(name=f"{arm} pulses (us)", origin=f"/pulses/{arm}") for arm in ARMS]
         return overlays.blueprint(
-            rrb.Spatial3DView(name="belief, truth and moves", origin="/world"),
+            rrb.Spatial3DView(
+                name="belief, truth and moves",
+                origin="/world",
+                # From in front of the cell and above: the table between the bases fills the view.
+                eye_controls=rrb.EyeControls3D(
+                    position=[0.0, -0.42, 0.38], look_target=[0.0, -0.02, 0.0], eye_up=[0, 0, 1]
+                ),
+            ),
             [overlays.seen_view(camera.width, camera.height)],
             [*plots, rrb.TimeSeriesView(name="belief - truth", origin="/plots/belief")],
             rrb.TextLogView(name="looks, decisions and outcomes", origin="/log"),
