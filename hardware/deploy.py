@@ -71,6 +71,7 @@ if TYPE_CHECKING:
     from dualarm_sim.randomization import Variation
     from dualarm_sim.workspace import Workspace
     from hardware.calibration import Calibration
+    from hardware.deploy_record import DeployRecording
 
 VIEW_MARGIN_PX = 4.0  # a task's block must lie this far inside the image, whole
 # s a reply from the virtual SSC-32 may take: the real one starts it within 5 ms (the driver waits 0.1 s), the
@@ -776,7 +777,9 @@ def deploy(
     return summary if recorded is None else {**summary, "recording": recorded.as_dict()}
 
 
-def _recording(settings: DeploySettings, config: CellConfig, log: DeployLog, notes: dict | None) -> Any:
+def _recording(
+    settings: DeploySettings, config: CellConfig, log: DeployLog, notes: dict | None
+) -> DeployRecording | None:
     """The run's Rerun recording (`settings.record`), on the log's clock; None when none was asked for."""
     if settings.record is None:
         return None

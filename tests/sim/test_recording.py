@@ -371,6 +371,8 @@ def test_eval_records_only_when_asked(tmp_path, capsys):
         (["--camera-fps", "-1"], "argument --camera-fps: must lie in [0, 100] Hz"),
         (["--fps", "0"], "argument --fps: must lie in (0, 1000] Hz"),
         (["--episodes", "0"], "argument --episodes: must be a whole number in [1,"),
+        (["--closed-loop"], "--closed-loop changes how the physics cell moves or senses: add --env physics"),
+        (["--perturb", "0.2"], "--perturb moves the block or the goal by hand in the physics cell: add --env physics"),
     ],
 )
 def test_record_mistakes_are_one_line_errors(tmp_path, capsys, argv, message):
@@ -451,6 +453,8 @@ def test_record_closed_loop_holds_the_believed_block_beside_the_true_one(tmp_pat
         "--policy",
         "planner",
         "--closed-loop",
+        "--randomize",
+        "wide",  # its fitted sensing model errs, as a camera does (the nominal cell's senses perfectly)
         "--episodes",
         "1",
         "--seed",
@@ -471,6 +475,7 @@ def test_record_closed_loop_holds_the_believed_block_beside_the_true_one(tmp_pat
     truth_t, translations = rrd.series("/world/block", "Transform3D:translation", "sim_time")
     for t, centre in zip(belief_t, centres, strict=True):
         true_xy = np.array(translations[np.searchsorted(truth_t, t + 1e-9) - 1][0][:2])
-        assert np.linalg.norm(np.array(centre[0][:2]) - true_xy) < 0.005  # the belief is the seen block
+        assert np.linalg.norm(np.array(centre[0][:2]) - true_xy) < 0.01  # the belief is the seen block
     off_t, off = rrd.series("/plots/belief/position_mm", "Scalars:scalars", "sim_time")
-    assert list(off_t) == list(belief_t) and all(0 <= v[0] < 5 for v in off)
+    assert list(off_t) == list(belief_t) and all(0 <= v[0] < 10 for v in off)
+    assert max(v[0] for v in off) > 0.01  # what the camera saw, not the truth copied: the sensing errs
