@@ -181,9 +181,11 @@ class VirtualRig:
 
     `truth`: the cell as it really is, a randomization `Variation` (its servo calibration, geometry,
     camera pose and lens, friction, light and colours, the camera's noise) or a `CellConfig`; None: the
-    controller's own cell.toml. The controller keeps believing `config` and its calibration files. The
-    rig stands in for the person at the cell: it puts the block and the goal card down, and knows where
-    everything truly is (for the log and the score, never for a decision)."""
+    controller's own cell.toml. `true_base`: the cell file a variation is drawn around, or with no `truth`
+    the truth itself (default `config`: then the true cell moves with the controller's file). The
+    controller keeps believing `config` and its calibration files. The rig stands in for the person at the
+    cell: it puts the block and the goal card down, and knows where everything truly is (for the log and
+    the score, never for a decision)."""
 
     def __init__(
         self,
@@ -192,6 +194,7 @@ class VirtualRig:
         time_scale: float = 4.0,
         seed: int = 0,
         truth: Variation | CellConfig | None = None,
+        true_base: CellConfig | None = None,
     ) -> None:
         from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
         from dualarm_sim.randomization import Variation
@@ -200,9 +203,9 @@ class VirtualRig:
         self.config = config
         self.variation = truth if isinstance(truth, Variation) else None
         if self.variation is not None:
-            physics = randomized_cell(config, self.variation)
+            physics = randomized_cell(config, self.variation, base=true_base)
         else:
-            physics = PhysicsCell(config, truth=truth if isinstance(truth, CellConfig) else None)
+            physics = PhysicsCell(config, truth=truth if isinstance(truth, CellConfig) else true_base)
         self.ssc32 = VirtualSSC32(config, calibration, physics=physics, time_scale=time_scale, seed=seed)
         self.physics = self.ssc32.physics
         # The firmware thread steps the physics; the camera reads the scene under the same lock.
@@ -369,7 +372,8 @@ class DeploySettings:
     nothing sent), which tasks (`episodes` of `evaluation_tasks(seed)`; `goal`, an (index into M', yaw) for
     every episode, or None: the goal card's), how the loop moves and reads (`closed_loop` camera-guided moves,
     `self_calibrate` hand-eye points per arm at the start, `perturb` the chance per step of a hand moving the
-    block or the card), and the virtual cell's truth (`preset`, drawn with `seed`, or `virtual_cell`)."""
+    block or the card), and the virtual cell's truth (`preset`, drawn with `seed` around `true_cell` or the
+    controller's file, or `virtual_cell`, or `true_cell` alone)."""
 
     port: str | None = None
     virtual: bool = False
@@ -385,6 +389,7 @@ class DeploySettings:
     perturb: float = 0.0
     preset: str | None = None
     virtual_cell: CellConfig | None = None
+    true_cell: CellConfig | None = None  # what the preset draws around (None: the controller's file)
 
     def __post_init__(self) -> None:
         if (self.port is None) == (not self.virtual):
@@ -393,6 +398,13 @@ class DeploySettings:
             raise DeployError("--preset and --virtual-cell draw the virtual cell: they need --virtual")
         if self.preset is not None and self.virtual_cell is not None:
             raise DeployError("give the virtual cell either as a preset (--preset) or as a file (--virtual-cell)")
+        if self.true_cell is not None and not self.virtual:
+            raise DeployError("--true-cell is the virtual cell's truth: it needs --virtual")
+        if self.true_cell is not None and self.virtual_cell is not None:
+            raise DeployError(
+                "--virtual-cell is the whole true cell: --true-cell (what a --preset is drawn around) goes with "
+                "--preset, or alone"
+            )
         if self.self_calibrate < 0:
             raise DeployError(f"--self-calibrate is a number of points per arm, got {self.self_calibrate}")
         if not 0.0 <= self.perturb <= 1.0:
@@ -672,7 +684,12 @@ def session(
     calibration = calibration if calibration is not None else load_calibration(config)
     if settings.virtual:
         with VirtualRig(
-            config, calibration, time_scale=settings.time_scale, seed=settings.seed, truth=settings.truth()
+            config,
+            calibration,
+            time_scale=settings.time_scale,
+            seed=settings.seed,
+            truth=settings.truth(),
+            true_base=settings.true_cell,
         ) as rig:
             if camera_model is not None:
                 rig.camera.model = camera_model
@@ -804,6 +821,7 @@ def _start_notes(
         "seed": settings.seed,
         "skipped_tasks": skipped,
         "preset": settings.preset,
+        "true_cell": None if settings.true_cell is None else settings.true_cell.source,
         "camera_calibrated": rig is not None and rig.differs and camera_model is None,
     }
 

@@ -89,7 +89,7 @@ def _report(args: argparse.Namespace, policy: Choice, settings: DeploySettings, 
         f", hand-eye calibrated at {args.self_calibrate} points" if args.self_calibrate else ""
     )
     rows = [
-        ("true cell", (args.preset or args.virtual_cell or "cell.toml's") if args.virtual else "the real one"),
+        ("true cell", _true_cell(args) if args.virtual else "the real one"),
         ("moves", moves),
         ("goal", "the goal card's" if settings.goal is None else "--goal"),
         ("episodes", str(summary["episodes"])),
@@ -109,6 +109,13 @@ def _report(args: argparse.Namespace, policy: Choice, settings: DeploySettings, 
     return tables.figures(
         f"deploy {policy.name} ({summary['mode']}), architecture {policy.arch}, seed {args.seed}", rows
     )
+
+
+def _true_cell(args: argparse.Namespace) -> str:
+    """What the virtual cell is, in words: a preset's draw (around --true-cell's file), a cell file, cell.toml."""
+    if args.preset:
+        return args.preset + (f", drawn around {args.true_cell}" if args.true_cell else "")
+    return args.virtual_cell or args.true_cell or "cell.toml's"
 
 
 def _settings(args: argparse.Namespace, cell: CellConfig) -> DeploySettings:
@@ -134,4 +141,5 @@ def _settings(args: argparse.Namespace, cell: CellConfig) -> DeploySettings:
         perturb=args.perturb,
         preset=args.preset,
         virtual_cell=load_config(args.virtual_cell) if args.virtual_cell else None,
+        true_cell=load_config(args.true_cell) if args.true_cell else None,
     )

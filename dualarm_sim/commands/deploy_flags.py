@@ -64,6 +64,14 @@ def truth(p: argparse.ArgumentParser) -> None:
         help="virtual cell: the true cell as a cell file (the controller believes --cell's)",
     )
     p.add_argument(
+        "--true-cell",
+        type=flags.CELL_FILE,
+        default=None,
+        metavar="FILE",
+        help="virtual cell: the cell file --preset draws the truth around, or alone the truth itself "
+        "(default: --config's; give it to keep the same cell when the controller's file changes)",
+    )
+    p.add_argument(
         "--perturb",
         type=arguments.fraction,
         default=0.0,

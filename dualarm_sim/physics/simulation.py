@@ -354,14 +354,18 @@ class PhysicsCell(Cell):
         return abs(pose.height) < 0.01  # not left lying on a finger or the other arm
 
 
-def randomized_cell(config: CellConfig, v: Variation, pristine: CellScene | None = None) -> PhysicsCell:
-    """The true cell of variation `v`, the controller still believing `config`.
+def randomized_cell(
+    config: CellConfig, v: Variation, pristine: CellScene | None = None, base: CellConfig | None = None
+) -> PhysicsCell:
+    """The true cell of variation `v` drawn around `base` (default `config`), the controller believing `config`.
 
-    What the MJCF holds (geometry, the servos' stiffness and torque) recomposes it; without such
-    changes a fresh copy of `pristine`'s model (the nominal cell, compiled once) takes the field
-    changes instead. The servo model (calibration, deadband, speed, ...) is the truth's either way."""
-    truth = true_config(config, v)
-    if v.recompose or pristine is None:
+    A separate `base` keeps a virtual cell the same when the controller's file changes (an identified
+    cell.toml meets the cell it was identified on). What the MJCF holds (geometry, the servos' stiffness
+    and torque) recomposes it; without such changes a fresh copy of `pristine`'s model (`config`'s cell,
+    compiled once) takes the field changes instead. The servo model (calibration, deadband, speed, ...) is
+    the truth's either way."""
+    truth = true_config(base if base is not None else config, v)
+    if v.recompose or pristine is None or (base is not None and base != config):
         cell = PhysicsCell(config, truth=truth)
     else:
         cell = PhysicsCell(

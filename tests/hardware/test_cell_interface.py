@@ -140,3 +140,24 @@ def test_the_virtual_cell_is_the_drawn_variation_and_the_same_seed_draws_the_sam
         assert not np.allclose(truth.camera.position, cell.camera.position)  # the camera hangs elsewhere too
     with VirtualRig(cell, truth=dataclasses.replace(cell)) as same_file:
         assert same_file.differs  # a file given is its own cell: its camera is calibrated first
+
+
+def test_a_virtual_cell_drawn_around_its_true_cell_file_stays_when_the_controllers_file_changes(cell, tmp_path):
+    from dualarm_sim.config import load_config
+    from hardware.deploy import DeploySettings
+
+    text = open(cell.source).read()
+    believed = tmp_path / "identified.toml"
+    believed.write_text(text.replace("humerus = 0.095 ", "humerus = 0.0962").replace("x = -0.21\n", "x = -0.2085\n"))
+    other = load_config(believed)
+    assert other.arm.humerus != cell.arm.humerus and other.bases[0].x != cell.bases[0].x
+    drawn = _true_cell("wide", 3)
+    with VirtualRig(cell, truth=drawn) as around_nominal, VirtualRig(other, truth=drawn, true_base=cell) as kept:
+        assert kept.physics.truth == around_nominal.physics.truth  # the same cell, whatever the controller believes
+        assert kept.physics.config is other
+    with VirtualRig(other, truth=drawn) as moved:  # without --true-cell the truth follows the controller's file
+        assert moved.physics.truth.arm.humerus - kept.physics.truth.arm.humerus == pytest.approx(0.0012)
+    settings = DeploySettings(virtual=True, preset="wide", seed=3, true_cell=cell)
+    assert settings.truth() == drawn and settings.true_cell is cell
+    with pytest.raises(Exception, match="--true-cell"):
+        DeploySettings(virtual=True, virtual_cell=cell, true_cell=cell)
