@@ -22,11 +22,12 @@ from typing import Protocol
 import numpy as np
 
 from dualarm_sim import moves
+from dualarm_sim.arm_fit import sighted
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import DualarmError, RefusedMoveError, UnreachableError
 from dualarm_sim.kinematics import Arm, base_yaw, joint_correction, wrap
 from dualarm_sim.perception.eye import SIGHTING_FRAMES
-from dualarm_sim.self_calibration import HandEye, fit, sighted
+from dualarm_sim.self_calibration import HandEye, fit
 from dualarm_sim.workspace import workspace_for
 
 FRAME_RATE = 30.0  # Hz, the camera's frames that a sighting of a gripper held still averages
@@ -111,7 +112,8 @@ class Cell(ABC):
             f"({1e3 * place_xy[0]:.0f}, {1e3 * place_xy[1]:.0f}) mm"
         )
         aims = (self._aimed(arm, pick_xy), self._aimed(arm, place_xy))
-        servos = np.zeros(5) if self.hand_eye is None else -self.hand_eye[arm].joints
+        known = self.known_zeros(arm)
+        servos = -known if self.hand_eye is None else -known - self.hand_eye[arm].joints
         offsets = [servos, servos.copy()]  # hand-eye's, then the guide's joint corrections at each end
 
         def plan(corrections: list[np.ndarray]) -> list[moves.Segment]:
@@ -121,7 +123,7 @@ class Cell(ABC):
         try:
             self.check(arm, segments)
         except RefusedMoveError:
-            if self.hand_eye is None:
+            if self.hand_eye is None and not known.any():
                 raise
             # Corrected, a servo would go past its limit (an arm at the edge of its travel): move as the model
             # says, as past the edge of the reach.
@@ -160,9 +162,16 @@ class Cell(ABC):
             looks=looks,
         )
 
+    def known_zeros(self, arm: int) -> np.ndarray:
+        """(5,) rad each servo of `arm` turns past what it is sent, as the controller's cell file says (an
+        identified cell's [physics.servo.calibration_offset_deg]; 0 in the nominal one): every move sends its
+        joint angles less them."""
+        return np.asarray(self.config.physics.servo.calibration_offset[arm], float)
+
     def hold(self, arm: int, q: np.ndarray, label: str) -> None:
         """Move `arm` to joint targets q, gripper open, and wait until it is still."""
-        self.go(arm, moves.Segment("hold", np.asarray(q, float), self.config.arm.gripper_opening), label)
+        sent = np.asarray(q, float) - self.known_zeros(arm)
+        self.go(arm, moves.Segment("hold", sent, self.config.arm.gripper_opening), label)
 
     def park(self) -> None:
         """Both arms to the park pose, grippers open."""
@@ -202,6 +211,7 @@ class Cell(ABC):
                     np.asarray(c.markers.fiducial_to_grasp, float),
                     np.reshape(held, (-1, 5)),
                     np.reshape(seen, (-1, 3)),
+                    arm,
                 )
             )
         self.hand_eye = models
@@ -265,8 +275,10 @@ class Cell(ABC):
         model = Arm.from_config(self.config, arm)
         fiducial = np.asarray(self.config.markers.fiducial_to_grasp, float)
 
-        def reading(x: np.ndarray) -> np.ndarray:  # what the camera reads of the grasp point at joint angles x
-            return sighted(model, fiducial, x)
+        known = self.known_zeros(arm)
+
+        def reading(x: np.ndarray) -> np.ndarray:  # what the camera reads of the grasp point, x sent
+            return sighted(model, fiducial, x + known)
 
         q = segment.q
         for _ in range(g.looks):

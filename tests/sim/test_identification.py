@@ -1,0 +1,80 @@
+"""Identification over the cell interface: the routine on a MuJoCo cell drawn from `wide` recovers what was drawn,
+and its records, written and read back, give the same fit."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dualarm_sim import identification
+from dualarm_sim.config import load_config
+from dualarm_sim.physics.sensing import senses_for
+from dualarm_sim.physics.simulation import randomized_cell
+from dualarm_sim.randomization import Variation, load_preset
+
+pytestmark = pytest.mark.physics
+
+# Distinct zeros per servo (deg), each too large for a dropped joint or a wrong sign to pass: left, then right.
+ZEROS = (2.2, -1.8, 1.6, -2.0, 1.5, -2.4, 1.9, -1.7, 2.1, -1.6)
+
+
+def _drawn_cell(cell, seed: int) -> tuple:
+    drawn = load_preset("wide").draw(np.random.default_rng(seed))
+    v = Variation("wide", {**drawn.values, "servo.calibration_offset_deg": ZEROS})
+    physics = randomized_cell(cell, v)
+    physics.senses = senses_for("model", physics, cell, v, seed)  # the camera's fitted errors, no rendering
+    physics.reset((0.0, 0.06), 0.0, seed=seed)
+    return physics, v
+
+
+@pytest.fixture(scope="module")
+def run():
+    cell = load_config()
+    physics, v = _drawn_cell(cell, 4)
+    records = identification.identify(physics, np.random.default_rng(4), poses=16)
+    truth = identification.truth_of(cell, physics.truth, 1e-3 * v.first("geometry.table_height_mm"))
+    return cell, records, identification.fit_records(cell, records), truth, physics.time
+
+
+def test_identification_recovers_the_drawn_servo_zeros_links_and_bases(run):
+    cell, records, found, truth, cell_time = run
+    fitted = found.fit.reported()
+    for side in ("left", "right"):
+        for joint in ("base", "shoulder", "elbow"):
+            key = f"{side}.servo_zero_deg.{joint}"
+            assert abs(fitted[key] - truth[key]) < 0.5, (key, fitted[key], truth[key])
+        for key in (f"{side}.base_x_mm", f"{side}.base_y_mm"):
+            assert abs(fitted[key] - truth[key]) < 1.0, (key, fitted[key], truth[key])
+        assert abs(fitted[f"{side}.servo_zero_deg.wrist_pitch"] - truth[f"{side}.servo_zero_deg.wrist_pitch"]) < 1.0
+        hysteresis = [fitted[f"{side}.hysteresis_deg.{j}"] for j in ("base", "shoulder", "elbow")]
+        assert np.allclose(hysteresis, truth[f"{side}.hysteresis_deg.base"], atol=0.3)
+    for key in ("humerus_mm", "forearm_mm", "wrist_to_grasp_mm"):
+        assert abs(fitted[key] - truth[key]) < 1.0, (key, fitted[key], truth[key])
+    assert found.repeatability == pytest.approx(truth["move_noise_deg"], rel=0.3)
+    assert cell_time < 600.0  # ten minutes of the cell's time at most
+
+
+def test_the_fit_from_the_saved_records_is_the_live_fit(run, tmp_path):
+    cell, records, found, _, _ = run
+    log = tmp_path / "identify.jsonl"
+    log.write_text("".join(json.dumps(r) + "\n" for r in records))
+    again = identification.fit_records(cell, identification.read_log(log))
+    assert again.fit.values == found.fit.values and again.move_noise == found.move_noise
+
+
+def test_the_identified_files_load_as_a_cell_and_a_preset(run, tmp_path):
+    from dualarm_sim.cell_file import with_values
+
+    cell, _, found, _, _ = run
+    path = tmp_path / "cell.toml"
+    path.write_text(with_values(open(cell.source).read(), found.cell(cell)))
+    identified = load_config(path)
+    assert identified.arm.humerus == pytest.approx(cell.arm.humerus + found.fit.get("humerus_mm"), abs=1e-6)
+    assert np.allclose(identified.physics.servo.calibration_offset.left, found.fit.zeros(0), atol=1e-5)
+    (tmp_path / "preset.toml").write_text(found.preset("identified"))
+    preset = load_preset(tmp_path / "preset.toml")
+    assert preset.distributions["servo.backlash_deg"].mean == pytest.approx(
+        np.mean([max(v, 0) for k, v in found.fit.reported().items() if "hysteresis" in k]), abs=1e-3
+    )
