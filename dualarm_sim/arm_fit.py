@@ -66,7 +66,13 @@ def _arm_parameters(side: str) -> list[Parameter]:
 
 # Both arms are one model (cell.toml has one [arm]): their link lengths and the shoulders' height over the
 # table are the cell's, fitted from both arms' sightings at once.
-SHARED = [Parameter(f"{k}_mm", _MM, 0.004) for k in ("humerus", "forearm", "wrist_to_grasp", "shoulder_height")]
+# The camera's magnification across the table, about its optical axis: a calibration's focal length 1 % off
+# reads a base 210 mm out 2 mm further out, and every link 1 % longer across but not in depth, which the
+# depth camera measures on its own; so it parts from the links' lengths.
+SHARED = [
+    *(Parameter(f"{k}_mm", _MM, 0.004) for k in ("humerus", "forearm", "wrist_to_grasp", "shoulder_height")),
+    Parameter("camera_scale_pct", 0.01, 0.01),
+]
 PARAMETERS: dict[str, Parameter] = {p.name: p for p in [*_arm_parameters(ARMS[0]), *_arm_parameters(ARMS[1]), *SHARED]}
 
 # What `Cell.calibrate_hand_eye` fits per arm: the base's shift and the three servos that place the gripper.
@@ -99,6 +105,7 @@ class Fit:
     values: dict[str, float]
     stderr: dict[str, float]
     residual_rms: float  # m, over every coordinate of every sighting
+    centre: tuple[float, float] = (0.0, 0.0)  # the camera's optical axis on the table (xy m): its scale's centre
 
     def get(self, name: str) -> float:
         return self.values.get(name, 0.0)
@@ -135,7 +142,10 @@ class Fit:
 
     def predicted(self, nominal: Arm, fiducial_to_grasp: np.ndarray, s: Sightings) -> np.ndarray:
         """(n, 3) what the camera reads of the arm's gripper at the sightings' poses, by the fit."""
-        return sighted(self.arm(nominal, s.arm), fiducial_to_grasp, self.true_angles(s))
+        seen = sighted(self.arm(nominal, s.arm), fiducial_to_grasp, self.true_angles(s))
+        centre = np.asarray(self.centre, float)
+        seen[..., :2] = centre + (seen[..., :2] - centre) * (1.0 + self.get("camera_scale_pct"))
+        return seen
 
 
 def sighted(arm: Arm, fiducial_to_grasp: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -184,12 +194,13 @@ def fit(
     sightings: Sequence[Sightings],
     free: Sequence[str],
     measurement_std: float = MEASUREMENT_STD,
+    centre: tuple[float, float] = (0.0, 0.0),
 ) -> Fit:
     """The MAP fit of the `free` parameters (names in PARAMETERS) to every arm's sightings; the rest stay 0.
 
     `arms`: the nominal arms (left, right), as the controller believes them. The standard errors are the
     posterior's, its noise the residual's where that is larger than `measurement_std` (an honest spread
-    when the model leaves something out)."""
+    when the model leaves something out). `centre`: where the camera's optical axis meets the table (xy m)."""
     names = list(free)
     prior = np.array([PARAMETERS[n].prior for n in names])
     fiducial = np.asarray(fiducial_to_grasp, float)
@@ -197,7 +208,7 @@ def fit(
     seen = np.concatenate([s.seen.ravel() for s in used]) if used else np.zeros(0)
 
     def predicted(theta: np.ndarray) -> np.ndarray:
-        model = Fit(dict(zip(names, theta, strict=True)), {}, 0.0)
+        model = Fit(dict(zip(names, theta, strict=True)), {}, 0.0, centre)
         if not used:
             return np.zeros(0)
         return np.concatenate([model.predicted(arms[s.arm], fiducial, s).ravel() for s in used])
@@ -223,4 +234,5 @@ def fit(
         dict(zip(names, theta.tolist(), strict=True)),
         dict(zip(names, stderr.tolist(), strict=True)),
         rms,
+        centre,
     )

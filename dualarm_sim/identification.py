@@ -79,9 +79,11 @@ class Identified:
                 "y": round(b.y + f.get(f"{side}.base_y_mm"), 6),
             }
         if camera is not None:
+            # Read 1 + k times too wide across, the camera's focal length is 1 + k times the model's.
+            fovy = 2.0 * math.atan(math.tan(0.5 * camera.fovy) / (1.0 + f.get("camera_scale_pct")))
             out["camera"] = {
                 "position": [round(float(v), 5) for v in camera.position],
-                "fovy_deg": round(math.degrees(camera.fovy), 4),
+                "fovy_deg": round(math.degrees(fovy), 4),
             }
         return out
 
@@ -200,7 +202,7 @@ def identify(
     rng: np.random.Generator,
     poses: int = POSES,
     block_looks: int = BLOCK_LOOKS,
-    record: Callable[[dict], None] | None = None,
+    record: Callable[[dict], object] | None = None,
     tick: Callable[[], None] | None = None,
 ) -> list[dict]:
     """Run the routine on `cell` (its arms parked, its senses the camera's); returns its records, each also
@@ -326,7 +328,8 @@ def fit_records(config: CellConfig, records: Sequence[dict]) -> Identified:
     free = [n for n in arm_fit.PARAMETERS if "." not in n or ARMS.index(n.split(".")[0]) in seen_arms]
     arms = [Arm.from_config(config, a) for a in range(len(ARMS))]
     fiducial = np.asarray(config.markers.fiducial_to_grasp, float)
-    fitted = arm_fit.fit(arms, fiducial, data, free, IDENTIFY_STD)
+    centre = (float(config.camera.position[0]), float(config.camera.position[1]))
+    fitted = arm_fit.fit(arms, fiducial, data, free, IDENTIFY_STD, centre)
     camera, moved = _repeats(by_arm, fitted, arms, fiducial, data)
     return Identified(
         fit=fitted,
@@ -399,3 +402,43 @@ def truth_of(believed: CellConfig, truth: CellConfig, table_height: float = 0.0)
         out[f"{key}_mm"] = 1e3 * (getattr(truth.arm, key) - getattr(believed.arm, key))
     out["shoulder_height_mm"] = 1e3 * (truth.arm.shoulder_height - believed.arm.shoulder_height - table_height)
     return out
+
+
+def write(
+    out: Path, config: CellConfig, found: Identified, camera: CameraModel | None, truth: dict[str, float] | None
+) -> dict:
+    """DIR/cell.toml (`config`'s file with the identified values), DIR/preset.toml and DIR/report.json; the
+    report: `fitted`, `stderr` (and `truth`, for scoring only, on a virtual cell) in reported units."""
+    from dualarm_sim.cell_file import with_values
+
+    out.mkdir(parents=True, exist_ok=True)
+    source = Path(config.source)
+    try:
+        text = source.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{source}: cannot read the cell file to write the identified one from ({exc})") from None
+    (out / "cell.toml").write_text(
+        f"# Identified by `dualarm identify` from {found.sightings} sightings, on {source}.\n"
+        + with_values(text, found.cell(config, camera), str(source)),
+        encoding="utf-8",
+    )
+    (out / "preset.toml").write_text(found.preset(out.name or "identified"), encoding="utf-8")
+    fitted = {**found.fit.reported(), "move_noise_deg": found.repeatability}
+    report: dict = {
+        "fitted": {k: round(v, 4) for k, v in fitted.items()},
+        "stderr": {k: round(v, 4) for k, v in found.fit.reported("stderr").items()},
+        "sightings": found.sightings,
+        "residual_rms_mm": round(1e3 * found.fit.residual_rms, 3),
+        "sighting_noise_mm": round(1e3 * found.sighting_noise, 4),
+        "block_noise": {
+            "position_mm": round(1e3 * found.block_noise[0], 4),
+            "yaw_deg": round(math.degrees(found.block_noise[1]), 4),
+        },
+        "files": {
+            k: str(out / f) for k, f in (("cell", "cell.toml"), ("preset", "preset.toml"), ("log", "identify.jsonl"))
+        },
+    }
+    if truth is not None:
+        report["truth"] = {k: round(v, 4) for k, v in truth.items()}
+    (out / "report.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
+    return report

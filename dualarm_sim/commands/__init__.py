@@ -25,6 +25,7 @@ from dualarm_sim.commands import (
     deploy,
     fit_noise,
     fit_sensing,
+    identify,
     markers,
     physics_check,
     plan,
@@ -54,6 +55,7 @@ COMMANDS = (
     bench,
     demo,
     deploy,
+    identify,
     calibrate_camera,
     calibrate,
 )

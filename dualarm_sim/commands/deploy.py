@@ -24,6 +24,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     deploy_flags.where(p)
     deploy_flags.task(p)
     deploy_flags.truth(p)
+    deploy_flags.perturb(p)
+    deploy_flags.run_log(p)
     deploy_flags.connection(p)
     p.add_argument(
         "--record",

@@ -8,8 +8,9 @@ from dualarm_sim import arguments
 from dualarm_sim.commands import flags
 
 
-def where(p: argparse.ArgumentParser) -> None:
-    """Where the run goes: the real cell's serial port or the virtual cell, exactly one of them."""
+def where(p: argparse.ArgumentParser) -> argparse._MutuallyExclusiveGroup:
+    """Where the run goes: the real cell's serial port or the virtual cell, exactly one of them (the group,
+    for a command that takes another source too)."""
     group = p.add_mutually_exclusive_group(required=True)
     group.add_argument("--port", default=None, metavar="DEV", help="the SSC-32's serial port, e.g. /dev/ttyUSB0")
     group.add_argument(
@@ -17,6 +18,7 @@ def where(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="the virtual cell: a virtual SSC-32 on a pty and a rendered camera on the MuJoCo cell",
     )
+    return group
 
 
 def task(p: argparse.ArgumentParser) -> None:
@@ -46,7 +48,7 @@ def task(p: argparse.ArgumentParser) -> None:
 
 
 def truth(p: argparse.ArgumentParser) -> None:
-    """The virtual cell as it really is (a preset's draw or a cell file), and the hand that disturbs it."""
+    """The virtual cell as it really is: a preset's draw (around --true-cell's file) or a cell file."""
     group = p.add_mutually_exclusive_group()
     group.add_argument(
         "--preset",
@@ -71,6 +73,10 @@ def truth(p: argparse.ArgumentParser) -> None:
         help="virtual cell: the cell file --preset draws the truth around, or alone the truth itself "
         "(default: --config's; give it to keep the same cell when the controller's file changes)",
     )
+
+
+def perturb(p: argparse.ArgumentParser) -> None:
+    """The hand that disturbs the virtual cell."""
     p.add_argument(
         "--perturb",
         type=arguments.fraction,
@@ -80,8 +86,8 @@ def truth(p: argparse.ArgumentParser) -> None:
     )
 
 
-def connection(p: argparse.ArgumentParser) -> None:
-    """How the controller talks to the cell (its camera, calibration files, serial line and clock) and logs it."""
+def run_log(p: argparse.ArgumentParser) -> None:
+    """Whether the commands are sent, and where the run is logged."""
     p.add_argument("--dry-run", action="store_true", help="print the SSC-32 commands instead of sending them")
     p.add_argument(
         "--log",
@@ -90,6 +96,10 @@ def connection(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="JSON-lines log of every command and pose (default: deploy_logs/deploy-<time>.jsonl)",
     )
+
+
+def connection(p: argparse.ArgumentParser) -> None:
+    """How the controller talks to the cell: its camera, calibration files, serial line and clock."""
     p.add_argument(
         "--camera",
         default="realsense",
