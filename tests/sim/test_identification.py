@@ -78,3 +78,21 @@ def test_the_identified_files_load_as_a_cell_and_a_preset(run, tmp_path):
     assert preset.distributions["servo.backlash_deg"].mean == pytest.approx(
         np.mean([max(v, 0) for k, v in found.fit.reported().items() if "hysteresis" in k]), abs=1e-3
     )
+
+
+def test_identify_from_log_writes_the_files_the_chain_takes_and_reports_the_live_fit(run, tmp_path, capsys):
+    from dualarm_sim import cli
+
+    cell, records, found, _, _ = run
+    log = tmp_path / "identify.jsonl"
+    log.write_text("".join(json.dumps(r) + "\n" for r in records))
+    assert cli.main(["identify", "--from-log", str(log), "--out", str(tmp_path / "out"), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["fitted"]["left.servo_zero_deg.elbow"] == round(found.fit.reported()["left.servo_zero_deg.elbow"], 4)
+    assert "truth" not in report  # a log holds no truth
+    assert load_config(tmp_path / "out" / "cell.toml").arm.forearm != cell.arm.forearm
+    load_preset(tmp_path / "out" / "preset.toml")
+    assert json.loads((tmp_path / "out" / "report.json").read_text())["fitted"] == report["fitted"]
+    log.write_text('{"event": "command"}\n')
+    assert cli.main(["identify", "--from-log", str(log), "--out", str(tmp_path / "out")]) == 2
+    assert "no sighting of a gripper card" in capsys.readouterr().err

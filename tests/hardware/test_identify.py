@@ -1,0 +1,32 @@
+"""`dualarm identify` on the virtual cell: the routine through the real backend (the SSC-32 driver on a pty, the
+rendered camera), its files, and the same fit again from its log."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from dualarm_sim import cli
+from dualarm_sim.config import load_config
+from dualarm_sim.randomization import load_preset
+
+pytestmark = [pytest.mark.physics, pytest.mark.render, pytest.mark.slow]
+
+
+def test_identify_on_a_virtual_cell_then_from_its_log_gives_the_same_fit(tmp_path, capsys):
+    live = tmp_path / "live"
+    argv = ["identify", "--virtual", "--preset", "wide", "--seed", "2", "--poses", "6", "--time-scale", "20"]
+    assert cli.main([*argv, "--out", str(live), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert {"left.servo_zero_deg.shoulder", "humerus_mm", "right.base_x_mm"} <= set(report["fitted"])
+    truth, fitted = report["truth"], report["fitted"]
+    for key in ("left.servo_zero_deg.base", "right.servo_zero_deg.base"):
+        assert abs(fitted[key] - truth[key]) < 1.0, (key, fitted[key], truth[key])
+    assert report["cell_time_s"] < 600.0
+    again = tmp_path / "again"
+    assert cli.main(["identify", "--from-log", str(live / "identify.jsonl"), "--out", str(again), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["fitted"] == report["fitted"]
+    identified = load_config(live / "cell.toml")
+    assert identified.physics.servo.calibration_offset.left != (0.0,) * 5
+    load_preset(live / "preset.toml")
