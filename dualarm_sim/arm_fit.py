@@ -207,24 +207,36 @@ def fit(
     used = [s for s in sightings if len(s.sent)]
     seen = np.concatenate([s.seen.ravel() for s in used]) if used else np.zeros(0)
 
-    def predicted(theta: np.ndarray) -> np.ndarray:
+    rows = np.cumsum([0, *(s.seen.size for s in used)])
+    # An arm's own parameter moves only its sightings: its Jacobian column is zero over the other arm's.
+    owners = [ARMS.index(n.split(".")[0]) if "." in n else None for n in names]
+
+    def predicted(theta: np.ndarray, only: int | None = None) -> list[np.ndarray | None]:
         model = Fit(dict(zip(names, theta, strict=True)), {}, 0.0, centre)
-        if not used:
-            return np.zeros(0)
-        return np.concatenate([model.predicted(arms[s.arm], fiducial, s).ravel() for s in used])
+        return [
+            model.predicted(arms[s.arm], fiducial, s).ravel() if only is None or s.arm == only else None for s in used
+        ]
+
+    def whole(parts: list[np.ndarray | None]) -> np.ndarray:
+        return np.concatenate([p for p in parts if p is not None]) if used else np.zeros(0)
 
     theta = np.zeros(len(names))
     jac = np.zeros((len(seen), len(names)))
     for _ in range(_ITERATIONS):
-        at = predicted(theta)
-        jac = np.stack([(predicted(theta + _STEP * e) - at) / _STEP for e in np.eye(len(names))], -1)
+        base = predicted(theta)
+        at = whole(base)
+        jac = np.zeros((len(seen), len(names)))
+        for k, e in enumerate(np.eye(len(names))):
+            for g, moved in enumerate(predicted(theta + _STEP * e, owners[k])):
+                if moved is not None:
+                    jac[rows[g] : rows[g + 1], k] = (moved - base[g]) / _STEP
         a = np.vstack([jac / measurement_std, np.diag(1.0 / prior)])
         b = np.concatenate([(seen - at) / measurement_std, -theta / prior])
         step, *_ = np.linalg.lstsq(a, b, rcond=None)
         theta = theta + step
         if np.abs(step).max() < 1e-8:  # m or rad: far below anything a sighting shows
             break
-    residual = seen - predicted(theta)
+    residual = seen - whole(predicted(theta))
     rms = float(np.sqrt(np.mean(residual**2))) if len(residual) else 0.0
     dof = max(len(residual) - len(names), 1)
     noise = max(measurement_std, float(np.sqrt(np.sum(residual**2) / dof)) if len(residual) else 0.0)
