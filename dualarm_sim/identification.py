@@ -275,7 +275,25 @@ def _block_fields(block: tuple[np.ndarray, float] | None) -> dict:
     return {"seen": True, "xy_mm": [round(1e3 * float(v), 4) for v in xy], "yaw_deg": round(math.degrees(yaw), 4)}
 
 
-RECORDS = ("identify", "card", "block-look")  # the routine's own events in a log
+RECORDS = ("identify", "card", "block-look", "camera-model")  # the routine's own events in a log
+
+
+def camera_record(model: CameraModel) -> dict:
+    """The camera model the sightings were measured through, as a log record (a refit writes it again)."""
+    return {
+        "event": "camera-model",
+        "position_m": [float(v) for v in model.position],
+        "fovy_deg": math.degrees(model.fovy),
+    }
+
+
+def camera_of(config: CellConfig, records: Sequence[dict]) -> CameraModel | None:
+    """The camera model a log's run measured through (None: the log does not say)."""
+    for r in records:
+        if r.get("event") == "camera-model":
+            c = config.camera
+            return CameraModel(int(c.width), int(c.height), math.radians(r["fovy_deg"]), np.array(r["position_m"]))
+    return None
 
 
 def read_log(path: str | Path) -> list[dict]:

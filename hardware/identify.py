@@ -79,6 +79,10 @@ def identify_cell(
             senses = CameraSenses(Eye(camera, config), log, hand=rig)
             pause = clock.paused(rig.pause if rig is not None else time.sleep)
             cell = RealCell(arms, senses, log, pause, echo=echo, hand=rig)
+            model = getattr(camera, "model", None)
+            if model is not None:
+                record = identification.camera_record(model)
+                log.write(record.pop("event"), **record)
             try:
                 cell.start()
                 records = identification.identify(
@@ -97,7 +101,6 @@ def identify_cell(
             if rig is not None:
                 table = 0.0 if rig.variation is None else 1e-3 * rig.variation.first("geometry.table_height_mm")
                 truth = identification.truth_of(config, rig.physics.truth, table)
-            model = getattr(camera, "model", None)
     except (HardwareError, VisionError) as exc:  # before the routine began: opening the camera or the rig
         raise DeployError(f"identification could not start: {exc}; nothing was sent; log: {log.path}") from None
     finally:
@@ -109,5 +112,6 @@ def identify_cell(
 
 def refit(config: CellConfig, log: Path, out: Path) -> dict:
     """The identified files from a saved log (`identify.jsonl`), as the run that wrote it made them."""
-    found = identification.fit_records(config, identification.read_log(log))
-    return identification.write(out, config, found, None, None)
+    records = identification.read_log(log)
+    found = identification.fit_records(config, records)
+    return identification.write(out, config, found, identification.camera_of(config, records), None)

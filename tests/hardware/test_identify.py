@@ -27,6 +27,7 @@ def test_identify_on_a_virtual_cell_then_from_its_log_gives_the_same_fit(tmp_pat
     again = tmp_path / "again"
     assert cli.main(["identify", "--from-log", str(live / "identify.jsonl"), "--out", str(again), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["fitted"] == report["fitted"]
+    assert (again / "cell.toml").read_text() == (live / "cell.toml").read_text()  # the camera's too
     identified = load_config(live / "cell.toml")
     assert identified.physics.servo.calibration_offset.left != (0.0,) * 5
     load_preset(live / "preset.toml")
