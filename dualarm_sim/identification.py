@@ -31,11 +31,11 @@ from dualarm_sim.kinematics import Arm, collision_free, forward, within_limits
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel
 
-POSES = 30  # per arm: four visits each and a repeat look, 150 sightings an arm, about 3 min of cell time
+POSES = 30  # per arm: four visits each and a repeat look, 150 sightings an arm; both arms about 4 min of cell time
 VISITS = 4  # per pose: approached from one side, the other, then each again
 APPROACH = math.radians(4.0)  # each joint comes from this far off: past a 16 us deadband and a 1 deg lash
 BLOCK_LOOKS = 6
-HEIGHTS = (0.07, 0.20)  # m, the grasp point's height range over the table: clear of a standing block's toothpick
+HEIGHTS = (0.07, 0.20)  # m, the grasp point's height range over the table (the sweep's span in shoulder and elbow)
 PITCH = math.radians(35.0)  # the gripper pitched and rolled up to this far off level
 ROLL = math.radians(30.0)
 KEEP_CLEAR = 0.06  # m: no pose over the block's spot closer than this
@@ -369,14 +369,13 @@ def _repeats(
     still, moved, gains = [], [], []
     for arm, rows in by_arm.items():
         by_key = {(r["pose"], r["visit"], r["look"]): np.array(r["seen_mm"]) * 1e-3 for r in rows}
-        sightings = next(s for s in data if s.arm == arm)
-        for r in rows:
+        angles = fitted.true_angles(next(s for s in data if s.arm == arm))
+        model = fitted.arm(arms[arm], arm)
+        for r, q in zip(rows, angles, strict=True):
             if r["look"] == 1 and (r["pose"], 0, 0) in by_key:
                 still.append(by_key[(r["pose"], 0, 1)] - by_key[(r["pose"], 0, 0)])
             if r["visit"] >= 2 and r["look"] == 0 and (r["pose"], r["visit"] - 2, 0) in by_key:
                 moved.append(by_key[(r["pose"], r["visit"], 0)] - by_key[(r["pose"], r["visit"] - 2, 0)])
-                q = fitted.true_angles(sightings)[[k for k, x in enumerate(rows) if x is r][0]]
-                model = fitted.arm(arms[arm], arm)
                 at = arm_fit.sighted(model, fiducial, q)
                 jac = np.stack([(arm_fit.sighted(model, fiducial, q + 1e-6 * e) - at) / 1e-6 for e in np.eye(5)], -1)
                 gains.append(float(np.trace(jac @ jac.T)))
