@@ -96,3 +96,23 @@ def test_identify_from_log_writes_the_files_the_chain_takes_and_reports_the_live
     log.write_text('{"event": "command"}\n')
     assert cli.main(["identify", "--from-log", str(log), "--out", str(tmp_path / "out")]) == 2
     assert "no sighting of a gripper card" in capsys.readouterr().err
+
+
+def test_a_cell_file_that_states_its_servo_zeros_is_moved_as_if_they_were_none(cell):
+    import dataclasses
+
+    from dualarm_sim.physics.check import check_move
+    from dualarm_sim.physics.simulation import PhysicsCell
+
+    s = cell.physics.servo
+    zeros = dataclasses.replace(s.calibration_offset, left=tuple(np.radians([3.0, 2.0, -2.0, 1.0, 0.0])))
+    stated = dataclasses.replace(
+        cell, physics=dataclasses.replace(cell.physics, servo=dataclasses.replace(s, calibration_offset=zeros))
+    )
+    pick, place = np.array([-0.04, 0.04]), np.array([0.02, -0.01])
+    known = check_move(PhysicsCell(stated), 0, pick, place, 0.0).result  # the controller knows its zeros
+    unknown = check_move(PhysicsCell(cell, truth=stated), 0, pick, place, 0.0).result  # it believes them 0
+    assert known.placement_error < 3e-3 < 8e-3 < unknown.placement_error, (
+        known.placement_error,
+        unknown.placement_error,
+    )
