@@ -8,8 +8,9 @@ from dualarm_sim import arguments
 from dualarm_sim.commands import flags
 
 
-def where(p: argparse.ArgumentParser, required: bool = True) -> None:
-    """Where the run goes: the real cell's serial port or the virtual cell, one of them (`required`: exactly one)."""
+def where(p: argparse.ArgumentParser, required: bool = True) -> argparse._MutuallyExclusiveGroup:
+    """Where the run goes: the real cell's serial port or the virtual cell, one of them (`required`: exactly one;
+    the group, for a command that takes another source too)."""
     group = p.add_mutually_exclusive_group(required=required)
     group.add_argument("--port", default=None, metavar="DEV", help="the SSC-32's serial port, e.g. /dev/ttyUSB0")
     group.add_argument(
@@ -17,6 +18,7 @@ def where(p: argparse.ArgumentParser, required: bool = True) -> None:
         action="store_true",
         help="the virtual cell: a virtual SSC-32 on a pty and a rendered camera on the MuJoCo cell",
     )
+    return group
 
 
 def task(p: argparse.ArgumentParser) -> None:
@@ -45,18 +47,6 @@ def task(p: argparse.ArgumentParser) -> None:
     )
 
 
-def truth(p: argparse.ArgumentParser) -> None:
-    """The virtual cell as it really is (a preset's draw or a cell file), and the hand that disturbs it."""
-    true_cell(p)
-    p.add_argument(
-        "--perturb",
-        type=arguments.fraction,
-        default=0.0,
-        metavar="P",
-        help="virtual cell: after each step, with probability P, a hand moves the block or the goal card",
-    )
-
-
 def true_cell(p: argparse.ArgumentParser) -> None:
     """The virtual cell as it really is: a preset's draw or a cell file."""
     group = p.add_mutually_exclusive_group()
@@ -77,8 +67,31 @@ def true_cell(p: argparse.ArgumentParser) -> None:
     )
 
 
-def connection(p: argparse.ArgumentParser) -> None:
-    """How the controller talks to the cell (its camera, calibration files, serial line and clock) and logs it."""
+def true_base(p: argparse.ArgumentParser) -> None:
+    """What a preset draws the virtual cell's truth around, kept apart from the file the controller believes."""
+    p.add_argument(
+        "--true-cell",
+        type=flags.CELL_FILE,
+        default=None,
+        metavar="FILE",
+        help="virtual cell: the cell file --preset draws the truth around, or alone the truth itself "
+        "(default: --config's; give it to keep the same cell when the controller's file changes)",
+    )
+
+
+def perturb(p: argparse.ArgumentParser) -> None:
+    """The hand that disturbs the virtual cell."""
+    p.add_argument(
+        "--perturb",
+        type=arguments.fraction,
+        default=0.0,
+        metavar="P",
+        help="virtual cell: after each step, with probability P, a hand moves the block or the goal card",
+    )
+
+
+def run_log(p: argparse.ArgumentParser) -> None:
+    """Whether the commands are sent, and where the run is logged."""
     p.add_argument("--dry-run", action="store_true", help="print the SSC-32 commands instead of sending them")
     p.add_argument(
         "--log",
@@ -87,6 +100,10 @@ def connection(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="JSON-lines log of every command and pose (default: deploy_logs/deploy-<time>.jsonl)",
     )
+
+
+def connection(p: argparse.ArgumentParser) -> None:
+    """How the controller talks to the cell: its camera, calibration files, serial line and clock."""
     devices(p)
     clock(p)
 
