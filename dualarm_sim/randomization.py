@@ -135,6 +135,49 @@ PARAMETERS: dict[str, Parameter] = {
         _p("camera.blur_px", "camera", "px", 0.0, 0, 5, 1, "defocus: a Gaussian blur's sigma"),
         _p("camera.exposure_scale", "camera", "x", 1.0, 0.3, 3, 1, "exposure: every colour value times this"),
         _p("camera.depth_noise_mm", "camera", "mm", 0.0, 0, 20, 1, "depth frame noise per pixel, 1 sigma"),
+        # A D435's published depth errors (paper_cell.toml); last, and 0 (off) by default, so the presets
+        # that leave them out draw and render exactly as before they existed.
+        _p(
+            "camera.depth_rms_at_1m_mm",
+            "camera",
+            "mm",
+            0.0,
+            0,
+            50,
+            1,
+            "depth noise growing as Z^2 (Intel's RMS = Z^2 s / (f B)): its 1 sigma at Z = 1 m",
+        ),
+        _p("camera.depth_unit_mm", "camera", "mm", 0.0, 0, 10, 1, "depth quantised to this unit (0: not quantised)"),
+        _p(
+            "camera.invalid_band_px",
+            "camera",
+            "px",
+            0.0,
+            0,
+            200,
+            1,
+            "columns at the depth frame's left edge with no depth (0)",
+        ),
+        _p(
+            "sensing.position_bias_mm",
+            "sensing",
+            "mm",
+            0.0,
+            0,
+            50,
+            1,
+            "a cell's lasting pose error of every look, 1 sigma per axis (the camera's pose error), unfitted sensing only",
+        ),
+        _p(
+            "sensing.yaw_bias_deg",
+            "sensing",
+            "deg",
+            0.0,
+            0,
+            45,
+            1,
+            "a cell's lasting yaw error of the block's and the goal's looks, 1 sigma, unfitted sensing only",
+        ),
     )
 }
 

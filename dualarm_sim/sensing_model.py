@@ -132,9 +132,14 @@ class SensingModel:
         mm, deg = variation.first("sensing.position_noise_mm"), variation.first("sensing.yaw_noise_deg")
         drop = variation.first("sensing.drop_probability")
         observed = (mm / math.sqrt(OBSERVATION_FRAMES),) * 2
-        block = ErrorModel(refused=drop, within_std=(*observed, deg / math.sqrt(OBSERVATION_FRAMES)))
-        goal = ErrorModel(refused=drop, within_std=block.within_std)
-        gripper = ErrorModel(within_std=(mm / math.sqrt(SIGHTING_FRAMES),) * 3)
+        # A cell's lasting error (its camera's pose error) is the same in every frame: averaging does not shrink it.
+        bias_mm, bias_deg = variation.first("sensing.position_bias_mm"), variation.first("sensing.yaw_bias_deg")
+        lasting = (bias_mm, bias_mm, bias_deg)
+        block = ErrorModel(
+            refused=drop, between_std=lasting, within_std=(*observed, deg / math.sqrt(OBSERVATION_FRAMES))
+        )
+        goal = ErrorModel(refused=drop, between_std=lasting, within_std=block.within_std)
+        gripper = ErrorModel(between_std=(bias_mm,) * 3, within_std=(mm / math.sqrt(SIGHTING_FRAMES),) * 3)
         return cls(preset=variation.preset, block=block, gripper=gripper, goal=goal)
 
 

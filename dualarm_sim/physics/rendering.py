@@ -179,7 +179,25 @@ def camera_noise(
     noisy = np.clip(np.rint(image), 0, 255).astype(np.uint8)
     if depth is None:
         return noisy, None
-    return noisy, depth + _normals(depth.shape, rng) * np.float32(1e-3 * v.first("camera.depth_noise_mm"))
+    return noisy, _depth_noise(depth, v, rng)
+
+
+def _depth_noise(depth: np.ndarray, v: Variation, rng: np.random.Generator) -> np.ndarray:
+    """The depth frame as a D435 gives it: white noise the same at every distance (`depth_noise_mm`), then
+    Intel's stereo error, RMS = Z^2 s / (f B), whose 1 sigma at 1 m is `depth_rms_at_1m_mm`; depth in whole
+    depth units; no depth (0) in the band at the left edge that the left imager sees and the right does not
+    (about f B / Z px). The last three are 0 (off) unless a preset names them."""
+    noisy = depth + _normals(depth.shape, rng) * np.float32(1e-3 * v.first("camera.depth_noise_mm"))
+    at_1m = v.first("camera.depth_rms_at_1m_mm")
+    if at_1m > 0:
+        noisy += _normals(depth.shape, rng) * (np.float32(1e-3 * at_1m) * np.square(depth))
+    unit = v.first("camera.depth_unit_mm")
+    if unit > 0:
+        noisy = np.rint(noisy / np.float32(1e-3 * unit)) * np.float32(1e-3 * unit)
+    band = round(v.first("camera.invalid_band_px"))
+    if band > 0:
+        noisy[:, :band] = 0.0
+    return noisy
 
 
 _NORMALS = np.random.default_rng(20261216).standard_normal(4 * 640 * 480 * 3, dtype=np.float32)  # 15 MB
