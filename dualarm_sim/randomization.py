@@ -166,7 +166,7 @@ PARAMETERS: dict[str, Parameter] = {
             0,
             50,
             1,
-            "a cell's lasting pose error of every look, 1 sigma per axis (the camera's pose error), unfitted sensing only",
+            "a cell's lasting pose error of every look, 1 sigma per axis (its camera's pose error), unfitted sensing",
         ),
         _p(
             "sensing.yaw_bias_deg",

@@ -11,7 +11,7 @@ import pytest
 
 from dualarm_sim.config import load_config
 from dualarm_sim.physics.rendering import _normals, camera_noise
-from dualarm_sim.randomization import PARAMETERS, Distribution, Preset, load_preset
+from dualarm_sim.randomization import Distribution, Preset, load_preset
 from dualarm_sim.sensing_model import SensingModel
 
 US_PER_DEG = 2000.0 / 180.0  # the SSC-32's 500..2500 us over 180 deg (cell.toml)
