@@ -736,13 +736,16 @@ def session(
     calibration: Calibration | None = None,
     camera_model: CameraModel | None = None,
     echo: Callable[[str], None] = print,
+    sighter: str | None = None,
     **driver_options: Any,
 ) -> Iterator[tuple[ServoArms, Camera, VirtualRig | None]]:
     """(hardware, camera, rig) for a run: the real port and camera, or the virtual rig; dry: nothing sent.
 
     `camera_model`: the camera vision measures through (`dualarm calibrate-camera`); default cell.toml's,
     except on a virtual cell that is not the controller's own (`settings.truth()`), whose camera is
-    calibrated first as a user calibrates a real one."""
+    calibrated first as a user calibrates a real one. `sighter`: what sights the grippers' cards, which needs
+    the camera's depth (default: the loop's --closed-loop or --self-calibrate, when given); a camera without
+    depth is refused before the port is opened."""
     from hardware.calibration import load_calibration
     from hardware.camera import CameraError, open_camera
 
@@ -768,9 +771,10 @@ def session(
             yield _cell(config, rig.port, calibration, settings.dry, echo, options), camera, rig
         return
     with open_camera(settings.camera_spec or "realsense", config, settings.camera_record) as camera:
-        if settings.loop.sights_grippers and not camera.has_depth:
+        sighter = sighter or ("--closed-loop and --self-calibrate" if settings.loop.sights_grippers else None)
+        if sighter is not None and not camera.has_depth:
             raise CameraError(
-                f"--closed-loop and --self-calibrate sight each gripper's card in depth, and --camera "
+                f"{sighter} sight each gripper's card in depth, and --camera "
                 f"{settings.camera_spec} gives no depth: use a RealSense (--camera realsense)"
             )
         if camera_model is not None:

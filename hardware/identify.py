@@ -74,7 +74,13 @@ def identify_cell(
     t0 = time.monotonic()
     try:
         with session(
-            config, settings, calibration=calibration, camera_model=camera_model, echo=echo, **driver_options
+            config,
+            settings,
+            calibration=calibration,
+            camera_model=camera_model,
+            echo=echo,
+            sighter="identify's poses",
+            **driver_options,
         ) as (arms, camera, rig):
             senses = CameraSenses(Eye(camera, config), log, hand=rig)
             pause = clock.paused(rig.pause if rig is not None else time.sleep)

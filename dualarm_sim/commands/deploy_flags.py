@@ -103,8 +103,16 @@ def run_log(p: argparse.ArgumentParser) -> None:
 
 
 def connection(p: argparse.ArgumentParser) -> None:
-    """How the controller talks to the cell: its camera, calibration files, serial line and clock."""
+    """How the controller talks to the cell (its camera, calibration files, serial line and clock), and the
+    camera's recording."""
     devices(p)
+    p.add_argument(
+        "--camera-record",
+        type=arguments.OutputFile((".db3",)),
+        default=None,
+        metavar="FILE",
+        help="also write the RealSense camera's frames to FILE (rosbag2 .db3; replay: --camera bag:FILE)",
+    )
     clock(p)
 
 
@@ -117,13 +125,6 @@ def devices(p: argparse.ArgumentParser) -> None:
         help="realsense[:SERIAL] (the default) or opencv:N|PATH (no depth: not with --closed-loop or "
         "--self-calibrate); with --virtual, realsense streams the rendered frames through librealsense's "
         "software D435",
-    )
-    p.add_argument(
-        "--camera-record",
-        type=arguments.OutputFile((".db3",)),
-        default=None,
-        metavar="FILE",
-        help="also write the RealSense camera's frames to FILE (rosbag2 .db3; replay: --camera bag:FILE)",
     )
     p.add_argument(
         "--camera-calibration",

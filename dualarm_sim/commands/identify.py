@@ -65,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
             virtual=args.virtual,
             seed=args.seed,
             camera_spec=args.camera,
+            camera_record=args.camera_record,
             time_scale=args.time_scale,
             preset=args.preset,
             virtual_cell=load_config(args.virtual_cell) if args.virtual_cell else None,

@@ -474,20 +474,30 @@ def test_a_real_cells_camera_with_the_virtual_cell_is_refused_not_ignored(tmp_pa
     assert not (tmp_path / "x.jsonl").exists()  # refused before the rig was built
 
 
-@pytest.mark.parametrize("flags", [["--closed-loop"], ["--self-calibrate", "4"]])
-def test_a_camera_without_depth_is_refused_at_start_by_what_sights_a_gripper(cell, scripted, tmp_path, capsys, flags):
+@pytest.mark.parametrize(
+    ("command", "flags", "stopped"),
+    [
+        ("deploy", ["--policy", "planner", "--closed-loop"], "deploy could not start"),
+        ("deploy", ["--policy", "planner", "--self-calibrate", "4"], "deploy could not start"),
+        ("identify", ["--out", "id"], "identification could not start"),
+    ],
+)
+def test_a_camera_without_depth_is_refused_at_start_by_what_sights_a_gripper(
+    cell, scripted, tmp_path, capsys, monkeypatch, command, flags, stopped
+):
     """An OpenCV camera (here a video file OpenCV plays as one) has no depth: one line, exit 2, before any move."""
     import cv2
 
+    monkeypatch.chdir(tmp_path)
     video = tmp_path / "table.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (cell.camera.width, cell.camera.height))
     for _ in range(5):
         writer.write(np.full((cell.camera.height, cell.camera.width, 3), 90, np.uint8))
     writer.release()
-    argv = ["deploy", "--policy", "planner", "--port", scripted.port, "--camera", f"opencv:{video}", *flags]
-    assert cli.main([*argv, "--log", str(tmp_path / "x.jsonl")]) == 2
+    argv = [command, *flags, "--port", scripted.port, "--camera", f"opencv:{video}"]
+    assert cli.main(argv if command == "identify" else [*argv, "--log", str(tmp_path / "x.jsonl")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "deploy could not start" in err and "nothing was sent" in err
+    assert err.count("\n") == 1 and stopped in err and "nothing was sent" in err
     assert f"--camera opencv:{video} gives no depth" in err
     assert bytes(scripted.raw) == b""  # the port was never opened: no byte reached the controller
 
