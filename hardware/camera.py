@@ -115,7 +115,12 @@ class RealSenseCamera(Camera):
             if bag is not None:
                 if not Path(bag).is_file():
                     raise CameraError(f"--camera bag:{bag}: no such recording")
-                cfg.enable_device_from_file(str(bag), False)  # played once, not looped
+                # Loaded and set to play at the reader's pace before the pipeline starts it: a playback started
+                # in real time drops the frames the reader is late for, from its first frame on.
+                recording = rs.context().load_device(str(bag))
+                self._playback = recording.as_playback()
+                self._playback.set_real_time(False)
+                self._pipeline.set_device(recording)
             elif device is not None:
                 self._pipeline.set_device(device)
             elif serial is not None:
@@ -130,9 +135,6 @@ class RealSenseCamera(Camera):
             raise CameraError(f"{source} cannot stream {what}: {exc}") from None
         try:
             opened = profile.get_device()
-            if bag is not None:
-                self._playback = opened.as_playback()
-                self._playback.set_real_time(False)  # every recorded frame, none dropped for being late
             colour, depth = (_sensor_of(opened, s) for s in (rs.stream.color, rs.stream.depth))
             _set_if_writable(depth, rs.option.depth_units, DEPTH_UNIT_M)
             # m per unit of the z16 frame; a recorder's sensors keep the depth sensor's option, not its class

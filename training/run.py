@@ -119,9 +119,7 @@ def run(settings: RunSettings, cell: CellConfig, progress: Progress = quiet) -> 
     arch = settings.arch
     out = Path(settings.out or f"runs/robust_{arch}-seed{settings.seed}")
     plain_out = out.with_name(f"{out.name}-plain")
-    plain = _run(
-        dataclasses.replace(settings, noise=None, out=plain_out, steps=None, refine_steps=None), cell, progress
-    )
+    plain = _run(dataclasses.replace(settings, noise=None, out=plain_out), cell, progress)
     tuned = _run(
         dataclasses.replace(settings, hyperparams=ROBUST_FINETUNE[arch], init=plain_out, out=out), cell, progress
     )

@@ -84,6 +84,11 @@ class TopCamera:
             self._renderer = None
             self._shown, self._colour, self._depth = b"", None, None
 
+    def __getstate__(self) -> dict:
+        # A GL context belongs to its process and thread and cannot be pickled: a copy (an env sent to a
+        # subprocess) makes its own at its first frame.
+        return {**self.__dict__, "_renderer": None, "_shown": b"", "_colour": None, "_depth": None}
+
 
 _GL = threading.local()  # this thread's GL contexts, one per frame size: kept for the thread's life
 
@@ -169,11 +174,6 @@ def _scene_key(model: mujoco.MjModel, data: mujoco.MjData, camera: int) -> bytes
     lit = (data.light_xpos, data.light_xdir, model.light_diffuse, model.light_ambient, model.light_specular)
     looks = (model.geom_rgba, model.geom_size, model.mat_rgba, model.site_rgba, model.site_size)
     return camera.to_bytes(4, "little") + b"".join(a.tobytes() for a in (*shown, *lit, *looks))
-
-    def __getstate__(self) -> dict:
-        # A GL context belongs to its process and thread and cannot be pickled: a copy (an env sent to a
-        # subprocess) makes its own at its first frame.
-        return {**self.__dict__, "_renderer": None, "_model": None}
 
 
 class CellCamera:

@@ -68,6 +68,8 @@ SPEC = {
     "--calibration": ("input",),
     "--camera-calibration": ("input",),
     "--virtual-cell": ("input",),
+    "--true-cell": ("input",),
+    "--from-log": ("input",),
 }
 SPEC_BY_COMMAND = {
     ("workspace", "--out"): ("file", ".png", ".pdf", ".svg"),
@@ -80,6 +82,7 @@ SPEC_BY_COMMAND = {
     ("fit-sensing", "--out"): ("file", ".toml"),
     ("fit-sensing", "--episodes"): ("count", 10, MAX_EPISODES),
     ("markers", "--out"): ("file", ".pdf", ".png", ".svg"),
+    ("identify", "--poses"): ("count", 3, 200),
 }
 # Checked when the command opens them (each has its own one-line test): a device, a cluster, a name.
 AT_RUN_TIME = {

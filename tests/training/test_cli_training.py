@@ -214,28 +214,8 @@ def test_eval_uses_the_same_tasks_for_every_policy(tmp_path):
     assert random["success_rate"] < 0.5
 
 
-def test_train_and_eval_randomize_run_the_stochastic_mode_and_say_so(tmp_path):
-    out = tmp_path / "noisy"
-    proc = dualarm(
-        "train",
-        "--arch",
-        "b",
-        "--randomize",
-        "--steps",
-        "400",
-        "--refine-steps",
-        "0",
-        "--eval-episodes",
-        "10",
-        "--out",
-        str(out),
-        "--json",
-        cwd=tmp_path,
-    )
-    assert proc.returncode == 0, proc.stderr
-    meta = json.loads((out / "policy.json").read_text())
-    assert meta["noise"]["name"] == "wide_fitted" and meta["noise"]["placement"]["left"]["position_std_mm"] > 0
-    assert meta["evaluation"]["noise"] == "wide_fitted"
+def test_eval_randomize_runs_the_stochastic_mode_and_says_so(tmp_path):
+    # (train --randomize: tests/training/test_robust_training.py)
     runs = [
         dualarm(
             "eval",
