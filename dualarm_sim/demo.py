@@ -6,9 +6,11 @@
 In order: the manipulation spaces and their picture, the planner on a task set of each architecture, the
 shipped arch_b policy on the same tasks, random moves and tasks in the MuJoCo cell, a short `compare` open
 and closed loop, a camera calibration of a mounted-off camera, a short `vision-check`, rendered against
-model sensing, and a camera-guided `deploy` on a virtual cell drawn from the wide preset. What the shipped
-policies, the camera calibration and the deploy need from the training and hardware packages the caller
-passes in (`policies`, `calibrate_camera`, `deploy_virtual`), so this module imports neither; each part's
+model sensing, a camera-guided `deploy` on a virtual cell drawn from the wide preset, and the real cell's
+bring-up on a virtual one: `doctor`'s checklist, then `identify` of a wide cell scored against its truth.
+What the shipped policies, the camera calibration, the deploy and the bring-up need from the training and
+hardware packages the caller passes in (`policies`, `calibrate_camera`, `deploy_virtual`, `bring_up`), so
+this module imports neither; each part's
 figures go to `show(part, figures)` as they come, and all of them into demo.json.
 """
 
@@ -39,6 +41,8 @@ CAMERA_MARKS = 9
 CameraCalibration = Callable[[CellConfig, np.ndarray, Path, str], tuple[np.ndarray, float, int]]
 # deploy_virtual(config, policy, episodes, seed, log file) -> deploy's summary, on a virtual `wide` cell, guided
 VirtualDeploy = Callable[[CellConfig, TrainedPolicy, int, int, Path], dict]
+# bring_up(config, poses per arm, seed, folder for identify's files) -> {"doctor": ..., "identify": ...}
+BringUp = Callable[[CellConfig, int, int, Path], dict]
 Show = Callable[[str, Any], None]
 
 
@@ -54,6 +58,7 @@ class DemoSettings:
     compare_episodes: int = 3
     vision_poses: int = 10
     deploy_episodes: int = 2
+    identify_poses: int = 6
 
 
 def _ignore(part: str, figures: Any) -> None:
@@ -69,10 +74,11 @@ def run(
     progress: Progress = quiet,
     show: Show = _ignore,
     deploy_virtual: VirtualDeploy | None = None,
+    bring_up: BringUp | None = None,
 ) -> dict:
     """Every part in turn; returns (and writes to out/demo.json) their figures. `policies`: the shipped
-    policies by name (SHIPPED; a missing one is skipped); `calibrate_camera`, `deploy_virtual`: None skips
-    the camera part, the deploy part."""
+    policies by name (SHIPPED; a missing one is skipped); `calibrate_camera`, `deploy_virtual`, `bring_up`:
+    None skips the camera part, the deploy part, the bring-up part."""
     from dualarm_sim.plots import workspace_figure
     from dualarm_sim.workspace import workspace_for
 
@@ -94,10 +100,11 @@ def run(
         "vision": _vision(config, s, out, progress, show),
         "sensing": _sensing(config, s, policies.get("arch_b_randomized"), progress, show),
         "deploy": _deploy(config, s, out, policies.get("arch_b_randomized"), deploy_virtual, show),
+        "bring_up": _bring_up(config, s, out, bring_up, show),
     }
     path = out / "demo.json"
     path.write_text(json.dumps(results, indent=2))
-    parts = (results["camera"], results["vision"], results["deploy"])
+    parts = (results["camera"], results["vision"], results["deploy"], results["bring_up"])
     return {**results, "files": [str(picture), *(part["file"] for part in parts if part), str(path)]}
 
 
@@ -261,3 +268,13 @@ def _deploy(
     figures = {k: summary[k] for k in ("episodes", "success_rate", "mean_moves", "wall_time_s", "seed")}
     show("deploy", figures)
     return {**figures, "file": str(log)}
+
+
+def _bring_up(config: CellConfig, s: DemoSettings, out: Path, bring_up: BringUp | None, show: Show) -> dict:
+    """The real cell's first steps on a virtual one: the bring-up checklist, then the cell identified (a wide
+    cell of seed + 1, `identify_poses` poses per arm), its fit scored against the drawn truth."""
+    if bring_up is None:
+        return {}
+    figures = bring_up(config, s.identify_poses, s.seed + 1, out / "identify")
+    show("bring_up", figures)
+    return {**figures, "file": str(out / "identify" / "cell.toml")}

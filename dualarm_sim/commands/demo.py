@@ -25,6 +25,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--physics-episodes", type=flags.EPISODES, default=10, help="tasks run in the MuJoCo cell")
     p.add_argument("--compare-episodes", type=flags.EPISODES, default=3, help="tasks of the closing `compare`")
     p.add_argument("--vision-poses", type=flags.EPISODES, default=10, help="scenes of the closing `vision-check`")
+    p.add_argument(
+        "--identify-poses",
+        type=arguments.Count(3, 200),
+        default=6,
+        help="poses per arm of the bring-up's `identify` (default 6)",
+    )
     p.set_defaults(func=run)
 
 
@@ -40,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
         args.physics_episodes,
         args.compare_episodes,
         args.vision_poses,
+        identify_poses=args.identify_poses,
     )
     results = demo.run(
         config,
@@ -50,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
         progress.for_args(args),
         functools.partial(show_part, settings),
         demo_hardware.deploy_virtual,
+        demo_hardware.bring_up,
     )
     tables.show(demo_summary.table(results, settings))
     return 0
@@ -113,6 +121,14 @@ def show_part(s: Any, part: str, figures: Any) -> None:
                 f"{mode} {100 * r['success_rate']:.0f} % at {r['wall_s_per_move']:.2f} s per move"
                 for mode, r in figures.items()
             )
+        )
+    elif part == "bring_up":
+        doctor, found = figures["doctor"], figures["identify"]
+        out.print(
+            f"[bold]Bring-up[/] on a virtual cell: doctor {doctor['passed']}/{doctor['checks']} checks pass; "
+            f"identify ({found['poses']} poses an arm, a {found['preset']} cell): servo zeros within "
+            f"{found['servo_zero_error_deg_max']:.2f} deg, links and bases within "
+            f"{found['length_error_mm_max']:.2f} mm of the drawn cell, {found['cell_time_s']:.0f} s of cell time"
         )
     elif part == "deploy":
         out.print(

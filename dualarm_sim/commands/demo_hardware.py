@@ -1,4 +1,4 @@
-"""The demo's parts that run the hardware package on the virtual cell: camera calibration and a deploy."""
+"""The demo's parts that run the hardware package on the virtual cell: camera calibration, a deploy, bring-up."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from dualarm_sim.config import CellConfig
+from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.physics import headless_rendering
 
 DEPLOY_PRESET = "wide"
@@ -48,3 +48,31 @@ def deploy_virtual(config: CellConfig, policy: Any, episodes: int, seed: int, lo
         echo=lambda _: None,
         notes={"policy": "arch_b_randomized (demo)"},
     )
+
+
+def bring_up(config: CellConfig, poses: int, seed: int, out: Path) -> dict:
+    """`dualarm doctor --virtual`, then `dualarm identify --virtual --preset wide --seed SEED --poses POSES`
+    into `out`, quietly: the checks passed, and the fit's errors against the drawn cell (scoring only)."""
+    headless_rendering()
+    from hardware.deploy import DeploySettings
+    from hardware.doctor import DoctorSettings, diagnose
+    from hardware.identify import identify_cell
+
+    report = diagnose(config, DoctorSettings(virtual=True))
+    settings = DeploySettings(virtual=True, seed=seed, time_scale=DEPLOY_TIME_SCALE, preset=DEPLOY_PRESET)
+    found = identify_cell(config, settings, out, poses, echo=lambda _: None)
+    fitted, truth = found["fitted"], found["truth"]
+    zeros = [f"{side}.servo_zero_deg.{joint}" for side in ARMS for joint in ("base", "shoulder", "elbow")]
+    lengths = ["humerus_mm", "forearm_mm", *(f"{side}.base_{axis}_mm" for side in ARMS for axis in "xy")]
+    return {
+        "doctor": {"passed": sum(c.passed for c in report.checks), "checks": len(report.checks), "ok": report.ok},
+        "identify": {
+            "preset": DEPLOY_PRESET,
+            "seed": seed,
+            "poses": poses,
+            "servo_zero_error_deg_max": round(max(abs(fitted[k] - truth[k]) for k in zeros), 3),
+            "length_error_mm_max": round(max(abs(fitted[k] - truth[k]) for k in lengths), 3),
+            "cell_time_s": found["cell_time_s"],
+            "wall_time_s": found["wall_time_s"],
+        },
+    }

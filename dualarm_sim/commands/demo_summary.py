@@ -94,7 +94,7 @@ def _perception(results: dict, s: Any) -> Rows:
 
 
 def _deploy_and_files(results: dict) -> Rows:
-    """The virtual deploy's run, and every file the demo wrote."""
+    """The virtual deploy's run, the bring-up, and every file the demo wrote."""
     rows = []
     if results["deploy"]:
         d = results["deploy"]
@@ -102,6 +102,16 @@ def _deploy_and_files(results: dict) -> Rows:
             (
                 f"deploy --virtual --preset wide --closed-loop: arch_b_randomized ({d['episodes']} tasks)",
                 f"{100 * d['success_rate']:.0f} %, {d['mean_moves']:.2f} moves",
+            )
+        )
+    if results["bring_up"]:
+        doctor, found = results["bring_up"]["doctor"], results["bring_up"]["identify"]
+        rows.append(("doctor --virtual: checks passed", f"{doctor['passed']} / {doctor['checks']}"))
+        rows.append(
+            (
+                f"identify --virtual ({found['preset']} seed {found['seed']}, {found['poses']} poses an arm): "
+                "servo zero / length error, max",
+                f"{found['servo_zero_error_deg_max']:.2f} deg / {found['length_error_mm_max']:.2f} mm",
             )
         )
     return rows + [("file", f) for f in results["files"]]

@@ -179,6 +179,8 @@ def test_demo_on_tiny_counts_measures_and_writes_what_it_says(tmp_path):
         "1",
         "--vision-poses",
         "2",
+        "--identify-poses",
+        "3",
         "--out",
         "d",
         cwd=tmp_path,
@@ -192,4 +194,9 @@ def test_demo_on_tiny_counts_measures_and_writes_what_it_says(tmp_path):
     assert out["camera"]["found_mm"] == pytest.approx(out["camera"]["offset_mm"], abs=1.5)
     assert (tmp_path / "d" / "camera.toml").is_file() and (tmp_path / "d" / "workspace.png").is_file()
     assert out["vision"]["poses"] == 2 and (tmp_path / "d" / "vision_check.png").is_file()
+    # The bring-up: every doctor check passes on the virtual cell, and identify finds the drawn cell's zeros.
+    bring_up = out["bring_up"]
+    assert bring_up["doctor"]["ok"] and bring_up["doctor"]["passed"] == bring_up["doctor"]["checks"]
+    assert bring_up["identify"]["poses"] == 3 and bring_up["identify"]["servo_zero_error_deg_max"] < 2.0
+    assert (tmp_path / "d" / "identify" / "cell.toml").is_file()
     assert "dualarm demo: what was measured and written" in proc.stdout

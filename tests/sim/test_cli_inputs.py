@@ -83,6 +83,7 @@ SPEC_BY_COMMAND = {
     ("fit-sensing", "--episodes"): ("count", 10, MAX_EPISODES),
     ("markers", "--out"): ("file", ".pdf", ".png", ".svg"),
     ("identify", "--poses"): ("count", 3, 200),
+    ("demo", "--identify-poses"): ("count", 3, 200),
 }
 # Checked when the command opens them (each has its own one-line test): a device, a cluster, a name.
 AT_RUN_TIME = {
