@@ -209,26 +209,19 @@ def _episode(
                 on_step(env, action, reward, info)
             steps += 1
             done = terminated or truncated
-    except PhysicsError:
-        if settings.randomize is None:
+    except (PhysicsError, VisionError) as exc:
+        unstable = isinstance(exc, PhysicsError)
+        if unstable and settings.randomize is None:
             raise  # the nominal cell must be stable: that is a bug to see, not a statistic
-        # A variation at the edge of its ranges can make MuJoCo diverge; it is reported, not hidden.
+        # A variation at the edge of its ranges can make MuJoCo diverge: reported, not hidden. A block (or the
+        # goal card at the start) not seen: where the real cell's run stops.
         return Episode(
             "nf",
             info["moves"],
             steps,
             np.pi,
-            unstable=True,
-            wall_s=time.perf_counter() - started,
-            sensing=_looks(env),
-        )
-    except VisionError:  # the block, or the goal card at the start, not seen: where the real cell's run stops
-        return Episode(
-            "nf",
-            info["moves"],
-            steps,
-            np.pi,
-            vision_fault=True,
+            unstable=unstable,
+            vision_fault=not unstable,
             wall_s=time.perf_counter() - started,
             sensing=_looks(env),
         )

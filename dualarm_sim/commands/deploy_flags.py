@@ -126,13 +126,7 @@ def devices(p: argparse.ArgumentParser) -> None:
         "--self-calibrate); with --virtual, realsense streams the rendered frames through librealsense's "
         "software D435",
     )
-    p.add_argument(
-        "--camera-calibration",
-        type=arguments.InputFile("camera calibration"),
-        default=None,
-        metavar="FILE",
-        help="the camera as `dualarm calibrate-camera` measured it (default: cell.toml [camera])",
-    )
+    camera_calibration(p)
     p.add_argument(
         "--calibration",
         type=arguments.InputFile("servo calibration"),
@@ -141,6 +135,17 @@ def devices(p: argparse.ArgumentParser) -> None:
         help="servo calibration (default: hardware/calibration/nominal.toml)",
     )
     p.add_argument("--baud", type=arguments.baud, default=None, help="the SSC-32's baud rate (default 9600)")
+
+
+def camera_calibration(p: argparse.ArgumentParser) -> None:
+    """The camera calibration file vision measures through."""
+    p.add_argument(
+        "--camera-calibration",
+        type=arguments.InputFile("camera calibration"),
+        default=None,
+        metavar="FILE",
+        help="the camera as `dualarm calibrate-camera` measured it (default: cell.toml [camera])",
+    )
 
 
 def clock(p: argparse.ArgumentParser) -> None:

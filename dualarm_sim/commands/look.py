@@ -6,7 +6,7 @@ import argparse
 from typing import Any
 
 from dualarm_sim import arguments
-from dualarm_sim.commands import flags, tables
+from dualarm_sim.commands import deploy_flags, flags, tables
 from dualarm_sim.config import load_config
 
 
@@ -29,13 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="how many frames to look at (default: a recording's all, a live camera's one)",
     )
-    p.add_argument(
-        "--camera-calibration",
-        type=arguments.InputFile("camera calibration"),
-        default=None,
-        metavar="FILE",
-        help="the camera as `dualarm calibrate-camera` measured it (default: cell.toml [camera])",
-    )
+    deploy_flags.camera_calibration(p)
     p.set_defaults(func=run)
 
 

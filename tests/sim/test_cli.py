@@ -5,12 +5,9 @@ import subprocess
 import sys
 
 import pytest
+from cli_process import dualarm
 
 from dualarm_sim.config import DEFAULT_CELL_PATH
-
-
-def dualarm(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "dualarm_sim.cli", *args], capture_output=True, text=True, cwd=cwd)
 
 
 def test_workspace_json_gives_the_four_sizes_and_writes_the_picture(tmp_path):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import dualarm
 from PIL import Image
 from rrd_file import Rrd
 from scipy.spatial.transform import Rotation
@@ -294,12 +295,8 @@ def test_kinematic_recording_logs_the_block_pose_per_step(cell, tmp_path):
 # -- the CLI ------------------------------------------------------------------------------------------
 
 
-def _dualarm(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "dualarm_sim.cli", *args], capture_output=True, text=True, cwd=cwd)
-
-
 def test_record_cli_writes_a_recording_rerun_verifies(tmp_path):
-    proc = _dualarm(
+    proc = dualarm(
         "record",
         "--policy",
         "planner",
@@ -454,7 +451,7 @@ def test_the_looks_overlays_sit_on_the_pixels_the_detectors_find_in_the_frame_re
 
 @pytest.mark.physics
 def test_record_closed_loop_holds_the_believed_block_beside_the_true_one(tmp_path):
-    proc = _dualarm(
+    proc = dualarm(
         "record",
         "--policy",
         "planner",

@@ -1,27 +1,15 @@
 """`dualarm train` and `dualarm eval` as a user runs them."""
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from contextlib import contextmanager
 
 import pytest
+from cli_process import dualarm
 
 from dualarm_sim.config import ASSETS_DIR
 
 CHECKPOINTS = ASSETS_DIR.parent / "checkpoints"
-
-
-def dualarm(*args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "dualarm_sim.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
 
 
 @pytest.fixture(scope="module")

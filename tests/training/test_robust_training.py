@@ -1,11 +1,9 @@
 """`dualarm train --randomize`: the robust recipe, and that what it makes beats plain training on its own noise."""
 
 import json
-import os
-import subprocess
-import sys
 
 import pytest
+from cli_process import dualarm
 
 from dualarm_sim.config import ASSETS_DIR
 from dualarm_sim.evaluation import EvalSettings, run_tasks
@@ -13,16 +11,6 @@ from dualarm_sim.noise import load_noise_profile
 
 CHECKPOINTS = ASSETS_DIR.parent / "checkpoints"
 HELD_OUT = 4242  # a task seed no training run or shipped figure drew from
-
-
-def dualarm(*args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "dualarm_sim.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
 
 
 def success(checkpoint, cell, noise, episodes=1000):
