@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from dualarm_sim.config import CHECKPOINTS_DIR, CellConfig
-from dualarm_sim.evaluation import CompareSettings, EvalSettings, compare, run_tasks
-from dualarm_sim.planner import DEFAULT_MAX_MOVES, PlannerPolicy, statistics
+from dualarm_sim.evaluation import CompareSettings, EvalSettings, compare, planner_statistics, run_tasks
+from dualarm_sim.planner import DEFAULT_MAX_MOVES, PlannerPolicy
 from dualarm_sim.policies import TrainedPolicy, trained
 from dualarm_sim.progress import Progress, quiet
 
@@ -88,7 +88,7 @@ def run(
     picture = workspace_figure(ws, config, out / "workspace.png")
     show("workspace", sizes)
     s = settings
-    planner = [statistics(config, arch, s.episodes, s.seed, s.max_moves, progress) for arch in ("a", "b")]
+    planner = [planner_statistics(config, arch, s.episodes, s.seed, s.max_moves, progress) for arch in ("a", "b")]
     show("planner", planner)
     results: dict[str, Any] = {
         "workspace": sizes,

@@ -1,14 +1,15 @@
 """Run a policy over a fixed task set in the kinematic or the physics envs and summarise what happened.
 
-The Python API of `dualarm eval`, `compare`, `sweep` and `record`: `EvalSettings` says where and how a task
-set is played, `run_tasks` plays it, `evaluate_policy` adds the planner's optimum and the plots, `compare`
-plays one policy in every env side by side, `sweep` across one randomization parameter's values, `record`
-into a Rerun file.
+The Python API of `dualarm eval`, `compare`, `sweep`, `record` and `plan --episodes`: `EvalSettings` says
+where and how a task set is played, `run_tasks` plays it, `planner_statistics` plays the planner,
+`evaluate_policy` adds the planner's optimum and the plots, `compare` plays one policy in every env side by
+side, `sweep` across one randomization parameter's values, `record` into a Rerun file.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -23,6 +24,7 @@ from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
 from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import DualarmError, PhysicsError
 from dualarm_sim.perception.block import VisionError
+from dualarm_sim.planner import DEFAULT_MAX_MOVES, PlannerPolicy
 from dualarm_sim.progress import Progress, quiet
 from dualarm_sim.threads import use_inference_threads
 
@@ -31,12 +33,9 @@ if TYPE_CHECKING:
 
     from dualarm_sim.config import CellConfig
     from dualarm_sim.noise import NoiseProfile
-    from dualarm_sim.policies import Choice
+    from dualarm_sim.policies import Choice, Policy, PolicyFactory
     from dualarm_sim.randomization import Preset
     from dualarm_sim.recording import Recording, RecordingSummary
-
-Policy = Callable[[np.ndarray, dict], int]  # (observation, info) -> action
-PolicyFactory = Callable[[HandoverEnv], Policy]
 
 
 @dataclass(frozen=True)
@@ -486,6 +485,27 @@ def run_tasks(
         )
 
 
+def planner_statistics(
+    config: CellConfig,
+    arch: str,
+    episodes: int,
+    seed: int,
+    max_moves: int = DEFAULT_MAX_MOVES,
+    progress: Progress = quiet,
+) -> dict:
+    """The planner as a closed-loop policy on the fixed task set of (arch, seed, episodes), in the kinematic env."""
+    result = run_tasks(
+        functools.partial(PlannerPolicy, max_moves=max_moves),
+        arch,
+        config,
+        seed,
+        episodes,
+        label=f"planner, architecture {arch}",
+        progress=progress,
+    )
+    return {"arch": arch, "seed": seed, "max_moves": max_moves, **result.summary()}
+
+
 def open_recording(
     path: Path,
     config: CellConfig,
@@ -533,8 +553,6 @@ def evaluate_policy(
 ) -> Report:
     """A policy on a fixed task set, the planner on the same tasks (`with_optimum`), the moves and outcome
     plots in `out`; `record`: a Rerun recording of the policy's episodes."""
-    from dualarm_sim.planner import PlannerPolicy
-
     world = settings.describe()
     recording = (
         open_recording(

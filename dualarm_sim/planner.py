@@ -32,7 +32,6 @@ from dualarm_sim.config import ARMS
 from dualarm_sim.dynamics import Rules, Site, at_points, carry
 from dualarm_sim.errors import UnreachableError
 from dualarm_sim.kinematics import wrap
-from dualarm_sim.progress import Progress, quiet
 from dualarm_sim.workspace import Workspace, grid_point, workspace_for
 
 if TYPE_CHECKING:
@@ -297,26 +296,3 @@ def query(config: CellConfig, start: Pose, goal: Pose, arch: str = "b", max_move
             }
         )
     return {"found": True, "moves": rows, "n_moves": plan.n_moves, "orientation_error_deg": math.degrees(plan.error)}
-
-
-def statistics(
-    config: CellConfig,
-    arch: str,
-    episodes: int,
-    seed: int,
-    max_moves: int = DEFAULT_MAX_MOVES,
-    progress: Progress = quiet,
-) -> dict:
-    """The planner as a closed-loop policy on the fixed task set of (arch, seed, episodes), in the kinematic env."""
-    from dualarm_sim.evaluation import run_tasks
-
-    result = run_tasks(
-        functools.partial(PlannerPolicy, max_moves=max_moves),
-        arch,
-        config,
-        seed,
-        episodes,
-        label=f"planner, architecture {arch}",
-        progress=progress,
-    )
-    return {"arch": arch, "seed": seed, "max_moves": max_moves, **result.summary()}

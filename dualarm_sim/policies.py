@@ -21,9 +21,10 @@ from dualarm_sim.errors import DualarmError
 if TYPE_CHECKING:
     from dualarm_sim.config import CellConfig
     from dualarm_sim.envs.handover import HandoverEnv
-    from dualarm_sim.evaluation import Policy, PolicyFactory
 
 BUILT_IN = ("planner", "random")
+Policy = Callable[[np.ndarray, dict], int]  # (observation, info) -> action
+PolicyFactory = Callable[["HandoverEnv"], Policy]  # one policy per env, picklable for worker processes
 
 
 class TrainedPolicy(Protocol):

@@ -25,7 +25,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim import planner
+    from dualarm_sim import evaluation, planner
 
     if args.start or args.goal:
         if not (args.start and args.goal):
@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             tables.show(evaluation_tables.plan_query(result))
         return 0
-    summary = planner.statistics(
+    summary = evaluation.planner_statistics(
         load_config(args.cell), args.arch, args.episodes, args.seed, args.max_moves, progress.for_args(args)
     )
     if args.json:
