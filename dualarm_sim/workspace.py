@@ -216,37 +216,6 @@ def unusable(ws: Workspace) -> str | None:
     )
 
 
-@dataclass(frozen=True)
-class Survey:
-    """What `dualarm workspace` shows: the spaces, why they are unusable (None: usable), the share of M'
-    where the camera sees a block whole, the picture written, and the warnings for the user."""
-
-    ws: Workspace
-    problem: str | None
-    camera_sees: float
-    picture: Path
-    warnings: list[str]
-
-
-def survey(config: CellConfig, picture: Path) -> Survey:
-    """The cell's spaces (computed even when too small for a task: this is how one sees why), their picture,
-    and what the camera sees of them."""
-    from dualarm_sim.perception.camera_model import camera_coverage
-    from dualarm_sim.plots import workspace_figure
-
-    ws = load_or_compute(config)
-    problem = unusable(ws)
-    warnings = [f"{problem}; plan, eval, train and deploy refuse this cell"] if problem else []
-    written = workspace_figure(ws, config, picture)
-    seen = camera_coverage(ws, config)
-    if seen < 1.0:
-        warnings.append(
-            f"the camera sees a block whole at only {100 * seen:.1f} % of M'; elsewhere the controller "
-            f"cannot see it: mount it higher (cell.toml [camera] position)"
-        )
-    return Survey(ws, problem, seen, written, warnings)
-
-
 def grid_point(ws: Workspace, xy: np.ndarray, what: str) -> int:
     """The index of the point of M' at `xy` (m); UnreachableError naming `what` and the nearest point if none."""
     index = int(ws.index_of(xy))
