@@ -19,14 +19,14 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import mujoco
 import numpy as np
 from numpy.typing import ArrayLike
 
 from dualarm_sim import moves
-from dualarm_sim.cell import Cell, Move
+from dualarm_sim.cell import Cell, Move, Senses
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import PhysicsError
 from dualarm_sim.kinematics import wrap
@@ -36,7 +36,6 @@ from dualarm_sim.randomization import Variation, apply_to_model, true_config
 
 if TYPE_CHECKING:
     from dualarm_sim.perception.eye import Look
-    from dualarm_sim.physics.sensing import SimulatedSenses
 
 MAX_SPEED = 1000.0  # m/s or rad/s: a diverging integration passes it within steps; a 7 g block flicked
 # out of a pinch can spin at ~100 rad/s without anything being wrong
@@ -49,6 +48,16 @@ MAX_SETTLE = 0.6  # s
 MIN_TIMESTEP = 0.25e-3  # s: a move that diverges even at this step is reported, not retried
 CHECK_EVERY = 50  # steps between stability checks inside a segment
 FALLEN_TILT = math.radians(30.0)  # a block tilted this far lies on its side: no gripper can take it again
+
+
+class NoisySenses(Senses, Protocol):
+    """What a PhysicsCell looks by (`physics.sensing`'s senses, which build on this module): the cell
+    interface's senses and the generator their noise is drawn from, which a move run again restores."""
+
+    @property
+    def rng(self) -> np.random.Generator: ...
+
+    def close(self) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -112,7 +121,7 @@ class PhysicsCell(Cell):
         # f(data) after every mj_step, for a recorder's frames (recording.py); None: no cost
         self.on_step: Callable[[mujoco.MjData], None] | None = None
         self.on_look: Callable[[Look], None] | None = None  # f(look) after every look of rendered senses
-        self.senses: SimulatedSenses | None = None  # the rendered camera's, or the fitted model's
+        self.senses: NoisySenses | None = None  # the rendered camera's, or the fitted model's
         self._carry: _Carry | None = None  # set while a move runs
 
     def copy_model(self) -> mujoco.MjModel:
