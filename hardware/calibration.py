@@ -168,6 +168,14 @@ class Calibration:
         gap = float(cal.gripper.fraction_of(grip) * self.gripper_opening) if grip else None
         return q, gap
 
+    def driver_config(self, port: str, joint_speed: float, **options: Any) -> SSC32Config:
+        """The SSC-32 driver's config for the cell's channels, with this calibration's limits (`channel_limits`).
+
+        `joint_speed` (rad/s) is the fastest any joint may turn, typically the simulated servos'
+        speed (cell.toml [physics.servo] speed_deg_s), so the real cell moves as the simulated one.
+        """
+        return SSC32Config(port=port, limits=self.channel_limits(joint_speed), **options)
+
     def channel_limits(self, joint_speed: float) -> dict[int, ChannelLimits]:
         """The driver's safety limits: calibrated pulse range, and the speed (us/s) of `joint_speed` rad/s.
 

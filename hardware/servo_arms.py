@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike
 
 from dualarm_sim.config import CellConfig
 from hardware.calibration import Calibration, load_calibration
-from hardware.ssc32 import SSC32, GroupMove, SSC32Config
+from hardware.ssc32 import SSC32, GroupMove
 
 
 class ServoArms:
@@ -35,7 +35,7 @@ class ServoArms:
         self.calibration = calibration if calibration is not None else load_calibration(config)
         # The simulated servos' speed by default: the real cell then moves as the one the policy was checked in.
         speed = config.physics.servo.speed if joint_speed is None else joint_speed
-        self.driver = SSC32(SSC32Config.for_cell(port, self.calibration, speed, **options))
+        self.driver = SSC32(self.calibration.driver_config(port, speed, **options))
 
     def connect(self) -> None:
         self.driver.connect()

@@ -60,7 +60,6 @@ from hardware.errors import (
 
 if TYPE_CHECKING:
     from dualarm_sim.config import CellConfig
-    from hardware.calibration import Calibration
 
 T = TypeVar("T")
 
@@ -95,15 +94,6 @@ class SSC32Config:
     retries: int = 2  # extra tries of a query after a missing or garbled reply
     poll_interval: float = 0.01  # s between Q polls while waiting for a move
     move_margin: float = 1.0  # s past a move's time before `wait` gives up
-
-    @classmethod
-    def for_cell(cls, port: str, calibration: Calibration, joint_speed: float, **options: Any) -> SSC32Config:
-        """The cell's channels with a calibration's pulse limits (hardware.calibration.Calibration).
-
-        `joint_speed` (rad/s) is the fastest any joint may turn, typically the simulated servos'
-        speed (cell.toml [physics.servo] speed_deg_s), so the real cell moves as the simulated one.
-        """
-        return cls(port=port, limits=calibration.channel_limits(joint_speed), **options)
 
     @classmethod
     def for_calibration(cls, port: str, cell: CellConfig, **options: Any) -> SSC32Config:

@@ -163,7 +163,7 @@ def cell_on_a_pty(cell):
     calibration = load_calibration(cell)
     peer = ScriptedSSC32()
     peer.pulses = dict.fromkeys((*cell.servos.channels.left, *cell.servos.channels.right), 1500)
-    driver = SSC32(SSC32Config.for_cell(peer.port, calibration, cell.physics.servo.speed, reply_timeout=0.05))
+    driver = SSC32(calibration.driver_config(peer.port, cell.physics.servo.speed, reply_timeout=0.05))
     driver.connect()
     yield peer, driver, calibration
     driver.disconnect()

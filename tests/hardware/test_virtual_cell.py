@@ -17,7 +17,7 @@ from dualarm_sim.physics.servo import ArmServos
 from hardware.calibration import load_calibration
 from hardware.errors import GarbledReplyError, NoReplyError, PortBusyError, PortLostError
 from hardware.servo_arms import ServoArms
-from hardware.ssc32 import SSC32, SSC32Config
+from hardware.ssc32 import SSC32
 from hardware.virtual_cell import VirtualSSC32
 
 pytestmark = pytest.mark.physics
@@ -37,9 +37,7 @@ def rig(deadband_cell):
     """The virtual SSC-32 and a driver connected to it, both arms' servos homed to their park pulses."""
     calibration = load_calibration(deadband_cell)
     with VirtualSSC32(deadband_cell, calibration) as virtual:
-        driver = SSC32(
-            SSC32Config.for_cell(virtual.port, calibration, deadband_cell.physics.servo.speed, reply_timeout=0.05)
-        )
+        driver = SSC32(calibration.driver_config(virtual.port, deadband_cell.physics.servo.speed, reply_timeout=0.05))
         driver.connect()
         assert all(driver.position(ch) is None for ch in driver.config.limits)  # powered up: no pulses
         for arm in (0, 1):
@@ -183,7 +181,7 @@ def test_a_single_bad_reply_is_retried_away(rig):
 def test_the_port_closing_mid_move_is_a_port_lost_error(cell):
     calibration = load_calibration(cell)
     with VirtualSSC32(cell, calibration) as virtual:
-        driver = SSC32(SSC32Config.for_cell(virtual.port, calibration, cell.physics.servo.speed, reply_timeout=0.05))
+        driver = SSC32(calibration.driver_config(virtual.port, cell.physics.servo.speed, reply_timeout=0.05))
         driver.connect()
         parked = calibration.pulses(0, virtual.physics.servos[0].output)
         driver.home(parked)
