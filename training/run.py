@@ -9,10 +9,14 @@ run that fails there keeps them; the folder becomes `out` only when everything i
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import torch
 
 from dualarm_sim.config import CellConfig
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
@@ -20,11 +24,13 @@ from dualarm_sim.errors import DualarmError
 from dualarm_sim.evaluation import EvalSettings, run_tasks
 from dualarm_sim.noise import NoiseProfile
 from dualarm_sim.progress import Progress, quiet
+from training.arms import train_arms
 from training.curves import training_curves
 from training.hyperparams import HyperParams, load_hyperparams
 from training.policy import DQNPolicy, save_checkpoint
 from training.run_folder import run_folder
-from training.train import metadata, pick_device, run_training, stages, total_env_steps
+from training.train import History, metadata, pick_device, stages, total_env_steps, train_network
+from training.train import Progress as TrainingProgress  # a step count and figures; dualarm_sim's is a bar
 
 EVAL_SEED = 12_345  # the evaluation tasks written into policy.json; no training run draws from it
 FILES = ("policy.pt", "policy.json", "log.csv", "curves.png")
@@ -175,6 +181,65 @@ def _run(settings: RunSettings, cell: CellConfig, progress: Progress) -> Trainin
         save(summary)
         training_curves(history, work / "curves.png", f"{hp.name}, seed {settings.seed}")
     return TrainingRun(hp, out, wall, total, plan, summary)
+
+
+def run_training(
+    hp: HyperParams,
+    cell: CellConfig,
+    seed: int,
+    device: torch.device,
+    out: Path,
+    progress: TrainingProgress | None = None,
+    noise: NoiseProfile | None = None,
+    init: dict[str, torch.nn.Module] | None = None,
+) -> tuple[dict, History, float]:
+    """Train every network of `hp` and write log.csv; returns (networks, history, wall seconds).
+
+    `init`: trained networks by name ('left'/'right' or 'policy') to start from."""
+    init = init or {}
+    out.mkdir(parents=True, exist_ok=True)
+    history = History()
+    t0 = time.perf_counter()
+    fields = [
+        "step",
+        "stage",
+        "policy",
+        "epsilon",
+        "mean_return",
+        "mean_moves",
+        "success_rate",
+        "loss",
+        "updates",
+        "greedy_success",
+        "greedy_moves",
+        "wall_s",
+    ]
+    with open(out / "log.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer.writeheader()
+
+        def write(row: dict) -> None:
+            writer.writerow(row)
+            fh.flush()  # a run stopped early keeps its log
+
+        if hp.arch == "a":
+            networks = train_arms(hp, cell, seed, device, history, progress, write, noise, init)
+        else:
+            networks = {
+                "policy": train_network(
+                    hp,
+                    cell,
+                    seed,
+                    device,
+                    history,
+                    None,
+                    progress,
+                    csv_writer=write,
+                    noise=noise,
+                    init=init.get("policy"),
+                ).q
+            }
+    return networks, history, time.perf_counter() - t0
 
 
 def _probe_env(hp: HyperParams, cell: CellConfig) -> HandoverEnv:

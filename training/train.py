@@ -1,7 +1,9 @@
-"""Training a config's networks: the stages, the batched env, the replay and log.csv (with its greedy checks).
+"""Training one of a config's networks: the stages, the batched env, the replay and log.csv's rows (with their
+greedy checks).
 
-The checkpoint, its evaluation and the curves are `training.run`'s (`dualarm train` calls it); this module
-returns the trained networks and the metadata that goes beside them.
+Architecture a's two networks side by side are `training.arms`'; log.csv, the checkpoint, its evaluation and
+the curves are `training.run`'s (`dualarm train` calls it). This module returns a trained network and the
+metadata that goes beside a checkpoint.
 
 Architecture b with pretraining runs the paper's three stages (IV-B2):
   1. the final head alone on the one-step env (goal = start), choosing only
@@ -14,7 +16,6 @@ trains one network per final arm, each through the same stages.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 import subprocess
@@ -372,67 +373,6 @@ def pick_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise DualarmError("--device cuda: no CUDA device is available here (use auto or cpu)")
     return torch.device(name)
-
-
-def run_training(
-    hp: HyperParams,
-    cell: CellConfig,
-    seed: int,
-    device: torch.device,
-    out: Path,
-    progress: Progress | None = None,
-    noise: NoiseProfile | None = None,
-    init: dict[str, torch.nn.Module] | None = None,
-) -> tuple[dict, History, float]:
-    """Train every network of `hp` and write log.csv; returns (networks, history, wall seconds).
-
-    `init`: trained networks by name ('left'/'right' or 'policy') to start from."""
-    init = init or {}
-    out.mkdir(parents=True, exist_ok=True)
-    history = History()
-    t0 = time.perf_counter()
-    fields = [
-        "step",
-        "stage",
-        "policy",
-        "epsilon",
-        "mean_return",
-        "mean_moves",
-        "success_rate",
-        "loss",
-        "updates",
-        "greedy_success",
-        "greedy_moves",
-        "wall_s",
-    ]
-    with open(out / "log.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=fields)
-        writer.writeheader()
-
-        def write(row: dict) -> None:
-            writer.writerow(row)
-            fh.flush()  # a run stopped early keeps its log
-
-        if hp.arch == "a":
-            from training.arms import train_arms  # here: arms builds on this module's train_network
-
-            networks = train_arms(hp, cell, seed, device, history, progress, write, noise, init)
-        else:
-            networks = {
-                "policy": train_network(
-                    hp,
-                    cell,
-                    seed,
-                    device,
-                    history,
-                    None,
-                    progress,
-                    csv_writer=write,
-                    noise=noise,
-                    init=init.get("policy"),
-                ).q
-            }
-    return networks, history, time.perf_counter() - t0
 
 
 def metadata(
