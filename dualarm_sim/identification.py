@@ -40,6 +40,11 @@ PITCH = math.radians(35.0)  # the gripper pitched and rolled up to this far off 
 ROLL = math.radians(30.0)
 KEEP_CLEAR = 0.06  # m: no pose over the block's spot closer than this
 SIGHT_STILL = 0.2  # s held still before a sighting (the camera's frames)
+# The servos' stiffness as a spread: the HS-422's stall torque varies about +-10 % over its 4.8-6 V supply
+# (datasheet: 3.3 to 4.1 kg cm), a 1-sigma of about 0.05. The sag's standard error (about 0.3: a top camera
+# barely sees a sag) is what the fit cannot tell, not servos that soft; drawn as it stood, it made cells
+# with a tenth of the stiffness and a prediction 24 points low (docs/results.md section 12).
+GAIN_SD_MAX = 0.05
 IDENTIFY_STD = 0.0015  # m: a sighting's noise as the fit weighs it (a D435 at 0.75 m; the repeats measure it)
 
 
@@ -111,7 +116,8 @@ class Identified:
         lash_sd = max(float(np.std([f[k] for k in lash_keys])), spread(lash_keys))
         noise = math.degrees(self.move_noise)
         softer = float(np.mean([f[p + "sag_scale"] for p in sides]))
-        gain, gain_sd = 1.0 / (1.0 + softer), spread([p + "sag_scale" for p in sides]) / (1.0 + softer) ** 2
+        gain = 1.0 / (1.0 + softer)
+        gain_sd = min(spread([p + "sag_scale" for p in sides]) / (1.0 + softer) ** 2, GAIN_SD_MAX)
         links = spread(["humerus_mm", "forearm_mm", "wrist_to_grasp_mm"])
         bases = spread([p + k for p in sides for k in ("base_x_mm", "base_y_mm")])
         table = spread(["shoulder_height_mm"])
@@ -138,7 +144,14 @@ class Identified:
                 1.6 * noise + 3e-3,
                 "repeatability: revisits from the same side",
             ),
-            normal("servo.gain_scale", gain, gain_sd, max(gain - 3 * gain_sd, 0.05), gain + 3 * gain_sd, "sag"),
+            normal(
+                "servo.gain_scale",
+                gain,
+                gain_sd,
+                max(gain - 3 * gain_sd, 0.05),
+                gain + 3 * gain_sd,
+                "sag: the fitted stiffness, its spread at most the servos' own",
+            ),
             normal("geometry.link_error_mm", 0.0, links, -3 * links, 3 * links, "the fitted links' standard error"),
             normal("geometry.base_offset_mm", 0.0, bases, -3 * bases, 3 * bases, "the fitted bases' standard error"),
             normal(

@@ -78,6 +78,10 @@ def test_the_identified_files_load_as_a_cell_and_a_preset(run, tmp_path):
     assert preset.distributions["servo.backlash_deg"].mean == pytest.approx(
         np.mean([max(v, 0) for k, v in found.fit.reported().items() if "hysteresis" in k]), abs=1e-3
     )
+    # The sag's standard error is what a top camera cannot see, not a spread of the servos: the drawn cells'
+    # stiffness stays within the servos' own spread, however poorly the sag was fitted.
+    gain = preset.distributions["servo.gain_scale"]
+    assert gain.std <= identification.GAIN_SD_MAX and gain.low >= gain.mean - 3 * identification.GAIN_SD_MAX - 1e-9
 
 
 def test_identify_from_log_writes_the_files_the_chain_takes_and_reports_the_live_fit(run, tmp_path, capsys):
