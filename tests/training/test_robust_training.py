@@ -64,8 +64,8 @@ def test_train_deploy_mode_picks_the_noise_the_policy_will_meet():
 
 def test_the_shipped_robust_policy_beats_plain_training_on_its_own_noise_and_keeps_the_clean_cell(cell):
     # arch_b_randomized is what `dualarm train --arch b --randomize` makes (its policy.json's noise: the
-    # camera-guided profile); arch_b is the plain policy. Measured on 1000 held-out tasks: about 5.5 points
-    # apart on that noise; a randomized run no better than plain training fails here.
+    # camera-guided profile); arch_b is the plain policy. Measured on 1000 held-out tasks: 5.1 points apart
+    # on that noise (95.7 % against 90.6 %); a randomized run no better than plain training fails here.
     robust, plain = CHECKPOINTS / "arch_b_randomized", CHECKPOINTS / "arch_b"
     noise = json.loads((robust / "policy.json").read_text())["noise"]["name"]
     assert success(robust, cell, noise) >= success(plain, cell, noise) + 0.03
@@ -76,8 +76,9 @@ def test_the_shipped_robust_policy_beats_plain_training_on_its_own_noise_and_kee
 def test_the_recipe_beats_plain_training_on_its_noise_for_a_fresh_seed(tmp_path, cell):
     proc = dualarm("train", "--arch", "b", "--randomize", "--seed", "7", "--out", "rob", "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
+    # Against its own first stage: the same seed's plain training, which the noise did not touch.
     assert (
         success(tmp_path / "rob", cell, "wide_closed_loop")
-        >= success(CHECKPOINTS / "arch_b", cell, "wide_closed_loop") + 0.03
+        >= success(tmp_path / "rob-plain", cell, "wide_closed_loop") + 0.03
     )
     assert success(tmp_path / "rob", cell, None) >= 0.99
