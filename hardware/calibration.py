@@ -42,7 +42,7 @@ NOMINAL_CALIBRATION_PATH = CALIBRATION_DIR / "nominal.toml"
 SERVOS = (*JOINTS, "gripper")
 
 # The gripper's full stroke takes about this long (its servo's quarter turn at about 375 deg/s);
-# the same figure as dualarm_sim.moves.GRIPPER_TIME, which the simulated cell waits.
+# the same figure as dualarm_sim.task.moves.GRIPPER_TIME, which the simulated cell waits.
 GRIPPER_STROKE_TIME = 0.25  # s
 
 

@@ -4,7 +4,7 @@ The env is the physics evaluation's (`DeployEnv` is a `CellEnv`) on the real bac
 interface (`hardware.real_cell.RealCell`): every step the goal card is read (unless a goal was typed) and
 the block seen (`perception.eye`, the simulator's own code); the policy's action becomes a
 pick-and-place, open loop or guided by the camera (`--closed-loop`), through the hand-eye calibration
-made at the start (`--self-calibrate N`): joint targets (`dualarm_sim.moves`) -> pulses (the servo
+made at the start (`--self-calibrate N`): joint targets (`dualarm_sim.task.moves`) -> pulses (the servo
 calibration, in `ServoArms`) -> one SSC-32 group move per segment, each waited for (Q) and given time to
 settle. The task's rules (feasibility, outcomes) are the kinematic env's, fed with what the camera saw.
 
@@ -52,15 +52,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dualarm_sim import dynamics
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.envs.cell_env import GOAL_NOT_SEEN, CellEnv
 from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
 from dualarm_sim.errors import DualarmError, UnreachableError
-from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.eye import Eye, Look
+from dualarm_sim.task import dynamics
+from dualarm_sim.task.kinematics import angle_error
 from hardware.camera import Camera
 from hardware.deploy_log import DeployLog, mm
 from hardware.errors import HardwareError
@@ -69,8 +69,8 @@ from hardware.servo_arms import ServoArms
 from hardware.ssc32 import SSC32
 
 if TYPE_CHECKING:
-    from dualarm_sim.randomization import Variation
-    from dualarm_sim.workspace import Workspace
+    from dualarm_sim.physics.randomization import Variation
+    from dualarm_sim.task.workspace import Workspace
     from hardware.calibration import Calibration
     from hardware.deploy_record import DeployRecording
 
@@ -198,8 +198,8 @@ class VirtualRig:
         baudrate: int | None = None,  # the virtual board's, the only rate it reads (None: any)
         true_base: CellConfig | None = None,
     ) -> None:
+        from dualarm_sim.physics.randomization import Variation
         from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
-        from dualarm_sim.randomization import Variation
         from hardware.virtual_cell import VirtualCamera, VirtualSSC32
 
         self.config = config
@@ -320,7 +320,7 @@ def visible_tasks(
     `goal`: (index into M', yaw, final arm or None) for every task instead of the drawn goals.
     Returns the tasks, their final arms (architecture a) and how many drawn tasks were passed over.
     """
-    from dualarm_sim.workspace import workspace_for
+    from dualarm_sim.task.workspace import workspace_for
 
     ws = workspace_for(rig.config)
     seen = {}
@@ -820,7 +820,7 @@ def deploy(
     `on_step(env, action, reward, info)` after every reset (action None) and step, as `evaluate` calls it
     (a recording's hook); `driver_options` for `SSC32` (`baudrate`, `reply_timeout`).
     """
-    from dualarm_sim.workspace import workspace_for
+    from dualarm_sim.task.workspace import workspace_for
 
     ws = workspace_for(config)
     goal = None if settings.goal is None else _goal_spec(ws, arch, settings.goal)
@@ -949,7 +949,7 @@ def _run_summary(settings: DeploySettings, arch: str, rig: VirtualRig | None) ->
 
 def _true_cell(preset: str, seed: int) -> Variation:
     """The virtual cell's truth: one variation of the preset, drawn from the seed (the same seed, the same cell)."""
-    from dualarm_sim.randomization import load_preset
+    from dualarm_sim.physics.randomization import load_preset
 
     return load_preset(preset).draw(np.random.default_rng(seed))
 

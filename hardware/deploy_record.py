@@ -4,7 +4,7 @@ What it shows comes from three hooks: every record of the deploy log (`DeployLog
 sent, the moves commanded, the poses observed, the grasp points sighted, the goal read, every fault, park
 and result), every look of the eye (`Eye.on_look`: the frame with what perception found drawn on it), and
 the env after each reset and step (`on_step`: decisions and outcomes in the words `dualarm record` uses).
-The looks and the belief are drawn by `dualarm_sim.overlays`, the drawing `dualarm record` shares; so the
+The looks and the belief are drawn by `dualarm_sim.experiments.overlays`, the drawing `dualarm record` shares; so the
 real cell's path stays MuJoCo-free (DESIGN.md).
 
 Entities (metres, z up; pixels in `seen`), beside `overlays`' `seen/...`, `world/belief/block`,
@@ -31,9 +31,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from dualarm_sim import overlays
 from dualarm_sim.config import ARMS, JOINTS, CellConfig
 from dualarm_sim.errors import DualarmError
+from dualarm_sim.experiments import overlays
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.eye import Look
 from hardware.deploy_log import DeployLog

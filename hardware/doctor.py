@@ -37,13 +37,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dualarm_sim import moves
 from dualarm_sim.arguments import SSC32_BAUD_RATES
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import ConfigError, DualarmError
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.eye import Eye
+from dualarm_sim.task import moves
 from hardware.calibration import SERVOS, Calibration, load_calibration
 from hardware.camera import Camera, CameraError, open_camera
 from hardware.camera_calibration import load_camera_calibration, read_camera_calibration
@@ -532,7 +532,7 @@ def show_pose(cell: CellConfig, calibration: Calibration, arm: int) -> tuple[np.
     level and open at the clearance height, over the point of its reach nearest the camera's axis that the
     calibration's pulse limits allow."""
     from dualarm_sim.errors import UnreachableError
-    from dualarm_sim.workspace import workspace_for
+    from dualarm_sim.task.workspace import workspace_for
 
     ws = workspace_for(cell)
     points = ws.points[np.flatnonzero(ws.reach[arm])]

@@ -1,4 +1,4 @@
-"""`dualarm identify` on a cell: the identification routine (`dualarm_sim.identification`) on the real cell
+"""`dualarm identify` on a cell: the identification routine (`dualarm_sim.cell.identification`) on the real cell
 (--port) or the virtual one (--virtual), its log and the identified files; or a refit from a saved log.
 
 The routine drives `RealCell`, the same backend `deploy` drives: the SSC-32 (on the virtual cell a virtual
@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from dualarm_sim import identification
-from dualarm_sim.cell import FRAME_RATE
+from dualarm_sim.cell import identification
+from dualarm_sim.cell.interface import FRAME_RATE
 from dualarm_sim.config import CellConfig
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel

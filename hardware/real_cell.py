@@ -1,4 +1,4 @@
-"""The real backend of the cell interface (`dualarm_sim.cell.Cell`): the SSC-32's servos and the camera.
+"""The real backend of the cell interface (`dualarm_sim.cell.interface.Cell`): the SSC-32's servos and the camera.
 
 `RealCell` drives both arms through `ServoArms` (joint angles -> pulses through the calibration -> one
 SSC-32 group move, waited for with Q, then given time to settle) and sees through `CameraSenses`
@@ -26,13 +26,13 @@ from typing import Protocol
 
 import numpy as np
 
-from dualarm_sim import moves
-from dualarm_sim.cell import Cell, Move
+from dualarm_sim.cell.interface import Cell, Move
+from dualarm_sim.cell.self_calibration import HandEye
 from dualarm_sim.config import ARMS
-from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import Detection, VisionError
 from dualarm_sim.perception.eye import OBSERVATION_FRAMES, Eye
-from dualarm_sim.self_calibration import HandEye
+from dualarm_sim.task import moves
+from dualarm_sim.task.kinematics import angle_error
 from hardware.deploy_log import DeployLog, mm
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
 from hardware.interrupts import deferred_interrupts

@@ -19,10 +19,10 @@ import numpy as np
 from dualarm_sim.config import load_config
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import Tasks
+from dualarm_sim.experiments.policies import resolve
 from dualarm_sim.physics import headless_rendering
-from dualarm_sim.policies import resolve
-from dualarm_sim.randomization import Variation
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.physics.randomization import Variation
+from dualarm_sim.task.workspace import workspace_for
 from hardware.deploy import DeploySettings
 from training.policy import DQNPolicy
 

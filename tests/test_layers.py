@@ -20,7 +20,7 @@ PACKAGES = ("dualarm_sim", "hardware", "training")
 # named in another layer.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     (
-        "config",  # the cell file read and checked, and what every layer shares
+        "base",  # the cell file read and checked, and what every layer shares
         (
             "dualarm_sim",
             "dualarm_sim.config",
@@ -28,48 +28,23 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "dualarm_sim.arguments",
             "dualarm_sim.progress",
             "dualarm_sim.threads",
-            "dualarm_sim.duplo",
-            "dualarm_sim.cell_file",
         ),
     ),
-    ("kinematics", ("dualarm_sim.kinematics", "dualarm_sim.moves", "dualarm_sim.noise")),
-    ("workspace", ("dualarm_sim.workspace",)),
+    ("task", ("dualarm_sim.task.*",)),  # kinematics, moves, workspace, dynamics, planner: pure numpy
     ("perception", ("dualarm_sim.perception.*",)),  # numpy, scipy and OpenCV: below everything that sees
     (
-        "models",  # the task's rules and its planner; the cell's MJCF model, its variations; the fits' models
+        "models",  # the cell's MJCF model, its servos and variations; the sensing model
         (
-            "dualarm_sim.dynamics",
-            "dualarm_sim.planner",
             "dualarm_sim.physics.cell_scene",
             "dualarm_sim.physics.servo",
             "dualarm_sim.physics.scene_file",
-            "dualarm_sim.randomization",
-            "dualarm_sim.arm_fit",
-            "dualarm_sim.self_calibration",
-            "dualarm_sim.sensing_model",
-            "dualarm_sim.marker_sheet",
-            "dualarm_sim.overlays",
+            "dualarm_sim.physics.randomization",
+            "dualarm_sim.sensing.sensing_model",
         ),
     ),
-    ("cell, kinematic envs", ("dualarm_sim.cell", "dualarm_sim.identification", "dualarm_sim.envs.*")),
+    ("cell, kinematic envs", ("dualarm_sim.cell.*", "dualarm_sim.envs.*")),
     ("backends", ("dualarm_sim.physics.*", "dualarm_sim.envs.cell_env", "dualarm_sim.envs.physics")),
-    (
-        "evaluation",  # the library's jobs above the envs, each a Python API
-        (
-            "dualarm_sim.evaluation",
-            "dualarm_sim.policies",
-            "dualarm_sim.recording",
-            "dualarm_sim.cluster",
-            "dualarm_sim.plots",
-            "dualarm_sim.survey",
-            "dualarm_sim.fitting",
-            "dualarm_sim.noise_fit",
-            "dualarm_sim.sensing_fit",
-            "dualarm_sim.vision_check",
-            "dualarm_sim.demo",
-            "dualarm_sim.bench",
-        ),
-    ),
+    ("experiments", ("dualarm_sim.experiments.*", "dualarm_sim.sensing.*")),  # each a Python API
     ("training, hardware", ("training.*", "hardware.*")),
     ("commands", ("dualarm_sim.commands.*", "dualarm_sim.cli")),
 )

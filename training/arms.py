@@ -24,7 +24,7 @@ import torch
 
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import DualarmError
-from dualarm_sim.noise import NoiseProfile
+from dualarm_sim.task.noise import NoiseProfile
 from training.hyperparams import HyperParams
 from training.train import History, Progress, train_network
 

@@ -1,6 +1,6 @@
 """The learner's and the policy's performance figures of `dualarm bench`: training speed and decision latency.
 
-Medians, never asserted by tests; `dualarm bench` shows them beside the simulator's (`dualarm_sim.bench`).
+Medians, never asserted by tests; `dualarm bench` shows them beside the simulator's (`dualarm_sim.experiments.bench`).
 """
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import time
 
 import numpy as np
 
-from dualarm_sim.bench import busy_cores
 from dualarm_sim.envs.core import ConfigSource, resolve_config
 from dualarm_sim.envs.handover import HandoverBEnv
+from dualarm_sim.experiments.bench import busy_cores
 
 # The configs of the shipped checkpoints (checkpoints/<name>: the config that made it), whose training rates
 # `bench` reports; finetune_robust trains in the stochastic mode on the closed-loop noise profile.
@@ -33,7 +33,7 @@ def train_steps_per_s(
     not in it. Architecture a: one final arm's network (the two train one after the other)."""
     import torch
 
-    from dualarm_sim.noise import CLOSED_LOOP_PROFILE, load_noise_profile
+    from dualarm_sim.task.noise import CLOSED_LOOP_PROFILE, load_noise_profile
     from training.hyperparams import load_hyperparams
     from training.train import History, train_network
 

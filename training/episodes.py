@@ -16,10 +16,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dualarm_sim.dynamics import decode_action
 from dualarm_sim.envs.core import HandoverCore
-from dualarm_sim.kinematics import wrap
-from dualarm_sim.noise import Draw, draw
+from dualarm_sim.task.dynamics import decode_action
+from dualarm_sim.task.kinematics import wrap
+from dualarm_sim.task.noise import Draw, draw
 from training.replay import ReplayBuffer
 
 

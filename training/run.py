@@ -21,9 +21,9 @@ import torch
 from dualarm_sim.config import CellConfig
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
 from dualarm_sim.errors import DualarmError
-from dualarm_sim.evaluation import EvalSettings, run_tasks
-from dualarm_sim.noise import NoiseProfile
+from dualarm_sim.experiments.evaluation import EvalSettings, run_tasks
 from dualarm_sim.progress import Progress, quiet
+from dualarm_sim.task.noise import NoiseProfile
 from training.arms import train_arms
 from training.curves import training_curves
 from training.hyperparams import HyperParams, load_hyperparams

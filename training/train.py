@@ -28,12 +28,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dualarm_sim import dynamics
 from dualarm_sim.config import CellConfig
 from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.tasks import sample_tasks
 from dualarm_sim.errors import DualarmError
-from dualarm_sim.noise import NoiseProfile
+from dualarm_sim.task import dynamics
+from dualarm_sim.task.noise import NoiseProfile
 from dualarm_sim.threads import training_threads
 from training.dqn import Agent, epsilon
 from training.episodes import EpisodeCollector

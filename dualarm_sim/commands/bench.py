@@ -1,4 +1,4 @@
-"""`dualarm bench`: this machine's performance figures (dualarm_sim.bench)."""
+"""`dualarm bench`: this machine's performance figures (dualarm_sim.experiments.bench)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.bench import run_all
+    from dualarm_sim.experiments.bench import run_all
     from training import bench as training_bench
 
     f = {**run_all(args.cell, quick=args.quick), **training_bench.run_all(args.cell, quick=args.quick)}

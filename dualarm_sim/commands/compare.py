@@ -65,9 +65,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.evaluation import CompareSettings, EvalSettings, compare
-    from dualarm_sim.noise import CLOSED_LOOP_PROFILE, load_noise_profile
-    from dualarm_sim.randomization import load_preset
+    from dualarm_sim.experiments.evaluation import CompareSettings, EvalSettings, compare
+    from dualarm_sim.physics.randomization import load_preset
+    from dualarm_sim.task.noise import CLOSED_LOOP_PROFILE, load_noise_profile
 
     workers = flags.workers(args)
     cell = load_config(args.cell)

@@ -1,4 +1,4 @@
-"""`dualarm demo`: the main job on the embedded defaults (dualarm_sim.demo), what `make demo` runs."""
+"""`dualarm demo`: the main job on the embedded defaults (dualarm_sim.experiments.demo), what `make demo` runs."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from dualarm_sim.config import CellConfig, load_config
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from dualarm_sim.planner import DEFAULT_MAX_MOVES
+    from dualarm_sim.task.planner import DEFAULT_MAX_MOVES
 
     p = sub.add_parser("demo", help="the main job on the embedded defaults (what `make demo` runs)")
     flags.common(p, json_flag=False)
@@ -35,7 +35,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim import demo
+    from dualarm_sim.experiments import demo
 
     config = load_config(args.cell)
     settings = demo.DemoSettings(
@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
 def shipped_policies(config: CellConfig) -> dict[str, Any]:
     """The shipped DQN policies of checkpoints/ that this checkout has (through the training package)."""
-    from dualarm_sim.demo import CHECKPOINTS, SHIPPED
+    from dualarm_sim.experiments.demo import CHECKPOINTS, SHIPPED
     from training.policy import DQNPolicy
 
     return {

@@ -17,7 +17,7 @@ DEPLOY_TIME_SCALE = 20.0  # simulated seconds per wall-clock second: the virtual
 def calibrate_camera(config: CellConfig, offset: np.ndarray, path: Path, header: str) -> tuple[np.ndarray, float, int]:
     """The virtual cell's camera calibration (hardware.camera_calibration), its file written to `path`."""
     headless_rendering()
-    from dualarm_sim.demo import CAMERA_MARKS
+    from dualarm_sim.experiments.demo import CAMERA_MARKS
     from hardware.camera_calibration import calibrate_virtual, calibration_toml
 
     fitted, rms, points = calibrate_virtual(config, offset, CAMERA_MARKS)

@@ -13,7 +13,7 @@ from dualarm_sim.physics import headless_rendering
 if TYPE_CHECKING:
     from rich.table import Table
 
-    from dualarm_sim.policies import Choice
+    from dualarm_sim.experiments.policies import Choice
     from hardware.deploy import DeploySettings
 
 
@@ -116,7 +116,7 @@ def _true_cell(args: argparse.Namespace) -> str:
 
 
 def _settings(args: argparse.Namespace, cell: CellConfig) -> DeploySettings:
-    from dualarm_sim.workspace import grid_point, workspace_for
+    from dualarm_sim.task.workspace import grid_point, workspace_for
     from hardware.deploy import DeploySettings
 
     goal = None

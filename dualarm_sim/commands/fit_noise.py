@@ -28,8 +28,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.fitting import fit_noise
-    from dualarm_sim.randomization import load_preset
+    from dualarm_sim.physics.randomization import load_preset
+    from dualarm_sim.sensing.fitting import fit_noise
 
     config, preset = load_config(args.cell), load_preset(args.preset)
     fitted = fit_noise(

@@ -35,9 +35,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.fitting import fit_sensing
-    from dualarm_sim.randomization import load_preset
-    from dualarm_sim.sensing_model import THIRD_AXIS
+    from dualarm_sim.physics.randomization import load_preset
+    from dualarm_sim.sensing.fitting import fit_sensing
+    from dualarm_sim.sensing.sensing_model import THIRD_AXIS
 
     config, preset = load_config(args.cell), load_preset(args.preset)
     fitted = fit_sensing(

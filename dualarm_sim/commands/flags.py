@@ -15,12 +15,12 @@ import numpy as np
 
 from dualarm_sim import arguments
 from dualarm_sim.config import ASSETS_DIR, CellConfig
-from dualarm_sim.policies import checkpoint_path
-from dualarm_sim.sensing_model import SENSING
+from dualarm_sim.experiments.policies import checkpoint_path
+from dualarm_sim.sensing.sensing_model import SENSING
 
 if TYPE_CHECKING:
-    from dualarm_sim.noise import NoiseProfile
-    from dualarm_sim.policies import Choice
+    from dualarm_sim.experiments.policies import Choice
+    from dualarm_sim.task.noise import NoiseProfile
 
 MAX_EPISODES = 1_000_000  # a million tasks is hours of physics; more is a typo, not a plan
 MAX_WORKERS = 256
@@ -158,7 +158,7 @@ def workers(args: argparse.Namespace) -> int:
 
 def noise(args: argparse.Namespace) -> NoiseProfile | None:
     """The stochastic mode's profile when --randomize or --noise asks for it, else None."""
-    from dualarm_sim.noise import load_noise_profile
+    from dualarm_sim.task.noise import load_noise_profile
 
     return load_noise_profile(args.noise) if args.randomize or args.noise else None
 
@@ -172,7 +172,7 @@ def pose(value: tuple[float, float, float]) -> tuple[np.ndarray, float]:
 def policy(args: argparse.Namespace, cell: CellConfig) -> Choice:
     """--policy, --arch, --margin (and --seed for 'random') as a playable policy; a checkpoint is loaded
     through the training package, imported only then."""
-    from dualarm_sim.policies import BUILT_IN, resolve
+    from dualarm_sim.experiments.policies import BUILT_IN, resolve
 
     loader = None
     if args.policy not in BUILT_IN:

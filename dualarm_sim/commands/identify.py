@@ -48,7 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim import identification
+    from dualarm_sim.cell import identification
     from hardware.deploy import DeploySettings
     from hardware.identify import identify_cell, refit
 

@@ -22,7 +22,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.marker_sheet import cards, write_sheet
+    from dualarm_sim.perception.marker_sheet import cards, write_sheet
 
     config = load_config(args.cell)
     path = write_sheet(config, args.out)

@@ -11,7 +11,7 @@ from dualarm_sim.errors import DualarmError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from dualarm_sim.planner import DEFAULT_MAX_MOVES
+    from dualarm_sim.task.planner import DEFAULT_MAX_MOVES
 
     p = sub.add_parser("plan", help="the exact minimal-move planner: one query, or --episodes N statistics")
     flags.common(p)
@@ -25,7 +25,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim import evaluation, planner
+    from dualarm_sim.experiments import evaluation
+    from dualarm_sim.task import planner
 
     if args.start or args.goal:
         if not (args.start and args.goal):

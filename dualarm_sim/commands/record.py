@@ -41,8 +41,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.evaluation import EvalSettings, record
-    from dualarm_sim.randomization import load_preset
+    from dualarm_sim.experiments.evaluation import EvalSettings, record
+    from dualarm_sim.physics.randomization import load_preset
 
     cell = load_config(args.cell)
     policy = flags.policy(args, cell)

@@ -36,9 +36,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.evaluation import EvalSettings, sweep
-    from dualarm_sim.plots import sweep_figure
-    from dualarm_sim.randomization import PARAMETERS, load_preset
+    from dualarm_sim.experiments.evaluation import EvalSettings, sweep
+    from dualarm_sim.experiments.plots import sweep_figure
+    from dualarm_sim.physics.randomization import PARAMETERS, load_preset
 
     workers = flags.workers(args)
     cell = load_config(args.cell)

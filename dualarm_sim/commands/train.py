@@ -86,7 +86,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.noise import load_noise_profile
+    from dualarm_sim.task.noise import load_noise_profile
     from training.run import RunSettings
     from training.run import run as train
 

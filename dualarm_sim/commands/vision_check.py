@@ -33,9 +33,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.plots import vision_check_figure
-    from dualarm_sim.randomization import load_preset
-    from dualarm_sim.vision_check import vision_check
+    from dualarm_sim.experiments.plots import vision_check_figure
+    from dualarm_sim.experiments.vision_check import vision_check
+    from dualarm_sim.physics.randomization import load_preset
 
     config, preset = load_config(args.cell), load_preset(args.preset)
     with progress.for_args(args)(args.poses, f"scenes of cells drawn from '{preset.name}'") as tick:

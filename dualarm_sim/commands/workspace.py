@@ -24,7 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.survey import survey
+    from dualarm_sim.experiments.survey import survey
 
     config = load_config(args.cell)
     found = survey(config, args.out)

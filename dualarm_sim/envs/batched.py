@@ -22,11 +22,11 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import ArrayLike
 
-from dualarm_sim import dynamics, noise
 from dualarm_sim.envs.core import ConfigSource, HandoverCore, NoiseSource
 from dualarm_sim.envs.tasks import Tasks, sample_tasks
 from dualarm_sim.errors import ActionError
-from dualarm_sim.workspace import Workspace
+from dualarm_sim.task import dynamics, noise
+from dualarm_sim.task.workspace import Workspace
 
 
 class BatchedHandoverEnv(VectorEnv):

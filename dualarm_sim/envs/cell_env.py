@@ -1,4 +1,4 @@
-"""The hand-over task on a cell (`dualarm_sim.cell.Cell`): the kinematic env's spaces and rules, every
+"""The hand-over task on a cell (`dualarm_sim.cell.interface.Cell`): the kinematic env's spaces and rules, every
 decision on what the cell's camera sees. The one env of the physics evaluation and of `dualarm deploy`.
 
 A step that asks for a feasible move makes it on the cell (`Cell.pick_and_place`: open loop, or guided by
@@ -36,14 +36,14 @@ from typing import Any
 
 import numpy as np
 
-from dualarm_sim import dynamics
-from dualarm_sim.cell import Cell, Guide, Move
+from dualarm_sim.cell.interface import Cell, Guide, Move
 from dualarm_sim.envs.core import ConfigSource
 from dualarm_sim.envs.handover import HandoverEnv
 from dualarm_sim.envs.tasks import goal_region
 from dualarm_sim.errors import UnreachableError
-from dualarm_sim.kinematics import angle_error, wrap
 from dualarm_sim.perception.block import VisionError
+from dualarm_sim.task import dynamics
+from dualarm_sim.task.kinematics import angle_error, wrap
 
 Pose = tuple[np.ndarray, float]
 GOAL_NOT_SEEN = (

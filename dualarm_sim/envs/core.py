@@ -18,13 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from dualarm_sim import dynamics
 from dualarm_sim.config import ARMS, CellConfig, load_config
-from dualarm_sim.dynamics import Index, Value
 from dualarm_sim.envs.observations import Encoder
-from dualarm_sim.kinematics import angle_error, base_yaw, wrap
-from dualarm_sim.noise import Draw, NoiseProfile, load_noise_profile
-from dualarm_sim.workspace import Workspace, reach_map, workspace_for
+from dualarm_sim.task import dynamics
+from dualarm_sim.task.dynamics import Index, Value
+from dualarm_sim.task.kinematics import angle_error, base_yaw, wrap
+from dualarm_sim.task.noise import Draw, NoiseProfile, load_noise_profile
+from dualarm_sim.task.workspace import Workspace, reach_map, workspace_for
 
 ARCHS = ("a", "b")
 

@@ -39,15 +39,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from dualarm_sim import dynamics, noise
 from dualarm_sim.envs.core import ConfigSource, HandoverCore, NoiseSource
 from dualarm_sim.envs.tasks import sample_tasks
 from dualarm_sim.errors import ActionError, DualarmError, ResetNeededError
-from dualarm_sim.workspace import Workspace
+from dualarm_sim.task import dynamics, noise
+from dualarm_sim.task.workspace import Workspace
 
 if TYPE_CHECKING:
-    from dualarm_sim.dynamics import Site
     from dualarm_sim.envs.top_view import TopView, Window
+    from dualarm_sim.task.dynamics import Site
 
 RENDER_MODES = ("rgb_array", "human")
 

@@ -26,10 +26,10 @@ import numpy as np
 from gymnasium import spaces
 
 from dualarm_sim.envs import relative_encoding
-from dualarm_sim.workspace import Workspace
+from dualarm_sim.task.workspace import Workspace
 
 if TYPE_CHECKING:
-    from dualarm_sim.dynamics import Index, Site, Value
+    from dualarm_sim.task.dynamics import Index, Site, Value
 
 ENCODINGS = ("raw", "features", "relative")
 _ARM_CODE = np.array([-1.0, 1.0, 0.0], dtype=np.float32)  # indexed by arm, NO_ARM (-1) -> 0

@@ -66,14 +66,14 @@ from typing import Any
 
 import numpy as np
 
-from dualarm_sim.cell import Move
+from dualarm_sim.cell.interface import Move
 from dualarm_sim.envs.cell_env import CellEnv
 from dualarm_sim.envs.core import ConfigSource
+from dualarm_sim.physics.randomization import Preset, Variation, load_preset
 from dualarm_sim.physics.rendering import TopCamera
 from dualarm_sim.physics.sensing import SimulatedSenses, check_sensing, senses_for
 from dualarm_sim.physics.simulation import MoveResult, PhysicsCell, randomized_cell
-from dualarm_sim.randomization import Preset, Variation, load_preset
-from dualarm_sim.sensing_model import SensingModel
+from dualarm_sim.sensing.sensing_model import SensingModel
 
 
 class HandoverPhysicsEnv(CellEnv):

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dualarm_sim.workspace import Workspace
+from dualarm_sim.task.workspace import Workspace
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from dualarm_sim import dynamics
+from dualarm_sim.task import dynamics
 
 
 class TimeLimitOutcome(gym.Wrapper, gym.utils.RecordConstructorArgs):

@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
 from dualarm_sim.config import CellConfig
-from dualarm_sim.workspace import Workspace
+from dualarm_sim.task.workspace import Workspace
 
 WIDTH, HEIGHT, DPI = 640, 480, 100  # px: the default cell camera's frames, so both kinds of env draw alike
 ARROW = 0.04  # m, the length of the block's and the goal's yaw arrows

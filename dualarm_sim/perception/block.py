@@ -34,10 +34,10 @@ from numpy.typing import ArrayLike
 from scipy.optimize import least_squares
 
 from dualarm_sim.config import ASSETS_DIR, CellConfig
-from dualarm_sim.duplo import STUD_DIAMETER, STUD_HEIGHT
 from dualarm_sim.errors import DualarmError
-from dualarm_sim.kinematics import wrap
 from dualarm_sim.perception.camera_model import CameraModel
+from dualarm_sim.task.duplo import STUD_DIAMETER, STUD_HEIGHT
+from dualarm_sim.task.kinematics import wrap
 
 BLOCK_XML = ASSETS_DIR / "duplo" / "duplo.xml"
 

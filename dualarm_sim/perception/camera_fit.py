@@ -45,7 +45,7 @@ def marks(config: CellConfig, n: int, visible: Callable[[np.ndarray], bool] | No
     `visible` (default: a block there lies MARK_MARGIN_PX inside cell.toml's camera image) is what the
     person calibrating knows before the camera is calibrated; a mark an arm hides is left out by
     `calibrate`, as on the real cell."""
-    from dualarm_sim.workspace import workspace_for
+    from dualarm_sim.task.workspace import workspace_for
 
     if visible is None:
         nominal = CameraModel.from_config(config)

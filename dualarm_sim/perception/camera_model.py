@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike
 from dualarm_sim.config import CellConfig
 
 if TYPE_CHECKING:
-    from dualarm_sim.workspace import Workspace
+    from dualarm_sim.task.workspace import Workspace
 
 UNDISTORT_STEPS = 20
 

@@ -11,7 +11,7 @@ along the optical axis): the RealSense driver, the virtual cell's camera, the si
 
 `on_look(look)`, when set, sees every look as a `Look`: the last frame the object was found in and what
 perception found there in pixels (the block's fitted outline, a card's corners), beside what the look
-measured; a recording draws it on the frame (`dualarm_sim.overlays`).
+measured; a recording draws it on the frame (`dualarm_sim.experiments.overlays`).
 """
 
 from __future__ import annotations

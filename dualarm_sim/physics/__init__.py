@@ -1,4 +1,10 @@
-"""The MuJoCo backend of the cell interface: arms, block and table composed from the CellConfig (`cell_scene`)."""
+"""The MuJoCo backend of the cell interface: arms, block and table composed from the CellConfig (`cell_scene`),
+the servos, the randomized true cells (`randomization`), rendering and sensing, the `PhysicsCell`.
+
+The cell's model (`cell_scene`, `servo`, `scene_file`, `randomization`) imports only the base, the task and
+perception; the backend (`simulation`, `rendering`, `sensing`, `check`) also the cell interface and the
+sensing model, never the envs, the experiments, training or hardware.
+"""
 
 import os
 

@@ -31,9 +31,9 @@ import trimesh
 from dm_control import mjcf
 
 from dualarm_sim.config import ARMS, ASSETS_DIR, JOINTS, ArmGeometry, CellConfig, ServoModel
-from dualarm_sim.duplo import STUD_DIAMETER, STUD_HEIGHT, WALL
-from dualarm_sim.moves import park_pose
 from dualarm_sim.perception.markers import CARD_THICKNESS, GOAL_ID, GRIPPER_IDS, card_image, card_side
+from dualarm_sim.task.duplo import STUD_DIAMETER, STUD_HEIGHT, WALL
+from dualarm_sim.task.moves import park_pose
 
 ARM_XML = ASSETS_DIR / "al5a" / "al5a.xml"
 BLOCK_XML = ASSETS_DIR / "duplo" / "duplo.xml"

@@ -16,7 +16,7 @@ import numpy as np
 
 from dualarm_sim.config import CellConfig
 from dualarm_sim.physics.simulation import MoveResult, PhysicsCell
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.task.workspace import workspace_for
 
 
 @dataclass(frozen=True)

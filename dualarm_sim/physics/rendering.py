@@ -27,8 +27,8 @@ from dualarm_sim.config import CellConfig  # noqa: E402
 from dualarm_sim.perception.camera_model import CameraModel, block_hull, block_in_view  # noqa: E402
 
 if TYPE_CHECKING:
+    from dualarm_sim.physics.randomization import Variation
     from dualarm_sim.physics.simulation import PhysicsCell
-    from dualarm_sim.randomization import Variation
 
 _OFF = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX)
 

@@ -21,8 +21,8 @@ from dm_control import mjcf
 from dualarm_sim import arguments
 from dualarm_sim.config import ARMS, ASSETS_DIR, CellConfig, load_config
 from dualarm_sim.errors import DualarmError
-from dualarm_sim.moves import park_pose
 from dualarm_sim.physics.cell_scene import SOLVER_OPTIONS, build_cell, compile_cell
+from dualarm_sim.task.moves import park_pose
 
 PROG = "python -m dualarm_sim.physics.scene_file"
 SCENE_DIR = ASSETS_DIR / "scene"

@@ -30,18 +30,18 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 
 from dualarm_sim.config import CellConfig
-from dualarm_sim.kinematics import wrap
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_fit import calibrate, marks
 from dualarm_sim.perception.camera_model import CameraModel, block_in_view
 from dualarm_sim.perception.eye import Eye, Look
 from dualarm_sim.perception.markers import card_corners, card_side
 from dualarm_sim.physics.rendering import CellCamera
-from dualarm_sim.sensing_model import SENSES, SENSING, SensingModel
+from dualarm_sim.sensing.sensing_model import SENSES, SENSING, SensingModel
+from dualarm_sim.task.kinematics import wrap
 
 if TYPE_CHECKING:
+    from dualarm_sim.physics.randomization import Variation
     from dualarm_sim.physics.simulation import PhysicsCell
-    from dualarm_sim.randomization import Variation
 
 T = TypeVar("T")
 

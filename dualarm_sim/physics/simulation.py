@@ -1,4 +1,4 @@
-"""The MuJoCo backend of the cell interface (`dualarm_sim.cell.Cell`), one pick-and-place at a time.
+"""The MuJoCo backend of the cell interface (`dualarm_sim.cell.interface.Cell`), one pick-and-place at a time.
 
 `PhysicsCell` owns one MjData of the compiled cell, both arms' servo state and
 the block. The interface's `pick_and_place` (open loop or camera-guided, the
@@ -25,14 +25,14 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike
 
-from dualarm_sim import moves
-from dualarm_sim.cell import Cell, Move, Senses
+from dualarm_sim.cell.interface import Cell, Move, Senses
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import PhysicsError
-from dualarm_sim.kinematics import wrap
 from dualarm_sim.physics.cell_scene import CellScene, compile_cell
+from dualarm_sim.physics.randomization import Variation, apply_to_model, true_config
 from dualarm_sim.physics.servo import ArmServos
-from dualarm_sim.randomization import Variation, apply_to_model, true_config
+from dualarm_sim.task import moves
+from dualarm_sim.task.kinematics import wrap
 
 if TYPE_CHECKING:
     from dualarm_sim.perception.eye import Look

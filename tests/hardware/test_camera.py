@@ -10,11 +10,11 @@ import math
 import numpy as np
 import pytest
 
-from dualarm_sim import moves
 from dualarm_sim.cli import main
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.eye import Eye
 from dualarm_sim.physics.simulation import PhysicsCell
+from dualarm_sim.task import moves
 from hardware.camera import DEPTH_UNIT_M, RecordingEndedError, open_camera
 from hardware.virtual_cell import VirtualCamera
 

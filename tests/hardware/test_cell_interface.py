@@ -10,11 +10,12 @@ import json
 import numpy as np
 import pytest
 
-from dualarm_sim import cli, moves
-from dualarm_sim.cell import Cell, Guide
+from dualarm_sim import cli
+from dualarm_sim.cell.interface import Cell, Guide
 from dualarm_sim.perception.eye import Eye
 from dualarm_sim.physics.sensing import senses_for
 from dualarm_sim.physics.simulation import PhysicsCell
+from dualarm_sim.task import moves
 from hardware.deploy import VirtualRig, _true_cell
 from hardware.deploy_log import DeployLog
 from hardware.real_cell import CameraSenses, RealCell

@@ -17,9 +17,10 @@ import numpy as np
 import pytest
 from rrd_file import Rrd
 
-from dualarm_sim import cli, moves
+from dualarm_sim import cli
 from dualarm_sim.config import ARMS
-from dualarm_sim.planner import PlannerPolicy
+from dualarm_sim.task import moves
+from dualarm_sim.task.planner import PlannerPolicy
 from hardware import deploy as deploy_module
 from hardware import real_cell
 from hardware.deploy import DeployError, DeployInterrupted, DeploySettings, Loop, run_deploy, session, visible_tasks
@@ -396,7 +397,7 @@ def test_a_ctrl_c_past_the_park_timeout_stops_the_park_and_says_so(cell, tmp_pat
 def test_a_missing_serial_port_stops_the_run_before_anything_is_sent(cell, tmp_path):
     from dualarm_sim.envs.tasks import evaluation_tasks
     from dualarm_sim.physics.simulation import PhysicsCell
-    from dualarm_sim.workspace import workspace_for
+    from dualarm_sim.task.workspace import workspace_for
     from hardware.servo_arms import ServoArms
     from hardware.virtual_cell import VirtualCamera
 

@@ -260,7 +260,7 @@ def test_a_gripper_card_the_camera_cannot_see_fails_and_the_arm_parks_again(rig,
 
 
 def _park(cell, arm):
-    from dualarm_sim.moves import park_pose
+    from dualarm_sim.task.moves import park_pose
 
     return park_pose(cell, arm)
 

@@ -9,7 +9,7 @@ import pytest
 
 from dualarm_sim import cli
 from dualarm_sim.config import load_config
-from dualarm_sim.randomization import load_preset
+from dualarm_sim.physics.randomization import load_preset
 
 pytestmark = [pytest.mark.physics, pytest.mark.render, pytest.mark.slow]
 

@@ -8,8 +8,8 @@ import json
 
 import pytest
 
-from dualarm_sim.evaluation import EvalSettings, evaluate
-from dualarm_sim.planner import PlannerPolicy
+from dualarm_sim.experiments.evaluation import EvalSettings, evaluate
+from dualarm_sim.task.planner import PlannerPolicy
 from hardware.deploy import DeployError, DeploySettings, Loop, run_deploy, session, visible_tasks
 from hardware.deploy_log import DeployLog
 

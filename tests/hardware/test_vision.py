@@ -12,7 +12,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from dualarm_sim.kinematics import angle_error
 from dualarm_sim.perception.block import (
     AmbiguousBlockError,
     BlockDetector,
@@ -23,8 +22,9 @@ from dualarm_sim.perception.block import (
 )
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.eye import Eye
+from dualarm_sim.physics.randomization import PARAMETERS, Variation, apply_to_model, load_preset
 from dualarm_sim.physics.simulation import PhysicsCell
-from dualarm_sim.randomization import PARAMETERS, Variation, apply_to_model, load_preset
+from dualarm_sim.task.kinematics import angle_error
 from hardware.camera import CameraError, OpenCVCamera, RealSenseCamera
 from hardware.deploy_log import DeployLog
 from hardware.real_cell import Observer

@@ -10,10 +10,10 @@ import pytest
 
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import Tasks
-from dualarm_sim.evaluation import EvalSettings, evaluate
+from dualarm_sim.experiments.evaluation import EvalSettings, evaluate
 from dualarm_sim.perception.block import VisionError
-from dualarm_sim.planner import PlannerPolicy
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.task.planner import PlannerPolicy
+from dualarm_sim.task.workspace import workspace_for
 
 pytestmark = pytest.mark.physics
 

@@ -89,7 +89,7 @@ SPEC_BY_COMMAND = {
 AT_RUN_TIME = {
     "--port": "a serial device (tests/hardware/test_deploy.py)",
     "--camera": "a camera device (tests/hardware/test_deploy.py)",
-    "--ray": "a cluster address (dualarm_sim/cluster.py)",
+    "--ray": "a cluster address (dualarm_sim/experiments/cluster.py)",
     "--param": "a randomization parameter (tests/sim/test_cli.py)",
 }
 

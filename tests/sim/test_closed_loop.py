@@ -7,19 +7,19 @@ import math
 import numpy as np
 import pytest
 
-from dualarm_sim.cell import Guide
+from dualarm_sim.cell.interface import Guide
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.errors import DualarmError
-from dualarm_sim.evaluation import EvalSettings
+from dualarm_sim.experiments.evaluation import EvalSettings
 from dualarm_sim.perception.eye import SIGHTING_FRAMES
 from dualarm_sim.physics.check import check_move
+from dualarm_sim.physics.randomization import load_preset
 from dualarm_sim.physics.sensing import ModelSenses, senses_for
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
-from dualarm_sim.planner import PlannerPolicy
-from dualarm_sim.randomization import load_preset
-from dualarm_sim.sensing_model import ErrorModel, SensingModel
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.sensing.sensing_model import ErrorModel, SensingModel
+from dualarm_sim.task.planner import PlannerPolicy
+from dualarm_sim.task.workspace import workspace_for
 
 pytestmark = pytest.mark.physics
 

@@ -29,7 +29,7 @@ from dualarm_sim.config import ASSETS_DIR
 from dualarm_sim.envs import BatchedHandoverEnv, HandoverAEnv, HandoverBEnv
 from dualarm_sim.envs.tasks import only_region
 from dualarm_sim.errors import ActionError, ResetNeededError
-from dualarm_sim.noise import NOISE_DIR
+from dualarm_sim.task.noise import NOISE_DIR
 
 ROOT = Path(__file__).resolve().parents[2]
 MJCF_FILES = sorted(ASSETS_DIR.rglob("*.xml"))

@@ -15,7 +15,7 @@ from gymnasium.utils.passive_env_checker import env_render_passive_checker
 from dualarm_sim.envs import HandoverBEnv, Tasks
 from dualarm_sim.envs.tasks import only_region
 from dualarm_sim.errors import DualarmError
-from dualarm_sim.kinematics import wrap
+from dualarm_sim.task.kinematics import wrap
 
 ROOT = Path(__file__).resolve().parents[2]
 IDS = ("dualarm/HandoverA-v0", "dualarm/HandoverB-v0", "dualarm/HandoverPhysicsA-v0", "dualarm/HandoverPhysicsB-v0")

@@ -8,7 +8,7 @@ from gymnasium.utils.env_checker import check_env
 import dualarm_sim  # noqa: F401  (registers the envs)
 from dualarm_sim.envs import BatchedHandoverEnv, HandoverAEnv, HandoverBEnv, Tasks
 from dualarm_sim.envs.tasks import only_region
-from dualarm_sim.kinematics import wrap
+from dualarm_sim.task.kinematics import wrap
 
 
 def one_task(start, theta, goal, goal_theta) -> Tasks:

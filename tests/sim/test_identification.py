@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 
-from dualarm_sim import identification
+from dualarm_sim.cell import identification
 from dualarm_sim.config import load_config
+from dualarm_sim.physics.randomization import Variation, load_preset
 from dualarm_sim.physics.sensing import senses_for
 from dualarm_sim.physics.simulation import randomized_cell
-from dualarm_sim.randomization import Variation, load_preset
 
 pytestmark = pytest.mark.physics
 
@@ -65,7 +65,7 @@ def test_the_fit_from_the_saved_records_is_the_live_fit(run, tmp_path):
 
 
 def test_the_identified_files_load_as_a_cell_and_a_preset(run, tmp_path):
-    from dualarm_sim.cell_file import with_values
+    from dualarm_sim.cell.cell_file import with_values
 
     cell, _, found, _, _ = run
     path = tmp_path / "cell.toml"

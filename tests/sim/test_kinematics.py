@@ -3,8 +3,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dualarm_sim.dynamics import carry
-from dualarm_sim.kinematics import (
+from dualarm_sim.task.dynamics import carry
+from dualarm_sim.task.kinematics import (
     Arm,
     base_yaw,
     forward,
@@ -15,7 +15,7 @@ from dualarm_sim.kinematics import (
     within_limits,
     wrap,
 )
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.task.workspace import workspace_for
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import numpy as np
 from PIL import Image
 
 from dualarm_sim.cli import main
-from dualarm_sim.marker_sheet import MM_PER_INCH, write_sheet
+from dualarm_sim.perception.marker_sheet import MM_PER_INCH, write_sheet
 from dualarm_sim.perception.markers import DICTIONARY, GOAL_ID, GRIPPER_IDS
 
 

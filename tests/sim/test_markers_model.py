@@ -11,15 +11,15 @@ import mujoco
 import numpy as np
 import pytest
 
-from dualarm_sim import moves
 from dualarm_sim.config import load_config
-from dualarm_sim.kinematics import wrap
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.markers import CARD_THICKNESS, DICTIONARY, GOAL_ID, GRIPPER_IDS, MARKER_CELLS, card_side
 from dualarm_sim.physics.cell_scene import compile_cell
+from dualarm_sim.physics.randomization import PARAMETERS, Variation, apply_to_model
 from dualarm_sim.physics.rendering import TopCamera
 from dualarm_sim.physics.simulation import PhysicsCell
-from dualarm_sim.randomization import PARAMETERS, Variation, apply_to_model
+from dualarm_sim.task import moves
+from dualarm_sim.task.kinematics import wrap
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 
 from dualarm_sim.config import load_config
-from dualarm_sim.dynamics import CRWA
 from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
 from dualarm_sim.errors import ConfigError
-from dualarm_sim.kinematics import base_yaw, wrap
-from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor, draw, load_noise_profile
-from dualarm_sim.planner import PlannerPolicy
-from dualarm_sim.workspace import pickable, reach_map, workspace_for
+from dualarm_sim.task.dynamics import CRWA
+from dualarm_sim.task.kinematics import base_yaw, wrap
+from dualarm_sim.task.noise import NoiseProfile, Placement, PlacementPerArm, Sensor, draw, load_noise_profile
+from dualarm_sim.task.planner import PlannerPolicy
+from dualarm_sim.task.workspace import pickable, reach_map, workspace_for
 
 
 def profile(position_mm=0.0, yaw_deg=0.0, per_turn=0.0, sensor_mm=0.0, sensor_deg=0.0, miss=0.0) -> NoiseProfile:

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from dualarm_sim.config import load_config
+from dualarm_sim.physics.randomization import Distribution, Preset, load_preset
 from dualarm_sim.physics.rendering import _normals, camera_noise
-from dualarm_sim.randomization import Distribution, Preset, load_preset
-from dualarm_sim.sensing_model import SensingModel
+from dualarm_sim.sensing.sensing_model import SensingModel
 
 US_PER_DEG = 2000.0 / 180.0  # the SSC-32's 500..2500 us over 180 deg (cell.toml)
 BASELINE = 0.050  # m, the D435's stereo baseline

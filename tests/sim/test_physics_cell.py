@@ -8,16 +8,16 @@ import math
 import numpy as np
 import pytest
 
-from dualarm_sim import moves
 from dualarm_sim.envs.physics import HandoverPhysicsAEnv, HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
-from dualarm_sim.kinematics import base_yaw, wrap
 from dualarm_sim.physics.check import check_move, grasp_succeeded
+from dualarm_sim.physics.randomization import load_preset
 from dualarm_sim.physics.servo import ArmServos
 from dualarm_sim.physics.simulation import PhysicsCell, PhysicsError
-from dualarm_sim.planner import PlannerPolicy
-from dualarm_sim.randomization import load_preset
-from dualarm_sim.workspace import reach_map, workspace_for
+from dualarm_sim.task import moves
+from dualarm_sim.task.kinematics import base_yaw, wrap
+from dualarm_sim.task.planner import PlannerPolicy
+from dualarm_sim.task.workspace import reach_map, workspace_for
 
 pytestmark = pytest.mark.physics
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from dualarm_sim.config import ARMS, load_config
-from dualarm_sim.kinematics import Arm, base_yaw, forward, grasp_feasible, inverse, wrap
 from dualarm_sim.physics.cell_scene import block_inertia, compile_cell
+from dualarm_sim.task.kinematics import Arm, base_yaw, forward, grasp_feasible, inverse, wrap
 
 pytestmark = pytest.mark.physics
 

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from dualarm_sim import dynamics
-from dualarm_sim.dynamics import Rules
 from dualarm_sim.envs import HandoverAEnv, HandoverBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
-from dualarm_sim.evaluation import EvalSettings, evaluate
-from dualarm_sim.kinematics import angle_error, wrap
-from dualarm_sim.planner import Planner, PlannerPolicy
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.experiments.evaluation import EvalSettings, evaluate
+from dualarm_sim.task import dynamics
+from dualarm_sim.task.dynamics import Rules
+from dualarm_sim.task.kinematics import angle_error, wrap
+from dualarm_sim.task.planner import Planner, PlannerPolicy
+from dualarm_sim.task.workspace import workspace_for
 
 
 def _expand(ws, rules, step, pos, theta, arm, goal, goal_x):
@@ -140,7 +140,7 @@ def test_a_planner_with_a_margin_keeps_its_final_yaw_inside_it_and_succeeds_more
     import functools
     import math
 
-    from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
+    from dualarm_sim.task.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 
     env = HandoverBEnv()
     margin = math.radians(3.0)

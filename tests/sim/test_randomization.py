@@ -12,9 +12,13 @@ import pytest
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.errors import ConfigError
-from dualarm_sim.evaluation import EvalSettings, evaluate, evaluate_parallel
-from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
-from dualarm_sim.noise_fit import (
+from dualarm_sim.experiments.evaluation import EvalSettings, evaluate, evaluate_parallel
+from dualarm_sim.perception.eye import OBSERVATION_FRAMES
+from dualarm_sim.physics import simulation
+from dualarm_sim.physics.check import check_move
+from dualarm_sim.physics.randomization import PARAMETERS, Preset, apply_to_model, load_preset, true_config
+from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
+from dualarm_sim.sensing.noise_fit import (
     MoveErrors,
     fit_profile,
     held_out_check,
@@ -22,20 +26,16 @@ from dualarm_sim.noise_fit import (
     held_out_samples,
     sample_errors,
 )
-from dualarm_sim.perception.eye import OBSERVATION_FRAMES
-from dualarm_sim.physics import simulation
-from dualarm_sim.physics.check import check_move
-from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
-from dualarm_sim.planner import PlannerPolicy
-from dualarm_sim.randomization import PARAMETERS, Preset, apply_to_model, load_preset, true_config
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.task.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
+from dualarm_sim.task.planner import PlannerPolicy
+from dualarm_sim.task.workspace import workspace_for
 
 PICK, PLACE = np.array([-0.04, 0.04]), np.array([0.02, -0.01])
 
 
 def variation(**fixed) -> Preset:
     """A preset that fixes the named parameters (dots written as double underscores)."""
-    from dualarm_sim.randomization import Distribution
+    from dualarm_sim.physics.randomization import Distribution
 
     return Preset("test", {k.replace("__", "."): Distribution("fixed", value=v) for k, v in fixed.items()})
 

@@ -19,11 +19,11 @@ from scipy.spatial.transform import Rotation
 
 from dualarm_sim.cli import main
 from dualarm_sim.envs.tasks import evaluation_tasks
-from dualarm_sim.evaluation import EvalSettings, evaluate
-from dualarm_sim.planner import PlannerPolicy
-from dualarm_sim.plots import LEFT_COLOUR, MUTUAL_COLOUR, RIGHT_COLOUR
-from dualarm_sim.recording import Recording, body_paths
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.experiments.evaluation import EvalSettings, evaluate
+from dualarm_sim.experiments.plots import LEFT_COLOUR, MUTUAL_COLOUR, RIGHT_COLOUR
+from dualarm_sim.experiments.recording import Recording, body_paths
+from dualarm_sim.task.planner import PlannerPolicy
+from dualarm_sim.task.workspace import workspace_for
 
 RERUN = Path(sys.executable).parent / "rerun"
 FPS, CAMERA_FPS = 30.0, 5.0  # the camera below its default rate: the test renders a third as many images

@@ -8,9 +8,9 @@ import pytest
 
 from dualarm_sim.perception.camera_fit import calibrate, marks
 from dualarm_sim.perception.eye import Eye
+from dualarm_sim.physics.randomization import load_preset
 from dualarm_sim.physics.rendering import _OFF, CellCamera, TopCamera, camera_noise
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
-from dualarm_sim.randomization import load_preset
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 

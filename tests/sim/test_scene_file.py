@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from dualarm_sim.config import ARMS, load_config
-from dualarm_sim.moves import park_pose
 from dualarm_sim.physics.cell_scene import compile_cell
 from dualarm_sim.physics.scene_file import HASHED_ASSET, PARK_KEY, SCENE_DIR, SCENE_XML, file_name, main
+from dualarm_sim.task.moves import park_pose
 
 pytestmark = pytest.mark.physics
 

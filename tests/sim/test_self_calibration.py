@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from dualarm_sim.arm_fit import sighted
-from dualarm_sim.kinematics import Arm, forward
-from dualarm_sim.moves import grasp_pose, heights
+from dualarm_sim.cell.arm_fit import sighted
+from dualarm_sim.cell.self_calibration import HandEye, fit
 from dualarm_sim.physics.check import check_move
+from dualarm_sim.physics.randomization import load_preset
 from dualarm_sim.physics.sensing import senses_for
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
-from dualarm_sim.randomization import load_preset
-from dualarm_sim.self_calibration import HandEye, fit
+from dualarm_sim.task.kinematics import Arm, forward
+from dualarm_sim.task.moves import grasp_pose, heights
 
 TRUTH = HandEye(np.array([0.004, -0.003, math.radians(2.0), math.radians(3.0), math.radians(3.0)]))
 

@@ -8,14 +8,21 @@ import math
 import numpy as np
 import pytest
 
-from dualarm_sim import moves
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.eye import Eye
+from dualarm_sim.physics.randomization import load_preset
 from dualarm_sim.physics.sensing import ModelSenses, RenderedSenses, calibration_key, senses_for
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
-from dualarm_sim.randomization import load_preset
-from dualarm_sim.sensing_model import ErrorModel, SensingModel, fit, load_sensing_model, sample, save_sensing_model
+from dualarm_sim.sensing.sensing_model import (
+    ErrorModel,
+    SensingModel,
+    fit,
+    load_sensing_model,
+    sample,
+    save_sensing_model,
+)
+from dualarm_sim.task import moves
 from hardware.deploy_log import DeployLog
 from hardware.real_cell import Observer
 
@@ -183,7 +190,7 @@ def test_the_shipped_model_reproduces_rendered_errors_on_held_out_cells(cell):
     The gripper's sightings steer the closed loop: their errors' distributions must match (KS, per axis).
     The block's and the goal's errors are a hundredth of a grid spacing; there the sizes must match (their
     looks cluster by cell, which a KS p-value over looks does not allow for)."""
-    from dualarm_sim import sensing_fit
+    from dualarm_sim.sensing import sensing_fit
 
     model = SensingModel.for_preset(load_preset("wide"))
     assert model.fitted, "assets/sensing/wide.toml is missing: dualarm fit-sensing --preset wide"
@@ -215,8 +222,8 @@ def test_a_policys_success_agrees_under_rendered_and_model_sensing(cell):
     """The same tasks and cells, camera-guided: what the fast model says a policy achieves is what rendered
     sensing gives (the closing note's 200-task figure comes from `dualarm compare`)."""
     from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.evaluation import EvalSettings, evaluate_parallel
-    from dualarm_sim.workspace import workspace_for
+    from dualarm_sim.experiments.evaluation import EvalSettings, evaluate_parallel
+    from dualarm_sim.task.workspace import workspace_for
     from training.policy import DQNPolicy
 
     policy = DQNPolicy("checkpoints/arch_b_randomized", cell)
@@ -258,10 +265,10 @@ def test_rendered_sensing_runs_in_worker_processes_after_this_process_rendered(c
     """A forked child of a process holding an EGL context hangs at its first frame; rendering workers start
     from a clean server process instead (make demo renders, then evaluates in a pool)."""
     from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.evaluation import EvalSettings, evaluate_parallel
+    from dualarm_sim.experiments.evaluation import EvalSettings, evaluate_parallel
     from dualarm_sim.physics.rendering import CellCamera
-    from dualarm_sim.planner import PlannerPolicy
-    from dualarm_sim.workspace import workspace_for
+    from dualarm_sim.task.planner import PlannerPolicy
+    from dualarm_sim.task.workspace import workspace_for
 
     physics = PhysicsCell(cell)
     physics.reset((0.0, 0.1), 0.0)

@@ -7,8 +7,8 @@ import json
 import pytest
 
 from dualarm_sim.cli import main
-from dualarm_sim.randomization import load_preset
-from dualarm_sim.vision_check import POSES_PER_CELL, vision_check
+from dualarm_sim.experiments.vision_check import POSES_PER_CELL, vision_check
+from dualarm_sim.physics.randomization import load_preset
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 

@@ -1,7 +1,7 @@
 import numpy as np
 
-from dualarm_sim.kinematics import grasp_feasible
-from dualarm_sim.workspace import compute_workspace, load_or_compute, workspace_for
+from dualarm_sim.task.kinematics import grasp_feasible
+from dualarm_sim.task.workspace import compute_workspace, load_or_compute, workspace_for
 
 
 def test_spaces_are_nonempty_and_mutual_is_the_intersection(cell):

@@ -6,8 +6,8 @@ import pytest
 from cli_process import dualarm
 
 from dualarm_sim.config import ASSETS_DIR
-from dualarm_sim.evaluation import EvalSettings, run_tasks
-from dualarm_sim.noise import load_noise_profile
+from dualarm_sim.experiments.evaluation import EvalSettings, run_tasks
+from dualarm_sim.task.noise import load_noise_profile
 
 CHECKPOINTS = ASSETS_DIR.parent / "checkpoints"
 HELD_OUT = 4242  # a task seed no training run or shipped figure drew from

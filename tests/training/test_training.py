@@ -14,7 +14,7 @@ from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
 from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import ConfigError, DualarmError
-from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
+from dualarm_sim.task.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from training.arms import side_by_side, train_arms
 from training.dqn import Agent
 from training.episodes import EpisodeCollector, Step

@@ -19,8 +19,8 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from dualarm_sim.kinematics import angle_error, wrap
-from dualarm_sim.workspace import Workspace
+from dualarm_sim.task.kinematics import angle_error, wrap
+from dualarm_sim.task.workspace import Workspace
 
 if TYPE_CHECKING:
     from dualarm_sim.config import CellConfig

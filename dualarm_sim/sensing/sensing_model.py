@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from dualarm_sim.randomization import Preset, Variation
+    from dualarm_sim.physics.randomization import Preset, Variation
 
 from dualarm_sim.config import ASSETS_DIR, bounded, parse_table, read_toml
 from dualarm_sim.errors import ConfigError
@@ -151,7 +151,7 @@ def load_sensing_model(path: str | Path) -> SensingModel:
 def save_sensing_model(model: SensingModel, path: str | Path) -> None:
     """The model as TOML, every number in the file's units (mm, deg), rounded to what a fit can tell."""
     lines = [
-        "# Perception's errors in rendered frames, fitted (dualarm_sim/sensing_model.py).",
+        "# Perception's errors in rendered frames, fitted (dualarm_sim/sensing/sensing_model.py).",
         f"# Refit with: {model.fitted_by}" if model.fitted_by else "# Not fitted.",
         f'preset = "{model.preset}"',
         f'fitted_by = "{model.fitted_by}"',

@@ -16,7 +16,7 @@ from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.core import ConfigSource, HandoverCore, resolve_config
 from dualarm_sim.envs.handover import HandoverBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
-from dualarm_sim.planner import planner_for
+from dualarm_sim.task.planner import planner_for
 
 
 def env_step_us(config: ConfigSource = None, steps: int = 20_000, seed: int = 0) -> float:
@@ -109,9 +109,9 @@ def sensing_speed(config: ConfigSource = None, preset: str = "wide", episodes: i
     """Wall and CPU seconds per move of the planner's episodes in `preset`'s physics cells, closed loop, with
     rendered sensing (each new cell's camera calibration included) and with the model fitted to it, on the
     same tasks in this process (one core; the renderer's own threads count in the CPU time)."""
-    from dualarm_sim.evaluation import EvalSettings, run_tasks
-    from dualarm_sim.planner import PlannerPolicy
-    from dualarm_sim.randomization import load_preset
+    from dualarm_sim.experiments.evaluation import EvalSettings, run_tasks
+    from dualarm_sim.physics.randomization import load_preset
+    from dualarm_sim.task.planner import PlannerPolicy
 
     cell, cells = resolve_config(config), load_preset(preset)
     out: dict = {}
@@ -129,10 +129,10 @@ def sensing_speed(config: ConfigSource = None, preset: str = "wide", episodes: i
 
 def camera_calibration_s(config: ConfigSource = None, preset: str = "wide", cells: int = 5, seed: int = 0) -> float:
     """Median wall time of one randomized cell's camera calibration (`physics.sensing.calibrated_camera`), s."""
+    from dualarm_sim.physics.randomization import load_preset
     from dualarm_sim.physics.rendering import CellCamera
     from dualarm_sim.physics.sensing import calibrated_camera
     from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
-    from dualarm_sim.randomization import load_preset
 
     config = resolve_config(config)
     pristine, draws = PhysicsCell(config).scene, load_preset(preset)

@@ -19,23 +19,23 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dualarm_sim.dynamics import OUTCOMES
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
 from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import DualarmError, PhysicsError
 from dualarm_sim.perception.block import VisionError
-from dualarm_sim.planner import DEFAULT_MAX_MOVES, PlannerPolicy
 from dualarm_sim.progress import Progress, quiet
+from dualarm_sim.task.dynamics import OUTCOMES
+from dualarm_sim.task.planner import DEFAULT_MAX_MOVES, PlannerPolicy
 from dualarm_sim.threads import use_inference_threads
 
 if TYPE_CHECKING:
     import concurrent.futures
 
     from dualarm_sim.config import CellConfig
-    from dualarm_sim.noise import NoiseProfile
-    from dualarm_sim.policies import Choice, Policy, PolicyFactory
-    from dualarm_sim.randomization import Preset
-    from dualarm_sim.recording import Recording, RecordingSummary
+    from dualarm_sim.experiments.policies import Choice, Policy, PolicyFactory
+    from dualarm_sim.experiments.recording import Recording, RecordingSummary
+    from dualarm_sim.physics.randomization import Preset
+    from dualarm_sim.task.noise import NoiseProfile
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,7 @@ class Evaluation:
 def sensing_summary(episodes: list[Episode]) -> dict:
     """Per sense: looks, the share refused, and the seen errors' median and p95 (position mm; yaw deg or
     height mm), against the simulation's truth."""
-    from dualarm_sim.sensing_model import SENSES, THIRD_AXIS, si_scale
+    from dualarm_sim.sensing.sensing_model import SENSES, THIRD_AXIS, si_scale
 
     out = {}
     for sense in SENSES:
@@ -310,7 +310,7 @@ def evaluate_parallel(
             on_step=on_step,
         )  # hooks run here
     if ray is not None:
-        from dualarm_sim import cluster
+        from dualarm_sim.experiments import cluster
 
         workers = cluster.connect(ray)
     jobs = _chunks(make_policy, arch, tasks, final_arms, config, settings, encoding, seed, workers)
@@ -376,7 +376,7 @@ def _process_pool(
         context: multiprocessing.context.BaseContext = multiprocessing.get_context("forkserver")
         # The server (it never renders) imports the simulator once, for this run's pools and later ones: each
         # worker forks from it with MuJoCo, OpenCV and SciPy loaded, not importing them anew (2-3 s of a core).
-        multiprocessing.set_forkserver_preload(["dualarm_sim.envs.physics", "dualarm_sim.evaluation"])
+        multiprocessing.set_forkserver_preload(["dualarm_sim.envs.physics", "dualarm_sim.experiments.evaluation"])
     else:
         # Built here, once: the forked workers start with them (and the reach maps).
         _worker_envs(arch, config, encoding, settings)
@@ -459,7 +459,7 @@ def run_tasks(
     """A policy on the fixed task set of (arch, seed, episodes), under `settings`; a `recording` watches
     every episode (then in this process)."""
     from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.workspace import workspace_for
+    from dualarm_sim.task.workspace import workspace_for
 
     tasks, final_arms = evaluation_tasks(workspace_for(config), arch, seed, episodes)
     make, on_step = (make_policy, None) if recording is None else (recording.watch(make_policy), recording.log_step)
@@ -510,7 +510,7 @@ def open_recording(
 ) -> Recording:
     """A Rerun recording of the episodes a task set runs (the default frame rates unless given; `looks`: the
     controller looks at rendered frames, which the recording draws with what perception found)."""
-    from dualarm_sim.recording import DEFAULT_CAMERA_FPS, DEFAULT_FPS, Recording
+    from dualarm_sim.experiments.recording import DEFAULT_CAMERA_FPS, DEFAULT_FPS, Recording
 
     return Recording(
         path,
@@ -601,7 +601,7 @@ def evaluate_policy(
 
 def _plots(runs: dict[str, Evaluation], summaries: dict[str, dict], out: Path, arch: str) -> list[Path]:
     """The moves per episode and the outcomes of every run, side by side, as two pictures in `out`."""
-    from dualarm_sim.plots import moves_boxplot, outcome_bars
+    from dualarm_sim.experiments.plots import moves_boxplot, outcome_bars
 
     out.mkdir(parents=True, exist_ok=True)
     return [
@@ -740,7 +740,7 @@ def compare(
             if recording is not None:
                 files.append(str(recording.close().path))
     if plot is not None:
-        from dualarm_sim.plots import compare_figure
+        from dualarm_sim.experiments.plots import compare_figure
 
         files.insert(0, str(compare_figure(results, *plot)))
     return results, files
@@ -761,7 +761,7 @@ def sweep(
     progress: Progress = quiet,
 ) -> list[dict]:
     """The policy in physics cells of `preset` with `param` held at each of `values` in turn: one point each."""
-    from dualarm_sim.randomization import PARAMETERS
+    from dualarm_sim.physics.randomization import PARAMETERS
 
     presets = [preset.with_fixed(param, v) for v in values]  # every value checked before any run
     unit = PARAMETERS[param].unit

@@ -12,7 +12,7 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from dualarm_sim.config import CellConfig  # noqa: E402
-from dualarm_sim.workspace import Workspace  # noqa: E402
+from dualarm_sim.task.workspace import Workspace  # noqa: E402
 
 LEFT_COLOUR, RIGHT_COLOUR, MUTUAL_COLOUR = "#3b6fb6", "#c8463d", "#f2c318"
 

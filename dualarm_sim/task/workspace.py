@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike
 
 from dualarm_sim.config import CellConfig
 from dualarm_sim.errors import ConfigError, UnreachableError
-from dualarm_sim.kinematics import base_yaw, grasp_feasible
+from dualarm_sim.task.kinematics import base_yaw, grasp_feasible
 
 CACHE_VERSION = 1
 # Fewer hand-over points than this give fewer distinct hand-over turns than a task needs: most goal

@@ -21,14 +21,14 @@ from typing import Protocol
 
 import numpy as np
 
-from dualarm_sim import moves
-from dualarm_sim.arm_fit import sighted
+from dualarm_sim.cell.arm_fit import sighted
+from dualarm_sim.cell.self_calibration import HandEye, fit
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import DualarmError, RefusedMoveError, UnreachableError
-from dualarm_sim.kinematics import Arm, base_yaw, joint_correction, wrap
 from dualarm_sim.perception.eye import SIGHTING_FRAMES
-from dualarm_sim.self_calibration import HandEye, fit
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.task import moves
+from dualarm_sim.task.kinematics import Arm, base_yaw, joint_correction, wrap
+from dualarm_sim.task.workspace import workspace_for
 
 FRAME_RATE = 30.0  # Hz, the camera's frames that a sighting of a gripper held still averages
 

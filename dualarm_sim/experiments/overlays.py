@@ -26,10 +26,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from dualarm_sim.config import ARMS, CellConfig
-from dualarm_sim.kinematics import wrap
 from dualarm_sim.perception.block import Detection
 from dualarm_sim.perception.eye import Look
 from dualarm_sim.perception.markers import Sighting
+from dualarm_sim.task.kinematics import wrap
 
 SEEN = "seen"
 JPEG_QUALITY = 85  # a 640 x 480 top view is about 15 kB

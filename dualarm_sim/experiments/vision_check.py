@@ -17,11 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dualarm_sim import moves
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import UnreachableError
-from dualarm_sim.evaluation import median_p95
-from dualarm_sim.kinematics import angle_error
+from dualarm_sim.experiments.evaluation import median_p95
 from dualarm_sim.perception.block import BlockDetector, VisionError
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.markers import (
@@ -34,11 +32,13 @@ from dualarm_sim.perception.markers import (
     card_on_table,
     card_side,
 )
+from dualarm_sim.physics.randomization import Preset
 from dualarm_sim.physics.rendering import CellCamera, sees_block, visible
 from dualarm_sim.physics.sensing import calibrated_camera
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
-from dualarm_sim.randomization import Preset
-from dualarm_sim.workspace import Workspace, workspace_for
+from dualarm_sim.task import moves
+from dualarm_sim.task.kinematics import angle_error
+from dualarm_sim.task.workspace import Workspace, workspace_for
 
 POSES_PER_CELL = 10  # scenes shown to each drawn cell: its composition and its calibration are the cost
 GOAL_CLEARANCE = 0.07  # m between the goal card's centre and the block's: a card under the block is hidden

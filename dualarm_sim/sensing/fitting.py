@@ -18,9 +18,9 @@ from dualarm_sim.config import CellConfig
 from dualarm_sim.progress import Progress, quiet
 
 if TYPE_CHECKING:
-    from dualarm_sim.noise import NoiseProfile
-    from dualarm_sim.randomization import Preset
-    from dualarm_sim.sensing_model import SensingModel
+    from dualarm_sim.physics.randomization import Preset
+    from dualarm_sim.sensing.sensing_model import SensingModel
+    from dualarm_sim.task.noise import NoiseProfile
 
 NOISE_FIT_SHARE = 0.7  # of the moves fitted; the rest held out
 
@@ -45,10 +45,10 @@ def fit_noise(
 ) -> NoiseFit:
     """Fit a noise profile to `moves` physics moves of `preset`'s cells, write it to `out` (.toml, named by
     its stem) with a plot of the held-out check beside it."""
-    from dualarm_sim import noise_fit
-    from dualarm_sim.noise import load_noise_profile
+    from dualarm_sim.experiments.plots import noise_fit_figure
     from dualarm_sim.perception.eye import OBSERVATION_FRAMES
-    from dualarm_sim.plots import noise_fit_figure
+    from dualarm_sim.sensing import noise_fit
+    from dualarm_sim.task.noise import load_noise_profile
 
     with progress(moves, f"moves in physics '{preset.name}'") as tick:
         errors = noise_fit.collect(config, preset, moves, seed, on_move=tick, closed_loop=closed_loop, sensing=sensing)
@@ -111,8 +111,8 @@ def fit_sensing(
 ) -> SensingFit:
     """Fit the sensing model to `episodes` rendered episodes of `preset`'s cells and write it to `out`
     (default assets/sensing/<preset>.toml, which the physics env's model sensing reads)."""
-    from dualarm_sim import sensing_fit
-    from dualarm_sim.sensing_model import SENSING_DIR, load_sensing_model, save_sensing_model
+    from dualarm_sim.sensing import sensing_fit
+    from dualarm_sim.sensing.sensing_model import SENSING_DIR, load_sensing_model, save_sensing_model
 
     out = out if out is not None else SENSING_DIR / f"{preset.name}.toml"
     with progress(episodes, f"rendered episodes of '{preset.name}' cells") as tick:

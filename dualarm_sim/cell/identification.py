@@ -1,6 +1,6 @@
 """System identification of a cell over the cell interface: the same routine on the virtual and the real cell.
 
-`identify` drives a `Cell` (`dualarm_sim.cell`): each arm in turn shows its gripper card to the camera at
+`identify` drives a `Cell` (`dualarm_sim.cell.interface`): each arm in turn shows its gripper card to the camera at
 `poses` poses chosen so that every error of `arm_fit` shows in the sightings (the base turned over 120 deg,
 the shoulder and elbow over their reach and height, the gripper pitched and rolled off level: the card,
 47 mm over the roll axis and 24 mm behind the grasp point, then reads off by what the wrist's zeros turn).
@@ -23,13 +23,14 @@ from pathlib import Path
 
 import numpy as np
 
-from dualarm_sim import arm_fit, moves
-from dualarm_sim.cell import Cell
+from dualarm_sim.cell import arm_fit
+from dualarm_sim.cell.interface import Cell
 from dualarm_sim.config import ARMS, JOINTS, CellConfig
 from dualarm_sim.errors import ConfigError, DualarmError, UnreachableError
-from dualarm_sim.kinematics import Arm, collision_free, forward, within_limits
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel
+from dualarm_sim.task import moves
+from dualarm_sim.task.kinematics import Arm, collision_free, forward, within_limits
 
 POSES = 30  # per arm: four visits each and a repeat look, 150 sightings an arm; both arms about 4 min of cell time
 VISITS = 4  # per pose: approached from one side, the other, then each again
@@ -439,7 +440,7 @@ def write(
 ) -> dict:
     """DIR/cell.toml (`config`'s file with the identified values), DIR/preset.toml and DIR/report.json; the
     report: `fitted`, `stderr` (and `truth`, for scoring only, on a virtual cell) in reported units."""
-    from dualarm_sim.cell_file import with_values
+    from dualarm_sim.cell.cell_file import with_values
 
     out.mkdir(parents=True, exist_ok=True)
     source = Path(config.source)

@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dualarm_sim import arm_fit
+from dualarm_sim.cell import arm_fit
 from dualarm_sim.config import ARMS
-from dualarm_sim.kinematics import Arm
+from dualarm_sim.task.kinematics import Arm
 
 
 @dataclass(frozen=True)

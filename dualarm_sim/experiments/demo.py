@@ -1,6 +1,6 @@
 """The main job on the embedded defaults (`dualarm demo`, `make demo`): every part of the project, measured once.
 
-    from dualarm_sim import demo
+    from dualarm_sim.experiments import demo
     results = demo.run(load_config(), Path("demo_out"), demo.DemoSettings(episodes=100))
 
 In order: the manipulation spaces and their picture, the planner on a task set of each architecture, the
@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 
 from dualarm_sim.config import CHECKPOINTS_DIR, CellConfig
-from dualarm_sim.evaluation import CompareSettings, EvalSettings, compare, planner_statistics, run_tasks
-from dualarm_sim.planner import DEFAULT_MAX_MOVES, PlannerPolicy
-from dualarm_sim.policies import TrainedPolicy, trained
+from dualarm_sim.experiments.evaluation import CompareSettings, EvalSettings, compare, planner_statistics, run_tasks
+from dualarm_sim.experiments.policies import TrainedPolicy, trained
 from dualarm_sim.progress import Progress, quiet
+from dualarm_sim.task.planner import DEFAULT_MAX_MOVES, PlannerPolicy
 
 CHECKPOINTS = CHECKPOINTS_DIR
 SHIPPED = ("arch_b", "arch_b_randomized")  # the policies the demo runs, when this checkout has them
@@ -79,8 +79,8 @@ def run(
     """Every part in turn; returns (and writes to out/demo.json) their figures. `policies`: the shipped
     policies by name (SHIPPED; a missing one is skipped); `calibrate_camera`, `deploy_virtual`, `bring_up`:
     None skips the camera part, the deploy part, the bring-up part."""
-    from dualarm_sim.plots import workspace_figure
-    from dualarm_sim.workspace import workspace_for
+    from dualarm_sim.experiments.plots import workspace_figure
+    from dualarm_sim.task.workspace import workspace_for
 
     policies = policies or {}
     ws = workspace_for(config)
@@ -157,8 +157,8 @@ def _compare(
 ) -> dict:
     """The shipped arch_b against arch_b_randomized in the envs of `compare` (a few tasks), the physics cell
     open loop and then camera-guided."""
-    from dualarm_sim.noise import CLOSED_LOOP_PROFILE, load_noise_profile
-    from dualarm_sim.randomization import load_preset
+    from dualarm_sim.physics.randomization import load_preset
+    from dualarm_sim.task.noise import CLOSED_LOOP_PROFILE, load_noise_profile
 
     wide = load_preset("wide")
     compared = {}
@@ -207,9 +207,9 @@ def _camera(config: CellConfig, out: Path, calibrate_camera: CameraCalibration |
 
 def _vision(config: CellConfig, s: DemoSettings, out: Path, progress: Progress, show: Show) -> dict:
     """`vision-check` on a few scenes of a wide cell: perception on rendered frames after calibration."""
-    from dualarm_sim.plots import vision_check_figure
-    from dualarm_sim.randomization import load_preset
-    from dualarm_sim.vision_check import vision_check
+    from dualarm_sim.experiments.plots import vision_check_figure
+    from dualarm_sim.experiments.vision_check import vision_check
+    from dualarm_sim.physics.randomization import load_preset
 
     with progress(s.vision_poses, "vision-check scenes") as tick:
         errors = vision_check(config, load_preset("wide"), s.vision_poses, s.seed, on_pose=tick)
@@ -224,7 +224,7 @@ def _vision(config: CellConfig, s: DemoSettings, out: Path, progress: Progress, 
 def _sensing(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, progress: Progress, show: Show) -> dict:
     """arch_b_randomized in wide physics cells, camera-guided, sensing through rendered frames and through the
     model fitted to them, on the same few tasks and cells."""
-    from dualarm_sim.randomization import load_preset
+    from dualarm_sim.physics.randomization import load_preset
 
     if policy is None:
         return {}

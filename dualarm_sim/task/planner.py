@@ -29,10 +29,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from dualarm_sim.config import ARMS
-from dualarm_sim.dynamics import Rules, Site, at_points, carry
 from dualarm_sim.errors import UnreachableError
-from dualarm_sim.kinematics import wrap
-from dualarm_sim.workspace import Workspace, grid_point, workspace_for
+from dualarm_sim.task.dynamics import Rules, Site, at_points, carry
+from dualarm_sim.task.kinematics import wrap
+from dualarm_sim.task.workspace import Workspace, grid_point, workspace_for
 
 if TYPE_CHECKING:
     import gymnasium as gym

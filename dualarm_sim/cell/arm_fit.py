@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from dualarm_sim.config import ARMS, JOINTS, CellConfig
-from dualarm_sim.kinematics import Arm, forward
+from dualarm_sim.task.kinematics import Arm, forward
 
 MEASUREMENT_STD = 0.003  # m: the camera's noise on a sighting, with margin
 _ITERATIONS = 20

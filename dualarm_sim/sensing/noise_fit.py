@@ -26,15 +26,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from dualarm_sim.cell import Guide
+from dualarm_sim.cell.interface import Guide
 from dualarm_sim.config import CellConfig
-from dualarm_sim.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 from dualarm_sim.perception.eye import OBSERVATION_FRAMES
 from dualarm_sim.physics.check import grasp_succeeded, random_moves
+from dualarm_sim.physics.randomization import PARAMETERS, Preset
 from dualarm_sim.physics.sensing import senses_for
 from dualarm_sim.physics.simulation import randomized_cell
-from dualarm_sim.randomization import PARAMETERS, Preset
-from dualarm_sim.sensing_model import SensingModel
+from dualarm_sim.sensing.sensing_model import SensingModel
+from dualarm_sim.task.noise import NoiseProfile, Placement, PlacementPerArm, Sensor
 
 
 @dataclass(frozen=True)

@@ -49,13 +49,14 @@ import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from dualarm_sim import moves, overlays  # noqa: E402
 from dualarm_sim.config import ARMS, CellConfig  # noqa: E402
 from dualarm_sim.errors import DualarmError  # noqa: E402
+from dualarm_sim.experiments import overlays  # noqa: E402
+from dualarm_sim.experiments.plots import LEFT_COLOUR, MUTUAL_COLOUR, RIGHT_COLOUR  # noqa: E402
 from dualarm_sim.physics.cell_scene import compile_cell  # noqa: E402
 from dualarm_sim.physics.rendering import TopCamera  # noqa: E402
-from dualarm_sim.plots import LEFT_COLOUR, MUTUAL_COLOUR, RIGHT_COLOUR  # noqa: E402
-from dualarm_sim.workspace import workspace_for  # noqa: E402
+from dualarm_sim.task import moves  # noqa: E402
+from dualarm_sim.task.workspace import workspace_for  # noqa: E402
 
 if TYPE_CHECKING:
     import gymnasium as gym

@@ -10,9 +10,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dualarm_sim.config import CellConfig
+from dualarm_sim.experiments.plots import workspace_figure
 from dualarm_sim.perception.camera_model import camera_coverage
-from dualarm_sim.plots import workspace_figure
-from dualarm_sim.workspace import Workspace, load_or_compute, unusable
+from dualarm_sim.task.workspace import Workspace, load_or_compute, unusable
 
 
 @dataclass(frozen=True)

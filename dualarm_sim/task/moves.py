@@ -26,7 +26,7 @@ import numpy as np
 
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import UnreachableError
-from dualarm_sim.kinematics import Arm, collision_free, inverse, within_limits
+from dualarm_sim.task.kinematics import Arm, collision_free, inverse, within_limits
 
 # Park: humerus up, forearm level, base turned to face -y (a quarter turn off the table's axis).
 _PARK_ARM = np.radians([90.0, -90.0, 0.0, 0.0])

@@ -17,10 +17,10 @@ import numpy as np
 from scipy.stats import ks_2samp
 
 from dualarm_sim.config import CellConfig
-from dualarm_sim.sensing_model import SENSES, THIRD_AXIS, SensingModel, fit, sample, si_scale
+from dualarm_sim.sensing.sensing_model import SENSES, THIRD_AXIS, SensingModel, fit, sample, si_scale
 
 if TYPE_CHECKING:
-    from dualarm_sim.randomization import Preset
+    from dualarm_sim.physics.randomization import Preset
 
 FIT_SHARE = 0.7
 SELF_CALIBRATION_POINTS = 6
@@ -38,9 +38,9 @@ def collect(
 ) -> list[dict]:
     """Each episode's looks: {sense: {"errors": [(3,) SI, or None when refused], "in_view": [bool]}}."""
     from dualarm_sim.envs.tasks import evaluation_tasks
-    from dualarm_sim.evaluation import EvalSettings, evaluate_parallel
-    from dualarm_sim.planner import PlannerPolicy
-    from dualarm_sim.workspace import workspace_for
+    from dualarm_sim.experiments.evaluation import EvalSettings, evaluate_parallel
+    from dualarm_sim.task.planner import PlannerPolicy
+    from dualarm_sim.task.workspace import workspace_for
 
     tasks, _ = evaluation_tasks(workspace_for(config), "b", seed, episodes)
     settings = EvalSettings(

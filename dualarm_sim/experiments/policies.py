@@ -69,7 +69,7 @@ def resolve(
 ) -> Choice:
     """`spec` (a checkpoint folder or its policy.pt, 'planner', 'random') and `arch` (None: the policy's, or
     b) as a playable policy; `margin_deg` the planner's, `seed` the random policy's."""
-    from dualarm_sim.planner import PlannerPolicy, check_margin
+    from dualarm_sim.task.planner import PlannerPolicy, check_margin
 
     if margin_deg and spec != "planner":
         raise DualarmError(f"--margin is the planner's (--policy planner), not {spec}'s")
