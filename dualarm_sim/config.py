@@ -4,6 +4,11 @@ Validation happens once, here, at the edge: a missing, mistyped, unknown or
 out-of-range field raises `ConfigError` naming the field and the file. Inside
 the package every number is trusted and taken from these objects only.
 Angles are degrees in the file (keys ending in `_deg`) and radians here.
+
+The cell's content hash (`CellConfig.hash`) covers the kinematic world: workspaces are cached per hash
+(`task.workspace`), checkpoints and calibration files record it and refuse another cell. The `[physics]`
+table (the MuJoCo cell's only) and `[markers]` (printed paper) are left out of it, so changing them keeps
+trained policies valid.
 """
 
 from __future__ import annotations

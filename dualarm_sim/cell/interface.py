@@ -10,6 +10,21 @@ targets and waits until it is still (`go`), holds still while the camera takes i
 and checks a planned move before its first segment is sent (`check`: the real cell's pulse limits).
 The MuJoCo backend is `physics.simulation.PhysicsCell`; the real one, `hardware.real_cell.RealCell`
 (the SSC-32 and the camera; the virtual cell is that same backend on a pty and a rendered camera).
+
+The closed loop (`Guide`): the gripper hovers an approach height over the pick point; the camera sights its
+fiducial (`Senses.gripper`) and the error is where the block was seen less the grasp point (over the place
+point: the place point less the grasp point). The arm corrects by a joint-space step
+(`kinematics.joint_correction`: damped least squares over base, shoulder and elbow, the wrist left alone)
+computed on what the camera reads of the grasp point (`self_calibration.sighted`: the card of a pitched
+gripper read as if level), and looks again just before the fingers close: at most `Guide.looks`
+corrections at each end, none under `Guide.tolerance`. The step is in joint space, on those three joints
+alone, because what is wrong on such an arm are its servos' zeros: turned back where they are, the
+correction holds over every height of that end of the move, levels a gripper that shoulder and elbow
+errors had pitched (a level-keeping step left it 6 deg nose up at 3 deg each, its card read 5 mm off),
+and works past the edge of the nominal arm's reach, where a re-aimed IK target would not exist. The place
+end starts from the pick end's correction (the same servos, off by the same), so a place point whose card
+the camera cannot see is still corrected. What no top view can tell is a wrist pitch's zero error: the
+card reads that tilt as a shift (3 deg: 2.5 mm). A correction the cell refuses ends that end's corrections.
 """
 
 from __future__ import annotations

@@ -82,7 +82,7 @@ def test_a_move_that_diverges_is_run_again_at_half_the_timestep(cell):
 
 def test_with_base_shoulder_and_elbow_three_degrees_off_the_planner_fails_open_loop_and_succeeds_guided(cell):
     # Both arms. A wrist pitch's zero error is left out: the card over the gripper reads its tilt as a shift
-    # no top view can tell from one (docs/architecture.md, Closed loop).
+    # no top view can tell from one (dualarm_sim/cell/interface.py, the closed loop).
     drawn = load_preset("none").with_fixed("servo.calibration_offset_deg", 0.0).draw(np.random.default_rng(0))
     off = type(drawn)("none", {**drawn.values, "servo.calibration_offset_deg": (3.0, 3.0, 3.0, 0.0, 0.0) * 2})
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 3)
