@@ -65,7 +65,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.experiments.evaluation import CompareSettings, EvalSettings, compare
+    from dualarm_sim.experiments.compare import CompareSettings, compare
+    from dualarm_sim.experiments.evaluation import EvalSettings
     from dualarm_sim.physics.randomization import load_preset
     from dualarm_sim.task.noise import CLOSED_LOOP_PROFILE, load_noise_profile
 

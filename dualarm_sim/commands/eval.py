@@ -31,7 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.experiments.evaluation import EvalSettings, evaluate_policy
+    from dualarm_sim.experiments.evaluation import EvalSettings
+    from dualarm_sim.experiments.report import evaluate_policy
 
     cell = load_config(args.cell)
     policy = flags.policy(args, cell)

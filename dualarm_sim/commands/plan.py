@@ -25,7 +25,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.experiments import evaluation
+    from dualarm_sim.experiments import report
     from dualarm_sim.task import planner
 
     if args.start or args.goal:
@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             tables.show(evaluation_tables.plan_query(result))
         return 0
-    summary = evaluation.planner_statistics(
+    summary = report.planner_statistics(
         load_config(args.cell), args.arch, args.episodes, args.seed, args.max_moves, progress.for_args(args)
     )
     if args.json:

@@ -41,7 +41,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.experiments.evaluation import EvalSettings, record
+    from dualarm_sim.experiments.evaluation import EvalSettings
+    from dualarm_sim.experiments.report import record
     from dualarm_sim.physics.randomization import load_preset
 
     cell = load_config(args.cell)

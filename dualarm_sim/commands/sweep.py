@@ -36,7 +36,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim.experiments.evaluation import EvalSettings, sweep
+    from dualarm_sim.experiments.compare import sweep
+    from dualarm_sim.experiments.evaluation import EvalSettings
     from dualarm_sim.experiments.plots import sweep_figure
     from dualarm_sim.physics.randomization import PARAMETERS, load_preset
 

@@ -26,8 +26,10 @@ from typing import Any
 import numpy as np
 
 from dualarm_sim.config import CHECKPOINTS_DIR, CellConfig
-from dualarm_sim.experiments.evaluation import CompareSettings, EvalSettings, compare, planner_statistics, run_tasks
+from dualarm_sim.experiments.compare import CompareSettings, compare
+from dualarm_sim.experiments.evaluation import EvalSettings, run_tasks
 from dualarm_sim.experiments.policies import TrainedPolicy, trained
+from dualarm_sim.experiments.report import planner_statistics
 from dualarm_sim.progress import Progress, quiet
 from dualarm_sim.task.planner import DEFAULT_MAX_MOVES, PlannerPolicy
 

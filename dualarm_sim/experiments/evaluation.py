@@ -1,15 +1,15 @@
 """Run a policy over a fixed task set in the kinematic or the physics envs and summarise what happened.
 
-The Python API of `dualarm eval`, `compare`, `sweep`, `record` and `plan --episodes`: `EvalSettings` says
-where and how a task set is played, `run_tasks` plays it, `planner_statistics` plays the planner,
-`evaluate_policy` adds the planner's optimum and the plots, `compare` plays one policy in every env side by
-side, `sweep` across one randomization parameter's values, `record` into a Rerun file.
+What `dualarm eval`, `compare`, `sweep`, `record` and `plan --episodes` play through: `EvalSettings` says
+where and how a task set is played, `run_tasks` plays it (`evaluate`: in one process, `evaluate_parallel`:
+in a pool or on Ray). The reports over it are `report`'s (`evaluate_policy`, `record`,
+`planner_statistics`); `compare` plays one policy in every env side by side, `sweep` across one
+randomization parameter's values.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -25,15 +25,14 @@ from dualarm_sim.errors import DualarmError, PhysicsError
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.progress import Progress, quiet
 from dualarm_sim.task.dynamics import OUTCOMES
-from dualarm_sim.task.planner import DEFAULT_MAX_MOVES, PlannerPolicy
 from dualarm_sim.threads import use_inference_threads
 
 if TYPE_CHECKING:
     import concurrent.futures
 
     from dualarm_sim.config import CellConfig
-    from dualarm_sim.experiments.policies import Choice, Policy, PolicyFactory
-    from dualarm_sim.experiments.recording import Recording, RecordingSummary
+    from dualarm_sim.experiments.policies import Policy, PolicyFactory
+    from dualarm_sim.experiments.recording import Recording
     from dualarm_sim.physics.randomization import Preset
     from dualarm_sim.task.noise import NoiseProfile
 
@@ -476,307 +475,3 @@ def run_tasks(
             on_episode=tick,
             on_step=on_step,
         )
-
-
-def planner_statistics(
-    config: CellConfig,
-    arch: str,
-    episodes: int,
-    seed: int,
-    max_moves: int = DEFAULT_MAX_MOVES,
-    progress: Progress = quiet,
-) -> dict:
-    """The planner as a closed-loop policy on the fixed task set of (arch, seed, episodes), in the kinematic env."""
-    result = run_tasks(
-        functools.partial(PlannerPolicy, max_moves=max_moves),
-        arch,
-        config,
-        seed,
-        episodes,
-        label=f"planner, architecture {arch}",
-        progress=progress,
-    )
-    return {"arch": arch, "seed": seed, "max_moves": max_moves, **result.summary()}
-
-
-def open_recording(
-    path: Path,
-    config: CellConfig,
-    physics: bool,
-    name: str,
-    fps: float | None = None,
-    camera_fps: float | None = None,
-    looks: bool = False,
-) -> Recording:
-    """A Rerun recording of the episodes a task set runs (the default frame rates unless given; `looks`: the
-    controller looks at rendered frames, which the recording draws with what perception found)."""
-    from dualarm_sim.experiments.recording import DEFAULT_CAMERA_FPS, DEFAULT_FPS, Recording
-
-    return Recording(
-        path,
-        config,
-        physics=physics,
-        fps=DEFAULT_FPS if fps is None else fps,
-        camera_fps=DEFAULT_CAMERA_FPS if camera_fps is None else camera_fps,
-        name=name,
-        looks=looks,
-    )
-
-
-@dataclass(frozen=True)
-class Report:
-    """`evaluate_policy`'s figures: the policy's summary (with its settings and files), the planner's on the
-    same tasks (None when not run) and the plots written."""
-
-    summary: dict
-    optimum: dict | None
-    plots: list[Path]
-
-
-def evaluate_policy(
-    policy: Choice,
-    config: CellConfig,
-    seed: int,
-    episodes: int,
-    out: Path | str,
-    settings: EvalSettings = EvalSettings(),
-    with_optimum: bool = True,
-    record: Path | None = None,
-    progress: Progress = quiet,
-) -> Report:
-    """A policy on a fixed task set, the planner on the same tasks (`with_optimum`), the moves and outcome
-    plots in `out`; `record`: a Rerun recording of the policy's episodes."""
-    world = settings.describe()
-    recording = (
-        open_recording(
-            record,
-            config,
-            settings.physics,
-            f"eval {policy.name}, seed {seed}",
-            looks=settings.physics and settings.sensing == "rendered",
-        )
-        if record
-        else None
-    )
-    try:
-        runs = {
-            policy.name: run_tasks(
-                policy.make,
-                policy.arch,
-                config,
-                seed,
-                episodes,
-                settings,
-                policy.encoding,
-                f"evaluating {policy.name}{world}",
-                progress,
-                recording,
-            )
-        }
-    finally:
-        recorded = recording.close() if recording else None
-    if with_optimum:
-        runs["planner (optimum)"] = run_tasks(
-            PlannerPolicy,
-            policy.arch,
-            config,
-            seed,
-            episodes,
-            settings,
-            label=f"planner on the same tasks{world}",
-            progress=progress,
-        )
-    summaries = {k: r.summary() for k, r in runs.items()}
-    summary, optimum = summaries[policy.name], summaries.get("planner (optimum)")
-    summary["decision_latency_us"] = float(np.median(runs[policy.name].decision_seconds) * 1e6)  # batch 1, CPU
-    plots = _plots(runs, summaries, Path(out), policy.arch)
-    summary.update(_what_ran(policy, seed, settings))
-    summary["planner_mean_moves"] = (optimum or summary)["mean_moves"]
-    summary["files"] = [str(f) for f in plots]
-    if recorded:
-        summary["recording"] = recorded.as_dict()
-        summary["files"].append(str(recorded.path))
-    return Report(summary, optimum, plots)
-
-
-def _plots(runs: dict[str, Evaluation], summaries: dict[str, dict], out: Path, arch: str) -> list[Path]:
-    """The moves per episode and the outcomes of every run, side by side, as two pictures in `out`."""
-    from dualarm_sim.experiments.plots import moves_boxplot, outcome_bars
-
-    out.mkdir(parents=True, exist_ok=True)
-    return [
-        moves_boxplot(
-            {k: [e.moves for e in r.episodes] for k, r in runs.items()},
-            out / "eval_moves.png",
-            f"Moves per episode, architecture {arch}",
-        ),
-        outcome_bars(
-            {k: v["outcomes"] for k, v in summaries.items()},
-            out / "eval_outcomes.png",
-            f"Outcomes, architecture {arch}",
-        ),
-    ]
-
-
-def _what_ran(policy: Choice, seed: int, settings: EvalSettings) -> dict:
-    """An evaluation's summary fields that say which policy ran, on which tasks, and where."""
-    return {
-        "arch": policy.arch,
-        "policy": policy.spec,
-        "seed": seed,
-        "env": settings.env,
-        "perturb": settings.perturb,
-        "closed_loop": settings.closed_loop,
-        "sensing": settings.sensing,
-        "noise": None if settings.noise is None else settings.noise.name,
-    }
-
-
-def record(
-    policy: Choice,
-    config: CellConfig,
-    seed: int,
-    episodes: int,
-    path: Path,
-    settings: EvalSettings = EvalSettings(env="physics"),
-    fps: float | None = None,
-    camera_fps: float | None = None,
-    progress: Progress = quiet,
-) -> tuple[dict, RecordingSummary]:
-    """A policy's episodes, headless, into a Rerun .rrd file: (the evaluation's summary, the recording's)."""
-    recording = open_recording(
-        path,
-        config,
-        settings.physics,
-        f"{policy.name}, seed {seed},{settings.describe()}",
-        fps,
-        camera_fps,
-        looks=settings.physics and settings.sensing == "rendered",
-    )
-    try:
-        result = run_tasks(
-            policy.make,
-            policy.arch,
-            config,
-            seed,
-            episodes,
-            settings,
-            policy.encoding,
-            f"recording {policy.name} in {settings.env}",
-            progress,
-            recording,
-        )
-    finally:
-        recorded = recording.close()
-    return result.summary(), recorded
-
-
-# -- the same tasks in every env ------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class CompareSettings:
-    """The envs `compare` plays: kinematic (exact, and with `noise`), the nominal physics cell and cells drawn
-    from `preset`; with `perturb` also the nominal cell perturbed by hand, with `self_calibrate` also the
-    randomized cells calibrating themselves first. `physics`: how every physics run moves, senses and
-    spreads (its closed loop, sensing, workers and ray)."""
-
-    noise: NoiseProfile
-    preset: Preset
-    perturb: float = 0.0
-    self_calibrate: int = 0
-    physics: EvalSettings = EvalSettings("physics")
-
-    def runs(self) -> dict[str, EvalSettings]:
-        physics = self.physics
-        runs = {
-            "kinematic": EvalSettings(),
-            "kinematic_randomized": EvalSettings(noise=self.noise),
-            "physics_nominal": physics,
-            "physics_wide": dataclasses.replace(physics, randomize=self.preset),
-        }
-        if self.perturb:
-            runs["physics_perturbed"] = dataclasses.replace(physics, perturb=self.perturb)
-        if self.self_calibrate:
-            runs["physics_wide_calibrated"] = dataclasses.replace(
-                physics, randomize=self.preset, self_calibrate=self.self_calibrate
-            )
-        return runs
-
-
-def compare(
-    policy: Choice,
-    config: CellConfig,
-    seed: int,
-    episodes: int,
-    settings: CompareSettings,
-    record: Path | None = None,
-    progress: Progress = quiet,
-    plot: tuple[Path, str] | None = None,
-) -> tuple[dict[str, dict], list[str]]:
-    """One policy on the task set of (arch, seed, episodes) in each env of `settings`: (summary per env,
-    files); `record`: a Rerun recording of the randomized physics episodes; `plot`: (path, title) of the
-    figure of the envs' figures side by side (the first file)."""
-    results: dict[str, dict] = {}
-    files: list[str] = []
-    for env_name, run in settings.runs().items():
-        recording = None
-        if record is not None and env_name == "physics_wide":  # the hooks run here: one process
-            recording = open_recording(record, config, True, f"{policy.name}, seed {seed}, physics wide")
-        try:
-            results[env_name] = run_tasks(
-                policy.make,
-                policy.arch,
-                config,
-                seed,
-                episodes,
-                run,
-                policy.encoding,
-                f"{policy.name} in {env_name}",
-                progress,
-                recording,
-            ).summary()
-        finally:
-            if recording is not None:
-                files.append(str(recording.close().path))
-    if plot is not None:
-        from dualarm_sim.experiments.plots import compare_figure
-
-        files.insert(0, str(compare_figure(results, *plot)))
-    return results, files
-
-
-SWEPT = ("success_rate", "mean_moves", "orientation_error_deg", "outcomes", "unstable_episodes")
-
-
-def sweep(
-    policy: Choice,
-    config: CellConfig,
-    seed: int,
-    episodes: int,
-    preset: Preset,
-    param: str,
-    values: Sequence[float],
-    settings: EvalSettings = EvalSettings("physics"),
-    progress: Progress = quiet,
-) -> list[dict]:
-    """The policy in physics cells of `preset` with `param` held at each of `values` in turn: one point each."""
-    from dualarm_sim.physics.randomization import PARAMETERS
-
-    presets = [preset.with_fixed(param, v) for v in values]  # every value checked before any run
-    unit = PARAMETERS[param].unit
-    points = []
-    for value, fixed in zip(values, presets, strict=True):
-        r = run_tasks(
-            policy.make,
-            policy.arch,
-            config,
-            seed,
-            episodes,
-            dataclasses.replace(settings, randomize=fixed),
-            policy.encoding,
-            f"{policy.name}, {param} = {value:g} {unit}",
-            progress,
-        ).summary()
-        points.append({"value": value, **{k: r[k] for k in SWEPT}})
-    return points
