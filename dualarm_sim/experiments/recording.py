@@ -52,7 +52,15 @@ from PIL import Image  # noqa: E402
 from dualarm_sim.config import ARMS, CellConfig  # noqa: E402
 from dualarm_sim.errors import DualarmError  # noqa: E402
 from dualarm_sim.experiments import overlays  # noqa: E402
-from dualarm_sim.experiments.plots import LEFT_COLOUR, MUTUAL_COLOUR, RIGHT_COLOUR  # noqa: E402
+from dualarm_sim.experiments.cell_drawing import (  # noqa: E402
+    body_paths,
+    geom_archetype,
+    log_camera,
+    log_layout,
+    relative_poses,
+    xyzw,
+    yaw_quat,
+)
 from dualarm_sim.physics.cell_scene import compile_cell  # noqa: E402
 from dualarm_sim.physics.rendering import TopCamera  # noqa: E402
 from dualarm_sim.task import moves  # noqa: E402
@@ -60,7 +68,6 @@ from dualarm_sim.task.workspace import workspace_for  # noqa: E402
 
 if TYPE_CHECKING:
     import gymnasium as gym
-    from numpy.typing import ArrayLike
 
     from dualarm_sim.envs.handover import HandoverEnv, TaskState
     from dualarm_sim.perception.eye import Look
@@ -97,120 +104,6 @@ class RecordingSummary:
             "wall_time_s": round(self.wall_time_s, 2),
             "size_mb": round(self.size_mb, 3),
         }
-
-
-# -- pose helpers (MuJoCo quaternions are w x y z, Rerun's x y z w) -------------------------------
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
-def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """v rotated by the unit quaternions q (w x y z), batched."""
-    u, w = q[..., 1:], q[..., :1]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
-
-
-def relative_poses(
-    xpos: np.ndarray, xquat: np.ndarray, parent: np.ndarray, child: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(translation, quaternion w x y z) of bodies `child` in the frames of bodies `parent`, from world poses."""
-    inv = xquat[..., parent, :] * np.array([1.0, -1.0, -1.0, -1.0])
-    return _rotate(inv, xpos[..., child, :] - xpos[..., parent, :]), _quat_mul(inv, xquat[..., child, :])
-
-
-def _xyzw(q: ArrayLike) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    return q[..., [1, 2, 3, 0]]
-
-
-def _yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
-
-
-def _rgb(hex_colour: str) -> list[int]:
-    return [int(hex_colour[i : i + 2], 16) for i in (1, 3, 5)]
-
-
-def _rgba8(rgba: ArrayLike) -> np.ndarray:
-    return np.round(np.clip(rgba, 0.0, 1.0) * 255).astype(np.uint8)
-
-
-# -- the static cell --------------------------------------------------------------------------------
-
-
-def body_paths(model: mujoco.MjModel) -> list[str]:
-    """The entity path of every body: its parents' path and its own MJCF name without the arm prefix."""
-    paths = ["world"]
-    for b in range(1, model.nbody):
-        name = model.body(b).name.rstrip("/").split("/")[-1] or f"body{b}"
-        paths.append(f"{paths[model.body_parentid[b]]}/{name}")
-    return paths
-
-
-def geom_archetype(model: mujoco.MjModel, g: int) -> Any:
-    """The Rerun primitive of geom g, posed in its body's frame; None for a type it does not draw."""
-    kind = mujoco.mjtGeom(model.geom_type[g])
-    size, pos, quat = model.geom_size[g], model.geom_pos[g], model.geom_quat[g]
-    rgba = model.mat_rgba[model.geom_matid[g]] if model.geom_matid[g] >= 0 else model.geom_rgba[g]
-    colour, solid = [_rgba8(rgba)], rr.components.FillMode.Solid
-    if kind == mujoco.mjtGeom.mjGEOM_PLANE:  # drawn as a 2 mm slab whose top face is the plane
-        return rr.Boxes3D(
-            half_sizes=[[size[0], size[1], 0.001]],
-            centers=[pos - _rotate(quat, np.array([0, 0, 0.001]))],
-            quaternions=[_xyzw(quat)],
-            colors=colour,
-            fill_mode=solid,
-        )
-    if kind == mujoco.mjtGeom.mjGEOM_BOX:
-        return rr.Boxes3D(half_sizes=[size], centers=[pos], quaternions=[_xyzw(quat)], colors=colour, fill_mode=solid)
-    if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:  # MuJoCo: radius, half-length about the centre
-        return rr.Cylinders3D(
-            lengths=[2 * size[1]],
-            radii=[size[0]],
-            centers=[pos],
-            quaternions=[_xyzw(quat)],
-            colors=colour,
-            fill_mode=solid,
-        )
-    if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:  # Rerun's capsule runs from its origin along +z
-        start = pos - _rotate(quat, np.array([0, 0, size[1]]))
-        return rr.Capsules3D(
-            lengths=[2 * size[1]], radii=[size[0]], translations=[start], quaternions=[_xyzw(quat)], colors=colour
-        )
-    if kind in (mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_ELLIPSOID):
-        half = [size[0]] * 3 if kind == mujoco.mjtGeom.mjGEOM_SPHERE else size
-        return rr.Ellipsoids3D(
-            half_sizes=[half], centers=[pos], quaternions=[_xyzw(quat)], colors=colour, fill_mode=solid
-        )
-    if kind == mujoco.mjtGeom.mjGEOM_MESH:
-        m = model.geom_dataid[g]
-        verts = model.mesh_vert[model.mesh_vertadr[m] : model.mesh_vertadr[m] + model.mesh_vertnum[m]]
-        faces = model.mesh_face[model.mesh_faceadr[m] : model.mesh_faceadr[m] + model.mesh_facenum[m]]
-        # One vertex per face corner with the face's normal: a brick's edges stay sharp when shaded.
-        corners = _rotate(quat, verts[faces.reshape(-1)].astype(float)) + pos
-        tri = corners.reshape(-1, 3, 3)
-        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-12
-        return rr.Mesh3D(
-            vertex_positions=corners,
-            triangle_indices=np.arange(len(corners)).reshape(-1, 3),
-            vertex_normals=np.repeat(normal, 3, axis=0),
-            albedo_factor=colour[0],
-        )
-    return None
 
 
 # -- the recording ------------------------------------------------------------------------------------
@@ -303,8 +196,8 @@ class Recording:
         """What does not move, once: the cell's bodies and shapes, its layout, the camera and the plots' styles."""
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._log_bodies()
-        self._log_layout()
-        self._log_camera()
+        log_layout(self.rec, self.config, self.ws)
+        log_camera(self.rec, self.scene, self.config)
         self._log_series_styles()
 
     def _log_bodies(self) -> None:
@@ -316,7 +209,7 @@ class Recording:
                 rec.log(
                     self._paths[b],
                     rr.Transform3D(
-                        translation=model.body_pos[b], quaternion=rr.Quaternion(xyzw=_xyzw(model.body_quat[b]))
+                        translation=model.body_pos[b], quaternion=rr.Quaternion(xyzw=xyzw(model.body_quat[b]))
                     ),
                     static=True,
                 )
@@ -327,48 +220,6 @@ class Recording:
             if shape is not None:
                 name = model.geom(g).name.split("/")[-1] or f"geom{g}"
                 rec.log(f"{self._paths[model.geom_bodyid[g]]}/{name}", shape, static=True)
-
-    def _log_layout(self) -> None:
-        """The arms' bases, facing their way, and the manipulation spaces on the table."""
-        rec = self.rec
-        overlays.log_bases(rec, self.config)
-        ws, z = self.ws, 0.0005  # the spaces are grasp-plane slices; drawn on the table under the block
-        only_l, only_r = ws.reach[0] & ~ws.reach[1], ws.reach[1] & ~ws.reach[0]
-        for name, members, colour in (
-            ("left_only", only_l, LEFT_COLOUR),
-            ("right_only", only_r, RIGHT_COLOUR),
-            ("mutual", ws.reach[0] & ws.reach[1], MUTUAL_COLOUR),
-        ):
-            pts = ws.points[members]
-            rec.log(
-                f"world/workspace/{name}",
-                rr.Points3D(
-                    np.column_stack([pts, np.full(len(pts), z)]), colors=[_rgb(colour)], radii=0.3 * ws.spacing
-                ),
-                static=True,
-            )
-
-    def _log_camera(self) -> None:
-        """The top camera's pose and its pinhole, as MuJoCo renders it."""
-        rec, model, cam = self.rec, self.scene.model, self.scene.camera
-        width, height = self.config.camera.width, self.config.camera.height
-        focal = (height / 2) / math.tan(math.radians(model.cam_fovy[cam]) / 2)  # MuJoCo: fovy, square pixels
-        rec.log(
-            "world/camera",
-            rr.Transform3D(translation=model.cam_pos[cam], quaternion=rr.Quaternion(xyzw=_xyzw(model.cam_quat[cam]))),
-            static=True,
-        )
-        rec.log(
-            "world/camera",
-            rr.Pinhole(
-                focal_length=focal,
-                width=width,
-                height=height,
-                camera_xyz=rr.ViewCoordinates.RUB,
-                image_plane_distance=0.15,
-            ),
-            static=True,
-        )
 
     def _log_series_styles(self) -> None:
         """How the plots draw their series: the step figures as points, the grippers' gaps as lines."""
@@ -492,7 +343,7 @@ class Recording:
             rec.log(
                 "world/block",
                 rr.Transform3D(
-                    translation=[xy[0], xy[1], 0.0], quaternion=rr.Quaternion(xyzw=_xyzw(_yaw_quat(state.theta)))
+                    translation=[xy[0], xy[1], 0.0], quaternion=rr.Quaternion(xyzw=xyzw(yaw_quat(state.theta)))
                 ),
             )
         if info["outcome"]:
@@ -510,7 +361,7 @@ class Recording:
             rr.Boxes3D(
                 half_sizes=[np.array(size) / 2],
                 centers=[[xy[0], xy[1], size[2] / 2]],
-                quaternions=[_xyzw(_yaw_quat(yaw))],
+                quaternions=[xyzw(yaw_quat(yaw))],
                 colors=[[40, 170, 70]],
             ),
         )
@@ -536,7 +387,7 @@ class Recording:
         pos, quat = relative_poses(data.xpos, data.xquat, self._parents[arm_bodies], self._moving[arm_bodies])
         for k, p, q in zip(arm_bodies, pos, quat, strict=True):
             self.rec.log(
-                self._paths[self._moving[k]], rr.Transform3D(translation=p, quaternion=rr.Quaternion(xyzw=_xyzw(q)))
+                self._paths[self._moving[k]], rr.Transform3D(translation=p, quaternion=rr.Quaternion(xyzw=xyzw(q)))
             )
 
     def _log_decision(self, env: HandoverEnv, action: int, now: float) -> None:
@@ -570,7 +421,7 @@ class Recording:
                 self.rec.send_columns(
                     self._paths[body],
                     indexes=index,
-                    columns=rr.Transform3D.columns(translation=pos[:, k], quaternion=_xyzw(quat[:, k])),
+                    columns=rr.Transform3D.columns(translation=pos[:, k], quaternion=xyzw(quat[:, k])),
                 )
             for arm, name in enumerate(ARMS):
                 self.rec.send_columns(

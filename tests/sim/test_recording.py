@@ -19,9 +19,10 @@ from scipy.spatial.transform import Rotation
 
 from dualarm_sim.cli import main
 from dualarm_sim.envs.tasks import evaluation_tasks
+from dualarm_sim.experiments.cell_drawing import body_paths
 from dualarm_sim.experiments.evaluation import EvalSettings, evaluate
 from dualarm_sim.experiments.plots import LEFT_COLOUR, MUTUAL_COLOUR, RIGHT_COLOUR
-from dualarm_sim.experiments.recording import Recording, body_paths
+from dualarm_sim.experiments.recording import Recording
 from dualarm_sim.task.planner import PlannerPolicy
 from dualarm_sim.task.workspace import workspace_for
 
