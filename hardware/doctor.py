@@ -16,7 +16,7 @@ devices that open), then check each part the way deploy will use it:
 - the servo and camera calibration files load and record this cell's hash (`CellConfig.hash`).
 
 A check that needs a part that failed is skipped, and says which. `diagnose(cell, DoctorSettings(
-virtual=True))` runs the same checks on the virtual cell (`hardware.deploy.VirtualRig`: a virtual SSC-32 set
+virtual=True))` runs the same checks on the virtual cell (`hardware.deploy.rig.VirtualRig`: a virtual SSC-32 set
 to the baud rate on a pty, and the rendered camera), the goal card laid in view by the rig. There the
 nominal calibrations are the truth when the virtual cell is cell.toml's own; on the real cell, or a drawn
 virtual one, a calibration not measured on the cell fails.
@@ -60,7 +60,7 @@ from hardware.servo_arms import ServoArms
 from hardware.ssc32 import QP_RESOLUTION_US, SSC32, SSC32Config
 
 if TYPE_CHECKING:
-    from hardware.deploy import VirtualRig
+    from hardware.deploy.rig import VirtualRig
 
 PASS, FAIL, SKIP = "pass", "fail", "skip"
 CHECKS = (
@@ -564,7 +564,7 @@ def diagnose(cell: CellConfig, settings: DoctorSettings, on_check: Callable[[Che
         spec = settings.camera_spec or "realsense"
         _run(cell, settings, settings.port, lambda: open_camera(spec, cell), time.sleep, {}, True, report, add)
         return report
-    from hardware.deploy import VIRTUAL_REPLY_TIMEOUT_S
+    from hardware.deploy.rig import VIRTUAL_REPLY_TIMEOUT_S
 
     with virtual_rig(cell, settings) as rig:
         report.ports.append({"device": rig.port, "description": "the virtual SSC-32 (a pty)", "usb": False})
@@ -577,7 +577,8 @@ def diagnose(cell: CellConfig, settings: DoctorSettings, on_check: Callable[[Che
 @contextmanager
 def virtual_rig(cell: CellConfig, settings: DoctorSettings) -> Iterator[VirtualRig]:
     """The virtual cell deploy would run on, its SSC-32 set to the baud rate, the goal card laid in view."""
-    from hardware.deploy import DeploySettings, VirtualRig
+    from hardware.deploy.rig import VirtualRig
+    from hardware.deploy.settings import DeploySettings
 
     truth = DeploySettings(
         virtual=True, seed=settings.seed, preset=settings.preset, virtual_cell=settings.virtual_cell

@@ -24,8 +24,9 @@ from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.eye import OBSERVATION_FRAMES, SIGHTING_FRAMES, Eye
 from hardware.calibration import Calibration
-from hardware.deploy import DeployError, DeploySettings, session
-from hardware.deploy_log import DeployLog
+from hardware.deploy.log import DeployLog
+from hardware.deploy.session import session
+from hardware.deploy.settings import DeployError, DeploySettings
 from hardware.errors import HardwareError
 from hardware.real_cell import CameraSenses, RealCell
 

@@ -33,7 +33,7 @@ from dualarm_sim.perception.block import Detection, VisionError
 from dualarm_sim.perception.eye import OBSERVATION_FRAMES, Eye
 from dualarm_sim.task import moves
 from dualarm_sim.task.kinematics import angle_error
-from hardware.deploy_log import DeployLog, mm
+from hardware.deploy.log import DeployLog, mm
 from hardware.errors import HardwareError, MoveTimeoutError, ReplyError
 from hardware.interrupts import deferred_interrupts
 from hardware.servo_arms import ServoArms

@@ -23,7 +23,7 @@ from dualarm_sim.experiments.policies import resolve
 from dualarm_sim.physics import headless_rendering
 from dualarm_sim.physics.randomization import Variation
 from dualarm_sim.task.workspace import workspace_for
-from hardware.deploy import DeploySettings
+from hardware.deploy.settings import DeploySettings
 from training.policy import DQNPolicy
 
 

@@ -28,7 +28,8 @@ def calibrate_camera(config: CellConfig, offset: np.ndarray, path: Path, header:
 def deploy_virtual(config: CellConfig, policy: Any, episodes: int, seed: int, log: Path) -> dict:
     """`dualarm deploy --virtual --preset wide --seed SEED --closed-loop` of `policy`, quietly."""
     headless_rendering()
-    from hardware.deploy import DeploySettings, deploy
+    from hardware.deploy.session import deploy
+    from hardware.deploy.settings import DeploySettings
 
     settings = DeploySettings(
         virtual=True,
@@ -54,7 +55,7 @@ def bring_up(config: CellConfig, poses: int, seed: int, out: Path) -> dict:
     """`dualarm doctor --virtual`, then `dualarm identify --virtual --preset wide --seed SEED --poses POSES`
     into `out`, quietly: the checks passed, and the fit's errors against the drawn cell (scoring only)."""
     headless_rendering()
-    from hardware.deploy import DeploySettings
+    from hardware.deploy.settings import DeploySettings
     from hardware.doctor import DoctorSettings, diagnose
     from hardware.identify import identify_cell
 

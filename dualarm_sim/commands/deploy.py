@@ -14,7 +14,7 @@ if TYPE_CHECKING:
     from rich.table import Table
 
     from dualarm_sim.experiments.policies import Choice
-    from hardware.deploy import DeploySettings
+    from hardware.deploy.settings import DeploySettings
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -43,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     headless_rendering()  # the virtual camera renders
     from hardware.calibration import load_calibration
     from hardware.camera_calibration import load_camera_calibration
-    from hardware.deploy import DeployInterrupted, deploy
+    from hardware.deploy.session import deploy
+    from hardware.deploy.settings import DeployInterrupted
 
     cell = load_config(args.cell)
     policy = flags.policy(args, cell)
@@ -117,7 +118,7 @@ def _true_cell(args: argparse.Namespace) -> str:
 
 def _settings(args: argparse.Namespace, cell: CellConfig) -> DeploySettings:
     from dualarm_sim.task.workspace import grid_point, workspace_for
-    from hardware.deploy import DeploySettings
+    from hardware.deploy.settings import DeploySettings
 
     goal = None
     if args.goal:

@@ -49,7 +49,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from dualarm_sim.cell import identification
-    from hardware.deploy import DeploySettings
+    from hardware.deploy.settings import DeploySettings
     from hardware.identify import identify_cell, refit
 
     cell = load_config(args.cell)

@@ -16,8 +16,9 @@ from dualarm_sim.perception.eye import Eye
 from dualarm_sim.physics.sensing import senses_for
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.task import moves
-from hardware.deploy import VirtualRig, _true_cell
-from hardware.deploy_log import DeployLog
+from hardware.deploy.log import DeployLog
+from hardware.deploy.rig import VirtualRig
+from hardware.deploy.settings import _true_cell
 from hardware.real_cell import CameraSenses, RealCell
 from hardware.servo_arms import ServoArms
 
@@ -145,7 +146,7 @@ def test_the_virtual_cell_is_the_drawn_variation_and_the_same_seed_draws_the_sam
 
 def test_a_virtual_cell_drawn_around_its_true_cell_file_stays_when_the_controllers_file_changes(cell, tmp_path):
     from dualarm_sim.config import load_config
-    from hardware.deploy import DeploySettings
+    from hardware.deploy.settings import DeploySettings
 
     text = open(cell.source).read()
     believed = tmp_path / "identified.toml"

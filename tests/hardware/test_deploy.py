@@ -21,10 +21,12 @@ from dualarm_sim import cli
 from dualarm_sim.config import ARMS
 from dualarm_sim.task import moves
 from dualarm_sim.task.planner import PlannerPolicy
-from hardware import deploy as deploy_module
 from hardware import real_cell
-from hardware.deploy import DeployError, DeployInterrupted, DeploySettings, Loop, run_deploy, session, visible_tasks
-from hardware.deploy_log import DeployLog
+from hardware.deploy.log import DeployLog
+from hardware.deploy.rig import VirtualRig, visible_tasks
+from hardware.deploy.run import run_deploy
+from hardware.deploy.session import session
+from hardware.deploy.settings import DeployError, DeployInterrupted, DeploySettings, Loop
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 
@@ -50,13 +52,13 @@ def _sent_moves(ssc32) -> list[str]:
 def captured_rigs(monkeypatch):
     """The virtual rigs the CLI makes, with what their controller received before it was closed."""
     rigs = []
-    close = deploy_module.VirtualRig.close
+    close = VirtualRig.close
 
     def keep(rig):
         rigs.append((rig, _sent_moves(rig.ssc32)))
         close(rig)
 
-    monkeypatch.setattr(deploy_module.VirtualRig, "close", keep)
+    monkeypatch.setattr(VirtualRig, "close", keep)
     return rigs
 
 

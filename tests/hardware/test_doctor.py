@@ -24,7 +24,7 @@ from dualarm_sim.perception.eye import OBSERVATION_FRAMES, Eye
 from hardware.calibration import CalibrationFile, format_calibration, load_calibration
 from hardware.camera import STALE_FRAMES, Camera, open_camera
 from hardware.camera_calibration import calibration_toml
-from hardware.deploy import VIRTUAL_REPLY_TIMEOUT_S
+from hardware.deploy.rig import VIRTUAL_REPLY_TIMEOUT_S
 from hardware.doctor import (
     CHECKS,
     FAIL,

@@ -10,8 +10,11 @@ import pytest
 
 from dualarm_sim.experiments.evaluation import EvalSettings, evaluate
 from dualarm_sim.task.planner import PlannerPolicy
-from hardware.deploy import DeployError, DeploySettings, Loop, run_deploy, session, visible_tasks
-from hardware.deploy_log import DeployLog
+from hardware.deploy.log import DeployLog
+from hardware.deploy.rig import visible_tasks
+from hardware.deploy.run import run_deploy
+from hardware.deploy.session import session
+from hardware.deploy.settings import DeployError, DeploySettings, Loop
 
 pytestmark = [pytest.mark.physics, pytest.mark.render]
 

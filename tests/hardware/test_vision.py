@@ -26,7 +26,7 @@ from dualarm_sim.physics.randomization import PARAMETERS, Variation, apply_to_mo
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.task.kinematics import angle_error
 from hardware.camera import CameraError, OpenCVCamera, RealSenseCamera
-from hardware.deploy_log import DeployLog
+from hardware.deploy.log import DeployLog
 from hardware.real_cell import Observer
 from hardware.virtual_cell import VirtualCamera
 

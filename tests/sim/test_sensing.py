@@ -23,7 +23,7 @@ from dualarm_sim.sensing.sensing_model import (
     save_sensing_model,
 )
 from dualarm_sim.task import moves
-from hardware.deploy_log import DeployLog
+from hardware.deploy.log import DeployLog
 from hardware.real_cell import Observer
 
 pytestmark = pytest.mark.physics

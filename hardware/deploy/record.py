@@ -36,7 +36,7 @@ from dualarm_sim.errors import DualarmError
 from dualarm_sim.experiments import overlays
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.eye import Look
-from hardware.deploy_log import DeployLog
+from hardware.deploy.log import DeployLog
 
 TIMELINE = "deploy_time"
 PULSE = re.compile(r"#(\d+)P(\d+)")  # the SSC-32's "#<channel>P<pulse us>" in a group move
