@@ -25,13 +25,11 @@ from hardware.calibration import CalibrationFile, format_calibration, load_calib
 from hardware.camera import STALE_FRAMES, Camera, open_camera
 from hardware.camera_calibration import calibration_toml
 from hardware.deploy.rig import VIRTUAL_REPLY_TIMEOUT_S
-from hardware.doctor import (
-    CHECKS,
+from hardware.doctor import CHECKS, VIRTUAL_GOAL, DoctorSettings, virtual_rig
+from hardware.doctor_checks import (
     FAIL,
     PASS,
     SKIP,
-    VIRTUAL_GOAL,
-    DoctorSettings,
     check_camera,
     check_camera_calibration,
     check_channels,
@@ -41,7 +39,6 @@ from hardware.doctor import (
     check_port,
     check_servo_calibration,
     check_ssc32,
-    virtual_rig,
 )
 from hardware.servo_arms import ServoArms
 
