@@ -17,7 +17,7 @@ DEPLOY_TIME_SCALE = 20.0  # simulated seconds per wall-clock second: the virtual
 def calibrate_camera(config: CellConfig, offset: np.ndarray, path: Path, header: str) -> tuple[np.ndarray, float, int]:
     """The virtual cell's camera calibration (hardware.camera_calibration), its file written to `path`."""
     headless_rendering()
-    from dualarm_sim.demo import CAMERA_MARKS
+    from dualarm_sim.experiments.demo import CAMERA_MARKS
     from hardware.camera_calibration import calibrate_virtual, calibration_toml
 
     fitted, rms, points = calibrate_virtual(config, offset, CAMERA_MARKS)
@@ -28,7 +28,8 @@ def calibrate_camera(config: CellConfig, offset: np.ndarray, path: Path, header:
 def deploy_virtual(config: CellConfig, policy: Any, episodes: int, seed: int, log: Path) -> dict:
     """`dualarm deploy --virtual --preset wide --seed SEED --closed-loop` of `policy`, quietly."""
     headless_rendering()
-    from hardware.deploy import DeploySettings, deploy
+    from hardware.deploy.session import deploy
+    from hardware.deploy.settings import DeploySettings
 
     settings = DeploySettings(
         virtual=True,
@@ -54,7 +55,7 @@ def bring_up(config: CellConfig, poses: int, seed: int, out: Path) -> dict:
     """`dualarm doctor --virtual`, then `dualarm identify --virtual --preset wide --seed SEED --poses POSES`
     into `out`, quietly: the checks passed, and the fit's errors against the drawn cell (scoring only)."""
     headless_rendering()
-    from hardware.deploy import DeploySettings
+    from hardware.deploy.settings import DeploySettings
     from hardware.doctor import DoctorSettings, diagnose
     from hardware.identify import identify_cell
 

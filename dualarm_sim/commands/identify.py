@@ -48,8 +48,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dualarm_sim import identification
-    from hardware.deploy import DeploySettings
+    from dualarm_sim.cell import identification
+    from hardware.deploy.settings import DeploySettings
     from hardware.identify import identify_cell, refit
 
     cell = load_config(args.cell)

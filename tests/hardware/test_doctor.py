@@ -24,14 +24,12 @@ from dualarm_sim.perception.eye import OBSERVATION_FRAMES, Eye
 from hardware.calibration import CalibrationFile, format_calibration, load_calibration
 from hardware.camera import STALE_FRAMES, Camera, open_camera
 from hardware.camera_calibration import calibration_toml
-from hardware.deploy import VIRTUAL_REPLY_TIMEOUT_S
-from hardware.doctor import (
-    CHECKS,
+from hardware.deploy.rig import VIRTUAL_REPLY_TIMEOUT_S
+from hardware.doctor import CHECKS, VIRTUAL_GOAL, DoctorSettings, virtual_rig
+from hardware.doctor_checks import (
     FAIL,
     PASS,
     SKIP,
-    VIRTUAL_GOAL,
-    DoctorSettings,
     check_camera,
     check_camera_calibration,
     check_channels,
@@ -41,7 +39,6 @@ from hardware.doctor import (
     check_port,
     check_servo_calibration,
     check_ssc32,
-    virtual_rig,
 )
 from hardware.servo_arms import ServoArms
 
@@ -260,7 +257,7 @@ def test_a_gripper_card_the_camera_cannot_see_fails_and_the_arm_parks_again(rig,
 
 
 def _park(cell, arm):
-    from dualarm_sim.moves import park_pose
+    from dualarm_sim.task.moves import park_pose
 
     return park_pose(cell, arm)
 

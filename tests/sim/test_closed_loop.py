@@ -7,19 +7,19 @@ import math
 import numpy as np
 import pytest
 
-from dualarm_sim.cell import Guide
+from dualarm_sim.cell.interface import Guide
 from dualarm_sim.envs.physics import HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import evaluation_tasks
 from dualarm_sim.errors import DualarmError
-from dualarm_sim.evaluation import EvalSettings
+from dualarm_sim.experiments.evaluation import EvalSettings
 from dualarm_sim.perception.eye import SIGHTING_FRAMES
 from dualarm_sim.physics.check import check_move
+from dualarm_sim.physics.randomization import load_preset
 from dualarm_sim.physics.sensing import ModelSenses, senses_for
 from dualarm_sim.physics.simulation import PhysicsCell, randomized_cell
-from dualarm_sim.planner import PlannerPolicy
-from dualarm_sim.randomization import load_preset
-from dualarm_sim.sensing_model import ErrorModel, SensingModel
-from dualarm_sim.workspace import workspace_for
+from dualarm_sim.sensing.sensing_model import ErrorModel, SensingModel
+from dualarm_sim.task.planner import PlannerPolicy
+from dualarm_sim.task.workspace import workspace_for
 
 pytestmark = pytest.mark.physics
 
@@ -82,7 +82,7 @@ def test_a_move_that_diverges_is_run_again_at_half_the_timestep(cell):
 
 def test_with_base_shoulder_and_elbow_three_degrees_off_the_planner_fails_open_loop_and_succeeds_guided(cell):
     # Both arms. A wrist pitch's zero error is left out: the card over the gripper reads its tilt as a shift
-    # no top view can tell from one (docs/architecture.md, Closed loop).
+    # no top view can tell from one (dualarm_sim/cell/interface.py, the closed loop).
     drawn = load_preset("none").with_fixed("servo.calibration_offset_deg", 0.0).draw(np.random.default_rng(0))
     off = type(drawn)("none", {**drawn.values, "servo.calibration_offset_deg": (3.0, 3.0, 3.0, 0.0, 0.0) * 2})
     tasks, _ = evaluation_tasks(workspace_for(cell), "b", 0, 3)
