@@ -93,11 +93,12 @@ class Identified:
             }
         return out
 
-    def preset(self, name: str) -> str:
+    def preset(self, name: str, config: CellConfig) -> str:
         """A randomization preset centred on the identified cell (the loader's format, assets/randomization/):
-        each identified error a normal of zero mean and its fitted standard error, the servos' hysteresis,
-        repeatability and softness as measured, the camera's noise on the block as measured; what the routine
-        does not identify (contact, light, the camera's frame noise) is left out: nominal."""
+        each identified error a normal of zero mean and its fitted standard error, the servos' hysteresis (as
+        a dead band in `config`'s pulse units), repeatability and softness as measured, the camera's noise on
+        the block as measured; what the routine does not identify (contact, light, the camera's frame noise)
+        is left out: nominal."""
         f = self.fit.reported()
         se = self.fit.reported("stderr")
 
@@ -115,6 +116,7 @@ class Identified:
         lash_keys = [p + f"hysteresis_deg.{j}" for p in sides for j in JOINTS]
         lash = float(np.mean([max(f[k], 0.0) for k in lash_keys]))
         lash_sd = max(float(np.std([f[k] for k in lash_keys])), spread(lash_keys))
+        us_per_deg = (config.servos.pulse_max_us - config.servos.pulse_min_us) / math.degrees(config.servos.travel)
         noise = math.degrees(self.move_noise)
         softer = float(np.mean([f[p + "sag_scale"] for p in sides]))
         gain = 1.0 / (1.0 + softer)
@@ -130,12 +132,13 @@ class Identified:
                 "servo.calibration_offset_deg", 0.0, zeros, -3 * zeros, 3 * zeros, "the fitted zeros' standard error"
             ),
             normal(
-                "servo.backlash_deg",
-                lash,
-                lash_sd,
-                max(lash - 3 * lash_sd, 0.0),
-                lash + 3 * lash_sd,
-                "hysteresis measured from both sides (deadband and lash together: a sighting cannot part them)",
+                "servo.deadband_us",
+                lash * us_per_deg,
+                lash_sd * us_per_deg,
+                max(lash - 3 * lash_sd, 0.0) * us_per_deg,
+                (lash + 3 * lash_sd) * us_per_deg,
+                "hysteresis measured from both sides, as a dead band: a sighting cannot part dead band from lash, "
+                "and drawn as lash\n# it predicted a camera-guided deploy 45 points low (docs/results.md section 12)",
             ),
             normal(
                 "servo.move_noise_deg",
@@ -453,7 +456,7 @@ def write(
         + with_values(text, found.cell(config, camera), str(source)),
         encoding="utf-8",
     )
-    (out / "preset.toml").write_text(found.preset(out.name or "identified"), encoding="utf-8")
+    (out / "preset.toml").write_text(found.preset(out.name or "identified", config), encoding="utf-8")
     fitted = {**found.fit.reported(), "move_noise_deg": found.repeatability}
     report: dict = {
         "fitted": {k: round(v, 4) for k, v in fitted.items()},

@@ -53,10 +53,10 @@ def run(args: argparse.Namespace) -> int:
     from hardware.identify import identify_cell, refit
 
     cell = load_config(args.cell)
+    headless_rendering()  # the virtual camera renders (and MuJoCo's import, even for a refit, looks for a display)
     if args.from_log:
         report = refit(cell, args.from_log, args.out)
     else:
-        headless_rendering()  # the virtual camera renders
         from hardware.calibration import load_calibration
         from hardware.camera_calibration import load_camera_calibration
 

@@ -73,11 +73,13 @@ def test_the_identified_files_load_as_a_cell_and_a_preset(run, tmp_path):
     identified = load_config(path)
     assert identified.arm.humerus == pytest.approx(cell.arm.humerus + found.fit.get("humerus_mm"), abs=1e-6)
     assert np.allclose(identified.physics.servo.calibration_offset.left, found.fit.zeros(0), atol=1e-5)
-    (tmp_path / "preset.toml").write_text(found.preset("identified"))
+    (tmp_path / "preset.toml").write_text(found.preset("identified", cell))
     preset = load_preset(tmp_path / "preset.toml")
-    assert preset.distributions["servo.backlash_deg"].mean == pytest.approx(
-        np.mean([max(v, 0) for k, v in found.fit.reported().items() if "hysteresis" in k]), abs=1e-3
-    )
+    # The hysteresis both sides show, drawn as a dead band (the fit cannot part it from lash; as a dead band
+    # it predicts the camera-guided deploy): in the cell's pulse units, 2000 us over 180 deg.
+    hysteresis = np.mean([max(v, 0) for k, v in found.fit.reported().items() if "hysteresis" in k])
+    assert preset.distributions["servo.deadband_us"].mean == pytest.approx(hysteresis * 2000 / 180, abs=1e-2)
+    assert "servo.backlash_deg" not in preset.distributions
     # The sag's standard error is what a top camera cannot see, not a spread of the servos: the drawn cells'
     # stiffness stays within the servos' own spread, however poorly the sag was fitted.
     gain = preset.distributions["servo.gain_scale"]
