@@ -8,7 +8,7 @@ import json
 import pytest
 
 from dualarm_sim import cli
-from dualarm_sim.config import load_config
+from dualarm_sim.config import DEFAULT_CELL_PATH, load_config
 from dualarm_sim.physics.randomization import load_preset
 
 pytestmark = [pytest.mark.physics, pytest.mark.render, pytest.mark.slow]
@@ -31,3 +31,21 @@ def test_identify_on_a_virtual_cell_then_from_its_log_gives_the_same_fit(tmp_pat
     identified = load_config(live / "cell.toml")
     assert identified.physics.servo.calibration_offset.left != (0.0,) * 5
     load_preset(live / "preset.toml")
+
+
+def test_the_identified_preset_predicts_the_deploy_on_a_held_out_cell(tmp_path, capsys):
+    # A cell of another seed than the routine was written on: identified, then its files predict how a
+    # camera-guided deploy fares on it. Measured (100 tasks each, seed 1's cell): 99 % predicted against
+    # 99 %; the preset's first version (the hysteresis drawn as lash) predicted 54 % and fails here.
+    out = tmp_path / "id"
+    identify = ["identify", "--virtual", "--preset", "wide", "--seed", "3", "--time-scale", "20", "--out", str(out)]
+    assert cli.main([*identify, "--json"]) == 0
+    capsys.readouterr()
+    tasks = ["--policy", "planner", "--episodes", "20", "--seed", "3", "--closed-loop", "--json"]
+    believed = ["--config", str(out / "cell.toml")]
+    assert cli.main(["compare", *tasks, *believed, "--preset", str(out / "preset.toml"), "--workers", "1"]) == 0
+    predicted = json.loads(capsys.readouterr().out)["physics_wide"]["success_rate"]
+    truth = ["--virtual", "--true-cell", str(DEFAULT_CELL_PATH), "--preset", "wide", "--time-scale", "20"]
+    assert cli.main(["deploy", *tasks, *believed, *truth, "--log", str(tmp_path / "d.jsonl")]) == 0
+    deployed = json.loads(capsys.readouterr().out)["success_rate"]
+    assert abs(predicted - deployed) <= 0.15, (predicted, deployed)  # 20 tasks each: about 7 points of noise
