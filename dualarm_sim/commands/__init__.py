@@ -39,6 +39,7 @@ from dualarm_sim.commands import (
 )
 from dualarm_sim.commands import eval as evaluate
 from dualarm_sim.errors import DualarmError
+from dualarm_sim.physics import headless_rendering
 
 # In the order `dualarm --help` lists them.
 COMMANDS = (
@@ -89,6 +90,9 @@ def _attach_negative_poses(argv: list[str]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    # Every command that renders (a camera, a recording, a check) does so headless: before any import of
+    # mujoco, which reads MUJOCO_GL once (a machine without a display has no GLFW window to render in).
+    headless_rendering()
     try:
         args = build_parser().parse_args(_attach_negative_poses(list(argv)))
     except SystemExit as exc:  # --help (0), or a value the parser refused (2, its one line already said)

@@ -11,7 +11,6 @@ import numpy as np
 from dualarm_sim import arguments
 from dualarm_sim.commands import flags, tables
 from dualarm_sim.config import CellConfig, load_config
-from dualarm_sim.physics import headless_rendering
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -49,7 +48,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    headless_rendering()  # the virtual camera renders
     from hardware.camera_calibration import calibration_toml, load_camera_calibration
 
     cell = load_config(args.cell)

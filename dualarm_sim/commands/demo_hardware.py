@@ -8,7 +8,6 @@ from typing import Any
 import numpy as np
 
 from dualarm_sim.config import ARMS, CellConfig
-from dualarm_sim.physics import headless_rendering
 
 DEPLOY_PRESET = "wide"
 DEPLOY_TIME_SCALE = 20.0  # simulated seconds per wall-clock second: the virtual cell runs ahead of the clock
@@ -16,7 +15,6 @@ DEPLOY_TIME_SCALE = 20.0  # simulated seconds per wall-clock second: the virtual
 
 def calibrate_camera(config: CellConfig, offset: np.ndarray, path: Path, header: str) -> tuple[np.ndarray, float, int]:
     """The virtual cell's camera calibration (hardware.camera_calibration), its file written to `path`."""
-    headless_rendering()
     from dualarm_sim.experiments.demo import CAMERA_MARKS
     from hardware.camera_calibration import calibrate_virtual, calibration_toml
 
@@ -27,7 +25,6 @@ def calibrate_camera(config: CellConfig, offset: np.ndarray, path: Path, header:
 
 def deploy_virtual(config: CellConfig, policy: Any, episodes: int, seed: int, log: Path) -> dict:
     """`dualarm deploy --virtual --preset wide --seed SEED --closed-loop` of `policy`, quietly."""
-    headless_rendering()
     from hardware.deploy.session import deploy
     from hardware.deploy.settings import DeploySettings
 
@@ -54,7 +51,6 @@ def deploy_virtual(config: CellConfig, policy: Any, episodes: int, seed: int, lo
 def bring_up(config: CellConfig, poses: int, seed: int, out: Path) -> dict:
     """`dualarm doctor --virtual`, then `dualarm identify --virtual --preset wide --seed SEED --poses POSES`
     into `out`, quietly: the checks passed, and the fit's errors against the drawn cell (scoring only)."""
-    headless_rendering()
     from hardware.deploy.settings import DeploySettings
     from hardware.doctor import DoctorSettings, diagnose
     from hardware.identify import identify_cell

@@ -8,7 +8,6 @@ from typing import TYPE_CHECKING
 
 from dualarm_sim.commands import deploy_flags, flags, progress, tables
 from dualarm_sim.config import CellConfig, load_config
-from dualarm_sim.physics import headless_rendering
 
 if TYPE_CHECKING:
     from rich.table import Table
@@ -40,7 +39,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    headless_rendering()  # the virtual camera renders
     from hardware.calibration import load_calibration
     from hardware.camera_calibration import load_camera_calibration
     from hardware.deploy.session import deploy

@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING
 from dualarm_sim import arguments
 from dualarm_sim.commands import deploy_flags, flags, progress, tables
 from dualarm_sim.config import load_config
-from dualarm_sim.physics import headless_rendering
 
 if TYPE_CHECKING:
     from rich.table import Table
@@ -37,7 +36,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    headless_rendering()  # the virtual camera renders
     from hardware.doctor import CHECKS, DoctorSettings, diagnose
 
     cell = load_config(args.cell)

@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING
 from dualarm_sim import arguments
 from dualarm_sim.commands import deploy_flags, flags, progress, tables
 from dualarm_sim.config import load_config
-from dualarm_sim.physics import headless_rendering
 
 if TYPE_CHECKING:
     from rich.table import Table
@@ -53,7 +52,6 @@ def run(args: argparse.Namespace) -> int:
     from hardware.identify import identify_cell, refit
 
     cell = load_config(args.cell)
-    headless_rendering()  # the virtual camera renders (and MuJoCo's import, even for a refit, looks for a display)
     if args.from_log:
         report = refit(cell, args.from_log, args.out)
     else:

@@ -43,7 +43,22 @@ def test_the_identified_preset_predicts_the_deploy_on_a_held_out_cell(tmp_path, 
     capsys.readouterr()
     tasks = ["--policy", "planner", "--episodes", "20", "--seed", "3", "--closed-loop", "--json"]
     believed = ["--config", str(out / "cell.toml")]
-    assert cli.main(["compare", *tasks, *believed, "--preset", str(out / "preset.toml"), "--workers", "1"]) == 0
+    assert (
+        cli.main(
+            [
+                "compare",
+                *tasks,
+                *believed,
+                "--preset",
+                str(out / "preset.toml"),
+                "--workers",
+                "1",
+                "--out",
+                str(tmp_path / "c"),
+            ]
+        )
+        == 0
+    )
     predicted = json.loads(capsys.readouterr().out)["physics_wide"]["success_rate"]
     truth = ["--virtual", "--true-cell", str(DEFAULT_CELL_PATH), "--preset", "wide", "--time-scale", "20"]
     assert cli.main(["deploy", *tasks, *believed, *truth, "--log", str(tmp_path / "d.jsonl")]) == 0

@@ -1,6 +1,7 @@
 """The CLI as a user drives it: subprocesses, JSON on stdout, one-line errors."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -197,3 +198,15 @@ def test_demo_on_tiny_counts_measures_and_writes_what_it_says(tmp_path):
     assert bring_up["identify"]["poses"] == 3 and bring_up["identify"]["servo_zero_error_deg_max"] < 2.0
     assert (tmp_path / "d" / "identify" / "cell.toml").is_file()
     assert "dualarm demo: what was measured and written" in proc.stdout
+
+
+@pytest.mark.render
+def test_a_rendering_command_runs_on_a_machine_without_a_display_or_mujoco_gl(tmp_path):
+    # What a user on a headless server types: no DISPLAY, MUJOCO_GL unset (GLFW, mujoco's default, fails there).
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    argv = ["vision-check", "--preset", "wide", "--poses", "1", "--json", "--out", "vc.png"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "dualarm_sim.cli", *argv], capture_output=True, text=True, cwd=tmp_path, env=env
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["poses"] == 1 and (tmp_path / "vc.png").is_file()
