@@ -154,29 +154,33 @@ class RealSenseCamera(Camera):
             raise exc if isinstance(exc, CameraError) else CameraError(f"the RealSense camera: {exc}") from None
 
     def read(self) -> np.ndarray:
-        return self._frames(depth=False)[0]
+        colour = self._frame_set(depth=False).get_color_frame()  # aligning to colour leaves it as it is
+        if not colour:
+            raise CameraError("the RealSense camera sent a frame set without a colour frame")
+        return np.asanyarray(colour.get_data()).copy()
 
     def read_with_depth(self) -> tuple[np.ndarray, np.ndarray]:
         """The colour frame and the depth frame aligned to it (m along the optical axis; NaN: no depth there)."""
-        return self._frames(depth=True)
-
-    def _frames(self, depth: bool) -> tuple[np.ndarray, np.ndarray]:
-        try:
-            for _ in range(self._stale + 1):
-                if self._feed is not None:
-                    self._feed(depth)  # a software device renders depth only where it is read
-                frames = self._next_frames()
-            aligned = self._align.process(frames)
-            colour, depth_frame = aligned.get_color_frame(), aligned.get_depth_frame()
-        except RuntimeError as exc:
-            if self._bag is not None:
-                raise RecordingEndedError(f"the recording {self._bag} has no more frames ({exc})") from None
-            raise CameraError(f"no frame from the RealSense camera within {self._timeout_ms} ms: {exc}") from None
+        aligned = self._align.process(self._frame_set(depth=True))
+        colour, depth_frame = aligned.get_color_frame(), aligned.get_depth_frame()
         if not colour or not depth_frame:
             raise CameraError("the RealSense camera sent a frame set without a colour or a depth frame")
         metres = np.asanyarray(depth_frame.get_data()).astype(np.float32) * np.float32(self.depth_scale)
         metres[metres == 0] = np.nan  # librealsense's 0: no depth measured at that pixel
         return np.asanyarray(colour.get_data()).copy(), metres
+
+    def _frame_set(self, depth: bool) -> Any:
+        """The next frame set, past the stale ones a live camera queued; `depth`: whether its depth is read."""
+        try:
+            for _ in range(self._stale + 1):
+                if self._feed is not None:
+                    self._feed(depth)  # a software device renders depth only where it is read
+                frames = self._next_frames()
+            return frames
+        except RuntimeError as exc:
+            if self._bag is not None:
+                raise RecordingEndedError(f"the recording {self._bag} has no more frames ({exc})") from None
+            raise CameraError(f"no frame from the RealSense camera within {self._timeout_ms} ms: {exc}") from None
 
     def _next_frames(self) -> Any:
         """The next frame set; a recording's is late, not missing, until its playback has stopped."""

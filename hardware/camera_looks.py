@@ -39,13 +39,14 @@ class _Still:
 
 def looks(camera: Camera, config: CellConfig, frames: int | None = None) -> Iterator[dict[str, Any]]:
     """Per frame: each object's pose (mm, deg) or why it was not measured; `frames` None: to a recording's end."""
+    still = _Still(np.empty(0), None, camera.model)
+    eye = Eye(still, config)  # its detectors made once, each frame shown to it in turn
     for index in count() if frames is None else range(frames):
         try:
-            colour, depth = camera.read_with_depth()
+            still.colour, still.depth = camera.read_with_depth()
         except RecordingEndedError:
             return
-        eye = Eye(_Still(colour, depth, camera.model), config)
-        yield {"frame": index, **{name: _measure(name, eye, depth is not None) for name in OBJECTS}}
+        yield {"frame": index, **{name: _measure(name, eye, still.depth is not None) for name in OBJECTS}}
 
 
 def _measure(name: str, eye: Eye, depth: bool) -> dict[str, Any]:

@@ -247,13 +247,15 @@ def _run(
             except HardwareError as exc:
                 arms = None
                 lost = str(exc)
+        channels = []
         for arm in range(len(ARMS)):
             if arms is not None:
-                add(check_channels(arms, arm, pause))
+                channels.append(check_channels(arms, arm, pause))
             elif ssc32.passed and calibration is not None:
-                add(failed(f"{ARMS[arm]} arm channels", lost, "check the SSC-32's line and power"))
+                channels.append(failed(f"{ARMS[arm]} arm channels", lost, "check the SSC-32's line and power"))
             else:
-                add(skipped(f"{ARMS[arm]} arm channels", "the SSC-32 and a servo calibration of this cell"))
+                channels.append(skipped(f"{ARMS[arm]} arm channels", "the SSC-32 and a servo calibration of this cell"))
+            add(channels[-1])
         try:
             opened = stack.enter_context(camera())
             streams = check_camera(opened, cell)
@@ -273,7 +275,7 @@ def _run(
         add(check_goal_card(eye))
         for arm in range(len(ARMS)):
             name = f"{ARMS[arm]} gripper card"
-            if arms is None or not report.checks[3 + arm].passed:
+            if arms is None or not channels[arm].passed:
                 add(skipped(name, f"the {ARMS[arm]} arm's channels"))
             elif not streams.passed:
                 add(skipped(name, "a camera streaming colour and depth"))

@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -37,10 +37,6 @@ from hardware.errors import (
 from hardware.real_cell import SETTLE
 from hardware.servo_arms import ServoArms
 from hardware.ssc32 import QP_RESOLUTION_US, SSC32, SSC32Config
-
-if TYPE_CHECKING:
-    pass
-
 
 PASS, FAIL, SKIP = "pass", "fail", "skip"
 

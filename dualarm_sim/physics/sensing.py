@@ -19,10 +19,7 @@ the real cell, a block not seen is a `VisionError` (the episode stops); a grippe
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import hashlib
-import json
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -218,7 +215,7 @@ def calibrated_camera(cell: PhysicsCell, config: CellConfig, camera: CellCamera,
         _CALIBRATIONS.move_to_end(key)
         return _CALIBRATIONS[key]
     cell.reset((0.0, 0.0), 0.0)
-    points = _calibration_marks(config)
+    points = calibration_marks(config)
     fitted, _ = calibrate(camera, config, lambda k, xy: cell.place_block(xy, 0.7 * k), points, depth=True)
     if key is not None:
         _CALIBRATIONS[key] = fitted
@@ -228,31 +225,20 @@ def calibrated_camera(cell: PhysicsCell, config: CellConfig, camera: CellCamera,
 
 
 @functools.lru_cache(maxsize=8)
-def _calibration_marks(config: CellConfig) -> np.ndarray:
+def calibration_marks(config: CellConfig) -> np.ndarray:
     """Where calibration puts the block down: the same for every cell believing `config` (60 ms to find)."""
     return marks(config, CALIBRATION_MARKS)
 
 
-def calibration_key(cell: PhysicsCell, config: CellConfig, variation: Variation | None, seed: int) -> str:
+def calibration_key(cell: PhysicsCell, config: CellConfig, variation: Variation | None, seed: int) -> Hashable:
     """Everything a camera calibration of `cell` depends on, whole, so a cached one is only ever the same
     cell's: the cell the controller believes (the marks it puts the block at), the true cell's every field
-    (where its camera hangs, its lens, its servo offsets: `CellConfig.hash` leaves those out on purpose),
-    the variation's every drawn value (light, colours, the camera's noise) and, where that noise makes the
-    frames the seed's (a variation), the seed of the calibration's frames."""
-    payload = [
-        _content(config),
-        _content(cell.truth),
-        None if variation is None else sorted((k, [float(x) for x in v]) for k, v in variation.values.items()),
-        None if variation is None else int(seed),
-    ]
-    return hashlib.sha256(json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-
-
-def _content(config: CellConfig) -> dict:
-    """A cell's every number (not the file it was read from)."""
-    payload = dataclasses.asdict(config)
-    payload.pop("source")
-    return payload
+    (where its camera hangs, its lens, its servo offsets: `CellConfig.hash` leaves those out on purpose; a
+    config compares and hashes by its numbers, not the file it was read from), the variation's every drawn
+    value (light, colours, the camera's noise) and, where that noise makes the frames the seed's (a
+    variation), the seed of the calibration's frames."""
+    drawn = None if variation is None else tuple(sorted((k, tuple(map(float, v))) for k, v in variation.values.items()))
+    return config, cell.truth, drawn, None if variation is None else int(seed)
 
 
 def senses_for(

@@ -124,21 +124,23 @@ class VirtualRig:
         """The camera (default: the rendered one) calibrated as a user calibrates it (`dualarm
         calibrate-camera`): the block put at marks in the camera's view by hand, its depth frames for the
         distance to the table."""
-        from dualarm_sim.perception.camera_fit import calibrate, marks
-        from dualarm_sim.physics.sensing import CALIBRATION_MARKS  # as the simulator calibrates its cells
+        from dualarm_sim.perception.camera_fit import calibrate
+        from dualarm_sim.physics.sensing import calibration_marks  # as the simulator calibrates its cells
 
         fitted, _ = calibrate(
             camera if camera is not None else self.camera,
             self.config,
             lambda k, xy: self.place_block(xy, 0.7 * k),
-            marks(self.config, CALIBRATION_MARKS),
+            calibration_marks(self.config),
             depth=True,
         )
         return fitted
 
     def software_realsense(self, record_to: str | Path | None = None) -> Camera:
         """The RealSense driver on a software D435 streaming the rendered camera's frames, its lens the
-        true cell's (as a real D435 reports its own); `record_to`: a .db3 recording of them too."""
+        true cell's (as a real D435 reports its own factory calibration, here without that calibration's own
+        error: this path measures through exact intrinsics, the rendered camera's through cell.toml's);
+        `record_to`: a .db3 recording of them too."""
         from hardware.software_d435 import software_realsense
 
         lens = CameraModel.from_config(self.physics.truth)
@@ -168,6 +170,18 @@ class VirtualRig:
             return visible(self.physics, points, self.physics.scene.goal_body)
 
 
+def with_goal(
+    tasks: Tasks, final_arms: np.ndarray | None, goal: tuple[int, float, int | None] | None
+) -> tuple[Tasks, np.ndarray | None]:
+    """The tasks with every goal `goal` ((index into M', yaw, final arm or None): a user's --goal), or as drawn."""
+    if goal is None:
+        return tasks, final_arms
+    n, (index, yaw, final) = len(tasks.start), goal
+    return Tasks(tasks.start, tasks.theta, np.full(n, index), np.full(n, yaw)), (
+        None if final is None else np.full(n, final)
+    )
+
+
 def visible_tasks(
     rig: VirtualRig, arch: str, seed: int, episodes: int, goal: tuple[int, float, int | None] | None
 ) -> tuple[Tasks, np.ndarray | None, int]:
@@ -195,11 +209,7 @@ def visible_tasks(
 
     n = max(4, 2 * episodes)
     while True:
-        tasks, final_arms = evaluation_tasks(ws, arch, seed, n)
-        if goal is not None:
-            index, yaw, final = goal
-            tasks = Tasks(tasks.start, tasks.theta, np.full(n, index), np.full(n, yaw))
-            final_arms = None if final is None else np.full(n, final)
+        tasks, final_arms = with_goal(*evaluation_tasks(ws, arch, seed, n), goal)
         keep = [i for i in range(n) if ok(int(tasks.start[i])) and ok(int(tasks.goal[i])) and card_seen(tasks, i)]
         if len(keep) >= episodes or n > 64 * episodes:
             break

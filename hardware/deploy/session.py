@@ -50,7 +50,7 @@ from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel
 from hardware.camera import Camera
 from hardware.deploy.log import DeployLog
-from hardware.deploy.rig import VIRTUAL_REPLY_TIMEOUT_S, VirtualRig, visible_tasks
+from hardware.deploy.rig import VIRTUAL_REPLY_TIMEOUT_S, VirtualRig, visible_tasks, with_goal
 from hardware.deploy.run import final_arm_of, run_deploy
 from hardware.deploy.settings import DeployError, DeploySettings
 from hardware.errors import HardwareError
@@ -291,12 +291,7 @@ def _tasks(
     virtual cell those the camera sees whole, on the real one the first drawn; `goal` for every task if given."""
     if rig is not None:
         return visible_tasks(rig, arch, settings.seed, settings.episodes, goal)
-    n = settings.episodes
-    tasks, final_arms = evaluation_tasks(ws, arch, settings.seed, n)
-    if goal is not None:
-        tasks = Tasks(tasks.start, tasks.theta, np.full(n, goal[0]), np.full(n, goal[1]))
-        final_arms = None if goal[2] is None else np.full(n, goal[2])
-    return tasks, final_arms, 0
+    return (*with_goal(*evaluation_tasks(ws, arch, settings.seed, settings.episodes), goal), 0)
 
 
 def _start_notes(
