@@ -26,7 +26,7 @@ from dualarm_sim.perception.eye import OBSERVATION_FRAMES, SIGHTING_FRAMES, Eye
 from hardware.calibration import Calibration
 from hardware.deploy.log import DeployLog
 from hardware.deploy.session import session
-from hardware.deploy.settings import DeployError, DeploySettings
+from hardware.deploy.settings import DeployError, DeployInterrupted, DeploySettings
 from hardware.errors import HardwareError
 from hardware.real_cell import CameraSenses, RealCell
 
@@ -86,10 +86,9 @@ def identify_cell(
             senses = CameraSenses(Eye(camera, config), log, hand=rig)
             pause = clock.paused(rig.pause if rig is not None else time.sleep)
             cell = RealCell(arms, senses, log, pause, echo=echo, hand=rig)
-            model = getattr(camera, "model", None)
-            if model is not None:
-                record = identification.camera_record(model)
-                log.write(record.pop("event"), **record)
+            model = camera.model
+            record = identification.camera_record(model)
+            log.write(record.pop("event"), **record)
             try:
                 cell.start()
                 records = identification.identify(
@@ -100,6 +99,10 @@ def identify_cell(
                     tick=tick,
                 )
                 cell.finish()
+            except KeyboardInterrupt:  # as deploy's run: the arms parked before the interrupt goes on
+                log.write("error", kind="KeyboardInterrupt", message="interrupted (Ctrl-C)")
+                park = cell.park_after_fault()
+                raise DeployInterrupted(f"identification interrupted (Ctrl-C); {park}; log: {log.path}") from None
             except (HardwareError, VisionError) as exc:
                 log.write("error", kind=type(exc).__name__, message=str(exc))
                 park = cell.park_after_fault()

@@ -144,7 +144,7 @@ class Identified:
                 "servo.move_noise_deg",
                 noise,
                 0.2 * noise + 1e-3,
-                max(noise - 0.6 * noise, 0.0),
+                0.4 * noise,
                 1.6 * noise + 3e-3,
                 "repeatability: revisits from the same side",
             ),
@@ -385,6 +385,8 @@ def _repeats(
     E|d|^2 = 2 (sigma_move^2 trace(J J^T) + 3 sigma_cam^2)."""
     still, moved, gains = [], [], []
     for arm, rows in by_arm.items():
+        if not rows:  # an arm whose card was never seen: the fit leaves its parameters out, and so does this
+            continue
         by_key = {(r["pose"], r["visit"], r["look"]): np.array(r["seen_mm"]) * 1e-3 for r in rows}
         angles = fitted.true_angles(next(s for s in data if s.arm == arm))
         model = fitted.arm(arms[arm], arm)

@@ -15,7 +15,7 @@ The closed loop (`Guide`): the gripper hovers an approach height over the pick p
 fiducial (`Senses.gripper`) and the error is where the block was seen less the grasp point (over the place
 point: the place point less the grasp point). The arm corrects by a joint-space step
 (`kinematics.joint_correction`: damped least squares over base, shoulder and elbow, the wrist left alone)
-computed on what the camera reads of the grasp point (`self_calibration.sighted`: the card of a pitched
+computed on what the camera reads of the grasp point (`arm_fit.sighted`: the card of a pitched
 gripper read as if level), and looks again just before the fingers close: at most `Guide.looks`
 corrections at each end, none under `Guide.tolerance`. The step is in joint space, on those three joints
 alone, because what is wrong on such an arm are its servos' zeros: turned back where they are, the
@@ -185,8 +185,11 @@ class Cell(ABC):
 
     def hold(self, arm: int, q: np.ndarray, label: str) -> None:
         """Move `arm` to joint targets q, gripper open, and wait until it is still."""
-        sent = np.asarray(q, float) - self.known_zeros(arm)
-        self.go(arm, moves.Segment("hold", sent, self.config.arm.gripper_opening), label)
+        self.go(arm, self._held(arm, q), label)
+
+    def _held(self, arm: int, q: np.ndarray) -> moves.Segment:
+        """The segment `hold` sends for joint targets q: the angles less the cell file's known zeros."""
+        return moves.Segment("hold", np.asarray(q, float) - self.known_zeros(arm), self.config.arm.gripper_opening)
 
     def park(self) -> None:
         """Both arms to the park pose, grippers open."""
@@ -211,7 +214,7 @@ class Cell(ABC):
             held, seen = [], []
             for xy in points[rng.choice(len(points), size=min(n, len(points)), replace=False)]:
                 pose = moves.grasp_pose(c, arm, xy, height)
-                self.check(arm, [moves.Segment("hold", pose, c.arm.gripper_opening)])
+                self.check(arm, [self._held(arm, pose)])  # what hold sends is what is checked
                 self.hold(
                     arm, pose, f"{ARMS[arm]} arm, hand-eye calibration at ({1e3 * xy[0]:.0f}, {1e3 * xy[1]:.0f}) mm"
                 )
@@ -278,7 +281,7 @@ class Cell(ABC):
         seen, or the place point) less the grasp point: carried, the toothpick is in the fingers, under
         the grasp point; in height, where the gripper should be less where it is seen. A sighting that
         finds nothing ends the corrections. The step is `kinematics.joint_correction`'s over base, shoulder
-        and elbow, the wrist left alone, on the camera's reading of the grasp point (`self_calibration.
+        and elbow, the wrist left alone, on the camera's reading of the grasp point (`arm_fit.
         sighted`: a gripper pitched by shoulder and elbow zero errors reads 5 mm off at 6 deg). In joint
         space rather than a new target for the IK, it takes a servo's zero error back where it is: it holds
         over the heights of that end, levels the gripper again, and works past the nominal arm's reach.
