@@ -7,8 +7,9 @@ Angles are degrees in the file (keys ending in `_deg`) and radians here.
 
 The cell's content hash (`CellConfig.hash`) covers the kinematic world: workspaces are cached per hash
 (`task.workspace`), checkpoints and calibration files record it and refuse another cell. The `[physics]`
-table (the MuJoCo cell's only) and `[markers]` (printed paper) are left out of it, so changing them keeps
-trained policies valid.
+table, `[markers]` (printed paper) and `[camera]` are left out of it, so changing them keeps trained
+policies valid. Of `[physics]` every controller reads the servo zeros too (`Cell.known_zeros`: an
+identified cell's), which therefore change the moves without changing the hash.
 """
 
 from __future__ import annotations

@@ -7,12 +7,13 @@ import subprocess
 import sys
 
 
-def dualarm(*args: str, cwd) -> subprocess.CompletedProcess:
-    # One torch thread: the suite's processes share two cores (torch's default would oversubscribe them).
+def dualarm(*args: str, cwd, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """`env`: the process's environment (default this one's); one torch thread either way: the suite's
+    processes share two cores (torch's default would oversubscribe them)."""
     return subprocess.run(
         [sys.executable, "-m", "dualarm_sim.cli", *args],
         capture_output=True,
         text=True,
         cwd=cwd,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        env={**(os.environ if env is None else env), "OMP_NUM_THREADS": "1"},
     )

@@ -124,10 +124,9 @@ def run(settings: RunSettings, cell: CellConfig, progress: Progress = quiet) -> 
         return _run(settings, cell, progress)
     arch = settings.arch
     out = Path(settings.out or f"runs/robust_{arch}-seed{settings.seed}")
-    plain_out = out.with_name(f"{out.name}-plain")
-    plain = _run(dataclasses.replace(settings, noise=None, out=plain_out), cell, progress)
+    plain = _run(dataclasses.replace(settings, noise=None, out=out.with_name(f"{out.name}-plain")), cell, progress)
     tuned = _run(
-        dataclasses.replace(settings, hyperparams=ROBUST_FINETUNE[arch], init=plain_out, out=out), cell, progress
+        dataclasses.replace(settings, hyperparams=ROBUST_FINETUNE[arch], init=plain.out, out=out), cell, progress
     )
     by_stage = {**{f"plain {name}": steps for name, steps in plain.stages.items()}, **tuned.stages}
     return dataclasses.replace(

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from dualarm_sim import arguments
-from dualarm_sim.commands import demo_hardware, demo_summary, evaluation_tables, flags, progress, tables
+from dualarm_sim.commands import demo_hardware, demo_summary, evaluation_tables, flags, identify, progress, tables
 from dualarm_sim.config import CellConfig, load_config
 
 
@@ -27,7 +27,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vision-poses", type=flags.EPISODES, default=10, help="scenes of the closing `vision-check`")
     p.add_argument(
         "--identify-poses",
-        type=arguments.Count(3, 200),
+        type=arguments.Count(3, identify.MAX_POSES),
         default=6,
         help="poses per arm of the bring-up's `identify` (default 6)",
     )

@@ -335,10 +335,11 @@ class Recording:
             self._log_decision(env, action, now)
             rec.log("plots/step/orientation_error_deg", rr.Scalars(math.degrees(info["orientation_error"])))
             rec.log("plots/step/reward", rr.Scalars(float(reward)))
-        measured = env.measured()
-        if cell is not None and measured is not None:  # a cell env: the controller's belief, against the truth
-            overlays.log_belief(rec, measured[:2], self.config.block.size, cell.true_block())
-        if cell is None:
+        if cell is not None:  # a cell env: the controller's belief, against the truth
+            measured = env.measured()
+            if measured is not None:
+                overlays.log_belief(rec, measured[:2], self.config.block.size, cell.true_block())
+        else:
             xy = env.core.ws.points[state.pos] + (0.0 if state.offset is None else np.array(state.offset))
             rec.log(
                 "world/block",

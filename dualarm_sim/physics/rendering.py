@@ -61,10 +61,10 @@ class TopCamera:
         another thread steps it (the virtual SSC-32)."""
         with lock if lock is not None else nullcontext():
             shown = _scene_key(model, data, camera)
-            if self._renderer is None or self._renderer.model is not model or shown != self._shown:
-                if self._renderer is None or self._renderer.model is not model:
-                    self.close()
-                    self._renderer = _Renderer(model, self.width, self.height)
+            if self._renderer is None or self._renderer.model is not model:
+                self.close()  # and forgets the scene shown: the new renderer draws it
+                self._renderer = _Renderer(model, self.width, self.height)
+            if shown != self._shown:
                 self._renderer.update(data, camera)
                 self._shown, self._colour, self._depth = shown, None, None
         renderer = self._renderer

@@ -118,7 +118,7 @@ class PhysicsCell(Cell):
         self._rng = np.random.default_rng()
         self.servos: list[ArmServos] = []
         self.release_delay = 0.0  # s the gripper waits, closed, before it opens at the place point
-        # f(data) after every mj_step, for a recorder's frames (recording.py); None: no cost
+        # f(data) after every mj_step, for a recorder's frames (experiments/recording.py); None: no cost
         self.on_step: Callable[[mujoco.MjData], None] | None = None
         self.on_look: Callable[[Look], None] | None = None  # f(look) after every look of rendered senses
         self.senses: NoisySenses | None = None  # the rendered camera's, or the fitted model's

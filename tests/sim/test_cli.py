@@ -205,8 +205,6 @@ def test_a_rendering_command_runs_on_a_machine_without_a_display_or_mujoco_gl(tm
     # What a user on a headless server types: no DISPLAY, MUJOCO_GL unset (GLFW, mujoco's default, fails there).
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
     argv = ["vision-check", "--preset", "wide", "--poses", "1", "--json", "--out", "vc.png"]
-    proc = subprocess.run(
-        [sys.executable, "-m", "dualarm_sim.cli", *argv], capture_output=True, text=True, cwd=tmp_path, env=env
-    )
+    proc = dualarm(*argv, cwd=tmp_path, env=env)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["poses"] == 1 and (tmp_path / "vc.png").is_file()

@@ -5,11 +5,11 @@ import json
 import pytest
 from cli_process import dualarm
 
-from dualarm_sim.config import ASSETS_DIR
+from dualarm_sim.config import CHECKPOINTS_DIR
 from dualarm_sim.experiments.evaluation import EvalSettings, run_tasks
 from dualarm_sim.task.noise import load_noise_profile
 
-CHECKPOINTS = ASSETS_DIR.parent / "checkpoints"
+CHECKPOINTS = CHECKPOINTS_DIR
 HELD_OUT = 4242  # a task seed no training run or shipped figure drew from
 
 
