@@ -29,11 +29,11 @@ import numpy as np
 from dualarm_sim.config import CellConfig
 from dualarm_sim.perception.camera_model import CameraModel
 from hardware.errors import HardwareError
+from hardware.playback import Playback
 
 WARMUP_FRAMES = 30  # a RealSense's auto exposure and white balance settle over its first second
 STALE_FRAMES = 2  # frames a capture device may hold from before the arms moved
 FPS = 30
-PLAYBACK_WAITS = 10  # timeouts a recording's playback may take on a loaded machine before it is given up
 # A tenth of a millimetre per depth unit (the D435's default is 1 mm): a table camera sees less than the
 # 6.5 m this leaves a 16-bit frame, and a 1 mm unit would round the gripper card's height by up to 0.5 mm.
 DEPTH_UNIT_M = 1e-4
@@ -96,11 +96,14 @@ class RealSenseCamera(Camera):
     ):
         rs = _pyrealsense2()
         self._rs, self._feed, self._bag = rs, feed, bag
-        self._playback: Any = None
+        self._playback: Playback | None = None
         self._timeout_ms = int(1000 * timeout)
-        live = bag is None and device is None
-        # A live camera streams on: frames queued before the arms stopped are dropped. A recording or a software
-        # device gives each frame when asked, and a live camera's auto exposure needs its first second.
+        if bag is not None:
+            self._open_recording(config, Path(bag))
+            return
+        live = device is None
+        # A live camera streams on: frames queued before the arms stopped are dropped. A software device gives
+        # each frame when asked, and a live camera's auto exposure needs its first second.
         self._stale, warmup = (STALE_FRAMES, WARMUP_FRAMES) if live else (0, 0)
         width, height = int(config.camera.width), int(config.camera.height)
         what = f"{width} x {height} colour and depth at {FPS} fps"
@@ -112,16 +115,7 @@ class RealSenseCamera(Camera):
         try:
             cfg = rs.config()
             self._pipeline = rs.pipeline()
-            if bag is not None:
-                if not Path(bag).is_file():
-                    raise CameraError(f"--camera bag:{bag}: no such recording")
-                # Loaded and set to play at the reader's pace before the pipeline starts it: a playback started
-                # in real time drops the frames the reader is late for, from its first frame on.
-                recording = rs.context().load_device(str(bag))
-                self._playback = recording.as_playback()
-                self._playback.set_real_time(False)
-                self._pipeline.set_device(recording)
-            elif device is not None:
+            if device is not None:
                 self._pipeline.set_device(device)
             elif serial is not None:
                 cfg.enable_device(serial)
@@ -131,19 +125,13 @@ class RealSenseCamera(Camera):
             cfg.enable_stream(rs.stream.depth, width, height, rs.format.z16, FPS)
             profile = self._pipeline.start(cfg)
         except RuntimeError as exc:  # what pyrealsense2 raises for a busy, missing or unsupported stream
-            source = f"the recording {bag}" if bag is not None else "the RealSense camera"
-            raise CameraError(f"{source} cannot stream {what}: {exc}") from None
+            raise CameraError(f"the RealSense camera cannot stream {what}: {exc}") from None
         try:
             opened = profile.get_device()
             colour, depth = (_sensor_of(opened, s) for s in (rs.stream.color, rs.stream.depth))
             _set_if_writable(depth, rs.option.depth_units, DEPTH_UNIT_M)
-            # m per unit of the z16 frame; a recorder's sensors keep the depth sensor's option, not its class
-            self.depth_scale = float(
-                depth.as_depth_sensor().get_depth_scale()
-                if depth.is_depth_sensor()
-                else depth.get_option(rs.option.depth_units)
-            )
-            self.model = _colour_model(rs, profile, config)
+            self.depth_scale = _depth_scale(rs, depth)
+            self.model = _colour_model(rs, profile.get_stream(rs.stream.color), config)
             self._align = rs.align(rs.stream.color)
             for _ in range(warmup):
                 self._pipeline.wait_for_frames(self._timeout_ms)
@@ -152,6 +140,19 @@ class RealSenseCamera(Camera):
         except (RuntimeError, CameraError) as exc:
             self.close()
             raise exc if isinstance(exc, CameraError) else CameraError(f"the RealSense camera: {exc}") from None
+
+    def _open_recording(self, config: CellConfig, bag: Path) -> None:
+        """Play `bag` through `Playback` rather than the pipeline, which drops a slow reader's frame sets."""
+        if not bag.is_file():
+            raise CameraError(f"--camera bag:{bag}: no such recording")
+        try:
+            self._playback = Playback(self._rs, bag, self._timeout_ms / 1000)
+            self.depth_scale = _depth_scale(self._rs, self._playback.depth_sensor)
+            self.model = _colour_model(self._rs, self._playback.colour_profile, config)
+        except (RuntimeError, CameraError) as exc:  # PlaybackError is a RuntimeError
+            self.close()
+            raise CameraError(f"the recording {bag} cannot be played: {exc}") from None
+        self._align = self._rs.align(self._rs.stream.color)
 
     def read(self) -> np.ndarray:
         colour = self._frame_set(depth=False).get_color_frame()  # aligning to colour leaves it as it is
@@ -172,27 +173,23 @@ class RealSenseCamera(Camera):
     def _frame_set(self, depth: bool) -> Any:
         """The next frame set, past the stale ones a live camera queued; `depth`: whether its depth is read."""
         try:
+            if self._playback is not None:
+                frames = self._playback.next_frames()
+                if frames is None:
+                    raise RecordingEndedError(f"the recording {self._bag} has no more frames")
+                return frames
             for _ in range(self._stale + 1):
                 if self._feed is not None:
                     self._feed(depth)  # a software device renders depth only where it is read
-                frames = self._next_frames()
+                frames = self._pipeline.wait_for_frames(self._timeout_ms)
             return frames
         except RuntimeError as exc:
-            if self._bag is not None:
-                raise RecordingEndedError(f"the recording {self._bag} has no more frames ({exc})") from None
-            raise CameraError(f"no frame from the RealSense camera within {self._timeout_ms} ms: {exc}") from None
-
-    def _next_frames(self) -> Any:
-        """The next frame set; a recording's is late, not missing, until its playback has stopped."""
-        for _ in range(PLAYBACK_WAITS):
-            try:
-                return self._pipeline.wait_for_frames(self._timeout_ms)
-            except RuntimeError:
-                if self._playback is None or self._playback.current_status() == self._rs.playback_status.stopped:
-                    raise
-        return self._pipeline.wait_for_frames(self._timeout_ms)
+            source = f"the recording {self._bag}" if self._bag is not None else "the RealSense camera"
+            raise CameraError(f"no frame from {source} within {self._timeout_ms} ms: {exc}") from None
 
     def close(self) -> None:
+        if self._playback is not None:
+            self._playback.close()
         try:
             self._pipeline.stop()
         except (RuntimeError, AttributeError):  # never started, or already stopped
@@ -224,9 +221,17 @@ def _set_if_writable(sensor: Any, option: Any, value: float) -> None:
         sensor.set_option(option, value)
 
 
-def _colour_model(rs: Any, profile: Any, config: CellConfig) -> CameraModel:
-    """The camera model of the colour stream's own intrinsics, at cell.toml's camera position."""
-    i = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
+def _depth_scale(rs: Any, depth: Any) -> float:
+    """Metres per unit of the z16 frame; a recording's sensors keep the depth sensor's option, not its class."""
+    if depth.is_depth_sensor():
+        return float(depth.as_depth_sensor().get_depth_scale())
+    return float(depth.get_option(rs.option.depth_units))
+
+
+def _colour_model(rs: Any, colour: Any, config: CellConfig) -> CameraModel:
+    """The camera model of the colour stream's (`colour`, its profile) own intrinsics, at cell.toml's camera
+    position."""
+    i = colour.as_video_stream_profile().get_intrinsics()
     coeffs = tuple(float(k) for k in i.coeffs)
     if any(coeffs) and i.model not in (rs.distortion.brown_conrady, rs.distortion.none):
         # The model applies OpenCV's Brown-Conrady; another model's coefficients would be misread.
