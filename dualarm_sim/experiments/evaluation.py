@@ -36,6 +36,8 @@ if TYPE_CHECKING:
     from dualarm_sim.physics.randomization import Preset
     from dualarm_sim.task.noise import NoiseProfile
 
+CHUNKS_PER_WORKER = 16  # the parallel evaluation's jobs: a worker plays a chunk of consecutive tasks at a time
+
 
 @dataclass(frozen=True)
 class Episode:
@@ -334,7 +336,9 @@ def _chunks(
     workers: int,
 ) -> list[tuple]:
     """`_evaluate_chunk`'s jobs: the tasks in consecutive chunks, each with where it starts in the task set."""
-    bounds = np.linspace(0, len(tasks), min(workers, len(tasks)) * 4 + 1).astype(int)  # small chunks: progress
+    # Small chunks: the progress bar moves, and the last ones keep every worker busy to the end (four a
+    # worker left one idle for a tenth of a 200-task rendered compare).
+    bounds = np.linspace(0, len(tasks), min(len(tasks), workers * CHUNKS_PER_WORKER) + 1).astype(int)
     return [
         (
             make_policy,

@@ -36,6 +36,7 @@ from scipy.optimize import least_squares
 from dualarm_sim.config import ASSETS_DIR, CellConfig
 from dualarm_sim.errors import DualarmError
 from dualarm_sim.perception.camera_model import CameraModel
+from dualarm_sim.perception.outline_distance import lens, outline_distance
 from dualarm_sim.task.duplo import STUD_DIAMETER, STUD_HEIGHT
 from dualarm_sim.task.kinematics import wrap
 
@@ -318,35 +319,24 @@ class BlockDetector:
         hull = cv2.convexHull(self.camera.project(world).astype(np.float32))[:, 0, :].astype(float)
         return hull
 
-    def _outline_distance(self, params: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """Signed distance (px, outside > 0) of points from the predicted silhouette, less half a pixel:
-        the centres of a region's boundary pixels lie half a pixel inside its edge, on average."""
-        hull = self.silhouette(*params)
-        edges = np.roll(hull, -1, axis=0) - hull
-        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        if np.sum(normals * (hull - hull.mean(axis=0)), axis=1).mean() < 0:  # make them point outwards
-            normals = -normals
-        d = np.einsum("nkj,kj->nk", points[:, None, :] - hull[None, :, :], normals)
-        return d.max(axis=1) + 0.5
-
     def _fit_outline(self, contour: np.ndarray, filled: np.ndarray) -> tuple[np.ndarray, float, float]:
         import cv2
 
         (cu, cv), _, angle = cv2.minAreaRect(contour.astype(np.float32))
+        seen_by = lens(self.camera)
         # The silhouette's centre lies between the top and bottom faces' projections.
         xy0 = self.camera.to_plane(np.array([cu, cv]), 0.5 * self.size[2])
         yaw0 = -math.radians(angle)  # rows go down: an image angle is the negative of a world one
         fit = least_squares(
-            self._outline_distance,
+            outline_distance,
             np.array([xy0[0], xy0[1], yaw0]),
-            args=(contour,),
+            args=(contour, self._corners, seen_by),
             loss="soft_l1",
             f_scale=0.5,
             x_scale=np.array([1e-3, 1e-3, 1e-2]),
             diff_step=np.array([1e-4, 1e-4, 1e-3]) / np.maximum(1.0, np.abs([xy0[0], xy0[1], yaw0])),
         )
-        residual = self._outline_distance(fit.x, contour)
+        residual = outline_distance(fit.x, contour, self._corners, seen_by)
         return fit.x[:2].copy(), float(fit.x[2]), float(np.sqrt(np.mean(residual**2)))
 
     def _marker(self, hue: np.ndarray, coloured: np.ndarray, filled: np.ndarray) -> np.ndarray:

@@ -58,3 +58,27 @@ def test_calibration_keeps_the_lens_and_finds_the_mount():
     fitted, rms = fit_camera(_lens(), marks, pixels, height, table_distance=0.765)
     assert rms < 1e-6 and np.allclose(fitted.position, truth.position, atol=1e-6)
     assert fitted.fovy == pytest.approx(truth.fovy) and fitted.distortion == DISTORTION
+
+
+@pytest.mark.parametrize("distortion", [DISTORTION, ()])
+def test_the_compiled_outline_distance_is_the_camera_models_silhouette(distortion):
+    """The block fit's residual: each point's signed distance from the hull of the brick's corners as the
+    camera model projects them (scipy's hull, float64), whatever the pose and the lens."""
+    from scipy.spatial import ConvexHull
+
+    from dualarm_sim.perception.outline_distance import lens, outline_distance
+
+    camera = _lens(distortion)
+    sx, sy, sz = 0.0318, 0.0318, 0.0192  # a 2x2 DUPLO brick
+    corners = np.array([[x, y, z] for z in (0.0, sz) for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2)])
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        x, y, yaw = rng.uniform(-0.2, 0.2), rng.uniform(-0.15, 0.15), rng.uniform(-math.pi, math.pi)
+        c, s = math.cos(yaw), math.sin(yaw)
+        seen = camera.project(corners @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) + [x, y, 0])
+        hull = ConvexHull(seen)
+        points = seen[rng.integers(0, 8, 40)] + rng.normal(0.0, 3.0, (40, 2))
+        # scipy's facets: unit outward normals n and offsets b with n . p + b = 0 on the edge.
+        expected = (points @ hull.equations[:, :2].T + hull.equations[:, 2]).max(axis=1) + 0.5
+        got = outline_distance(np.array([x, y, yaw]), points, corners, lens(camera))
+        np.testing.assert_allclose(got, expected, atol=1e-9)
