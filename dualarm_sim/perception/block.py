@@ -161,6 +161,18 @@ def _hue_deg(rgb: tuple[float, float, float]) -> float:
     return (60.0 * h) % 360.0
 
 
+def _channel_medians(frame: np.ndarray) -> np.ndarray:
+    """np.median of each channel of a uint8 image, from its histogram (a tenth of the sort's time)."""
+    n = frame.shape[0] * frame.shape[1]
+    medians = np.empty(frame.shape[2])
+    for c in range(frame.shape[2]):
+        below = np.cumsum(np.bincount(frame[..., c].ravel(), minlength=256))
+        # the values at sorted positions (n - 1) // 2 and n // 2, averaged as np.median averages them
+        lo, hi = np.searchsorted(below, [(n - 1) // 2 + 1, n // 2 + 1])
+        medians[c] = (float(lo) + float(hi)) / 2.0
+    return medians
+
+
 class BlockDetector:
     """detect(frame) -> Detection, for the cell's camera and block."""
 
@@ -217,7 +229,7 @@ class BlockDetector:
         r, g, b = frame[..., 0], frame[..., 1], frame[..., 2]
         hi, lo = cv2.max(cv2.max(r, g), b), cv2.min(cv2.min(r, g), b)
         # The table fills most of the view: whatever its colour and light, the median pixel is table.
-        table = np.median(frame[::4, ::4].reshape(-1, 3), axis=0)
+        table = _channel_medians(frame[::4, ::4])
         contrast = sum(cv2.absdiff(frame[..., i], float(table[i])).astype(np.int16) for i in range(3))
         coloured = (cv2.subtract(hi, lo) >= 255 * MIN_CHROMA) & (hi >= 255 * MIN_VALUE)
         return cv2.cvtColor(frame, cv2.COLOR_RGB2HSV_FULL)[..., 0], coloured, contrast >= 255 * MIN_TABLE_CONTRAST

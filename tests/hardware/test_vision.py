@@ -238,3 +238,15 @@ def test_with_no_realsense_attached_the_camera_says_so(cell, monkeypatch):
 def test_an_opencv_device_that_is_not_there_is_a_camera_error(cell, tmp_path):
     with pytest.raises(CameraError, match="no camera at OpenCV device"):
         OpenCVCamera(cell, str(tmp_path / "video9"))
+
+
+def test_the_table_colour_is_each_channels_median():
+    """The detector's table colour (its contrast mask's reference) is np.median's, odd and even counts alike."""
+    from dualarm_sim.perception.block import _channel_medians
+
+    rng = np.random.default_rng(11)
+    for shape in ((120, 160, 3), (121, 161, 3), (1, 2, 3), (1, 1, 3)):
+        frame = rng.integers(0, 256, shape, dtype=np.uint8)
+        assert np.array_equal(_channel_medians(frame), np.median(frame.reshape(-1, 3), axis=0))
+        few = rng.integers(0, 3, shape, dtype=np.uint8)  # many ties
+        assert np.array_equal(_channel_medians(few), np.median(few.reshape(-1, 3), axis=0))

@@ -113,3 +113,19 @@ def test_a_calibration_on_still_frames_fits_the_camera_frames_rendered_anew_fit(
             camera.close()
     (fast, fast_rms), (plain, plain_rms) = fitted
     assert np.array_equal(fast.position, plain.position) and fast.fovy == plain.fovy and fast_rms == plain_rms
+
+
+def test_a_frames_sensor_noise_is_each_pixels_normal_rounded_and_clipped():
+    """The compiled noise pass against numpy's float32 arithmetic: over- and under-exposed pixels clip, and a
+    value half-way between two levels rounds to the even one."""
+    from dualarm_sim.physics.rendering import _noisy
+
+    rng = np.random.default_rng(5)
+    image = rng.uniform(-30.0, 290.0, (48, 64, 3)).astype(np.float32)
+    image[0, :4, 0] = [2.5, 3.5, -0.5, 255.5]
+    normals = rng.standard_normal(image.shape, dtype=np.float32)
+    normals[0, :4, 0] = 0.0
+    for sigma in (np.float32(0.0), np.float32(2.7)):
+        expected = np.clip(np.rint(normals * sigma + image), 0, 255).astype(np.uint8)
+        assert np.array_equal(_noisy(image, normals, sigma), expected)
+    assert list(_noisy(image, normals, np.float32(0.0))[0, :4, 0]) == [2, 4, 0, 255]
