@@ -155,8 +155,9 @@ class VirtualRig:
 
     def sees_card(self, xy: np.ndarray, yaw: float, block: tuple[np.ndarray, float]) -> bool:
         """Whether the camera sees the goal card laid at (xy, yaw) whole with the block put down at `block`
-        (moved there): a person does not lay the card where the block covers it."""
-        from dualarm_sim.perception.markers import card_side
+        (moved there), and reads it: a person does not lay the card where the block covers it, and moves a
+        card the camera's view shows unread (a block against its white margin, a glare)."""
+        from dualarm_sim.perception.markers import GOAL_ID, MarkerDetector, MarkerError, card_side
         from dualarm_sim.physics.rendering import visible
 
         # A grid over the card's face, border to border, not its corners alone: the block is smaller than it.
@@ -167,7 +168,14 @@ class VirtualRig:
         with self.ssc32._lock:
             self.physics.place_block(*block)
             points = np.column_stack([face, np.full(len(face), self.physics.goal_height())])
-            return visible(self.physics, points, self.physics.scene.goal_body)
+            if not visible(self.physics, points, self.physics.scene.goal_body):
+                return False
+            self.physics.place_goal(np.asarray(xy, float), yaw)
+        try:
+            MarkerDetector(self.camera.model).find(self.camera.read(), GOAL_ID)
+        except MarkerError:
+            return False
+        return True
 
 
 def with_goal(

@@ -21,11 +21,13 @@ pytestmark = [pytest.mark.physics, pytest.mark.render]
 VIRTUAL = DeploySettings(virtual=True, time_scale=8.0, seed=0)  # the other deploy tests' pace: load-proof
 
 
-def _deployed(cell, path, arch):
-    """A virtual deploy of one task read off the goal card, as `dualarm deploy --virtual` runs it: (the task,
-    its final arms, the error that stopped it, its log's records)."""
+def _deployed(cell, path, arch, hidden):
+    """A virtual deploy of one task read off the goal card, as `dualarm deploy --virtual` runs it, where from
+    its start `hidden()` has the person put the card or the block out of view (the rig picked the task
+    where both are seen): (the task, its final arms, the error that stopped it, its log's records)."""
     with session(cell, VIRTUAL) as (hardware, camera, rig):
         tasks, final_arms, _ = visible_tasks(rig, arch, 0, 1, None)
+        hidden()
         with pytest.raises(DeployError) as caught:
             run_deploy(
                 cell,
@@ -55,10 +57,28 @@ def _deployed(cell, path, arch):
 def test_a_card_or_block_not_seen_stops_the_simulated_episode_as_it_stops_the_virtual_deploy(
     cell, tmp_path, hide, what, arch, message
 ):
-    hide(what)
-    tasks, final_arms, error, records = _deployed(cell, tmp_path / "deploy.jsonl", arch)
+    tasks, final_arms, error, records = _deployed(cell, tmp_path / "deploy.jsonl", arch, lambda: hide(what))
     assert message in str(error) and "the arms were parked" in str(error)
     assert not any(r["event"] == "move" for r in records)  # no move made on the task's truth
     settings = EvalSettings(env="physics")
     simulated = evaluate(PlannerPolicy, arch, tasks, final_arms, cell, settings).episodes[0]
     assert (simulated.outcome, simulated.moves, getattr(simulated, "vision_fault", False)) == ("nf", 0, True)
+
+
+def test_the_virtual_person_moves_on_from_a_goal_card_the_camera_cannot_read(cell, monkeypatch):
+    """The rig lays each task's card and reads it, as a person glances at the camera's view: a card the rays
+    reach but perception cannot read (here every card laid beyond the table's centre line lands off the table)
+    is passed over, where the rays alone would have kept it."""
+    from dualarm_sim.physics.simulation import PhysicsCell
+    from dualarm_sim.task.workspace import workspace_for
+
+    goals = workspace_for(cell).points
+    with session(cell, VIRTUAL) as (_, _, rig):
+        kept, _, _ = visible_tasks(rig, "b", 0, 6, None)
+        assert any(goals[g][1] > 0 for g in kept.goal)  # the seed's tasks do go beyond the centre line
+        lay = PhysicsCell.place_goal
+        monkeypatch.setattr(
+            PhysicsCell, "place_goal", lambda self, xy, yaw=0.0: lay(self, xy if xy[1] <= 0 else (5.0, 5.0), yaw)
+        )
+        readable, _, skipped = visible_tasks(rig, "b", 0, 6, None)
+    assert all(goals[g][1] <= 0 for g in readable.goal) and skipped > 0
