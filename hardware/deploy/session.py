@@ -274,10 +274,22 @@ def _goal_spec(ws: Workspace, arch: str, goal: tuple[int, float]) -> tuple[int, 
 
 
 def _log_path(path: str | Path | None) -> Path:
-    """The log's file: the one asked for, or a new one in deploy_logs/ named for the time (UTC)."""
+    """The log's file: the one asked for, or a new one in deploy_logs/ named for the time (UTC), claimed by
+    creating it: two runs started in the same second get two logs (-2 on the second's), not one between them."""
     if path is not None:
         return Path(path)
-    return Path("deploy_logs") / time.strftime("deploy-%Y%m%d-%H%M%S.jsonl", time.gmtime())
+    folder = Path("deploy_logs")
+    folder.mkdir(exist_ok=True)
+    stem = time.strftime("deploy-%Y%m%d-%H%M%S", time.gmtime())
+    k = 1
+    while True:
+        candidate = folder / (f"{stem}.jsonl" if k == 1 else f"{stem}-{k}.jsonl")
+        try:
+            candidate.open("x").close()
+        except FileExistsError:
+            k += 1
+            continue
+        return candidate
 
 
 def _tasks(

@@ -12,6 +12,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -528,3 +529,19 @@ def test_calibrate_on_a_missing_port_is_one_line_and_exit_code_2(tmp_path, capsy
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "no such serial port" in err
     assert not (tmp_path / "cal.toml").exists()
+
+
+def test_runs_started_in_the_same_second_keep_a_log_each(tmp_path, monkeypatch):
+    """The default log is named for the second a run starts: a second run in that second gets its own file
+    (its -2), never the first one's, which it would overwrite."""
+    from hardware.deploy.session import _log_path
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("time.gmtime", lambda *_: time.struct_time((2026, 12, 24, 13, 27, 25, 3, 358, 0)))
+    paths = [_log_path(None) for _ in range(3)]
+    assert [p.name for p in paths] == [
+        "deploy-20261224-132725.jsonl",
+        "deploy-20261224-132725-2.jsonl",
+        "deploy-20261224-132725-3.jsonl",
+    ]
+    assert all((tmp_path / p).is_file() for p in paths)
