@@ -161,7 +161,7 @@ class CameraSenses:
         seen = self.observer("start" if self._looks == 1 else "after move")
         return seen.xy, seen.yaw
 
-    def gripper(self, arm: int) -> np.ndarray | None:
+    def gripper(self, arm: int) -> tuple[np.ndarray, float] | None:
         if self.predict:
             return None
         try:
@@ -173,7 +173,7 @@ class CameraSenses:
         if self.hand is not None:
             extra["error_mm"] = round(1e3 * float(np.linalg.norm(xyz - self.hand.grasp_truth(arm))), 3)
         self.log.write("sighting", arm=ARMS[arm], ok=True, xyz_mm=mm(xyz), yaw_deg=round(math.degrees(yaw), 2), **extra)
-        return xyz
+        return xyz, yaw
 
     def goal(self) -> tuple[np.ndarray, float] | None:
         try:

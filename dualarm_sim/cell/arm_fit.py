@@ -7,6 +7,11 @@ sighting is the arm's kinematics with its errors added:
     q_true  = q + zero - approach * hysteresis / 2 + (1 + sag_scale) * sag(q)
     reading = the card's centre (true links, true base, q_true) + fiducial_to_grasp turned by the card's yaw
 
+or, where the sightings give the card's centre itself (identification: the reading less fiducial_to_grasp
+turned by the yaw the camera read), that centre alone. A card pitched and rolled, as identification's
+poses hold it, reads its yaw degrees off the arm's azimuth (a tilted square through a perspective), and the
+offset turned by that yaw moves the reading sideways: the way a base's zero and a wrist roll's zero move it.
+
 `zero`: how far each servo turns past what it is sent (cell.toml's [physics.servo.calibration_offset_deg]);
 `approach` (+1 / -1 per joint, 0: unknown): the side each joint came from, a servo stopping short by half
 its deadband and its output trailing by half its gear lash (physics/servo.py), so `hysteresis` is deadband
@@ -83,13 +88,15 @@ HAND_EYE = ("base_x_mm", "base_y_mm", "servo_zero_deg.base", "servo_zero_deg.sho
 class Sightings:
     """One arm's sightings: the joint angles sent (n, 5), the side each joint came from (n, 5: +1 from below,
     -1 from above, 0 not known), its joints' sag at nominal stiffness (n, 5 rad; zeros: not modelled) and the
-    grasp points the camera read (n, 3: x, y, height over the table, m)."""
+    grasp points the camera read (n, 3: x, y, height over the table, m), or with `centres` the centres of
+    the card it read them off."""
 
     arm: int
     sent: np.ndarray
     approach: np.ndarray
     sag: np.ndarray
     seen: np.ndarray
+    centres: bool = False
 
     @classmethod
     def bare(cls, arm: int, sent: np.ndarray, seen: np.ndarray) -> Sightings:
@@ -142,7 +149,8 @@ class Fit:
 
     def predicted(self, nominal: Arm, fiducial_to_grasp: np.ndarray, s: Sightings) -> np.ndarray:
         """(n, 3) what the camera reads of the arm's gripper at the sightings' poses, by the fit."""
-        seen = sighted(self.arm(nominal, s.arm), fiducial_to_grasp, self.true_angles(s))
+        model = card_centre if s.centres else sighted
+        seen = model(self.arm(nominal, s.arm), fiducial_to_grasp, self.true_angles(s))
         centre = np.asarray(self.centre, float)
         seen[..., :2] = centre + (seen[..., :2] - centre) * (1.0 + self.get("camera_scale_pct"))
         return seen
@@ -151,22 +159,34 @@ class Fit:
 def sighted(arm: Arm, fiducial_to_grasp: np.ndarray, q: np.ndarray) -> np.ndarray:
     """The grasp point (..., 3: x, y, height over the table) that a sighting of the gripper's fiducial reports
     for joint angles q (..., 5): the card's centre plus `fiducial_to_grasp` turned by the card's yaw only,
-    as `Eye.gripper` reads it; off the true grasp point where the gripper pitches or rolls off level."""
+    taken as the arm's azimuth (`Eye.gripper` reads it so off a level card); off the true grasp point where
+    the gripper pitches or rolls off level."""
+    azimuth = arm.facing + np.asarray(q, float)[..., 0]
+    return card_centre(arm, fiducial_to_grasp, q) + turned(np.asarray(fiducial_to_grasp, float), azimuth)
+
+
+def turned(offset: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(..., 3) the gripper-frame `offset` (x forward, y left, z up) turned by each yaw (...,) about z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([offset[0] * c - offset[1] * s, offset[0] * s + offset[1] * c, np.full_like(c, offset[2])], -1)
+
+
+def card_centre(arm: Arm, fiducial_to_grasp: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The centre of the gripper's card (..., 3: x, y, height over the table) for joint angles q (..., 5)."""
     q = np.asarray(q, float)
     grasp = forward(arm, q)["grasp"]
     pitch, roll = q[..., 1] + q[..., 2] + q[..., 3], q[..., 4]
     fx, fy, fz = np.asarray(fiducial_to_grasp, float)
     # The card sits at grasp - (fx, fy, fz) in the gripper's frame (x forward, z up), turned by the roll about
-    # x, then by the pitch; the sighting adds (fx, fy, fz) back, level, along the card's yaw (the arm's azimuth).
+    # x, then by the pitch.
     cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
-    side = -(fy * cr - fz * sr)  # the card's offset across the gripper, rolled
+    across = -(fy * cr - fz * sr)  # the card's offset across the gripper, rolled
     up = -(fy * sr + fz * cr)  # ... and up it
-    forward_ = -fx * cp - up * sp  # pitched about the gripper's y axis: nose up is positive
+    radial = -fx * cp - up * sp  # pitched about the gripper's y axis: nose up is positive
     height = -fx * sp + up * cp
-    radial, across, z = forward_ + fx, side + fy, height + fz
     azimuth = arm.facing + q[..., 0]
     c, s = np.cos(azimuth), np.sin(azimuth)
-    return grasp + np.stack([radial * c - across * s, radial * s + across * c, z], -1)
+    return grasp + np.stack([radial * c - across * s, radial * s + across * c, height], -1)
 
 
 def gravity_sag(config: CellConfig, arm: int, q: np.ndarray) -> np.ndarray:

@@ -260,7 +260,8 @@ def identify(
                         look=look,
                         sent_deg=[round(math.degrees(v), 6) for v in q],
                         approach=[int(s) for s in side],
-                        seen_mm=None if seen is None else [round(1e3 * float(v), 4) for v in seen],
+                        seen_mm=None if seen is None else [round(1e3 * float(v), 4) for v in seen[0]],
+                        yaw_deg=None if seen is None else round(math.degrees(seen[1]), 4),
                     )
                     if tick is not None:
                         tick()
@@ -345,24 +346,31 @@ def fit_records(config: CellConfig, records: Sequence[dict]) -> Identified:
             by_arm[ARMS.index(r["arm"])].append(r)
     if sum(len(v) for v in by_arm.values()) < 8:
         raise DualarmError("identification needs sightings of the grippers: the camera saw fewer than 8")
+    # The fit compares the card's centres: the reading less fiducial_to_grasp turned by the yaw the camera
+    # read (a pitched, rolled card's read yaw strays from the arm's azimuth, and the offset with it).
+    fiducial = np.asarray(config.markers.fiducial_to_grasp, float)
     data = []
     for arm, rows in by_arm.items():
         if not rows:
             continue
         sent = np.radians([r["sent_deg"] for r in rows])
+        seen = 1e-3 * np.array([r["seen_mm"] for r in rows], float)
+        centres = all(r.get("yaw_deg") is not None for r in rows)  # a log of before the yaw was kept: readings
+        if centres:
+            seen = seen - arm_fit.turned(fiducial, np.radians([r["yaw_deg"] for r in rows]))
         data.append(
             arm_fit.Sightings(
                 arm=arm,
                 sent=sent,
                 approach=np.array([r["approach"] for r in rows], float),
                 sag=arm_fit.gravity_sag(config, arm, sent),
-                seen=1e-3 * np.array([r["seen_mm"] for r in rows], float),
+                seen=seen,
+                centres=centres,
             )
         )
     seen_arms = {s.arm for s in data}
     free = [n for n in arm_fit.PARAMETERS if "." not in n or ARMS.index(n.split(".")[0]) in seen_arms]
     arms = [Arm.from_config(config, a) for a in range(len(ARMS))]
-    fiducial = np.asarray(config.markers.fiducial_to_grasp, float)
     centre = (float(config.camera.position[0]), float(config.camera.position[1]))
     fitted = arm_fit.fit(arms, fiducial, data, free, IDENTIFY_STD, centre)
     camera, moved = _repeats(by_arm, fitted, arms, fiducial, data)

@@ -54,8 +54,10 @@ class Senses(Protocol):
     def block(self) -> tuple[np.ndarray, float] | None:
         """The block at rest on the table: (xy m, yaw rad)."""
 
-    def gripper(self, arm: int) -> np.ndarray | None:
-        """The arm's grasp point, held still: (x, y, height over the table) m."""
+    def gripper(self, arm: int) -> tuple[np.ndarray, float] | None:
+        """The arm's gripper held still, read off its card: (the grasp point, x y and height over the table m;
+        the card's yaw as read, rad). The grasp point is the card's centre plus cell.toml's fiducial_to_grasp
+        turned by that yaw."""
 
     def goal(self) -> tuple[np.ndarray, float] | None:
         """The goal card on the table: (xy m, yaw rad)."""
@@ -221,7 +223,7 @@ class Cell(ABC):
                 sighting = self.senses.gripper(arm)
                 if sighting is not None:
                     held.append(pose)
-                    seen.append(sighting)
+                    seen.append(sighting[0])
             self.hold(arm, moves.park_pose(c, arm), "hand-eye calibration, back to park")
             models.append(
                 fit(
@@ -301,9 +303,10 @@ class Cell(ABC):
         q = segment.q
         for _ in range(g.looks):
             self.still(SIGHTING_FRAMES / FRAME_RATE, label)  # still, while the camera takes its frames
-            gripper = self.senses.gripper(arm)
-            if gripper is None:
+            sighting = self.senses.gripper(arm)
+            if sighting is None:
                 break
+            gripper = sighting[0]
             error = np.array([*(np.asarray(target, float) - gripper[:2]), meant - gripper[2]])
             if np.linalg.norm(error) <= g.tolerance:
                 break

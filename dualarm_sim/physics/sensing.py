@@ -79,15 +79,16 @@ class SimulatedSenses:
         self._log("block", (*seen[0], seen[1]), (*truth.xy, truth.yaw), inside, yaw=True)
         return seen
 
-    def gripper(self, arm: int) -> np.ndarray | None:
-        """The arm's grasp point as the camera reads it off the fiducial card, held still: (x, y, height over the
-        table) m, or None when not seen. Its error is against a perfect camera's reading of the card
-        (`PhysicsCell.gripper_reading`): how a pitched gripper reads is geometry, not the camera's error."""
+    def gripper(self, arm: int) -> tuple[np.ndarray, float] | None:
+        """The arm's grasp point as the camera reads it off the fiducial card, held still, (x, y, height over the
+        table) m, and the card's yaw as read; None when not seen. The error is against a perfect camera's
+        reading of the card (`PhysicsCell.gripper_reading`): how a pitched gripper reads is geometry, not the
+        camera's error."""
         truth = self.cell.gripper_reading(arm)
         centre, yaw = self.cell.fiducial_pose(arm)
         inside = self._card_in_view(centre[:2], yaw, self.cell.config.markers.gripper_size, centre[2])
         seen = self._gripper(arm) if inside or self.renders else None
-        self._log("gripper", seen, truth, inside, yaw=False)
+        self._log("gripper", None if seen is None else seen[0], truth, inside, yaw=False)
         return seen
 
     def goal(self) -> tuple[np.ndarray, float] | None:
@@ -123,7 +124,7 @@ class SimulatedSenses:
     def _block(self) -> tuple[np.ndarray, float]:
         raise NotImplementedError
 
-    def _gripper(self, arm: int) -> np.ndarray | None:
+    def _gripper(self, arm: int) -> tuple[np.ndarray, float] | None:
         raise NotImplementedError
 
     def _goal(self) -> tuple[np.ndarray, float] | None:
@@ -156,9 +157,8 @@ class RenderedSenses(SimulatedSenses):
         seen, _ = self.eye.block()
         return seen.xy, seen.yaw
 
-    def _gripper(self, arm: int) -> np.ndarray | None:
-        seen = _unless_refused(self.eye.gripper, arm)
-        return None if seen is None else seen[0]
+    def _gripper(self, arm: int) -> tuple[np.ndarray, float] | None:
+        return _unless_refused(self.eye.gripper, arm)
 
     def _goal(self) -> tuple[np.ndarray, float] | None:
         return _unless_refused(self.eye.goal)
@@ -197,9 +197,10 @@ class ModelSenses(SimulatedSenses):
             raise VisionError("no block found: the look was refused (at the sensing model's rate)")
         return truth.xy + error[:2], float(wrap(truth.yaw + error[2]))
 
-    def _gripper(self, arm: int) -> np.ndarray | None:
+    def _gripper(self, arm: int) -> tuple[np.ndarray, float] | None:
+        # The fitted model errs in position only: the card's yaw is read as it is.
         error = self._error("gripper")
-        return None if error is None else self.cell.gripper_reading(arm) + error
+        return None if error is None else (self.cell.gripper_reading(arm) + error, self.cell.fiducial_pose(arm)[1])
 
     def _goal(self) -> tuple[np.ndarray, float] | None:
         error, (xy, yaw) = self._error("goal"), self.cell.goal_pose()

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from dualarm_sim.perception.eye import Eye
 from dualarm_sim.physics.sensing import senses_for
 from dualarm_sim.physics.simulation import PhysicsCell
 from dualarm_sim.task import moves
+from dualarm_sim.task.kinematics import wrap
 from hardware.deploy.log import DeployLog
 from hardware.deploy.rig import VirtualRig
 from hardware.deploy.settings import _true_cell
@@ -76,8 +78,14 @@ def test_both_backends_move_the_block_guide_calibrate_and_see_alike(cell, tmp_pa
         clear = moves.heights(cell)[2]
         c.hold(0, moves.grasp_pose(cell, 0, PLACE, clear), "held over the place point")
         c.still(0.2, "sighting")
-        gripper = c.senses.gripper(0)  # the fiducial's reading of the grasp point, held still
-        assert gripper is not None and np.linalg.norm(gripper[:2] - PLACE) < 2e-3
+        sighting = c.senses.gripper(0)  # the fiducial's reading of the grasp point, held still
+        assert sighting is not None
+        gripper, yaw = sighting
+        assert np.linalg.norm(gripper[:2] - PLACE) < 2e-3
+        # The card's yaw as read is about the arm's azimuth at the place point (the gripper points along it; a
+        # sagging card, seen off the camera's axis, reads a degree or two off it).
+        base = cell.bases[0]
+        assert abs(math.degrees(wrap(yaw - math.atan2(PLACE[1] - base.y, PLACE[0] - base.x)))) < 3.0
         assert -6e-3 < gripper[2] - clear < 0.0  # the arm sags under its weight, a few millimetres
         c.park()
 

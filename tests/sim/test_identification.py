@@ -4,11 +4,12 @@ and its records, written and read back, give the same fit."""
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
 
-from dualarm_sim.cell import identification
+from dualarm_sim.cell import arm_fit, identification
 from dualarm_sim.config import load_config
 from dualarm_sim.physics.randomization import Variation, load_preset
 from dualarm_sim.physics.sensing import senses_for
@@ -122,3 +123,27 @@ def test_a_cell_file_that_states_its_servo_zeros_is_moved_as_if_they_were_none(c
         known.placement_error,
         unknown.placement_error,
     )
+
+
+def test_a_tilted_cards_misread_yaw_does_not_move_the_identified_zeros(run):
+    """A pitched, rolled card reads its yaw off the arm's azimuth (a tilted square seen in perspective: 4.5 deg
+    of scatter on identification's poses, rendered), and the grasp point read off it moves with the yaw. The fit
+    takes the card's centre, the reading less the offset turned by the yaw read: a misread yaw leaves it."""
+    cell, records, found, _, _ = run
+    offset = np.asarray(cell.markers.fiducial_to_grasp, float)
+    misread = []
+    for r in records:
+        if r.get("event") == "card" and r.get("seen_mm") is not None:
+            yaw = math.radians(r["yaw_deg"])
+            wrong = yaw + 0.15 * math.radians(r["sent_deg"][4])  # a misread growing with the card's roll
+            seen = 1e-3 * np.array(r["seen_mm"]) - arm_fit.turned(offset, yaw) + arm_fit.turned(offset, wrong)
+            r = {**r, "seen_mm": list(1e3 * seen), "yaw_deg": math.degrees(wrong)}
+        misread.append(r)
+    fitted, clean = identification.fit_records(cell, misread).fit.reported(), found.fit.reported()
+    zeros = [k for k in clean if ".servo_zero_deg." in k]
+    assert max(abs(fitted[k] - clean[k]) for k in zeros) < 1e-3
+    # Read as grasp points with the offset turned by the azimuth (a log without the yaw), they do move.
+    unturned = identification.fit_records(
+        cell, [{k: v for k, v in r.items() if k != "yaw_deg" or r["event"] != "card"} for r in misread]
+    )
+    assert max(abs(unturned.fit.reported()[k] - clean[k]) for k in zeros) > 0.2

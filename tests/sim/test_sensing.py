@@ -71,8 +71,9 @@ def test_a_gripper_two_mm_off_where_the_model_says_is_seen_two_mm_off(cell):
     for xy, height in (((0.0, 0.12), 0.06), ((-0.08, 0.05), 0.09)):
         q = moves.grasp_pose(cell, 0, np.array(xy), height)
         off.set_arm(0, q)
-        seen = senses.gripper(0)
-        assert seen is not None
+        sighting = senses.gripper(0)
+        assert sighting is not None
+        seen = sighting[0]
         assert np.linalg.norm(off.grasp_point(0) - [xy[0] + 0.002, xy[1], height]) < 0.3e-3  # the truth is 2 mm off
         assert np.linalg.norm(seen - [xy[0] + 0.002, xy[1], height]) < 1e-3, seen  # and seen there
         assert np.linalg.norm(seen - [*xy, height]) > 1.2e-3  # not where the model says
