@@ -81,11 +81,11 @@ class Playback:
         while not self._queue.empty():  # lets a callback blocked in put return, so that its sensor can stop
             self._queue.get_nowait()
         for sensor in self._sensors:
-            try:
-                sensor.stop()
-                sensor.close()
-            except RuntimeError:  # already stopped at the recording's end
-                pass
+            for step in (sensor.stop, sensor.close):
+                try:
+                    step()
+                except RuntimeError:  # stopped already at the recording's end (and closed, or not)
+                    pass
 
     def _next_frame(self) -> Any:
         """The next frame the playback gave, None once it has stopped with none left."""
