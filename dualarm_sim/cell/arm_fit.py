@@ -36,6 +36,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from dualarm_sim.config import ARMS, JOINTS, CellConfig
+from dualarm_sim.perception.markers import grasp_offset
 from dualarm_sim.task.kinematics import Arm, forward
 
 MEASUREMENT_STD = 0.003  # m: the camera's noise on a sighting, with margin
@@ -162,13 +163,7 @@ def sighted(arm: Arm, fiducial_to_grasp: np.ndarray, q: np.ndarray) -> np.ndarra
     taken as the arm's azimuth (`Eye.gripper` reads it so off a level card); off the true grasp point where
     the gripper pitches or rolls off level."""
     azimuth = arm.facing + np.asarray(q, float)[..., 0]
-    return card_centre(arm, fiducial_to_grasp, q) + turned(np.asarray(fiducial_to_grasp, float), azimuth)
-
-
-def turned(offset: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """(..., 3) the gripper-frame `offset` (x forward, y left, z up) turned by each yaw (...,) about z."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.stack([offset[0] * c - offset[1] * s, offset[0] * s + offset[1] * c, np.full_like(c, offset[2])], -1)
+    return card_centre(arm, fiducial_to_grasp, q) + grasp_offset(fiducial_to_grasp, azimuth)
 
 
 def card_centre(arm: Arm, fiducial_to_grasp: np.ndarray, q: np.ndarray) -> np.ndarray:

@@ -29,6 +29,7 @@ from dualarm_sim.config import ARMS, JOINTS, CellConfig
 from dualarm_sim.errors import ConfigError, DualarmError, UnreachableError
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel
+from dualarm_sim.perception.markers import grasp_offset
 from dualarm_sim.task import moves
 from dualarm_sim.task.kinematics import Arm, collision_free, forward, within_limits
 
@@ -357,7 +358,7 @@ def fit_records(config: CellConfig, records: Sequence[dict]) -> Identified:
         seen = 1e-3 * np.array([r["seen_mm"] for r in rows], float)
         centres = all(r.get("yaw_deg") is not None for r in rows)  # a log of before the yaw was kept: readings
         if centres:
-            seen = seen - arm_fit.turned(fiducial, np.radians([r["yaw_deg"] for r in rows]))
+            seen = seen - grasp_offset(fiducial, np.radians([r["yaw_deg"] for r in rows]))
         data.append(
             arm_fit.Sightings(
                 arm=arm,

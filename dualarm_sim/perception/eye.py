@@ -16,7 +16,6 @@ measured; a recording draws it on the frame (`dualarm_sim.experiments.overlays`)
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -34,6 +33,7 @@ from dualarm_sim.perception.markers import (
     Sighting,
     card_in_space,
     card_on_table,
+    grasp_offset,
 )
 
 OBSERVATION_FRAMES = 8  # frames of the settled block (the arms parked) averaged into the pose a policy sees
@@ -95,10 +95,8 @@ class Eye:
             depth=True,
         )
         yaw = circular_mean([y for _, y in seen])
-        c, s = math.cos(yaw), math.sin(yaw)
-        dx, dy, dz = self._fiducial_to_grasp
         centre = np.mean([p for p, _ in seen], axis=0)
-        pose = centre + np.array([c * dx - s * dy, s * dx + c * dy, dz]), yaw
+        pose = centre + grasp_offset(self._fiducial_to_grasp, yaw), yaw
         self._show("gripper", arm, shown, pose)
         return pose
 

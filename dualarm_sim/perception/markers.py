@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel
@@ -129,6 +130,14 @@ def card_yaw(camera: CameraModel, sighting: Sighting, z: float) -> float:
 def card_on_table(camera: CameraModel, sighting: Sighting, z: float = 0.0) -> tuple[np.ndarray, float]:
     """(xy, yaw) of a card lying on the table (its printed face at height z): the goal's pose."""
     return camera.to_plane(sighting.centre_px, z), card_yaw(camera, sighting, z)
+
+
+def grasp_offset(fiducial_to_grasp: ArrayLike, yaw: ArrayLike) -> np.ndarray:
+    """(..., 3) cell.toml's `fiducial_to_grasp` (the gripper's frame: x forward, y left, z up) turned by the
+    card's yaw (...,) about z: what a sighting adds to the card's centre to give the grasp point."""
+    fx, fy, fz = np.asarray(fiducial_to_grasp, float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([fx * c - fy * s, fx * s + fy * c, np.full_like(c, fz)], -1)
 
 
 def card_in_space(camera: CameraModel, sighting: Sighting, depth: np.ndarray) -> tuple[np.ndarray, float]:

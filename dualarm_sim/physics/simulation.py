@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike
 from dualarm_sim.cell.interface import Cell, Move, Senses
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.errors import PhysicsError
+from dualarm_sim.perception.markers import grasp_offset
 from dualarm_sim.physics.cell_scene import CellScene, compile_cell
 from dualarm_sim.physics.randomization import Variation, apply_to_model, true_config
 from dualarm_sim.physics.servo import ArmServos
@@ -293,9 +294,9 @@ class PhysicsCell(Cell):
         card's centre plus cell.toml's `fiducial_to_grasp` turned by the card's yaw, z over the table. The
         grasp point itself where the gripper is level; off it where the gripper pitches."""
         centre, yaw = self.fiducial_pose(arm)
-        dx, dy, dz = self.config.markers.fiducial_to_grasp
-        c, s = math.cos(yaw), math.sin(yaw)
-        return centre + np.array([c * dx - s * dy, s * dx + c * dy, dz - self.model.geom_pos[self._table, 2]])
+        offset = grasp_offset(self.config.markers.fiducial_to_grasp, yaw)
+        offset[2] -= self.model.geom_pos[self._table, 2]  # over the table
+        return centre + offset
 
     def grasp_point(self, arm: int) -> np.ndarray:
         """Where the arm's grasp point (between the finger pads) truly is: x, y and its height over the table."""

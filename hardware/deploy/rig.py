@@ -17,6 +17,7 @@ import numpy as np
 from dualarm_sim.config import CellConfig
 from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
 from dualarm_sim.perception.camera_model import CameraModel
+from dualarm_sim.perception.markers import MarkerDetector
 from hardware.camera import Camera
 from hardware.deploy.settings import DeployError
 
@@ -74,6 +75,7 @@ class VirtualRig:
             self.physics, config, lock=self.ssc32._lock, noise=self.variation, rng=np.random.default_rng([seed, 5])
         )
         self.port = self.ssc32.port
+        self._cards = MarkerDetector(self.camera.model)  # the person's glance at a goal card (`sees_card`)
 
     def start(self) -> VirtualRig:
         self.ssc32.start()
@@ -157,7 +159,7 @@ class VirtualRig:
         """Whether the camera sees the goal card laid at (xy, yaw) whole with the block put down at `block`
         (moved there), and reads it: a person does not lay the card where the block covers it, and moves a
         card the camera's view shows unread (a block against its white margin, a glare)."""
-        from dualarm_sim.perception.markers import GOAL_ID, MarkerDetector, MarkerError, card_side
+        from dualarm_sim.perception.markers import GOAL_ID, MarkerError, card_side
         from dualarm_sim.physics.rendering import visible
 
         # A grid over the card's face, border to border, not its corners alone: the block is smaller than it.
@@ -172,7 +174,7 @@ class VirtualRig:
                 return False
             self.physics.place_goal(np.asarray(xy, float), yaw)
         try:
-            MarkerDetector(self.camera.model).find(self.camera.read(), GOAL_ID)
+            self._cards.find(self.camera.read(), GOAL_ID)
         except MarkerError:
             return False
         return True

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
+from dualarm_sim.config import load_config
 from dualarm_sim.perception.camera_fit import fit_camera
 from dualarm_sim.perception.camera_model import CameraModel
 
@@ -69,7 +70,7 @@ def test_the_compiled_outline_distance_is_the_camera_models_silhouette(distortio
     from dualarm_sim.perception.outline_distance import lens, outline_distance
 
     camera = _lens(distortion)
-    sx, sy, sz = 0.0318, 0.0318, 0.0192  # a 2x2 DUPLO brick
+    sx, sy, sz = load_config().block.size  # cell.toml's 2x2 DUPLO brick
     corners = np.array([[x, y, z] for z in (0.0, sz) for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2)])
     rng = np.random.default_rng(7)
     for _ in range(50):

@@ -9,8 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from dualarm_sim.cell import arm_fit, identification
+from dualarm_sim.cell import identification
 from dualarm_sim.config import load_config
+from dualarm_sim.perception.markers import grasp_offset
 from dualarm_sim.physics.randomization import Variation, load_preset
 from dualarm_sim.physics.sensing import senses_for
 from dualarm_sim.physics.simulation import randomized_cell
@@ -136,7 +137,7 @@ def test_a_tilted_cards_misread_yaw_does_not_move_the_identified_zeros(run):
         if r.get("event") == "card" and r.get("seen_mm") is not None:
             yaw = math.radians(r["yaw_deg"])
             wrong = yaw + 0.15 * math.radians(r["sent_deg"][4])  # a misread growing with the card's roll
-            seen = 1e-3 * np.array(r["seen_mm"]) - arm_fit.turned(offset, yaw) + arm_fit.turned(offset, wrong)
+            seen = 1e-3 * np.array(r["seen_mm"]) - grasp_offset(offset, yaw) + grasp_offset(offset, wrong)
             r = {**r, "seen_mm": list(1e3 * seen), "yaw_deg": math.degrees(wrong)}
         misread.append(r)
     fitted, clean = identification.fit_records(cell, misread).fit.reported(), found.fit.reported()
