@@ -186,7 +186,7 @@ def plan(
     config: CellConfig, arm: int, n: int, rng: np.random.Generator, avoid: np.ndarray | None = None
 ) -> list[np.ndarray]:
     """n joint poses (5,) of `arm` that the camera can see its card at: a Latin hypercube over the base's
-    turn, the reach, the height and the gripper's pitch and roll, each pose within the joints' travel,
+    turn, the reach, the height and the gripper's pitch and roll, each pose APPROACH inside the joints' travel,
     free of self-collision and clear of the block's spot `avoid` (xy)."""
     model = Arm.from_config(config, arm)
     poses: list[np.ndarray] = []
@@ -205,7 +205,9 @@ def plan(
             except UnreachableError:
                 continue
             q = q + np.array([0.0, 0.0, 0.0, p, w])
-            if not (within_limits(model, q) and collision_free(model, q)):
+            # Room to come to it from either side: each joint APPROACH inside its travel.
+            room = within_limits(model, q - APPROACH) and within_limits(model, q + APPROACH)
+            if not (room and collision_free(model, q)):
                 continue
             if forward(model, q)["grasp"][2] < HEIGHTS[0] - 0.03:
                 continue

@@ -148,3 +148,15 @@ def test_a_tilted_cards_misread_yaw_does_not_move_the_identified_zeros(run):
         cell, [{k: v for k, v in r.items() if k != "yaw_deg" or r["event"] != "card"} for r in misread]
     )
     assert max(abs(unturned.fit.reported()[k] - clean[k]) for k in zeros) > 0.2
+
+
+def test_every_pose_leaves_room_to_come_to_it_from_either_side(cell):
+    # A pose within APPROACH of a joint's end asks for a pulse past the servo's travel on one of its visits
+    # (a 60-pose run stopped at a wrist pitched to 91.4 deg); the plan keeps every joint that far inside.
+    from dualarm_sim.task.kinematics import Arm
+
+    for arm in (0, 1):
+        limits = Arm.from_config(cell, arm).limits
+        poses = np.array(identification.plan(cell, arm, 120, np.random.default_rng(3)))
+        assert np.all(poses - identification.APPROACH >= limits[:, 0] - 1e-9)
+        assert np.all(poses + identification.APPROACH <= limits[:, 1] + 1e-9)
