@@ -345,8 +345,10 @@ class VirtualSSC32:
         servos, cell = self.physics.servos[arm], self.physics.scene
         channels = self.config.servos.channels.left if arm == 0 else self.config.servos.channels.right
         ramp = self._ramps.get(arm)
-        if ramp is not None:
-            servos.motor = self._motor_now(arm, ramp, t)  # a new move takes over from where the last one is
+        if ramp is not None and t < ramp.t0 + ramp.joints.duration:
+            # A new move takes over from where the last one is, which the controller reads as where it is.
+            servos.motor = self._motor_now(arm, ramp, t)
+            servos.settled = servos.motor.copy()
         # A channel without pulses holds the setpoint it has (see the module docstring).
         held = np.rint(servos.pulse_mid + (servos.motor - servos.offset - servos.mid) * servos.us_per_rad)
         pulses = np.array(

@@ -10,7 +10,8 @@ The chain, per servo, for one commanded move:
 3. deadband: the servo's controller stops driving once the error is within
    half the deadband, so a move ends short of its aim by that much, on the
    side it came from, and a move smaller than that does not start;
-4. per-move noise (`move_noise_deg`, 1 sigma) is added where the servo moved;
+4. per-move noise (`move_noise_deg`, 1 sigma) is added where the servo moved; the controller does not
+   see it, so a pulse sent again (a held joint, each segment) moves nothing;
 5. backlash: the output shaft trails the motor by half the gear lash, on the
    side it came from (the load's side is not modelled);
 6. the motor turns at no more than `speed_deg_s`; the joints of one move are
@@ -63,6 +64,7 @@ class ArmServos:
         self.deadband = model.deadband_us / self.us_per_rad  # rad
         self.backlash, self.noise, self.speed = model.backlash, model.move_noise, model.speed
         self.motor = np.array(q0, dtype=float)
+        self.settled = self.motor.copy()  # where the controller reads the motor stopped (its noise unseen)
         self.direction = np.zeros(len(self.mid))
 
     def pulse_of(self, q: ArrayLike) -> np.ndarray:
@@ -94,12 +96,17 @@ class ArmServos:
         start = self.output
         pulses = np.asarray(pulses, dtype=np.int64)
         aim = self.angle_of(pulses)
-        delta = aim - self.motor
-        moving = np.abs(delta) > 0.5 * self.deadband
+        # The controller compares the pulse with where it stopped as it reads it (half the band short, its
+        # move noise unseen): a pulse sent again, as each segment of a move re-sends a held joint's, is no
+        # error to it (the 1e-9 rad: that difference's rounding) and the servo stays, drawing no new noise.
+        delta = aim - self.settled
+        moving = np.abs(delta) > 0.5 * self.deadband + 1e-9
         sign = np.sign(delta)
-        motor = np.where(moving, aim - 0.5 * self.deadband * sign, self.motor)
+        self.settled = np.where(moving, aim - 0.5 * self.deadband * sign, self.settled)
+        motor = self.settled
         if self.noise > 0 and rng is not None:
             motor = motor + np.where(moving, rng.normal(0.0, self.noise, motor.shape), 0.0)
+        motor = np.where(moving, motor, self.motor)
         travel = np.abs(motor - self.motor).max() if len(motor) else 0.0
         self.motor = motor
         self.direction = np.where(moving, sign, self.direction)
