@@ -26,7 +26,9 @@ yaw) or moves the goal card (`info["perturbed"]`; the block only, where the goal
 carries on from what it then sees: the controller is told nothing, so it reads the card before every
 decision (`follow_goal`); on the real cell a person does it themselves, so P must stay 0 there.
 
-`info` adds `corrections` (the guide's, in the move), `block_seen` and `goal_seen`.
+`info` adds `corrections` (the guide's, in the move), `block_seen`, `goal_seen` and `at_goal` (the block lies
+within one grid spacing of the task's goal: a final move whose block stayed behind, its grasp failed, ends
+`crwa` but is not "at the goal position with the wrong orientation", and has no orientation error to report).
 """
 
 from __future__ import annotations
@@ -100,7 +102,7 @@ class CellEnv(HandoverEnv):
         truth = cell.true_block()
         if truth is not None:
             self._offset, self._theta = truth[0] - self.core.ws.points[self._pos], truth[1]
-        self._last, self._block_seen, self._looked = None, False, False
+        self._last, self._block_seen, self._looked, self._at_goal = None, False, False, False
         self._seen: tuple[np.ndarray, float, dynamics.Site] | None = None  # (xy, yaw, site) last seen
         self._expected: Pose | None = None
         self._belief = None
@@ -264,6 +266,7 @@ class CellEnv(HandoverEnv):
         after_xy = after[0] if after is not None else ws.points[int(tr.pos)]
         offset = after_xy - ws.points[int(tr.pos)]
         placement_error = float(np.linalg.norm(after_xy - result.place_xy))
+        self._at_goal = bool(np.linalg.norm(after_xy - ws.points[self._goal]) <= ws.spacing)
         outcome = c.settled_outcome(tr, self._goal, offset, placement_error, self._fallen(result))
         if outcome == dynamics.CR and after is not None:
             outcome = self._scored(after)
@@ -284,5 +287,12 @@ class CellEnv(HandoverEnv):
     def _info(self, outcome: int, moved: bool) -> dict:
         info = super()._info(outcome, moved)
         r = self._last if moved else None
-        info.update({"corrections": r.looks if r else 0, "block_seen": self._block_seen, "goal_seen": self._goal_seen})
+        info.update(
+            {
+                "corrections": r.looks if r else 0,
+                "block_seen": self._block_seen,
+                "goal_seen": self._goal_seen,
+                "at_goal": self._at_goal,
+            }
+        )
         return info

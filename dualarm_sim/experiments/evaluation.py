@@ -52,6 +52,9 @@ class Episode:
     # Wall time of the episode (its decisions, moves and sensing): the machine's, not the episode's.
     wall_s: float = field(default=0.0, compare=False)
     sensing: dict | None = None  # the physics env's looks, per sense: {"errors": [...], "in_view": [...]}
+    # The block ended within a grid spacing of the goal (a cell env's `at_goal`; the kinematic env's final
+    # moves always put it there): a crwa whose block stayed behind has no orientation error at the goal.
+    at_goal: bool = True
 
 
 @dataclass
@@ -63,7 +66,9 @@ class Evaluation:
         """The figures every report uses; angles in degrees, latencies in ms."""
         n = len(self.episodes)
         outcomes = Counter(e.outcome for e in self.episodes)
-        placed = [np.degrees(e.orientation_error) for e in self.episodes if e.outcome in ("cr", "crwa")]
+        # The orientation error of the blocks put down at the goal (the paper's cr and crwa: "at the goal
+        # position", with the right or the wrong orientation), not of one a failed final grasp left behind.
+        placed = [np.degrees(e.orientation_error) for e in self.episodes if e.outcome in ("cr", "crwa") and e.at_goal]
         moves = Counter(e.moves for e in self.episodes)
         lat = np.array(self.decision_seconds) * 1e3 if self.decision_seconds else np.zeros(1)
         return {
@@ -232,6 +237,7 @@ def _episode(
         info["orientation_error"],
         wall_s=time.perf_counter() - started,
         sensing=_looks(env),
+        at_goal=bool(info.get("at_goal", True)),
     )
 
 

@@ -10,6 +10,7 @@ import pytest
 
 from dualarm_sim.envs.physics import HandoverPhysicsAEnv, HandoverPhysicsBEnv
 from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
+from dualarm_sim.experiments.evaluation import EvalSettings, evaluate
 from dualarm_sim.physics.check import check_move, grasp_succeeded
 from dualarm_sim.physics.randomization import load_preset
 from dualarm_sim.physics.servo import ArmServos
@@ -88,6 +89,18 @@ def test_deadband_stops_the_servo_short_by_half_of_it_in_physics(cell):
     us = cell.servos.travel / (cell.servos.pulse_max_us - cell.servos.pulse_min_us)
     assert abs(exact - target) < math.radians(0.1)  # the nominal servo gets there
     assert exact - banded == pytest.approx(4.0 * us, abs=math.radians(0.03))  # 4 us short, from below
+
+
+def test_a_pulse_sent_again_does_not_move_a_servo_with_a_deadband_and_move_noise(cell):
+    # A held joint is re-sent its pulse by every segment of a move (descend, grip, lift): a real servo's
+    # controller sees no error and stays, it does not draw a new position.
+    servos = ArmServos(with_servo(cell, deadband_us=8.0, move_noise=math.radians(1.0)), 0, np.zeros(5))
+    rng = np.random.default_rng(0)
+    for target in np.random.default_rng(1).uniform(-1.0, 1.0, (50, 5)):
+        first = servos.command(target, rng).end
+        again = servos.command(target, rng)
+        np.testing.assert_array_equal(again.end, first)
+        assert again.duration == 0.0
 
 
 def test_a_calibration_offset_turns_the_joint_by_that_much(cell):
@@ -194,3 +207,25 @@ def test_a_goal_at_the_edge_of_the_reach_counts_as_reached_though_the_block_land
         done = terminated or truncated
     assert not reach_map(cell)(info["block_xy"]).any()
     assert info["outcome"] == "cr", info
+
+
+def test_a_final_move_whose_block_stayed_behind_reports_no_orientation_error_at_the_goal(cell):
+    # Fingers that cannot hold the toothpick: the planner's one-move tasks end with the block where it was,
+    # far from the goal. That is a crwa (a final move that missed), not "at the goal with the wrong yaw".
+    tasks, _ = evaluation_tasks(workspace_for(cell), "b", 7, 40)
+    env = HandoverPhysicsBEnv()
+    one_move = [i for i in range(len(tasks)) if _planned_moves(env, tasks[i]) == 1][:2]
+    assert one_move, "no one-move task among the 40"
+    picked = tasks[np.array(one_move)]
+    held = evaluate(PlannerPolicy, "b", picked, None, cell, EvalSettings("physics"))
+    slipping = evaluate(PlannerPolicy, "b", picked, None, with_servo(cell, gripper_force=1e-4), EvalSettings("physics"))
+    assert [e.outcome for e in held.episodes] == ["cr"] * len(one_move)
+    assert all(e.at_goal for e in held.episodes) and held.summary()["orientation_error_deg"]["mean"] > 0
+    assert [(e.outcome, e.at_goal) for e in slipping.episodes] == [("crwa", False)] * len(one_move)
+    assert slipping.summary()["orientation_error_deg"] == {"mean": 0.0, "std": 0.0}
+
+
+def _planned_moves(env, task) -> int:
+    env.reset(seed=0, options={"task": task})
+    plan = PlannerPolicy(env).plan()
+    return -1 if plan is None else plan.n_moves
