@@ -7,7 +7,10 @@ the shoulder and elbow over their reach and height, the gripper pitched and roll
 Each pose is visited four times, every joint coming from a random side, then from the other, then again
 from each: the difference between sides is the joint's hysteresis (deadband plus lash), between visits from
 the same side its repeatability; the first visit is looked at twice without moving (the camera's own
-noise). Then the block, where it lies, is looked at `block_looks` times (the sensing noise).
+noise). Then the wrist alone comes to it twice more, from each side, the base, shoulder and elbow held
+still: their move noise, ten times the wrist's effect on the card, stays out of those sightings, which
+read the wrist's hysteresis. Then the block, where it lies, is looked at `block_looks` times (the sensing
+noise).
 
 Every command and sighting is a record (`records`: JSON-ready dicts); `fit_records` turns records into the
 identified cell (`Identified`), the same from a live run and from its saved log.
@@ -33,8 +36,10 @@ from dualarm_sim.perception.markers import grasp_offset
 from dualarm_sim.task import moves
 from dualarm_sim.task.kinematics import Arm, collision_free, forward, within_limits
 
-POSES = 30  # per arm: four visits each and a repeat look, 150 sightings an arm; both arms about 4 min of cell time
+POSES = 40  # per arm: four visits, a repeat look and two wrist visits each, 280 sightings an arm; 7.5 min of cell time
 VISITS = 4  # per pose: approached from one side, the other, then each again
+WRIST_VISITS = 2  # then the wrist alone, from one side and the other (the other joints do not move)
+WRIST = np.array([0.0, 0.0, 0.0, 1.0, 1.0])  # the joints a wrist visit moves: pitch and roll
 APPROACH = math.radians(4.0)  # each joint comes from this far off: past a 16 us deadband and a 1 deg lash
 BLOCK_LOOKS = 6
 HEIGHTS = (0.07, 0.20)  # m, the grasp point's height range over the table (the sweep's span in shoulder and elbow)
@@ -237,18 +242,28 @@ def identify(
             record(entry)
 
     c = cell.config
-    note("identify", poses=poses, visits=VISITS, approach_deg=math.degrees(APPROACH), cell=c.source)
+    note(
+        "identify",
+        poses=poses,
+        visits=VISITS,
+        wrist_visits=WRIST_VISITS,
+        approach_deg=math.degrees(APPROACH),
+        cell=c.source,
+    )
     block = _look(cell)
     note("block-look", look=0, **_block_fields(block))
     avoid = None if block is None else np.asarray(block[0], float)
     for arm in range(len(ARMS)):
         for i, q in enumerate(plan(c, arm, poses, rng, avoid)):
             signs = rng.choice([-1.0, 1.0], size=5)
-            for visit in range(VISITS):
-                side = signs if visit % 2 == 0 else -signs
+            for visit in range(VISITS + WRIST_VISITS):
+                if visit < VISITS:
+                    side, moved = (signs if visit % 2 == 0 else -signs), np.ones(5)
+                else:  # the wrist from each side in turn; the others keep the side of their last move
+                    side, moved = np.where(WRIST > 0, (-1.0) ** (visit - VISITS) * signs, side), WRIST
                 label = f"{ARMS[arm]} arm, identification pose {i + 1}/{poses}, visit {visit + 1}"
-                # Came to from `side` in every joint: first past the pose by APPROACH on the other side.
-                for target in (q - side * APPROACH, q):
+                # Came to from `side` in every joint moved: first past the pose by APPROACH on the other side.
+                for target in (q - moved * side * APPROACH, q):
                     segment = moves.Segment("hold", target, c.arm.gripper_opening)
                     cell.check(arm, [segment])
                     cell.go(arm, segment, label)
@@ -277,7 +292,7 @@ def identify(
 
 def sightings(poses: int) -> int:
     """How many sightings `identify` makes for `poses` poses per arm (a progress bar's total)."""
-    return len(ARMS) * poses * (VISITS + 1)
+    return len(ARMS) * poses * (VISITS + 1 + WRIST_VISITS)
 
 
 def _look(cell: Cell) -> tuple[np.ndarray, float] | None:
@@ -404,7 +419,8 @@ def _repeats(
         for r, q in zip(rows, angles, strict=True):
             if r["look"] == 1 and (r["pose"], 0, 0) in by_key:
                 still.append(by_key[(r["pose"], 0, 1)] - by_key[(r["pose"], 0, 0)])
-            if r["visit"] >= 2 and r["look"] == 0 and (r["pose"], r["visit"] - 2, 0) in by_key:
+            # Revisits of the whole arm from the same side (a wrist visit moves two joints: not one of them).
+            if 2 <= r["visit"] < VISITS and r["look"] == 0 and (r["pose"], r["visit"] - 2, 0) in by_key:
                 moved.append(by_key[(r["pose"], r["visit"], 0)] - by_key[(r["pose"], r["visit"] - 2, 0)])
                 at = arm_fit.sighted(model, fiducial, q)
                 jac = np.stack([(arm_fit.sighted(model, fiducial, q + 1e-6 * e) - at) / 1e-6 for e in np.eye(5)], -1)

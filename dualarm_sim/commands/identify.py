@@ -13,7 +13,7 @@ from dualarm_sim.config import load_config
 if TYPE_CHECKING:
     from rich.table import Table
 
-MAX_POSES = 200  # per arm: about 20 min of cell time; more is a typo
+MAX_POSES = 200  # per arm: about 37 min of cell time; more is a typo
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -40,7 +40,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=arguments.Count(3, MAX_POSES),
         default=None,
         metavar="N",
-        help="poses per arm, each seen five times (default 30: about 3 min of cell time)",
+        help="poses per arm, each seen seven times (default 40: about 7.5 min of cell time)",
     )
     deploy_flags.connection(p)
     p.set_defaults(func=run)
