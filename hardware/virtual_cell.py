@@ -208,7 +208,7 @@ class VirtualSSC32:
         with self._lock:
             servos = self.physics.servos[arm]
             ramp = self._ramps.get(arm)
-            motor = servos.motor if ramp is None else self._motor_now(arm, ramp, self.physics.time)
+            motor = servos.motor if ramp is None else ramp.joints.motor_at(self.physics.time - ramp.t0)
             return servos.pulse_mid + (motor - servos.offset - servos.mid) * servos.us_per_rad
 
     def joint_angles(self, arm: int) -> np.ndarray:
@@ -347,8 +347,8 @@ class VirtualSSC32:
         ramp = self._ramps.get(arm)
         if ramp is not None and t < ramp.t0 + ramp.joints.duration:
             # A new move takes over from where the last one is, which the controller reads as where it is.
-            servos.motor = self._motor_now(arm, ramp, t)
-            servos.settled = servos.motor.copy()
+            servos.motor = ramp.joints.motor_at(t - ramp.t0)
+            servos.settled, servos.shaft = servos.motor.copy(), ramp.joints.at(t - ramp.t0)
         # A channel without pulses holds the setpoint it has (see the module docstring).
         held = np.rint(servos.pulse_mid + (servos.motor - servos.offset - servos.mid) * servos.us_per_rad)
         pulses = np.array(
@@ -365,11 +365,6 @@ class VirtualSSC32:
         )
         gap_time = max(duration, abs(gap1 - gap0) / opening * GRIPPER_STROKE_TIME)
         self._ramps[arm] = _ArmRamp(t0=t, joints=joints, gap0=gap0, gap1=gap1, gap_time=gap_time)
-
-    def _motor_now(self, arm: int, ramp: _ArmRamp, t: float) -> np.ndarray:
-        """The motor angles of an arm's servos at time t of their ramp (the setpoint plus half the lash)."""
-        servos = self.physics.servos[arm]
-        return ramp.joints.at(t - ramp.t0) + 0.5 * servos.backlash * servos.direction
 
 
 class VirtualCamera(CellCamera, Camera):

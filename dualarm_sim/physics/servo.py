@@ -12,8 +12,9 @@ The chain, per servo, for one commanded move:
    side it came from, and a move smaller than that does not start;
 4. per-move noise (`move_noise_deg`, 1 sigma) is added where the servo moved; the controller does not
    see it, so a pulse sent again (a held joint, each segment) moves nothing;
-5. backlash: the output shaft trails the motor by half the gear lash, on the
-   side it came from (the load's side is not modelled);
+5. backlash: the gears' play lets the output shaft lag the motor by up to half the lash either way;
+   the motor pushes it only from the side it turns to, so on a reversal the shaft stays put until
+   the motor has crossed the play (the load's side is not modelled);
 6. the motor turns at no more than `speed_deg_s`; the joints of one move are
    synchronised to the slowest, so the setpoints move linearly in joint space
    (a level gripper stays level on the way).
@@ -35,22 +36,28 @@ from dualarm_sim.config import CellConfig
 
 @dataclass(frozen=True)
 class ServoMove:
-    """The setpoint ramp of one move: linear from `start` to `end` (joint angles, rad) in `duration` s."""
+    """The setpoint ramp of one move: linear from `start` to `end` (joint angles, rad) in `duration` s; the
+    motors' own ramp, from `motor_start` to `motor_end`, takes the same time."""
 
     start: np.ndarray
     end: np.ndarray
     duration: float
     pulses: np.ndarray  # the SSC-32 pulses sent (us)
+    motor_start: np.ndarray
+    motor_end: np.ndarray
 
     def at(self, t: float) -> np.ndarray:
-        if self.duration <= 0.0:
-            return self.end
-        s = min(max(t / self.duration, 0.0), 1.0)
-        return self.start + s * (self.end - self.start)
+        return self.start + self._done(t) * (self.end - self.start)
+
+    def motor_at(self, t: float) -> np.ndarray:
+        return self.motor_start + self._done(t) * (self.motor_end - self.motor_start)
+
+    def _done(self, t: float) -> float:
+        return 1.0 if self.duration <= 0.0 else min(max(t / self.duration, 0.0), 1.0)
 
 
 class ArmServos:
-    """The five joint servos of one arm, with the state a move leaves behind (motor angle, last direction)."""
+    """The five joint servos of one arm, with the state a move leaves behind (motor and shaft angles)."""
 
     def __init__(self, config: CellConfig, arm: int, q0: np.ndarray):
         s, model = config.servos, config.physics.servo
@@ -65,7 +72,7 @@ class ArmServos:
         self.backlash, self.noise, self.speed = model.backlash, model.move_noise, model.speed
         self.motor = np.array(q0, dtype=float)
         self.settled = self.motor.copy()  # where the controller reads the motor stopped (its noise unseen)
-        self.direction = np.zeros(len(self.mid))
+        self.shaft = self.motor.copy()  # the output, within half the lash of the motor
 
     def pulse_of(self, q: ArrayLike) -> np.ndarray:
         """The SSC-32 pulse (us, integer) the driver sends for joint angles q."""
@@ -78,8 +85,8 @@ class ArmServos:
 
     @property
     def output(self) -> np.ndarray:
-        """The joint setpoint now: the motor angle less half the lash on the side it came from."""
-        return self.motor - 0.5 * self.backlash * self.direction
+        """The joint setpoint now: the output shaft, where the motor last pushed it through the play."""
+        return self.shaft
 
     def command(self, q: ArrayLike, rng: np.random.Generator | None = None) -> ServoMove:
         """Send joint targets q; returns the setpoint ramp the joints will follow."""
@@ -93,7 +100,7 @@ class ArmServos:
         The path a pulse takes from the controller, for the virtual SSC-32 (hardware.virtual_cell),
         where the pulses and the move time come off the serial line instead of from joint targets.
         """
-        start = self.output
+        start, motor_start = self.output, self.motor
         pulses = np.asarray(pulses, dtype=np.int64)
         aim = self.angle_of(pulses)
         # The controller compares the pulse with where it stopped as it reads it (half the band short, its
@@ -109,6 +116,6 @@ class ArmServos:
         motor = np.where(moving, motor, self.motor)
         travel = np.abs(motor - self.motor).max() if len(motor) else 0.0
         self.motor = motor
-        self.direction = np.where(moving, sign, self.direction)
+        self.shaft = np.clip(self.shaft, motor - 0.5 * self.backlash, motor + 0.5 * self.backlash)
         duration = max(float(travel / self.speed), float(min_duration))
-        return ServoMove(start=start, end=self.output, duration=duration, pulses=pulses)
+        return ServoMove(start, self.output, duration, pulses, motor_start, motor)

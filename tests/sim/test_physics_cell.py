@@ -103,6 +103,20 @@ def test_a_pulse_sent_again_does_not_move_a_servo_with_a_deadband_and_move_noise
         assert again.duration == 0.0
 
 
+def test_a_reversal_smaller_than_the_lash_leaves_the_shaft_where_it_was(cell):
+    # Gear play: the motor turns back through the gap before it pushes the shaft again. A shaft that jumped
+    # to the far side of the play on any reversal moved the wrong way on a small correction.
+    lash = math.radians(1.0)
+    mid = ArmServos(cell, 0, np.zeros(5)).mid  # each joint's middle, inside its travel
+    servos = ArmServos(with_servo(cell, backlash=lash), 0, mid)
+    forward = servos.command(mid + 0.1).end
+    np.testing.assert_allclose(forward, servos.angle_of(servos.pulse_of(mid + 0.1)) - 0.5 * lash)
+    small = servos.command(mid + 0.1 - 0.6 * lash).end  # back by less than the play
+    np.testing.assert_allclose(small, forward, atol=1e-12)
+    large = servos.command(mid + 0.1 - 3 * lash).end  # back by more: pushed from the other side
+    np.testing.assert_allclose(large, servos.angle_of(servos.pulse_of(mid + 0.1 - 3 * lash)) + 0.5 * lash)
+
+
 def test_a_calibration_offset_turns_the_joint_by_that_much(cell):
     offsets = dataclasses.replace(cell.physics.servo.calibration_offset, left=(math.radians(2.0), 0, 0, 0, 0))
     servos = ArmServos(with_servo(cell, calibration_offset=offsets), 0, np.zeros(5))
