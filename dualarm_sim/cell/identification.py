@@ -101,7 +101,8 @@ class Identified:
 
     def preset(self, name: str, config: CellConfig) -> str:
         """A randomization preset centred on the identified cell (the loader's format, assets/randomization/):
-        each identified error a normal of zero mean and its fitted standard error, the servos' hysteresis (as
+        each identified error a normal of zero mean and its fitted standard error (each servo's zero its own),
+        the servos' hysteresis (as
         a dead band in `config`'s pulse units), repeatability and softness as measured, the camera's noise on
         the block as measured; what the routine does not identify (contact, light, the camera's frame noise)
         is left out: nominal."""
@@ -111,14 +112,26 @@ class Identified:
         def spread(keys: list[str]) -> float:
             return max(math.sqrt(float(np.mean([se[k] ** 2 for k in keys]))), 1e-3)
 
-        def normal(table: str, mean: float, std: float, low: float, high: float, why: str) -> str:
+        def number(v: float | list[float]) -> str:
+            return f"{v:.4f}" if isinstance(v, float) else "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
+
+        def normal(
+            table: str,
+            mean: float,
+            std: float | list[float],
+            low: float | list[float],
+            high: float | list[float],
+            why: str,
+        ) -> str:
             return (
-                f'# {why}\n[{table}]\ndist = "normal"\nmean = {mean:.4f}\nstd = {std:.4f}\n'
-                f"low = {low:.4f}\nhigh = {high:.4f}\n"
+                f'# {why}\n[{table}]\ndist = "normal"\nmean = {mean:.4f}\nstd = {number(std)}\n'
+                f"low = {number(low)}\nhigh = {number(high)}\n"
             )
 
         sides = [f"{s}." for s in ARMS]
-        zeros = spread([p + f"servo_zero_deg.{j}" for p in sides for j in JOINTS])
+        # Each zero's own error: a top camera knows a base's to a tenth of a degree, a wrist's pitch to half
+        # a degree; one spread for all ten drew the bases' as loosely as the wrists' (a prediction 5 points low).
+        zeros = [max(se[p + f"servo_zero_deg.{j}"], 1e-3) for p in sides for j in JOINTS]
         lash_keys = [p + f"hysteresis_deg.{j}" for p in sides for j in JOINTS]
         lash = float(np.mean([max(f[k], 0.0) for k in lash_keys]))
         lash_sd = max(float(np.std([f[k] for k in lash_keys])), spread(lash_keys))
@@ -135,7 +148,12 @@ class Identified:
             f"# {name}: identified by `dualarm identify` from {self.sightings} sightings of the grippers' cards.\n"
             "# Centred on the identified cell.toml beside it: each spread is what the fit leaves uncertain.\n",
             normal(
-                "servo.calibration_offset_deg", 0.0, zeros, -3 * zeros, 3 * zeros, "the fitted zeros' standard error"
+                "servo.calibration_offset_deg",
+                0.0,
+                zeros,
+                [-3 * z for z in zeros],
+                [3 * z for z in zeros],
+                "each fitted zero's standard error (left base .. wrist roll, then right)",
             ),
             normal(
                 "servo.deadband_us",

@@ -10,6 +10,9 @@ a distribution:
     low = 0.0
     high = 10.0
 
+A normal's std, low and high may each be a list of one number per value drawn (one per servo, arm or
+axis: an identified cell knows its base's zero better than its wrist's).
+
 A variation is one draw of every parameter the preset names (the rest stay
 nominal), from a seed alone. It describes the *true* cell; the controller
 keeps believing the nominal `cell.toml` (its IK, its pulse map), which is
@@ -182,14 +185,17 @@ PARAMETERS: dict[str, Parameter] = {
 }
 
 
+Bound = float | tuple[float, ...]  # one number for every value drawn, or one per value (a normal's)
+
+
 @dataclass(frozen=True)
 class Distribution:
     kind: str  # fixed, uniform, normal
     value: float = 0.0
-    low: float = -INF
-    high: float = INF
+    low: Bound = -INF
+    high: Bound = INF
     mean: float = 0.0
-    std: float = 0.0
+    std: Bound = 0.0
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         if self.kind == "fixed":
@@ -203,7 +209,7 @@ class Distribution:
     def support(self) -> tuple[float, float]:
         if self.kind == "fixed":
             return self.value, self.value
-        return self.low, self.high
+        return float(np.min(self.low)), float(np.max(self.high))
 
 
 @dataclass(frozen=True)
@@ -294,20 +300,25 @@ def _distribution(spec: object, param: Parameter, path: Path) -> Distribution:
     extra = set(spec) - allowed[kind] - {"dist"}
     if extra:
         raise ConfigError(f"{where} unknown key(s) {sorted(extra)} for dist = {kind!r}")
-    numbers = {}
+    numbers: dict = {}
     for key in allowed[kind] & set(spec):
         v = spec[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        if kind == "normal" and key in PER_VALUE and isinstance(v, list):
+            if len(v) != param.count or not all(_finite(x) for x in v):
+                raise ConfigError(f"{where} '{key}' must be a number or {param.count} finite numbers, got {v!r}")
+            numbers[key] = tuple(float(x) for x in v)
+            continue
+        if not _finite(v):
             raise ConfigError(f"{where} '{key}' must be a finite number, got {v!r}")
         numbers[key] = float(v)
     needed = {"fixed": {"value"}, "uniform": {"low", "high"}, "normal": {"mean", "std"}}[kind]
     if not needed <= set(numbers):
         raise ConfigError(f"{where} dist = {kind!r} needs {sorted(needed)}")
     dist = Distribution(kind, **numbers)
-    if kind == "uniform" and dist.low > dist.high:
+    if kind == "uniform" and np.any(np.greater(dist.low, dist.high)):
         raise ConfigError(f"{where} low {dist.low:g} is above high {dist.high:g}")
-    if kind == "normal" and dist.std < 0:
-        raise ConfigError(f"{where} std must not be negative, got {dist.std:g}")
+    if kind == "normal" and np.min(dist.std) < 0:
+        raise ConfigError(f"{where} std must not be negative, got {dist.std}")
     lo, hi = dist.support
     if lo < param.lo or hi > param.hi:
         raise ConfigError(
@@ -315,6 +326,13 @@ def _distribution(spec: object, param: Parameter, path: Path) -> Distribution:
             f"([{param.lo:g}, {param.hi:g}]); bound it (a normal takes low/high)"
         )
     return dist
+
+
+PER_VALUE = ("std", "low", "high")  # a normal's keys that may give one number per value
+
+
+def _finite(v: object) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
 
 
 # -- applying a variation ---------------------------------------------------------------------------

@@ -158,6 +158,8 @@ def test_bad_presets_are_clear_errors(tmp_path):
         '[contact.finger_friction]\ndist = "uniform"\nlow = -0.1\nhigh = 1\n': r"\[-0.1, 1\] mu, outside",
         '[servo.deadband_us]\ndist = "gauss"\n': "dist must be fixed, uniform or normal",
         '[servo.deadband_us]\ndist = "normal"\nmean = 4\nstd = -1\nlow = 0\nhigh = 9\n': "std must not be negative",
+        '[servo.deadband_us]\ndist = "normal"\nmean = 4\nstd = [1, 2]\nlow = 0\nhigh = 9\n': "a number or 1 finite",
+        '[servo.calibration_offset_deg]\ndist = "uniform"\nlow = [0, 1]\nhigh = 2\n': "must be a finite number",
     }
     for text, message in cases.items():
         bad.write_text(text)
@@ -166,6 +168,20 @@ def test_bad_presets_are_clear_errors(tmp_path):
     with pytest.raises(ConfigError, match="not found"):
         load_preset(tmp_path / "none_such")
     assert load_preset("none").distributions == {}
+
+
+def test_a_normal_may_give_each_value_its_own_spread(tmp_path):
+    # An identified cell's zeros: the bases' known to a tenth of a degree, the wrists' to a half.
+    spreads = [0.1, 0.3, 0.15, 0.45, 0.3, 0.1, 0.3, 0.15, 0.45, 0.3]
+    path = tmp_path / "identified.toml"
+    path.write_text(
+        '[servo.calibration_offset_deg]\ndist = "normal"\nmean = 0.0\n'
+        f"std = {spreads}\nlow = {[-3 * s for s in spreads]}\nhigh = {[3 * s for s in spreads]}\n"
+    )
+    preset, rng = load_preset(path), np.random.default_rng(0)
+    zeros = np.array([preset.draw(rng).values["servo.calibration_offset_deg"] for _ in range(4000)])
+    np.testing.assert_allclose(zeros.std(axis=0), spreads, rtol=0.06)
+    assert np.all(np.abs(zeros) <= 3 * np.array(spreads) + 1e-12)
 
 
 def _synthetic(profile: NoiseProfile, n: int, seed: int) -> MoveErrors:
