@@ -346,9 +346,7 @@ class VirtualSSC32:
         channels = self.config.servos.channels.left if arm == 0 else self.config.servos.channels.right
         ramp = self._ramps.get(arm)
         if ramp is not None and t < ramp.t0 + ramp.joints.duration:
-            # A new move takes over from where the last one is, which the controller reads as where it is.
-            servos.motor = ramp.joints.motor_at(t - ramp.t0)
-            servos.settled, servos.shaft = servos.motor.copy(), ramp.joints.at(t - ramp.t0)
+            servos.interrupt(ramp.joints, t - ramp.t0)  # a new move takes over from where the last one is
         # A channel without pulses holds the setpoint it has (see the module docstring).
         held = np.rint(servos.pulse_mid + (servos.motor - servos.offset - servos.mid) * servos.us_per_rad)
         pulses = np.array(

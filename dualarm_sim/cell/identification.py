@@ -39,7 +39,7 @@ from dualarm_sim.task.kinematics import Arm, collision_free, forward, within_lim
 POSES = 40  # per arm: four visits, a repeat look and two wrist visits each, 280 sightings an arm; 7.5 min of cell time
 VISITS = 4  # per pose: approached from one side, the other, then each again
 WRIST_VISITS = 2  # then the wrist alone, from one side and the other (the other joints do not move)
-WRIST = np.array([0.0, 0.0, 0.0, 1.0, 1.0])  # the joints a wrist visit moves: pitch and roll
+WRIST = np.array([False, False, False, True, True])  # the joints a wrist visit moves: pitch and roll
 APPROACH = math.radians(4.0)  # each joint comes from this far off: past a 16 us deadband and a 1 deg lash
 BLOCK_LOOKS = 6
 HEIGHTS = (0.07, 0.20)  # m, the grasp point's height range over the table (the sweep's span in shoulder and elbow)
@@ -276,9 +276,9 @@ def identify(
             signs = rng.choice([-1.0, 1.0], size=5)
             for visit in range(VISITS + WRIST_VISITS):
                 if visit < VISITS:
-                    side, moved = (signs if visit % 2 == 0 else -signs), np.ones(5)
+                    side, moved = (signs if visit % 2 == 0 else -signs), np.ones(5, bool)
                 else:  # the wrist from each side in turn; the others keep the side of their last move
-                    side, moved = np.where(WRIST > 0, (-1.0) ** (visit - VISITS) * signs, side), WRIST
+                    side, moved = np.where(WRIST, (-1.0) ** (visit - VISITS) * signs, side), WRIST
                 label = f"{ARMS[arm]} arm, identification pose {i + 1}/{poses}, visit {visit + 1}"
                 # Came to from `side` in every joint moved: first past the pose by APPROACH on the other side.
                 for target in (q - moved * side * APPROACH, q):

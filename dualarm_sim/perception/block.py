@@ -189,6 +189,7 @@ class BlockDetector:
         self.size = np.asarray(config.block.size, dtype=float)
         sx, sy, sz = self.size
         self._corners = np.array([[x, y, z] for z in (0.0, sz) for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2)])
+        self._lens = lens(camera)  # the camera's numbers as the compiled outline fit takes them
         # The marker is the +x +y stud, on the DUPLO pitch (half the brick): 45 deg off the block's x axis.
         self._marker_radius = float(np.hypot(sx / 4, sy / 4))
         self._marker_z = sz + STUD_HEIGHT
@@ -335,20 +336,19 @@ class BlockDetector:
         import cv2
 
         (cu, cv), _, angle = cv2.minAreaRect(contour.astype(np.float32))
-        seen_by = lens(self.camera)
         # The silhouette's centre lies between the top and bottom faces' projections.
         xy0 = self.camera.to_plane(np.array([cu, cv]), 0.5 * self.size[2])
         yaw0 = -math.radians(angle)  # rows go down: an image angle is the negative of a world one
         fit = least_squares(
             outline_distance,
             np.array([xy0[0], xy0[1], yaw0]),
-            args=(contour, self._corners, seen_by),
+            args=(contour, self._corners, self._lens),
             loss="soft_l1",
             f_scale=0.5,
             x_scale=np.array([1e-3, 1e-3, 1e-2]),
             diff_step=np.array([1e-4, 1e-4, 1e-3]) / np.maximum(1.0, np.abs([xy0[0], xy0[1], yaw0])),
         )
-        residual = outline_distance(fit.x, contour, self._corners, seen_by)
+        residual = outline_distance(fit.x, contour, self._corners, self._lens)
         return fit.x[:2].copy(), float(fit.x[2]), float(np.sqrt(np.mean(residual**2)))
 
     def _marker(self, hue: np.ndarray, coloured: np.ndarray, filled: np.ndarray) -> np.ndarray:

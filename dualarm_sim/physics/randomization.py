@@ -186,6 +186,7 @@ PARAMETERS: dict[str, Parameter] = {
 
 
 Bound = float | tuple[float, ...]  # one number for every value drawn, or one per value (a normal's)
+PER_VALUE = ("std", "low", "high")  # a normal's keys that may give one number per value
 
 
 @dataclass(frozen=True)
@@ -289,6 +290,10 @@ def load_preset(name_or_path: str | Path) -> Preset:
     return Preset(path.stem, dists)
 
 
+def _finite(v: object) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+
+
 def _distribution(spec: object, param: Parameter, path: Path) -> Distribution:
     where = f"{path}: [{param.name}]"
     if not isinstance(spec, dict) or "dist" not in spec:
@@ -326,13 +331,6 @@ def _distribution(spec: object, param: Parameter, path: Path) -> Distribution:
             f"([{param.lo:g}, {param.hi:g}]); bound it (a normal takes low/high)"
         )
     return dist
-
-
-PER_VALUE = ("std", "low", "high")  # a normal's keys that may give one number per value
-
-
-def _finite(v: object) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
 
 
 # -- applying a variation ---------------------------------------------------------------------------

@@ -88,6 +88,12 @@ class ArmServos:
         """The joint setpoint now: the output shaft, where the motor last pushed it through the play."""
         return self.shaft
 
+    def interrupt(self, ramp: ServoMove, t: float) -> None:
+        """Stop where `ramp` (this servo's last move) is at t s into it, as a new move takes over mid-way: the
+        motor and shaft where the ramp has them, and the controller reading the motor there."""
+        self.motor, self.shaft = ramp.motor_at(t), ramp.at(t)
+        self.settled = self.motor.copy()
+
     def command(self, q: ArrayLike, rng: np.random.Generator | None = None) -> ServoMove:
         """Send joint targets q; returns the setpoint ramp the joints will follow."""
         return self.command_pulses(self.pulse_of(q), 0.0, rng)
