@@ -1,17 +1,17 @@
-"""paper_cell: its draws sit at the hardware's published figures; the effects it added leave every other preset
-as it was."""
+"""The presets against the hardware's published figures: nominal and paper_cell draw at them, wide around them, and
+each says where its figures come from; the D435's depth error as Intel's Z^2 law."""
 
 from __future__ import annotations
 
-import hashlib
 import math
+import re
 
 import numpy as np
 import pytest
 
 from dualarm_sim.config import load_config
-from dualarm_sim.physics.randomization import Distribution, Preset, load_preset
-from dualarm_sim.physics.rendering import _normals, camera_noise
+from dualarm_sim.physics.randomization import PRESET_DIR, Distribution, Preset, load_preset
+from dualarm_sim.physics.rendering import camera_noise
 from dualarm_sim.sensing.sensing_model import SensingModel
 
 US_PER_DEG = 2000.0 / 180.0  # the SSC-32's 500..2500 us over 180 deg (cell.toml)
@@ -31,62 +31,91 @@ PUBLISHED = {
 }
 
 
-@pytest.fixture(scope="module")
-def draws():
-    preset = load_preset("paper_cell")
+def draws(name: str) -> list:
+    preset = load_preset(name)
     rng = np.random.default_rng(0)
     return [preset.draw(rng) for _ in range(200)]
 
 
-def test_paper_cell_draws_sit_at_the_published_figures(draws):
-    cell = load_config()
-    for name, (lo, hi, source) in PUBLISHED.items():
-        values = np.concatenate([v[name] for v in draws])
-        assert values.min() >= lo - 1e-9 and values.max() <= hi + 1e-9, f"{name} left {source}"
-        assert values.max() > values.min() or lo == hi, f"{name} is not randomized ({source})"
+@pytest.mark.parametrize("name", ["nominal", "paper_cell"])
+def test_the_nominal_and_paper_cells_draw_at_the_published_figures(name):
+    cell, variations = load_config(), draws(name)
+    for key, (lo, hi, source) in PUBLISHED.items():
+        values = np.concatenate([v[key] for v in variations])
+        assert values.min() >= lo - 1e-9 and values.max() <= hi + 1e-9, f"{name}: {key} left {source}"
+        assert values.max() > values.min() or lo == hi, f"{name}: {key} is not randomized ({source})"
     # Intel's D400 RMS = Z^2 s / (f B): about 2.0 .. 2.3 mm at 0.75 m.
-    at_table = np.array([v.first("camera.depth_rms_at_1m_mm") for v in draws]) * TABLE_Z**2
+    at_table = np.array([v.first("camera.depth_rms_at_1m_mm") for v in variations]) * TABLE_Z**2
     assert 2.0 <= at_table.min() and at_table.max() <= 2.3
-    assert all(v.first("camera.depth_noise_mm") == 0.0 for v in draws)  # the Z^2 law replaces white noise
+    assert all(v.first("camera.depth_noise_mm") == 0.0 for v in variations)  # the Z^2 law replaces white noise
     # The invalid band: f B / Z px, f of cell.toml's camera, Z from the table to a block's top.
     f = 0.5 * cell.camera.height / math.tan(0.5 * cell.camera.fovy)
-    band = np.array([v.first("camera.invalid_band_px") for v in draws])
+    band = np.array([v.first("camera.invalid_band_px") for v in variations])
     assert f * BASELINE / TABLE_Z - 0.5 <= band.min() and band.max() <= f * BASELINE / (TABLE_Z - 0.05) + 0.5
     # Lynxmotion's AL5A code: humerus 95.25 mm, forearm 107.95 mm; the true arm within a few mm of it.
     for i, published in ((0, 0.09525), (1, 0.10795)):
         nominal = (cell.arm.humerus, cell.arm.forearm)[i]
-        true = nominal + 1e-3 * np.array([v["geometry.link_error_mm"][i] for v in draws])
+        true = nominal + 1e-3 * np.array([v["geometry.link_error_mm"][i] for v in variations])
         assert np.abs(true - published).max() <= 0.005
 
 
-# Digests of nominal's and wide's first three draws from seed 7 (the parameters each names) and of the
-# depth frame camera_noise made of the first draw, measured before the D435's published effects were added.
-BEFORE = {"nominal": "30c79a070fa58790", "wide": "8f11b35d5012d74b"}
+# name -> the published figure (in the parameter's unit) the wide preset's range must hold, wider around it.
+FIGURES = {
+    "servo.deadband_us": 8.0,
+    "servo.move_noise_deg": 1.1,
+    "servo.backlash_deg": 2.3,
+    "servo.speed_scale": 0.88,  # 4.8 .. 6 V
+    "servo.torque_scale": 0.9,
+    "camera.depth_rms_at_1m_mm": 2.15 / TABLE_Z**2,
+    "camera.invalid_band_px": 0.5 * 480 / math.tan(math.radians(21)) * BASELINE / (TABLE_Z - 0.025),  # mid-block
+}
 
 
-@pytest.mark.parametrize("name", BEFORE)
-def test_nominal_and_wide_draw_render_and_sense_as_before(name):
-    preset = load_preset(name)
-    rng = np.random.default_rng(7)
-    variations = [preset.draw(rng) for _ in range(3)]
-    digest = hashlib.sha256()
-    for v in variations:
-        for key in sorted(preset.distributions):
-            digest.update(np.asarray(v[key], float).tobytes())
-    assert digest.hexdigest()[:16] == BEFORE[name]
-    v = variations[0]
-    for key in ("camera.depth_rms_at_1m_mm", "camera.depth_unit_mm", "camera.invalid_band_px"):
-        assert v.first(key) == 0.0
-    frame = np.random.default_rng(1).integers(0, 256, (48, 64, 3), dtype=np.uint8)
-    depth = (0.7 + 0.05 * np.random.default_rng(2).random((48, 64))).astype(np.float32)
-    rng, replay = np.random.default_rng(3), np.random.default_rng(3)
-    for _ in range(2):  # two frames in turn: the first drew nothing more than it did before
-        _, noisy = camera_noise(frame, depth, v, rng)
-        _normals(frame.shape, replay)  # the colour frame's draw comes first
-        before = depth + _normals(depth.shape, replay) * np.float32(1e-3 * v.first("camera.depth_noise_mm"))
-        assert noisy is not None and np.array_equal(noisy, before)
-    model = SensingModel.unfitted(v)
-    assert model.block.between_std == model.goal.between_std == model.gripper.between_std == (0.0, 0.0, 0.0)
+def test_the_wide_cell_spreads_around_the_published_figures_not_below_them():
+    variations, nominal = draws("wide"), draws("nominal")
+    wide_ranges, nominal_ranges = load_preset("wide").distributions, load_preset("nominal").distributions
+    for key, figure in FIGURES.items():
+        values = np.concatenate([v[key] for v in variations])
+        assert values.min() < figure < values.max(), f"wide: {key} does not hold its published {figure:.3g}"
+        (lo, hi), (nominal_lo, nominal_hi) = wide_ranges[key].support, nominal_ranges[key].support
+        assert lo <= nominal_lo and hi >= nominal_hi, f"wide: {key} is narrower than nominal's"
+    assert all(v.first("camera.depth_unit_mm") == 1.0 and v.first("camera.depth_noise_mm") == 0.0 for v in variations)
+    for key in ("servo.calibration_offset_deg", "geometry.link_error_mm"):  # a cell nobody trimmed or measured
+        assert np.std(np.concatenate([v[key] for v in variations])) > 1.5 * np.std(
+            np.concatenate([v[key] for v in nominal])
+        )
+
+
+ANCHORED = (  # the ranges issue 26 asks each preset to give a source for
+    "servo.deadband_us",
+    "servo.move_noise_deg",
+    "servo.backlash_deg",
+    "servo.speed_scale",
+    "servo.torque_scale",
+    "servo.calibration_offset_deg",
+    "geometry.link_error_mm",
+    "geometry.camera_fovy_deg",
+    "camera.depth_rms_at_1m_mm",
+    "camera.depth_unit_mm",
+    "camera.invalid_band_px",
+)
+
+
+@pytest.mark.parametrize("name", ["nominal", "wide", "paper_cell"])
+def test_every_anchored_range_says_where_its_figure_comes_from(name):
+    lines = (PRESET_DIR / f"{name}.toml").read_text().splitlines()
+    if name != "paper_cell":  # paper_cell leaves the colour field exact (its figures were measured so)
+        assert set(ANCHORED) <= set(load_preset(name).distributions)
+    for key in (k for k in ANCHORED if f"[{k}]" in lines):
+        header = lines.index(f"[{key}]")
+        comment = []  # the comment lines right above the range, or right below its header
+        for step in (-1, 1):
+            i = header + step
+            while 0 <= i < len(lines) and lines[i].startswith("#"):
+                comment.append(lines[i])
+                i += step
+        text = " ".join(comment)
+        assert re.search(r"datasheet|forum|Lynxmotion|Intel|D435|published", text), f"{name}.toml [{key}] states no source"
 
 
 def fixed(**values: float):
