@@ -19,7 +19,7 @@ import numpy as np
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.task.dynamics import decode_action
 from dualarm_sim.task.kinematics import wrap
-from dualarm_sim.task.noise import Draw, draw
+from dualarm_sim.task.noise import Draw, calmed, draw, is_calm
 from training.replay import ReplayBuffer
 
 
@@ -55,6 +55,12 @@ def n_step_transitions(
     if terminated_last:
         discount[end == length] = 0.0
     return returns, end - 1, discount
+
+
+def _calm(step: Step) -> bool:
+    """Whether a stochastic-mode step met no noise (a calm task's, `BatchedHandoverEnv.calm_share`)."""
+    assert step.draw is not None  # the stochastic mode's steps carry their draws
+    return bool(is_calm(step.draw))
 
 
 class EpisodeCollector:
@@ -138,7 +144,7 @@ class EpisodeCollector:
             self._episodes[i] = []
 
     def _flush(self, episode: list[Step], terminated: bool, goal: tuple) -> None:
-        if self.expected_final and terminated:
+        if self.expected_final and terminated and not _calm(episode[-1]):  # a calm task's reward is exact
             episode = episode[:-1] + [self._averaged(episode[-1], goal)]
         obs, actions, rewards, next_obs, next_mask = (
             np.array([getattr(s, f) for s in episode]) for f in ("obs", "action", "reward", "next_obs", "next_mask")
@@ -197,8 +203,9 @@ class EpisodeCollector:
             new_goal = (goal_idx, goal_theta, float(wrap(states[j][1] - sites[j].phi[f])))
             new_actions = actions[:j] + [0]  # the rule makes the final move from state j
         draws = [(s.seen, s.draw) for s in episode]
-        if c.stochastic:  # a's final move from the last state was never made: it meets fresh noise
-            draws.append((episode[-1].draw, draw(self._rng)))
+        if c.stochastic:  # a's final move from the last state was never made: it meets fresh noise (none: calm)
+            fresh = draw(self._rng)
+            draws.append((episode[-1].draw, calmed(fresh, True) if _calm(episode[-1]) else fresh))
         return (*self._replay(states[0], new_actions, new_goal, draws), new_goal)
 
     def _sent_to(self, state: tuple, goal: tuple, action: int, step_draw: Draw) -> tuple[int, float]:

@@ -62,6 +62,9 @@ class HyperParams:
     # Architecture b with --randomize: learn from a final move's reward averaged over the placement
     # noise, not the drawn one (same optimum, far less variance in the target).
     expected_final_reward: bool = False
+    # With --randomize: this share of the training tasks meets no noise (`BatchedHandoverEnv.calm_share`),
+    # so the fine-tuned policy still knows the noise-free cell's exact states.
+    calm_share: float = bounded(0.0, 0.0, 1.0)
     max_steps: int = bounded(25, 1, 1000)
 
     @property

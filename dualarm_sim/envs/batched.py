@@ -12,6 +12,9 @@ ended), `moved`, `action_mask` (N, n_actions) of the returned states, and
 
 With `noise` the envs run in the stochastic mode (see `handover`); the draw
 each step used is `last_draw`, so a recorder can replay the step exactly.
+`calm_share` of the tasks (drawn as each starts) meet no noise at all: a policy
+fine-tuned on noise alone never sees a block exactly on its grid point, which is
+where a noise-free cell leaves it.
 """
 
 from __future__ import annotations
@@ -43,9 +46,12 @@ class BatchedHandoverEnv(VectorEnv):
         orientation_cost: float | None = None,
         goal_at_start: bool = False,
         noise: NoiseSource = None,
+        calm_share: float = 0.0,
     ) -> None:
         """`goal_at_start`: the paper's one-step pretraining env, where the goal is the start itself."""
-        self.goal_at_start = goal_at_start
+        if not 0.0 <= calm_share <= 1.0:
+            raise ValueError(f"calm_share is a share of the tasks, in [0, 1]; got {calm_share}")
+        self.goal_at_start, self.calm_share = goal_at_start, calm_share
         self.core = HandoverCore.build(
             config,
             arch,
@@ -62,6 +68,7 @@ class BatchedHandoverEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._rng = np.random.default_rng()
+        self._calm = np.zeros(self.num_envs, bool)  # the tasks meeting no noise (calm_share)
 
     @property
     def workspace(self) -> Workspace:
@@ -90,7 +97,10 @@ class BatchedHandoverEnv(VectorEnv):
         )
 
     def _new_draw(self) -> noise.Draw | None:
-        return noise.draw(self._rng, self.num_envs) if self.core.stochastic else None
+        if not self.core.stochastic:
+            return None
+        d = noise.draw(self._rng, self.num_envs)
+        return noise.calmed(d, self._calm) if self.calm_share else d
 
     def _draw(self, n: int) -> Tasks:
         tasks = sample_tasks(self.core.ws, self.arch, self._rng, n, self.core.final_arm)
@@ -101,6 +111,9 @@ class BatchedHandoverEnv(VectorEnv):
     def _begin(self, which: np.ndarray) -> None:
         """(Re)start the tasks in `which` from `self.tasks`."""
         t = self.tasks
+        if self.calm_share:  # drawn only where asked for, so the other runs' random streams stay as they were
+            calm = self._rng.random(self.num_envs) < self.calm_share
+            self._calm = np.where(which, calm, self._calm)
         if which.all():
             self._pos, self._theta = t.start.copy(), t.theta.copy()
             self._arm = np.full(self.num_envs, dynamics.NO_ARM)

@@ -153,3 +153,22 @@ def draw(rng: np.random.Generator, n: int | None = None) -> Draw:
     shape = () if n is None else (n,)
     z, u = rng.standard_normal(shape + (6,)), rng.random(shape + (2,))
     return Draw(z[..., 0:2], z[..., 2], z[..., 3:5], z[..., 5], u[..., 0], u[..., 1])
+
+
+def calmed(d: Draw, calm: ArrayLike) -> Draw:
+    """`d` with the tasks in `calm` given a draw that adds no noise: zero variates, and uniforms of 1, which
+    no probability exceeds (no miss, no tail). A calm task's stochastic step is the noise-free one."""
+    calm = np.asarray(calm, bool)
+    return Draw(
+        np.where(calm[..., None], 0.0, d.place_xy),
+        np.where(calm, 0.0, d.place_yaw),
+        np.where(calm[..., None], 0.0, d.sense_xy),
+        np.where(calm, 0.0, d.sense_yaw),
+        np.where(calm, 1.0, d.miss),
+        np.where(calm, 1.0, d.tail),
+    )
+
+
+def is_calm(d: Draw) -> np.ndarray:
+    """Which tasks' draws are `calmed` ones (a drawn uniform is below 1)."""
+    return np.asarray(d.miss) >= 1.0

@@ -204,6 +204,30 @@ def test_batched_stochastic_env_keeps_off_grid_blocks_and_reports_the_draw():
     assert env.last_draw.place_xy.shape == (64, 2)
 
 
+def test_a_calm_share_of_batched_tasks_steps_exactly_as_the_noise_free_env_and_the_rest_meet_the_noise():
+    n = 64
+    exact = BatchedHandoverEnv("b", n, encoding="relative")
+    mixed = BatchedHandoverEnv("b", n, encoding="relative", noise="wide_closed_loop", calm_share=0.5)
+    _, infos_exact = exact.reset(seed=0)
+    _, infos_mixed = mixed.reset(seed=0, options={"tasks": exact.tasks})
+    m = len(exact.workspace.mutual)
+    calm = mixed._calm.copy()  # the tasks drawn calm, as long as their first episode lasts
+    assert 16 < calm.sum() < 48  # about half
+    rng = np.random.default_rng(0)
+    for _ in range(6):  # random hand-overs, each feasible where its env stands
+        masks = np.where(calm[:, None], infos_exact["action_mask"], infos_mixed["action_mask"])
+        actions = np.array([rng.choice(np.flatnonzero(row[: 2 * m])) for row in masks])
+        obs_exact, r_exact, term, trunc, infos_exact = exact.step(actions)
+        obs_mixed, r_mixed, *_, infos_mixed = mixed.step(actions)
+        calm &= ~(term | trunc)
+        assert np.array_equal(obs_exact[calm], obs_mixed[calm]) and np.array_equal(r_exact[calm], r_mixed[calm])
+    _, _, arm, offset = mixed.state_arrays()
+    moved = arm >= 0
+    assert calm.sum() > 10 and np.all(offset[calm & moved] == 0.0) and np.any(offset[~mixed._calm & moved] != 0.0)
+    with pytest.raises(ValueError, match="calm_share"):
+        BatchedHandoverEnv("b", 4, noise="wide_closed_loop", calm_share=1.5)
+
+
 def test_reach_map_agrees_with_the_exact_test_except_at_the_edge():
     cell = load_config()
     ws, rm = workspace_for(cell), reach_map(cell)

@@ -115,7 +115,8 @@ def test_every_anchored_range_says_where_its_figure_comes_from(name):
                 comment.append(lines[i])
                 i += step
         text = " ".join(comment)
-        assert re.search(r"datasheet|forum|Lynxmotion|Intel|D435|published", text), f"{name}.toml [{key}] states no source"
+        sourced = re.search(r"datasheet|forum|Lynxmotion|Intel|D435|published", text)
+        assert sourced, f"{name}.toml [{key}] states no source"
 
 
 def fixed(**values: float):
