@@ -20,11 +20,17 @@ pytestmark = pytest.mark.physics
 
 # Distinct zeros per servo (deg), each too large for a dropped joint or a wrong sign to pass: left, then right.
 ZEROS = (2.2, -1.8, 1.6, -2.0, 1.5, -2.4, 1.9, -1.7, 2.1, -1.6)
+# The fit's algebra on 16 poses, with a servo a quarter as noisy as the published hobby servo's 1.1 deg (at that,
+# 16 poses leave a zero a degree or two off): the routine at the published figure is measured on five cells of
+# 40 poses (docs/results.md section 12) and in the slow tests.
+MOVE_NOISE_DEG = 0.3
 
 
 def _drawn_cell(cell, seed: int) -> tuple:
     drawn = load_preset("wide").draw(np.random.default_rng(seed))
-    v = Variation("wide", {**drawn.values, "servo.calibration_offset_deg": ZEROS})
+    v = Variation(
+        "wide", {**drawn.values, "servo.calibration_offset_deg": ZEROS, "servo.move_noise_deg": (MOVE_NOISE_DEG,)}
+    )
     physics = randomized_cell(cell, v)
     physics.senses = senses_for("model", physics, cell, v, seed)  # the camera's fitted errors, no rendering
     physics.reset((0.0, 0.06), 0.0, seed=seed)
