@@ -29,6 +29,9 @@ from dualarm_sim.task.workspace import workspace_for
 RERUN = Path(sys.executable).parent / "rerun"
 FPS, CAMERA_FPS = 30.0, 5.0  # the camera below its default rate: the test renders a third as many images
 TASK_SEED = 1  # architecture b, seed 1: a two-move task, the block ends clear of the parked arms
+# The camera-guided recording's: on `wide` seed 1 the first look finds no block (the run stops there, as a
+# real cell's does); seed 2's task runs nine decisions.
+CLOSED_LOOP_SEED = 2
 PHYSICS = EvalSettings("physics")
 
 
@@ -462,7 +465,7 @@ def test_record_closed_loop_holds_the_believed_block_beside_the_true_one(tmp_pat
         "--episodes",
         "1",
         "--seed",
-        str(TASK_SEED),
+        str(CLOSED_LOOP_SEED),
         "--camera-fps",
         "0",
         "--out",
