@@ -16,7 +16,8 @@ pytestmark = [pytest.mark.physics, pytest.mark.render, pytest.mark.slow]
 
 def test_identify_on_a_virtual_cell_then_from_its_log_gives_the_same_fit(tmp_path, capsys):
     live = tmp_path / "live"
-    argv = ["identify", "--virtual", "--preset", "wide", "--seed", "2", "--poses", "6", "--time-scale", "20"]
+    # 16 poses: at the published 1.1 deg repeatability 6 left a base's zero 2 deg off; 16 leave it a quarter.
+    argv = ["identify", "--virtual", "--preset", "wide", "--seed", "2", "--poses", "16", "--time-scale", "20"]
     assert cli.main([*argv, "--out", str(live), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert {"left.servo_zero_deg.shoulder", "humerus_mm", "right.base_x_mm"} <= set(report["fitted"])
