@@ -272,7 +272,7 @@ def _stage_env(
         orientation_cost=hp.orientation_cost,
         goal_at_start=one_step,
         noise=noise,
-        calm_share=hp.calm_share if noise is not None else 0.0,
+        calm_share=hp.calm_share,
     )
 
 

@@ -111,7 +111,7 @@ class BatchedHandoverEnv(VectorEnv):
     def _begin(self, which: np.ndarray) -> None:
         """(Re)start the tasks in `which` from `self.tasks`."""
         t = self.tasks
-        if self.calm_share:  # drawn only where asked for, so the other runs' random streams stay as they were
+        if self.calm_share and self.core.stochastic:  # drawn only where they count: other runs' streams stay
             calm = self._rng.random(self.num_envs) < self.calm_share
             self._calm = np.where(which, calm, self._calm)
         if which.all():
