@@ -228,9 +228,11 @@ class EpisodeCollector:
         goal_idx, goal_theta, goal_rel = goal
         pos, theta, arm, offset = start
         episode, terminated = [], False
+        obs = c.observe(pos, theta, arm, goal_idx, goal_theta, goal_rel, offset, draws[0][0] if c.stochastic else None)
         for t, action in enumerate(actions):
+            # A step's observation is the one its predecessor's move was measured with (`seen` of step t is
+            # the draw of step t - 1), so each state is observed once.
             seen, step_draw = draws[t] if c.stochastic else (None, None)
-            obs = c.observe(pos, theta, arm, goal_idx, goal_theta, goal_rel, offset, seen)
             tr, new_offset = c.step(pos, theta, arm, goal_idx, goal_theta, goal_rel, action, offset, step_draw)
             before = (pos, theta, arm)
             noisy = {} if offset is None else {"offset": offset, "seen": seen, "draw": step_draw}
@@ -249,6 +251,7 @@ class EpisodeCollector:
                     **noisy,
                 )
             )
+            obs = next_obs
             if tr.terminated:
                 terminated = True
                 break
