@@ -146,9 +146,18 @@ def training_curves(history: History, path: Path, title: str) -> Path:
     axes[1].legend(fontsize=8, loc="upper right")
     by_network: dict[str, list[tuple[float, float]]] = {}
     for row in history.rows:
-        if "greedy_success" in row:
-            by_network.setdefault(row["policy"], []).append((row["wall_s"], row["greedy_success"]))
+        clean = row.get("greedy_success_clean")  # a stochastic-mode run's checks are run noise-free too
+        name = row["policy"] if clean is None else f"{row['policy']}, its noise"
+        by_network.setdefault(name, []).append((row["wall_s"], row["greedy_success"]))
+        if clean is not None:
+            by_network.setdefault(f"{row['policy']}, noise-free", []).append((row["wall_s"], clean))
     success_axis(axes[2], list(by_network.items()))
+    for row in history.kept:  # keep_best: the row each network ended on
+        point = (row["wall_s"] / 60, 100 * row["greedy_success"])
+        axes[2].plot(*point, "k*", ms=9)
+        axes[2].annotate(
+            f"kept: step {row['step']:,}", point, textcoords="offset points", xytext=(-6, -12), ha="right", fontsize=7
+        )
     axes[2].set_title("greedy success on the check tasks", fontsize=9)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()

@@ -65,6 +65,10 @@ class HyperParams:
     # With --randomize: this share of the training tasks meets no noise (`BatchedHandoverEnv.calm_share`),
     # so the fine-tuned policy still knows the noise-free cell's exact states.
     calm_share: float = bounded(0.0, 0.0, 1.0)
+    # End on the best check row's network, not the last (training.train._Best): the most successful on the
+    # checks' noise among the rows that succeed on at least this share of the noise-free checks.
+    keep_best: bool = False
+    keep_best_clean_floor: float = bounded(0.99, 0.0, 1.0)
     max_steps: int = bounded(25, 1, 1000)
 
     @property

@@ -153,7 +153,7 @@ def _run(settings: RunSettings, cell: CellConfig, progress: Progress) -> Trainin
         n_obs, n_actions = int(probe.observation_space.shape[0]), int(probe.action_space.n)
 
         def save(evaluation: Any) -> None:  # None until the evaluation is done
-            meta = metadata(hp, cell, settings.seed, networks, wall, n_obs, n_actions, evaluation, noise)
+            meta = metadata(hp, cell, settings.seed, networks, wall, n_obs, n_actions, evaluation, noise, history.kept)
             if init is not None:
                 meta["init"] = {
                     "checkpoint": str(settings.init),
@@ -211,6 +211,7 @@ def run_training(
         "updates",
         "greedy_success",
         "greedy_moves",
+        "greedy_success_clean",
         "wall_s",
     ]
     with open(out / "log.csv", "w", newline="") as fh:

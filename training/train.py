@@ -43,6 +43,10 @@ from training.replay import ReplayBuffer
 LOG_EVERY = 10_000  # env steps between CSV rows
 CHECK_TASKS = 500  # greedy success on these fixed tasks at each CSV row: the learning curve against wall time
 CHECK_SEED = 424_242  # the checks' task set; no training run or evaluation set draws from it
+# A stochastic-mode run's checks (`_Checks`, on its noise and noise-free): more tasks, as keep_best chooses
+# between rows by them. On 500 tasks a success rate's standard error is 0.45 points near 99 % and 2 points
+# near 75 %, as large as the differences between rows; on 2000, half that. (1 s a row on one core.)
+STOCHASTIC_CHECK_TASKS = 2000
 
 
 @dataclass(frozen=True)
@@ -78,6 +82,7 @@ class History:
     returns: list[float] = field(default_factory=list)
     moves: list[int] = field(default_factory=list)
     rows: list[dict] = field(default_factory=list)
+    kept: list[dict] = field(default_factory=list)  # with keep_best: each network's row it ended on
     started: float = field(default_factory=time.perf_counter)  # the rows' wall_s counts from here
 
     def wall_s(self) -> float:
@@ -130,6 +135,7 @@ def _train_network(
     rng = np.random.default_rng(seed)
     agent = None
     done_steps = offset
+    best = _Best(hp.keep_best_clean_floor)
     for stage_index, stage in enumerate(stages(hp)):
         env = _stage_env(hp, cell, final_robot, stage.one_step_env, noise)
         agent = agent if agent is not None else _new_agent(hp, env, device, init)
@@ -165,9 +171,14 @@ def _train_network(
             if done_steps // LOG_EVERY != (done_steps - hp.num_envs) // LOG_EVERY:
                 row = _log_row(done_steps, stage.name, final_robot, eps, stats, last_loss, agent, checks, history)
                 history.log(row, csv_writer)
+                if hp.keep_best:
+                    best.offer(row, agent)
             if progress is not None:
                 progress(done_steps, eps, stats["mean_return"], stats["mean_moves"])
     assert agent is not None  # made in the first stage
+    if hp.keep_best and best.row is not None:
+        agent.q.load_state_dict(best.weights)
+        history.kept.append(best.row)
     return agent
 
 
@@ -234,7 +245,7 @@ def _log_row(
     history: History,
 ) -> dict:
     """log.csv's row at `step`: the recent episodes, the learner, and the greedy policy on the check tasks."""
-    check_success, check_moves = checks.run(agent)
+    check_success, check_moves, clean_success = checks.run(agent)
     return {
         "step": step,
         "stage": stage,
@@ -245,6 +256,7 @@ def _log_row(
         "updates": agent.updates,
         "greedy_success": check_success,
         "greedy_moves": check_moves,
+        "greedy_success_clean": clean_success,
         "wall_s": round(history.wall_s(), 2),
     }
 
@@ -302,38 +314,71 @@ def _episodes_ended(
 
 class _Checks:
     """Greedy success on a fixed task set (CHECK_TASKS of them, the task env's, whatever the stage), all
-    tasks at once in one batched env: each task's first episode counts."""
+    tasks at once in one batched env: each task's first episode counts. In the stochastic mode the set is
+    STOCHASTIC_CHECK_TASKS long, and is also run on the noise-free cell, where a robust policy must stay as
+    good as a plain one."""
 
     def __init__(self, hp: HyperParams, cell: CellConfig, final_robot: str | None, noise: NoiseProfile | None):
-        self.env = BatchedHandoverEnv(
-            hp.arch,
-            CHECK_TASKS,
-            config=cell,
-            encoding=hp.encoding,
-            final_robot=final_robot,
-            max_steps=hp.max_steps,
-            orientation_cost=hp.orientation_cost,
-            noise=noise,
-        )
+        def env(noise: NoiseProfile | None, n: int) -> BatchedHandoverEnv:
+            return BatchedHandoverEnv(
+                hp.arch,
+                n,
+                config=cell,
+                encoding=hp.encoding,
+                final_robot=final_robot,
+                max_steps=hp.max_steps,
+                orientation_cost=hp.orientation_cost,
+                noise=noise,
+            )
+
+        n = CHECK_TASKS if noise is None else STOCHASTIC_CHECK_TASKS
+        self.env = env(noise, n)
+        self.clean_env = None if noise is None else env(None, n)
         final_arm = self.env.core.final_arm
-        self.tasks = sample_tasks(self.env.core.ws, hp.arch, np.random.default_rng(CHECK_SEED), CHECK_TASKS, final_arm)
-        self.masking = hp.masking
+        self.tasks = sample_tasks(self.env.core.ws, hp.arch, np.random.default_rng(CHECK_SEED), n, final_arm)
+
+    def run(self, agent: Agent) -> tuple[float, float, float | None]:
+        """(success rate, mean moves) of the greedy policy, and its success on the noise-free cell (None
+        when the checks are noise-free already)."""
+        success, moves = self._run(self.env, agent)
+        clean = None if self.clean_env is None else self._run(self.clean_env, agent)[0]
+        return success, moves, clean
 
     @torch.no_grad()
-    def run(self, agent: Agent) -> tuple[float, float]:
-        """(success rate, mean moves) of the greedy policy."""
-        obs, infos = self.env.reset(seed=CHECK_SEED, options={"tasks": self.tasks})
-        success = np.zeros(CHECK_TASKS, bool)
-        moves = np.zeros(CHECK_TASKS)
-        running = np.ones(CHECK_TASKS, bool)
+    def _run(self, env: BatchedHandoverEnv, agent: Agent) -> tuple[float, float]:
+        obs, infos = env.reset(seed=CHECK_SEED, options={"tasks": self.tasks})
+        n = len(self.tasks)
+        success = np.zeros(n, bool)
+        moves = np.zeros(n)
+        running = np.ones(n, bool)
         while running.any():
             actions = agent.greedy(obs, infos["action_mask"])
-            obs, _, terminated, truncated, infos = self.env.step(actions)
+            obs, _, terminated, truncated, infos = env.step(actions)
             ended = running & (terminated | truncated)
             success[ended] = infos["outcome"][ended] == dynamics.CR
             moves[ended] = infos["moves"][ended]
             running &= ~ended
         return round(float(success.mean()), 4), round(float(moves.mean()), 3)
+
+
+@dataclass
+class _Best:
+    """The snapshot a network ends on with `keep_best`: of the check rows whose noise-free success reaches
+    `floor`, the one that succeeds most often on the checks (its own noise); with none there, the most
+    often noise-free. Ties keep the later, trained longer. The checks' tasks and draws are the same at
+    every row, so rows differ only by the network."""
+
+    floor: float
+    rank: tuple = ()
+    weights: dict = field(default_factory=dict)
+    row: dict | None = None
+
+    def offer(self, row: dict, agent: Agent) -> None:
+        clean = row["greedy_success"] if row["greedy_success_clean"] is None else row["greedy_success_clean"]
+        rank = (clean >= self.floor, row["greedy_success"] if clean >= self.floor else clean)
+        if self.row is None or rank >= self.rank:
+            self.rank, self.row = rank, row
+            self.weights = {k: v.detach().clone() for k, v in agent.q.state_dict().items()}
 
 
 class _Recent:
@@ -386,6 +431,7 @@ def metadata(
     n_actions: int,
     evaluation: dict,
     noise: NoiseProfile | None = None,
+    kept: list[dict] | None = None,
 ) -> dict:
     return {
         "arch": hp.arch,
@@ -401,6 +447,8 @@ def metadata(
         "n_obs": n_obs,
         "n_actions": n_actions,
         "evaluation": evaluation,
+        # With keep_best: the check row (step, successes) each network ended on.
+        **({"kept": kept} if kept else {}),
         "torch": torch.__version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }

@@ -343,8 +343,9 @@ def test_the_log_checks_the_greedy_policy_on_fixed_tasks_as_an_evaluation_of_it_
     agent = Agent(
         hp, checks.env.single_observation_space.shape[0], checks.env.single_action_space.n, torch.device("cpu")
     )
-    success, moves = checks.run(agent)
-    assert checks.run(agent) == (success, moves)  # the same tasks each time
+    success, moves, clean = checks.run(agent)
+    assert clean is None  # noise-free checks are not run twice
+    assert checks.run(agent) == (success, moves, None)  # the same tasks each time
     tasks = sample_tasks(checks.env.core.ws, "b", np.random.default_rng(CHECK_SEED), CHECK_TASKS)
     act = DQNPolicy.in_memory(hp, {"policy": agent.q}).for_env(HandoverBEnv(encoding=hp.encoding))
     env = HandoverBEnv(encoding=hp.encoding)
@@ -376,6 +377,30 @@ def test_every_log_row_holds_the_greedy_success_and_the_wall_time_so_far(cell):
     assert [r["step"] for r in rows] == [10_016, 20_000]
     assert all(0.0 <= r["greedy_success"] <= 1.0 and 1 <= r["greedy_moves"] <= hp.max_steps for r in rows)
     assert 0 < rows[0]["wall_s"] < rows[1]["wall_s"]
+
+
+def test_keep_best_ends_on_the_network_of_its_best_check_row_not_the_last(cell):
+    from dualarm_sim.config import CHECKPOINTS_DIR
+    from dualarm_sim.task.noise import load_noise_profile
+    from training.train import _Checks
+
+    # The shipped plain policy fine-tuned on the noise with a miss cost it never met (C = 60 against its 5)
+    # loses every task between its first row and its second (then it relearns): the run must end on the
+    # first row's network, with that row's checks, not on the collapsed last one.
+    hp = dataclasses.replace(
+        load_hyperparams("finetune_robust"), steps=20_000, keep_best=True, keep_best_clean_floor=0.5
+    )
+    noise = load_noise_profile("wide_closed_loop")
+    history = History()
+    start = DQNPolicy(CHECKPOINTS_DIR / "arch_b", cell).networks["policy"]
+    agent = train_network(hp, cell, 0, torch.device("cpu"), history, noise=noise, init=start)
+    rows, (kept,) = history.rows, history.kept
+    assert all(r["greedy_success_clean"] is not None for r in rows)  # noisy checks are run noise-free too
+    qualified = [r for r in rows if r["greedy_success_clean"] >= 0.5]
+    assert kept in qualified and kept["greedy_success"] == max(r["greedy_success"] for r in qualified)
+    assert kept is not rows[-1] and kept["greedy_success"] > rows[-1]["greedy_success"]
+    figures = _Checks(hp, cell, None, noise).run(agent)
+    assert figures == (kept["greedy_success"], kept["greedy_moves"], kept["greedy_success_clean"])
 
 
 def test_the_two_arms_train_side_by_side_to_the_networks_they_reach_one_after_the_other(cell):
