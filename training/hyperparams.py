@@ -27,6 +27,8 @@ class HyperParams:
     scale_inputs: bool = False  # each input mapped from the observation space's box to [-1, 1] (networks.py)
     # DQN (Mnih et al. 2015; paper III-B-3)
     learning_rate: float = bounded(1e-3, 0.0, 1.0, strict_lo=True)
+    # 0: the step size stays; else each stage's falls linearly from its own to this by the stage's end.
+    final_learning_rate: float = bounded(0.0, 0.0, 1.0)
     gamma: float = bounded(0.99, 0.0, 1.0)
     batch_size: int = bounded(64, 1, 65536)
     buffer_size: int = bounded(200_000, 100, 50_000_000)

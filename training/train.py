@@ -164,6 +164,8 @@ def _train_network(
             stage_steps += hp.num_envs
             done_steps += hp.num_envs
             if len(replay) >= max(stage.hp.learning_starts, hp.batch_size):
+                if hp.final_learning_rate > 0:
+                    agent.set_learning_rate(_annealed(stage.hp, stage_steps / stage.steps))
                 pending_updates += hp.num_envs / hp.env_steps_per_update
                 while pending_updates >= 1:
                     last_loss = agent.update(replay.sample(hp.batch_size, device))
@@ -180,6 +182,11 @@ def _train_network(
         agent.q.load_state_dict(best.weights)
         history.kept.append(best.row)
     return agent
+
+
+def _annealed(hp: HyperParams, done: float) -> float:
+    """The step size `done` (0-1) of the way through a stage that anneals it to `final_learning_rate`."""
+    return hp.learning_rate + (hp.final_learning_rate - hp.learning_rate) * min(done, 1.0)
 
 
 def _stage_replay(
@@ -351,8 +358,9 @@ class _Checks:
         success = np.zeros(n, bool)
         moves = np.zeros(n)
         running = np.ones(n, bool)
+        actions = np.zeros(n, np.int64)  # a task's later episodes are not scored: they keep action 0
         while running.any():
-            actions = agent.greedy(obs, infos["action_mask"])
+            actions[running] = agent.greedy(obs[running], infos["action_mask"][running])
             obs, _, terminated, truncated, infos = env.step(actions)
             ended = running & (terminated | truncated)
             success[ended] = infos["outcome"][ended] == dynamics.CR

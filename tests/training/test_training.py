@@ -256,6 +256,24 @@ def test_a_refining_stage_follows_the_task_stage_with_its_own_step_size_and_expl
     assert plan["refine"].hp.eps_start == 0.05 and plan["train"].hp.eps_start == hp.eps_start
 
 
+def test_an_annealed_step_size_falls_linearly_to_the_final_one_by_the_stages_end(cell):
+    from training.train import _annealed
+
+    hp = dataclasses.replace(
+        load_hyperparams("improved_a"),
+        steps=800,
+        learning_starts=200,
+        num_envs=8,
+        refine_steps=0,
+        learning_rate=1e-3,
+        final_learning_rate=1e-5,
+    )
+    assert _annealed(hp, 0.5) == pytest.approx(0.505e-3) and _annealed(hp, 1.0) == pytest.approx(1e-5)
+    agent = train_network(hp, cell, 0, torch.device("cpu"), History(), "left")
+    (lr,) = [g["lr"] for g in agent.optimizer.param_groups]
+    assert 1e-5 <= lr <= 1e-5 + (1e-3 - 1e-5) * 8 / 800 + 1e-12  # the last update's: one batch of steps short
+
+
 @pytest.mark.parametrize("expected_final", [False, True])
 def test_the_replay_holds_final_moves_with_drawn_or_averaged_rewards_as_configured(expected_final):
     """A drawn final reward is +10 or a miss's cost (<= 0); an averaged one lies between for a risky move."""
