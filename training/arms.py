@@ -80,6 +80,7 @@ def train_arms(
         history.stage += arm_history.stage
         history.returns += arm_history.returns
         history.moves += arm_history.moves
+        history.kept += arm_history.kept
     return networks
 
 

@@ -64,8 +64,8 @@ def test_train_deploy_mode_picks_the_noise_the_policy_will_meet():
 
 def test_the_shipped_robust_policy_beats_plain_training_on_its_own_noise_and_keeps_the_clean_cell(cell):
     # arch_b_randomized is what `dualarm train --arch b --randomize` makes (its policy.json's noise: the
-    # camera-guided profile); arch_b is the plain policy. Measured on 1000 held-out tasks: 5.1 points apart
-    # on that noise (95.7 % against 90.6 %); a randomized run no better than plain training fails here.
+    # camera-guided profile); arch_b is the plain policy. Measured on 1000 held-out tasks: 6.6 points apart
+    # on that noise (73.2 % against 66.6 %); a randomized run no better than plain training fails here.
     robust, plain = CHECKPOINTS / "arch_b_randomized", CHECKPOINTS / "arch_b"
     noise = json.loads((robust / "policy.json").read_text())["noise"]["name"]
     assert success(robust, cell, noise) >= success(plain, cell, noise) + 0.03
