@@ -45,7 +45,7 @@ CHECK_TASKS = 500  # greedy success on these fixed tasks at each CSV row: the le
 CHECK_SEED = 424_242  # the checks' task set; no training run or evaluation set draws from it
 # A stochastic-mode run's checks (`_Checks`, on its noise and noise-free): more tasks, as keep_best chooses
 # between rows by them. On 500 tasks a success rate's standard error is 0.45 points near 99 % and 2 points
-# near 75 %, as large as the differences between rows; on 2000, half that. (1 s a row on one core.)
+# near 75 %, as large as the differences between rows; on 2000, half that (about 0.5 s a row on one core).
 STOCHASTIC_CHECK_TASKS = 2000
 
 
