@@ -137,7 +137,7 @@ def _train_network(
     done_steps = offset
     best = _Best(hp.keep_best_clean_floor)
     for stage_index, stage in enumerate(stages(hp)):
-        env = _stage_env(hp, cell, final_robot, stage.one_step_env, noise)
+        env = _batched_env(hp, cell, final_robot, hp.num_envs, noise, stage.one_step_env, hp.calm_share)
         agent = agent if agent is not None else _new_agent(hp, env, device, init)
         allowed = _trainable(agent, stage.head_only, env.single_action_space.n)
         agent.set_learning_rate(stage.hp.learning_rate)
@@ -164,7 +164,7 @@ def _train_network(
             stage_steps += hp.num_envs
             done_steps += hp.num_envs
             if len(replay) >= max(stage.hp.learning_starts, hp.batch_size):
-                if hp.final_learning_rate > 0:
+                if stage.hp.final_learning_rate > 0:
                     agent.set_learning_rate(_annealed(stage.hp, stage_steps / stage.steps))
                 pending_updates += hp.num_envs / hp.env_steps_per_update
                 while pending_updates >= 1:
@@ -277,13 +277,19 @@ def _new_agent(hp: HyperParams, env: BatchedHandoverEnv, device: torch.device, i
     return agent
 
 
-def _stage_env(
-    hp: HyperParams, cell: CellConfig, final_robot: str | None, one_step: bool, noise: NoiseProfile | None
+def _batched_env(
+    hp: HyperParams,
+    cell: CellConfig,
+    final_robot: str | None,
+    num_envs: int,
+    noise: NoiseProfile | None,
+    one_step: bool = False,
+    calm_share: float = 0.0,
 ) -> BatchedHandoverEnv:
-    """A stage's batched env: the task's, or the one-step env of pretraining (goal = start)."""
+    """A batched env of `hp`'s task: a stage's (`one_step`: pretraining's, goal = start) or the checks'."""
     return BatchedHandoverEnv(
         hp.arch,
-        hp.num_envs,
+        num_envs,
         config=cell,
         encoding=hp.encoding,
         final_robot=final_robot,
@@ -291,7 +297,7 @@ def _stage_env(
         orientation_cost=hp.orientation_cost,
         goal_at_start=one_step,
         noise=noise,
-        calm_share=hp.calm_share,
+        calm_share=calm_share,
     )
 
 
@@ -326,21 +332,9 @@ class _Checks:
     good as a plain one."""
 
     def __init__(self, hp: HyperParams, cell: CellConfig, final_robot: str | None, noise: NoiseProfile | None):
-        def env(noise: NoiseProfile | None, n: int) -> BatchedHandoverEnv:
-            return BatchedHandoverEnv(
-                hp.arch,
-                n,
-                config=cell,
-                encoding=hp.encoding,
-                final_robot=final_robot,
-                max_steps=hp.max_steps,
-                orientation_cost=hp.orientation_cost,
-                noise=noise,
-            )
-
         n = CHECK_TASKS if noise is None else STOCHASTIC_CHECK_TASKS
-        self.env = env(noise, n)
-        self.clean_env = None if noise is None else env(None, n)
+        self.env = _batched_env(hp, cell, final_robot, n, noise)
+        self.clean_env = None if noise is None else _batched_env(hp, cell, final_robot, n, None)
         final_arm = self.env.core.final_arm
         self.tasks = sample_tasks(self.env.core.ws, hp.arch, np.random.default_rng(CHECK_SEED), n, final_arm)
 

@@ -232,17 +232,13 @@ def test_truncated_checkpoint_is_a_clear_error(checkpoint, tmp_path, cell):
         DQNPolicy(tmp_path / "nowhere", cell)
 
 
+def tiny_a(**changes):
+    """improved_a cut to 800 task steps of 8 envs, learning from step 200: a run of a second or two."""
+    return dataclasses.replace(load_hyperparams("improved_a"), steps=800, learning_starts=200, num_envs=8, **changes)
+
+
 def test_a_refining_stage_follows_the_task_stage_with_its_own_step_size_and_exploration(cell):
-    hp = dataclasses.replace(
-        load_hyperparams("improved_a"),
-        steps=800,
-        learning_starts=200,
-        num_envs=8,
-        refine_steps=800,
-        refine_learning_rate=2e-4,
-        refine_eps_start=0.05,
-        refine_learning_starts=300,
-    )
+    hp = tiny_a(refine_steps=800, refine_learning_rate=2e-4, refine_eps_start=0.05, refine_learning_starts=300)
     history = History()
     agent = train_network(hp, cell, 0, torch.device("cpu"), history, "left")
     stages = history.stage  # of every episode, in order
@@ -259,15 +255,7 @@ def test_a_refining_stage_follows_the_task_stage_with_its_own_step_size_and_expl
 def test_an_annealed_step_size_falls_linearly_to_the_final_one_by_the_stages_end(cell):
     from training.train import _annealed
 
-    hp = dataclasses.replace(
-        load_hyperparams("improved_a"),
-        steps=800,
-        learning_starts=200,
-        num_envs=8,
-        refine_steps=0,
-        learning_rate=1e-3,
-        final_learning_rate=1e-5,
-    )
+    hp = tiny_a(refine_steps=0, learning_rate=1e-3, final_learning_rate=1e-5)
     assert _annealed(hp, 0.5) == pytest.approx(0.505e-3) and _annealed(hp, 1.0) == pytest.approx(1e-5)
     agent = train_network(hp, cell, 0, torch.device("cpu"), History(), "left")
     (lr,) = [g["lr"] for g in agent.optimizer.param_groups]
