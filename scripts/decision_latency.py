@@ -26,7 +26,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     policy = DQNPolicy(args.policy, load_config())
-    env = HandoverAEnv(encoding=policy.encoding) if policy.arch == "a" else HandoverBEnv(encoding=policy.encoding)
+    options = policy.terms.env_options()
+    env = HandoverAEnv(**options) if policy.arch == "a" else HandoverBEnv(**options)
     act = policy.for_env(env)
     figures = {
         name: [round(decision_latency_us(act, env, args.samples, pause), 1) for _ in range(args.repeats)]

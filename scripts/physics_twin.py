@@ -41,7 +41,7 @@ def main() -> None:
     choice = resolve(args.policy, cell, load_checkpoint=DQNPolicy)
     truth = DeploySettings(virtual=True, preset=args.preset, seed=args.seed).truth() if args.preset else None
     assert truth is None or isinstance(truth, Variation)  # a preset draws a Variation, never a CellConfig
-    env = HandoverPhysicsBEnv(encoding=choice.encoding, randomize=truth, sensing="rendered", closed_loop=True)
+    env = HandoverPhysicsBEnv(**choice.terms.env_options(), randomize=truth, sensing="rendered", closed_loop=True)
     act = choice.make(env)
 
     def near(mm: list[float]) -> int:

@@ -6,10 +6,12 @@ paper's networks and step counts, a config reproduces Table I.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 from dualarm_sim.config import bounded, choice, parse_table, read_toml
+from dualarm_sim.envs.core import PolicyTerms
 from dualarm_sim.errors import ConfigError, DualarmError
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
@@ -71,7 +73,16 @@ class HyperParams:
     # checks' noise among the rows that succeed on at least this share of the noise-free checks.
     keep_best: bool = False
     keep_best_clean_floor: float = bounded(0.99, 0.0, 1.0)
+    # Architecture a: its rule makes the final move only where it would land this far inside the
+    # orientation tolerance (deg; `dynamics.Rules.final_margin`). It travels in the checkpoint, so every
+    # env the policy plays in, deploy's included, applies the rule it was trained with.
+    final_margin_deg: float = bounded(0.0, 0.0, 180.0)
     max_steps: int = bounded(25, 1, 1000)
+
+    @property
+    def terms(self) -> PolicyTerms:
+        """What the trained policy's envs are built with."""
+        return PolicyTerms(self.encoding, math.radians(self.final_margin_deg))
 
     @property
     def total_steps(self) -> int:
@@ -114,6 +125,10 @@ def load_hyperparams(path: str | Path) -> HyperParams:
         )
     if hp.refused_reward != HyperParams.refused_reward and hp.arch != "a":
         raise ConfigError(f"{path}: 'refused_reward' is architecture a's; b's refused request costs the paper's -25")
+    if hp.final_margin_deg and hp.arch != "a":
+        raise ConfigError(
+            f"{path}: 'final_margin_deg' is architecture a's rule; b's policy makes the final move itself"
+        )
     if hp.network == "parallel" and hp.arch != "b":
         raise ConfigError(f"{path}: 'network = \"parallel\"' is architecture b's (Fig. 5); use 'mlp' for a")
     return hp

@@ -125,7 +125,7 @@ class DQNPolicy:
         return policy
 
     def _use(self, hp: HyperParams, networks: dict[str, torch.nn.Module]) -> None:
-        self.hp, self.arch, self.encoding = hp, hp.arch, hp.encoding
+        self.hp, self.arch, self.terms = hp, hp.arch, hp.terms
         self.networks = {name: net.cpu().eval() for name, net in networks.items()}
 
     def network_for(self, env: gym.Env) -> torch.nn.Module:

@@ -23,6 +23,7 @@ from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
 from dualarm_sim.errors import DualarmError
 from dualarm_sim.experiments.evaluation import EvalSettings, run_tasks
 from dualarm_sim.progress import Progress, quiet
+from dualarm_sim.task.dynamics import check_margin
 from dualarm_sim.task.noise import NoiseProfile
 from training.arms import train_arms
 from training.curves import training_curves
@@ -99,13 +100,17 @@ def hyperparams(settings: RunSettings, cell: CellConfig) -> tuple[HyperParams, D
     if hp.arch != settings.arch:
         raise DualarmError(f"--config {settings.hyperparams} is for architecture {hp.arch}, not --arch {settings.arch}")
     hp = hp.with_steps(settings.steps, settings.refine_steps)
+    try:
+        check_margin(hp.terms.final_margin, cell.task.orientation_tolerance, f"{hp.name}'s final_margin_deg")
+    except ValueError as exc:
+        raise DualarmError(str(exc)) from None
     if settings.init is None:
         return hp, None
     init = DQNPolicy(settings.init, cell)
-    if (init.arch, init.encoding) != (hp.arch, hp.encoding):
+    if (init.arch, init.hp.encoding) != (hp.arch, hp.encoding):
         raise DualarmError(
             f"--init {settings.init}: a policy for architecture {init.arch} with the "
-            f"'{init.encoding}' encoding; {hp.name} trains {hp.arch} with '{hp.encoding}'"
+            f"'{init.hp.encoding}' encoding; {hp.name} trains {hp.arch} with '{hp.encoding}'"
         )
     return dataclasses.replace(hp, pretrain_head_steps=0, pretrain_full_steps=0), init  # it is trained already
 
@@ -170,7 +175,7 @@ def _run(settings: RunSettings, cell: CellConfig, progress: Progress) -> Trainin
             cell,
             EVAL_SEED,
             settings.eval_episodes,
-            encoding=hp.encoding,
+            terms=hp.terms,
             label=f"evaluating {hp.name}",
             progress=progress,
             settings=EvalSettings(noise=noise),
@@ -244,5 +249,5 @@ def run_training(
 
 def _probe_env(hp: HyperParams, cell: CellConfig) -> HandoverEnv:
     if hp.arch == "a":
-        return HandoverAEnv(config=cell, encoding=hp.encoding)
-    return HandoverBEnv(config=cell, encoding=hp.encoding)
+        return HandoverAEnv(config=cell, **hp.terms.env_options())
+    return HandoverBEnv(config=cell, **hp.terms.env_options())

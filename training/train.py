@@ -291,7 +291,7 @@ def _batched_env(
         hp.arch,
         num_envs,
         config=cell,
-        encoding=hp.encoding,
+        **hp.terms.env_options(),
         final_robot=final_robot,
         max_steps=hp.max_steps,
         orientation_cost=hp.orientation_cost,

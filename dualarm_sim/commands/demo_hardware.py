@@ -41,7 +41,7 @@ def deploy_virtual(config: CellConfig, policy: Any, episodes: int, seed: int, lo
         config,
         policy.for_env,
         policy.arch,
-        policy.encoding,
+        policy.terms,
         settings,
         echo=lambda _: None,
         notes={"policy": "arch_b_randomized (demo)"},

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
                 cell,
                 policy.make,
                 policy.arch,
-                policy.encoding,
+                policy.terms,
                 settings,
                 calibration=calibration,
                 camera_model=camera_model,

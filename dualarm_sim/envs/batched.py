@@ -47,8 +47,10 @@ class BatchedHandoverEnv(VectorEnv):
         goal_at_start: bool = False,
         noise: NoiseSource = None,
         calm_share: float = 0.0,
+        final_margin: float = 0.0,
     ) -> None:
-        """`goal_at_start`: the paper's one-step pretraining env, where the goal is the start itself."""
+        """`goal_at_start`: the paper's one-step pretraining env, where the goal is the start itself;
+        `final_margin`: architecture a's rule's (rad, `HandoverAEnv`)."""
         if not 0.0 <= calm_share <= 1.0:
             raise ValueError(f"calm_share is a share of the tasks, in [0, 1]; got {calm_share}")
         self.goal_at_start, self.calm_share = goal_at_start, calm_share
@@ -60,6 +62,7 @@ class BatchedHandoverEnv(VectorEnv):
             max_steps=max_steps,
             orientation_cost=orientation_cost,
             noise=noise,
+            final_margin=final_margin,
         )
         self.arch = arch
         self.num_envs = int(num_envs)

@@ -42,6 +42,20 @@ def resolve_noise(noise: NoiseSource) -> NoiseProfile | None:
     return noise if noise is None or isinstance(noise, NoiseProfile) else load_noise_profile(noise)
 
 
+@dataclass(frozen=True)
+class PolicyTerms:
+    """What a policy plays by beyond the cell: its observation encoding and, for architecture a, the
+    margin (rad) of the rule that makes its final move. A checkpoint carries both, and every env the
+    policy plays in is built with them (`env_options`), in the simulator as on the real cell."""
+
+    encoding: str = "raw"
+    final_margin: float = 0.0
+
+    def env_options(self) -> dict[str, Any]:
+        """An env constructor's keywords; the margin only where there is one (b's envs take none)."""
+        return {"encoding": self.encoding, **({"final_margin": self.final_margin} if self.final_margin else {})}
+
+
 def arm_index(name: str | int) -> int:
     if isinstance(name, (int, np.integer)) and name in (0, 1):
         return int(name)
@@ -70,11 +84,17 @@ class HandoverCore:
         max_steps: int | None = None,
         orientation_cost: float | None = None,
         noise: NoiseProfile | str | Path | None = None,
+        final_margin: float = 0.0,
     ) -> HandoverCore:
+        """`final_margin` (rad): architecture a's rule fires only this far inside the tolerance."""
         if arch not in ARCHS:
             raise ValueError(f"unknown architecture {arch!r}; choose 'a' or 'b'")
+        if final_margin and arch != "a":
+            raise ValueError(
+                "a final-move margin is architecture a's rule; architecture b's policy makes the final move"
+            )
         cell = resolve_config(config)
-        overrides: dict[str, float] = {}
+        overrides: dict[str, float] = {"final_margin": float(final_margin)}
         if max_steps is not None:
             overrides["max_steps"] = int(max_steps)
         if orientation_cost is not None:

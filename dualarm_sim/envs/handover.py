@@ -268,7 +268,8 @@ class HandoverEnv(gym.Env):
 
 
 class HandoverAEnv(HandoverEnv):
-    """Architecture a: final robot fixed; the final move is made by the rule on theta^rel."""
+    """Architecture a: final robot fixed; the final move is made by the rule on theta^rel (`final_margin`,
+    rad: only where it would land that far inside the tolerance)."""
 
     arch = "a"
 
@@ -280,8 +281,11 @@ class HandoverAEnv(HandoverEnv):
         max_steps: int | None = None,
         noise: NoiseSource = None,
         render_mode: str | None = None,
+        final_margin: float = 0.0,
     ) -> None:
-        super().__init__(config, encoding, max_steps, noise, render_mode, final_robot=final_robot)
+        super().__init__(
+            config, encoding, max_steps, noise, render_mode, final_robot=final_robot, final_margin=final_margin
+        )
 
 
 class HandoverBEnv(HandoverEnv):

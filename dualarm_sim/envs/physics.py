@@ -179,7 +179,8 @@ class HandoverPhysicsEnv(CellEnv):
 
 
 class HandoverPhysicsAEnv(HandoverPhysicsEnv):
-    """Architecture a in physics: the final robot fixed, the rule makes the final move."""
+    """Architecture a in physics: the final robot fixed, the rule makes the final move (`final_margin`: as
+    `HandoverAEnv`'s)."""
 
     arch = "a"
 
@@ -195,6 +196,7 @@ class HandoverPhysicsAEnv(HandoverPhysicsEnv):
         closed_loop: bool = False,
         render_mode: str | None = None,
         sensing: str = "model",
+        final_margin: float = 0.0,
     ) -> None:
         super().__init__(
             config,
@@ -207,6 +209,7 @@ class HandoverPhysicsAEnv(HandoverPhysicsEnv):
             render_mode,
             sensing,
             final_robot=final_robot,
+            final_margin=final_margin,
         )
 
 

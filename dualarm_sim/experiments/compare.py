@@ -78,7 +78,7 @@ def compare(
                 seed,
                 episodes,
                 run,
-                policy.encoding,
+                policy.terms,
                 f"{policy.name} in {env_name}",
                 progress,
                 recording,
@@ -121,7 +121,7 @@ def sweep(
             seed,
             episodes,
             dataclasses.replace(settings, randomize=fixed),
-            policy.encoding,
+            policy.terms,
             f"{policy.name}, {param} = {value:g} {unit}",
             progress,
         ).summary()

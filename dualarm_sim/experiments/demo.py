@@ -123,7 +123,7 @@ def _policy(
         config,
         s.seed,
         s.episodes,
-        encoding=policy.encoding,
+        terms=policy.terms,
         label="shipped arch_b policy",
         progress=progress,
     ).summary()
@@ -146,7 +146,7 @@ def _physics(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, 
     }
     if policy is not None:
         runs["arch_b DQN"] = run_tasks(
-            policy.for_env, "b", config, s.seed, n, physics, policy.encoding, "arch_b in physics", progress
+            policy.for_env, "b", config, s.seed, n, physics, policy.terms, "arch_b in physics", progress
         ).summary()
     for run_ in runs.values():
         run_.update(seed=s.seed, env="physics")
@@ -240,7 +240,7 @@ def _sensing(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, 
             EvalSettings(
                 "physics", randomize=load_preset("wide"), workers=os.cpu_count() or 1, closed_loop=True, sensing=mode
             ),
-            policy.encoding,
+            policy.terms,
             f"arch_b_randomized, {mode} sensing",
             progress,
         ).summary()

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dualarm_sim.envs.core import PolicyTerms
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv, HandoverEnv
 from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import DualarmError, PhysicsError
@@ -121,7 +122,7 @@ def median_p95(values: Sequence[float] | np.ndarray) -> dict | None:
 def make_envs(
     arch: str,
     config: CellConfig | str | Path | None = None,
-    encoding: str = "raw",
+    terms: PolicyTerms = PolicyTerms(),
     settings: EvalSettings | None = None,
 ) -> list[HandoverEnv]:
     """The envs an evaluation plays in (`settings`: where and how; default the kinematic env): architecture a's
@@ -144,8 +145,8 @@ def make_envs(
     else:
         a_env, b_env, options = HandoverAEnv, HandoverBEnv, {"noise": s.noise}
     if arch == "a":
-        return [a_env(final_robot=arm, config=config, encoding=encoding, **options) for arm in ("left", "right")]
-    return [b_env(config=config, encoding=encoding, **options)]
+        return [a_env(final_robot=arm, config=config, **terms.env_options(), **options) for arm in ("left", "right")]
+    return [b_env(config=config, **terms.env_options(), **options)]
 
 
 def evaluate(
@@ -155,7 +156,7 @@ def evaluate(
     final_arms: np.ndarray | None,
     config: CellConfig | str | Path | None = None,
     settings: EvalSettings | None = None,
-    encoding: str = "raw",
+    terms: PolicyTerms = PolicyTerms(),
     *,
     seed: int = 0,
     first_episode: int = 0,
@@ -174,7 +175,7 @@ def evaluate(
     """
     settings = settings if settings is not None else EvalSettings()
     if envs is None:
-        envs = make_envs(arch, config, encoding, settings)
+        envs = make_envs(arch, config, terms, settings)
     policies = [make_policy(env) for env in envs]
     result = Evaluation()
     for i in range(len(tasks)):
@@ -257,19 +258,19 @@ _WORKER_ENVS: dict[bytes, list[HandoverEnv]] = {}  # a worker's envs, built once
 
 
 def _worker_envs(
-    arch: str, config: CellConfig | str | Path | None, encoding: str, settings: EvalSettings
+    arch: str, config: CellConfig | str | Path | None, terms: PolicyTerms, settings: EvalSettings
 ) -> list[HandoverEnv]:
     """This process's envs for these settings, built on first use."""
     import pickle
 
-    key = pickle.dumps((arch, config, encoding, dataclasses.replace(settings, workers=1, ray=None)))
+    key = pickle.dumps((arch, config, terms, dataclasses.replace(settings, workers=1, ray=None)))
     if key not in _WORKER_ENVS:
-        _WORKER_ENVS[key] = make_envs(arch, config, encoding, settings)
+        _WORKER_ENVS[key] = make_envs(arch, config, terms, settings)
     return _WORKER_ENVS[key]
 
 
 def _evaluate_chunk(job: tuple) -> Evaluation:
-    make_policy, arch, tasks, final_arms, start, config, settings, encoding, seed = job
+    make_policy, arch, tasks, final_arms, start, config, settings, terms, seed = job
     use_inference_threads()  # a worker process decides at batch 1; the other cores run other workers
     return evaluate(
         make_policy,
@@ -278,10 +279,10 @@ def _evaluate_chunk(job: tuple) -> Evaluation:
         final_arms,
         config,
         settings,
-        encoding,
+        terms,
         seed=seed,
         first_episode=start,
-        envs=_worker_envs(arch, config, encoding, settings),
+        envs=_worker_envs(arch, config, terms, settings),
     )
 
 
@@ -292,7 +293,7 @@ def evaluate_parallel(
     final_arms: np.ndarray | None,
     config: CellConfig | str | Path | None,
     settings: EvalSettings,
-    encoding: str = "raw",
+    terms: PolicyTerms = PolicyTerms(),
     *,
     seed: int = 0,
     on_episode: Callable[[], None] | None = None,
@@ -311,7 +312,7 @@ def evaluate_parallel(
             final_arms,
             config,
             settings,
-            encoding,
+            terms,
             seed=seed,
             on_episode=on_episode,
             on_step=on_step,
@@ -320,12 +321,12 @@ def evaluate_parallel(
         from dualarm_sim.experiments import cluster
 
         workers = cluster.connect(ray)
-    jobs = _chunks(make_policy, arch, tasks, final_arms, config, settings, encoding, seed, workers)
+    jobs = _chunks(make_policy, arch, tasks, final_arms, config, settings, terms, seed, workers)
     merged = Evaluation()
     if ray is not None:
         _merge(merged, cluster.ray_map(_evaluate_chunk, jobs), on_episode)
         return merged
-    with _process_pool(workers, arch, config, encoding, settings) as pool:
+    with _process_pool(workers, arch, config, terms, settings) as pool:
         _merge(merged, pool.map(_evaluate_chunk, jobs), on_episode)
     return merged
 
@@ -337,7 +338,7 @@ def _chunks(
     final_arms: np.ndarray | None,
     config: CellConfig | str | Path | None,
     settings: EvalSettings,
-    encoding: str,
+    terms: PolicyTerms,
     seed: int,
     workers: int,
 ) -> list[tuple]:
@@ -354,7 +355,7 @@ def _chunks(
             int(lo),
             config,
             settings,
-            encoding,
+            terms,
             seed,
         )
         for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
@@ -373,7 +374,7 @@ def _merge(merged: Evaluation, parts: Iterable[Evaluation], on_episode: Callable
 
 
 def _process_pool(
-    workers: int, arch: str, config: CellConfig | str | Path | None, encoding: str, settings: EvalSettings
+    workers: int, arch: str, config: CellConfig | str | Path | None, terms: PolicyTerms, settings: EvalSettings
 ) -> concurrent.futures.ProcessPoolExecutor:
     """`workers` processes on this machine: forked with this process's envs, or where they render, fresh ones."""
     import concurrent.futures
@@ -388,7 +389,7 @@ def _process_pool(
         multiprocessing.set_forkserver_preload(["dualarm_sim.envs.physics", "dualarm_sim.experiments.evaluation"])
     else:
         # Built here, once: the forked workers start with them (and the reach maps).
-        _worker_envs(arch, config, encoding, settings)
+        _worker_envs(arch, config, terms, settings)
         context = multiprocessing.get_context("fork")
     return concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
 
@@ -460,7 +461,7 @@ def run_tasks(
     seed: int,
     episodes: int,
     settings: EvalSettings = EvalSettings(),
-    encoding: str = "raw",
+    terms: PolicyTerms = PolicyTerms(),
     label: str = "evaluating",
     progress: Progress = quiet,
     recording: Recording | None = None,
@@ -480,7 +481,7 @@ def run_tasks(
             final_arms,
             config,
             settings.spread(),
-            encoding,
+            terms,
             seed=seed,
             on_episode=tick,
             on_step=on_step,

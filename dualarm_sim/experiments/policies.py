@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from dualarm_sim.config import CHECKPOINTS_DIR
+from dualarm_sim.envs.core import PolicyTerms
 from dualarm_sim.errors import DualarmError
 
 if TYPE_CHECKING:
@@ -31,18 +32,19 @@ class TrainedPolicy(Protocol):
     """What a loaded checkpoint offers (training.policy.DQNPolicy)."""
 
     arch: str
-    encoding: str
+    terms: PolicyTerms
 
     def for_env(self, env: HandoverEnv) -> Policy: ...
 
 
 @dataclass(frozen=True)
 class Choice:
-    """A policy ready to play: its factory (one policy per env, picklable for worker processes), its
-    observation encoding, architecture, display name and the name the user gave (`spec`)."""
+    """A policy ready to play: its factory (one policy per env, picklable for worker processes), the terms
+    its envs are built with (observation encoding, architecture a's final-move margin), architecture,
+    display name and the name the user gave (`spec`)."""
 
     make: PolicyFactory
-    encoding: str
+    terms: PolicyTerms
     arch: str
     name: str
     spec: str
@@ -69,26 +71,27 @@ def resolve(
 ) -> Choice:
     """`spec` (a checkpoint folder or its policy.pt, 'planner', 'random') and `arch` (None: the policy's, or
     b) as a playable policy; `margin_deg` the planner's, `seed` the random policy's."""
-    from dualarm_sim.task.planner import PlannerPolicy, check_margin
+    from dualarm_sim.task.dynamics import check_margin
+    from dualarm_sim.task.planner import PLANNER_MARGIN, PlannerPolicy
 
     if margin_deg and spec != "planner":
         raise DualarmError(f"--margin is the planner's (--policy planner), not {spec}'s")
     if spec == "planner":
         try:  # here, not in the worker processes that build the policy
-            check_margin(math.radians(margin_deg), config.task.orientation_tolerance)
+            check_margin(math.radians(margin_deg), config.task.orientation_tolerance, PLANNER_MARGIN)
         except ValueError as exc:
             raise DualarmError(f"--margin: {exc}") from None
         if not margin_deg:
-            return Choice(PlannerPolicy, "raw", arch or "b", spec, spec)
+            return Choice(PlannerPolicy, PolicyTerms(), arch or "b", spec, spec)
         return Choice(
             functools.partial(PlannerPolicy, margin=math.radians(margin_deg)),
-            "raw",
+            PolicyTerms(),
             arch or "b",
             f"planner, margin {margin_deg:g} deg",
             spec,
         )
     if spec == "random":
-        return Choice(RandomPolicy(seed), "raw", arch or "b", spec, spec)
+        return Choice(RandomPolicy(seed), PolicyTerms(), arch or "b", spec, spec)
     if load_checkpoint is None:
         raise DualarmError(f"{spec}: a checkpoint needs a loader (training.policy.DQNPolicy)")
     policy = load_checkpoint(checkpoint_path(spec), config)
@@ -110,4 +113,4 @@ def checkpoint_path(spec: str) -> Path:
 
 def trained(policy: TrainedPolicy, name: str, spec: str | None = None) -> Choice:
     """A loaded (or just trained) policy as a playable one."""
-    return Choice(policy.for_env, policy.encoding, policy.arch, name, name if spec is None else spec)
+    return Choice(policy.for_env, policy.terms, policy.arch, name, name if spec is None else spec)

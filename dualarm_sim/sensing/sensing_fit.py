@@ -37,6 +37,7 @@ def collect(
     on_episode: Callable[[], None] | None = None,
 ) -> list[dict]:
     """Each episode's looks: {sense: {"errors": [(3,) SI, or None when refused], "in_view": [bool]}}."""
+    from dualarm_sim.envs.core import PolicyTerms
     from dualarm_sim.envs.tasks import evaluation_tasks
     from dualarm_sim.experiments.evaluation import EvalSettings, evaluate_parallel
     from dualarm_sim.task.planner import PlannerPolicy
@@ -53,7 +54,7 @@ def collect(
         ray=ray,
     )
     run = evaluate_parallel(
-        PlannerPolicy, "b", tasks, None, config, settings, "relative", seed=seed, on_episode=on_episode
+        PlannerPolicy, "b", tasks, None, config, settings, PolicyTerms("relative"), seed=seed, on_episode=on_episode
     )
     return [ep.sensing for ep in run.episodes]  # type: ignore[misc]  # rendered sensing fills every episode's
 

@@ -47,6 +47,12 @@ class Rules:
     step_reward: float = -1.0
     infeasible_reward: float = -25.0
     orientation_cost: float = 5.0  # C in -C*|dtheta|, per radian; the paper gives no value
+    # Architecture a's rule fires only where the final move would land this far inside epsilon (radians;
+    # 0, the paper's rule): on a noisy cell a move at epsilon's edge misses about half the time.
+    final_margin: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_margin(self.final_margin, self.tolerance, "architecture a's final-move margin")
 
     @property
     def missed_final_reward(self) -> float:
@@ -69,6 +75,15 @@ class Site(NamedTuple):
 
     phi: np.ndarray  # (2, ...) phi_b at the block
     reach: np.ndarray  # (2, ...) bool: arm b can pick the block there
+
+
+def check_margin(margin: float, tolerance: float, what: str) -> None:
+    """ValueError unless `what`, a margin (rad), leaves some of the orientation tolerance (rad) to aim for."""
+    if not 0.0 <= margin < tolerance:
+        raise ValueError(
+            f"{what} must lie in [0, {np.degrees(tolerance):g}) deg, inside the cell's orientation "
+            f"tolerance; got {np.degrees(margin):g}"
+        )
 
 
 def at_points(ws: Workspace, pos: Index) -> Site:
@@ -165,7 +180,8 @@ def move_a(
     action: Index,
     site: Site | None = None,
 ) -> Move:
-    """Architecture a's rule first: the final move as soon as it would succeed, else the policy's move."""
+    """Architecture a's rule first: the final move as soon as it would succeed (within the rule's margin),
+    else the policy's move."""
     ready = final_ready(ws, rules, final_arm, pos, theta, goal_rel, site)
     arm, slot, _ = decode_action(ws, action)
     arm = select(ready, final_arm, arm)
@@ -214,12 +230,13 @@ def step_b(
 def final_ready(
     ws: Workspace, rules: Rules, final_arm: int, pos: Index, theta: Value, goal_rel: Value, site: Site | None = None
 ) -> Any:
-    """Architecture a's rule: the final arm can pick here and would place the block within epsilon."""
+    """Architecture a's rule: the final arm can pick here and would place the block within epsilon, less
+    the rule's margin."""
     if site is None:
         rel, reach = theta - ws.phi[final_arm, pos], ws.reach[final_arm, pos]
     else:
         rel, reach = theta - site.phi[final_arm], site.reach[final_arm]
-    return reach & (angle_error(rel, goal_rel, rules.period) <= rules.tolerance)
+    return reach & (angle_error(rel, goal_rel, rules.period) <= rules.tolerance - rules.final_margin)
 
 
 def step_a(

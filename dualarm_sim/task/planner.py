@@ -30,7 +30,7 @@ import numpy as np
 
 from dualarm_sim.config import ARMS
 from dualarm_sim.errors import UnreachableError
-from dualarm_sim.task.dynamics import Rules, Site, at_points, carry
+from dualarm_sim.task.dynamics import Rules, Site, at_points, carry, check_margin
 from dualarm_sim.task.kinematics import wrap
 from dualarm_sim.task.workspace import Workspace, grid_point, workspace_for
 
@@ -41,6 +41,7 @@ if TYPE_CHECKING:
 
 DEFAULT_MAX_MOVES = 6
 SIGN = (1.0, -1.0)  # hand-over sign of each arm as the carrier before it: left +, right -
+PLANNER_MARGIN = "the planner's margin"  # how a margin error names it
 
 
 @dataclass(frozen=True)
@@ -194,15 +195,6 @@ def _with_goal(plan: Plan, goal: int) -> Plan:
     return Plan(plan.moves[:-1] + ((arm, int(goal)),), plan.error)
 
 
-def check_margin(margin: float, tolerance: float) -> None:
-    """ValueError unless a planner's margin (rad) leaves some of the orientation tolerance (rad) to plan for."""
-    if not 0.0 <= margin < tolerance:
-        raise ValueError(
-            f"the planner's margin must lie in [0, {np.degrees(tolerance):g}) deg, inside the cell's "
-            f"orientation tolerance; got {np.degrees(margin):g}"
-        )
-
-
 class PlannerPolicy:
     """The planner as a closed-loop policy for either env: replans from every observed state.
 
@@ -220,7 +212,7 @@ class PlannerPolicy:
         self.env = env.unwrapped
         core = self.env.core
         self.core = core
-        check_margin(margin, core.rules.tolerance)
+        check_margin(margin, core.rules.tolerance, PLANNER_MARGIN)
         self.planner = planner_for(core.ws, core.rules, max_moves)
         self.tolerances = (core.rules.tolerance - margin, core.rules.tolerance) if margin else (None,)
         self._slot = {int(p): i for i, p in enumerate(core.ws.mutual)}

@@ -18,6 +18,7 @@ import numpy as np
 
 from dualarm_sim.config import ARMS, CellConfig
 from dualarm_sim.envs.cell_env import GOAL_NOT_SEEN, CellEnv
+from dualarm_sim.envs.core import PolicyTerms
 from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import UnreachableError
 from dualarm_sim.perception.block import VisionError
@@ -125,7 +126,7 @@ def run_deploy(
     config: CellConfig,
     make_policy: Callable,
     arch: str,
-    encoding: str,
+    terms: PolicyTerms,
     tasks: Tasks,
     final_arms: np.ndarray | None,
     *,
@@ -150,7 +151,7 @@ def run_deploy(
     t0 = time.monotonic()
     senses = CameraSenses(Eye(camera, config, on_look=on_look), log, hand=rig, predict=predict)
     cell = RealCell(hardware, senses, log, rig.pause if rig is not None else time.sleep, settle, echo, hand=rig)
-    envs = _envs(config, arch, cell, encoding, make_policy, loop)
+    envs = _envs(config, arch, cell, terms, make_policy, loop)
     result = DeployResult(log=str(log.path), skipped_tasks=int((notes or {}).get("skipped_tasks", 0)))
     _log_start(log, config, arch, len(tasks), loop, rig, notes)
     status, reason, park = "ok", None, None
@@ -245,12 +246,13 @@ def _end(
 
 
 def _envs(
-    config: CellConfig, arch: str, cell: RealCell, encoding: str, make_policy: Callable, loop: Loop
+    config: CellConfig, arch: str, cell: RealCell, terms: PolicyTerms, make_policy: Callable, loop: Loop
 ) -> dict[int | None, tuple[DeployEnv, Callable]]:
     """The run's env and policy by final arm (architecture a: one per arm; b: one, under None), on one cell."""
     envs = {}
     for final in [0, 1] if arch == "a" else [None]:
-        env = DeployEnv(config, arch, cell, encoding, None if final is None else ARMS[final], **loop.env_options())
+        final_robot = None if final is None else ARMS[final]
+        env = DeployEnv(config, arch, cell, final_robot=final_robot, **terms.env_options(), **loop.env_options())
         envs[final] = (env, make_policy(env))
     return envs
 

@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from dualarm_sim.config import CellConfig
+from dualarm_sim.envs.core import PolicyTerms
 from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.camera_model import CameraModel
@@ -180,7 +181,7 @@ def deploy(
     config: CellConfig,
     make_policy: Callable,
     arch: str,
-    encoding: str,
+    terms: PolicyTerms,
     settings: DeploySettings,
     *,
     calibration: Calibration | None = None,
@@ -218,7 +219,7 @@ def deploy(
                 config,
                 make_policy,
                 arch,
-                encoding,
+                terms,
                 tasks,
                 final_arms,
                 hardware=hardware,

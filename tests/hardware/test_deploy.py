@@ -20,6 +20,7 @@ from rrd_file import Rrd
 
 from dualarm_sim import cli
 from dualarm_sim.config import ARMS
+from dualarm_sim.envs.core import PolicyTerms
 from dualarm_sim.task import moves
 from dualarm_sim.task.planner import PlannerPolicy
 from hardware import real_cell
@@ -182,7 +183,7 @@ def _fault_run(cell, tmp_path, trigger, loop: Loop | None = None):
                     cell,
                     PlannerPolicy,
                     "b",
-                    "raw",
+                    PolicyTerms(),
                     tasks,
                     final_arms,
                     hardware=hardware,
@@ -376,7 +377,16 @@ def test_a_ctrl_c_during_the_parking_at_the_end_of_a_run_waits_for_the_park(cell
         tasks, final_arms, _ = visible_tasks(rig, "b", 0, 1, None)
         log = DeployLog(tmp_path / "end.jsonl", on_record=lambda record: ctrl_c_in_the_last_park(record, rig))
         result = run_deploy(
-            cell, PlannerPolicy, "b", "raw", tasks, final_arms, hardware=hardware, camera=camera, log=log, rig=rig
+            cell,
+            PlannerPolicy,
+            "b",
+            PolicyTerms(),
+            tasks,
+            final_arms,
+            hardware=hardware,
+            camera=camera,
+            log=log,
+            rig=rig,
         )
     records = _records(tmp_path / "end.jsonl")
     assert pressed[-1] == "SIGINT" and len(result.episodes) == 1
@@ -411,7 +421,7 @@ def test_a_missing_serial_port_stops_the_run_before_anything_is_sent(cell, tmp_p
             cell,
             PlannerPolicy,
             "b",
-            "raw",
+            PolicyTerms(),
             tasks,
             None,
             hardware=ServoArms(cell, str(tmp_path / "tty9")),

@@ -8,6 +8,7 @@ import json
 
 import pytest
 
+from dualarm_sim.envs.core import PolicyTerms
 from dualarm_sim.experiments.evaluation import EvalSettings, evaluate
 from dualarm_sim.task.planner import PlannerPolicy
 from hardware.deploy.log import DeployLog
@@ -33,7 +34,7 @@ def _deployed(cell, path, arch, hidden):
                 cell,
                 PlannerPolicy,
                 arch,
-                "raw",
+                PolicyTerms(),
                 tasks,
                 final_arms,
                 hardware=hardware,

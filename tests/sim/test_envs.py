@@ -145,6 +145,28 @@ def test_a_rule_makes_the_final_move_when_the_relative_yaw_matches():
     assert (info1["is_success"], info["is_success"]) == (False, True)
 
 
+def test_a_rule_with_a_margin_makes_the_final_move_only_that_far_inside_the_tolerance():
+    margin = math.radians(2.5)
+    env = HandoverAEnv(final_robot="left", final_margin=margin)
+    ws, tolerance = env.workspace, env.core.rules.tolerance
+    s, g, p = ws.mutual[10], only_region(ws, 0)[3], ws.mutual[50]
+    goal_theta = 0.7
+    goal_rel = wrap(goal_theta - ws.phi[0, g])
+    m = len(ws.mutual)
+    for off, final in ((math.radians(3.5), False), (math.radians(2.0), True)):
+        assert off < tolerance  # the margin-free rule would make the final move from every one of these
+        env.reset(options={"task": one_task(s, wrap(goal_rel + ws.phi[0, s] + off), g, goal_theta)})
+        _, reward, terminated, _, info = env.step(m + 50)  # the right arm to p, unless the rule moves first
+        assert (terminated, info["moves"]) == (final, 1)
+        assert info["outcome"] == ("cr" if final else "")
+        if not final:  # the policy's own hand-over was made instead
+            assert env.state.pos == p and reward == -1.0
+    with pytest.raises(ValueError, match="inside the cell's orientation tolerance"):
+        HandoverAEnv(final_margin=tolerance)
+    with pytest.raises(ValueError, match="architecture a's rule"):
+        BatchedHandoverEnv("b", 2, final_margin=margin)
+
+
 def test_a_goals_lie_only_in_the_final_arms_exclusive_space():
     for arm, name in ((0, "left"), (1, "right")):
         env = HandoverAEnv(final_robot=name)

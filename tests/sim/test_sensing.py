@@ -237,7 +237,7 @@ def test_a_policys_success_agrees_under_rendered_and_model_sensing(cell):
             None,
             cell,
             EvalSettings("physics", randomize=load_preset("wide"), closed_loop=True, sensing=mode, workers=2),
-            policy.encoding,
+            policy.terms,
         ).summary()["success_rate"]
         for mode in ("rendered", "model")
     }

@@ -18,7 +18,7 @@ def success(checkpoint, cell, noise, episodes=1000):
 
     policy = DQNPolicy(checkpoint, cell)
     settings = EvalSettings(noise=None if noise is None else load_noise_profile(noise))
-    return run_tasks(policy.for_env, "b", cell, HELD_OUT, episodes, settings, encoding=policy.encoding).summary()[
+    return run_tasks(policy.for_env, "b", cell, HELD_OUT, episodes, settings, terms=policy.terms).summary()[
         "success_rate"
     ]
 

@@ -169,7 +169,7 @@ def checkpoint(tmp_path_factory, cell):
 def test_checkpoint_round_trip_reproduces_the_actions(checkpoint, cell):
     out, agent = checkpoint
     policy = DQNPolicy(out / "policy.pt", cell)
-    env = HandoverAEnv("left", encoding=policy.encoding)
+    env = HandoverAEnv("left", **policy.terms.env_options())
     act = policy.for_env(env)
     for seed in range(30):
         obs, info = env.reset(seed=seed)
@@ -186,7 +186,7 @@ def test_a_policy_decides_without_torch_and_leaves_its_threads(checkpoint, cell)
     try:
         torch.set_num_threads(2)
         policy = DQNPolicy(out, cell)
-        env = HandoverAEnv("left", encoding=policy.encoding)
+        env = HandoverAEnv("left", **policy.terms.env_options())
         act = policy.for_env(env)
         act(*env.reset(seed=0))
         assert torch.get_num_threads() == 2  # a process that decides and then trains keeps its threads
@@ -291,6 +291,19 @@ def test_an_averaged_final_reward_for_architecture_a_is_a_config_error_saying_wh
     bad.write_text('arch = "a"\nexpected_final_reward = true\n')
     with pytest.raises(ConfigError, match="expected_final_reward.*architecture b"):
         load_hyperparams(bad)
+
+
+def test_a_final_move_margin_is_architecture_as_and_must_leave_part_of_the_tolerance(tmp_path, cell):
+    from training.run import RunSettings, hyperparams
+
+    for_b = tmp_path / "b.toml"
+    for_b.write_text('arch = "b"\nfinal_margin_deg = 2.0\n')
+    with pytest.raises(ConfigError, match="final_margin_deg.*architecture a's rule"):
+        load_hyperparams(for_b)
+    too_wide = tmp_path / "wide.toml"
+    too_wide.write_text('name = "wide"\narch = "a"\nfinal_margin_deg = 5.0\n')  # the whole 5-degree tolerance
+    with pytest.raises(DualarmError, match=r"wide's final_margin_deg must lie in \[0, 5\) deg"):
+        hyperparams(RunSettings(arch="a", hyperparams=too_wide), cell)
 
 
 def test_a_refused_request_earns_the_configured_reward_in_the_replay_architecture_a_only(tmp_path):
