@@ -18,7 +18,7 @@ def success(checkpoint, cell, noise, episodes=1000):
 
     policy = DQNPolicy(checkpoint, cell)
     settings = EvalSettings(noise=None if noise is None else load_noise_profile(noise))
-    return run_tasks(policy.for_env, "b", cell, HELD_OUT, episodes, settings, terms=policy.terms).summary()[
+    return run_tasks(policy.for_env, policy.arch, cell, HELD_OUT, episodes, settings, terms=policy.terms).summary()[
         "success_rate"
     ]
 
@@ -62,19 +62,22 @@ def test_train_deploy_mode_picks_the_noise_the_policy_will_meet():
     assert parser.parse_args(["train", "--arch", "b", "--randomize", "--deploy", "open-loop"]).deploy == "open-loop"
 
 
-def test_the_shipped_robust_policy_beats_plain_training_on_its_own_noise_and_keeps_the_clean_cell(cell):
-    # arch_b_randomized is what `dualarm train --arch b --randomize` makes (its policy.json's noise: the
-    # camera-guided profile); arch_b is the plain policy. Measured on 1000 held-out tasks: 6.6 points apart
-    # on that noise (73.2 % against 66.6 %); a randomized run no better than plain training fails here.
-    robust, plain = CHECKPOINTS / "arch_b_randomized", CHECKPOINTS / "arch_b"
+@pytest.mark.parametrize("arch", ["a", "b"])
+def test_the_shipped_robust_policy_beats_plain_training_on_its_own_noise_and_keeps_the_clean_cell(arch, cell):
+    # arch_<arch>_randomized is what `dualarm train --arch <arch> --randomize` makes (its policy.json's noise:
+    # the camera-guided profile); arch_<arch> is the plain policy. Measured on 1000 held-out tasks, that
+    # noise: b 73.2 % against 66.6 %, a 76.9 % against 70.4 %; a randomized run no better than plain
+    # training fails here.
+    robust, plain = CHECKPOINTS / f"arch_{arch}_randomized", CHECKPOINTS / f"arch_{arch}"
     noise = json.loads((robust / "policy.json").read_text())["noise"]["name"]
     assert success(robust, cell, noise) >= success(plain, cell, noise) + 0.03
     assert success(robust, cell, None, episodes=500) >= 0.99
 
 
 @pytest.mark.slow
-def test_the_recipe_beats_plain_training_on_its_noise_for_a_fresh_seed(tmp_path, cell):
-    proc = dualarm("train", "--arch", "b", "--randomize", "--seed", "7", "--out", "rob", "--json", cwd=tmp_path)
+@pytest.mark.parametrize("arch", ["a", "b"])
+def test_the_recipe_beats_plain_training_on_its_noise_for_a_fresh_seed(arch, tmp_path, cell):
+    proc = dualarm("train", "--arch", arch, "--randomize", "--seed", "7", "--out", "rob", "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     # Against its own first stage: the same seed's plain training, which the noise did not touch.
     assert (
