@@ -87,6 +87,14 @@ def show_part(s: Any, part: str, figures: Any) -> None:
         out.print("[yellow]no shipped policy checkpoints/arch_b; skipping its evaluation[/]")
     elif part == "arch_b_policy":
         out.print(evaluation_tables.evaluation("shipped arch_b (DQN)", figures[0], figures[1], "b"))
+    elif part == "robust":
+        out.print(
+            f"[bold]train --randomize[/] ({figures['episodes']} tasks, noise-free / {figures['noise']}): "
+            + ", ".join(
+                f"{name} {100 * r['clean']['success_rate']:.1f} / {100 * r['noise']['success_rate']:.1f} %"
+                for name, r in figures["runs"].items()
+            )
+        )
     elif part == "physics":
         for name, run_ in figures.items():
             out.print(evaluation_tables.evaluation(name, run_, figures["planner"] if name != "planner" else None, "b"))

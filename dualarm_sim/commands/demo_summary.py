@@ -14,7 +14,8 @@ def table(results: dict, s: Any) -> Table:
     out = Table(title="dualarm demo: what was measured and written")
     out.add_column("item")
     out.add_column("value", justify="right")
-    for row in _planning(results) + _physics(results, s) + _perception(results, s) + _deploy_and_files(results):
+    parts = _planning(results) + _robust(results) + _physics(results, s) + _perception(results, s)
+    for row in parts + _deploy_and_files(results):
         out.add_row(*row)
     return out
 
@@ -35,6 +36,18 @@ def _planning(results: dict) -> Rows:
             ("shipped arch_b DQN mean moves (planner)", f"{policy['mean_moves']:.2f} ({planner[1]['mean_moves']:.2f})")
         )
     return rows
+
+
+def _robust(results: dict) -> Rows:
+    """Each shipped policy noise-free and on the noise `train --randomize` trains for."""
+    robust = results["robust"]
+    return [
+        (
+            f"{name} success, noise-free / {robust['noise']} ({robust['episodes']} tasks)",
+            f"{100 * run['clean']['success_rate']:.1f} % / {100 * run['noise']['success_rate']:.1f} %",
+        )
+        for name, run in robust["runs"].items()
+    ]
 
 
 def _physics(results: dict, s: Any) -> Rows:

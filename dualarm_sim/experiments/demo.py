@@ -34,7 +34,9 @@ from dualarm_sim.progress import Progress, quiet
 from dualarm_sim.task.planner import DEFAULT_MAX_MOVES, PlannerPolicy
 
 CHECKPOINTS = CHECKPOINTS_DIR
-SHIPPED = ("arch_b", "arch_b_randomized")  # the policies the demo runs, when this checkout has them
+# The policies the demo runs, when this checkout has them: each architecture's plain and randomized pair.
+SHIPPED = ("arch_a", "arch_a_randomized", "arch_b", "arch_b_randomized")
+COMPARED = ("arch_b", "arch_b_randomized")  # the pair the closing `compare` runs in every env
 DEMO_PERTURB = 0.3  # the closed-loop check: a hand moves the block or the goal after 30 % of the steps
 DEMO_CAMERA_OFFSET_MM = (12.0, -8.0, 15.0)
 CAMERA_MARKS = 9
@@ -97,6 +99,7 @@ def run(
         "planner": planner,
         "arch_b_policy": _policy(config, s, policies.get("arch_b"), planner[1], progress, show),
         "physics": _physics(config, s, policies.get("arch_b"), progress, show),
+        "robust": _robust(config, s, policies, progress, show),
         "compare": _compare(config, s, policies, progress, show),
         "camera": _camera(config, out, calibrate_camera, show),
         "vision": _vision(config, s, out, progress, show),
@@ -154,6 +157,37 @@ def _physics(config: CellConfig, s: DemoSettings, policy: TrainedPolicy | None, 
     return {"check": check, "episodes": runs}
 
 
+def _robust(
+    config: CellConfig, s: DemoSettings, policies: Mapping[str, TrainedPolicy], progress: Progress, show: Show
+) -> dict:
+    """`train --randomize` at work: each architecture's plain policy and its randomized one on the planner's
+    tasks in the kinematic env, noise-free and on the camera-guided noise the randomized one trained for."""
+    from dualarm_sim.task.noise import CLOSED_LOOP_PROFILE, load_noise_profile
+
+    noise = load_noise_profile(CLOSED_LOOP_PROFILE)
+    runs = {
+        name: {
+            mode: run_tasks(
+                policies[name].for_env,
+                policies[name].arch,
+                config,
+                s.seed,
+                s.episodes,
+                EvalSettings(noise=profile),
+                policies[name].terms,
+                f"{name}, {mode}",
+                progress,
+            ).summary()
+            for mode, profile in (("clean", None), ("noise", noise))
+        }
+        for name in SHIPPED
+        if name in policies
+    }
+    figures = {"noise": noise.name, "episodes": s.episodes, "runs": runs}
+    show("robust", figures)
+    return figures
+
+
 def _compare(
     config: CellConfig, s: DemoSettings, policies: Mapping[str, TrainedPolicy], progress: Progress, show: Show
 ) -> dict:
@@ -172,7 +206,7 @@ def _compare(
             name: compare(
                 trained(policies[name], name), config, s.seed, s.compare_episodes, settings, progress=progress
             )[0]
-            for name in SHIPPED
+            for name in COMPARED
             if name in policies
         }
         show(

@@ -188,6 +188,12 @@ def test_demo_on_tiny_counts_measures_and_writes_what_it_says(tmp_path):
     assert out["workspace"]["mutual"] > 0 and all(s["success_rate"] == 1.0 for s in out["planner"])
     for loop in ("open loop", "closed loop"):
         assert set(out["compare"][f"arch_b, {loop}"]) >= {"kinematic", "physics_wide", "physics_perturbed"}
+    # Every shipped policy, plain and randomized, noise-free and on the noise the randomized ones trained for.
+    robust = out["robust"]["runs"]
+    assert set(robust) == {"arch_a", "arch_a_randomized", "arch_b", "arch_b_randomized"}
+    assert out["robust"]["noise"] == "wide_closed_loop"
+    assert all(run["clean"]["episodes"] == run["noise"]["episodes"] == 20 for run in robust.values())
+    assert any(run["noise"]["success_rate"] < run["clean"]["success_rate"] for run in robust.values())
     # The virtual camera was mounted 12, -8, 15 mm off; the demo's calibration finds it.
     assert out["camera"]["found_mm"] == pytest.approx(out["camera"]["offset_mm"], abs=1.5)
     assert (tmp_path / "d" / "camera.toml").is_file() and (tmp_path / "d" / "workspace.png").is_file()
