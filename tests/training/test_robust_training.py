@@ -5,7 +5,7 @@ import json
 import pytest
 from cli_process import dualarm
 
-from dualarm_sim.config import CHECKPOINTS_DIR
+from dualarm_sim.config import CHECKPOINTS_DIR, load_config
 from dualarm_sim.experiments.evaluation import EvalSettings, run_tasks
 from dualarm_sim.task.noise import load_noise_profile
 
@@ -50,6 +50,39 @@ def test_train_randomize_fine_tunes_its_own_plain_policy_on_the_deploy_modes_noi
     assert tuned["init"]["checkpoint"] == "rob-plain"
     report = json.loads(proc.stdout)
     assert report["plain"]["out"] == "rob-plain" and report["steps"] == 128
+
+
+@pytest.mark.physics
+def test_a_cell_identified_then_its_noise_fitted_trains_a_policy_for_that_cell_and_noise(tmp_path):
+    # What a user with a real cell runs (README, "a real cell"): identify it, fit the kinematic noise to
+    # physics on the identified files, train on that noise. Tiny counts: the chain, not the fit's quality.
+    steps = [
+        ["identify", "--virtual", "--preset", "wide", "--seed", "2", "--poses", "3", "--time-scale", "20"],
+        ["fit-noise", "--config", "id/cell.toml", "--preset", "id/preset.toml", "--moves", "20", "--closed-loop"],
+        ["train", "--cell", "id/cell.toml", "--arch", "b", "--randomize", "--noise", "id/noise.toml"],
+    ]
+    outs = (["--out", "id"], ["--out", "id/noise.toml"], ["--steps", "64", "--eval-episodes", "2", "--out", "rob"])
+    for argv, out in zip(steps, outs, strict=True):
+        proc = dualarm(*argv, *out, "--json", cwd=tmp_path)
+        assert proc.returncode == 0, (argv[0], proc.stderr)
+    identified = load_config(tmp_path / "id" / "cell.toml")
+    tuned = json.loads((tmp_path / "rob" / "policy.json").read_text())
+    assert tuned["cell_hash"] == identified.hash != load_config().hash
+    assert tuned["noise"]["hash"] == load_noise_profile(tmp_path / "id" / "noise.toml").hash
+    played = dualarm(
+        "eval",
+        "--cell",
+        "id/cell.toml",
+        "--policy",
+        "rob",
+        "--noise",
+        "id/noise.toml",
+        "--episodes",
+        "3",
+        "--json",
+        cwd=tmp_path,
+    )
+    assert played.returncode == 0 and json.loads(played.stdout)["episodes"] == 3, played.stderr
 
 
 def test_train_deploy_mode_picks_the_noise_the_policy_will_meet():
