@@ -75,7 +75,10 @@ def resolve(
     from dualarm_sim.task.planner import PLANNER_MARGIN, PlannerPolicy
 
     if margin_deg and spec != "planner":
-        raise DualarmError(f"--margin is the planner's (--policy planner), not {spec}'s")
+        raise DualarmError(
+            f"--margin is the planner's (--policy planner), not {spec}'s: a trained architecture-a policy keeps "
+            "the margin it was trained with (its policy.json's hyperparams.final_margin_deg)"
+        )
     if spec == "planner":
         try:  # here, not in the worker processes that build the policy
             check_margin(math.radians(margin_deg), config.task.orientation_tolerance, PLANNER_MARGIN)
@@ -112,5 +115,7 @@ def checkpoint_path(spec: str) -> Path:
 
 
 def trained(policy: TrainedPolicy, name: str, spec: str | None = None) -> Choice:
-    """A loaded (or just trained) policy as a playable one."""
-    return Choice(policy.for_env, policy.terms, policy.arch, name, name if spec is None else spec)
+    """A loaded (or just trained) policy as a playable one; its display name says its rule's margin, if any."""
+    margin = policy.terms.final_margin
+    shown = f"{name}, final-move margin {math.degrees(margin):.3g} deg" if margin else name
+    return Choice(policy.for_env, policy.terms, policy.arch, shown, name if spec is None else spec)

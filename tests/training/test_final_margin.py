@@ -73,3 +73,13 @@ def test_the_deploy_loop_builds_its_envs_with_the_checkpoints_margin(with_margin
             on_step=lambda env, *_: margins.append(env.unwrapped.core.rules.final_margin),
         )
     assert margins and margins == pytest.approx([math.radians(MARGIN_DEG)] * len(margins))
+
+
+def test_eval_says_which_margin_the_policy_played_by_and_refuses_another(with_margin, capsys, tmp_path):
+    from dualarm_sim import cli
+
+    out = str(tmp_path / "ev")
+    assert cli.main(["eval", "--policy", str(with_margin), "--episodes", "5", "--json", "--out", out]) == 0
+    assert json.loads(capsys.readouterr().out)["final_margin_deg"] == MARGIN_DEG
+    assert cli.main(["eval", "--policy", str(with_margin), "--episodes", "5", "--margin", "1"]) == 2
+    assert "keeps the margin it was trained with" in capsys.readouterr().err
