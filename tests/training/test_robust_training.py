@@ -112,9 +112,11 @@ def test_the_shipped_robust_policy_beats_plain_training_on_its_own_noise_and_kee
 def test_the_recipe_beats_plain_training_on_its_noise_for_a_fresh_seed(arch, tmp_path, cell):
     proc = dualarm("train", "--arch", arch, "--randomize", "--seed", "7", "--out", "rob", "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    # Against its own first stage: the same seed's plain training, which the noise did not touch.
+    # Against its own first stage: the same seed's plain training, which the noise did not touch. On 3000
+    # tasks a paired difference's standard error is about 0.9 points (1.6 on 1000), so the 3 asked are more
+    # than three of them. Measured: b 73.6 % against 69.6 %, a 78.1 % against 70.4 % (docs/results.md 4).
     assert (
-        success(tmp_path / "rob", cell, "wide_closed_loop")
-        >= success(tmp_path / "rob-plain", cell, "wide_closed_loop") + 0.03
+        success(tmp_path / "rob", cell, "wide_closed_loop", episodes=3000)
+        >= success(tmp_path / "rob-plain", cell, "wide_closed_loop", episodes=3000) + 0.03
     )
     assert success(tmp_path / "rob", cell, None) >= 0.99
