@@ -12,6 +12,7 @@ position is a grid point.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,10 @@ class PolicyTerms:
 
     encoding: str = "raw"
     final_margin: float = 0.0
+
+    @property
+    def final_margin_deg(self) -> float:
+        return math.degrees(self.final_margin)
 
     def env_options(self) -> dict[str, Any]:
         """An env constructor's keywords; the margin only where there is one (b's envs take none)."""

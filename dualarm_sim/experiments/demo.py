@@ -165,23 +165,16 @@ def _robust(
     from dualarm_sim.task.noise import CLOSED_LOOP_PROFILE, load_noise_profile
 
     noise = load_noise_profile(CLOSED_LOOP_PROFILE)
+    modes = {"clean": EvalSettings(), "noise": EvalSettings(noise=noise)}
     runs = {
         name: {
             mode: run_tasks(
-                policies[name].for_env,
-                policies[name].arch,
-                config,
-                s.seed,
-                s.episodes,
-                EvalSettings(noise=profile),
-                policies[name].terms,
-                f"{name}, {mode}",
-                progress,
+                policy.for_env, policy.arch, config, s.seed, s.episodes, on, policy.terms, f"{name}, {mode}", progress
             ).summary()
-            for mode, profile in (("clean", None), ("noise", noise))
+            for mode, on in modes.items()
         }
-        for name in SHIPPED
-        if name in policies
+        for name, policy in policies.items()
+        if name in SHIPPED
     }
     figures = {"noise": noise.name, "episodes": s.episodes, "runs": runs}
     show("robust", figures)

@@ -116,6 +116,6 @@ def checkpoint_path(spec: str) -> Path:
 
 def trained(policy: TrainedPolicy, name: str, spec: str | None = None) -> Choice:
     """A loaded (or just trained) policy as a playable one; its display name says its rule's margin, if any."""
-    margin = policy.terms.final_margin
-    shown = f"{name}, final-move margin {math.degrees(margin):.3g} deg" if margin else name
+    margin = policy.terms.final_margin_deg
+    shown = f"{name}, final-move margin {margin:.3g} deg" if margin else name
     return Choice(policy.for_env, policy.terms, policy.arch, shown, name if spec is None else spec)

@@ -8,7 +8,6 @@ plots; `record` plays it into a Rerun file (`open_recording`); `planner_statisti
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -170,7 +169,7 @@ def _what_ran(policy: Choice, seed: int, settings: EvalSettings) -> dict:
     return {
         "arch": policy.arch,
         "policy": policy.spec,
-        "final_margin_deg": round(math.degrees(policy.terms.final_margin), 6),  # architecture a's rule; 0: the paper's
+        "final_margin_deg": round(policy.terms.final_margin_deg, 6),  # architecture a's rule; 0: the paper's
         "seed": seed,
         "env": settings.env,
         "perturb": settings.perturb,
