@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dualarm_sim.envs.core import HandoverCore
+from dualarm_sim.envs.core import HandoverCore, Measurement
 from dualarm_sim.task.dynamics import decode_action
 from dualarm_sim.task.kinematics import wrap
 from dualarm_sim.task.noise import Draw, calmed, draw, is_calm
@@ -160,8 +160,9 @@ class EpisodeCollector:
         The average is what Q-learning converges to anyway, so the optimum is the same."""
         goal_idx, goal_theta, _ = goal
         assert final.offset is not None  # the stochastic mode's steps carry it
+        seen = self._measured((final.pos, final.theta, final.arm, final.offset), final.seen)
         reward = self.core.expected_final_reward(
-            final.pos, final.theta, goal_idx, goal_theta, final.action, final.offset
+            final.pos, final.theta, goal_idx, goal_theta, final.action, final.offset, seen
         )
         return final._replace(reward=float(reward))
 
@@ -176,8 +177,16 @@ class EpisodeCollector:
         actions = [s.action for s in episode]
         # The state after the last step: replay the episode as it was.
         goal_idx, goal_theta, goal_rel = goal
+        seen_by = [s.seen for s in episode] + [episode[-1].draw]  # the draw each state was observed with
         last, offset = c.step(
-            *states[-1][:3], goal_idx, goal_theta, goal_rel, actions[-1], states[-1][3], episode[-1].draw
+            *states[-1][:3],
+            goal_idx,
+            goal_theta,
+            goal_rel,
+            actions[-1],
+            states[-1][3],
+            episode[-1].draw,
+            self._measured(states[-1], seen_by[-2]),
         )
         states.append((int(last.pos), float(last.theta), int(last.arm), offset))
         moved = [k for k, s in enumerate(episode) if s.moved]
@@ -186,7 +195,7 @@ class EpisodeCollector:
                 return None
             k = moved[self._rng.integers(len(moved))]
             if c.stochastic:  # its steps carry their draws
-                pos_k, theta_k = self._sent_to(states[k], goal, actions[k], episode[k].draw)  # type: ignore[arg-type]
+                pos_k, theta_k = self._sent_to(states[k], goal, actions[k], episode[k])
             else:
                 pos_k, theta_k = states[k + 1][:2]
             mover, _, _ = decode_action(ws, actions[k])
@@ -194,13 +203,15 @@ class EpisodeCollector:
             new_actions = actions[:k] + [2 * len(ws.mutual) + int(mover)]
             new_goal = (int(pos_k), float(theta_k), 0.0)
         else:
+            # The goal the rule would see reached at state j: the final arm's relative yaw as it was seen there.
             f = c.final_arm
-            sites = [c.site(s[0], s[3]) for s in states]
+            seen = [self._measured(state, by) for state, by in zip(states, seen_by, strict=True)]
+            sites = [c.site(state[0]) if m[2] is None else m[2] for state, m in zip(states, seen, strict=True)]
             ready_at = [j for j in range(1, len(states)) if sites[j].reach[f]]
             if not ready_at:
                 return None
             j = ready_at[self._rng.integers(len(ready_at))]
-            new_goal = (goal_idx, goal_theta, float(wrap(states[j][1] - sites[j].phi[f])))
+            new_goal = (goal_idx, goal_theta, float(wrap(seen[j][1] - sites[j].phi[f])))
             new_actions = actions[:j] + [0]  # the rule makes the final move from state j
         draws = [(s.seen, s.draw) for s in episode]
         if c.stochastic:  # a's final move from the last state was never made: it meets fresh noise (none: calm)
@@ -208,7 +219,12 @@ class EpisodeCollector:
             draws.append((episode[-1].draw, calmed(fresh, True) if _calm(episode[-1]) else fresh))
         return (*self._replay(states[0], new_actions, new_goal, draws), new_goal)
 
-    def _sent_to(self, state: tuple, goal: tuple, action: int, step_draw: Draw) -> tuple[int, float]:
+    def _measured(self, state: tuple, by: Draw | None) -> Measurement:
+        """What the camera saw of the block in `state` (pos, theta, arm, offset), measured with draw `by`."""
+        pos, theta, _, offset = state
+        return self.core.measure(pos, theta, offset, by)
+
+    def _sent_to(self, state: tuple, goal: tuple, action: int, step: Step) -> tuple[int, float]:
         """(grid point, yaw) a noisy move was sent to: where it would have put the block without a
         placement error or a missed grasp.
 
@@ -216,10 +232,12 @@ class EpisodeCollector:
         a goal the replayed final move always hits, whatever its error, so the policy would learn that
         a final move several degrees off still succeeds; towards the commanded pose it succeeds only
         when its own draw keeps the yaw within the tolerance, as in the env."""
-        calm = step_draw._replace(place_yaw=np.zeros_like(step_draw.place_yaw), miss=np.ones_like(step_draw.miss))
+        assert step.draw is not None  # the stochastic mode's steps carry their draws
+        calm = step.draw._replace(place_yaw=np.zeros_like(step.draw.place_yaw), miss=np.ones_like(step.draw.miss))
         pos, theta, arm, offset = state
         goal_idx, goal_theta, goal_rel = goal
-        tr, _ = self.core.step(pos, theta, arm, goal_idx, goal_theta, goal_rel, action, offset, calm)
+        seen = self._measured(state, step.seen)
+        tr, _ = self.core.step(pos, theta, arm, goal_idx, goal_theta, goal_rel, action, offset, calm, seen)
         return int(tr.pos), float(tr.theta)
 
     def _replay(self, start: tuple, actions: list[int], goal: tuple, draws: list) -> tuple[list[Step], bool]:
@@ -228,16 +246,18 @@ class EpisodeCollector:
         goal_idx, goal_theta, goal_rel = goal
         pos, theta, arm, offset = start
         episode, terminated = [], False
-        obs = c.observe(pos, theta, arm, goal_idx, goal_theta, goal_rel, offset, draws[0][0] if c.stochastic else None)
+        seen = self._measured(start, draws[0][0] if c.stochastic else None)
+        obs = c.encode(pos, seen, arm, goal_idx, goal_theta, goal_rel)
         for t, action in enumerate(actions):
             # A step's observation is the one its predecessor's move was measured with (`seen` of step t is
             # the draw of step t - 1), so each state is observed once.
-            seen, step_draw = draws[t] if c.stochastic else (None, None)
-            tr, new_offset = c.step(pos, theta, arm, goal_idx, goal_theta, goal_rel, action, offset, step_draw)
+            seen_by, step_draw = draws[t] if c.stochastic else (None, None)
+            tr, new_offset = c.step(pos, theta, arm, goal_idx, goal_theta, goal_rel, action, offset, step_draw, seen)
             before = (pos, theta, arm)
-            noisy = {} if offset is None else {"offset": offset, "seen": seen, "draw": step_draw}
+            noisy = {} if offset is None else {"offset": offset, "seen": seen_by, "draw": step_draw}
             pos, theta, arm, offset = int(tr.pos), float(tr.theta), int(tr.arm), new_offset
-            next_obs = c.observe(pos, theta, arm, goal_idx, goal_theta, goal_rel, offset, step_draw)
+            seen = self._measured((pos, theta, arm, offset), step_draw)
+            next_obs = c.encode(pos, seen, arm, goal_idx, goal_theta, goal_rel)
             reward = float(self.shaped(np.asarray(tr.reward), np.asarray(tr.moved), np.asarray(tr.terminated)))
             episode.append(
                 Step(
@@ -245,7 +265,7 @@ class EpisodeCollector:
                     action,
                     reward,
                     next_obs,
-                    c.action_mask(pos, goal_idx, offset),
+                    c.seen_mask(pos, goal_idx, seen),
                     *before,
                     bool(tr.moved),
                     **noisy,

@@ -222,7 +222,7 @@ def _act_and_record(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
     """One epsilon-greedy step of every env, its transitions recorded; the step's results, rewards shaped."""
     actions = agent.act(obs, infos["action_mask"], eps, rng, allowed)
-    states, seen = env.state_arrays(), env.last_draw
+    states, seen = env.state_arrays(), env.seen_draw
     next_obs, rewards, terminated, truncated, infos = env.step(actions)
     rewards = collector.shaped(rewards, infos["moved"], terminated)
     collector.record(

@@ -4,14 +4,16 @@ The same `HandoverCore` as the single env, on arrays. Finished tasks are
 reset in the same step (Gymnasium's SAME_STEP autoreset): the returned
 observation is the new task's first one, and `infos["final_obs"]` holds the
 observation each task ended with (equal to the returned one for tasks that
-go on); a task no action can leave (stochastic mode: the block landed where no arm
+go on); a task no action can leave (stochastic mode: the block was seen where no arm
 reaches it) ends as `nf`, as in the single env. `infos` holds arrays: `outcome` (codes into `dynamics.OUTCOMES`),
 `orientation_error` and `moves` (for finished tasks: of the episode that just
 ended), `moved`, `action_mask` (N, n_actions) of the returned states, and
 `final_action_mask` of the states each task ended the step in.
 
 With `noise` the envs run in the stochastic mode (see `handover`); the draw
-each step used is `last_draw`, so a recorder can replay the step exactly.
+each step used is `last_draw`, so a recorder can replay the step exactly, and
+`seen_draw` the one each task's current observation was measured with (the
+step's, but for a fresh start looked at again: `HandoverCore.first_look`).
 `calm_share` of the tasks (drawn as each starts) meet no noise at all: a policy
 fine-tuned on noise alone never sees a block exactly on its grid point, which is
 where a noise-free cell leaves it.
@@ -89,14 +91,14 @@ class BatchedHandoverEnv(VectorEnv):
         self.tasks = Tasks(*(np.array(getattr(tasks, f)) for f in ("start", "theta", "goal", "goal_theta")))
         self._begin(np.ones(self.num_envs, dtype=bool))
         self.last_draw = self._new_draw()
-        obs = self._observe()
+        obs = self._first_look(np.ones(self.num_envs, dtype=bool))
         return obs, self._infos(
             np.zeros(self.num_envs, np.int8),
             self._error(),
             self._moves.copy(),
             np.zeros(self.num_envs, bool),
             obs.copy(),
-            self.core.action_mask(self._pos, self.tasks.goal, self._offset),
+            self._mask(),
         )
 
     def _new_draw(self) -> noise.Draw | None:
@@ -158,36 +160,54 @@ class BatchedHandoverEnv(VectorEnv):
             actions,
             self._offset,
             self.last_draw,
+            self._seen,
         )
         self._pos, self._theta, self._arm, self._offset = tr.pos, tr.theta, tr.arm, offset
         self._steps += 1
         self._moves += tr.moved
         terminated = tr.terminated
-        final_mask = c.action_mask(self._pos, t.goal, self._offset)
+        final_obs = self._observe(self.last_draw)
+        final_mask = self._mask()
         truncated = ~terminated & (self._steps >= c.rules.max_steps) | c.stranded(terminated, final_mask)
         outcome = np.where(truncated, dynamics.NF, tr.outcome).astype(np.int8)
-        final_obs = self._observe()
         error = self._error()
         moves = self._moves.copy()
-        mask = final_mask.copy()
+        obs, mask = final_obs, final_mask
         done = terminated | truncated
         if done.any():
             fresh = self._draw(int(done.sum()))
             for f in ("start", "theta", "goal", "goal_theta"):
                 getattr(t, f)[done] = getattr(fresh, f)
             self._begin(done)
-            mask[done] = self.core.action_mask(
-                self._pos[done], t.goal[done], None if self._offset is None else self._offset[done]
-            )
+            obs = self._first_look(done)
+            mask = self._mask()
         infos = self._infos(outcome, error, moves, tr.moved, final_obs, mask)
         infos["final_action_mask"] = final_mask
-        return self._observe(), tr.reward.astype(np.float32), terminated, truncated, infos
+        return obs, tr.reward.astype(np.float32), terminated, truncated, infos
 
-    def _observe(self) -> np.ndarray:
+    def _observe(self, seen_draw: noise.Draw | None) -> np.ndarray:
+        """Every task's observation, measured with `seen_draw`, and its measurement kept: the next step is
+        decided on it."""
         t = self.tasks
-        return self.core.observe(
-            self._pos, self._theta, self._arm, t.goal, t.goal_theta, self._goal_rel, self._offset, self.last_draw
-        )
+        self.seen_draw = seen_draw
+        self._seen = self.core.measure(self._pos, self._theta, self._offset, seen_draw)
+        return self.core.encode(self._pos, self._seen, self._arm, t.goal, t.goal_theta, self._goal_rel)
+
+    def _first_look(self, fresh: np.ndarray) -> np.ndarray:
+        """The observations, the `fresh` tasks' starts looked at until seen within an arm's reach."""
+        obs = self._observe(self.last_draw)
+        if self.core.stochastic:
+            assert self.last_draw is not None  # the stochastic mode draws every step
+            seen_draw = self.core.first_look(
+                self._pos, self._theta, self.tasks.goal, self._offset, self.last_draw, fresh, self._new_draw
+            )
+            if seen_draw is not self.last_draw:
+                obs = self._observe(seen_draw)
+        return obs
+
+    def _mask(self) -> np.ndarray:
+        """The moves each task's controller can ask for, from where it saw the block (`_observe`'s)."""
+        return self.core.seen_mask(self._pos, self.tasks.goal, self._seen)
 
     def _error(self) -> np.ndarray:
         return self.core.orientation_error(self._pos, self._theta, self.tasks.goal_theta, self._goal_rel, self._offset)

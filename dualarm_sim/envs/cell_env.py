@@ -103,7 +103,7 @@ class CellEnv(HandoverEnv):
         if truth is not None:
             self._offset, self._theta = truth[0] - self.core.ws.points[self._pos], truth[1]
         self._last, self._block_seen, self._looked, self._at_goal = None, False, False, False
-        self._seen: tuple[np.ndarray, float, dynamics.Site] | None = None  # (xy, yaw, site) last seen
+        self._seen = None  # (xy, yaw, site) last seen
         self._expected: Pose | None = None
         self._belief = None
         self._read_goal(place=True)
@@ -178,21 +178,10 @@ class CellEnv(HandoverEnv):
 
     # -- what the controller knows ---------------------------------------------------------------
 
-    def measured(self) -> tuple[np.ndarray, float, dynamics.Site] | None:  # type: ignore[override]  # None: not yet
-        """(xy, yaw, site) the last observation was made of."""
-        return self._seen
-
     def believed_goal(self) -> tuple[int, float, float]:
         """The goal the controller read off the goal card (the typed one where it reads none)."""
         assert self._belief is not None  # every reset reads it, or stops
         return self._belief
-
-    def action_masks(self) -> np.ndarray:
-        """The moves the controller can ask for: from where it saw the block, to the goal it read."""
-        self._require_episode("action_masks()")
-        assert self._seen is not None  # every reset and step observes before it reports
-        xy = self._seen[0]
-        return self.core.action_mask(self._pos, self.believed_goal()[0], xy - self.core.ws.points[self._pos]).copy()
 
     def _observe(self) -> np.ndarray:
         # One look per state (the transition's, when it looked); a block not seen is the senses' VisionError.
@@ -236,6 +225,7 @@ class CellEnv(HandoverEnv):
         c, ws = self.core, self.core.ws
         assert self._seen is not None  # set by the first observation
         xy, yaw, site = self._seen  # the controller decides on what it saw
+        assert site is not None  # a look lies off the grid
         goal, goal_theta, goal_rel = self.believed_goal()
         move = c.move(self._pos, yaw, goal, goal_rel, action, site)
         result = None
@@ -267,7 +257,7 @@ class CellEnv(HandoverEnv):
         offset = after_xy - ws.points[int(tr.pos)]
         placement_error = float(np.linalg.norm(after_xy - result.place_xy))
         self._at_goal = bool(np.linalg.norm(after_xy - ws.points[self._goal]) <= ws.spacing)
-        outcome = c.settled_outcome(tr, self._goal, offset, placement_error, self._fallen(result))
+        outcome = c.settled_outcome(tr, placement_error, self._fallen(result))
         if outcome == dynamics.CR and after is not None:
             outcome = self._scored(after)
         return tr, outcome, offset

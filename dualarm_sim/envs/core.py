@@ -8,11 +8,16 @@ the grid: its state adds an `offset` (..., 2) from the grid point `pos` it was
 placed at, each step takes a `noise.Draw`, and the observation is the
 camera's noisy measurement. Without one, offsets and draws are None and every
 position is a grid point.
+
+Every decision is made on that measurement (`Measurement`), as on the physics
+and the real cell: which moves are feasible, architecture a's rule, where the
+gripper goes. The truth only moves the block and scores the episode.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,11 +33,17 @@ from dualarm_sim.task.noise import Draw, NoiseProfile, load_noise_profile
 from dualarm_sim.task.workspace import Workspace, reach_map, workspace_for
 
 ARCHS = ("a", "b")
+# Looks at a fresh start before the env leaves it seen out of reach (a point of M' is seen out of it at
+# most about half the time, with the profiles' 0.7 mm sensor noise; 20 looks all failing is 1e-7).
+FIRST_LOOKS = 20
 
 
 # What the envs take for a cell and a noise profile: the object, a TOML file's path, or None (cell.toml; no noise).
 ConfigSource = CellConfig | str | Path | None
 NoiseSource = NoiseProfile | str | Path | None
+
+# What the camera saw of the block: (xy, yaw, site); the site is None for a block on its grid point, seen exactly.
+Measurement = tuple[np.ndarray, Any, dynamics.Site | None]
 
 
 def resolve_config(config: ConfigSource) -> CellConfig:
@@ -149,24 +160,32 @@ class HandoverCore:
         action: Index,
         offset: Any = None,
         draw: Draw | None = None,
+        seen: Measurement | None = None,
     ) -> tuple[dynamics.Transition, np.ndarray | None]:
-        """One move; with a noise profile, `draw` sets where the block lands. Returns the new offset too."""
-        site, yaw_error, offset_before = None, None, offset
-        if self.stochastic:
-            noise, drawn = self.noise, draw
-            assert noise is not None and drawn is not None  # the stochastic mode draws each move
-            site = self.site(pos, offset)
-
-            def yaw_error(mover: Any, turn: Any) -> Any:  # the draw's, at this move's sigma
-                return noise.placement_std(mover, turn, drawn.tail)[1] * drawn.place_yaw
-
-        tr = self.apply(pos, theta, arm, goal, goal_theta, goal_rel, action, site, yaw_error)
+        """One move. With a noise profile it is decided on `seen` (what the observation was made of,
+        `measure`'s) and made where the block truly lies, and `draw` sets where it lands. Returns the
+        new offset too."""
         if not self.stochastic:
-            return tr, None
-        assert self.noise is not None and draw is not None
-        landed = self.noise.placement_std(tr.arm, 0.0)[0][..., None] * draw.place_xy
+            return self.apply(pos, theta, arm, goal, goal_theta, goal_rel, action), None
+        noise, drawn = self.noise, draw
+        assert noise is not None and drawn is not None and seen is not None  # the stochastic mode's
+        _, seen_theta, site = seen
+        assert site is not None  # the stochastic mode's measurements lie off the grid
+        true_phi = self.site(pos, offset).phi
+
+        def yaw_error(mover: Any, turn: Any) -> Any:
+            # The rules carry the yaw it saw by the turn it saw; the block turns from its true yaw by its
+            # true turn, off by the draw's placement error at that turn's sigma.
+            true_turn = wrap(turn + dynamics.for_arm(site.phi - true_phi, mover))
+            error = noise.placement_std(mover, true_turn, drawn.tail)[1] * drawn.place_yaw
+            return wrap(theta - seen_theta + true_turn - turn) + error
+
+        tr = self.apply(pos, seen_theta, arm, goal, goal_theta, goal_rel, action, site, yaw_error)
+        tr = tr._replace(theta=dynamics.select(tr.moved, tr.theta, theta))  # a refused move turns nothing
+        landed = noise.placement_std(tr.arm, 0.0)[0][..., None] * drawn.place_xy
+        offset_before = offset
         offset = np.where(np.asarray(tr.moved)[..., None], landed, offset)
-        missed = np.asarray(tr.moved) & (draw.miss < self.noise.miss_probability(tr.arm))
+        missed = np.asarray(tr.moved) & (drawn.miss < noise.miss_probability(tr.arm))
         if not missed.any():
             return tr, offset
         return self._missed(tr, missed, pos, theta, offset, offset_before)
@@ -195,17 +214,24 @@ class HandoverCore:
         return tr, np.where(np.asarray(missed)[..., None], offset_before, offset)
 
     def expected_final_reward(
-        self, pos: int, theta: float, goal: int, goal_theta: float, action: int, offset: np.ndarray
+        self,
+        pos: int,
+        theta: float,
+        goal: int,
+        goal_theta: float,
+        action: int,
+        offset: np.ndarray,
+        seen: Measurement,
     ) -> float:
-        """Architecture b's reward for the final move `action` from this true state (one task, the
-        stochastic mode), averaged over the profile's placement noise instead of drawn from it."""
-        assert self.noise is not None  # the stochastic mode's
-        r, site = self.rules, self.site(pos, offset)
-        arm, _, _, feasible = dynamics.move_b(self.ws, pos, action, goal, site)
+        """Architecture b's reward for the final move `action`, decided on `seen`, from this true state
+        (one task, the stochastic mode), averaged over the profile's placement noise instead of drawn from it."""
+        assert self.noise is not None and seen[2] is not None  # the stochastic mode's
+        r, true_site = self.rules, self.site(pos, offset)
+        arm, _, _, feasible = dynamics.move_b(self.ws, pos, action, goal, seen[2])
         if not feasible:
             return r.infeasible_reward
-        turn = float(dynamics.base_turn(self.ws, arm, pos, goal, site))
-        residual = float(wrap(dynamics.carry(self.ws, arm, pos, goal, theta, site) - goal_theta, r.period))
+        turn = float(dynamics.base_turn(self.ws, arm, pos, goal, true_site))
+        residual = float(wrap(dynamics.carry(self.ws, arm, pos, goal, theta, true_site) - goal_theta, r.period))
         hit, outside = self.noise.yaw_outcome(int(arm), turn, residual, r.tolerance)
         placed = r.success_reward * hit - r.orientation_cost * outside
         missed = float(self.noise.miss_probability(arm))
@@ -242,7 +268,7 @@ class HandoverCore:
 
     def measure(
         self, pos: Index, theta: Value, offset: np.ndarray | None = None, draw: Draw | None = None
-    ) -> tuple[np.ndarray, Any, dynamics.Site | None]:
+    ) -> Measurement:
         """What the camera sees: (xy, yaw, site) of the block, with the profile's sensor noise.
 
         On its grid point (offset None) the site is None, the grid's own."""
@@ -259,25 +285,40 @@ class HandoverCore:
             self.site(pos, seen),
         )
 
-    def observe(
+    def first_look(
         self,
         pos: Index,
         theta: Value,
-        arm: Index,
         goal: Index,
-        goal_theta: Value,
-        goal_rel: Value,
-        offset: np.ndarray | None = None,
-        draw: Draw | None = None,
-    ) -> np.ndarray:
-        return self.encode(pos, self.measure(pos, theta, offset, draw), arm, goal, goal_theta, goal_rel)
+        offset: Any,
+        draw: Draw,
+        fresh: Any,
+        new_draw: Callable[[], Draw | None],
+    ) -> Draw:
+        """The draw the `fresh` starts are observed with: `draw`, the sensing of a start it sees where no
+        arm reaches drawn again (from `new_draw`) until it is seen within reach.
+
+        A start is a point of M', and `deploy`, which will not start from a block it sees out of reach,
+        asks for it to be put back; here it is put back where it was and the camera looks again."""
+        for _ in range(FIRST_LOOKS):
+            seen = self.measure(pos, theta, offset, draw)
+            again = np.asarray(fresh) & ~self.seen_mask(pos, goal, seen).any(axis=-1)
+            if not again.any():
+                break
+            d = new_draw()
+            assert d is not None  # the stochastic mode draws
+            draw = draw._replace(
+                sense_xy=np.where(again[..., None], d.sense_xy, draw.sense_xy),
+                sense_yaw=np.where(again, d.sense_yaw, draw.sense_yaw),
+            )
+        return draw
 
     def encode(
-        self, pos: Index, measured: tuple, arm: Index, goal: Index, goal_theta: Value, goal_rel: Value
+        self, pos: Index, measured: Measurement, arm: Index, goal: Index, goal_theta: Value, goal_rel: Value
     ) -> np.ndarray:
         """The observation of a measurement (xy, yaw, site) of the block placed at grid point `pos`."""
         xy, seen_theta, site = measured
-        if site is None and self.encoder.encoding == "relative":
+        if site is None:
             site = dynamics.at_points(self.ws, pos)
         if self.arch == "a":
             return self.encoder.encode_a(xy, site, seen_theta, goal_rel, arm)
@@ -293,14 +334,12 @@ class HandoverCore:
             return angle_error(theta - phi, goal_rel, self.rules.period)
         return angle_error(theta, goal_theta, self.rules.period)
 
-    def settled_outcome(
-        self, tr: dynamics.Transition, goal: Index, offset: np.ndarray, placement_error: float, fallen: bool = False
-    ) -> int:
+    def settled_outcome(self, tr: dynamics.Transition, placement_error: float, fallen: bool = False) -> int:
         """The outcome of a move a real (or simulated) cell made, from where the block settled: `nf` for a
-        block on its side or, before the final move, where no arm reaches it; `crwa` for a final move that
-        put it down more than one grid spacing (m, `placement_error`) from the goal; else the rules' own.
-        A goal at the edge of M' is reached even when the block lies a millimetre past any arm's reach."""
-        if fallen or self.stranded(tr.terminated, self.action_mask(int(tr.pos), goal, offset)):
+        block on its side; `crwa` for a final move that put it down more than one grid spacing (m,
+        `placement_error`) from the goal; else the rules' own. (A block seen where no arm reaches it ends
+        the episode as the env looks at it, `stranded`.)"""
+        if fallen:
             return dynamics.NF
         if tr.terminated and int(tr.outcome) == dynamics.CR and placement_error > self.ws.spacing:
             return dynamics.CRWA
@@ -308,10 +347,10 @@ class HandoverCore:
 
     @staticmethod
     def stranded(terminated: Any, mask: np.ndarray) -> Any:
-        """Running states no action leaves, from their masks: the block lies (off the grid, in the stochastic
-        mode) where no arm reaches it. Every env ends them as `nf`, the physics env's outcome for them."""
+        """Running states no action leaves, from their masks: the block was seen (off the grid, in the
+        stochastic mode) where no arm reaches it. Every env ends them as `nf`, the physics env's outcome for them."""
         return ~np.asarray(terminated, bool) & ~np.asarray(mask).any(axis=-1)
 
-    def action_mask(self, pos: Index, goal: Index, offset: np.ndarray | None = None) -> np.ndarray:
-        site = None if offset is None else self.site(pos, offset)
-        return dynamics.feasible_actions(self.ws, self.arch, pos, goal, site)
+    def seen_mask(self, pos: Index, goal: Index, seen: Measurement) -> np.ndarray:
+        """The moves a controller can ask for: from where it saw the block (`measure`'s), to `goal`."""
+        return dynamics.feasible_actions(self.ws, self.arch, pos, goal, seen[2])

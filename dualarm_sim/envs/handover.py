@@ -16,9 +16,10 @@ Every step is one move (or a refused request that moves nothing). `info`:
 `noise=PROFILE` (a `NoiseProfile`, a file, or a name in assets/noise/) turns
 on the stochastic mode: placements land off the grid point with a yaw error,
 the next pick is where the block really lies, and the observation is a noisy
-measurement; `info` then adds `block_xy` (m), the block's true position. A block
-that lands where no arm reaches it ends the episode (`nf`, truncated), as the
-physics env ends it.
+measurement, which every decision is made on: the action mask, architecture a's
+rule, where the gripper goes. `info` then adds `block_xy` (m), the block's true
+position. A block seen where no arm reaches it ends the episode (`nf`,
+truncated), as the physics env ends it.
 
 The Gymnasium conventions other libraries look for: `info["is_success"]`
 (the episode ended with the block at the goal pose: outcome cr), the
@@ -39,7 +40,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from dualarm_sim.envs.core import ConfigSource, HandoverCore, NoiseSource
+from dualarm_sim.envs.core import ConfigSource, HandoverCore, Measurement, NoiseSource
 from dualarm_sim.envs.tasks import sample_tasks
 from dualarm_sim.errors import ActionError, DualarmError, ResetNeededError
 from dualarm_sim.task import dynamics, noise
@@ -47,7 +48,7 @@ from dualarm_sim.task.workspace import Workspace
 
 if TYPE_CHECKING:
     from dualarm_sim.envs.top_view import TopView, Window
-    from dualarm_sim.task.dynamics import Site
+
 
 RENDER_MODES = ("rgb_array", "human")
 
@@ -110,6 +111,7 @@ class HandoverEnv(gym.Env):
         self._view: TopView | None = None  # made at the first frame
         self._window: Window | None = None
         self._done: bool | None = None  # None before the first reset
+        self._seen: Measurement | None = None  # what the last observation was made of
 
     @property
     def workspace(self) -> Workspace:
@@ -144,6 +146,10 @@ class HandoverEnv(gym.Env):
         self._arm, self._steps, self._moves, self._done = dynamics.NO_ARM, 0, 0, False
         self._offset = np.zeros(2) if self.core.stochastic else None
         self._draw = self._new_draw()
+        if self._draw is not None:  # the stochastic mode: the start is looked at until seen within reach
+            self._draw = self.core.first_look(
+                self._pos, self._theta, self._goal, self._offset, self._draw, True, self._new_draw
+            )
         self._begin()
         obs, info = self._observe(), self._info(dynamics.RUNNING, True)
         if self.render_mode == "human":
@@ -165,10 +171,12 @@ class HandoverEnv(gym.Env):
         self._steps += 1
         self._moves += bool(tr.moved)
         terminated = bool(tr.terminated)
-        truncated = not terminated and (self._steps >= self.core.rules.max_steps or outcome == dynamics.NF)
+        obs = self._observe()
+        stranded = bool(self.core.stranded(terminated, self.action_masks()))  # seen where no arm reaches
+        truncated = not terminated and (self._steps >= self.core.rules.max_steps or outcome == dynamics.NF or stranded)
         outcome = dynamics.NF if truncated else outcome
         self._done = terminated or truncated
-        obs, info = self._observe(), self._info(outcome, bool(tr.moved))
+        info = self._info(outcome, bool(tr.moved))
         if self.render_mode == "human":
             self.render()
         return obs, float(tr.reward), terminated, truncated, info
@@ -187,9 +195,11 @@ class HandoverEnv(gym.Env):
             raise ResetNeededError(f"{what} called before reset(); call reset() first")
 
     def action_masks(self) -> np.ndarray:
-        """Which actions are feasible now (`info["action_mask"]`): the method sb3-contrib's masking calls."""
+        """Which actions the controller can ask for now (`info["action_mask"]`), from where it saw the block
+        to the goal it aims at: the method sb3-contrib's masking calls."""
         self._require_episode("action_masks()")
-        return self.core.action_mask(self._pos, self._goal, self._offset).copy()
+        assert self._seen is not None  # every reset and step observes before it reports
+        return self.core.seen_mask(self._pos, self.believed_goal()[0], self._seen).copy()
 
     def render(self) -> np.ndarray | None:
         """The cell seen from above, (H, W, 3) uint8, in "rgb_array" mode; "human" shows it instead."""
@@ -221,7 +231,8 @@ class HandoverEnv(gym.Env):
             self._window = None
 
     def _transition(self, action: int) -> tuple[dynamics.Transition, int, np.ndarray | None]:
-        """(transition, outcome code, the block's new offset) of one step; NF ends the episode early."""
+        """(transition, outcome code, the block's new offset) of one step, decided on the last observation's
+        measurement; NF ends the episode early."""
         self._draw = self._new_draw()
         tr, offset = self.core.step(
             self._pos,
@@ -233,22 +244,22 @@ class HandoverEnv(gym.Env):
             action,
             self._offset,
             self._draw,
+            self._seen,
         )
-        stranded = self.core.stranded(tr.terminated, self.core.action_mask(tr.pos, self._goal, offset))
-        return tr, dynamics.NF if stranded else int(tr.outcome), offset
+        return tr, int(tr.outcome), offset
 
     def _observe(self) -> np.ndarray:
-        return self.core.observe(
-            self._pos, self._theta, self._arm, self._goal, self._goal_theta, self._goal_rel, self._offset, self._draw
-        )
+        self._seen = self.core.measure(self._pos, self._theta, self._offset, self._draw)
+        return self.core.encode(self._pos, self._seen, self._arm, self._goal, self._goal_theta, self._goal_rel)
 
     def believed_goal(self) -> tuple[int, float, float]:
         """(goal, goal_theta, goal_rel) the controller aims at: the task's; the physics env's is what it read."""
         return int(self._goal), float(self._goal_theta), float(self._goal_rel)
 
-    def measured(self) -> tuple[np.ndarray, float, Site | None]:
-        """(xy, yaw, site) of the block as the observation saw it: without noise, the true pose and site None."""
-        return self.core.measure(self._pos, self._theta, self._offset, self._draw)
+    def measured(self) -> Measurement | None:
+        """(xy, yaw, site) of the block as the last observation saw it (None before the first): without
+        noise, the true pose and site None."""
+        return self._seen
 
     def _info(self, outcome: int, moved: bool) -> dict:
         c = self.core

@@ -9,8 +9,9 @@ from dualarm_sim.config import load_config
 from dualarm_sim.envs.batched import BatchedHandoverEnv
 from dualarm_sim.envs.core import HandoverCore
 from dualarm_sim.envs.handover import HandoverAEnv, HandoverBEnv
+from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import ConfigError
-from dualarm_sim.task.dynamics import CRWA
+from dualarm_sim.task.dynamics import CRWA, feasible_actions, final_ready
 from dualarm_sim.task.kinematics import base_yaw, wrap
 from dualarm_sim.task.noise import NoiseProfile, Placement, PlacementPerArm, Sensor, draw, load_noise_profile
 from dualarm_sim.task.planner import PlannerPolicy
@@ -20,6 +21,12 @@ from dualarm_sim.task.workspace import pickable, reach_map, workspace_for
 def profile(position_mm=0.0, yaw_deg=0.0, per_turn=0.0, sensor_mm=0.0, sensor_deg=0.0, miss=0.0) -> NoiseProfile:
     arm = Placement(position_mm, yaw_deg, per_turn, miss)
     return NoiseProfile(PlacementPerArm(arm, arm), Sensor(sensor_mm, sensor_deg), name="test")
+
+
+def seen_exactly(core, pos, theta, offset=None):
+    """What a camera without noise sees of blocks at grid points `pos` (off them by `offset`): the truth."""
+    offset = np.zeros((*np.shape(pos), 2)) if offset is None else offset
+    return np.asarray(core.ws.points[pos]) + offset, theta, core.site(pos, offset)
 
 
 def run(env, seed, policy_seed=0, steps=12):
@@ -91,7 +98,9 @@ def test_yaw_error_grows_with_the_base_rotation_as_the_profile_says():
     action = slot  # the left arm
     theta = rng.uniform(-np.pi, np.pi, n)
     d = draw(rng, n)
-    tr, _ = core.step(pos, theta, np.full(n, -1), pos, theta, np.zeros(n), action, np.zeros((n, 2)), d)
+    tr, _ = core.step(
+        pos, theta, np.full(n, -1), pos, theta, np.zeros(n), action, np.zeros((n, 2)), d, seen_exactly(core, pos, theta)
+    )
     turn = wrap(ws.phi[0, ws.mutual[slot]] - ws.phi[0, pos])
     error = wrap(tr.theta - theta - turn)
     expected_std = np.radians(1.0) + 0.5 * np.abs(turn)
@@ -107,7 +116,9 @@ def test_a_share_of_placements_has_the_yaw_tails_wider_spread():
     pos, slot = ws.mutual[rng.integers(0, m, n)], rng.integers(0, m, n)
     theta = rng.uniform(-np.pi, np.pi, n)
     d = draw(rng, n)
-    tr, _ = core.step(pos, theta, np.full(n, -1), pos, theta, np.zeros(n), slot, np.zeros((n, 2)), d)
+    tr, _ = core.step(
+        pos, theta, np.full(n, -1), pos, theta, np.zeros(n), slot, np.zeros((n, 2)), d, seen_exactly(core, pos, theta)
+    )
     error = np.degrees(wrap(tr.theta - theta - wrap(ws.phi[0, ws.mutual[slot]] - ws.phi[0, pos])))
     in_tail = d.tail < 0.1
     assert in_tail.mean() == pytest.approx(0.1, abs=0.015)
@@ -124,7 +135,8 @@ def test_a_missed_move_leaves_the_block_where_it_lay_as_often_as_the_profile_say
     pos = ws.mutual[rng.integers(0, m, n)]
     slot = (np.searchsorted(ws.mutual, pos) + 1 + rng.integers(0, m - 1, n)) % m  # another point
     theta, offset = rng.uniform(-np.pi, np.pi, n), rng.normal(0, 2e-3, (n, 2))
-    tr, new_offset = core.step(pos, theta, np.full(n, -1), pos, theta, np.zeros(n), slot, offset, draw(rng, n))
+    seen = seen_exactly(core, pos, theta, offset)
+    tr, new_offset = core.step(pos, theta, np.full(n, -1), pos, theta, np.zeros(n), slot, offset, draw(rng, n), seen)
     moved = tr.moved
     assert moved.mean() > 0.9  # a few blocks lie just out of the left arm's reach
     stayed = (tr.pos == pos) & (tr.theta == theta) & (new_offset == offset).all(axis=1)
@@ -134,7 +146,7 @@ def test_a_missed_move_leaves_the_block_where_it_lay_as_often_as_the_profile_say
     # A missed final move (b: the final action) leaves the block off the goal: crwa, the worst reward.
     final = np.full(n, 2 * m)
     goal = ws.mutual[(np.searchsorted(ws.mutual, pos) + 1) % m]
-    tr, _ = core.step(pos, theta, np.full(n, -1), goal, theta, np.zeros(n), final, offset, draw(rng, n))
+    tr, _ = core.step(pos, theta, np.full(n, -1), goal, theta, np.zeros(n), final, offset, draw(rng, n), seen)
     feasible = tr.moved
     missed = feasible & (tr.pos == pos)
     assert missed.sum() > 100 and (tr.outcome[missed] == CRWA).all()
@@ -154,7 +166,8 @@ def test_a_final_moves_averaged_reward_is_the_mean_of_the_rewards_the_env_draws_
     turn = wrap(ws.phi[arm, goal] - core.site(pos, offset).phi[arm])
     goal_theta = 0.3
     theta = float(wrap(goal_theta - turn + np.radians(residual_deg)))  # the move lands residual_deg off
-    expected = core.expected_final_reward(pos, theta, goal, goal_theta, 2 * m + arm, offset)
+    seen = seen_exactly(core, pos, theta, offset)
+    expected = core.expected_final_reward(pos, theta, goal, goal_theta, 2 * m + arm, offset, seen)
     n = 200_000
     tr, _ = core.step(
         np.full(n, pos),
@@ -166,9 +179,13 @@ def test_a_final_moves_averaged_reward_is_the_mean_of_the_rewards_the_env_draws_
         np.full(n, 2 * m + arm),
         np.tile(offset, (n, 1)),
         draw(np.random.default_rng(0), n),
+        seen_exactly(core, np.full(n, pos), np.full(n, theta), np.tile(offset, (n, 1))),
     )
     assert tr.moved.all() and expected == pytest.approx(tr.reward.mean(), abs=4 * tr.reward.std() / np.sqrt(n))
-    assert expected != core.expected_final_reward(pos, theta + np.radians(2.0), goal, goal_theta, 2 * m + arm, offset)
+    turned = theta + np.radians(2.0)
+    assert expected != core.expected_final_reward(
+        pos, turned, goal, goal_theta, 2 * m + arm, offset, seen_exactly(core, pos, turned, offset)
+    )
 
 
 def test_the_observation_is_a_noisy_measurement_of_the_true_pose():
@@ -268,3 +285,62 @@ def test_nominal_profile_loads_and_a_bad_profile_names_the_file_and_field(tmp_pa
     with pytest.raises(ConfigError, match="not found"):
         load_noise_profile(tmp_path / "missing.toml")
     assert dataclasses.replace(nominal, name="x").hash == nominal.hash  # the numbers, not the name
+
+
+def test_architecture_as_rule_makes_the_final_move_on_the_yaw_the_camera_saw():
+    # Only the camera errs, 6 deg SD in yaw. Where the camera and the truth disagree on whether the final
+    # move would succeed, the rule goes by the camera: on the physics and the real cell it knows no more.
+    env = HandoverAEnv(noise=profile(sensor_deg=6.0), max_steps=40)
+    core = env.core
+    disagreed = 0
+    for episode in range(150):
+        _, info = env.reset(seed=episode)
+        rng, done = np.random.default_rng(episode), False
+        while not done:
+            s = env.state
+            _, yaw, site = env.measured()
+            seen_ready = final_ready(core.ws, core.rules, core.final_arm, s.pos, yaw, s.goal_rel, site)
+            true_site = core.site(s.pos, np.array(s.offset))
+            true_ready = final_ready(core.ws, core.rules, core.final_arm, s.pos, s.theta, s.goal_rel, true_site)
+            _, _, terminated, truncated, info = env.step(int(rng.choice(np.flatnonzero(info["action_mask"]))))
+            assert terminated == bool(seen_ready)
+            disagreed += bool(seen_ready) != bool(true_ready)
+            done = terminated or truncated
+    assert disagreed >= 10
+
+
+def test_the_action_mask_is_the_moves_from_where_the_camera_saw_the_block():
+    env = HandoverBEnv(noise=profile(position_mm=6.0, sensor_mm=8.0), max_steps=30)
+    ws, core = env.workspace, env.core
+    differs = 0
+    for episode in range(60):
+        _, info = env.reset(seed=episode)
+        rng, done = np.random.default_rng(episode), False
+        while not done:
+            s = env.state
+            _, _, site = env.measured()
+            assert np.array_equal(info["action_mask"], feasible_actions(ws, "b", s.pos, s.goal, site))
+            truth = feasible_actions(ws, "b", s.pos, s.goal, core.site(s.pos, np.array(s.offset)))
+            differs += not np.array_equal(info["action_mask"], truth)
+            _, _, terminated, truncated, info = env.step(int(rng.choice(np.flatnonzero(info["action_mask"]))))
+            done = terminated or truncated
+    assert differs >= 5
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_a_start_seen_out_of_every_arms_reach_is_looked_at_again(batched):
+    # Point 6 of M' lies at its edge: the 0.7 mm sensor noise of wide_closed_loop sees it out of reach about
+    # 45 % of the time. Every start the env hands over has a move to make, and is still seen with the noise.
+    ws = workspace_for(load_config())
+    n, edge = 400, 6
+    tasks = Tasks(np.full(n, edge), np.zeros(n), np.full(n, ws.mutual[0]), np.zeros(n))
+    if batched:
+        env = BatchedHandoverEnv("b", n, noise="wide_closed_loop")
+        obs, infos = env.reset(seed=0, options={"tasks": tasks})
+        masks, xy = infos["action_mask"], obs[:, :2]
+    else:
+        env = HandoverBEnv(noise="wide_closed_loop")
+        looks = [env.reset(seed=i, options={"task": tasks[i : i + 1]}) for i in range(n)]
+        masks, xy = np.array([info["action_mask"] for _, info in looks]), np.array([o[:2] for o, _ in looks])
+    assert masks.any(axis=1).all()
+    assert 0.4e-3 < np.std(xy - ws.points[edge], axis=0).mean() < 1.0e-3

@@ -118,7 +118,7 @@ def _collect(env: BatchedHandoverEnv, collector: EpisodeCollector, steps: int, c
     rng = np.random.default_rng(0)
     for _ in range(steps):
         actions = np.array([choose(row, rng) for row in infos["action_mask"]])
-        states, seen = env.state_arrays(), env.last_draw
+        states, seen = env.state_arrays(), env.seen_draw
         obs, rewards, terminated, truncated, infos = env.step(actions)
         collector.record(
             obs,
