@@ -99,7 +99,7 @@ def test_train_deploy_mode_picks_the_noise_the_policy_will_meet():
 def test_the_shipped_robust_policy_beats_plain_training_on_its_own_noise_and_keeps_the_clean_cell(arch, cell):
     # arch_<arch>_randomized is what `dualarm train --arch <arch> --randomize` makes (its policy.json's noise:
     # the camera-guided profile); arch_<arch> is the plain policy. Measured on 1000 held-out tasks, that
-    # noise: b 73.2 % against 66.6 %, a 76.9 % against 70.4 %; a randomized run no better than plain
+    # noise: b 71.5 % against 66.8 %, a 74.2 % against 70.0 %; a randomized run no better than plain
     # training fails here.
     robust, plain = CHECKPOINTS / f"arch_{arch}_randomized", CHECKPOINTS / f"arch_{arch}"
     noise = json.loads((robust / "policy.json").read_text())["noise"]["name"]
