@@ -287,25 +287,31 @@ def test_nominal_profile_loads_and_a_bad_profile_names_the_file_and_field(tmp_pa
     assert dataclasses.replace(nominal, name="x").hash == nominal.hash  # the numbers, not the name
 
 
+def random_walks(env, episodes):
+    """Every step of random feasible walks from `episodes` resets: (the true state, the measurement the step
+    was decided on, its action mask, whether it ended the episode)."""
+    for episode in range(episodes):
+        _, info = env.reset(seed=episode)
+        rng, done = np.random.default_rng(episode), False
+        while not done:
+            state, seen, mask = env.state, env.measured(), info["action_mask"]
+            _, _, terminated, truncated, info = env.step(int(rng.choice(np.flatnonzero(mask))))
+            yield state, seen, mask, terminated
+            done = terminated or truncated
+
+
 def test_architecture_as_rule_makes_the_final_move_on_the_yaw_the_camera_saw():
     # Only the camera errs, 6 deg SD in yaw. Where the camera and the truth disagree on whether the final
     # move would succeed, the rule goes by the camera: on the physics and the real cell it knows no more.
     env = HandoverAEnv(noise=profile(sensor_deg=6.0), max_steps=40)
-    core = env.core
+    c = env.core
     disagreed = 0
-    for episode in range(150):
-        _, info = env.reset(seed=episode)
-        rng, done = np.random.default_rng(episode), False
-        while not done:
-            s = env.state
-            _, yaw, site = env.measured()
-            seen_ready = final_ready(core.ws, core.rules, core.final_arm, s.pos, yaw, s.goal_rel, site)
-            true_site = core.site(s.pos, np.array(s.offset))
-            true_ready = final_ready(core.ws, core.rules, core.final_arm, s.pos, s.theta, s.goal_rel, true_site)
-            _, _, terminated, truncated, info = env.step(int(rng.choice(np.flatnonzero(info["action_mask"]))))
-            assert terminated == bool(seen_ready)
-            disagreed += bool(seen_ready) != bool(true_ready)
-            done = terminated or truncated
+    for s, (_, yaw, site), _, terminated in random_walks(env, 150):
+        seen_ready = bool(final_ready(c.ws, c.rules, c.final_arm, s.pos, yaw, s.goal_rel, site))
+        true_site = c.site(s.pos, np.array(s.offset))
+        true_ready = bool(final_ready(c.ws, c.rules, c.final_arm, s.pos, s.theta, s.goal_rel, true_site))
+        assert terminated == seen_ready
+        disagreed += seen_ready != true_ready
     assert disagreed >= 10
 
 
@@ -313,17 +319,11 @@ def test_the_action_mask_is_the_moves_from_where_the_camera_saw_the_block():
     env = HandoverBEnv(noise=profile(position_mm=6.0, sensor_mm=8.0), max_steps=30)
     ws, core = env.workspace, env.core
     differs = 0
-    for episode in range(60):
-        _, info = env.reset(seed=episode)
-        rng, done = np.random.default_rng(episode), False
-        while not done:
-            s = env.state
-            _, _, site = env.measured()
-            assert np.array_equal(info["action_mask"], feasible_actions(ws, "b", s.pos, s.goal, site))
-            truth = feasible_actions(ws, "b", s.pos, s.goal, core.site(s.pos, np.array(s.offset)))
-            differs += not np.array_equal(info["action_mask"], truth)
-            _, _, terminated, truncated, info = env.step(int(rng.choice(np.flatnonzero(info["action_mask"]))))
-            done = terminated or truncated
+    for s, (_, _, site), mask, _ in random_walks(env, 60):
+        assert np.array_equal(mask, feasible_actions(ws, "b", s.pos, s.goal, site))
+        differs += not np.array_equal(
+            mask, feasible_actions(ws, "b", s.pos, s.goal, core.site(s.pos, np.array(s.offset)))
+        )
     assert differs >= 5
 
 
