@@ -114,7 +114,7 @@ def test_the_recipe_beats_plain_training_on_its_noise_for_a_fresh_seed(arch, tmp
     assert proc.returncode == 0, proc.stderr
     # Against its own first stage: the same seed's plain training, which the noise did not touch. On 3000
     # tasks a paired difference's standard error is about 0.9 points (1.6 on 1000), so the 3 asked are more
-    # than three of them. Measured: b 73.6 % against 69.6 %, a 78.1 % against 70.4 % (docs/results.md 4).
+    # than three of them. Measured: b 74.5 % against 70.0 %, a 77.2 % against 70.6 % (docs/results.md 4).
     assert (
         success(tmp_path / "rob", cell, "wide_closed_loop", episodes=3000)
         >= success(tmp_path / "rob-plain", cell, "wide_closed_loop", episodes=3000) + 0.03
