@@ -33,8 +33,8 @@ from dualarm_sim.task.noise import Draw, NoiseProfile, load_noise_profile
 from dualarm_sim.task.workspace import Workspace, reach_map, workspace_for
 
 ARCHS = ("a", "b")
-# Looks at a fresh start before the env leaves it seen out of reach (a point of M' is seen out of it at
-# most about half the time, with the profiles' 0.7 mm sensor noise; 20 looks all failing is 1e-7).
+# Looks at a fresh start before the env leaves it seen out of reach: with the shipped profiles' 0.7-1 mm of
+# sensor noise the worst point on M''s edge is seen out of it 31-38 % of the time, so 20 failed looks are ~1e-8.
 FIRST_LOOKS = 20
 
 
