@@ -91,7 +91,7 @@ class BatchedHandoverEnv(VectorEnv):
         self.tasks = Tasks(*(np.array(getattr(tasks, f)) for f in ("start", "theta", "goal", "goal_theta")))
         self._begin(np.ones(self.num_envs, dtype=bool))
         self.last_draw = self._new_draw()
-        obs = self._first_look(np.ones(self.num_envs, dtype=bool))
+        obs = self._observe(fresh=np.ones(self.num_envs, dtype=bool))
         return obs, self._infos(
             np.zeros(self.num_envs, np.int8),
             self._error(),
@@ -166,7 +166,7 @@ class BatchedHandoverEnv(VectorEnv):
         self._steps += 1
         self._moves += tr.moved
         terminated = tr.terminated
-        final_obs = self._observe(self.last_draw)
+        final_obs = self._observe()
         final_mask = self._mask()
         truncated = ~terminated & (self._steps >= c.rules.max_steps) | c.stranded(terminated, final_mask)
         outcome = np.where(truncated, dynamics.NF, tr.outcome).astype(np.int8)
@@ -179,31 +179,23 @@ class BatchedHandoverEnv(VectorEnv):
             for f in ("start", "theta", "goal", "goal_theta"):
                 getattr(t, f)[done] = getattr(fresh, f)
             self._begin(done)
-            obs = self._first_look(done)
+            obs = self._observe(fresh=done)
             mask = self._mask()
         infos = self._infos(outcome, error, moves, tr.moved, final_obs, mask)
         infos["final_action_mask"] = final_mask
         return obs, tr.reward.astype(np.float32), terminated, truncated, infos
 
-    def _observe(self, seen_draw: noise.Draw | None) -> np.ndarray:
-        """Every task's observation, measured with `seen_draw`, and its measurement kept: the next step is
-        decided on it."""
+    def _observe(self, fresh: np.ndarray | None = None) -> np.ndarray:
+        """Every task's observation, measured with the step's draw, and its measurement kept: the next step
+        is decided on it. The `fresh` tasks' starts are looked at until seen within an arm's reach."""
         t = self.tasks
-        self.seen_draw = seen_draw
-        self._seen = self.core.measure(self._pos, self._theta, self._offset, seen_draw)
-        return self.core.encode(self._pos, self._seen, self._arm, t.goal, t.goal_theta, self._goal_rel)
-
-    def _first_look(self, fresh: np.ndarray) -> np.ndarray:
-        """The observations, the `fresh` tasks' starts looked at until seen within an arm's reach."""
-        obs = self._observe(self.last_draw)
-        if self.core.stochastic:
-            assert self.last_draw is not None  # the stochastic mode draws every step
-            seen_draw = self.core.first_look(
-                self._pos, self._theta, self.tasks.goal, self._offset, self.last_draw, fresh, self._new_draw
+        self.seen_draw = self.last_draw
+        self._seen = self.core.measure(self._pos, self._theta, self._offset, self.last_draw)
+        if fresh is not None and self.last_draw is not None:  # the stochastic mode
+            self.seen_draw, self._seen = self.core.first_look(
+                self._pos, self._theta, t.goal, self._offset, self.last_draw, self._seen, fresh, self._new_draw
             )
-            if seen_draw is not self.last_draw:
-                obs = self._observe(seen_draw)
-        return obs
+        return self.core.encode(self._pos, self._seen, self._arm, t.goal, t.goal_theta, self._goal_rel)
 
     def _mask(self) -> np.ndarray:
         """The moves each task's controller can ask for, from where it saw the block (`_observe`'s)."""

@@ -292,16 +292,16 @@ class HandoverCore:
         goal: Index,
         offset: Any,
         draw: Draw,
+        seen: Measurement,
         fresh: Any,
         new_draw: Callable[[], Draw | None],
-    ) -> Draw:
-        """The draw the `fresh` starts are observed with: `draw`, the sensing of a start it sees where no
-        arm reaches drawn again (from `new_draw`) until it is seen within reach.
+    ) -> tuple[Draw, Measurement]:
+        """(draw, measurement) the `fresh` starts are observed with: `draw` and what it `seen`, but where a
+        start is seen out of every arm's reach, its sensing drawn again (from `new_draw`) until it is not.
 
         A start is a point of M', and `deploy`, which will not start from a block it sees out of reach,
         asks for it to be put back; here it is put back where it was and the camera looks again."""
         for _ in range(FIRST_LOOKS):
-            seen = self.measure(pos, theta, offset, draw)
             again = np.asarray(fresh) & ~self.seen_mask(pos, goal, seen).any(axis=-1)
             if not again.any():
                 break
@@ -311,14 +311,15 @@ class HandoverCore:
                 sense_xy=np.where(again[..., None], d.sense_xy, draw.sense_xy),
                 sense_yaw=np.where(again, d.sense_yaw, draw.sense_yaw),
             )
-        return draw
+            seen = self.measure(pos, theta, offset, draw)
+        return draw, seen
 
     def encode(
         self, pos: Index, measured: Measurement, arm: Index, goal: Index, goal_theta: Value, goal_rel: Value
     ) -> np.ndarray:
         """The observation of a measurement (xy, yaw, site) of the block placed at grid point `pos`."""
         xy, seen_theta, site = measured
-        if site is None:
+        if site is None and self.encoder.encoding == "relative":  # the raw encoding reads no site
             site = dynamics.at_points(self.ws, pos)
         if self.arch == "a":
             return self.encoder.encode_a(xy, site, seen_theta, goal_rel, arm)

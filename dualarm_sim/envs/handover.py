@@ -147,8 +147,9 @@ class HandoverEnv(gym.Env):
         self._offset = np.zeros(2) if self.core.stochastic else None
         self._draw = self._new_draw()
         if self._draw is not None:  # the stochastic mode: the start is looked at until seen within reach
-            self._draw = self.core.first_look(
-                self._pos, self._theta, self._goal, self._offset, self._draw, True, self._new_draw
+            seen = self.core.measure(self._pos, self._theta, self._offset, self._draw)
+            self._draw, _ = self.core.first_look(
+                self._pos, self._theta, self._goal, self._offset, self._draw, seen, True, self._new_draw
             )
         self._begin()
         obs, info = self._observe(), self._info(dynamics.RUNNING, True)

@@ -99,14 +99,15 @@ class Encoder:
             p = (p - self._centre) / self._half
         return [p[..., 0], p[..., 1]]
 
-    def encode_a(self, xy: np.ndarray, site: Site, theta: Value, goal_rel: Value, arm: Index) -> np.ndarray:
-        """The block seen at xy (..., 2) with yaw theta; `site`: each arm's yaw and reach there."""
+    def encode_a(self, xy: np.ndarray, site: Site | None, theta: Value, goal_rel: Value, arm: Index) -> np.ndarray:
+        """The block seen at xy (..., 2) with yaw theta; `site`: each arm's yaw and reach there (the raw
+        encoding reads none)."""
         if self.encoding == "relative":
             return self._relative(xy, site, theta, goal_rel, None, arm)
         return _stack(np.array([*self._xy(xy), *self._angle(theta), *self._angle(goal_rel), _ARM_CODE[arm]]))
 
     def encode_b(
-        self, xy: np.ndarray, site: Site, theta: Value, goal: Index, goal_theta: Value, arm: Index
+        self, xy: np.ndarray, site: Site | None, theta: Value, goal: Index, goal_theta: Value, arm: Index
     ) -> np.ndarray:
         if self.encoding == "relative":
             return self._relative(xy, site, theta, goal_theta, goal, arm)
@@ -114,10 +115,11 @@ class Encoder:
         return _stack(np.array([*columns, _ARM_CODE[arm]]))
 
     def _relative(
-        self, xy: np.ndarray, site: Site, theta: Value, goal_angle: Value, goal: Index | None, arm: Index
+        self, xy: np.ndarray, site: Site | None, theta: Value, goal_angle: Value, goal: Index | None, arm: Index
     ) -> np.ndarray:
         """`relative` observations (..., d) through the compiled rows (relative_encoding); goal None for
         architecture a, whose goal_angle is the target relative yaw, b's is the goal's yaw."""
+        assert site is not None  # the relative encoding reads the site: `HandoverCore.encode` gives the grid's
         k = 2 * math.pi / float(self.period)
         tables = self._tables
         one_task = np.ndim(xy) == 1 and np.isscalar(theta) and np.isscalar(goal_angle) and np.isscalar(arm)

@@ -24,9 +24,11 @@ def profile(position_mm=0.0, yaw_deg=0.0, per_turn=0.0, sensor_mm=0.0, sensor_de
 
 
 def seen_exactly(core, pos, theta, offset=None):
-    """What a camera without noise sees of blocks at grid points `pos` (off them by `offset`): the truth."""
+    """What the camera measures of blocks at grid points `pos` (off them by `offset`), for a profile with no
+    sensor noise: the truth, whatever the draw."""
+    assert core.noise.sensor == Sensor()  # noise-free
     offset = np.zeros((*np.shape(pos), 2)) if offset is None else offset
-    return np.asarray(core.ws.points[pos]) + offset, theta, core.site(pos, offset)
+    return core.measure(pos, theta, offset, draw(np.random.default_rng(0), None if np.ndim(pos) == 0 else len(pos)))
 
 
 def run(env, seed, policy_seed=0, steps=12):
