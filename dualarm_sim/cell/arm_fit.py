@@ -23,7 +23,13 @@ gripper pitched) along the arm.
 Every parameter has a name (`left.servo_zero_deg.shoulder`, `humerus_mm`: the names `dualarm identify`
 reports), a unit and a Gaussian prior of a badly calibrated hobby cell's scale. A fit frees a set of them
 and solves the MAP least squares by Gauss-Newton; the prior holds a parameter the sightings say little
-about near nominal, and the posterior covariance gives each parameter's standard error. Self-calibration
+about near nominal, and the posterior covariance gives each parameter's standard error.
+
+A sighting's error is mostly not the camera's: each servo lands within its repeatability of where it was
+sent (about 1.1 deg, a hobby servo's), 3-5 mm at the card, and a joint held still between two sightings
+keeps its error for both. Where the sightings say which move each joint last made (`draws`), the fit
+weighs them by that covariance (`covariance`: generalised least squares), so that the sightings of one
+held base count as one draw of its noise, not as many independent looks. Self-calibration
 frees each arm's base position and its base, shoulder and elbow zeros; identification frees them all.
 """
 
@@ -40,6 +46,12 @@ from dualarm_sim.perception.markers import grasp_offset
 from dualarm_sim.task.kinematics import Arm, forward
 
 MEASUREMENT_STD = 0.003  # m: the camera's noise on a sighting, with margin
+# How far one joint's hysteresis may stray from the mean of the cell's joints (1 sigma): the cell's servos are
+# one model bought together, their dead band one datasheet figure (an HS-422's 8 us), their gear lash alike.
+# An assumption, not a published spread: at 1.1 deg of repeatability, ten minutes of sightings know each joint's
+# own hysteresis to about 0.2 deg (docs/results.md section 12), and a joint 1 deg apart from the rest reads
+# about half of it.
+HYSTERESIS_ALIKE = math.radians(0.2)
 _ITERATIONS = 20
 _STEP = 1e-6  # the finite difference of the fit's Jacobian (SI units: m, rad)
 _DEG, _MM = math.radians(1.0), 1e-3
@@ -98,6 +110,7 @@ class Sightings:
     sag: np.ndarray
     seen: np.ndarray
     centres: bool = False
+    draws: np.ndarray | None = None  # (n, 5) which move of each joint a sighting saw: equal ids share its noise
 
     @classmethod
     def bare(cls, arm: int, sent: np.ndarray, seen: np.ndarray) -> Sightings:
@@ -203,6 +216,37 @@ def gravity_sag(config: CellConfig, arm: int, q: np.ndarray) -> np.ndarray:
     return np.reshape(out, (-1, 5))
 
 
+def _prior_rows(names: Sequence[str]) -> np.ndarray:
+    """The prior as least-squares rows over the parameters `names`: each parameter's own sigma, and the
+    hysteresis of every joint within ALIKE of the joints' mean."""
+    rows = np.diag([1.0 / PARAMETERS[n].prior for n in names])
+    lash = np.array([".hysteresis_deg." in n for n in names], float)
+    if lash.sum() > 1:
+        rows = np.vstack([rows, (np.diag(lash) - np.outer(lash, lash) / lash.sum())[lash > 0] / HYSTERESIS_ALIKE])
+    return rows
+
+
+def covariance(
+    arm: Arm, fiducial_to_grasp: np.ndarray, s: Sightings, camera_std: float, move_noise: float
+) -> np.ndarray:
+    """(3n, 3n) the covariance of one arm's n sightings (rows x, y, height of each in turn): the camera's
+    `camera_std` on every coordinate, and each joint's `move_noise` (rad, 1 sigma per move) carried through
+    the pose's Jacobian into every sighting that saw the same move of that joint (`s.draws`)."""
+    n = len(s.sent)
+    cov = camera_std**2 * np.eye(3 * n)
+    if move_noise <= 0.0 or s.draws is None:
+        return cov
+    model = card_centre if s.centres else sighted
+    q = s.sent + s.sag  # near enough the true angles for a Jacobian: the errors are a few degrees
+    at = model(arm, fiducial_to_grasp, q)
+    for j, step in enumerate(_STEP * np.eye(5)):
+        v = (model(arm, fiducial_to_grasp, q + step) - at) / _STEP  # (n, 3) the reading per radian of joint j
+        same = s.draws[:, j, None] == s.draws[None, :, j]
+        shared = same[:, None, :, None] * v[:, :, None, None] * v[None, None, :, :]  # (n, 3, n, 3)
+        cov += move_noise**2 * shared.reshape(3 * n, 3 * n)
+    return cov
+
+
 def fit(
     arms: Sequence[Arm],
     fiducial_to_grasp: np.ndarray,
@@ -210,19 +254,32 @@ def fit(
     free: Sequence[str],
     measurement_std: float = MEASUREMENT_STD,
     centre: tuple[float, float] = (0.0, 0.0),
+    move_noise: float = 0.0,
 ) -> Fit:
     """The MAP fit of the `free` parameters (names in PARAMETERS) to every arm's sightings; the rest stay 0.
 
-    `arms`: the nominal arms (left, right), as the controller believes them. The standard errors are the
-    posterior's, its noise the residual's where that is larger than `measurement_std` (an honest spread
-    when the model leaves something out). `centre`: where the camera's optical axis meets the table (xy m)."""
+    `arms`: the nominal arms (left, right), as the controller believes them. Each arm's sightings are weighed
+    by their `covariance`: the camera's `measurement_std`, and where `move_noise` (rad) is given and the
+    sightings carry their `draws`, the servos' repeatability shared by the sightings of one move. The
+    standard errors are the posterior's, scaled up where the weighed residual is larger than that
+    covariance says (an honest spread when the model leaves something out). `centre`: where the camera's
+    optical axis meets the table (xy m)."""
     names = list(free)
-    prior = np.array([PARAMETERS[n].prior for n in names])
+    prior = _prior_rows(names)
     fiducial = np.asarray(fiducial_to_grasp, float)
     used = [s for s in sightings if len(s.sent)]
     seen = np.concatenate([s.seen.ravel() for s in used]) if used else np.zeros(0)
-
+    # Whitening each arm's rows by the inverse of its covariance's Cholesky factor turns the weighed fit into
+    # ordinary least squares.
+    whiten = [
+        np.linalg.inv(np.linalg.cholesky(covariance(arms[s.arm], fiducial, s, measurement_std, move_noise)))
+        for s in used
+    ]
     rows = np.cumsum([0, *(s.seen.size for s in used)])
+
+    def weighed(x: np.ndarray) -> np.ndarray:
+        return np.concatenate([w @ x[rows[g] : rows[g + 1]] for g, w in enumerate(whiten)]) if used else x
+
     # An arm's own parameter moves only its sightings: its Jacobian column is zero over the other arm's.
     owners = [ARMS.index(n.split(".")[0]) if "." in n else None for n in names]
 
@@ -245,8 +302,8 @@ def fit(
             for g, moved in enumerate(predicted(theta + _STEP * e, owners[k])):
                 if moved is not None:
                     jac[rows[g] : rows[g + 1], k] = (moved - base[g]) / _STEP
-        a = np.vstack([jac / measurement_std, np.diag(1.0 / prior)])
-        b = np.concatenate([(seen - at) / measurement_std, -theta / prior])
+        a = np.vstack([weighed(jac), prior])
+        b = np.concatenate([weighed(seen - at), -prior @ theta])
         step, *_ = np.linalg.lstsq(a, b, rcond=None)
         theta = theta + step
         if np.abs(step).max() < 1e-8:  # m or rad: far below anything a sighting shows
@@ -254,9 +311,9 @@ def fit(
     residual = seen - whole(predicted(theta))
     rms = float(np.sqrt(np.mean(residual**2))) if len(residual) else 0.0
     dof = max(len(residual) - len(names), 1)
-    noise = max(measurement_std, float(np.sqrt(np.sum(residual**2) / dof)) if len(residual) else 0.0)
-    covariance = np.linalg.pinv(jac.T @ jac / noise**2 + np.diag(1.0 / prior**2))
-    stderr = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+    scale = max(1.0, float(np.sum(weighed(residual) ** 2) / dof)) if len(residual) else 1.0
+    posterior = np.linalg.pinv(weighed(jac).T @ weighed(jac) / scale + prior.T @ prior)
+    stderr = np.sqrt(np.clip(np.diag(posterior), 0.0, None))
     return Fit(
         dict(zip(names, theta.tolist(), strict=True)),
         dict(zip(names, stderr.tolist(), strict=True)),

@@ -13,7 +13,9 @@ read the wrist's hysteresis. Then the block, where it lies, is looked at `block_
 noise).
 
 Every command and sighting is a record (`records`: JSON-ready dicts); `fit_records` turns records into the
-identified cell (`Identified`), the same from a live run and from its saved log.
+identified cell (`Identified`), the same from a live run and from its saved log. It knows from the visits
+which sightings saw the same move of a joint (`draws`: a joint held still keeps its draw of the servo's
+noise), and the fit weighs them so, by the repeatability the revisits measure.
 """
 
 from __future__ import annotations
@@ -274,10 +276,11 @@ def identify(
         for i, q in enumerate(plan(c, arm, poses, rng, avoid)):
             signs = rng.choice([-1.0, 1.0], size=5)
             for visit in range(VISITS + WRIST_VISITS):
+                moved = moved_joints(visit)
                 if visit < VISITS:
-                    side, moved = (signs if visit % 2 == 0 else -signs), np.ones(5, bool)
+                    side = signs if visit % 2 == 0 else -signs
                 else:  # the wrist from each side in turn; the others keep the side of their last move
-                    side, moved = np.where(WRIST, (-1.0) ** (visit - VISITS) * signs, side), WRIST
+                    side = np.where(WRIST, (-1.0) ** (visit - VISITS) * signs, side)
                 label = f"{ARMS[arm]} arm, identification pose {i + 1}/{poses}, visit {visit + 1}"
                 # Came to from `side` in every joint moved: first past the pose by APPROACH on the other side.
                 for target in (q - moved * side * APPROACH, q):
@@ -305,6 +308,22 @@ def identify(
         cell.still(SIGHT_STILL, "looking at the block")
         note("block-look", look=look, **_block_fields(_look(cell)))
     return records
+
+
+def moved_joints(visit: int) -> np.ndarray:
+    """(5,) bool: the joints a pose's `visit` moves (a joint that moves lands with a fresh draw of its noise)."""
+    return np.ones(5, bool) if visit < VISITS else WRIST
+
+
+def draws(rows: Sequence[dict]) -> np.ndarray:
+    """(n, 5) for each card record, which move each joint was last at: equal ids, the same draw of its noise
+    (a look again without moving, and a wrist visit's held base, shoulder and elbow, share the last one's)."""
+    per_pose = VISITS + WRIST_VISITS
+    out = np.zeros((len(rows), 5), np.int64)
+    for k, r in enumerate(rows):
+        last = [max(u for u in range(r["visit"] + 1) if moved_joints(u)[j]) for j in range(5)]
+        out[k] = r["pose"] * per_pose + np.array(last)
+    return out
 
 
 def sightings(poses: int) -> int:
@@ -401,14 +420,17 @@ def fit_records(config: CellConfig, records: Sequence[dict]) -> Identified:
                 sag=arm_fit.gravity_sag(config, arm, sent),
                 seen=seen,
                 centres=centres,
+                draws=draws(rows),
             )
         )
     seen_arms = {s.arm for s in data}
     free = [n for n in arm_fit.PARAMETERS if "." not in n or ARMS.index(n.split(".")[0]) in seen_arms]
     arms = [Arm.from_config(config, a) for a in range(len(ARMS))]
     centre = (float(config.camera.position[0]), float(config.camera.position[1]))
-    fitted = arm_fit.fit(arms, fiducial, data, free, IDENTIFY_STD, centre)
-    camera, moved = _repeats(by_arm, fitted, arms, fiducial, data)
+    # The repeats measure the servos' repeatability before the fit (the nominal arm's Jacobian is near enough
+    # the fitted one's), and the fit weighs the sightings by it.
+    camera, moved = _repeats(by_arm, arm_fit.Fit({}, {}, 0.0), arms, fiducial, data)
+    fitted = arm_fit.fit(arms, fiducial, data, free, IDENTIFY_STD, centre, moved)
     return Identified(
         fit=fitted,
         move_noise=moved,

@@ -166,3 +166,70 @@ def test_every_pose_leaves_room_to_come_to_it_from_either_side(cell):
         poses = np.array(identification.plan(cell, arm, 120, np.random.default_rng(3)))
         assert np.all(poses - identification.APPROACH >= limits[:, 0] - 1e-9)
         assert np.all(poses + identification.APPROACH <= limits[:, 1] + 1e-9)
+
+
+def _model_records(cell, seed: int) -> tuple[list[dict], dict[str, float]]:
+    """The routine's card records on a cell made of the fit's own model, at the published 1.1 deg of servo
+    repeatability (a fresh draw per move, kept by a joint held still): drawn links, bases, zeros and 3 deg of
+    hysteresis; the truth for scoring."""
+    from dataclasses import replace
+
+    from dualarm_sim.cell import arm_fit
+    from dualarm_sim.config import ARMS, JOINTS
+    from dualarm_sim.task.kinematics import Arm
+
+    rng = np.random.default_rng(seed)
+    offset = np.asarray(cell.markers.fiducial_to_grasp, float)
+    link = rng.normal(0.0, 0.003, 3)
+    records, truth = [{"event": "identify"}], {}
+    for arm, side in enumerate(ARMS):
+        nominal = Arm.from_config(cell, arm)
+        base, zeros = rng.normal(0.0, 0.003, 2), np.radians(rng.normal(0.0, 2.0, 5))
+        true = replace(
+            nominal,
+            base_xy=nominal.base_xy + base,
+            humerus=nominal.humerus + link[0],
+            forearm=nominal.forearm + link[1],
+            wrist_to_grasp=nominal.wrist_to_grasp + link[2],
+        )
+        truth.update({f"{side}.servo_zero_deg.{j}": math.degrees(z) for j, z in zip(JOINTS, zeros, strict=True)})
+        truth[f"{side}.base_x_mm"], truth[f"{side}.base_y_mm"] = 1e3 * base
+        rows = []
+        for i, q in enumerate(identification.plan(cell, arm, identification.POSES, rng)):
+            signs = rng.choice([-1, 1], size=5)
+            for visit in range(identification.VISITS + identification.WRIST_VISITS):
+                if visit < identification.VISITS:
+                    side_of = signs * (-1) ** visit
+                else:
+                    side_of = np.where(identification.WRIST, signs * (-1) ** (visit - identification.VISITS), side_of)
+                for look in range(2 if visit == 0 else 1):
+                    rows.append(
+                        {"event": "card", "arm": side, "pose": i, "visit": visit, "look": look}
+                        | {"sent_deg": list(np.degrees(q)), "approach": [int(s) for s in side_of]}
+                    )
+        sent = np.radians([r["sent_deg"] for r in rows])
+        sag = arm_fit.gravity_sag(cell, arm, sent)
+        draws, noise = identification.draws(rows), {}
+        for k, r in enumerate(rows):
+            moved = [noise.setdefault((j, d), rng.normal(0.0, math.radians(1.1))) for j, d in enumerate(draws[k])]
+            q = sent[k] + zeros - 0.5 * np.array(r["approach"]) * math.radians(3.0) + sag[k] + moved
+            yaw = true.facing + q[0]
+            seen = arm_fit.card_centre(true, offset, q) + rng.normal(0.0, 1e-4, 3) + grasp_offset(offset, yaw)
+            r |= {"seen_mm": list(1e3 * seen), "yaw_deg": math.degrees(yaw)}
+        records += rows
+    return records, truth
+
+
+def test_at_the_published_repeatability_the_fit_weighs_a_held_joint_as_one_draw_and_its_errors_are_honest(cell):
+    # A sighting's error is mostly the servos' (1.1 deg a move, 3-5 mm at the card), shared by the sightings
+    # between two moves of a joint. Weighed as independent looks, the zeros were twice as far off (median 0.4
+    # deg on these cells) and the errors 1.6-1.9 of the standard errors it reported (RMS).
+    errors, scores = [], []
+    for seed in (0, 1, 2):
+        records, truth = _model_records(cell, seed)
+        found = identification.fit_records(cell, records)
+        fitted, stderr = found.fit.reported(), found.fit.reported("stderr")
+        errors += [abs(fitted[k] - truth[k]) for k in truth if k.split(".")[-1] in ("base", "shoulder", "elbow")]
+        scores += [(fitted[k] - truth[k]) / stderr[k] for k in truth]
+    assert np.median(errors) < 0.3, np.median(errors)
+    assert np.sqrt(np.mean(np.square(scores))) < 1.3, np.sqrt(np.mean(np.square(scores)))
