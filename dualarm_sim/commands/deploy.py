@@ -91,6 +91,8 @@ def _report(args: argparse.Namespace, policy: Choice, settings: DeploySettings, 
         ("mean moves", f"{summary['mean_moves']:.2f}"),
         ("outcomes (camera)", tables.counts(summary["outcomes"])),
     ]
+    if summary["vision_faults"]:
+        rows.append(("vision faults (--keep-going: nf, the run went on)", str(summary["vision_faults"])))
     vision = summary["vision_error"]
     if vision["position_mm_median"] is not None:
         rows.append(
@@ -136,6 +138,7 @@ def _settings(args: argparse.Namespace, cell: CellConfig) -> DeploySettings:
         closed_loop=args.closed_loop,
         self_calibrate=args.self_calibrate,
         perturb=args.perturb,
+        keep_going=args.keep_going,
         preset=args.preset,
         virtual_cell=load_config(args.virtual_cell) if args.virtual_cell else None,
         record=args.record,

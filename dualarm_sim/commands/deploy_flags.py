@@ -80,13 +80,20 @@ def true_base(p: argparse.ArgumentParser) -> None:
 
 
 def perturb(p: argparse.ArgumentParser) -> None:
-    """The hand that disturbs the virtual cell."""
+    """The hand at the virtual cell: its perturbations, and whether it lays out the next task after a vision fault."""
     p.add_argument(
         "--perturb",
         type=arguments.fraction,
         default=0.0,
         metavar="P",
         help="virtual cell: after each step, with probability P, a hand moves the block or the goal card",
+    )
+    p.add_argument(
+        "--keep-going",
+        action="store_true",
+        help="virtual cell: a block or goal card the camera cannot read (a block knocked over) ends that episode "
+        "as a vision fault (nf, as compare scores it) and the run goes on; without it the run stops there, as "
+        "on the real cell",
     )
 
 

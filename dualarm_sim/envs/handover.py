@@ -118,6 +118,11 @@ class HandoverEnv(gym.Env):
         return self.core.ws
 
     @property
+    def moves(self) -> int:
+        """The moves made so far this episode (hand-overs and the final move)."""
+        return self._moves
+
+    @property
     def state(self) -> TaskState:
         """The true task state (what a planner or a recorder needs, whatever the encoding)."""
         offset = None if self._offset is None else (float(self._offset[0]), float(self._offset[1]))

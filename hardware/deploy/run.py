@@ -90,6 +90,7 @@ class EpisodeReport:
     final_position_error_mm: float | None  # of the block after the final move (truth in virtual mode)
     final_yaw_error_deg: float | None
     judged_by: str  # "simulation truth", "camera" or "kinematic prediction (dry run)"
+    vision_fault: bool = False  # the camera could not read the block or a card: nf (--keep-going's)
 
 
 @dataclass
@@ -115,6 +116,7 @@ class DeployResult:
                 "observations": self.observations,
             },
             "outcomes": outcomes,
+            "vision_faults": sum(e.vision_fault for e in self.episodes),
             "results": [e.__dict__ for e in self.episodes],
             "skipped_tasks": self.skipped_tasks,
             "wall_time_s": round(self.wall_time_s, 2),
@@ -224,7 +226,34 @@ def _episodes(
         if loop.read_goal and arch == "a":
             final = _final_arm_seen(cell, ws)
         env, policy = envs[final]
-        yield _episode(env, policy, tasks[i], cell.log, rig, predict, seed + i, on_step)
+        try:
+            report = _episode(env, policy, tasks[i], cell.log, rig, predict, seed + i, on_step)
+        except VisionError as exc:
+            if not loop.keep_going:
+                raise
+            report = _vision_fault(cell, env, tasks[i], exc)
+        yield report
+
+
+def _vision_fault(cell: RealCell, env: DeployEnv, task: Tasks, exc: VisionError) -> EpisodeReport:
+    """The episode a vision fault ended (--keep-going): logged, the arms parked, scored nf as the simulator's
+    evaluation scores it; the rig lays out the next task as the person would after putting the block back."""
+    cell.log.write("error", kind=type(exc).__name__, message=str(exc))
+    cell.park_after_fault()
+    goal_xy, goal_theta = env.core.ws.points[int(task.goal[0])], float(task.goal_theta[0])
+    report = EpisodeReport(
+        outcome="nf",
+        success=False,
+        moves=int(env.moves),
+        goal_mm=mm(goal_xy),
+        goal_deg=round(math.degrees(goal_theta), 2),
+        final_position_error_mm=None,
+        final_yaw_error_deg=None,
+        judged_by=f"vision fault: {exc}",
+        vision_fault=True,
+    )
+    cell.log.write("result", **report.__dict__)
+    return report
 
 
 def _end(

@@ -31,8 +31,9 @@ class DeploySettings:
     nothing sent), which tasks (`episodes` of `evaluation_tasks(seed)`; `goal`, an (index into M', yaw) for
     every episode, or None: the goal card's), how the loop moves and reads (`closed_loop` camera-guided moves,
     `self_calibrate` hand-eye points per arm at the start, `perturb` the chance per step of a hand moving the
-    block or the card), and the virtual cell's truth (`preset`, drawn with `seed` around `true_cell` or the
-    controller's file, or `virtual_cell`, or `true_cell` alone)."""
+    block or the card; `keep_going`: on the virtual cell, a block or card the camera cannot read ends that
+    episode as a vision fault and the run goes on), and the virtual cell's truth (`preset`, drawn with `seed`
+    around `true_cell` or the controller's file, or `virtual_cell`, or `true_cell` alone)."""
 
     port: str | None = None
     virtual: bool = False
@@ -49,6 +50,7 @@ class DeploySettings:
     closed_loop: bool = False
     self_calibrate: int = 0
     perturb: float = 0.0
+    keep_going: bool = False
     preset: str | None = None
     virtual_cell: CellConfig | None = None
     record: str | Path | None = None  # a Rerun recording (.rrd) of the run; None: none
@@ -74,6 +76,11 @@ class DeploySettings:
             raise DeployError(f"--perturb is a probability per step, got {self.perturb}")
         if self.perturb and not self.virtual:
             raise DeployError("--perturb needs the virtual cell: on the real cell a person moves the block themselves")
+        if self.keep_going and not self.virtual:
+            raise DeployError(
+                "--keep-going needs the virtual cell: on the real cell a block the camera cannot read needs a "
+                "person, and the run stops there"
+            )
         if self.perturb and self.dry:
             raise DeployError("--perturb moves the block by hand; a dry run looks at it at each episode's start only")
         if self.virtual and self.camera_spec not in (None, "realsense"):
@@ -91,7 +98,13 @@ class DeploySettings:
 
     @property
     def loop(self) -> Loop:
-        return Loop(self.closed_loop, self.self_calibrate, read_goal=self.goal is None, perturb=self.perturb)
+        return Loop(
+            self.closed_loop,
+            self.self_calibrate,
+            read_goal=self.goal is None,
+            perturb=self.perturb,
+            keep_going=self.keep_going,
+        )
 
     @property
     def mode(self) -> str:
@@ -106,12 +119,14 @@ class DeploySettings:
 class Loop:
     """How the deploy loop moves and what it reads (a part of `DeploySettings`, which checks it): camera-guided
     moves, hand-eye calibration (points per arm, once at the start), the goal from the goal card (followed when
-    it is moved between steps), and a person's perturbations (the virtual cell's rig makes them)."""
+    it is moved between steps), a person's perturbations (the virtual cell's rig makes them), and whether a
+    vision fault ends only its episode (`keep_going`, the virtual cell's: its rig lays out the next task)."""
 
     closed_loop: bool = False
     self_calibrate: int = 0
     read_goal: bool = False
     perturb: float = 0.0
+    keep_going: bool = False
 
     @property
     def sights_grippers(self) -> bool:

@@ -310,6 +310,49 @@ def test_a_vision_failure_after_a_move_parks_the_arms(cell, tmp_path):
     _assert_parked(cell, state)
 
 
+def test_keep_going_scores_a_vision_fault_as_its_episode_and_lays_out_the_next_task(cell, tmp_path):
+    """--keep-going (the virtual cell's): the block the camera lost after the first move ends that episode as
+    nf, as the simulator's evaluation counts a vision fault, the arms are parked, and the next task is run."""
+
+    def take_the_block_away(rig):
+        with rig.ssc32._lock:
+            rig.physics.place_block((0.6, 0.5), 0.0)
+
+    trigger = _at_command(13, take_the_block_away)  # the first move's retreat, as above
+    with session(cell, VIRTUAL) as (hardware, camera, rig):
+        tasks, final_arms, _ = visible_tasks(rig, "b", 0, 2, None)
+        log = DeployLog(tmp_path / "keep.jsonl", on_record=lambda record: trigger(record, rig))
+        result = run_deploy(
+            cell,
+            PlannerPolicy,
+            "b",
+            PolicyTerms(),
+            tasks,
+            final_arms,
+            hardware=hardware,
+            camera=camera,
+            log=log,
+            rig=rig,
+            loop=Loop(keep_going=True),
+        )
+    first, second = result.episodes
+    # Its moves are those of the steps that ended, as the simulator's evaluation counts a vision fault's.
+    assert (first.outcome, first.success, first.vision_fault, first.moves) == ("nf", False, True, 0)
+    assert "no block in the frame" in first.judged_by
+    assert not second.vision_fault and second.moves >= 1 and result.summary()["vision_faults"] == 1
+    records = _records(tmp_path / "keep.jsonl")
+    events = [r["event"] for r in records]
+    fault = events.index("error")
+    park = events.index("park", fault)
+    assert records[park]["parked"] is True and park < events.index("episode", fault)  # parked before the next
+    assert records[-1]["status"] == "ok"
+
+
+def test_keep_going_is_refused_on_the_real_cell():
+    with pytest.raises(DeployError, match="--keep-going needs the virtual cell"):
+        DeploySettings(port="/dev/ttyUSB0", keep_going=True)
+
+
 def test_ctrl_c_mid_move_parks_the_arms(cell, tmp_path):
     def interrupt(rig):
         raise KeyboardInterrupt
