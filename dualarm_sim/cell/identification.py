@@ -63,6 +63,7 @@ class Identified:
 
     fit: arm_fit.Fit
     move_noise: float  # rad, 1 sigma per joint per move (the servos' repeatability)
+    move_noise_se: float  # rad, how well the revisits know it (its standard error)
     sighting_noise: float  # m, 1 sigma per coordinate of one sighting held still
     block_noise: tuple[float, float]  # (m per axis, rad) of one look at the block, 1 sigma
     sightings: int
@@ -137,7 +138,7 @@ class Identified:
         lash = float(np.mean([max(f[k], 0.0) for k in lash_keys]))
         lash_sd = max(float(np.std([f[k] for k in lash_keys])), spread(lash_keys))
         us_per_deg = (config.servos.pulse_max_us - config.servos.pulse_min_us) / math.degrees(config.servos.travel)
-        noise = math.degrees(self.move_noise)
+        noise, noise_se = math.degrees(self.move_noise), max(math.degrees(self.move_noise_se), 1e-3)
         softer = float(np.mean([f[p + "sag_scale"] for p in sides]))
         gain = 1.0 / (1.0 + softer)
         gain_sd = min(spread([p + "sag_scale" for p in sides]) / (1.0 + softer) ** 2, GAIN_SD_MAX)
@@ -168,10 +169,11 @@ class Identified:
             normal(
                 "servo.move_noise_deg",
                 noise,
-                0.2 * noise + 1e-3,
-                0.4 * noise,
-                1.6 * noise + 3e-3,
-                "repeatability: revisits from the same side",
+                noise_se,
+                max(noise - 3 * noise_se, 0.0),
+                noise + 3 * noise_se,
+                "repeatability: revisits from the same side, its spread their standard error (a fifth, as\n"
+                "# before, drew cells up to 1.4 times as noisy: a prediction 8 points low, docs/results.md section 12)",
             ),
             normal(
                 "servo.gain_scale",
@@ -429,11 +431,14 @@ def fit_records(config: CellConfig, records: Sequence[dict]) -> Identified:
     centre = (float(config.camera.position[0]), float(config.camera.position[1]))
     # The repeats measure the servos' repeatability before the fit (the nominal arm's Jacobian is near enough
     # the fitted one's), and the fit weighs the sightings by it.
-    camera, moved = _repeats(by_arm, arm_fit.Fit({}, {}, 0.0), arms, fiducial, data)
+    camera, moved, pairs = _repeats(by_arm, arm_fit.Fit({}, {}, 0.0), arms, fiducial, data)
     fitted = arm_fit.fit(arms, fiducial, data, free, IDENTIFY_STD, centre, moved)
     return Identified(
         fit=fitted,
         move_noise=moved,
+        # Each revisit pair is at least one degree of freedom of the noise's variance: a relative standard error
+        # of at most 1 / sqrt(2 n) on its SD (5.6 % on 40 poses' 160 pairs; the fitted were 1.4-3.9 % off the drawn).
+        move_noise_se=moved / math.sqrt(2 * max(pairs, 1)),
         sighting_noise=camera,
         block_noise=_block_noise(records),
         sightings=sum(len(s.sent) for s in data),
@@ -442,8 +447,9 @@ def fit_records(config: CellConfig, records: Sequence[dict]) -> Identified:
 
 def _repeats(
     by_arm: dict[int, list[dict]], fitted: arm_fit.Fit, arms: list[Arm], fiducial: np.ndarray, data: list
-) -> tuple[float, float]:
-    """(the camera's sighting noise, m per coordinate; the servos' repeatability, rad per joint per move).
+) -> tuple[float, float, int]:
+    """(the camera's sighting noise, m per coordinate; the servos' repeatability, rad per joint per move; the
+    revisit pairs that measured it).
 
     Two looks without a move differ by the camera's noise alone; two visits from the same side differ by
     it and by each joint's move noise, which the pose's Jacobian carries into the reading:
@@ -466,9 +472,9 @@ def _repeats(
                 gains.append(float(np.trace(jac @ jac.T)))
     camera = math.sqrt(np.mean(np.square(still)) / 2.0) if still else IDENTIFY_STD
     if not moved:
-        return camera, 0.0
+        return camera, 0.0, 0
     excess = np.mean(np.sum(np.square(moved), axis=1)) / 2.0 - 3.0 * camera**2
-    return camera, math.sqrt(max(excess, 0.0) / np.mean(gains))
+    return camera, math.sqrt(max(excess, 0.0) / np.mean(gains)), len(moved)
 
 
 def _block_noise(records: Sequence[dict]) -> tuple[float, float]:

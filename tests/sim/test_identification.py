@@ -90,6 +90,10 @@ def test_the_identified_files_load_as_a_cell_and_a_preset(run, tmp_path):
     assert "servo.backlash_deg" not in preset.distributions
     # The sag's standard error is what a top camera cannot see, not a spread of the servos: the drawn cells'
     # stiffness stays within the servos' own spread, however poorly the sag was fitted.
+    # The repeatability is drawn within how well the revisits know it (16 poses: 64 pairs, 9 %): drawn a fifth
+    # wide, cells up to 1.4 times as noisy predicted a deploy 8 points low.
+    noise = preset.distributions["servo.move_noise_deg"]
+    assert noise.mean == pytest.approx(found.repeatability, abs=1e-4) and noise.std < 0.1 * noise.mean
     gain = preset.distributions["servo.gain_scale"]
     assert gain.std <= identification.GAIN_SD_MAX and gain.low >= gain.mean - 3 * identification.GAIN_SD_MAX - 1e-9
 
