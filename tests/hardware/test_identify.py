@@ -36,10 +36,9 @@ def test_identify_on_a_virtual_cell_then_from_its_log_gives_the_same_fit(tmp_pat
 
 def test_the_identified_preset_predicts_the_deploy_on_a_held_out_cell(tmp_path, capsys):
     # A cell of another seed than the routine was written on: identified, then its files predict how a
-    # camera-guided deploy fares on it. Measured (100 tasks each, seed 1's cell): 99 % predicted against
-    # 99 %; the preset's first version (the hysteresis drawn as lash) predicted 54 % and fails here. Seed 4's
-    # cell; on seed 5's the 20 tasks gave 100 % against 85 %, on seed 3's the deploy stopped at a goal card
-    # perception could not read (docs/results.md section 12).
+    # camera-guided deploy fares on it. Measured on the anchored wide (100 tasks each): seed 1's cell 79 %
+    # predicted against 77 % deployed, seed 4's (this one) 70 % against 75 %; the preset's move noise drawn
+    # a fifth either way, as before, predicted seed 1's 69 % (docs/results.md section 12).
     out = tmp_path / "id"
     identify = ["identify", "--virtual", "--preset", "wide", "--seed", "4", "--time-scale", "20", "--out", str(out)]
     assert cli.main([*identify, "--json"]) == 0
@@ -64,6 +63,7 @@ def test_the_identified_preset_predicts_the_deploy_on_a_held_out_cell(tmp_path, 
     )
     predicted = json.loads(capsys.readouterr().out)["physics_wide"]["success_rate"]
     truth = ["--virtual", "--true-cell", str(DEFAULT_CELL_PATH), "--preset", "wide", "--time-scale", "20"]
-    assert cli.main(["deploy", *tasks, *believed, *truth, "--log", str(tmp_path / "d.jsonl")]) == 0
+    keep_going = ["--keep-going"]  # a block knocked over is that task's failure, as compare scores it
+    assert cli.main(["deploy", *tasks, *believed, *truth, *keep_going, "--log", str(tmp_path / "d.jsonl")]) == 0
     deployed = json.loads(capsys.readouterr().out)["success_rate"]
     assert abs(predicted - deployed) <= 0.15 + 1e-9, (predicted, deployed)  # 20 tasks each: about 7 points of noise
