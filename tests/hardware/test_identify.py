@@ -4,6 +4,7 @@ rendered camera), its files, and the same fit again from its log."""
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -12,6 +13,8 @@ from dualarm_sim.config import DEFAULT_CELL_PATH, load_config
 from dualarm_sim.physics.randomization import load_preset
 
 pytestmark = [pytest.mark.physics, pytest.mark.render, pytest.mark.slow]
+
+TASKS = 60  # the prediction's tasks, compared and deployed
 
 
 def test_identify_on_a_virtual_cell_then_from_its_log_gives_the_same_fit(tmp_path, capsys):
@@ -43,7 +46,7 @@ def test_the_identified_preset_predicts_the_deploy_on_a_held_out_cell(tmp_path, 
     identify = ["identify", "--virtual", "--preset", "wide", "--seed", "4", "--time-scale", "20", "--out", str(out)]
     assert cli.main([*identify, "--json"]) == 0
     capsys.readouterr()
-    tasks = ["--policy", "planner", "--episodes", "20", "--seed", "4", "--closed-loop", "--json"]
+    tasks = ["--policy", "planner", "--episodes", str(TASKS), "--seed", "4", "--closed-loop", "--json"]
     believed = ["--config", str(out / "cell.toml")]
     assert (
         cli.main(
@@ -66,4 +69,7 @@ def test_the_identified_preset_predicts_the_deploy_on_a_held_out_cell(tmp_path, 
     keep_going = ["--keep-going"]  # a block knocked over is that task's failure, as compare scores it
     assert cli.main(["deploy", *tasks, *believed, *truth, *keep_going, "--log", str(tmp_path / "d.jsonl")]) == 0
     deployed = json.loads(capsys.readouterr().out)["success_rate"]
-    assert abs(predicted - deployed) <= 0.15 + 1e-9, (predicted, deployed)  # 20 tasks each: about 7 points of noise
+    # The target's 5 points, and the two rates' own noise: at about 70 % a rate over 60 tasks has a standard
+    # error of 6 points (two files that differ by 0.006 deg predicted 50 % and 75 % on 20 tasks).
+    noise = math.sqrt(predicted * (1 - predicted) / TASKS + deployed * (1 - deployed) / TASKS)
+    assert abs(predicted - deployed) <= 0.05 + 2.5 * noise, (predicted, deployed)
