@@ -218,7 +218,7 @@ def gravity_sag(config: CellConfig, arm: int, q: np.ndarray) -> np.ndarray:
 
 def _prior_rows(names: Sequence[str]) -> np.ndarray:
     """The prior as least-squares rows over the parameters `names`: each parameter's own sigma, and the
-    hysteresis of every joint within ALIKE of the joints' mean."""
+    hysteresis of every joint within HYSTERESIS_ALIKE of the joints' mean."""
     rows = np.diag([1.0 / PARAMETERS[n].prior for n in names])
     lash = np.array([".hysteresis_deg." in n for n in names], float)
     if lash.sum() > 1:
