@@ -532,9 +532,10 @@ def write(
     )
     (out / "preset.toml").write_text(found.preset(out.name or "identified", config), encoding="utf-8")
     fitted = {**found.fit.reported(), "move_noise_deg": found.repeatability}
+    stderr = {**found.fit.reported("stderr"), "move_noise_deg": math.degrees(found.move_noise_se)}
     report: dict = {
         "fitted": {k: round(v, 4) for k, v in fitted.items()},
-        "stderr": {k: round(v, 4) for k, v in found.fit.reported("stderr").items()},
+        "stderr": {k: round(v, 4) for k, v in stderr.items()},
         "sightings": found.sightings,
         "residual_rms_mm": round(1e3 * found.fit.residual_rms, 3),
         "sighting_noise_mm": round(1e3 * found.sighting_noise, 4),
