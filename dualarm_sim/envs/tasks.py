@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dualarm_sim.errors import DualarmError
 from dualarm_sim.task.workspace import Workspace
 
 
@@ -69,3 +70,27 @@ def evaluation_tasks(ws: Workspace, arch: str, seed: int, n: int) -> tuple[Tasks
         goal_theta=rng.uniform(-np.pi, np.pi, n),
     )
     return tasks, final_arm
+
+
+def evaluation_tasks_in_view(
+    ws: Workspace, arch: str, seed: int, n: int, in_view: np.ndarray
+) -> tuple[Tasks, np.ndarray | None]:
+    """`evaluation_tasks(seed)`'s first n tasks whose start and goal are `in_view` (a bool per point of M'): the
+    tasks a person can lay out before the camera, as deploy's virtual person does. Where the camera sees all
+    of M' (the shipped cell's does), exactly `evaluation_tasks(ws, arch, seed, n)`; DualarmError when it sees
+    too little of M' for n tasks."""
+    if in_view.all():
+        return evaluation_tasks(ws, arch, seed, n)
+    drawn = max(4, 2 * n)
+    while True:
+        tasks, final_arms = evaluation_tasks(ws, arch, seed, drawn)
+        keep = np.flatnonzero(in_view[tasks.start] & in_view[tasks.goal])[:n]
+        if len(keep) == n or drawn > 64 * n:
+            break
+        drawn *= 2
+    if len(keep) < n:
+        raise DualarmError(
+            f"the camera sees the start and the goal of only {len(keep)} of {drawn} tasks of seed {seed} "
+            f"({int(in_view.sum())} of M''s {len(in_view)} points): is the camera where the cell file says?"
+        )
+    return tasks[keep], None if final_arms is None else final_arms[keep]

@@ -466,12 +466,15 @@ def run_tasks(
     progress: Progress = quiet,
     recording: Recording | None = None,
 ) -> Evaluation:
-    """A policy on the fixed task set of (arch, seed, episodes), under `settings`; a `recording` watches
-    every episode (then in this process)."""
-    from dualarm_sim.envs.tasks import evaluation_tasks
+    """A policy on the fixed task set of (arch, seed, episodes), under `settings`, of the tasks whose start and
+    goal cell.toml's camera sees (all of them on the shipped cell: an identified camera may see less of M', and
+    deploy, as a person, lays out only those); a `recording` watches every episode (then in this process)."""
+    from dualarm_sim.envs.tasks import evaluation_tasks_in_view
+    from dualarm_sim.perception.camera_model import task_points_in_view
     from dualarm_sim.task.workspace import workspace_for
 
-    tasks, final_arms = evaluation_tasks(workspace_for(config), arch, seed, episodes)
+    ws = workspace_for(config)
+    tasks, final_arms = evaluation_tasks_in_view(ws, arch, seed, episodes, task_points_in_view(ws, config))
     make, on_step = (make_policy, None) if recording is None else (recording.watch(make_policy), recording.log_step)
     with progress(episodes, label) as tick:
         return evaluate_parallel(

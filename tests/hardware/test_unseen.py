@@ -83,3 +83,30 @@ def test_the_virtual_person_moves_on_from_a_goal_card_the_camera_cannot_read(cel
         )
         readable, _, skipped = visible_tasks(rig, "b", 0, 6, None)
     assert all(goals[g][1] <= 0 for g in readable.goal) and skipped > 0
+
+
+def test_the_evaluation_plays_only_tasks_whose_start_and_goal_the_camera_sees(cell, cell_file):
+    """A camera that sees less of M' (an identified one, 18 mm off and 2 deg narrower, lost 8 % of it; here
+    hung 0.62 m up, 17 %): eval and
+    compare play the tasks a person can lay out before it, as deploy's virtual person does, not the tasks
+    beyond it as vision faults; the shipped cell's camera sees all of M', and its task set is unchanged."""
+    from dualarm_sim.config import load_config
+    from dualarm_sim.envs.tasks import evaluation_tasks, evaluation_tasks_in_view
+    from dualarm_sim.experiments.evaluation import run_tasks
+    from dualarm_sim.perception.camera_model import task_points_in_view
+    from dualarm_sim.task.workspace import workspace_for
+
+    shifted = load_config(cell_file(position="position = [0.0, 0.0, 0.62]"))
+    ws = workspace_for(shifted)
+    in_view = task_points_in_view(ws, shifted)
+    assert 0.3 < in_view.mean() < 0.95
+    tasks, _ = evaluation_tasks_in_view(ws, "b", 2, 40, in_view)
+    assert len(tasks) == 40 and in_view[tasks.start].all() and in_view[tasks.goal].all()
+    played = run_tasks(PlannerPolicy, "b", shifted, 2, 4, EvalSettings(env="physics"))  # 2 of its first 4: beyond
+    assert not any(e.vision_fault for e in played.episodes), [e.outcome for e in played.episodes]
+
+    full = workspace_for(cell)
+    assert task_points_in_view(full, cell).all()
+    kept, _ = evaluation_tasks_in_view(full, "b", 3, 40, task_points_in_view(full, cell))
+    drawn, _ = evaluation_tasks(full, "b", 3, 40)
+    assert all((getattr(kept, f) == getattr(drawn, f)).all() for f in ("start", "theta", "goal", "goal_theta"))
