@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dualarm_sim.config import CellConfig
 from dualarm_sim.errors import DualarmError
 from dualarm_sim.task.workspace import Workspace
 
@@ -70,6 +71,21 @@ def evaluation_tasks(ws: Workspace, arch: str, seed: int, n: int) -> tuple[Tasks
         goal_theta=rng.uniform(-np.pi, np.pi, n),
     )
     return tasks, final_arm
+
+
+def task_points_in_view(ws: Workspace, config: CellConfig) -> np.ndarray:
+    """(|M'|,) bool: the points of M' where cell.toml's camera sees a block whole and the goal card whole, each
+    at any yaw: where a task may start or end that a person can lay out before the camera."""
+    # Here, not at the top: the kinematic envs and training import this module, and need no camera (OpenCV).
+    from dualarm_sim.perception.camera_model import CameraModel, block_in_view
+    from dualarm_sim.perception.markers import card_side
+
+    camera = CameraModel.from_config(config)
+    side = card_side(config.markers.goal_size)
+    card = (side, side, 0.0)  # the hull of a flat square of that side at any yaw
+    return np.array(
+        [block_in_view(camera, config.block.size, xy) and block_in_view(camera, card, xy) for xy in ws.points]
+    )
 
 
 def evaluation_tasks_in_view(

@@ -469,8 +469,7 @@ def run_tasks(
     """A policy on the fixed task set of (arch, seed, episodes), under `settings`, of the tasks whose start and
     goal cell.toml's camera sees (all of them on the shipped cell: an identified camera may see less of M', and
     deploy, as a person, lays out only those); a `recording` watches every episode (then in this process)."""
-    from dualarm_sim.envs.tasks import evaluation_tasks_in_view
-    from dualarm_sim.perception.camera_model import task_points_in_view
+    from dualarm_sim.envs.tasks import evaluation_tasks_in_view, task_points_in_view
     from dualarm_sim.task.workspace import workspace_for
 
     ws = workspace_for(config)

@@ -143,16 +143,3 @@ def camera_coverage(ws: Workspace, config: CellConfig) -> float:
     """The share of M' (`ws`, a Workspace) where cell.toml's camera sees a block whole, at any yaw."""
     camera = CameraModel.from_config(config)
     return float(np.mean([block_in_view(camera, config.block.size, xy) for xy in ws.points]))
-
-
-def task_points_in_view(ws: Workspace, config: CellConfig) -> np.ndarray:
-    """(|M'|,) bool: the points of M' where cell.toml's camera sees a block whole and the goal card whole, each
-    at any yaw: where a task may start or end that a person can lay out before the camera."""
-    from dualarm_sim.perception.markers import card_side
-
-    camera = CameraModel.from_config(config)
-    side = card_side(config.markers.goal_size)
-    card = (side, side, 0.0)  # the hull of a flat square of that side at any yaw
-    return np.array(
-        [block_in_view(camera, config.block.size, xy) and block_in_view(camera, card, xy) for xy in ws.points]
-    )

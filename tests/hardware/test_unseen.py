@@ -91,9 +91,8 @@ def test_the_evaluation_plays_only_tasks_whose_start_and_goal_the_camera_sees(ce
     compare play the tasks a person can lay out before it, as deploy's virtual person does, not the tasks
     beyond it as vision faults; the shipped cell's camera sees all of M', and its task set is unchanged."""
     from dualarm_sim.config import load_config
-    from dualarm_sim.envs.tasks import evaluation_tasks, evaluation_tasks_in_view
+    from dualarm_sim.envs.tasks import evaluation_tasks, evaluation_tasks_in_view, task_points_in_view
     from dualarm_sim.experiments.evaluation import run_tasks
-    from dualarm_sim.perception.camera_model import task_points_in_view
     from dualarm_sim.task.workspace import workspace_for
 
     shifted = load_config(cell_file(position="position = [0.0, 0.0, 0.62]"))
