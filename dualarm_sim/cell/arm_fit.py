@@ -112,6 +112,10 @@ class Sightings:
     centres: bool = False
     draws: np.ndarray | None = None  # (n, 5) which move of each joint a sighting saw: equal ids share its noise
 
+    def read(self, arm: Arm, fiducial_to_grasp: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """(..., 3) what these sightings read of `arm` at joint angles q: the card's centre, or the grasp point."""
+        return (card_centre if self.centres else sighted)(arm, fiducial_to_grasp, q)
+
     @classmethod
     def bare(cls, arm: int, sent: np.ndarray, seen: np.ndarray) -> Sightings:
         """Sightings with no approach side and no sag known (self-calibration's)."""
@@ -163,8 +167,7 @@ class Fit:
 
     def predicted(self, nominal: Arm, fiducial_to_grasp: np.ndarray, s: Sightings) -> np.ndarray:
         """(n, 3) what the camera reads of the arm's gripper at the sightings' poses, by the fit."""
-        model = card_centre if s.centres else sighted
-        seen = model(self.arm(nominal, s.arm), fiducial_to_grasp, self.true_angles(s))
+        seen = s.read(self.arm(nominal, s.arm), fiducial_to_grasp, self.true_angles(s))
         centre = np.asarray(self.centre, float)
         seen[..., :2] = centre + (seen[..., :2] - centre) * (1.0 + self.get("camera_scale_pct"))
         return seen
@@ -236,11 +239,10 @@ def covariance(
     cov = camera_std**2 * np.eye(3 * n)
     if move_noise <= 0.0 or s.draws is None:
         return cov
-    model = card_centre if s.centres else sighted
     q = s.sent + s.sag  # near enough the true angles for a Jacobian: the errors are a few degrees
-    at = model(arm, fiducial_to_grasp, q)
+    at = s.read(arm, fiducial_to_grasp, q)
     for j, step in enumerate(_STEP * np.eye(5)):
-        v = (model(arm, fiducial_to_grasp, q + step) - at) / _STEP  # (n, 3) the reading per radian of joint j
+        v = (s.read(arm, fiducial_to_grasp, q + step) - at) / _STEP  # (n, 3) the reading per radian of joint j
         same = s.draws[:, j, None] == s.draws[None, :, j]
         shared = same[:, None, :, None] * v[:, :, None, None] * v[None, None, :, :]  # (n, 3, n, 3)
         cov += move_noise**2 * shared.reshape(3 * n, 3 * n)
@@ -312,7 +314,8 @@ def fit(
     rms = float(np.sqrt(np.mean(residual**2))) if len(residual) else 0.0
     dof = max(len(residual) - len(names), 1)
     scale = max(1.0, float(np.sum(weighed(residual) ** 2) / dof)) if len(residual) else 1.0
-    posterior = np.linalg.pinv(weighed(jac).T @ weighed(jac) / scale + prior.T @ prior)
+    weighed_jac = weighed(jac)
+    posterior = np.linalg.pinv(weighed_jac.T @ weighed_jac / scale + prior.T @ prior)
     stderr = np.sqrt(np.clip(np.diag(posterior), 0.0, None))
     return Fit(
         dict(zip(names, theta.tolist(), strict=True)),

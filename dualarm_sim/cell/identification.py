@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -276,13 +276,7 @@ def identify(
     avoid = None if block is None else np.asarray(block[0], float)
     for arm in range(len(ARMS)):
         for i, q in enumerate(plan(c, arm, poses, rng, avoid)):
-            signs = rng.choice([-1.0, 1.0], size=5)
-            for visit in range(VISITS + WRIST_VISITS):
-                moved = moved_joints(visit)
-                if visit < VISITS:
-                    side = signs if visit % 2 == 0 else -signs
-                else:  # the wrist from each side in turn; the others keep the side of their last move
-                    side = np.where(WRIST, (-1.0) ** (visit - VISITS) * signs, side)
+            for visit, side, moved in visits(rng.choice([-1.0, 1.0], size=5)):
                 label = f"{ARMS[arm]} arm, identification pose {i + 1}/{poses}, visit {visit + 1}"
                 # Came to from `side` in every joint moved: first past the pose by APPROACH on the other side.
                 for target in (q - moved * side * APPROACH, q):
@@ -310,6 +304,19 @@ def identify(
         cell.still(SIGHT_STILL, "looking at the block")
         note("block-look", look=look, **_block_fields(_look(cell)))
     return records
+
+
+def visits(signs: np.ndarray) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    """A pose's visits in turn: (visit, the side each joint comes from, the joints it moves). The whole arm from
+    `signs`' sides, then from the others, then each again; then the wrist alone from each side in turn, the
+    other joints keeping the side of their last move."""
+    side = signs
+    for visit in range(VISITS + WRIST_VISITS):
+        if visit < VISITS:
+            side = signs if visit % 2 == 0 else -signs
+        else:
+            side = np.where(WRIST, (-1.0) ** (visit - VISITS) * signs, side)
+        yield visit, side, moved_joints(visit)
 
 
 def moved_joints(visit: int) -> np.ndarray:

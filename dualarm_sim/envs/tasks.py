@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,15 +78,30 @@ def task_points_in_view(ws: Workspace, config: CellConfig) -> np.ndarray:
     """(|M'|,) bool: the points of M' where cell.toml's camera sees a block whole and the goal card whole, each
     at any yaw: where a task may start or end that a person can lay out before the camera."""
     # Here, not at the top: the kinematic envs and training import this module, and need no camera (OpenCV).
-    from dualarm_sim.perception.camera_model import CameraModel, block_in_view
+    from dualarm_sim.perception.camera_model import CameraModel, blocks_in_view
     from dualarm_sim.perception.markers import card_side
 
     camera = CameraModel.from_config(config)
     side = card_side(config.markers.goal_size)
     card = (side, side, 0.0)  # the hull of a flat square of that side at any yaw
-    return np.array(
-        [block_in_view(camera, config.block.size, xy) and block_in_view(camera, card, xy) for xy in ws.points]
-    )
+    return blocks_in_view(camera, config.block.size, ws.points) & blocks_in_view(camera, card, ws.points)
+
+
+def first_tasks_where(
+    draw: Callable[[int], tuple[Tasks, np.ndarray | None]], n: int, passes: Callable[[Tasks], np.ndarray]
+) -> tuple[Tasks, np.ndarray | None, int, int]:
+    """The first n tasks of `draw(m)` (a task set of m and its final arms, or None) that `passes` (a bool per
+    task), m from 2n and doubled while too few pass, up to 64n: (tasks, final arms, how many drawn tasks
+    before the last kept were passed over, m). Fewer than n tasks when too few pass."""
+    drawn = max(4, 2 * n)
+    while True:
+        tasks, final_arms = draw(drawn)
+        keep = np.flatnonzero(passes(tasks))[:n]
+        if len(keep) == n or drawn > 64 * n:
+            break
+        drawn *= 2
+    passed_over = int(keep[-1]) + 1 - len(keep) if len(keep) else drawn
+    return tasks[keep], None if final_arms is None else final_arms[keep], passed_over, drawn
 
 
 def evaluation_tasks_in_view(
@@ -97,16 +113,12 @@ def evaluation_tasks_in_view(
     too little of M' for n tasks."""
     if in_view.all():
         return evaluation_tasks(ws, arch, seed, n)
-    drawn = max(4, 2 * n)
-    while True:
-        tasks, final_arms = evaluation_tasks(ws, arch, seed, drawn)
-        keep = np.flatnonzero(in_view[tasks.start] & in_view[tasks.goal])[:n]
-        if len(keep) == n or drawn > 64 * n:
-            break
-        drawn *= 2
-    if len(keep) < n:
+    tasks, final_arms, _, drawn = first_tasks_where(
+        lambda m: evaluation_tasks(ws, arch, seed, m), n, lambda t: in_view[t.start] & in_view[t.goal]
+    )
+    if len(tasks) < n:
         raise DualarmError(
-            f"the camera sees the start and the goal of only {len(keep)} of {drawn} tasks of seed {seed} "
+            f"the camera sees the start and the goal of only {len(tasks)} of {drawn} tasks of seed {seed} "
             f"({int(in_view.sum())} of M''s {len(in_view)} points): is the camera where the cell file says?"
         )
-    return tasks[keep], None if final_arms is None else final_arms[keep]
+    return tasks, final_arms

@@ -136,10 +136,18 @@ def block_hull(xy: np.ndarray, size: tuple[float, float, float]) -> np.ndarray:
 
 def block_in_view(camera: CameraModel, size: tuple[float, float, float], xy: np.ndarray, margin: float = 0.0) -> bool:
     """Whether a block at xy, at any yaw, is inside the image, `margin` pixels clear of its border."""
-    return bool(camera.in_view(camera.project(block_hull(xy, size)), margin).all())
+    return bool(blocks_in_view(camera, size, np.asarray(xy, float)[None], margin)[0])
+
+
+def blocks_in_view(
+    camera: CameraModel, size: tuple[float, float, float], xy: np.ndarray, margin: float = 0.0
+) -> np.ndarray:
+    """(n,) bool: `block_in_view` at each of n points xy (n, 2), all projected at once."""
+    hull = block_hull(np.zeros(2), size)
+    points = hull + np.concatenate([xy, np.zeros((len(xy), 1))], axis=1)[:, None, :]
+    return np.asarray(camera.in_view(camera.project(points), margin).all(axis=-1))
 
 
 def camera_coverage(ws: Workspace, config: CellConfig) -> float:
     """The share of M' (`ws`, a Workspace) where cell.toml's camera sees a block whole, at any yaw."""
-    camera = CameraModel.from_config(config)
-    return float(np.mean([block_in_view(camera, config.block.size, xy) for xy in ws.points]))
+    return float(np.mean(blocks_in_view(CameraModel.from_config(config), config.block.size, ws.points)))

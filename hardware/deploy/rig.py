@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dualarm_sim.config import CellConfig
-from dualarm_sim.envs.tasks import Tasks, evaluation_tasks
+from dualarm_sim.envs.tasks import Tasks, evaluation_tasks, first_tasks_where
 from dualarm_sim.perception.camera_model import CameraModel
 from dualarm_sim.perception.markers import MarkerDetector
 from hardware.camera import Camera
@@ -217,18 +217,14 @@ def visible_tasks(
             ws.points[int(tasks.goal[i])], float(tasks.goal_theta[i]), (start, theta)
         )
 
-    n = max(4, 2 * episodes)
-    while True:
-        tasks, final_arms = with_goal(*evaluation_tasks(ws, arch, seed, n), goal)
-        keep = [i for i in range(n) if ok(int(tasks.start[i])) and ok(int(tasks.goal[i])) and card_seen(tasks, i)]
-        if len(keep) >= episodes or n > 64 * episodes:
-            break
-        n *= 2
-    if len(keep) < episodes:
+    tasks, final_arms, skipped, drawn = first_tasks_where(
+        lambda n: with_goal(*evaluation_tasks(ws, arch, seed, n), goal),
+        episodes,
+        lambda t: np.array([ok(int(t.start[i])) and ok(int(t.goal[i])) and card_seen(t, i) for i in range(len(t))]),
+    )
+    if len(tasks) < episodes:
         raise DeployError(
             f"the camera sees the block whole at too few task points of seed {seed}: "
-            f"{len(keep)} of {n} tasks (is the goal in view?)"
+            f"{len(tasks)} of {drawn} tasks (is the goal in view?)"
         )
-    kept = np.array(keep[:episodes])
-    skipped = int(kept[-1]) + 1 - episodes
-    return tasks[kept], (None if final_arms is None else final_arms[kept]), skipped
+    return tasks, final_arms, skipped

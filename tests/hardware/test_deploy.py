@@ -171,27 +171,34 @@ def test_a_dry_run_prints_the_commands_and_sends_none(tmp_path, capsys, captured
     assert summary["mode"] == "virtual dry-run" and summary["results"][0]["judged_by"].startswith("kinematic")
 
 
+def _planner_deploy(cell, opened, log_path, trigger, loop: Loop | None = None, episodes: int = 1):
+    """The planner deployed on the first `episodes` tasks of seed 0 the rig sees, in an open session's
+    (hardware, camera, rig); its log's on_record hook is `trigger(record, rig)`. -> the run's result."""
+    hardware, camera, rig = opened
+    tasks, final_arms, _ = visible_tasks(rig, "b", 0, episodes, None)
+    return run_deploy(
+        cell,
+        PlannerPolicy,
+        "b",
+        PolicyTerms(),
+        tasks,
+        final_arms,
+        hardware=hardware,
+        camera=camera,
+        log=DeployLog(log_path, on_record=lambda record: trigger(record, rig)),
+        rig=rig,
+        loop=loop or Loop(),
+    )
+
+
 def _fault_run(cell, tmp_path, trigger, loop: Loop | None = None):
     """A virtual deploy whose on_record hook `trigger(record, rig)` injects a fault; -> (error, records, rig)."""
     log_path = tmp_path / "fault.jsonl"
-    with session(cell, VIRTUAL) as (hardware, camera, rig):  # the virtual cell's reply timeout: load-proof
-        tasks, final_arms, _ = visible_tasks(rig, "b", 0, 1, None)
-        log = DeployLog(log_path, on_record=lambda record: trigger(record, rig))
+    with session(cell, VIRTUAL) as opened:  # the virtual cell's reply timeout: load-proof
+        rig = opened[2]
         with pytest.raises(DeployError) as caught:
             try:
-                run_deploy(
-                    cell,
-                    PlannerPolicy,
-                    "b",
-                    PolicyTerms(),
-                    tasks,
-                    final_arms,
-                    hardware=hardware,
-                    camera=camera,
-                    log=log,
-                    rig=rig,
-                    loop=loop or Loop(),
-                )
+                _planner_deploy(cell, opened, log_path, trigger, loop)
             except KeyboardInterrupt:  # one that got out would stop the whole test session: fail this test
                 pytest.fail("a Ctrl-C got out of the deploy loop")
         rig.pause(1.0)  # the park's last move has time to end
@@ -319,22 +326,8 @@ def test_keep_going_scores_a_vision_fault_as_its_episode_and_lays_out_the_next_t
             rig.physics.place_block((0.6, 0.5), 0.0)
 
     trigger = _at_command(13, take_the_block_away)  # the first move's retreat, as above
-    with session(cell, VIRTUAL) as (hardware, camera, rig):
-        tasks, final_arms, _ = visible_tasks(rig, "b", 0, 2, None)
-        log = DeployLog(tmp_path / "keep.jsonl", on_record=lambda record: trigger(record, rig))
-        result = run_deploy(
-            cell,
-            PlannerPolicy,
-            "b",
-            PolicyTerms(),
-            tasks,
-            final_arms,
-            hardware=hardware,
-            camera=camera,
-            log=log,
-            rig=rig,
-            loop=Loop(keep_going=True),
-        )
+    with session(cell, VIRTUAL) as opened:
+        result = _planner_deploy(cell, opened, tmp_path / "keep.jsonl", trigger, Loop(keep_going=True), episodes=2)
     first, second = result.episodes
     # Its moves are those of the steps that ended, as the simulator's evaluation counts a vision fault's.
     assert (first.outcome, first.success, first.vision_fault, first.moves) == ("nf", False, True, 0)
@@ -416,21 +409,8 @@ def test_a_ctrl_c_during_the_parking_at_the_end_of_a_run_waits_for_the_park(cell
             pressed.append("SIGINT")
             os.kill(os.getpid(), signal.SIGINT)
 
-    with session(cell, VIRTUAL) as (hardware, camera, rig):
-        tasks, final_arms, _ = visible_tasks(rig, "b", 0, 1, None)
-        log = DeployLog(tmp_path / "end.jsonl", on_record=lambda record: ctrl_c_in_the_last_park(record, rig))
-        result = run_deploy(
-            cell,
-            PlannerPolicy,
-            "b",
-            PolicyTerms(),
-            tasks,
-            final_arms,
-            hardware=hardware,
-            camera=camera,
-            log=log,
-            rig=rig,
-        )
+    with session(cell, VIRTUAL) as opened:
+        result = _planner_deploy(cell, opened, tmp_path / "end.jsonl", ctrl_c_in_the_last_park)
     records = _records(tmp_path / "end.jsonl")
     assert pressed[-1] == "SIGINT" and len(result.episodes) == 1
     assert [r["event"] for r in records[-5:]] == ["command", "interrupt", "command", "park", "end"]

@@ -174,8 +174,10 @@ def test_every_pose_leaves_room_to_come_to_it_from_either_side(cell):
 
 def _model_records(cell, seed: int) -> tuple[list[dict], dict[str, float]]:
     """The routine's card records on a cell made of the fit's own model, at the published 1.1 deg of servo
-    repeatability (a fresh draw per move, kept by a joint held still): drawn links, bases, zeros and 3 deg of
-    hysteresis; the truth for scoring."""
+    repeatability (a hobby servo over repeated steps, Pololu forum; a fresh draw per move, kept by a joint held
+    still): links and bases drawn with wide's 3 mm sigma, zeros with 2 deg (wider than wide's 1.2), and 3 deg of
+    hysteresis (the HS-422's 0.72 deg dead band, datasheet, and about 2.3 deg of lash; docs/results.md section
+    13); the truth for scoring."""
     from dataclasses import replace
 
     from dualarm_sim.cell import arm_fit
@@ -200,12 +202,7 @@ def _model_records(cell, seed: int) -> tuple[list[dict], dict[str, float]]:
         truth[f"{side}.base_x_mm"], truth[f"{side}.base_y_mm"] = 1e3 * base
         rows = []
         for i, q in enumerate(identification.plan(cell, arm, identification.POSES, rng)):
-            signs = rng.choice([-1, 1], size=5)
-            for visit in range(identification.VISITS + identification.WRIST_VISITS):
-                if visit < identification.VISITS:
-                    side_of = signs * (-1) ** visit
-                else:
-                    side_of = np.where(identification.WRIST, signs * (-1) ** (visit - identification.VISITS), side_of)
+            for visit, side_of, _ in identification.visits(rng.choice([-1.0, 1.0], size=5)):
                 for look in range(2 if visit == 0 else 1):
                     rows.append(
                         {"event": "card", "arm": side, "pose": i, "visit": visit, "look": look}
