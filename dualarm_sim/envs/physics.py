@@ -11,8 +11,9 @@ the next pick is where the camera sees it. The task's rules (rewards,
 outcomes, feasibility) are the kinematic env's.
 
 `randomize=PRESET` (a name in assets/randomization/, a path, or a `Preset`)
-draws one domain-randomization variation per episode from the env's seed:
-the true cell is recomposed and its fields changed (the controller keeps
+draws one domain-randomization variation per episode from the env's seed,
+the first whose camera sees the task's start and goal (a person lays out
+only tasks before the camera): the true cell is recomposed and its fields changed (the controller keeps
 believing the nominal cell). `info["variation"]` holds it.
 
 Everything the controller decides on comes from its senses (`physics.sensing`):
@@ -69,11 +70,16 @@ import numpy as np
 from dualarm_sim.cell.interface import Move
 from dualarm_sim.envs.cell_env import CellEnv
 from dualarm_sim.envs.core import ConfigSource
-from dualarm_sim.physics.randomization import Preset, Variation, load_preset
+from dualarm_sim.envs.tasks import task_points_in_view
+from dualarm_sim.errors import DualarmError
+from dualarm_sim.physics.randomization import Preset, Variation, load_preset, true_config
 from dualarm_sim.physics.rendering import TopCamera
 from dualarm_sim.physics.sensing import SimulatedSenses, check_sensing, senses_for
 from dualarm_sim.physics.simulation import MoveResult, PhysicsCell, randomized_cell
 from dualarm_sim.sensing.sensing_model import SensingModel
+
+
+MAX_DRAWS = 100  # cells drawn for one task before the preset is judged to miss the table
 
 
 class HandoverPhysicsEnv(CellEnv):
@@ -123,7 +129,7 @@ class HandoverPhysicsEnv(CellEnv):
         self._camera: TopCamera | None = None  # made at the first frame: a GL context costs
 
     def _prepare(self, seed: int) -> None:
-        variation = self.fixed if self.preset is None else self.preset.draw(np.random.default_rng(seed))
+        variation = self.fixed if self.preset is None else self._draw_seeing_task(np.random.default_rng(seed))
         if variation is not None:
             self.variation, self.cell = variation, randomized_cell(self.core.cell, variation, self._pristine)
         if self.senses is not None:
@@ -134,6 +140,24 @@ class HandoverPhysicsEnv(CellEnv):
         )
         self.cell.reset(self.core.ws.points[self._pos], self._theta, seed=seed)
         self.cell.hand_eye, self._sim_time = None, 0.0  # a cell set up anew calibrates anew
+
+    def _draw_seeing_task(self, rng: np.random.Generator) -> Variation:
+        """The episode's cell: the preset's first draw whose camera sees the task's start and goal whole.
+
+        A person lays out only tasks before the camera (deploy's virtual rig does, on its one drawn cell); a
+        camera drawn some centimetres off misses M''s edge, and a task laid beyond it would score every
+        policy's episode a vision fault no real cell has (6.5 % of 200 tasks on `wide`)."""
+        assert self.preset is not None
+        points = self.core.ws.points[[self._pos, self._goal]]
+        for _ in range(MAX_DRAWS):
+            variation = self.preset.draw(rng)
+            if task_points_in_view(true_config(self.core.cell, variation), points).all():
+                return variation
+        raise DualarmError(
+            f"none of {MAX_DRAWS} cells drawn from preset {self.preset.name!r} has a camera that sees the task's "
+            f"start {points[0].round(3).tolist()} and goal {points[1].round(3).tolist()} (m): is the preset's "
+            "camera offset wider than the table?"
+        )
 
     def _transition(self, action: int) -> Any:
         out = super()._transition(action)

@@ -74,9 +74,9 @@ def evaluation_tasks(ws: Workspace, arch: str, seed: int, n: int) -> tuple[Tasks
     return tasks, final_arm
 
 
-def task_points_in_view(ws: Workspace, config: CellConfig) -> np.ndarray:
-    """(|M'|,) bool: the points of M' where cell.toml's camera sees a block whole and the goal card whole, each
-    at any yaw: where a task may start or end that a person can lay out before the camera."""
+def task_points_in_view(config: CellConfig, points: np.ndarray) -> np.ndarray:
+    """(n,) bool for (n, 2) table points: where cell.toml's camera sees a block whole and the goal card whole,
+    each at any yaw: where a task may start or end that a person can lay out before the camera."""
     # Here, not at the top: the kinematic envs and training import this module, and need no camera (OpenCV).
     from dualarm_sim.perception.camera_model import CameraModel, blocks_in_view
     from dualarm_sim.perception.markers import card_side
@@ -84,7 +84,7 @@ def task_points_in_view(ws: Workspace, config: CellConfig) -> np.ndarray:
     camera = CameraModel.from_config(config)
     side = card_side(config.markers.goal_size)
     card = (side, side, 0.0)  # the hull of a flat square of that side at any yaw
-    return blocks_in_view(camera, config.block.size, ws.points) & blocks_in_view(camera, card, ws.points)
+    return blocks_in_view(camera, config.block.size, points) & blocks_in_view(camera, card, points)
 
 
 def first_tasks_where(

@@ -473,7 +473,7 @@ def run_tasks(
     from dualarm_sim.task.workspace import workspace_for
 
     ws = workspace_for(config)
-    tasks, final_arms = evaluation_tasks_in_view(ws, arch, seed, episodes, task_points_in_view(ws, config))
+    tasks, final_arms = evaluation_tasks_in_view(ws, arch, seed, episodes, task_points_in_view(config, ws.points))
     make, on_step = (make_policy, None) if recording is None else (recording.watch(make_policy), recording.log_step)
     with progress(episodes, label) as tick:
         return evaluate_parallel(

@@ -97,7 +97,7 @@ def test_the_evaluation_plays_only_tasks_whose_start_and_goal_the_camera_sees(ce
 
     shifted = load_config(cell_file(position="position = [0.0, 0.0, 0.62]"))
     ws = workspace_for(shifted)
-    in_view = task_points_in_view(ws, shifted)
+    in_view = task_points_in_view(shifted, ws.points)
     assert 0.3 < in_view.mean() < 0.95
     tasks, _ = evaluation_tasks_in_view(ws, "b", 2, 40, in_view)
     assert len(tasks) == 40 and in_view[tasks.start].all() and in_view[tasks.goal].all()
@@ -105,7 +105,60 @@ def test_the_evaluation_plays_only_tasks_whose_start_and_goal_the_camera_sees(ce
     assert not any(e.vision_fault for e in played.episodes), [e.outcome for e in played.episodes]
 
     full = workspace_for(cell)
-    assert task_points_in_view(full, cell).all()
-    kept, _ = evaluation_tasks_in_view(full, "b", 3, 40, task_points_in_view(full, cell))
+    assert task_points_in_view(cell, full.points).all()
+    kept, _ = evaluation_tasks_in_view(full, "b", 3, 40, task_points_in_view(cell, full.points))
     drawn, _ = evaluation_tasks(full, "b", 3, 40)
     assert all((getattr(kept, f) == getattr(drawn, f)).all() for f in ("start", "theta", "goal", "goal_theta"))
+
+
+def test_a_randomized_episode_lays_its_task_where_the_drawn_camera_sees_it(cell, tmp_path):
+    """A person lays out only tasks before the camera (deploy's rig does, on its one drawn cell). A physics
+    episode of a preset draws a camera of its own, and one drawn off misses M''s edge: the episode's cell is
+    the first draw whose camera sees the task's start and goal whole, so no episode starts with a block or a
+    goal card the camera cannot see (the old draw stopped most of these at their first look)."""
+    import numpy as np
+
+    from dualarm_sim.envs.physics import HandoverPhysicsBEnv
+    from dualarm_sim.envs.tasks import Tasks, task_points_in_view
+    from dualarm_sim.physics.randomization import load_preset, true_config
+    from dualarm_sim.task.workspace import workspace_for
+
+    path = tmp_path / "loose_camera.toml"
+    path.write_text('[geometry.camera_offset_mm]\ndist = "normal"\nmean = 0.0\nstd = 40\nlow = -100\nhigh = 100\n')
+    preset, ws = load_preset(path), workspace_for(cell)
+    drawn = [true_config(cell, preset.draw(np.random.default_rng(i))) for i in range(60)]
+    seen = np.mean([task_points_in_view(truth, ws.points) for truth in drawn], axis=0)
+    edge, centre = int(np.argmin(seen)), int(np.argmax(seen))
+    assert seen[edge] < 0.6 and seen[centre] == 1.0  # most draws' cameras miss the edge point
+    task = Tasks(*(np.array([v]) for v in (edge, 0.3, centre, -0.5)))
+    env = HandoverPhysicsBEnv(config=cell, randomize=preset)
+    try:
+        for seed in range(6):
+            env.reset(seed=seed, options={"task": task})  # a block or card not seen is a VisionError here
+            assert task_points_in_view(env.cell.truth, ws.points[[edge, centre]]).all()
+    finally:
+        env.close()
+
+
+def test_a_preset_whose_cameras_never_see_the_task_is_named(cell, tmp_path):
+    """A preset that always hangs the camera 100 mm off (x, y and z): a task at a point it never sees is a
+    clear error naming the preset and the task's points, not a vision fault on every episode."""
+    import numpy as np
+
+    from dualarm_sim.envs.physics import HandoverPhysicsBEnv
+    from dualarm_sim.envs.tasks import Tasks, task_points_in_view
+    from dualarm_sim.errors import DualarmError
+    from dualarm_sim.physics.randomization import load_preset, true_config
+    from dualarm_sim.task.workspace import workspace_for
+
+    path = tmp_path / "camera_off.toml"
+    path.write_text('[geometry.camera_offset_mm]\ndist = "fixed"\nvalue = 100\n')
+    preset, ws = load_preset(path), workspace_for(cell)
+    seen = task_points_in_view(true_config(cell, preset.draw(np.random.default_rng(0))), ws.points)
+    unseen, centre = int(np.flatnonzero(~seen)[0]), int(np.flatnonzero(seen)[0])
+    env = HandoverPhysicsBEnv(config=cell, randomize=preset)
+    try:
+        with pytest.raises(DualarmError, match="camera_off.*sees the task's start"):
+            env.reset(seed=0, options={"task": Tasks(*(np.array([v]) for v in (unseen, 0.0, centre, 0.0)))})
+    finally:
+        env.close()
