@@ -71,7 +71,6 @@ from dualarm_sim.cell.interface import Move
 from dualarm_sim.envs.cell_env import CellEnv
 from dualarm_sim.envs.core import ConfigSource
 from dualarm_sim.envs.tasks import task_points_in_view
-from dualarm_sim.errors import DualarmError
 from dualarm_sim.physics.randomization import Preset, Variation, load_preset, true_config
 from dualarm_sim.physics.rendering import TopCamera
 from dualarm_sim.physics.sensing import SimulatedSenses, check_sensing, senses_for
@@ -79,7 +78,7 @@ from dualarm_sim.physics.simulation import MoveResult, PhysicsCell, randomized_c
 from dualarm_sim.sensing.sensing_model import SensingModel
 
 
-MAX_DRAWS = 100  # cells drawn for one task before the preset is judged to miss the table
+MAX_DRAWS = 100  # cells drawn for one task before it is judged beyond every camera the preset draws
 
 
 class HandoverPhysicsEnv(CellEnv):
@@ -144,20 +143,18 @@ class HandoverPhysicsEnv(CellEnv):
     def _draw_seeing_task(self, rng: np.random.Generator) -> Variation:
         """The episode's cell: the preset's first draw whose camera sees the task's start and goal whole.
 
-        A person lays out only tasks before the camera (deploy's virtual rig does, on its one drawn cell); a
-        camera drawn some centimetres off misses M''s edge, and a task laid beyond it would score every
-        policy's episode a vision fault no real cell has (6.5 % of 200 tasks on `wide`)."""
+        A person lays out only tasks before the camera (deploy's rig does, on its one drawn cell); a camera
+        drawn some centimetres off misses M''s edge, and a task laid beyond it scored every policy's episode a
+        vision fault no real cell has (13 of 200 tasks on `wide`). Where no draw's camera sees the task (a
+        sweep's camera held far off), the first draw: the episode is the vision fault that cell makes of it."""
         assert self.preset is not None
         points = self.core.ws.points[[self._pos, self._goal]]
-        for _ in range(MAX_DRAWS):
-            variation = self.preset.draw(rng)
-            if task_points_in_view(true_config(self.core.cell, variation), points).all():
-                return variation
-        raise DualarmError(
-            f"none of {MAX_DRAWS} cells drawn from preset {self.preset.name!r} has a camera that sees the task's "
-            f"start {points[0].round(3).tolist()} and goal {points[1].round(3).tolist()} (m): is the preset's "
-            "camera offset wider than the table?"
-        )
+        draws = [self.preset.draw(rng)]
+        while not task_points_in_view(true_config(self.core.cell, draws[-1]), points).all():
+            if len(draws) == MAX_DRAWS:
+                return draws[0]
+            draws.append(self.preset.draw(rng))
+        return draws[-1]
 
     def _transition(self, action: int) -> Any:
         out = super()._transition(action)

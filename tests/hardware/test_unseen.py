@@ -140,25 +140,23 @@ def test_a_randomized_episode_lays_its_task_where_the_drawn_camera_sees_it(cell,
         env.close()
 
 
-def test_a_preset_whose_cameras_never_see_the_task_is_named(cell, tmp_path):
-    """A preset that always hangs the camera 100 mm off (x, y and z): a task at a point it never sees is a
-    clear error naming the preset and the task's points, not a vision fault on every episode."""
+def test_a_task_no_drawn_camera_sees_is_the_vision_fault_that_cell_makes(cell, tmp_path):
+    """A sweep's camera held 100 mm off (x, y and z) never sees some of M': a task there is laid as drawn, and
+    its episode stops at the first look, as it would on that cell, rather than drawing cells forever."""
     import numpy as np
 
     from dualarm_sim.envs.physics import HandoverPhysicsBEnv
     from dualarm_sim.envs.tasks import Tasks, task_points_in_view
-    from dualarm_sim.errors import DualarmError
+    from dualarm_sim.perception.block import VisionError
     from dualarm_sim.physics.randomization import load_preset, true_config
     from dualarm_sim.task.workspace import workspace_for
 
-    path = tmp_path / "camera_off.toml"
-    path.write_text('[geometry.camera_offset_mm]\ndist = "fixed"\nvalue = 100\n')
-    preset, ws = load_preset(path), workspace_for(cell)
+    preset, ws = load_preset("wide").with_fixed("geometry.camera_offset_mm", 100.0), workspace_for(cell)
     seen = task_points_in_view(true_config(cell, preset.draw(np.random.default_rng(0))), ws.points)
     unseen, centre = int(np.flatnonzero(~seen)[0]), int(np.flatnonzero(seen)[0])
     env = HandoverPhysicsBEnv(config=cell, randomize=preset)
     try:
-        with pytest.raises(DualarmError, match="camera_off.*sees the task's start"):
+        with pytest.raises(VisionError):
             env.reset(seed=0, options={"task": Tasks(*(np.array([v]) for v in (unseen, 0.0, centre, 0.0)))})
     finally:
         env.close()
