@@ -34,7 +34,6 @@ from hardware.errors import (
     PulseLimitError,
     ReplyError,
 )
-from hardware.real_cell import SETTLE
 from hardware.servo_arms import ServoArms
 from hardware.ssc32 import QP_RESOLUTION_US, SSC32, SSC32Config
 
@@ -197,7 +196,7 @@ def park(arms: ServoArms, arm: int, pause: Callable[[float], None] = time.sleep)
         arms.wait()
         return None
     sent = arms.home(arm, q, opened).pulses
-    pause(SETTLE)  # the SSC-32 reports a home done at once; the servos take their own time
+    pause(moves.SETTLE)  # the SSC-32 reports a home done at once; the servos take their own time
     return sent
 
 
@@ -370,7 +369,7 @@ def check_gripper_card(eye: Eye, arms: ServoArms, arm: int, pause: Callable[[flo
         park(arms, arm, pause)
         arms.write(arm, q, cell.arm.gripper_opening)
         arms.wait()
-        pause(SETTLE)
+        pause(moves.SETTLE)
         try:
             seen, _ = eye.gripper(arm)
             check = passed(

@@ -39,7 +39,6 @@ from hardware.interrupts import deferred_interrupts
 from hardware.servo_arms import ServoArms
 from hardware.ssc32 import GroupMove
 
-SETTLE = 0.2  # s after each segment's move for the servos to catch up with their pulses
 # s: a park (a rise, both arms home, each unconfirmed move waited out) takes seconds; one still going after a
 # minute is stuck, and then a Ctrl-C must stop it again.
 PARK_TIMEOUT_S = 60.0
@@ -200,7 +199,7 @@ class RealCell(Cell):
         senses: CameraSenses,
         log: DeployLog,
         pause: Callable[[float], None] = time.sleep,
-        settle: float = SETTLE,
+        settle: float = moves.SETTLE,
         echo: Callable[[str], None] = print,
         hand: Hand | None = None,
     ) -> None:

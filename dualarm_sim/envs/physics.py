@@ -77,7 +77,6 @@ from dualarm_sim.physics.sensing import SimulatedSenses, check_sensing, senses_f
 from dualarm_sim.physics.simulation import MoveResult, PhysicsCell, randomized_cell
 from dualarm_sim.sensing.sensing_model import SensingModel
 
-
 MAX_DRAWS = 100  # cells drawn for one task before it is judged beyond every camera the preset draws
 
 

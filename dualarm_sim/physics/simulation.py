@@ -40,12 +40,6 @@ if TYPE_CHECKING:
 
 MAX_SPEED = 1000.0  # m/s or rad/s: a diverging integration passes it within steps; a 7 g block flicked
 # out of a pinch can spin at ~100 rad/s without anything being wrong
-# After a segment's ramp the servos catch up with their setpoints: the next segment starts once every
-# joint of the arm has stopped (slower than SETTLED_SPEED) for SETTLED_FOR, or after MAX_SETTLE at most.
-# They stop short of the setpoint by the gravity sag; the open-loop cell waits the same way.
-SETTLED_SPEED = math.radians(2.0)  # rad/s
-SETTLED_FOR = 0.02  # s
-MAX_SETTLE = 0.6  # s
 MIN_TIMESTEP = 0.25e-3  # s: a move that diverges even at this step is reported, not retried
 CHECK_EVERY = 50  # steps between stability checks inside a segment
 FALLEN_TILT = math.radians(30.0)  # a block tilted this far lies on its side: no gripper can take it again
@@ -308,13 +302,11 @@ class PhysicsCell(Cell):
         gap0, gap1 = float(d.ctrl[c.gripper_actuator[arm]]), segment.gap
         gripper_time = moves.GRIPPER_TIME if gap1 != gap0 else 0.0
         delay = self.release_delay if gap1 > gap0 and segment.name == "open" else 0.0
-        duration = max(ramp.duration, gripper_time if segment.hold == 0 else 0.0) + delay
-        dt = self.model.opt.timestep
-        dofs = c.joint_dof[arm]
-        ramp_steps = int(math.ceil((duration + segment.hold) / dt))
-        settle_steps, still_needed, still = int(MAX_SETTLE / dt), max(1, int(round(SETTLED_FOR / dt))), 0
-        for k in range(1, ramp_steps + settle_steps + 1):
-            t = k * dt
+        # The controller's time (hardware.real_cell, the SSC-32 path): the move, joints and fingers, then the
+        # segment's hold, then moves.SETTLE for the servos to catch up, before the next segment is sent.
+        duration = max(ramp.duration, gripper_time) + delay + segment.hold + moves.SETTLE
+        for k in range(1, int(math.ceil(duration / self.model.opt.timestep)) + 1):
+            t = k * self.model.opt.timestep
             d.ctrl[c.joint_actuators[arm]] = ramp.at(t)
             s = 1.0 if gripper_time == 0 else min(max(t - delay, 0.0) / gripper_time, 1.0)
             d.ctrl[c.gripper_actuator[arm]] = gap0 + s * (gap1 - gap0)
@@ -323,10 +315,6 @@ class PhysicsCell(Cell):
                 self.on_step(d)
             if k % CHECK_EVERY == 0:
                 self._check(label)
-            if k > ramp_steps:
-                still = still + 1 if np.abs(d.qvel[dofs]).max() < SETTLED_SPEED else 0
-                if still >= still_needed:
-                    break
         self._check(label)
 
     def advance(self, seconds: float, label: str = "advance") -> None:

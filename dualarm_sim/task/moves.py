@@ -34,6 +34,9 @@ _PARK_AZIMUTH = -np.pi / 2
 GRIPPER_TIME = 0.25  # s to open or close the gripper (its servo's quarter turn at about 375 deg/s)
 LIMIT_SLACK = np.radians(0.5)  # a joint target this far past its end is held at the end
 GRIP_HOLD = 0.15  # s the closed gripper is given to take hold before lifting
+# s the controller waits after each segment's move and its hold, for the servos to catch up with their pulses
+# before the next is sent: the real cell's driver (hardware.real_cell) and the simulated cell alike.
+SETTLE = 0.2
 
 
 @dataclass(frozen=True)

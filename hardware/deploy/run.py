@@ -23,14 +23,14 @@ from dualarm_sim.envs.tasks import Tasks
 from dualarm_sim.errors import UnreachableError
 from dualarm_sim.perception.block import VisionError
 from dualarm_sim.perception.eye import Eye, Look
-from dualarm_sim.task import dynamics
+from dualarm_sim.task import dynamics, moves
 from dualarm_sim.task.kinematics import angle_error
 from hardware.camera import Camera
 from hardware.deploy.log import DeployLog, mm
 from hardware.deploy.rig import VirtualRig
 from hardware.deploy.settings import DeployError, DeployInterrupted, Loop
 from hardware.errors import HardwareError
-from hardware.real_cell import SETTLE, CameraSenses, RealCell
+from hardware.real_cell import CameraSenses, RealCell
 from hardware.servo_arms import ServoArms
 
 if TYPE_CHECKING:
@@ -137,7 +137,7 @@ def run_deploy(
     log: DeployLog,
     rig: VirtualRig | None = None,
     predict: bool = False,
-    settle: float = SETTLE,
+    settle: float = moves.SETTLE,
     on_episode: Callable[[], None] | None = None,
     notes: dict | None = None,
     on_step: Callable | None = None,

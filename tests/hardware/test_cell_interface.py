@@ -90,6 +90,27 @@ def test_both_backends_move_the_block_guide_calibrate_and_see_alike(cell, tmp_pa
         c.park()
 
 
+def test_the_simulated_cell_gives_each_segment_the_time_the_controller_gives_it(cell, tmp_path):
+    """The SSC-32 controller sends a segment, waits out its move time T, then the segment's hold, then
+    moves.SETTLE for the servos to catch up (hardware.real_cell): the MuJoCo backend waits the same, so the
+    fingers have opened and the block settled as far before the arm lifts as on the cell it predicts. The
+    controller's own account, from its log's T, against the simulated time of the same move."""
+    with _real(cell, tmp_path) as real:
+        real.pick_and_place(0, PICK, PLACE)
+    records = [json.loads(line) for line in (tmp_path / "cell.jsonl").read_text().splitlines()]
+    segments = moves.pick_and_place(cell, 0, PICK, PLACE)
+    sent = [r for r in records if r["event"] == "command" and r["kind"] == "move"][: len(segments)]  # then parked
+    assert [r["segment"] for r in sent] == [s.name for s in segments]
+    controller = sum(1e-3 * r["time_ms"] + s.hold + moves.SETTLE for r, s in zip(sent, segments, strict=True))
+
+    physics = PhysicsCell(cell)
+    physics.reset(PICK, 0.3)
+    start = physics.time
+    physics.pick_and_place(0, PICK, PLACE)
+    segments_time = physics.time - start - cell.physics.settle_time  # then the block is left to settle, and seen
+    assert abs(segments_time - controller) < 0.05, (segments_time, controller)
+
+
 def _off_by_three_degrees(cell, path):
     """A copy of the cell file whose base, shoulder and elbow servos are 3 deg off their calibration (the
     controller, believing cell.toml, does not know)."""
