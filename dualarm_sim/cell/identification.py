@@ -55,6 +55,12 @@ SIGHT_STILL = 0.2  # s held still before a sighting (the camera's frames)
 # with a tenth of the stiffness and a prediction 24 points low (docs/results.md section 12).
 GAIN_SD_MAX = 0.05
 IDENTIFY_STD = 0.0015  # m: a sighting's noise as the fit weighs it (a D435 at 0.75 m; the repeats measure it)
+# A sighting sees a joint's hysteresis, dead band and lash together, and cannot part them; the closed loop's small
+# corrections can: a dead band ignores a correction either way, a lash only one that turns back. The servos'
+# datasheet gives the dead band (Hitec HS-422 and HS-645MG: 8 us), and the preset draws the rest as lash. All of
+# it drawn as a dead band predicted seed 2's camera-guided deploy 13 points low on 300 tasks (docs/results.md
+# section 12).
+DATASHEET_DEADBAND_US = 8.0
 
 
 @dataclass(frozen=True)
@@ -105,8 +111,8 @@ class Identified:
     def preset(self, name: str, config: CellConfig) -> str:
         """A randomization preset centred on the identified cell (the loader's format, assets/randomization/):
         each identified error a normal of zero mean and its fitted standard error (each servo's zero its own),
-        the servos' hysteresis (as a dead band in `config`'s pulse units), repeatability and softness as
-        measured, the camera's noise on the block as measured; what the routine does not identify (contact,
+        the servos' hysteresis (the datasheet's dead band in `config`'s pulse units, the rest as lash),
+        repeatability and softness as measured, the camera's noise on the block as measured; what the routine does not identify (contact,
         light, the camera's frame noise) is left out: nominal."""
         f = self.fit.reported()
         se = self.fit.reported("stderr")
@@ -138,6 +144,8 @@ class Identified:
         lash = float(np.mean([max(f[k], 0.0) for k in lash_keys]))
         lash_sd = max(float(np.std([f[k] for k in lash_keys])), spread(lash_keys))
         us_per_deg = (config.servos.pulse_max_us - config.servos.pulse_min_us) / math.degrees(config.servos.travel)
+        band_us = min(DATASHEET_DEADBAND_US, lash * us_per_deg)
+        play = lash - band_us / us_per_deg
         noise, noise_se = math.degrees(self.move_noise), max(math.degrees(self.move_noise_se), 1e-3)
         softer = float(np.mean([f[p + "sag_scale"] for p in sides]))
         gain = 1.0 / (1.0 + softer)
@@ -157,14 +165,15 @@ class Identified:
                 [3 * z for z in zeros],
                 "each fitted zero's standard error (left base .. wrist roll, then right)",
             ),
+            f"# hysteresis measured from both sides: the datasheet's dead band, the rest as lash\n"
+            f'[servo.deadband_us]\ndist = "fixed"\nvalue = {band_us:.4f}\n',
             normal(
-                "servo.deadband_us",
-                lash * us_per_deg,
-                lash_sd * us_per_deg,
-                max(lash - 3 * lash_sd, 0.0) * us_per_deg,
-                (lash + 3 * lash_sd) * us_per_deg,
-                "hysteresis measured from both sides, as a dead band: a sighting cannot part dead band from lash, "
-                "and drawn as lash\n# it predicted a camera-guided deploy 45 points low (docs/results.md section 12)",
+                "servo.backlash_deg",
+                play,
+                lash_sd,
+                max(play - 3 * lash_sd, 0.0),
+                play + 3 * lash_sd,
+                "the rest of the hysteresis, as lash: its spread the joints' measured spread",
             ),
             normal(
                 "servo.move_noise_deg",

@@ -83,11 +83,14 @@ def test_the_identified_files_load_as_a_cell_and_a_preset(run, tmp_path):
     assert np.allclose(identified.physics.servo.calibration_offset.left, found.fit.zeros(0), atol=1e-5)
     (tmp_path / "preset.toml").write_text(found.preset("identified", cell))
     preset = load_preset(tmp_path / "preset.toml")
-    # The hysteresis both sides show, drawn as a dead band (the fit cannot part it from lash; as a dead band
-    # it predicts the camera-guided deploy): in the cell's pulse units, 2000 us over 180 deg.
+    # The hysteresis both sides show, parted as a sighting cannot: the datasheet's dead band (8 us: 0.72 deg in
+    # the cell's 2000 us over 180 deg), the rest as lash; all of it as a dead band, a camera-guided deploy's
+    # small corrections were lost that a lash keeps, and the prediction fell 13 points low.
     hysteresis = np.mean([max(v, 0) for k, v in found.fit.reported().items() if "hysteresis" in k])
-    assert preset.distributions["servo.deadband_us"].mean == pytest.approx(hysteresis * 2000 / 180, abs=1e-2)
-    assert "servo.backlash_deg" not in preset.distributions
+    band = preset.distributions["servo.deadband_us"]
+    assert band.kind == "fixed" and band.value == identification.DATASHEET_DEADBAND_US
+    lash = preset.distributions["servo.backlash_deg"]
+    assert lash.mean == pytest.approx(hysteresis - 8.0 * 180 / 2000, abs=1e-3) and lash.low >= 0.0
     # The sag's standard error is what a top camera cannot see, not a spread of the servos: the drawn cells'
     # stiffness stays within the servos' own spread, however poorly the sag was fitted.
     # The repeatability is drawn within how well the revisits know it (16 poses: 64 pairs, 9 %): drawn a fifth
