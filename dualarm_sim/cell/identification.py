@@ -112,8 +112,8 @@ class Identified:
         """A randomization preset centred on the identified cell (the loader's format, assets/randomization/):
         each identified error a normal of zero mean and its fitted standard error (each servo's zero its own),
         the servos' hysteresis (the datasheet's dead band in `config`'s pulse units, the rest as lash),
-        repeatability and softness as measured, the camera's noise on the block as measured; what the routine does not identify (contact,
-        light, the camera's frame noise) is left out: nominal."""
+        repeatability and softness as measured, the camera's noise on the block as measured; what the routine
+        does not identify (contact, light, the camera's frame noise) is left out: nominal."""
         f = self.fit.reported()
         se = self.fit.reported("stderr")
 
