@@ -39,9 +39,10 @@ def test_identify_on_a_virtual_cell_then_from_its_log_gives_the_same_fit(tmp_pat
 
 def test_the_identified_preset_predicts_the_deploy_on_a_held_out_cell(tmp_path, capsys):
     # A cell of another seed than the routine was written on: identified, then its files predict how a
-    # camera-guided deploy fares on it. Measured on the anchored wide (100 tasks each): seed 1's cell 79 %
-    # predicted against 77 % deployed, seed 4's (this one) 70 % against 75 %; the preset's move noise drawn
-    # a fifth either way, as before, predicted seed 1's 69 % (docs/results.md section 12).
+    # camera-guided deploy fares on it. Measured on the anchored wide (100 tasks each, the hysteresis parted as
+    # the datasheet's dead band and lash): seed 1's cell 76 % predicted against 77 % deployed, seed 4's (this
+    # one) 84 % against 75 %, its drawn dead band (15 us) well above the datasheet's 8 (docs/results.md
+    # section 12).
     out = tmp_path / "id"
     identify = ["identify", "--virtual", "--preset", "wide", "--seed", "4", "--time-scale", "20", "--out", str(out)]
     assert cli.main([*identify, "--json"]) == 0
