@@ -140,12 +140,12 @@ class Identified:
         # Each zero's own error: a top camera knows a base's to a tenth of a degree, a wrist's pitch to half
         # a degree; one spread for all ten drew the bases' as loosely as the wrists' (a prediction 5 points low).
         zeros = [max(se[p + f"servo_zero_deg.{j}"], 1e-3) for p in sides for j in JOINTS]
-        lash_keys = [p + f"hysteresis_deg.{j}" for p in sides for j in JOINTS]
-        lash = float(np.mean([max(f[k], 0.0) for k in lash_keys]))
-        lash_sd = max(float(np.std([f[k] for k in lash_keys])), spread(lash_keys))
+        hysteresis_keys = [p + f"hysteresis_deg.{j}" for p in sides for j in JOINTS]
+        hysteresis = float(np.mean([max(f[k], 0.0) for k in hysteresis_keys]))
+        hysteresis_sd = max(float(np.std([f[k] for k in hysteresis_keys])), spread(hysteresis_keys))
         us_per_deg = (config.servos.pulse_max_us - config.servos.pulse_min_us) / math.degrees(config.servos.travel)
-        band_us = min(DATASHEET_DEADBAND_US, lash * us_per_deg)
-        play = lash - band_us / us_per_deg
+        band_us = min(DATASHEET_DEADBAND_US, hysteresis * us_per_deg)
+        lash = hysteresis - band_us / us_per_deg
         noise, noise_se = math.degrees(self.move_noise), max(math.degrees(self.move_noise_se), 1e-3)
         softer = float(np.mean([f[p + "sag_scale"] for p in sides]))
         gain = 1.0 / (1.0 + softer)
@@ -169,10 +169,10 @@ class Identified:
             f'[servo.deadband_us]\ndist = "fixed"\nvalue = {band_us:.4f}\n',
             normal(
                 "servo.backlash_deg",
-                play,
-                lash_sd,
-                max(play - 3 * lash_sd, 0.0),
-                play + 3 * lash_sd,
+                lash,
+                hysteresis_sd,
+                max(lash - 3 * hysteresis_sd, 0.0),
+                lash + 3 * hysteresis_sd,
                 "the rest of the hysteresis, as lash: its spread the joints' measured spread",
             ),
             normal(

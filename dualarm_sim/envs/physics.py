@@ -13,8 +13,9 @@ outcomes, feasibility) are the kinematic env's.
 `randomize=PRESET` (a name in assets/randomization/, a path, or a `Preset`)
 draws one domain-randomization variation per episode from the env's seed,
 the first whose camera sees the task's start and goal (a person lays out
-only tasks before the camera): the true cell is recomposed and its fields changed (the controller keeps
-believing the nominal cell). `info["variation"]` holds it.
+only tasks before the camera): the true cell is recomposed and its fields
+changed (the controller keeps believing the nominal cell).
+`info["variation"]` holds it.
 
 Everything the controller decides on comes from its senses (`physics.sensing`):
 the block's pose it observes once the arms are parked, the goal (the goal
@@ -148,12 +149,12 @@ class HandoverPhysicsEnv(CellEnv):
         sweep's camera held far off), the first draw: the episode is the vision fault that cell makes of it."""
         assert self.preset is not None
         points = self.core.ws.points[[self._pos, self._goal]]
-        draws = [self.preset.draw(rng)]
-        while not task_points_in_view(true_config(self.core.cell, draws[-1]), points).all():
-            if len(draws) == MAX_DRAWS:
-                return draws[0]
-            draws.append(self.preset.draw(rng))
-        return draws[-1]
+        first = variation = self.preset.draw(rng)
+        for _ in range(MAX_DRAWS - 1):
+            if task_points_in_view(true_config(self.core.cell, variation), points).all():
+                return variation
+            variation = self.preset.draw(rng)
+        return first
 
     def _transition(self, action: int) -> Any:
         out = super()._transition(action)

@@ -305,8 +305,9 @@ class PhysicsCell(Cell):
         # The controller's time (hardware.real_cell, the SSC-32 path): the move, joints and fingers, then the
         # segment's hold, then moves.SETTLE for the servos to catch up, before the next segment is sent.
         duration = max(ramp.duration, gripper_time) + delay + segment.hold + moves.SETTLE
-        for k in range(1, int(math.ceil(duration / self.model.opt.timestep)) + 1):
-            t = k * self.model.opt.timestep
+        dt = self.model.opt.timestep
+        for k in range(1, int(math.ceil(duration / dt)) + 1):
+            t = k * dt
             d.ctrl[c.joint_actuators[arm]] = ramp.at(t)
             s = 1.0 if gripper_time == 0 else min(max(t - delay, 0.0) / gripper_time, 1.0)
             d.ctrl[c.gripper_actuator[arm]] = gap0 + s * (gap1 - gap0)

@@ -35,7 +35,8 @@ GRIPPER_TIME = 0.25  # s to open or close the gripper (its servo's quarter turn 
 LIMIT_SLACK = np.radians(0.5)  # a joint target this far past its end is held at the end
 GRIP_HOLD = 0.15  # s the closed gripper is given to take hold before lifting
 # s the controller waits after each segment's move and its hold, for the servos to catch up with their pulses
-# before the next is sent: the real cell's driver (hardware.real_cell) and the simulated cell alike.
+# before the next is sent: the real cell's driver (hardware.real_cell) and the simulated cell alike. The
+# controller's own setting, not a servo figure: the datasheets give speed, not a settling time.
 SETTLE = 0.2
 
 
